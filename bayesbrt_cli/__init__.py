@@ -1,0 +1,14 @@
+"""bayesbrt: confidence-aware game-theoretic HJ safety monitors evaluated on real traffic.
+
+Stages (each a plain function under a thin Typer CLI, :mod:`bayesbrt_cli.cli`):
+``ingest`` -> ``build-bank`` -> ``replay`` -> ``report``.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("bayesbrt")
+except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = "0.0.0+unknown"
+
+__all__ = ["__version__"]

@@ -1,0 +1,3 @@
+from bayesbrt_cli.cli import main
+
+main()

@@ -1,0 +1,172 @@
+"""The ``bayesbrt`` command line: thin Typer commands over the stage functions.
+
+Each command parses options, builds the frozen config once, calls one stage function and
+maps typed errors (:mod:`bayesbrt_cli.errors`) to one message and a documented exit code:
+0 success, 1 nothing usable, 2 usage or config error, 3 not implemented yet.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, TypeVar
+
+import typer
+
+from bayesbrt_cli import __version__
+from bayesbrt_cli.errors import EXIT_USAGE, BayesbrtError, NotImplementedYetError
+
+app = typer.Typer(
+    name="bayesbrt",
+    help=(
+        "Evaluate confidence-aware game-theoretic HJ safety monitors on INTERACTION recordings.\n\n"
+        "Exit codes: 0 success; 1 nothing usable; 2 usage or config error; 3 not implemented yet."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+T = TypeVar("T")
+MAX_MESSAGES = 20
+
+
+def _run(fn: Callable[[], T]) -> T:
+    """Call a stage; typed errors become one message on stderr and their exit code."""
+    try:
+        return fn()
+    except BayesbrtError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(err.exit_code) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted; finished parts are kept and a rerun resumes", err=True)
+        raise typer.Exit(130) from None
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"bayesbrt {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """bayesbrt command line."""
+
+
+@app.command()
+def ingest(
+    paths: Annotated[
+        list[Path], typer.Argument(help="INTERACTION CSV files or folders (searched recursively).")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
+    maps: Annotated[
+        Path | None, typer.Option("--maps", help="Folder of lanelet2 maps named <scenario>.osm.")
+    ] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
+    one_per_pair: Annotated[
+        bool,
+        typer.Option(
+            "--one-per-pair",
+            help="Keep one role assignment per pair: the car with the lower track id is the robot.",
+        ),
+    ] = False,
+    n_jobs: Annotated[int, typer.Option("--n-jobs", help="Files processed in parallel.")] = 1,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Turn recordings into pairwise robot/human interactions (Parquet)."""
+    from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.interaction.ingest import ingest as run_ingest
+
+    cfg = _run(lambda: load_config(config))
+    if one_per_pair:
+        cfg = dataclasses.replace(
+            cfg, ingest=dataclasses.replace(cfg.ingest, pair_rule="lower_id_robot")
+        )
+    summary = _run(
+        lambda: run_ingest(paths, out, cfg, maps_dir=maps, n_jobs=n_jobs, progress=not quiet)
+    )
+    for message in summary.messages[:MAX_MESSAGES]:
+        typer.echo(message, err=True)
+    if len(summary.messages) > MAX_MESSAGES:
+        typer.echo(
+            f"... {len(summary.messages) - MAX_MESSAGES} more in ingest_report.json", err=True
+        )
+    t = summary.report["totals"]
+    classes = ", ".join(f"{k} {v}" for k, v in sorted(summary.report["path_classes"].items()))
+    typer.echo(
+        f"ingest: {t['files']} file(s) ({t.get('files_rejected', 0)} rejected, "
+        f"{t.get('files_not_paired', 0)} not paired), {t['rows_read']} rows read, "
+        f"{t['rows_kept']} kept, {t['rows_rejected']} rejected; {t['tracks_kept']} tracks; "
+        f"{t['interactions']} interactions" + (f" ({classes})" if classes else "")
+    )
+    typer.echo(
+        f"wrote {out / 'interactions.parquet'}, frames.parquet, reference_paths.parquet, ingest_report.json"
+    )
+    if t["interactions"] == 0:
+        typer.echo("warning: no interaction met the pair thresholds", err=True)
+
+
+def _not_yet(command: str, planned: str) -> None:
+    err = NotImplementedYetError(
+        f"`bayesbrt {command}` is not implemented in this version yet ({planned})"
+    )
+    typer.echo(f"error: {err}", err=True)
+    raise typer.Exit(err.exit_code)
+
+
+@app.command("build-bank")
+def build_bank(
+    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Bank folder.")] = None,
+) -> None:
+    """Precompute the bank of 5-D BRTs (not implemented yet: exits 3)."""
+    _not_yet("build-bank", "HJI reachability, issue 3")
+
+
+@app.command()
+def replay(
+    interactions: Annotated[Path | None, typer.Argument(help="Ingest output folder.")] = None,
+) -> None:
+    """Replay interactions through every monitor (not implemented yet: exits 3)."""
+    _not_yet("replay", "issue 5")
+
+
+@app.command()
+def report(
+    replay_dir: Annotated[Path | None, typer.Argument(help="Replay output folder.")] = None,
+) -> None:
+    """Aggregate replay results into tables and figures (not implemented yet: exits 3)."""
+    _not_yet("report", "issue 5")
+
+
+@app.command()
+def run(
+    pipeline: Annotated[Path | None, typer.Argument(help="Pipeline recipe (TOML).")] = None,
+) -> None:
+    """Run a pipeline recipe end to end (not implemented yet: exits 3)."""
+    _not_yet("run", "issue 5")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except BrokenPipeError:  # `bayesbrt ... | head`
+        sys.exit(0)
+    except OSError as err:  # e.g. an unwritable --out folder
+        typer.echo(f"error: {err}", err=True)
+        sys.exit(EXIT_USAGE)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""Typed errors. Core code raises these; only the CLI maps them to messages and exit codes.
+
+Exit codes (documented in the README):
+
+* 0 - success (something usable was produced; rejected parts are counted in the report)
+* 1 - nothing usable: every input was rejected, or a stage found no work it could do
+* 2 - usage error: bad option, missing path, invalid config file
+* 3 - the command exists but is not implemented yet in this version
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+EXIT_OK = 0
+EXIT_NOTHING_USABLE = 1
+EXIT_USAGE = 2
+EXIT_NOT_IMPLEMENTED = 3
+
+
+class BayesbrtError(Exception):
+    """Base class of every error the CLI turns into a message (never a traceback)."""
+
+    exit_code: int = EXIT_NOTHING_USABLE
+
+
+@dataclass
+class InputError(BayesbrtError):
+    """Bad input data: a file, the place in it (line, column, element id) and what is wrong."""
+
+    path: str
+    place: str
+    problem: str
+
+    def __post_init__(self) -> None:
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        where = f"{self.path}: {self.place}" if self.place else self.path
+        return f"{where}: {self.problem}"
+
+
+class MapError(InputError):
+    """A lanelet2 map that cannot be used (or one element of it)."""
+
+
+class ConfigError(BayesbrtError):
+    """An invalid configuration value or file; quotes the bad value."""
+
+    exit_code = EXIT_USAGE
+
+
+class UsageError(BayesbrtError):
+    """Bad command-line usage that Typer itself cannot detect (e.g. no input files found)."""
+
+    exit_code = EXIT_USAGE
+
+
+class NothingUsableError(BayesbrtError):
+    """Every input was rejected; the report says why."""
+
+    exit_code = EXIT_NOTHING_USABLE
+
+
+class NotImplementedYetError(BayesbrtError):
+    """A command that a later release fills; says so plainly."""
+
+    exit_code = EXIT_NOT_IMPLEMENTED

@@ -1,0 +1,1 @@
+"""INTERACTION-format readers, control estimation and pair extraction (the ingest stage)."""

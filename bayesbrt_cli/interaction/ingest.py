@@ -1,0 +1,995 @@
+"""The ``ingest`` stage: INTERACTION recordings -> pairwise interactions (Parquet).
+
+Per file: read and validate rows (:mod:`.reader`), clean tracks (frame gaps, heading flips),
+estimate controls (:mod:`.kinematics`), find robot/human pairs (:mod:`.pairs`), give every
+paired car a reference path (its lanelet route's centreline when a map is given, else its
+own smoothed recorded path), and tabulate. Every file's results are cached under
+``OUT/_parts/`` keyed by the file's content, the map and the config hash, so an interrupted
+or repeated ingest redoes only what changed; the final tables are written atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bayesbrt_cli import __version__
+from bayesbrt_cli.config import Config
+from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, UsageError
+from bayesbrt_cli.interaction import kinematics as kin
+from bayesbrt_cli.interaction.geometry import project_onto_polyline
+from bayesbrt_cli.interaction.lanelet_map import (
+    LaneletMap,
+    load_lanelet_map,
+    reference_path_xy,
+    routes_of_tracks,
+)
+from bayesbrt_cli.interaction.pairs import classify_paths, find_interactions, resample_tracks
+from bayesbrt_cli.interaction.reader import (
+    FileReadResult,
+    TrackTable,
+    read_track_file,
+    scenario_name,
+)
+
+__all__ = [
+    "FRAMES_SCHEMA",
+    "INTERACTIONS_SCHEMA",
+    "PATHS_SCHEMA",
+    "IngestSummary",
+    "discover_inputs",
+    "ingest",
+    "process_file",
+]
+
+SCHEMA_VERSION = "1"
+PATH_SPACING_M = 1.0  # resampling of recorded paths for the path relation
+MIN_TRACK_FRAMES = 3
+
+INTERACTIONS_SCHEMA = pa.schema(
+    [
+        ("interaction_id", pa.string()),
+        ("scenario", pa.string()),
+        ("source_file", pa.string()),
+        ("case_id", pa.int64()),
+        ("robot_track_id", pa.int64()),
+        ("human_track_id", pa.int64()),
+        ("start_time_s", pa.float64()),
+        ("end_time_s", pa.float64()),
+        ("duration_s", pa.float64()),
+        ("overlap_start_time_s", pa.float64()),
+        ("overlap_end_time_s", pa.float64()),
+        ("min_distance_m", pa.float64()),
+        ("min_distance_time_s", pa.float64()),
+        ("path_class", pa.string()),
+        ("pet_s", pa.float64()),
+        ("robot_length_m", pa.float64()),
+        ("robot_width_m", pa.float64()),
+        ("human_length_m", pa.float64()),
+        ("human_width_m", pa.float64()),
+        ("robot_path_source", pa.string()),
+        ("human_path_source", pa.string()),
+        ("n_frames", pa.int64()),
+    ]
+)
+
+_CAR_COLUMNS = (
+    ("x_m", pa.float64()),
+    ("y_m", pa.float64()),
+    ("psi_rad", pa.float64()),
+    ("speed_mps", pa.float64()),
+    ("accel_mps2", pa.float64()),
+    ("yaw_rate_radps", pa.float64()),
+    ("steer_rad", pa.float64()),
+    ("arc_length_m", pa.float64()),
+    ("lateral_offset_m", pa.float64()),
+)
+
+FRAMES_SCHEMA = pa.schema(
+    [
+        ("interaction_id", pa.string()),
+        ("frame_id", pa.int64()),
+        ("time_s", pa.float64()),
+        ("in_window", pa.bool_()),
+        *[(f"robot_{n}", t) for n, t in _CAR_COLUMNS],
+        *[(f"human_{n}", t) for n, t in _CAR_COLUMNS],
+        ("px_m", pa.float64()),
+        ("py_m", pa.float64()),
+        ("psi_rel_rad", pa.float64()),
+        ("v_r_mps", pa.float64()),
+        ("v_h_mps", pa.float64()),
+        ("distance_m", pa.float64()),
+    ]
+)
+
+PATHS_SCHEMA = pa.schema(
+    [
+        ("scenario", pa.string()),
+        ("source_file", pa.string()),
+        ("case_id", pa.int64()),
+        ("track_id", pa.int64()),
+        ("path_source", pa.string()),
+        ("route_lanelet_ids", pa.list_(pa.int64())),
+        ("x_m", pa.list_(pa.float64())),
+        ("y_m", pa.list_(pa.float64())),
+    ]
+)
+
+UNITS = {
+    "time_s": "s",
+    "x_m": "m (dataset's local frame)",
+    "psi_rad": "rad, unwrapped per track",
+    "speed_mps": "m/s",
+    "accel_mps2": "m/s^2 (Savitzky-Golay derivative of speed)",
+    "yaw_rate_radps": "rad/s (Savitzky-Golay derivative of unwrapped psi)",
+    "steer_rad": "rad, kinematic-bicycle front steering angle",
+    "px_m, py_m": "m, human centre in the robot's frame (x along robot heading)",
+    "psi_rel_rad": "rad in [-pi, pi), human heading minus robot heading",
+    "arc_length_m, lateral_offset_m": "m along / left of the car's reference path",
+}
+
+
+@dataclass
+class FileOutcome:
+    """Per-file result: tables and the file's part of the ingest report. ``frames`` is an
+    iterator of row-group-sized tables, so a large file never holds all its frames at once."""
+
+    report: dict
+    interactions: pa.Table | None = None
+    frames: Iterator[pa.Table] | None = None
+    paths: pa.Table | None = None
+
+
+@dataclass
+class IngestSummary:
+    """What :func:`ingest` did; ``report`` is what ``ingest_report.json`` holds."""
+
+    out_dir: Path
+    report: dict
+    messages: list[str] = field(default_factory=list)
+
+    @property
+    def n_interactions(self) -> int:
+        return int(self.report["totals"]["interactions"])
+
+
+# ---------------------------------------------------------------------------------------
+# discovery
+# ---------------------------------------------------------------------------------------
+
+
+def discover_inputs(paths: list[str | Path]) -> list[Path]:
+    """Expand files and folders (recursively) into CSV files, sorted, duplicates removed."""
+    found: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            found.extend(q for q in sorted(p.rglob("*.csv")) if q.is_file())
+        elif p.is_file():
+            found.append(p)
+        else:
+            raise UsageError(f"{p}: no such file or folder")
+    unique = sorted({q.resolve(): q for q in found}.values(), key=lambda q: str(q))
+    if not unique:
+        raise UsageError(f"no .csv files found in {', '.join(map(str, paths))}")
+    return unique
+
+
+def _map_for(scenario: str, maps_dir: Path | None) -> Path | None:
+    if maps_dir is None:
+        return None
+    candidate = maps_dir / f"{scenario}.osm"
+    return candidate if candidate.is_file() else None
+
+
+# ---------------------------------------------------------------------------------------
+# per file
+# ---------------------------------------------------------------------------------------
+
+
+def _file_report(result: FileReadResult) -> dict:
+    return {
+        "path": result.path,
+        "layout": result.layout,
+        "scenario": result.scenario,
+        "status": "ok",
+        "rows_read": result.rows_read,
+        "rows_kept": 0,
+        "rows_rejected": dict(result.rejected_row_counts),
+        "tracks_read": 0,
+        "tracks_kept": 0,
+        "tracks_rejected": {},
+        "tracks_corrected": {},
+        "pedestrian_tracks": result.pedestrian_tracks,
+        "interactions": 0,
+        "map": None,
+        "notes": list(result.notes),
+        "rejections": [r.to_dict() for r in result.rejections],
+    }
+
+
+def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
+    """Read, clean, pair and tabulate one recording file (no writing)."""
+    try:
+        result = read_track_file(path)
+    except InputError as err:
+        report = {
+            "path": str(path),
+            "layout": "unknown",
+            "scenario": "",
+            "status": "rejected",
+            "rows_read": 0,
+            "rows_kept": 0,
+            "rows_rejected": {},
+            "tracks_read": 0,
+            "tracks_kept": 0,
+            "tracks_rejected": {},
+            "tracks_corrected": {},
+            "pedestrian_tracks": 0,
+            "interactions": 0,
+            "map": None,
+            "notes": [],
+            "rejections": [{"place": err.place, "reason": "file rejected", "message": err.problem}],
+            "error": str(err),
+        }
+        return FileOutcome(report)
+    report = _file_report(result)
+    if result.layout == "pedestrian":
+        report["status"] = "not_paired"
+        return FileOutcome(report)
+    table = result.table
+    if table is None or len(table) == 0:
+        report["status"] = "rejected"
+        report["error"] = f"{path}: no usable rows ({result.rejected_row_count} rejected)"
+        return FileOutcome(report)
+    ic = cfg.ingest
+    table, tracks, track_status = _clean_tracks(result, table, ic)
+    report["rows_rejected"] = dict(result.rejected_row_counts)
+    report["rejections"] = [r.to_dict() for r in result.rejections]
+    report["tracks_read"] = int(track_status["read"])
+    report["tracks_rejected"] = {k: int(v) for k, v in track_status["rejected"].items()}
+    report["tracks_corrected"] = {k: int(v) for k, v in track_status["corrected"].items()}
+    report["notes"] = list(result.notes)
+    if table is None:
+        report["status"] = "rejected"
+        report["error"] = f"{path}: no usable tracks"
+        return FileOutcome(report)
+    report["rows_kept"] = len(table)
+    report["tracks_kept"] = int(tracks["starts"].shape[0])
+    lmap = None
+    if map_path is not None:
+        try:
+            lmap = load_lanelet_map(map_path)
+            report["map"] = {
+                "path": str(map_path),
+                "lanelets": len(lmap.lanelets),
+                "warnings": list(lmap.warnings),
+            }
+        except MapError as err:
+            report["map"] = {"path": str(map_path), "error": str(err)}
+            report["notes"].append(f"map unusable, using recorded paths: {err}")
+    outcome = _pair_and_tabulate(path, result.scenario, table, tracks, cfg, lmap)
+    report["interactions"] = 0 if outcome.interactions is None else outcome.interactions.num_rows
+    outcome.report = report
+    return outcome
+
+
+def _clean_tracks(
+    result: FileReadResult, table: TrackTable, ic
+) -> tuple[TrackTable | None, dict, dict]:
+    """Frame gaps, too-short tracks, heading flips; then controls. Rejections are counted."""
+    status: dict = {"read": 0, "rejected": Counter(), "corrected": Counter()}
+    seg_starts, seg_lengths = kin.contiguous_segments(
+        (table.case_id, table.track_id), table.frame_id
+    )
+    # rows are sorted by (case, track): a segment starts a new track where the key changes
+    new_track = np.ones(seg_starts.shape[0], dtype=bool)
+    new_track[1:] = (np.diff(table.case_id[seg_starts]) != 0) | (
+        np.diff(table.track_id[seg_starts]) != 0
+    )
+    track_of_seg = np.cumsum(new_track) - 1
+    status["read"] = int(track_of_seg.max()) + 1 if track_of_seg.size else 0
+    # the longest contiguous segment of each track (earliest among equals)
+    order = np.lexsort((seg_starts, -seg_lengths, track_of_seg))
+    first = np.concatenate([[True], track_of_seg[order][1:] != track_of_seg[order][:-1]])
+    keep_seg = np.zeros(seg_starts.shape[0], dtype=bool)
+    keep_seg[order[first]] = True
+    row_keep = np.repeat(keep_seg, seg_lengths)
+    if (~row_keep).any():
+        gap_tracks = np.unique(track_of_seg[~keep_seg]).size
+        result.reject_rows(
+            table.line[~row_keep],
+            "frame gap",
+            "row after a frame gap in its track; kept the track's longest contiguous run of frames",
+        )
+        result.notes.append(f"{gap_tracks} track(s) had frame gaps")
+    short = keep_seg & (seg_lengths < MIN_TRACK_FRAMES)
+    if short.any():
+        status["rejected"]["shorter than 3 frames"] += int(short.sum())
+        short_rows = np.repeat(short, seg_lengths)
+        result.reject_rows(
+            table.line[short_rows],
+            "track too short",
+            f"track has fewer than {MIN_TRACK_FRAMES} frames",
+        )
+        row_keep &= ~short_rows
+        keep_seg &= ~short
+    if not row_keep.all():
+        table = table.take(np.flatnonzero(row_keep))
+    if len(table) == 0:
+        return None, {}, status
+    starts, lengths = kin.contiguous_segments((table.case_id, table.track_id), table.frame_id)
+    flips = kin.correct_heading_flips(
+        table.psi_rad,
+        table.vx_mps,
+        table.vy_mps,
+        starts,
+        lengths,
+        min_speed_mps=ic.flip_min_speed_mps,
+        track_fraction=ic.flip_track_fraction,
+        jump_rad=ic.flip_jump_rad,
+    )
+    bad = flips.status == "rejected_heading_opposite_velocity"
+    for s in ("corrected_full_flip", "corrected_partial_flip"):
+        n = int((flips.status == s).sum())
+        if n:
+            status["corrected"][s.removeprefix("corrected_").replace("_", " ")] += n
+    table.psi_rad = flips.psi_rad
+    if bad.any():
+        status["rejected"]["heading opposite to velocity while moving"] += int(bad.sum())
+        bad_rows = np.repeat(bad, lengths)
+        result.reject_rows(
+            table.line[bad_rows],
+            "track rejected: heading opposite to velocity",
+            "psi_rad points against the velocity while moving and is not a correctable annotation flip",
+        )
+        table = table.take(np.flatnonzero(~bad_rows))
+        if len(table) == 0:
+            return None, {}, status
+        starts, lengths = kin.contiguous_segments((table.case_id, table.track_id), table.frame_id)
+    tracks = _track_kinematics(table, starts, lengths, ic)
+    return table, tracks, status
+
+
+def _track_kinematics(table: TrackTable, starts: np.ndarray, lengths: np.ndarray, ic) -> dict:
+    dt = ic.frame_period_s
+    w, p = ic.smoothing_window_frames, ic.smoothing_polyorder
+    psi = kin.unwrap_per_track(table.psi_rad, starts, lengths)
+    speed = np.hypot(table.vx_mps, table.vy_mps)
+    return {
+        "starts": starts,
+        "lengths": lengths,
+        "psi": psi,
+        "speed": speed,
+        "accel": kin.savgol_per_track(speed, starts, lengths, w, p, deriv=1, dt_s=dt),
+        "yaw_rate": kin.savgol_per_track(psi, starts, lengths, w, p, deriv=1, dt_s=dt),
+    }
+
+
+def _per_track_median(values: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """(K,) median of each track's values. Box sizes are constant along most tracks, so only
+    the tracks whose values vary are sorted."""
+    low = np.minimum.reduceat(values, starts)
+    varies = np.flatnonzero(np.maximum.reduceat(values, starts) != low)
+    out = low.copy()
+    for k in varies.tolist():
+        out[k] = np.median(values[starts[k] : starts[k] + lengths[k]])
+    return out
+
+
+def _reference_paths(
+    lmap: LaneletMap | None,
+    table: TrackTable,
+    tracks: dict,
+    paired: np.ndarray,
+    moving: np.ndarray,
+    ic,
+) -> tuple[np.ndarray, np.ndarray, list[str], list[tuple[int, ...]], list[np.ndarray]]:
+    """Reference path of every paired track and each row's coordinates on it.
+
+    A track's reference path is the concatenated centreline of its lanelet route when a map
+    is given and the route is non-empty; otherwise its own Savitzky-Golay-smoothed recorded
+    path, on which a row's arc length is the smoothed distance travelled and its lateral
+    offset the raw position's distance left of the smoothed one, across the heading.
+
+    Returns (arc (N,), lateral (N,) NaN for unpaired rows, and per paired track: source,
+    route, polyline (M, 2)).
+    """
+    starts, lengths = tracks["starts"], tracks["lengths"]
+    n = len(table)
+    arc = np.full(n, np.nan)
+    lateral = np.full(n, np.nan)
+    sub_lengths = lengths[paired]
+    rows = kin.concat_ranges(starts[paired], sub_lengths)
+    sub_starts = np.cumsum(sub_lengths) - sub_lengths
+    x, y, psi = table.x_m[rows], table.y_m[rows], tracks["psi"][rows]
+    routes: list[tuple[int, ...]] = [()] * paired.shape[0]
+    if lmap is not None:
+        routes = routes_of_tracks(
+            lmap, np.stack([x, y], axis=1), psi, moving[rows], sub_starts, sub_lengths
+        )
+    lines: list[np.ndarray | None] = [None] * paired.shape[0]
+    for j, route in enumerate(routes):
+        line = reference_path_xy(lmap, route) if route else np.zeros((0, 2))
+        if line.shape[0] >= 2:
+            sl = slice(sub_starts[j], sub_starts[j] + sub_lengths[j])
+            arc[rows[sl]], lateral[rows[sl]] = project_onto_polyline(
+                np.stack([x[sl], y[sl]], axis=1), line
+            )
+            lines[j] = line
+        else:
+            routes[j] = ()
+    fallback = np.array([line is None for line in lines])
+    if fallback.any():
+        # the smoothed recorded path, for every fallback track at once
+        fb_rows_local = kin.concat_ranges(sub_starts[fallback], sub_lengths[fallback])
+        fb_lengths = sub_lengths[fallback]
+        fb_starts = np.cumsum(fb_lengths) - fb_lengths
+        fx, fy, fpsi = x[fb_rows_local], y[fb_rows_local], psi[fb_rows_local]
+        w, p = ic.smoothing_window_frames, ic.smoothing_polyorder
+        xs = kin.savgol_per_track(fx, fb_starts, fb_lengths, w, p)
+        ys = kin.savgol_per_track(fy, fb_starts, fb_lengths, w, p)
+        step = np.zeros(fx.shape[0])
+        step[1:] = np.hypot(np.diff(xs), np.diff(ys))
+        step[fb_starts] = 0.0
+        travelled = np.cumsum(step)
+        travelled -= np.repeat(travelled[fb_starts], fb_lengths)
+        c, sn = np.cos(fpsi), np.sin(fpsi)
+        arc[rows[fb_rows_local]] = travelled
+        lateral[rows[fb_rows_local]] = -sn * (fx - xs) + c * (fy - ys)
+        keep = step > 0.01  # the polyline: smoothed positions, standstill repeats dropped
+        keep[fb_starts] = True
+        counts = np.bincount(
+            np.repeat(np.arange(fb_lengths.shape[0]), fb_lengths)[keep],
+            minlength=fb_lengths.shape[0],
+        )
+        kept = np.stack([xs[keep], ys[keep]], axis=1)
+        pieces = np.split(kept, np.cumsum(counts)[:-1])
+        stub_dir = np.stack([c[fb_starts], sn[fb_starts]], axis=1)
+        for j, piece, d in zip(np.flatnonzero(fallback).tolist(), pieces, stub_dir, strict=True):
+            lines[j] = (
+                piece if piece.shape[0] >= 2 else np.array([piece[0], piece[0] + d])
+            )  # never moved
+    sources = ["recorded" if f else "map" for f in fallback.tolist()]
+    return arc, lateral, sources, routes, lines
+
+
+def _pair_and_tabulate(
+    path: Path, scenario: str, table: TrackTable, tracks: dict, cfg: Config, lmap: LaneletMap | None
+) -> FileOutcome:
+    ic, veh = cfg.ingest, cfg.vehicle
+    dt = ic.frame_period_s
+    starts, lengths = tracks["starts"], tracks["lengths"]
+    first_frame = table.frame_id[starts]
+    frames_needed = lambda seconds: int(math.ceil(seconds / dt - 1e-9))  # noqa: E731
+    windows = find_interactions(
+        table.case_id[starts],
+        starts,
+        lengths,
+        first_frame,
+        table.x_m,
+        table.y_m,
+        tracks["psi"],
+        min_overlap_frames=frames_needed(ic.min_overlap_s),
+        half_x_m=ic.domain_half_extent_x_m,
+        half_y_m=ic.domain_half_extent_y_m,
+        min_in_domain_frames=frames_needed(ic.min_in_domain_s),
+        max_closest_m=ic.max_closest_distance_m,
+    )
+    if len(windows) and ic.pair_rule == "lower_id_robot":
+        keep = table.track_id[starts[windows.robot]] < table.track_id[starts[windows.human]]
+        windows = type(windows)(*(getattr(windows, f)[keep] for f in windows.__dataclass_fields__))
+    if len(windows) == 0:
+        return FileOutcome({})
+    steer, valid = kin.bicycle_steering_from_yaw_rate(
+        tracks["speed"],
+        tracks["yaw_rate"],
+        veh.lr_m,
+        veh.lf_m,
+        veh.max_steer_rad,
+        ic.min_steer_speed_mps,
+    )
+    steer = kin.forward_fill_per_track(steer, valid, starts, lengths, fill=0.0)
+    time_s = table.timestamp_ms / 1000.0
+    moving = tracks["speed"] > ic.moving_speed_mps
+    r, h = windows.robot, windows.human
+    paired = np.unique(np.concatenate([r, h]))
+    arc, lateral, sources, routes, lines = _reference_paths(lmap, table, tracks, paired, moving, ic)
+    source_of = np.full(starts.shape[0], "", dtype=object)
+    source_of[paired] = sources
+    # path relation and PET once per unordered pair
+    xy = np.stack([table.x_m, table.y_m], axis=1)
+    lo, hi = np.minimum(r, h), np.maximum(r, h)
+    pair_keys, pair_of = np.unique(lo * starts.shape[0] + hi, return_inverse=True)
+    in_pairs = np.unique(pair_keys // starts.shape[0]), np.unique(pair_keys % starts.shape[0])
+    needed = np.unique(np.concatenate(in_pairs))
+    resampled = dict(
+        zip(
+            needed.tolist(),
+            resample_tracks(
+                table.x_m[kin.concat_ranges(starts[needed], lengths[needed])],
+                table.y_m[kin.concat_ranges(starts[needed], lengths[needed])],
+                np.cumsum(lengths[needed]) - lengths[needed],
+                lengths[needed],
+                PATH_SPACING_M,
+                ic.path_conflict_distance_m,
+            ),
+            strict=True,
+        )
+    )
+
+    classes = np.empty(pair_keys.shape[0], dtype=object)
+    pets = np.empty(pair_keys.shape[0])
+    for j, key in enumerate(pair_keys.tolist()):
+        a, b = divmod(key, starts.shape[0])
+        sa = slice(starts[a], starts[a] + lengths[a])
+        sb = slice(starts[b], starts[b] + lengths[b])
+        rel = classify_paths(
+            xy[sa],
+            time_s[sa],
+            xy[sb],
+            time_s[sb],
+            ic.path_conflict_distance_m,
+            ic.path_parallel_angle_rad,
+            ic.path_shared_length_m,
+            spacing_m=PATH_SPACING_M,
+            resampled=(resampled[a], resampled[b]),
+        )
+        classes[j], pets[j] = rel.path_class, rel.pet_s
+    # the interactions table, column by column
+    row_of = lambda k, frame: starts[k] + (frame - first_frame[k])  # noqa: E731
+    case = table.case_id[starts[r]]
+    rid, hid = table.track_id[starts[r]], table.track_id[starts[h]]
+    label = f"{scenario}/{path.stem}"
+    ids = [
+        f"{label}/{c}/{a}-{b}"
+        for c, a, b in zip(case.tolist(), rid.tolist(), hid.tolist(), strict=True)
+    ]
+    length_med = _per_track_median(table.length_m, starts, lengths)
+    width_med = _per_track_median(table.width_m, starts, lengths)
+    context = int(round(ic.frames_context_s / dt))
+    frames_first = np.maximum(windows.overlap_first_frame, windows.first_frame - context)
+    frames_last = np.minimum(windows.overlap_last_frame, windows.last_frame + context)
+    n_frames = frames_last - frames_first + 1
+    pet = pets[pair_of]
+    columns = {
+        "interaction_id": ids,
+        "scenario": [scenario] * len(ids),
+        "source_file": [str(path)] * len(ids),
+        "case_id": case,
+        "robot_track_id": rid,
+        "human_track_id": hid,
+        "start_time_s": time_s[row_of(r, windows.first_frame)],
+        "end_time_s": time_s[row_of(r, windows.last_frame)],
+        "duration_s": (windows.last_frame - windows.first_frame + 1) * dt,
+        "overlap_start_time_s": time_s[row_of(r, windows.overlap_first_frame)],
+        "overlap_end_time_s": time_s[row_of(r, windows.overlap_last_frame)],
+        "min_distance_m": windows.min_distance_m,
+        "min_distance_time_s": time_s[row_of(r, windows.min_distance_frame)],
+        "path_class": classes[pair_of].tolist(),
+        "pet_s": pa.array(pet, mask=np.isnan(pet)),
+        "robot_length_m": length_med[r],
+        "robot_width_m": width_med[r],
+        "human_length_m": length_med[h],
+        "human_width_m": width_med[h],
+        "robot_path_source": source_of[r].tolist(),
+        "human_path_source": source_of[h].tolist(),
+        "n_frames": n_frames,
+    }
+    interactions = pa.Table.from_pydict(columns, schema=INTERACTIONS_SCHEMA)
+    # per-frame table: the window and up to frames_context_s either side within the overlap
+    rows_r = kin.concat_ranges(row_of(r, frames_first), n_frames)
+    rows_h = kin.concat_ranges(row_of(h, frames_first), n_frames)
+    which = np.repeat(np.arange(len(ids), dtype=np.int32), n_frames)
+    frame_ids = table.frame_id[rows_r]
+    in_window = (frame_ids >= windows.first_frame[which]) & (frame_ids <= windows.last_frame[which])
+    car = {
+        "x_m": table.x_m,
+        "y_m": table.y_m,
+        "psi_rad": tracks["psi"],
+        "speed_mps": tracks["speed"],
+        "accel_mps2": tracks["accel"],
+        "yaw_rate_radps": tracks["yaw_rate"],
+        "steer_rad": steer,
+        "arc_length_m": arc,
+        "lateral_offset_m": lateral,
+    }
+    frames = _frames_chunks(ids, n_frames, rows_r, rows_h, frame_ids, in_window, car, time_s)
+    lens = np.array([line.shape[0] for line in lines], dtype=np.int32)
+    offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.int32)
+    flat = np.concatenate(lines) if lines else np.zeros((0, 2))
+    route_flat = np.array([x for route in routes for x in route], dtype=np.int64)
+    route_offsets = np.concatenate([[0], np.cumsum([len(x) for x in routes])]).astype(np.int32)
+    paths = pa.Table.from_pydict(
+        {
+            "scenario": [scenario] * paired.shape[0],
+            "source_file": [str(path)] * paired.shape[0],
+            "case_id": table.case_id[starts[paired]],
+            "track_id": table.track_id[starts[paired]],
+            "path_source": sources,
+            "route_lanelet_ids": pa.ListArray.from_arrays(
+                pa.array(route_offsets), pa.array(route_flat)
+            ),
+            "x_m": pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat[:, 0])),
+            "y_m": pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat[:, 1])),
+        },
+        schema=PATHS_SCHEMA,
+    )
+    return FileOutcome({}, interactions, frames, paths)
+
+
+FRAME_ROWS_PER_GROUP = 500_000
+
+
+def _frames_chunks(
+    ids: list[str],
+    n_over: np.ndarray,
+    rows_r: np.ndarray,
+    rows_h: np.ndarray,
+    frame_ids: np.ndarray,
+    in_window: np.ndarray,
+    car: dict,
+    time_s: np.ndarray,
+) -> Iterator[pa.Table]:
+    """The frames table in whole-interaction chunks of about FRAME_ROWS_PER_GROUP rows."""
+    ends = np.cumsum(n_over)
+    first = 0
+    while first < len(ids):
+        last = int(
+            np.searchsorted(ends, ends[first] - n_over[first] + FRAME_ROWS_PER_GROUP, side="right")
+        )
+        last = max(last, first + 1)
+        sl = slice(int(ends[first] - n_over[first]), int(ends[last - 1]))
+        which = np.repeat(np.arange(last - first, dtype=np.int32), n_over[first:last])
+        yield _frames_table(
+            ids[first:last],
+            which,
+            rows_r[sl],
+            rows_h[sl],
+            frame_ids[sl],
+            in_window[sl],
+            car,
+            time_s,
+        )
+        first = last
+
+
+def _frames_table(
+    ids: list[str],
+    which: np.ndarray,
+    rows_r: np.ndarray,
+    rows_h: np.ndarray,
+    frame_ids: np.ndarray,
+    in_window: np.ndarray,
+    car: dict,
+    time_s: np.ndarray,
+) -> pa.Table:
+    cols: dict[str, pa.Array | np.ndarray] = {
+        "interaction_id": pa.DictionaryArray.from_arrays(
+            pa.array(which), pa.array(ids, pa.string())
+        ).cast(pa.string()),
+        "frame_id": frame_ids,
+        "time_s": time_s[rows_r],
+        "in_window": in_window,
+    }
+    for role, rows in (("robot", rows_r), ("human", rows_h)):
+        for name, values in car.items():
+            cols[f"{role}_{name}"] = values[rows]
+    dx = car["x_m"][rows_h] - car["x_m"][rows_r]
+    dy = car["y_m"][rows_h] - car["y_m"][rows_r]
+    psi_r = car["psi_rad"][rows_r]
+    c, s = np.cos(psi_r), np.sin(psi_r)
+    cols["px_m"] = c * dx + s * dy
+    cols["py_m"] = -s * dx + c * dy
+    cols["psi_rel_rad"] = kin.wrap_angle(car["psi_rad"][rows_h] - psi_r)
+    cols["v_r_mps"] = car["speed_mps"][rows_r]
+    cols["v_h_mps"] = car["speed_mps"][rows_h]
+    cols["distance_m"] = np.hypot(dx, dy)
+    return pa.Table.from_pydict(cols, schema=FRAMES_SCHEMA)
+
+
+# ---------------------------------------------------------------------------------------
+# the stage
+# ---------------------------------------------------------------------------------------
+
+
+def _sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
+    h = hashlib.sha256()
+    h.update(_sha256_file(path).encode())
+    h.update(path.name.encode())
+    if map_path is not None:
+        h.update(_sha256_file(map_path).encode())
+    h.update(config_hash.encode())
+    h.update(SCHEMA_VERSION.encode())
+    return h.hexdigest()[:24]
+
+
+def _metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
+    meta = {
+        "bayesbrt_version": __version__,
+        "schema_version": SCHEMA_VERSION,
+        "table": kind,
+        "config_hash": cfg.section_hash("vehicle", "ingest"),
+        "config": json.dumps(
+            {"vehicle": cfg.to_dict()["vehicle"], "ingest": cfg.to_dict()["ingest"]}
+        ),
+        "units": json.dumps(UNITS),
+    }
+    return {k.encode(): v.encode() for k, v in meta.items()}
+
+
+def write_parquet_atomic(
+    table: pa.Table, path: Path, metadata: dict[bytes, bytes] | None = None
+) -> None:
+    """Write with zstd to a temporary name in the same folder, then rename into place."""
+    if metadata:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **metadata})
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, path)
+
+
+def write_json_atomic(data: dict, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def _load_part(part_dir: Path, frames_file: Path) -> dict | None:
+    """The report of a finished part, or ``None`` (missing or damaged: redo it)."""
+    try:
+        report = json.loads((part_dir / "report.json").read_text())
+        for name in report.get("_tables", []):
+            pq.read_metadata(frames_file if name == "frames" else part_dir / f"{name}.parquet")
+    except (OSError, ValueError, pa.ArrowException):
+        return None
+    return report
+
+
+def _save_part(part_dir: Path, frames_file: Path, outcome: FileOutcome, cfg: Config) -> dict:
+    """Write one file's tables, then its report last: the report marks the part finished.
+    Its frames go straight into the ``frames.parquet/`` dataset folder (streamed by row
+    group, never rewritten); interactions and paths are small and combined at the end."""
+    part_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in ("interactions", "paths"):
+        table = getattr(outcome, name)
+        if table is not None:
+            write_parquet_atomic(table, part_dir / f"{name}.parquet")
+            written.append(name)
+    if outcome.frames is not None:
+        frames_file.parent.mkdir(parents=True, exist_ok=True)
+        write_parquet_stream(outcome.frames, FRAMES_SCHEMA, frames_file, _metadata(cfg, "frames"))
+        written.append("frames")
+    report = {**outcome.report, "_tables": written}
+    write_json_atomic(report, part_dir / "report.json")
+    return report
+
+
+def write_parquet_stream(
+    tables: Iterator[pa.Table],
+    schema: pa.Schema,
+    path: Path,
+    metadata: dict[bytes, bytes] | None = None,
+) -> int:
+    """Write tables as consecutive row groups (zstd) to a temporary name, then rename."""
+    if metadata:
+        schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    rows = 0
+    with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+        for table in tables:
+            writer.write_table(table.cast(schema))
+            rows += table.num_rows
+    os.replace(tmp, path)
+    return rows
+
+
+def _run_one(
+    path: Path, cfg: Config, map_path: Path | None, part_dir: Path, frames_file: Path
+) -> dict:
+    return _save_part(part_dir, frames_file, process_file(path, cfg, map_path), cfg)
+
+
+def ingest(
+    paths: list[str | Path],
+    out_dir: str | Path,
+    cfg: Config,
+    maps_dir: str | Path | None = None,
+    n_jobs: int = 1,
+    progress: bool = True,
+) -> IngestSummary:
+    """Run the ingest stage; returns the summary (also written as ``ingest_report.json``).
+
+    Files run in parallel with joblib (``n_jobs``); each file's results are kept under
+    ``OUT/_parts/`` so that a rerun only processes what is new or changed.
+    Raises :class:`NothingUsableError` when no file had a usable row.
+    """
+    from joblib import Parallel, delayed
+    from tqdm.auto import tqdm
+
+    t0 = time.perf_counter()
+    files = discover_inputs(paths)
+    maps = Path(maps_dir) if maps_dir is not None else None
+    if maps is not None and not maps.is_dir():
+        raise UsageError(f"{maps}: --maps must be a folder of <scenario>.osm files")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config_hash = cfg.section_hash("vehicle", "ingest")
+    part_dirs = []
+    reports: dict[int, dict] = {}
+    jobs = []
+    for i, f in enumerate(files):
+        map_path = _map_for(scenario_name(f), maps)
+        key = _part_key(f, map_path, config_hash)
+        part_dir = out / "_parts" / key
+        frames_file = out / FRAMES_DATASET / f"part-{key}.parquet"
+        part_dirs.append(part_dir)
+        cached = _load_part(part_dir, frames_file)
+        if cached is not None:
+            reports[i] = cached
+        else:
+            jobs.append((i, f, map_path, part_dir, frames_file))
+    n_reused = len(reports)
+    with tqdm(
+        total=len(files), initial=n_reused, desc="ingest", unit="file", disable=not progress
+    ) as bar:
+        if n_jobs == 1 or len(jobs) <= 1:
+            results = ((i, _run_one(f, cfg, m, d, ff)) for i, f, m, d, ff in jobs)
+        else:
+            results = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(
+                delayed(_indexed)(i, f, cfg, m, d, ff) for i, f, m, d, ff in jobs
+            )
+        for i, report in results:
+            reports[i] = report
+            bar.update(1)
+    ordered = [reports[i] for i in range(len(files))]
+    summary = _combine(ordered, part_dirs, out, cfg, time.perf_counter() - t0, n_reused)
+    if not any(r.get("rows_kept", 0) for r in ordered):
+        raise NothingUsableError(
+            f"nothing usable in {len(files)} file(s); see {out / 'ingest_report.json'}"
+            + "".join(f"\n  {m}" for m in summary.messages[:10])
+        )
+    return summary
+
+
+def _indexed(i: int, *args) -> tuple[int, dict]:
+    return i, _run_one(*args)
+
+
+FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
+
+
+def _tidy_frames_dataset(folder: Path, keys: list[str], cfg: Config) -> None:
+    """Leave exactly this run's part files in the frames dataset (an empty one if none)."""
+    if folder.is_file():  # a single-file frames.parquet from elsewhere: replace it
+        folder.unlink()
+    folder.mkdir(parents=True, exist_ok=True)
+    wanted = {f"part-{k}.parquet" for k in keys} or {"part-empty.parquet"}
+    for f in folder.iterdir():
+        if f.name not in wanted:
+            f.unlink()
+    if not keys:
+        write_parquet_atomic(
+            FRAMES_SCHEMA.empty_table(), folder / "part-empty.parquet", _metadata(cfg, "frames")
+        )
+
+
+def _combine(
+    reports: list[dict],
+    part_dirs: list[Path],
+    out: Path,
+    cfg: Config,
+    seconds: float,
+    n_reused: int,
+) -> IngestSummary:
+    """Concatenate the parts into the final tables (frames streamed) and the report."""
+    small = {}
+    for name, schema in (("interactions", INTERACTIONS_SCHEMA), ("paths", PATHS_SCHEMA)):
+        parts = [
+            pq.read_table(d / f"{name}.parquet")
+            for r, d in zip(reports, part_dirs, strict=True)
+            if name in r.get("_tables", [])
+        ]
+        small[name] = (
+            pa.concat_tables([p.cast(schema) for p in parts]) if parts else schema.empty_table()
+        )
+    write_parquet_atomic(
+        small["interactions"], out / "interactions.parquet", _metadata(cfg, "interactions")
+    )
+    write_parquet_atomic(
+        small["paths"], out / "reference_paths.parquet", _metadata(cfg, "reference_paths")
+    )
+    _tidy_frames_dataset(
+        out / FRAMES_DATASET,
+        [
+            d.name
+            for r, d in zip(reports, part_dirs, strict=True)
+            if "frames" in r.get("_tables", [])
+        ],
+        cfg,
+    )
+    totals: Counter = Counter()
+    rows_rejected: Counter = Counter()
+    tracks_rejected: Counter = Counter()
+    tracks_corrected: Counter = Counter()
+    messages = []
+    clean_reports = [{k: v for k, v in rep.items() if not k.startswith("_")} for rep in reports]
+    for rep in clean_reports:
+        totals["files"] += 1
+        totals[f"files_{rep['status']}"] += 1
+        for k in (
+            "rows_read",
+            "rows_kept",
+            "tracks_read",
+            "tracks_kept",
+            "pedestrian_tracks",
+            "interactions",
+        ):
+            totals[k] += int(rep.get(k, 0))
+        rows_rejected.update(rep.get("rows_rejected", {}))
+        tracks_rejected.update(rep.get("tracks_rejected", {}))
+        tracks_corrected.update(rep.get("tracks_corrected", {}))
+        messages.extend(_messages_for(rep))
+    totals["rows_rejected"] = sum(rows_rejected.values())
+    classes = Counter(small["interactions"].column("path_class").to_pylist())
+    report = {
+        "bayesbrt_version": __version__,
+        "config_hash": cfg.section_hash("vehicle", "ingest"),
+        "seconds": round(seconds, 3),
+        "files_reused_from_cache": n_reused,
+        "totals": dict(totals),
+        "rows_rejected_by_reason": dict(rows_rejected),
+        "tracks_rejected_by_reason": dict(tracks_rejected),
+        "tracks_corrected_by_reason": dict(tracks_corrected),
+        "path_classes": dict(classes),
+        "files": clean_reports,
+    }
+    write_json_atomic(report, out / "ingest_report.json")
+    return IngestSummary(out, report, messages)
+
+
+def _messages_for(rep: dict) -> list[str]:
+    """One message per file problem: file, place, what is wrong (and how many more)."""
+    path = rep["path"]
+    if rep["status"] == "rejected":
+        if "error" in rep:
+            return [rep["error"]]
+    msgs = []
+    rejections = rep.get("rejections", [])
+    counts = rep.get("rows_rejected", {})
+    by_reason: dict[str, dict] = {}
+    for r in rejections:
+        by_reason.setdefault(r["reason"], r)
+    for reason, count in counts.items():
+        first = by_reason.get(reason)
+        place = f"{first['place']}: {first['message']}" if first else reason
+        more = f" ({count} rows with this problem)" if count > 1 else ""
+        msgs.append(f"{path}: {place}{more}")
+    for reason, count in rep.get("tracks_corrected", {}).items():
+        msgs.append(f"{path}: corrected heading of {count} track(s) ({reason})")
+    for note in rep.get("notes", []):
+        msgs.append(f"{path}: note: {note}")
+    if rep.get("map") and rep["map"].get("warnings"):
+        for w in rep["map"]["warnings"][:5]:
+            msgs.append(f"map warning: {w}")
+    return msgs

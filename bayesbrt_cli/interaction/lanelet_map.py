@@ -1,0 +1,840 @@
+"""Lanelet2 ``.osm`` maps: a safe reader, UTM projection, re-oriented lanelets, route matching.
+
+Pure Python + numpy + pyproj (no pandas). Coordinates are local metres as in the INTERACTION
+dataset recordings: UTM (WGS84) in the zone of the map origin's longitude, minus the
+projected origin. Angles are radians, counter-clockwise from +x.
+
+The reader is built directly on :mod:`xml.parsers.expat` and refuses every DTD entity
+declaration, external entity and skipped entity reference, so entity-expansion ("billion
+laughs") and external-entity files fail at once with a :class:`~bayesbrt_cli.errors.MapError`.
+
+Lanelet bounds are re-oriented on load: in the published maps the left and right ways of many
+lanelets run in opposite directions, or both against the direction of travel. Each lanelet is
+turned so that both bounds run in the driving direction and the ``left`` bound really is on the
+left (lanelet2 convention).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cache, cached_property
+from pathlib import Path
+from xml.parsers import expat
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pyproj import CRS, Transformer
+
+from bayesbrt_cli.errors import MapError
+from bayesbrt_cli.interaction.geometry import (
+    points_in_polygon,
+    polygon_signed_area,
+    polyline_arc_length,
+    project_onto_polyline_segments,
+    resample_polyline_to_count,
+    wrap_angle,
+)
+
+__all__ = [
+    "CENTERLINE_SPACING_M",
+    "Lanelet",
+    "LaneletMap",
+    "load_lanelet_map",
+    "local_to_latlon",
+    "match_points_to_lanelets",
+    "project_latlon_to_local",
+    "reference_path_xy",
+    "route_of_track",
+    "routes_of_tracks",
+    "utm_zone_for_longitude",
+]
+
+#: Largest distance between consecutive centreline vertices, metres.
+CENTERLINE_SPACING_M = 1.0
+#: Two lanelets are connected when the end points of one's bounds lie this close (metres) to the
+#: start points of the other's.
+_SUCCESSOR_TOLERANCE_M = 0.5
+#: Consecutive reference-path vertices closer than this (metres) are junction duplicates.
+_JUNCTION_DUPLICATE_M = 0.01
+
+_ENTITY_PROBLEM = "entity declarations are not allowed (possible entity-expansion attack)"
+
+
+# --------------------------------------------------------------------------------------------
+# Projection
+# --------------------------------------------------------------------------------------------
+
+
+def utm_zone_for_longitude(lon_deg: float) -> int:
+    """UTM zone number (1-60) of a longitude in degrees: ``floor((lon + 180) / 6) + 1``.
+
+    This is the plain 6-degree rule the INTERACTION tools use (no Norway/Svalbard exceptions).
+    """
+    if not math.isfinite(lon_deg):
+        raise ValueError(f"origin longitude must be finite, got {lon_deg}")
+    zone = int(math.floor((lon_deg + 180.0) / 6.0)) + 1
+    return min(max(zone, 1), 60)
+
+
+@cache
+def _utm_transformer(zone: int) -> Transformer:
+    # EPSG:326zz = WGS84 / UTM zone zz north. The southern variant only adds a constant false
+    # northing, which cancels when the projected origin is subtracted.
+    return Transformer.from_crs(CRS.from_epsg(4326), CRS.from_epsg(32600 + zone), always_xy=True)
+
+
+def _origin_xy(origin_lat_deg: float, origin_lon_deg: float) -> tuple[int, float, float]:
+    zone = utm_zone_for_longitude(origin_lon_deg)
+    ox, oy = _utm_transformer(zone).transform(origin_lon_deg, origin_lat_deg)
+    return zone, float(ox), float(oy)
+
+
+def project_latlon_to_local(
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    origin_lat_deg: float = 0.0,
+    origin_lon_deg: float = 0.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Project WGS84 latitude/longitude to the dataset's local metres.
+
+    UTM (WGS84 ellipsoid) in the zone of the origin's longitude, minus the projected origin:
+    the origin maps to ``(0, 0)``. This matches the INTERACTION dataset's own tools; a
+    flat-earth (equirectangular) conversion is off by about a metre per kilometre because it
+    ignores the UTM scale factor.
+
+    Args:
+        lat_deg, lon_deg: latitudes and longitudes in degrees, broadcastable shapes.
+        origin_lat_deg, origin_lon_deg: map origin in degrees (the INTERACTION maps use 0, 0).
+
+    Returns:
+        ``(x_m, y_m)`` arrays of the broadcast shape (0-d for scalar input), metres east and
+        north of the origin.
+    """
+    lat = np.asarray(lat_deg, dtype=np.float64)
+    lon = np.asarray(lon_deg, dtype=np.float64)
+    lat, lon = np.broadcast_arrays(lat, lon)
+    zone, ox, oy = _origin_xy(origin_lat_deg, origin_lon_deg)
+    x, y = _utm_transformer(zone).transform(lon, lat)
+    return np.asarray(x, dtype=np.float64) - ox, np.asarray(y, dtype=np.float64) - oy
+
+
+def local_to_latlon(
+    x_m: ArrayLike,
+    y_m: ArrayLike,
+    origin_lat_deg: float = 0.0,
+    origin_lon_deg: float = 0.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Inverse of :func:`project_latlon_to_local`: local metres to WGS84 degrees.
+
+    Args:
+        x_m, y_m: metres east and north of the origin, broadcastable shapes.
+        origin_lat_deg, origin_lon_deg: map origin in degrees.
+
+    Returns:
+        ``(lat_deg, lon_deg)`` arrays of the broadcast shape (0-d for scalar input).
+    """
+    x = np.asarray(x_m, dtype=np.float64)
+    y = np.asarray(y_m, dtype=np.float64)
+    x, y = np.broadcast_arrays(x, y)
+    zone, ox, oy = _origin_xy(origin_lat_deg, origin_lon_deg)
+    lon, lat = _utm_transformer(zone).transform(x + ox, y + oy, direction="INVERSE")
+    return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# Safe OSM reader
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Way:
+    line: int
+    node_refs: list[int] = field(default_factory=list)
+    tags: dict[str, str] = field(default_factory=dict)
+    bad_refs: int = 0
+
+
+@dataclass
+class _Relation:
+    line: int
+    members: list[tuple[str, int, str]] = field(default_factory=list)  # (type, ref, role)
+    tags: dict[str, str] = field(default_factory=dict)
+    bad_refs: int = 0
+
+
+@dataclass
+class _OsmData:
+    node_ids: list[int] = field(default_factory=list)
+    node_lat: list[float] = field(default_factory=list)
+    node_lon: list[float] = field(default_factory=list)
+    ways: dict[int, _Way] = field(default_factory=dict)
+    relations: dict[int, _Relation] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _parse_int(text: str | None) -> int | None:
+    if text is None:
+        return None
+    try:
+        return int(text.strip())
+    except ValueError:
+        return None
+
+
+def _parse_float(text: str | None) -> float | None:
+    if text is None:
+        return None
+    try:
+        value = float(text.strip())
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+class _OsmReader:
+    """Expat event handlers collecting nodes, ways and relations; refuses entities."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.data = _OsmData()
+        self.parser = expat.ParserCreate()
+        self.parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
+        self.parser.EntityDeclHandler = self._refuse_entity_decl
+        self.parser.UnparsedEntityDeclHandler = self._refuse_unparsed_entity
+        self.parser.ExternalEntityRefHandler = self._refuse_external_entity
+        self.parser.SkippedEntityHandler = self._refuse_skipped_entity
+        self.parser.StartElementHandler = self._start
+        self.parser.EndElementHandler = self._end
+        self.depth = 0
+        self.seen_root = False
+        self.current: _Way | _Relation | None = None
+        self.current_label = ""
+        self.node_seen: set[int] = set()
+
+    # -- entity refusal ------------------------------------------------------------------
+
+    def _here(self) -> str:
+        return f"line {self.parser.CurrentLineNumber}"
+
+    def _refuse_entity_decl(self, *_args: object) -> None:
+        raise MapError(self.path, self._here(), _ENTITY_PROBLEM)
+
+    def _refuse_unparsed_entity(self, *_args: object) -> None:
+        raise MapError(self.path, self._here(), _ENTITY_PROBLEM)
+
+    def _refuse_external_entity(self, *_args: object) -> int:
+        raise MapError(self.path, self._here(), "external entity references are not allowed")
+
+    def _refuse_skipped_entity(self, name: str, _is_parameter: bool) -> None:
+        raise MapError(
+            self.path,
+            self._here(),
+            f"entity reference &{name}; is not allowed (entities are never expanded)",
+        )
+
+    # -- elements ------------------------------------------------------------------------
+
+    def _warn(self, label: str, problem: str) -> None:
+        self.data.warnings.append(f"{self.path}: {label}: {problem}")
+
+    def _start(self, name: str, attrs: dict[str, str]) -> None:
+        self.depth += 1
+        if self.depth == 1:
+            if name != "osm":
+                raise MapError(
+                    self.path,
+                    self._here(),
+                    f"root element is <{name}>, expected <osm> (not a lanelet2/OSM map)",
+                )
+            self.seen_root = True
+            return
+        if self.depth == 2:
+            self._start_top_level(name, attrs)
+        elif self.depth == 3 and self.current is not None:
+            self._start_child(name, attrs)
+
+    def _start_top_level(self, name: str, attrs: dict[str, str]) -> None:
+        self.current = None
+        if name not in ("node", "way", "relation"):
+            return
+        raw_id = attrs.get("id")
+        element_id = _parse_int(raw_id)
+        label = f"{name} {raw_id}" if raw_id is not None else f"{name} at {self._here()}"
+        if element_id is None:
+            self._warn(label, f"missing or non-integer id {raw_id!r}; skipped")
+            return
+        if name == "node":
+            if element_id in self.node_seen:
+                self._warn(label, "duplicate node id; the first definition is kept")
+                return
+            lat = _parse_float(attrs.get("lat"))
+            lon = _parse_float(attrs.get("lon"))
+            if lat is None or lon is None or not (-90.0 <= lat <= 90.0):
+                self._warn(
+                    label,
+                    f"invalid lat/lon ({attrs.get('lat')!r}, {attrs.get('lon')!r}); skipped",
+                )
+                return
+            self.node_seen.add(element_id)
+            self.data.node_ids.append(element_id)
+            self.data.node_lat.append(lat)
+            self.data.node_lon.append(lon)
+            return
+        table: dict = self.data.ways if name == "way" else self.data.relations
+        if element_id in table:
+            self._warn(label, f"duplicate {name} id; the first definition is kept")
+            return
+        element: _Way | _Relation = (
+            _Way(self.parser.CurrentLineNumber)
+            if name == "way"
+            else _Relation(self.parser.CurrentLineNumber)
+        )
+        table[element_id] = element
+        self.current = element
+        self.current_label = label
+
+    def _start_child(self, name: str, attrs: dict[str, str]) -> None:
+        element = self.current
+        if name == "tag":
+            key = attrs.get("k")
+            if key is not None:
+                element.tags[key] = attrs.get("v", "")
+        elif name == "nd" and isinstance(element, _Way):
+            ref = _parse_int(attrs.get("ref"))
+            if ref is None:
+                element.bad_refs += 1
+            else:
+                element.node_refs.append(ref)
+        elif name == "member" and isinstance(element, _Relation):
+            ref = _parse_int(attrs.get("ref"))
+            if ref is None:
+                element.bad_refs += 1
+            else:
+                element.members.append((attrs.get("type", ""), ref, attrs.get("role", "")))
+
+    def _end(self, _name: str) -> None:
+        if self.depth == 2:
+            self.current = None
+        self.depth -= 1
+
+    # -- driver --------------------------------------------------------------------------
+
+    def read(self) -> _OsmData:
+        try:
+            with open(self.path, "rb") as handle:
+                if not handle.read(1):
+                    raise MapError(self.path, "", "the file is empty (no <osm> element)")
+                handle.seek(0)
+                self.parser.ParseFile(handle)
+        except expat.ExpatError as exc:
+            raise MapError(
+                self.path,
+                f"line {exc.lineno}",
+                f"malformed XML: {expat.ErrorString(exc.code)} (column {exc.offset + 1})",
+            ) from None
+        except OSError as exc:
+            raise MapError(self.path, "", f"cannot read map: {exc.strerror or exc}") from None
+        if not self.seen_root:  # pragma: no cover - expat reports "no element found" first
+            raise MapError(self.path, "", "no <osm> root element")
+        return self.data
+
+
+# --------------------------------------------------------------------------------------------
+# Map model
+# --------------------------------------------------------------------------------------------
+
+
+def _frozen(arr: NDArray[np.float64]) -> NDArray[np.float64]:
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Lanelet:
+    """One lanelet, re-oriented so that both bounds run in the driving direction.
+
+    Attributes:
+        lanelet_id: the OSM relation id.
+        left_xy: ``(L, 2)`` left bound in metres, in driving direction, on the driver's left.
+        right_xy: ``(R, 2)`` right bound in metres, in driving direction, on the driver's right.
+        centerline_xy: ``(K, 2)`` centreline in metres, in driving direction: both bounds
+            resampled to ``K`` points equally spaced in arc length and averaged; vertices at
+            most :data:`CENTERLINE_SPACING_M` apart.
+        polygon_xy: ``(L + R, 2)`` outline in metres: the left bound, then the right bound
+            backwards (closed implicitly, clockwise).
+        length_m: centreline length in metres.
+        subtype: the ``subtype`` tag (``"road"`` when absent).
+        one_way: the ``one_way`` tag (True unless it says ``no``). For two-way lanelets the
+            stored driving direction is one of the two, chosen by the left-on-left rule.
+        reoriented: True when the stored bounds differ from the file's way order (either
+            bound reversed).
+    """
+
+    lanelet_id: int
+    left_xy: NDArray[np.float64]
+    right_xy: NDArray[np.float64]
+    centerline_xy: NDArray[np.float64]
+    polygon_xy: NDArray[np.float64]
+    length_m: float
+    subtype: str
+    one_way: bool
+    reoriented: bool = False
+
+    @cached_property
+    def segment_heading_rad(self) -> NDArray[np.float64]:
+        """``(K - 1,)`` direction of each centreline segment, radians."""
+        d = np.diff(self.centerline_xy, axis=0)
+        return _frozen(np.arctan2(d[:, 1], d[:, 0]))
+
+    @cached_property
+    def bbox(self) -> tuple[float, float, float, float]:
+        """``(xmin, ymin, xmax, ymax)`` of the outline, metres."""
+        lo = self.polygon_xy.min(axis=0)
+        hi = self.polygon_xy.max(axis=0)
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+@dataclass(frozen=True, eq=False)
+class LaneletMap:
+    """A loaded lanelet2 map.
+
+    Attributes:
+        source_path: the ``.osm`` file it was read from.
+        lanelets: the usable lanelets, in file order.
+        successors: lanelet id -> ids of lanelets that start where it ends (both bound end
+            points within 0.5 m of the other's start points), in driving direction.
+        warnings: one message per skipped element, naming the file, the element and why.
+    """
+
+    source_path: str
+    lanelets: tuple[Lanelet, ...]
+    successors: dict[int, tuple[int, ...]]
+    warnings: tuple[str, ...] = ()
+
+    @cached_property
+    def _index_by_id(self) -> dict[int, int]:
+        return {ll.lanelet_id: i for i, ll in enumerate(self.lanelets)}
+
+    @cached_property
+    def predecessors(self) -> dict[int, tuple[int, ...]]:
+        """Lanelet id -> ids of lanelets that end where it starts (inverse of successors)."""
+        out: dict[int, list[int]] = {ll.lanelet_id: [] for ll in self.lanelets}
+        for a, followers in self.successors.items():
+            for b in followers:
+                out.setdefault(b, []).append(a)
+        return {k: tuple(v) for k, v in out.items()}
+
+    def index_of(self, lanelet_id: int) -> int:
+        """Position of a lanelet in :attr:`lanelets`; ``KeyError`` when absent."""
+        try:
+            return self._index_by_id[lanelet_id]
+        except KeyError:
+            raise KeyError(f"lanelet {lanelet_id} is not in {self.source_path}") from None
+
+    def lanelet(self, lanelet_id: int) -> Lanelet:
+        """The lanelet with this relation id; ``KeyError`` when absent."""
+        return self.lanelets[self.index_of(lanelet_id)]
+
+
+def _orient_bounds(
+    left: NDArray[np.float64], right: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
+    """Make both bounds run the same way, in the direction that puts ``left`` on the left.
+
+    Returns ``(left, right, changed)``.
+    """
+    changed = False
+    same = np.hypot(*(left[0] - right[0])) + np.hypot(*(left[-1] - right[-1]))
+    crossed = np.hypot(*(left[0] - right[-1])) + np.hypot(*(left[-1] - right[0]))
+    if crossed < same:
+        right = right[::-1]
+        changed = True
+    # Walking forward along the left bound and back along the right bound goes clockwise
+    # (negative area) exactly when the left bound is on the left of the direction of travel.
+    if polygon_signed_area(np.vstack([left, right[::-1]])) > 0.0:
+        left = left[::-1]
+        right = right[::-1]
+        changed = True
+    return left, right, changed
+
+
+def _build_lanelet(
+    relation_id: int,
+    left: NDArray[np.float64],
+    right: NDArray[np.float64],
+    tags: dict[str, str],
+) -> Lanelet:
+    left_o, right_o, changed = _orient_bounds(left, right)
+    n_points = max(
+        len(left_o),
+        len(right_o),
+        math.ceil(
+            max(polyline_arc_length(left_o)[-1], polyline_arc_length(right_o)[-1])
+            / CENTERLINE_SPACING_M
+        )
+        + 1,
+        2,
+    )
+    centre = 0.5 * (
+        resample_polyline_to_count(left_o, n_points) + resample_polyline_to_count(right_o, n_points)
+    )
+    polygon = np.vstack([left_o, right_o[::-1]])
+    return Lanelet(
+        lanelet_id=relation_id,
+        left_xy=_frozen(left_o),
+        right_xy=_frozen(right_o),
+        centerline_xy=_frozen(centre),
+        polygon_xy=_frozen(polygon),
+        length_m=float(polyline_arc_length(centre)[-1]),
+        subtype=tags.get("subtype", "road"),
+        one_way=tags.get("one_way", "yes").strip().lower() not in ("no", "false", "0"),
+        reoriented=changed,
+    )
+
+
+def _successors(lanelets: Sequence[Lanelet]) -> dict[int, tuple[int, ...]]:
+    if not lanelets:
+        return {}
+    starts_l = np.array([ll.left_xy[0] for ll in lanelets])
+    starts_r = np.array([ll.right_xy[0] for ll in lanelets])
+    out: dict[int, tuple[int, ...]] = {}
+    for i, ll in enumerate(lanelets):
+        near_l = np.hypot(*(starts_l - ll.left_xy[-1]).T) <= _SUCCESSOR_TOLERANCE_M
+        near_r = np.hypot(*(starts_r - ll.right_xy[-1]).T) <= _SUCCESSOR_TOLERANCE_M
+        hits = np.flatnonzero(near_l & near_r)
+        out[ll.lanelet_id] = tuple(lanelets[j].lanelet_id for j in hits if j != i)
+    return out
+
+
+def load_lanelet_map(
+    path: str | Path, origin_lat_deg: float = 0.0, origin_lon_deg: float = 0.0
+) -> LaneletMap:
+    """Read a lanelet2 ``.osm`` map into local metres, re-orienting every lanelet.
+
+    Broken elements are skipped one at a time with a warning each (a way referring to a
+    missing node, a lanelet referring to a missing or skipped way, a lanelet without a left or
+    right bound, a bound with fewer than two distinct points); the rest of the map is kept.
+
+    Args:
+        path: the ``.osm`` file.
+        origin_lat_deg, origin_lon_deg: projection origin in degrees (0, 0 for INTERACTION).
+
+    Returns:
+        The :class:`LaneletMap`.
+
+    Raises:
+        MapError: the file cannot be read, is not well-formed XML, declares or references an
+            entity, is not an ``<osm>`` document, or has no usable lanelet.
+    """
+    path_str = str(path)
+    data = _OsmReader(path_str).read()
+    warnings = data.warnings
+
+    if data.node_ids:
+        xs, ys = project_latlon_to_local(
+            np.array(data.node_lat), np.array(data.node_lon), origin_lat_deg, origin_lon_deg
+        )
+        xy = np.column_stack([xs, ys])
+    else:
+        xy = np.zeros((0, 2))
+    node_row = {node_id: i for i, node_id in enumerate(data.node_ids)}
+
+    way_xy: dict[int, NDArray[np.float64]] = {}
+    for way_id, way in data.ways.items():
+        missing = [ref for ref in way.node_refs if ref not in node_row]
+        if missing or way.bad_refs:
+            problem = (
+                f"refers to missing node {missing[0]}"
+                + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
+                if missing
+                else f"has {way.bad_refs} node reference(s) without an integer ref"
+            )
+            warnings.append(f"{path_str}: way {way_id} (line {way.line}): {problem}; skipped")
+            continue
+        way_xy[way_id] = xy[[node_row[ref] for ref in way.node_refs]]
+
+    lanelets: list[Lanelet] = []
+    for rel_id, rel in data.relations.items():
+        if rel.tags.get("type") != "lanelet":
+            continue
+        label = f"{path_str}: relation {rel_id} (line {rel.line})"
+        bounds: dict[str, list[int]] = {"left": [], "right": []}
+        for member_type, ref, role in rel.members:
+            if member_type == "way" and role in bounds:
+                bounds[role].append(ref)
+        problem = None
+        for role in ("left", "right"):
+            refs = bounds[role]
+            if not refs:
+                problem = f"lanelet has no {role} bound"
+            elif len(refs) > 1:
+                problem = f"lanelet has {len(refs)} {role} bounds"
+            elif refs[0] not in way_xy:
+                why = "skipped" if refs[0] in data.ways else "missing"
+                problem = f"{role} bound refers to {why} way {refs[0]}"
+            else:
+                pts = way_xy[refs[0]]
+                if len(pts) < 2 or not np.any(np.ptp(pts, axis=0) > 0):
+                    problem = f"{role} bound way {refs[0]} has fewer than two distinct points"
+            if problem:
+                break
+        if problem:
+            warnings.append(f"{label}: {problem}; lanelet skipped")
+            continue
+        lanelets.append(
+            _build_lanelet(rel_id, way_xy[bounds["left"][0]], way_xy[bounds["right"][0]], rel.tags)
+        )
+
+    if not lanelets:
+        detail = f" ({len(warnings)} element(s) skipped)" if warnings else ""
+        raise MapError(path_str, "", f"no usable lanelet in the map{detail}")
+    return LaneletMap(
+        source_path=path_str,
+        lanelets=tuple(lanelets),
+        successors=_successors(lanelets),
+        warnings=tuple(warnings),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Route matching
+# --------------------------------------------------------------------------------------------
+
+#: Weight (rad per metre) of the distance to the centreline when choosing between overlapping
+#: lanelets; small, so it only breaks near-ties in direction.
+_OFFSET_TIE_BREAK = 1e-3
+
+
+def match_points_to_lanelets(
+    lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike
+) -> NDArray[np.intp]:
+    """Which lanelet each point drives in.
+
+    Among the lanelets whose outline contains the point, pick the one whose local centreline
+    direction (at the point's projection) is closest to the heading; a lanelet within 90
+    degrees therefore always beats one beyond. Two-way lanelets count the nearer of their two
+    directions. Where the heading is NaN, the lanelet with the nearest centreline wins.
+
+    Args:
+        lmap: the map.
+        points_xy: ``(N, 2)`` positions in local metres.
+        heading_rad: ``(N,)`` headings in radians (e.g. ``psi_rad``).
+
+    Returns:
+        ``(N,)`` indices into ``lmap.lanelets``; -1 where no lanelet contains the point.
+    """
+    return _match(lmap, points_xy, heading_rad)[0]
+
+
+def _match(
+    lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`match_points_to_lanelets` plus the ``(N,)`` heading difference in radians
+    (absolute, in ``[0, pi]``; NaN where unmatched or the heading is NaN)."""
+    pts = np.asarray(points_xy, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points_xy must have shape (N, 2), got {pts.shape}")
+    heading = np.broadcast_to(np.asarray(heading_rad, dtype=np.float64), (len(pts),))
+    best = np.full(len(pts), -1, dtype=np.intp)
+    best_cost = np.full(len(pts), np.inf)
+    best_diff = np.full(len(pts), np.nan)
+    if len(pts) == 0:
+        return best, best_diff
+    x, y = pts[:, 0], pts[:, 1]
+    for index, ll in enumerate(lmap.lanelets):
+        xmin, ymin, xmax, ymax = ll.bbox
+        cand = np.flatnonzero((x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax))
+        if len(cand) == 0:
+            continue
+        cand = cand[points_in_polygon(pts[cand], ll.polygon_xy)]
+        if len(cand) == 0:
+            continue
+        _, offset, seg = project_onto_polyline_segments(pts[cand], ll.centerline_xy)
+        diff = np.abs(wrap_angle(heading[cand] - ll.segment_heading_rad[seg]))
+        if not ll.one_way:
+            diff = np.minimum(diff, np.pi - diff)
+        cost = np.where(np.isfinite(diff), diff, 0.0) + _OFFSET_TIE_BREAK * np.abs(offset)
+        better = cost < best_cost[cand]
+        won = cand[better]
+        best[won] = index
+        best_cost[won] = cost[better]
+        best_diff[won] = diff[better]
+    return best, best_diff
+
+
+def route_of_track(
+    lmap: LaneletMap,
+    points_xy: ArrayLike,
+    heading_rad: ArrayLike,
+    moving_mask: ArrayLike,
+    min_run_points: int = 3,
+    repair: bool = True,
+    max_heading_diff_rad: float = math.pi / 2,
+) -> tuple[int, ...]:
+    """Lanelet ids one track drives through, in driving order.
+
+    The moving points (``moving_mask``) are matched with :func:`match_points_to_lanelets`;
+    points outside every lanelet, or whose best lanelet runs more than
+    ``max_heading_diff_rad`` away from their heading (crossing another lane's lanelet inside
+    an intersection, say), are ignored; runs of the same lanelet shorter than
+    ``min_run_points`` are dropped as noise, and neighbouring runs of the same lanelet merge.
+    With ``repair`` (the default) the sequence is then reconciled with the successor graph
+    where the map makes the answer plain (see :func:`_repair_route`): a sibling matched only
+    because split or merging lanelets overlap is dropped, and one short lanelet skipped
+    between two connected ones is put back. Genuine lane changes are kept.
+
+    Args:
+        lmap: the map.
+        points_xy: ``(N, 2)`` track positions in local metres, in time order.
+        heading_rad: ``(N,)`` headings in radians.
+        moving_mask: ``(N,)`` booleans, True where the vehicle moves (e.g. speed > 1 m/s).
+        min_run_points: shortest run of consecutive matched points that counts.
+        repair: reconcile the sequence with the successor graph (see above).
+        max_heading_diff_rad: largest heading difference, radians, for a point to count.
+
+    Returns:
+        Lanelet ids; an empty tuple when nothing matched (the caller then falls back to the
+        recorded path).
+    """
+    pts = np.asarray(points_xy, dtype=np.float64)
+    n = len(pts)
+    return routes_of_tracks(
+        lmap,
+        pts,
+        heading_rad,
+        moving_mask,
+        np.zeros(1, np.int64),
+        np.array([n], np.int64),
+        min_run_points=min_run_points,
+        repair=repair,
+        max_heading_diff_rad=max_heading_diff_rad,
+    )[0]
+
+
+def routes_of_tracks(
+    lmap: LaneletMap,
+    points_xy: ArrayLike,
+    heading_rad: ArrayLike,
+    moving_mask: ArrayLike,
+    starts: ArrayLike,
+    lengths: ArrayLike,
+    min_run_points: int = 3,
+    repair: bool = True,
+    max_heading_diff_rad: float = math.pi / 2,
+) -> list[tuple[int, ...]]:
+    """:func:`route_of_track` for many tracks stored back to back, matching all points in one
+    pass over the lanelets (much faster than one track at a time).
+
+    Args:
+        points_xy: ``(N, 2)``; heading_rad, moving_mask: ``(N,)``, all tracks back to back.
+        starts, lengths: ``(K,)`` each track's first row and number of rows.
+
+    Returns:
+        One route (tuple of lanelet ids, possibly empty) per track.
+    """
+    pts = np.asarray(points_xy, dtype=np.float64)
+    mask = np.asarray(moving_mask, dtype=bool)
+    heading = np.broadcast_to(np.asarray(heading_rad, dtype=np.float64), (len(pts),))
+    starts = np.asarray(starts, dtype=np.int64)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    idx = np.full(len(pts), -1, dtype=np.intp)
+    diff = np.full(len(pts), np.nan)
+    if mask.any():
+        idx[mask], diff[mask] = _match(lmap, pts[mask], heading[mask])
+    usable = mask & (idx >= 0) & ~(diff > max_heading_diff_rad)
+    routes = []
+    for start, length in zip(starts.tolist(), lengths.tolist(), strict=True):
+        sl = slice(start, start + length)
+        routes.append(_route_from_matches(lmap, idx[sl][usable[sl]], min_run_points, repair))
+    return routes
+
+
+def _route_from_matches(
+    lmap: LaneletMap, idx: NDArray[np.intp], min_run_points: int, repair: bool
+) -> tuple[int, ...]:
+    """Run-length the matched lanelet indices of one track's usable points into a route."""
+    if len(idx) == 0:
+        return ()
+    starts = np.flatnonzero(np.concatenate([[True], idx[1:] != idx[:-1]]))
+    lengths = np.diff(np.concatenate([starts, [len(idx)]]))
+    keep = lengths >= min_run_points
+    route: list[int] = []
+    for value in idx[starts][keep].tolist():
+        lanelet_id = lmap.lanelets[value].lanelet_id
+        if not route or route[-1] != lanelet_id:
+            route.append(lanelet_id)
+    if repair:
+        route = _repair_route(lmap, route)
+    return tuple(route)
+
+
+def _dedupe_neighbours(route: list[int]) -> list[int]:
+    out: list[int] = []
+    for lanelet_id in route:
+        if not out or out[-1] != lanelet_id:
+            out.append(lanelet_id)
+    return out
+
+
+def _repair_route(lmap: LaneletMap, route: list[int]) -> list[int]:
+    """Make a matched lanelet sequence follow the successor graph where it plainly should.
+
+    1. Overlapping siblings: lanelets that split from a common predecessor overlap at their
+       start, so the sibling matched first is an artefact of that overlap and is dropped (the
+       later one is where the vehicle went). Lanelets that merge into a common successor
+       overlap at their end, so the sibling matched second is dropped.
+    2. A single lanelet skipped between two matched ones (too short to give a run of
+       ``min_run_points``) is put back when it is the only kind of link: ``a -> x -> b``.
+    """
+    succ = lmap.successors
+    pred = lmap.predecessors
+    changed = True
+    while changed and len(route) > 1:
+        changed = False
+        for k in range(len(route) - 1):
+            a, b = route[k], route[k + 1]
+            if b in succ.get(a, ()) or a in succ.get(b, ()):
+                continue
+            if set(pred.get(a, ())) & set(pred.get(b, ())):
+                del route[k]
+            elif set(succ.get(a, ())) & set(succ.get(b, ())):
+                del route[k + 1]
+            else:
+                continue
+            route = _dedupe_neighbours(route)
+            changed = True
+            break
+    out: list[int] = route[:1]
+    for a, b in zip(route, route[1:], strict=False):
+        if b not in succ.get(a, ()):
+            links = [x for x in succ.get(a, ()) if b in succ.get(x, ())]
+            if links:
+                out.append(min(links, key=lambda x: lmap.lanelet(x).length_m))
+        out.append(b)
+    return out
+
+
+def reference_path_xy(lmap: LaneletMap, route: Sequence[int]) -> NDArray[np.float64]:
+    """The centrelines of a route's lanelets joined into one ``(M, 2)`` path in metres.
+
+    A junction vertex repeated at the end of one centreline and the start of the next
+    (within 1 cm) appears once. An empty route gives an empty ``(0, 2)`` array.
+
+    Raises:
+        KeyError: a route id that is not in the map.
+    """
+    pieces: list[NDArray[np.float64]] = []
+    last: NDArray[np.float64] | None = None
+    for lanelet_id in route:
+        centre = lmap.lanelet(lanelet_id).centerline_xy
+        if last is not None and np.hypot(*(centre[0] - last)) <= _JUNCTION_DUPLICATE_M:
+            centre = centre[1:]
+        if len(centre):
+            pieces.append(centre)
+            last = centre[-1]
+    if not pieces:
+        return np.zeros((0, 2), dtype=np.float64)
+    return np.vstack(pieces)

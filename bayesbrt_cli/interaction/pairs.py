@@ -1,0 +1,481 @@
+"""Pair extraction: which (robot, human) car pairs form an interaction. Pure numpy.
+
+Tracks are back to back in (N,) row arrays sorted by (group, track, frame) and indexed by
+(K,) arrays ``group`` (file and case), ``starts``, ``lengths``, ``first_frame``; every track
+is one contiguous run of frames.
+
+An ordered pair (robot r, human h) is an interaction when, within one group,
+
+1. both cars are present together for at least ``min_overlap_frames``;
+2. the human stays inside the reachability domain, |px| <= half_x and |py| <= half_y in
+   the robot's frame (origin at the robot's centre, x along its heading), for an unbroken
+   run of at least ``min_in_domain_frames``;
+3. the closest centre distance during that run is at most ``max_closest_m``.
+
+The interaction window is the longest qualifying run (the earliest of equally long ones).
+A run of n frames lasts n frame periods (a 40-frame case of the prediction split lasts 4 s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bayesbrt_cli.interaction.kinematics import concat_ranges, wrap_angle
+
+__all__ = [
+    "PairWindows",
+    "PathRelation",
+    "ResampledPath",
+    "candidate_pairs",
+    "classify_paths",
+    "find_interactions",
+    "resample_path",
+    "resample_tracks",
+]
+
+PATH_CLASSES = ("following", "crossing", "merging", "none")
+
+
+@dataclass(frozen=True)
+class PairWindows:
+    """Interactions found, (P,) arrays. Frames are inclusive; distances in metres."""
+
+    robot: np.ndarray  # track index (into the K tracks)
+    human: np.ndarray
+    overlap_first_frame: np.ndarray
+    overlap_last_frame: np.ndarray
+    first_frame: np.ndarray  # interaction window (the in-domain run)
+    last_frame: np.ndarray
+    min_distance_m: np.ndarray
+    min_distance_frame: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.robot.shape[0])
+
+
+def candidate_pairs(
+    group: np.ndarray,
+    first_frame: np.ndarray,
+    lengths: np.ndarray,
+    bbox: np.ndarray,
+    min_overlap_frames: int,
+    max_gap_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unordered track pairs (i < j in sorted order) of one group that overlap in time for at
+    least ``min_overlap_frames`` and whose bounding boxes (K, 4: xmin, ymin, xmax, ymax) come
+    within ``max_gap_m``. Sweep over tracks sorted by start frame; (C,) index arrays."""
+    k = group.shape[0]
+    if k < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    last_frame = first_frame + lengths - 1
+    order = np.lexsort((first_frame, group))
+    g, f0, f1 = group[order], first_frame[order], last_frame[order]
+    # for track at sorted position p, partners are later positions q with the same group and
+    # f0[q] <= f1[p] - min_overlap + 1 (they start no later than that)
+    key = g.astype(np.float64) * 1e9 + f0
+    limit = g.astype(np.float64) * 1e9 + (f1 - min_overlap_frames + 1)
+    hi = np.searchsorted(key, limit, side="right")
+    counts = np.maximum(hi - (np.arange(k) + 1), 0)
+    p = np.repeat(np.arange(k), counts)
+    q = concat_ranges(np.arange(k) + 1, counts)
+    overlap = np.minimum(f1[p], f1[q]) - np.maximum(f0[p], f0[q]) + 1
+    keep = overlap >= min_overlap_frames
+    p, q = order[p[keep]], order[q[keep]]
+    gap_x = np.maximum(bbox[p, 0] - bbox[q, 2], bbox[q, 0] - bbox[p, 2])
+    gap_y = np.maximum(bbox[p, 1] - bbox[q, 3], bbox[q, 1] - bbox[p, 3])
+    near = np.hypot(np.maximum(gap_x, 0), np.maximum(gap_y, 0)) <= max_gap_m
+    i, j = p[near], q[near]
+    swap = i > j
+    return np.where(swap, j, i), np.where(swap, i, j)
+
+
+def _longest_runs(
+    mask: np.ndarray,
+    pair_of_row: np.ndarray,
+    dist: np.ndarray,
+    n_pairs: int,
+    min_run: int,
+    max_dist: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per pair: the longest run of ``mask`` with length >= min_run and min(dist) <= max_dist.
+
+    Returns (pair, run_start_row, run_length, argmin_row) for the pairs that have one.
+    """
+    n = mask.shape[0]
+    prev_same = np.zeros(n, dtype=bool)
+    prev_same[1:] = mask[:-1] & (pair_of_row[1:] == pair_of_row[:-1])
+    run_start = mask & ~prev_same
+    if not run_start.any():
+        empty = np.zeros(0, np.int64)
+        return empty, empty, empty, empty
+    rows = np.flatnonzero(mask)
+    label = np.cumsum(run_start)[rows] - 1  # run index of each in-mask row
+    starts_rows = np.flatnonzero(run_start)
+    run_len = np.bincount(label)
+    # minimum distance inside each run (runs are contiguous in the compressed rows)
+    compressed_starts = np.concatenate([[0], np.cumsum(run_len)[:-1]])
+    run_min = np.minimum.reduceat(dist[rows], compressed_starts)
+    # argmin row per run: first row in the run equal to the minimum
+    is_min = dist[rows] == run_min[label]
+    first_min = np.full(run_len.shape[0], -1, dtype=np.int64)
+    hit_rows = rows[is_min]
+    hit_label = label[is_min]
+    first_min[hit_label[::-1]] = hit_rows[::-1]
+    ok = (run_len >= min_run) & (run_min <= max_dist)
+    run_pair = pair_of_row[starts_rows]
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        empty = np.zeros(0, np.int64)
+        return empty, empty, empty, empty
+    # longest per pair; ties: earliest (sort by pair, -length, start)
+    order = np.lexsort((starts_rows[idx], -run_len[idx], run_pair[idx]))
+    idx = idx[order]
+    first_of_pair = np.concatenate([[True], run_pair[idx][1:] != run_pair[idx][:-1]])
+    idx = idx[first_of_pair]
+    return run_pair[idx], starts_rows[idx], run_len[idx], first_min[idx]
+
+
+def find_interactions(
+    group: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    first_frame: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    psi_rad: np.ndarray,
+    *,
+    min_overlap_frames: int,
+    half_x_m: float,
+    half_y_m: float,
+    min_in_domain_frames: int,
+    max_closest_m: float,
+    max_rows_per_chunk: int = 2_000_000,
+) -> PairWindows:
+    """Every ordered (robot, human) interaction; both role assignments are tested."""
+    k = starts.shape[0]
+    if k == 0:
+        return _empty_windows()
+    bbox = (
+        np.stack(
+            [
+                np.minimum.reduceat(x_m, starts),
+                np.minimum.reduceat(y_m, starts),
+                np.maximum.reduceat(x_m, starts),
+                np.maximum.reduceat(y_m, starts),
+            ],
+            axis=1,
+        )
+        if x_m.size
+        else np.zeros((0, 4))
+    )
+    ci, cj = candidate_pairs(group, first_frame, lengths, bbox, min_overlap_frames, max_closest_m)
+    last_frame = first_frame + lengths - 1
+    f0 = np.maximum(first_frame[ci], first_frame[cj])
+    f1 = np.minimum(last_frame[ci], last_frame[cj])
+    n_over = f1 - f0 + 1
+    # coarse pass: distances every `stride` frames. Between samples the distance changes
+    # by at most (fastest step of a + of b) * stride / 2, so a pair whose sampled distance
+    # never comes within max_closest_m plus that bound cannot qualify (exact pruning).
+    stride = 10
+    step = np.zeros(x_m.shape[0])
+    step[1:] = np.hypot(np.diff(x_m), np.diff(y_m))
+    step[starts] = 0.0
+    max_step = np.maximum.reduceat(step, starts) if x_m.size else np.zeros(0)
+    n_samples = (n_over - 1) // stride + 2  # every stride-th frame and the last one
+    offsets = np.minimum(
+        concat_ranges(np.zeros(ci.shape[0], np.int64), n_samples) * stride,
+        np.repeat(n_over - 1, n_samples),
+    )
+    ra = np.repeat(starts[ci] + f0 - first_frame[ci], n_samples) + offsets
+    rb = np.repeat(starts[cj] + f0 - first_frame[cj], n_samples) + offsets
+    sampled = np.hypot(x_m[rb] - x_m[ra], y_m[rb] - y_m[ra])
+    closest = (
+        np.minimum.reduceat(sampled, np.cumsum(n_samples) - n_samples)
+        if sampled.size
+        else np.zeros(0)
+    )
+    slack = (max_step[ci] + max_step[cj]) * (stride / 2)
+    keep = closest <= max_closest_m + slack + 1e-9
+    ci, cj, f0, n_over = ci[keep], cj[keep], f0[keep], n_over[keep]
+    del ra, rb, sampled, offsets, step
+    cos_psi, sin_psi = np.cos(psi_rad), np.sin(psi_rad)
+    reach_m = math.hypot(half_x_m, half_y_m)  # farther than this: outside the domain anyway
+    pieces: list[tuple[np.ndarray, ...]] = []
+    # chunk candidate pairs so the per-row temporaries stay bounded
+    cut = np.searchsorted(
+        np.cumsum(n_over), np.arange(max_rows_per_chunk, n_over.sum(), max_rows_per_chunk)
+    )
+    for sel in np.split(np.arange(ci.shape[0]), np.unique(cut)):
+        if sel.size == 0:
+            continue
+        a, b, fa, n = ci[sel], cj[sel], f0[sel], n_over[sel]
+        rows_a = concat_ranges(starts[a] + (fa - first_frame[a]), n)
+        rows_b = concat_ranges(starts[b] + (fa - first_frame[b]), n)
+        pair_of_row = np.repeat(np.arange(sel.size), n)
+        pair_first = np.cumsum(n) - n  # first row of each pair in this chunk
+        dx = x_m[rows_b] - x_m[rows_a]
+        dy = y_m[rows_b] - y_m[rows_a]
+        dist = np.hypot(dx, dy)
+        close = np.flatnonzero(dist <= reach_m)
+        dxc, dyc = dx[close], dy[close]
+        # the human's offset is (dx, dy) from a's side and (-dx, -dy) from b's: |px|, |py| alike
+        for robot_rows, robot, human in ((rows_a, a, b), (rows_b, b, a)):
+            c, s = cos_psi[robot_rows[close]], sin_psi[robot_rows[close]]
+            inside = np.zeros(dist.shape[0], dtype=bool)
+            inside[close] = (np.abs(c * dxc + s * dyc) <= half_x_m) & (
+                np.abs(c * dyc - s * dxc) <= half_y_m
+            )
+            pair, run_row, run_len, min_row = _longest_runs(
+                inside, pair_of_row, dist, sel.size, min_in_domain_frames, max_closest_m
+            )
+            if pair.size == 0:
+                continue
+            run_first = fa[pair] + (run_row - pair_first[pair])
+            pieces.append(
+                (
+                    robot[pair],
+                    human[pair],
+                    fa[pair],
+                    fa[pair] + n[pair] - 1,
+                    run_first,
+                    run_first + run_len - 1,
+                    dist[min_row],
+                    fa[pair] + (min_row - pair_first[pair]),
+                )
+            )
+    if not pieces:
+        return _empty_windows()
+    cols = [np.concatenate(c) for c in zip(*pieces, strict=True)]
+    order = np.lexsort((cols[1], cols[0]))
+    return PairWindows(*(c[order] for c in cols))
+
+
+def _empty_windows() -> PairWindows:
+    e = np.zeros(0, np.int64)
+    return PairWindows(e, e, e, e, e, e, np.zeros(0), e)
+
+
+@dataclass(frozen=True)
+class PathRelation:
+    """How two recorded paths relate. ``pet_s`` is NaN where the paths never meet."""
+
+    path_class: str  # one of PATH_CLASSES
+    pet_s: float  # post-encroachment time at the conflict point, s
+    conflict_xy: tuple[float, float]  # (nan, nan) for "none"
+
+
+@dataclass(frozen=True)
+class ResampledPath:
+    """A recorded path resampled about every ``spacing`` metres of travel.
+
+    ``xy`` (M, 2) m; ``heading_rad`` (M,) direction of travel; ``arc_m`` (M,) arc length;
+    ``row`` (M,) the recorded row (within the track) each point was taken from; ``cell``
+    (M,) id of the square grid cell (side ``cell_m``) holding each point; ``near_cells``
+    sorted ids of those cells and their 8 neighbours: every place within ``cell_m`` of the
+    path lies in one of them.
+    """
+
+    xy: np.ndarray
+    heading_rad: np.ndarray
+    arc_m: np.ndarray
+    row: np.ndarray
+    cell: np.ndarray
+    near_cells: np.ndarray
+
+
+_CELL_BITS = 22
+_CELL_OFFSET = 1 << (_CELL_BITS - 1)
+
+
+def _cell_ids(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    c = np.floor(xy / cell_m).astype(np.int64) + _CELL_OFFSET
+    return c[:, 0], c[:, 1]
+
+
+def resample_tracks(
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    spacing_m: float,
+    cell_m: float,
+) -> list[ResampledPath]:
+    """Resample many tracks (back to back in (N,) arrays) by arc length, vectorised.
+
+    Points are the first recorded rows reaching arc lengths 0, spacing, 2 spacing, ...;
+    standstill collapses to one point; a track that never moves ``spacing_m`` is one point.
+    """
+    k = starts.shape[0]
+    n_rows = x_m.shape[0]
+    step = np.zeros(n_rows)
+    step[1:] = np.hypot(np.diff(x_m), np.diff(y_m))
+    step[starts] = 0.0
+    arc = np.cumsum(step)
+    arc -= np.repeat(arc[starts], lengths)
+    total = arc[starts + lengths - 1]
+    big = float(total.max(initial=0.0)) + 10.0 * spacing_m
+    key = np.repeat(np.arange(k) * big, lengths) + arc  # increasing across all rows
+    marks = (np.floor(total / spacing_m + 1e-9).astype(np.int64) + 1).clip(1)
+    targets = (
+        np.repeat(np.arange(k) * big, marks)
+        + concat_ranges(np.zeros(k, np.int64), marks) * spacing_m
+    )
+    rows = np.searchsorted(key, targets - 1e-9, side="left")
+    rows = np.minimum(rows, np.repeat(starts + lengths - 1, marks))
+    track = np.repeat(np.arange(k), marks)
+    fresh = np.concatenate([[True], (rows[1:] != rows[:-1]) | (track[1:] != track[:-1])])
+    rows, track = rows[fresh], track[fresh]
+    counts = np.bincount(track, minlength=k)
+    first = np.cumsum(counts) - counts
+    xy = np.stack([x_m[rows], y_m[rows]], axis=1)
+    # direction of travel: central differences inside each track, one-sided at its ends
+    pos = np.arange(rows.shape[0])
+    prev = np.where(pos == np.repeat(first, counts), pos, pos - 1)
+    nxt = np.where(pos == np.repeat(first + counts - 1, counts), pos, pos + 1)
+    d = xy[nxt] - xy[prev]
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    cx, cy = _cell_ids(xy, cell_m)
+    cell = (cx << _CELL_BITS) | cy
+    out = []
+    for j in range(k):
+        sl = slice(first[j], first[j] + counts[j])
+        gx, gy = cx[sl], cy[sl]
+        near = ((gx[:, None] + _DX[None, :]) << _CELL_BITS) | (gy[:, None] + _DY[None, :])
+        out.append(
+            ResampledPath(
+                xy[sl],
+                heading[sl],
+                arc[rows[sl]],
+                rows[sl] - starts[j],
+                cell[sl],
+                np.sort(near, axis=None),
+            )
+        )
+    return out
+
+
+_DX = np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1], dtype=np.int64)
+_DY = np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1], dtype=np.int64)
+
+
+def resample_path(xy: np.ndarray, spacing_m: float = 1.0, cell_m: float = 1.5) -> ResampledPath:
+    """:func:`resample_tracks` for one (N, 2) path."""
+    n = np.array([xy.shape[0]])
+    return resample_tracks(xy[:, 0], xy[:, 1], np.zeros(1, np.int64), n, spacing_m, cell_m)[0]
+
+
+def classify_paths(
+    xy_a: np.ndarray,
+    t_a: np.ndarray,
+    xy_b: np.ndarray,
+    t_b: np.ndarray,
+    conflict_m: float,
+    parallel_rad: float,
+    shared_m: float,
+    spacing_m: float = 1.0,
+    resampled: tuple[ResampledPath, ResampledPath] | None = None,
+) -> PathRelation:
+    """Classify the spatial relation of two recorded paths and its post-encroachment time.
+
+    Both paths are resampled every ``spacing_m`` of travel. Points of A within ``conflict_m``
+    of B's path *meet* B; a meeting point is *parallel* where the two directions differ by
+    less than ``parallel_rad``.
+
+    * none: the paths never meet;
+    * following: a parallel shared stretch of at least ``shared_m`` that one of the paths
+      starts on (they travel the same road one behind the other);
+    * merging: such a stretch that both paths join from elsewhere;
+    * crossing: they meet, but not along a shared parallel stretch that long.
+
+    The conflict point is the start of the shared stretch (following, merging) or the
+    closest meeting point (crossing). PET = time the second car enters a ``conflict_m``
+    disc around it minus the time the first car left it (s; negative if both were inside
+    at once), from the full-rate recording.
+
+    Args:
+      xy_a, xy_b: (N, 2) positions in m; t_a, t_b: (N,) times in s.
+      resampled: both paths from :func:`resample_tracks` with ``cell_m = conflict_m``.
+    """
+    if resampled is None:
+        resampled = (
+            resample_path(xy_a, spacing_m, conflict_m),
+            resample_path(xy_b, spacing_m, conflict_m),
+        )
+    pa, pb = resampled
+    nan = float("nan")
+    none = PathRelation("none", nan, (nan, nan))
+    if pa.xy.shape[0] < 2 or pb.xy.shape[0] < 2:
+        return none
+    # grid cells: only points in cells next to the other path's cells can meet it
+    ia = np.flatnonzero(_in_sorted(pa.cell, pb.near_cells))
+    if ia.size == 0:
+        return none
+    ib = np.flatnonzero(_in_sorted(pb.cell, pa.near_cells))
+    d2 = ((pa.xy[ia, None, :] - pb.xy[None, ib, :]) ** 2).sum(-1)
+    pick = d2.argmin(1)
+    nearest_b = ib[pick]
+    d_ab = np.sqrt(d2[np.arange(ia.size), pick])
+    meet = d_ab <= conflict_m
+    if not meet.any():
+        return none
+    ang = np.abs(wrap_angle(pa.heading_rad[ia] - pb.heading_rad[nearest_b]))
+    shared = meet & (ang < parallel_rad)
+    if shared.sum() * spacing_m >= shared_m:
+        k = int(np.flatnonzero(shared)[0])
+        # the stretch starts where a path starts: one follows the other along one road
+        starts_on = pa.arc_m[ia[k]] <= 2 * conflict_m or pb.arc_m[nearest_b[k]] <= 2 * conflict_m
+        path_class = "following" if starts_on else "merging"
+    else:
+        k = int(np.argmin(np.where(meet, d_ab, np.inf)))
+        path_class = "crossing"
+    conflict = pa.xy[ia[k]]
+    pet = _post_encroachment_time(xy_a, t_a, pa, xy_b, t_b, pb, conflict, conflict_m, spacing_m)
+    return PathRelation(path_class, pet, (float(conflict[0]), float(conflict[1])))
+
+
+def _in_sorted(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
+    """``np.isin`` for a sorted reference array (a binary search, no sorting)."""
+    pos = np.searchsorted(sorted_set, values).clip(max=sorted_set.shape[0] - 1)
+    return sorted_set[pos] == values
+
+
+def _time_in_disc(
+    xy: np.ndarray,
+    t: np.ndarray,
+    path: ResampledPath,
+    point: np.ndarray,
+    radius_m: float,
+    spacing_m: float,
+) -> tuple[float, float] | None:
+    """(enter, leave) time of a car in a disc, from the recorded rows near it only."""
+    close = np.flatnonzero(np.hypot(*(path.xy - point).T) <= radius_m + spacing_m)
+    if close.size == 0:
+        return None
+    lo = max(int(path.row[close[0]]) - 1, 0)
+    hi = int(path.row[close[-1] + 1]) + 1 if close[-1] + 1 < path.row.shape[0] else xy.shape[0]
+    inside = np.flatnonzero(np.hypot(*(xy[lo:hi] - point).T) <= radius_m)
+    if inside.size == 0:
+        return None
+    return float(t[lo + inside[0]]), float(t[lo + inside[-1]])
+
+
+def _post_encroachment_time(
+    xy_a: np.ndarray,
+    t_a: np.ndarray,
+    pa: ResampledPath,
+    xy_b: np.ndarray,
+    t_b: np.ndarray,
+    pb: ResampledPath,
+    point: np.ndarray,
+    radius_m: float,
+    spacing_m: float,
+) -> float:
+    a = _time_in_disc(xy_a, t_a, pa, point, radius_m, spacing_m)
+    b = _time_in_disc(xy_b, t_b, pb, point, radius_m, spacing_m)
+    if a is None or b is None:
+        return float("nan")
+    (enter_a, leave_a), (enter_b, leave_b) = a, b
+    return enter_b - leave_a if enter_a <= enter_b else enter_a - leave_b

@@ -1,0 +1,439 @@
+"""The one adapter from INTERACTION track CSVs to one canonical, validated table.
+
+Layouts recognised from the header (not from the file name):
+
+* ``recorded``: ``track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width``
+  (``recorded_trackfiles/<scenario>/vehicle_tracks_NNN.csv``);
+* ``cases``: the same columns after a leading ``case_id`` (prediction split files
+  ``<scenario>_train.csv`` / ``_val.csv`` / ``_test*.csv``; ids may be written as floats,
+  ``1.0``; frame ids restart in each case);
+* ``pedestrian``: 8 columns without ``psi_rad,length,width`` (ids like ``P1``): recognised,
+  counted and not paired.
+
+Every row is either kept or rejected with a reason and the line it came from. The fast
+path parses with pyarrow; a file that pyarrow cannot parse strictly (ragged rows,
+non-numeric fields, blank lines) goes through a line-by-line path that names each bad
+line. Nothing here raises for a bad *row*; a file that cannot be used at all raises
+:class:`~bayesbrt_cli.errors.InputError`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
+from bayesbrt_cli.errors import InputError
+
+RECORDED_COLUMNS = (
+    "track_id",
+    "frame_id",
+    "timestamp_ms",
+    "agent_type",
+    "x",
+    "y",
+    "vx",
+    "vy",
+    "psi_rad",
+    "length",
+    "width",
+)
+CASES_COLUMNS = ("case_id", *RECORDED_COLUMNS)
+PEDESTRIAN_COLUMNS = ("track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx", "vy")
+NUMERIC_COLUMNS = tuple(c for c in CASES_COLUMNS if c != "agent_type")
+INTEGER_COLUMNS = ("case_id", "track_id", "frame_id", "timestamp_ms")
+VEHICLE_AGENT_TYPES = frozenset({"car", "truck", "bus", "truck_bus", "vehicle"})
+
+FRAME_PERIOD_MS = 100  # 10 Hz: timestamp_ms == 100 * frame_id (+ a constant per file)
+MAX_LISTED_REJECTIONS = 200  # per file in the report; every rejection is still counted
+
+_SPLIT_SUFFIX = re.compile(r"^(?P<scenario>.+?)_(train|val|test|obs)(_.*)?$")
+
+
+@dataclass
+class Rejection:
+    """One rejected row, track or file: where and why."""
+
+    place: str  # "line 17", "track 4", "file"
+    reason: str  # short category used for counting, e.g. "non-numeric value"
+    message: str  # the full sentence
+
+    def to_dict(self) -> dict[str, str]:
+        return {"place": self.place, "reason": self.reason, "message": self.message}
+
+
+@dataclass
+class TrackTable:
+    """Validated rows of one file, sorted by (case_id, track_id, frame_id).
+
+    All arrays have shape (N,). Units: metres, m/s, radians, milliseconds. ``case_id`` is -1
+    for the recorded layout. ``line`` is the 1-based line of the row in the source file.
+    """
+
+    case_id: np.ndarray  # int64
+    track_id: np.ndarray  # int64
+    frame_id: np.ndarray  # int64
+    timestamp_ms: np.ndarray  # int64
+    x_m: np.ndarray  # float64
+    y_m: np.ndarray
+    vx_mps: np.ndarray
+    vy_mps: np.ndarray
+    psi_rad: np.ndarray
+    length_m: np.ndarray
+    width_m: np.ndarray
+    line: np.ndarray  # int64
+
+    def __len__(self) -> int:
+        return int(self.track_id.shape[0])
+
+    def take(self, index: np.ndarray) -> TrackTable:
+        return TrackTable(**{k: v[index] for k, v in self.__dict__.items()})
+
+
+@dataclass
+class FileReadResult:
+    """What reading one file produced: the kept table (``None`` if nothing), counts, reasons."""
+
+    path: str
+    layout: str  # "recorded" | "cases" | "pedestrian" | "unknown"
+    scenario: str
+    rows_read: int = 0
+    table: TrackTable | None = None
+    rejections: list[Rejection] = field(default_factory=list)
+    rejected_row_counts: Counter = field(default_factory=Counter)
+    notes: list[str] = field(default_factory=list)
+    pedestrian_tracks: int = 0
+
+    @property
+    def rejected_row_count(self) -> int:
+        return sum(self.rejected_row_counts.values())
+
+    @property
+    def rows_kept(self) -> int:
+        return 0 if self.table is None else len(self.table)
+
+    def reject_row(self, line: int, reason: str, detail: str) -> None:
+        """Record one rejected row (1-based source line); ``detail`` ends the message."""
+        self.rejected_row_counts[reason] += 1
+        if len(self.rejections) < MAX_LISTED_REJECTIONS:
+            self.rejections.append(Rejection(f"line {int(line)}", reason, f"{reason}: {detail}"))
+
+    def reject_rows(self, lines: np.ndarray, reason: str, detail: str) -> None:
+        """Record rejected rows sharing one reason and detail."""
+        lines = np.asarray(lines)
+        self.rejected_row_counts[reason] += int(lines.size)
+        room = max(MAX_LISTED_REJECTIONS - len(self.rejections), 0)
+        for line in lines[:room]:
+            self.rejections.append(Rejection(f"line {int(line)}", reason, f"{reason}: {detail}"))
+
+
+def scenario_name(path: Path) -> str:
+    """Scenario from the folder (``.../DR_USA_Roundabout_FT/vehicle_tracks_000.csv``) or the
+    file name (``DR_USA_Roundabout_FT_val.csv``, ``..._val_sample.csv``)."""
+    stem = path.stem
+    if stem.startswith(("vehicle_tracks", "pedestrian_tracks")):
+        return path.parent.name or stem
+    match = _SPLIT_SUFFIX.match(stem)
+    return match.group("scenario") if match else stem
+
+
+def _looks_binary(head: bytes) -> bool:
+    if b"\x00" in head:
+        return True
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as err:
+        # a multi-byte character cut at the end of the sample is not binary
+        return err.start < len(head) - 4
+    return False
+
+
+def _header_layout(path: str, header: list[str]) -> tuple[str, list[str]]:
+    """Return (layout, notes) or raise InputError naming the missing columns."""
+    names = [h.strip() for h in header]
+    present = set(names)
+    if len(names) == 1 and any(sep in names[0] for sep in (";", "\t", "|")):
+        sep = next(s for s in (";", "\t", "|") if s in names[0])
+        raise InputError(
+            path, "line 1", f"wrong delimiter: fields appear separated by {sep!r}, expected ','"
+        )
+    if len(set(names)) != len(names):
+        dup = sorted(n for n, c in Counter(names).items() if c > 1)
+        raise InputError(path, "line 1", f"duplicated column names in header: {', '.join(dup)}")
+    if "psi_rad" not in present and set(PEDESTRIAN_COLUMNS) <= present:
+        return "pedestrian", []
+    expected = CASES_COLUMNS if "case_id" in present else RECORDED_COLUMNS
+    missing = [c for c in expected if c not in present]
+    if missing:
+        raise InputError(
+            path,
+            "line 1",
+            f"header is missing column(s) {', '.join(missing)}; expected "
+            f"{','.join(RECORDED_COLUMNS)} (optionally after case_id); got {','.join(names)}",
+        )
+    notes = []
+    extra = [n for n in names if n not in expected]
+    if extra:
+        notes.append(f"ignored extra column(s): {', '.join(extra)}")
+    return ("cases" if "case_id" in present else "recorded"), notes
+
+
+def _fast_parse(body: memoryview, names: list[str]) -> dict[str, np.ndarray] | None:
+    """Strict pyarrow parse; ``None`` when the file needs the line-by-line path."""
+    types = {
+        n: (pa.dictionary(pa.int32(), pa.string()) if n == "agent_type" else pa.float64())
+        for n in names
+    }
+    types.update({n: pa.string() for n in names if n not in NUMERIC_COLUMNS and n != "agent_type"})
+    try:
+        table = pacsv.read_csv(
+            pa.py_buffer(body),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 24),
+            convert_options=pacsv.ConvertOptions(
+                column_types=types, strings_can_be_null=False, quoted_strings_can_be_null=False
+            ),
+        )
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+    columns = {}
+    for name in names:
+        if name in NUMERIC_COLUMNS:
+            col = table.column(name)
+            if col.null_count:
+                return None  # empty fields: let the slow path name them
+            columns[name] = col.to_numpy()
+        elif name == "agent_type":
+            encoded = table.column(name).unify_dictionaries().combine_chunks()
+            columns[name] = (
+                encoded.dictionary.to_pylist(),
+                encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64),
+            )
+    return columns
+
+
+def _slow_parse(
+    result: FileReadResult, text: str, names: list[str], first_line: int
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Line-by-line parse naming every bad line; returns parseable rows and their lines."""
+    wanted = [(i, n) for i, n in enumerate(names) if n in NUMERIC_COLUMNS or n == "agent_type"]
+    values: dict[str, list] = {n: [] for _, n in wanted}
+    lines: list[int] = []
+    for offset, row in enumerate(csv.reader(io.StringIO(text))):
+        line = first_line + offset
+        if not row or (len(row) == 1 and not row[0].strip()):
+            continue  # blank line
+        if len(row) != len(names):
+            result.reject_row(
+                line, "wrong number of fields", f"expected {len(names)} fields, got {len(row)}"
+            )
+            continue
+        parsed = {}
+        for i, name in wanted:
+            cell = row[i].strip()
+            if name == "agent_type":
+                parsed[name] = cell
+                continue
+            if not cell:
+                result.reject_row(line, "empty value", f"column {name} is empty")
+                break
+            try:
+                parsed[name] = float(cell)
+            except ValueError:
+                result.reject_row(
+                    line, "non-numeric value", f"column {name}: {cell[:40]!r} is not a number"
+                )
+                break
+        else:
+            for name, v in parsed.items():
+                values[name].append(v)
+            lines.append(line)
+    columns: dict = {
+        n: np.asarray(v, dtype=np.float64) for n, v in values.items() if n != "agent_type"
+    }
+    kinds = sorted(set(values["agent_type"]))
+    lookup = {k: i for i, k in enumerate(kinds)}
+    columns["agent_type"] = (
+        kinds,
+        np.array([lookup[k] for k in values["agent_type"]], dtype=np.int64),
+    )
+    return columns, np.asarray(lines, dtype=np.int64)
+
+
+def _validate_rows(
+    result: FileReadResult, columns: dict[str, np.ndarray], lines: np.ndarray, layout: str
+) -> TrackTable | None:
+    """Vectorised row checks; every rejected row is counted with its reason."""
+    n = lines.shape[0]
+    keep = np.ones(n, dtype=bool)
+
+    def reject(mask: np.ndarray, reason: str, detail: str) -> None:
+        mask = mask & keep
+        if mask.any():
+            result.reject_rows(lines[mask], reason, detail)
+            keep[mask] = False
+
+    if layout == "recorded":
+        columns["case_id"] = np.full(n, -1.0)
+    for name in NUMERIC_COLUMNS:
+        col = columns[name]
+        reject(~np.isfinite(col), "non-finite value", f"column {name} is NaN or infinite")
+    for name in INTEGER_COLUMNS:
+        col = columns[name]
+        with np.errstate(invalid="ignore"):
+            reject(
+                np.isfinite(col) & (col != np.round(col)),
+                "non-integer id",
+                f"column {name} is not an integer",
+            )
+    reject(columns["timestamp_ms"] < 0, "negative timestamp", "timestamp_ms is negative")
+    reject(columns["frame_id"] < 0, "negative frame id", "frame_id is negative")
+    reject(columns["track_id"] < 0, "negative track id", "track_id is negative")
+    reject(
+        (columns["length"] <= 0) | (columns["width"] <= 0),
+        "non-positive size",
+        "length or width is not positive",
+    )
+    kinds, kind_index = columns["agent_type"]
+    vehicle_kinds = np.array([str(k).strip().lower() in VEHICLE_AGENT_TYPES for k in kinds])
+    is_vehicle = vehicle_kinds[kind_index] if len(kinds) else np.zeros(n, dtype=bool)
+    if (~is_vehicle & keep).any():
+        bad = sorted({str(k) for k, ok in zip(kinds, vehicle_kinds, strict=True) if not ok})[:5]
+        reject(~is_vehicle, "not a vehicle", f"agent_type {', '.join(map(repr, bad))} is not a car")
+    if not keep.any():
+        return None
+    pick = (lambda v: v) if keep.all() else (lambda v: v[keep])  # no copies when all is well
+    table = TrackTable(
+        case_id=pick(columns["case_id"]).astype(np.int64),
+        track_id=pick(columns["track_id"]).astype(np.int64),
+        frame_id=pick(columns["frame_id"]).astype(np.int64),
+        timestamp_ms=pick(columns["timestamp_ms"]).astype(np.int64),
+        x_m=pick(columns["x"]),
+        y_m=pick(columns["y"]),
+        vx_mps=pick(columns["vx"]),
+        vy_mps=pick(columns["vy"]),
+        psi_rad=pick(columns["psi_rad"]),
+        length_m=pick(columns["length"]),
+        width_m=pick(columns["width"]),
+        line=pick(lines),
+    )
+    columns.clear()
+    # sort if needed (stable: for duplicates the earlier line wins)
+    dc, dt, df = np.diff(table.case_id), np.diff(table.track_id), np.diff(table.frame_id)
+    in_order = (dc > 0) | ((dc == 0) & ((dt > 0) | ((dt == 0) & (df >= 0))))
+    if not in_order.all():
+        if layout == "recorded":  # split files are ordered by frame by design
+            result.notes.append("rows were not sorted by (track_id, frame_id); sorted them")
+        table = table.take(np.lexsort((table.line, table.frame_id, table.track_id, table.case_id)))
+        dc, dt, df = np.diff(table.case_id), np.diff(table.track_id), np.diff(table.frame_id)
+    dup = np.concatenate([[False], (dc == 0) & (dt == 0) & (df == 0)])
+    del dc, dt, df
+    if dup.any():
+        result.reject_rows(
+            table.line[dup],
+            "duplicated (track_id, frame_id)",
+            "a row for this track and frame came earlier; kept the first",
+        )
+        table = table.take(~dup)
+    # timestamps: one constant offset per file from 100 ms per frame
+    offset = table.timestamp_ms - FRAME_PERIOD_MS * table.frame_id
+    typical = int(np.median(offset))
+    off = np.abs(offset - typical) > 1
+    if off.any():
+        result.reject_rows(
+            table.line[off],
+            "timestamp inconsistent with frame_id",
+            f"timestamp_ms is not {FRAME_PERIOD_MS} * frame_id + {typical} (non-monotonic or wrong clock)",
+        )
+        table = table.take(~off)
+    return table
+
+
+def _has_blank_lines(data: bytes, start: int) -> bool:
+    return data.find(b"\n\n", start) >= 0 or data.find(b"\n\r\n", start) >= 0
+
+
+def read_track_file(path: str | Path) -> FileReadResult:
+    """Read and validate one INTERACTION CSV.
+
+    Raises :class:`InputError` when the file cannot be used at all (unreadable, binary,
+    empty, no header, wrong delimiter, missing columns); bad rows are rejected and counted
+    in the returned result instead.
+    """
+    path = Path(path)
+    name = str(path)
+    result = FileReadResult(path=name, layout="unknown", scenario=scenario_name(path))
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise InputError(name, "file", f"cannot read ({err.strerror or err})") from None
+    if not data[:4096].strip() and not data.strip():
+        raise InputError(name, "file", "empty file")
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+        result.notes.append("UTF-8 byte-order mark skipped")
+    if _looks_binary(data[:8192]):
+        raise InputError(name, "file", "binary content, not a CSV text file")
+    newline = data.find(b"\n")
+    header_bytes = data if newline < 0 else data[:newline]
+    try:
+        header_text = header_bytes.decode("utf-8").strip("\r\n")
+    except UnicodeDecodeError:
+        raise InputError(name, "line 1", "header is not UTF-8 text") from None
+    header = next(csv.reader([header_text]), [])
+    layout, notes = _header_layout(name, header)
+    result.layout = layout
+    result.notes.extend(notes)
+    names = [h.strip() for h in header]
+    body = memoryview(data)[newline + 1 :] if newline >= 0 else memoryview(b"")
+    if not bytes(body[:4096]).strip():
+        raise InputError(name, "file", "header only, no data rows")
+    if layout == "pedestrian":
+        ids = pacsv.read_csv(
+            pa.py_buffer(body),
+            read_options=pacsv.ReadOptions(column_names=names),
+            convert_options=pacsv.ConvertOptions(
+                include_columns=["track_id"], column_types={"track_id": pa.string()}
+            ),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=lambda row: "skip"),
+        ).column("track_id")
+        result.rows_read = len(ids)
+        result.pedestrian_tracks = len(ids.unique())
+        result.notes.append(
+            f"pedestrian/bicycle tracks recognised ({result.pedestrian_tracks} tracks, "
+            f"{result.rows_read} rows); not paired"
+        )
+        return result
+    start = newline + 1
+    columns = None if data.find(b'"', start) >= 0 else _fast_parse(body, names)
+    if columns is not None:
+        # line numbers assume no blank lines (pyarrow skips them); checked only when a row
+        # is rejected, and then the exact line-by-line path names the lines
+        n_rows = len(columns["frame_id"])
+        notes = list(result.notes)
+        result.rows_read = n_rows
+        result.table = _validate_rows(
+            result, columns, np.arange(2, n_rows + 2, dtype=np.int64), layout
+        )
+        if not result.rejected_row_count or not _has_blank_lines(data, start):
+            return result
+        result.table, result.notes = None, notes
+        result.rejections.clear()
+        result.rejected_row_counts.clear()
+    try:
+        text = bytes(body).decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = bytes(body[: err.start]).count(b"\n") + 2
+        raise InputError(name, f"line {line}", "not UTF-8 text") from None
+    del body, data
+    columns, lines = _slow_parse(result, text, names, first_line=2)
+    result.rows_read = len(lines) + result.rejected_row_count
+    if len(lines):
+        result.table = _validate_rows(result, columns, lines, layout)
+    return result

@@ -1,0 +1,120 @@
+"""Ingest throughput and peak memory on the real FT recording and on large repeats of it.
+
+    python benchmarks/bench_ingest.py [--copies 20 200] [--maps] [--n-jobs 1]
+
+Inputs: the shared ``DR_USA_Roundabout_FT/vehicle_tracks_000.csv`` (26,216 rows), and
+files made by repeating it ``copies`` times in one recording, each copy with track ids
+shifted by 1000 and frames shifted past the previous copy (a longer recording, not
+overlapping duplicates). 200 copies are about 5.2 M rows, the size of the whole
+INTERACTION recorded set. Each run is the real command line (``bayesbrt ingest``) in a
+fresh process, so the time is end to end (start-up, reading, cleaning, pairing, writing)
+and the peak memory is the process's maximum resident set size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data" / "interaction"
+FT = SHARED / "recorded_trackfiles" / "DR_USA_Roundabout_FT" / "vehicle_tracks_000.csv"
+WORK = REPO / "benchmarks" / "_work"
+
+
+def make_repeated(copies: int) -> Path:
+    """``copies`` time-shifted, id-shifted repeats of FT in one file (cached)."""
+    out = WORK / f"DR_USA_Roundabout_FT_x{copies}" / "vehicle_tracks_000.csv"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    raw = pd.read_csv(FT)
+    span = int(raw["frame_id"].max()) + 100
+    tmp = out.with_suffix(".tmp")
+    with tmp.open("w") as f:
+        f.write(",".join(raw.columns) + "\n")
+        for k in range(copies):
+            part = raw.copy()
+            part["track_id"] += 1000 * k
+            part["frame_id"] += span * k
+            part["timestamp_ms"] = 100 * part["frame_id"]
+            part.to_csv(f, header=False, index=False, float_format="%.3f")
+    os.replace(tmp, out)
+    return out
+
+
+def run_cli(inputs: Path, maps: bool, n_jobs: int) -> dict:
+    out = WORK / f"out_{inputs.parent.name}"
+    if out.exists():  # no reuse of cached parts: measure the real work
+        for p in sorted(out.rglob("*"), reverse=True):
+            p.unlink() if p.is_file() else p.rmdir()
+    cmd = [
+        sys.executable,
+        "-m",
+        "bayesbrt_cli",
+        "ingest",
+        str(inputs),
+        "--out",
+        str(out),
+        "--quiet",
+        "--n-jobs",
+        str(n_jobs),
+    ]
+    if maps:
+        cmd += ["--maps", str(SHARED / "maps")]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    if proc.returncode != 0:
+        raise SystemExit(f"ingest failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+    report = json.loads((out / "ingest_report.json").read_text())
+    rows = report["totals"]["rows_read"]
+    return {
+        "input": inputs.parent.name,
+        "rows": rows,
+        "interactions": report["totals"]["interactions"],
+        "seconds": round(seconds, 2),
+        "rows_per_s": int(rows / seconds),
+        "peak_rss_mib": round(max(peak_kib, before) / 1024, 0) if peak_kib > before else None,
+        "maps": maps,
+        "n_jobs": n_jobs,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--copies", type=int, nargs="*", default=[20, 200])
+    parser.add_argument("--maps", action="store_true", help="also match cars to the FT lanelet map")
+    parser.add_argument("--n-jobs", type=int, default=1)
+    args = parser.parse_args()
+    if not FT.is_file():
+        raise SystemExit(f"benchmark input not found: {FT}")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+    )
+    inputs = [FT] + [make_repeated(c) for c in args.copies]
+    results = [run_cli(p, args.maps, args.n_jobs) for p in inputs]
+    print("| input | rows | interactions | seconds | rows/s | peak RSS (MiB) |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    for r in results:
+        print(
+            f"| {r['input']} | {r['rows']:,} | {r['interactions']:,} | {r['seconds']} | {r['rows_per_s']:,} | {r['peak_rss_mib']} |"
+        )
+
+
+if __name__ == "__main__":
+    main()

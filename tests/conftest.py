@@ -1,0 +1,58 @@
+"""Shared fixtures: paths to the real data (skip with a reason where absent) and a small,
+valid INTERACTION-format recording generated in code (two cars, one following the other,
+and a third crossing), which the bad-input tests corrupt one way at a time."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+REAL_DATA = REPO.parent / "shared" / "data" / "interaction"
+HEADER = "track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width"
+
+
+def real_data_path(*parts: str) -> Path:
+    """A path under ../shared/data/interaction, or skip the test with the reason."""
+    path = REAL_DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"real INTERACTION data not available at {path} (only CI and the team have it)")
+    return path
+
+
+def synthetic_rows(n_frames: int = 80) -> list[str]:
+    """Rows (no header) of three cars: 1 leads at 6 m/s along +x, 2 follows 9 m behind,
+    3 crosses along +y ahead of them. Sorted by (track_id, frame_id), 10 Hz."""
+    rows = []
+    for track, (x0, y0, heading, speed) in enumerate(
+        [(1000.0, 1000.0, 0.0, 6.0), (991.0, 1000.0, 0.0, 6.0), (1030.0, 975.0, math.pi / 2, 5.0)],
+        start=1,
+    ):
+        for f in range(1, n_frames + 1):
+            t = (f - 1) * 0.1
+            x = x0 + speed * t * math.cos(heading)
+            y = y0 + speed * t * math.sin(heading)
+            vx, vy = speed * math.cos(heading), speed * math.sin(heading)
+            rows.append(
+                f"{track},{f},{100 * f},car,{x:.3f},{y:.3f},{vx:.3f},{vy:.3f},{heading:.3f},4.6,1.8"
+            )
+    return rows
+
+
+def write_csv(path: Path, rows: list[str], header: str = HEADER) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join([header, *rows]) + "\n")
+    return path
+
+
+@pytest.fixture
+def good_csv(tmp_path: Path) -> Path:
+    return write_csv(tmp_path / "SYN_Follow" / "vehicle_tracks_000.csv", synthetic_rows())
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20221213)

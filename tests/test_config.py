@@ -1,0 +1,55 @@
+"""Configuration: defaults, the written-out default file, validation and hashing."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from bayesbrt_cli.config import Config, IngestConfig, config_from_dict, load_config
+from bayesbrt_cli.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_the_default_config_file_equals_the_built_in_defaults() -> None:
+    assert load_config(REPO / "configs" / "default.toml") == Config()
+
+
+def test_the_hash_changes_with_any_value_and_only_with_the_sections_asked_for() -> None:
+    base = Config()
+    other = dataclasses.replace(base, ingest=dataclasses.replace(base.ingest, min_overlap_s=5.0))
+    assert base.hash != other.hash
+    assert base.section_hash("vehicle") == other.section_hash("vehicle")
+    assert base.section_hash("ingest") != other.section_hash("ingest")
+    assert Config().hash == base.hash  # deterministic
+
+
+@pytest.mark.parametrize(
+    ("data", "quoted"),
+    [
+        ({"ingest": {"min_overlap_s": 0}}, "0"),
+        ({"ingest": {"smoothing_polyorder": 9}}, "9"),
+        ({"ingest": {"smoothing_window_s": 0.1}}, "1 frames"),
+        ({"ingest": {"pair_rule": "x"}}, "'x'"),
+        ({"ingest": {"min_overlap_s": "4"}}, "'4'"),
+        ({"vehicle": {"max_steer_rad": 2.0}}, "2.0"),
+        ({"vehicle": {"wheelbase": 2.0}}, "wheelbase"),
+        ({"grid": {}}, "[grid]"),
+    ],
+)
+def test_bad_values_are_config_errors_that_quote_them(data: dict, quoted: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data, source="x.toml")
+    assert quoted in str(info.value) and "x.toml" in str(info.value)
+
+
+def test_integers_are_accepted_for_float_settings() -> None:
+    cfg = config_from_dict({"ingest": {"min_overlap_s": 5}})
+    assert cfg.ingest.min_overlap_s == 5.0 and isinstance(cfg.ingest.min_overlap_s, float)
+
+
+def test_the_smoothing_window_is_an_odd_number_of_frames() -> None:
+    assert IngestConfig().smoothing_window_frames == 11
+    assert IngestConfig(smoothing_window_s=1.2).smoothing_window_frames == 13
