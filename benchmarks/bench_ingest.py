@@ -8,7 +8,8 @@ shifted by 1000 and frames shifted past the previous copy (a longer recording, n
 overlapping duplicates). 200 copies are about 5.2 M rows, the size of the whole
 INTERACTION recorded set. Each run is the real command line (``bayesbrt ingest``) in a
 fresh process, so the time is end to end (start-up, reading, cleaning, pairing, writing)
-and the peak memory is the process's maximum resident set size.
+and the peak memory is the largest summed resident set of the process and its workers
+(sampled every 20 ms with psutil).
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -53,6 +53,40 @@ def make_repeated(copies: int) -> Path:
     return out
 
 
+def make_files(copies: int) -> Path:
+    """``copies`` recordings of one scenario, each FT with shifted ids, as separate files
+    (the layout of the real dataset: many files of one recording each)."""
+    folder = WORK / f"DR_USA_Roundabout_FT_files{copies}"
+    done = folder / ".complete"
+    if done.is_file():
+        return folder / "vehicle_tracks_000.csv"
+    folder.mkdir(parents=True, exist_ok=True)
+    raw = pd.read_csv(FT)
+    for k in range(copies):
+        part = raw.copy()
+        part["track_id"] += 1000 * k
+        part.to_csv(folder / f"vehicle_tracks_{k:03d}.csv", index=False, float_format="%.3f")
+    done.touch()
+    return folder / "vehicle_tracks_000.csv"
+
+
+def _watch_tree_rss(proc: subprocess.Popen) -> int:
+    """Peak of the summed resident memory of a process and all its children (bytes),
+    sampled every 20 ms until it exits (joblib workers included)."""
+    import psutil
+
+    root = psutil.Process(proc.pid)
+    peak = 0
+    while proc.poll() is None:
+        try:
+            total = sum(p.memory_info().rss for p in [root, *root.children(recursive=True)])
+        except psutil.Error:
+            total = 0
+        peak = max(peak, total)
+        time.sleep(0.02)
+    return peak
+
+
 def run_cli(inputs: Path, maps: bool, n_jobs: int) -> dict:
     out = WORK / f"out_{inputs.parent.name}"
     if out.exists():  # no reuse of cached parts: measure the real work
@@ -63,7 +97,9 @@ def run_cli(inputs: Path, maps: bool, n_jobs: int) -> dict:
         "-m",
         "bayesbrt_cli",
         "ingest",
-        str(inputs),
+        str(
+            inputs.parent if inputs.parent.name.startswith("DR_USA_Roundabout_FT_files") else inputs
+        ),
         "--out",
         str(out),
         "--quiet",
@@ -72,13 +108,13 @@ def run_cli(inputs: Path, maps: bool, n_jobs: int) -> dict:
     ]
     if maps:
         cmd += ["--maps", str(SHARED / "maps")]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peak = _watch_tree_rss(proc)
+    _, stderr = proc.communicate()
     seconds = time.perf_counter() - t0
-    peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     if proc.returncode != 0:
-        raise SystemExit(f"ingest failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
+        raise SystemExit(f"ingest failed ({proc.returncode}):\n{stderr[-2000:]}")
     report = json.loads((out / "ingest_report.json").read_text())
     rows = report["totals"]["rows_read"]
     return {
@@ -87,7 +123,7 @@ def run_cli(inputs: Path, maps: bool, n_jobs: int) -> dict:
         "interactions": report["totals"]["interactions"],
         "seconds": round(seconds, 2),
         "rows_per_s": int(rows / seconds),
-        "peak_rss_mib": round(max(peak_kib, before) / 1024, 0) if peak_kib > before else None,
+        "peak_rss_mib": round(peak / 2**20),
         "maps": maps,
         "n_jobs": n_jobs,
     }
@@ -98,6 +134,9 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--copies", type=int, nargs="*", default=[20, 200])
+    parser.add_argument(
+        "--files", type=int, nargs="*", default=[200], help="copies as separate files"
+    )
     parser.add_argument("--maps", action="store_true", help="also match cars to the FT lanelet map")
     parser.add_argument("--n-jobs", type=int, default=1)
     args = parser.parse_args()
@@ -106,7 +145,7 @@ def main() -> None:
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
     )
-    inputs = [FT] + [make_repeated(c) for c in args.copies]
+    inputs = [FT] + [make_repeated(c) for c in args.copies] + [make_files(c) for c in args.files]
     results = [run_cli(p, args.maps, args.n_jobs) for p in inputs]
     print("| input | rows | interactions | seconds | rows/s | peak RSS (MiB) |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")

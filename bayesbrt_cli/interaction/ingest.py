@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.ipc  # noqa: F401  (pa.ipc)
 import pyarrow.parquet as pq
 
 from bayesbrt_cli import __version__
@@ -430,39 +431,59 @@ def _reference_paths(
             lines[j] = line
         else:
             routes[j] = ()
-    fallback = np.array([line is None for line in lines])
-    if fallback.any():
-        # the smoothed recorded path, for every fallback track at once
-        fb_rows_local = kin.concat_ranges(sub_starts[fallback], sub_lengths[fallback])
-        fb_lengths = sub_lengths[fallback]
-        fb_starts = np.cumsum(fb_lengths) - fb_lengths
-        fx, fy, fpsi = x[fb_rows_local], y[fb_rows_local], psi[fb_rows_local]
-        w, p = ic.smoothing_window_frames, ic.smoothing_polyorder
-        xs = kin.savgol_per_track(fx, fb_starts, fb_lengths, w, p)
-        ys = kin.savgol_per_track(fy, fb_starts, fb_lengths, w, p)
-        step = np.zeros(fx.shape[0])
-        step[1:] = np.hypot(np.diff(xs), np.diff(ys))
-        step[fb_starts] = 0.0
-        travelled = np.cumsum(step)
-        travelled -= np.repeat(travelled[fb_starts], fb_lengths)
-        c, sn = np.cos(fpsi), np.sin(fpsi)
-        arc[rows[fb_rows_local]] = travelled
-        lateral[rows[fb_rows_local]] = -sn * (fx - xs) + c * (fy - ys)
-        keep = step > 0.01  # the polyline: smoothed positions, standstill repeats dropped
-        keep[fb_starts] = True
-        counts = np.bincount(
-            np.repeat(np.arange(fb_lengths.shape[0]), fb_lengths)[keep],
-            minlength=fb_lengths.shape[0],
-        )
-        kept = np.stack([xs[keep], ys[keep]], axis=1)
-        pieces = np.split(kept, np.cumsum(counts)[:-1])
-        stub_dir = np.stack([c[fb_starts], sn[fb_starts]], axis=1)
-        for j, piece, d in zip(np.flatnonzero(fallback).tolist(), pieces, stub_dir, strict=True):
-            lines[j] = (
-                piece if piece.shape[0] >= 2 else np.array([piece[0], piece[0] + d])
-            )  # never moved
+    fallback = np.array([line is None for line in lines], dtype=bool)
+    fb = np.flatnonzero(fallback)
+    # the smoothed recorded path of every fallback track, a bounded number of rows at a time
+    bounds = np.searchsorted(
+        np.cumsum(sub_lengths[fb]), np.arange(1, 1 + sub_lengths[fb].sum() // 250_000) * 250_000
+    )
+    for group in np.split(fb, np.unique(bounds)):
+        if group.size:
+            _recorded_paths(
+                group, sub_starts, sub_lengths, rows, x, y, psi, arc, lateral, lines, ic
+            )
     sources = ["recorded" if f else "map" for f in fallback.tolist()]
     return arc, lateral, sources, routes, lines
+
+
+def _recorded_paths(
+    group: np.ndarray,
+    sub_starts: np.ndarray,
+    sub_lengths: np.ndarray,
+    rows: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    psi: np.ndarray,
+    arc: np.ndarray,
+    lateral: np.ndarray,
+    lines: list,
+    ic,
+) -> None:
+    """Fill arc, lateral and lines for tracks ``group`` (indices into the paired tracks)
+    from their own Savitzky-Golay-smoothed recorded paths (vectorised over the group)."""
+    local = kin.concat_ranges(sub_starts[group], sub_lengths[group])
+    lengths = sub_lengths[group]
+    starts = np.cumsum(lengths) - lengths
+    fx, fy, fpsi = x[local], y[local], psi[local]
+    w, p = ic.smoothing_window_frames, ic.smoothing_polyorder
+    xs = kin.savgol_per_track(fx, starts, lengths, w, p)
+    ys = kin.savgol_per_track(fy, starts, lengths, w, p)
+    step = np.zeros(fx.shape[0])
+    step[1:] = np.hypot(np.diff(xs), np.diff(ys))
+    step[starts] = 0.0
+    travelled = np.cumsum(step)
+    travelled -= np.repeat(travelled[starts], lengths)
+    c, sn = np.cos(fpsi), np.sin(fpsi)
+    arc[rows[local]] = travelled
+    lateral[rows[local]] = -sn * (fx - xs) + c * (fy - ys)
+    keep = step > 0.01  # the polyline: smoothed positions, standstill repeats dropped
+    keep[starts] = True
+    track = np.repeat(np.arange(group.shape[0]), lengths)
+    counts = np.bincount(track[keep], minlength=group.shape[0])
+    pieces = np.split(np.stack([xs[keep], ys[keep]], axis=1), np.cumsum(counts)[:-1])
+    for j, piece, cos0, sin0 in zip(group.tolist(), pieces, c[starts], sn[starts], strict=True):
+        # a car that never moved: a 1 m stub along its heading
+        lines[j] = piece if piece.shape[0] >= 2 else np.array([piece[0], piece[0] + [cos0, sin0]])
 
 
 def _pair_and_tabulate(
@@ -509,7 +530,7 @@ def _pair_and_tabulate(
     source_of = np.full(starts.shape[0], "", dtype=object)
     source_of[paired] = sources
     # path relation and PET once per unordered pair
-    xy = np.stack([table.x_m, table.y_m], axis=1)
+    xy_of = lambda sl: np.stack([table.x_m[sl], table.y_m[sl]], axis=1)  # noqa: E731
     lo, hi = np.minimum(r, h), np.maximum(r, h)
     pair_keys, pair_of = np.unique(lo * starts.shape[0] + hi, return_inverse=True)
     in_pairs = np.unique(pair_keys // starts.shape[0]), np.unique(pair_keys % starts.shape[0])
@@ -536,9 +557,9 @@ def _pair_and_tabulate(
         sa = slice(starts[a], starts[a] + lengths[a])
         sb = slice(starts[b], starts[b] + lengths[b])
         rel = classify_paths(
-            xy[sa],
+            xy_of(sa),
             time_s[sa],
-            xy[sb],
+            xy_of(sb),
             time_s[sb],
             ic.path_conflict_distance_m,
             ic.path_parallel_angle_rad,
@@ -737,6 +758,15 @@ def _metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
     return {k.encode(): v.encode() for k, v in meta.items()}
 
 
+def _parquet_options(schema: pa.Schema) -> dict:
+    """zstd, dictionary encoding only for string columns (ids, classes): dictionary-encoding
+    the float columns too made frames 1.6x smaller on disk but writing 2x slower."""
+    return {
+        "compression": "zstd",
+        "use_dictionary": [f.name for f in schema if pa.types.is_string(f.type)],
+    }
+
+
 def write_parquet_atomic(
     table: pa.Table, path: Path, metadata: dict[bytes, bytes] | None = None
 ) -> None:
@@ -744,7 +774,7 @@ def write_parquet_atomic(
     if metadata:
         table = table.replace_schema_metadata({**(table.schema.metadata or {}), **metadata})
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd")
+    pq.write_table(table, tmp, **_parquet_options(table.schema))
     os.replace(tmp, path)
 
 
@@ -754,12 +784,28 @@ def write_json_atomic(data: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _write_arrow_atomic(table: pa.Table, path: Path) -> None:
+    """Arrow IPC for the small per-file caches: an order of magnitude cheaper than Parquet."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+        writer.write_table(table)
+    os.replace(tmp, path)
+
+
+def _read_arrow(path: Path) -> pa.Table:
+    with pa.memory_map(str(path)) as source:
+        return pa.ipc.open_file(source).read_all()
+
+
 def _load_part(part_dir: Path, frames_file: Path) -> dict | None:
     """The report of a finished part, or ``None`` (missing or damaged: redo it)."""
     try:
         report = json.loads((part_dir / "report.json").read_text())
         for name in report.get("_tables", []):
-            pq.read_metadata(frames_file if name == "frames" else part_dir / f"{name}.parquet")
+            if name == "frames":
+                pq.read_metadata(frames_file)
+            else:
+                _read_arrow(part_dir / f"{name}.arrow")
     except (OSError, ValueError, pa.ArrowException):
         return None
     return report
@@ -768,13 +814,14 @@ def _load_part(part_dir: Path, frames_file: Path) -> dict | None:
 def _save_part(part_dir: Path, frames_file: Path, outcome: FileOutcome, cfg: Config) -> dict:
     """Write one file's tables, then its report last: the report marks the part finished.
     Its frames go straight into the ``frames.parquet/`` dataset folder (streamed by row
-    group, never rewritten); interactions and paths are small and combined at the end."""
+    group, never rewritten); interactions and paths are small, cached as Arrow IPC and
+    combined into Parquet at the end."""
     part_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for name in ("interactions", "paths"):
         table = getattr(outcome, name)
         if table is not None:
-            write_parquet_atomic(table, part_dir / f"{name}.parquet")
+            _write_arrow_atomic(table, part_dir / f"{name}.arrow")
             written.append(name)
     if outcome.frames is not None:
         frames_file.parent.mkdir(parents=True, exist_ok=True)
@@ -796,7 +843,7 @@ def write_parquet_stream(
         schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     rows = 0
-    with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+    with pq.ParquetWriter(tmp, schema, **_parquet_options(schema)) as writer:
         for table in tables:
             writer.write_table(table.cast(schema))
             rows += table.num_rows
@@ -906,7 +953,7 @@ def _combine(
     small = {}
     for name, schema in (("interactions", INTERACTIONS_SCHEMA), ("paths", PATHS_SCHEMA)):
         parts = [
-            pq.read_table(d / f"{name}.parquet")
+            _read_arrow(d / f"{name}.arrow")
             for r, d in zip(reports, part_dirs, strict=True)
             if name in r.get("_tables", [])
         ]

@@ -189,13 +189,13 @@ def forward_fill_per_track(
     """Replace invalid entries by the last valid one of the same track; before any valid
     entry, by the first valid one after it; ``fill`` for a track with none."""
     n = values.shape[0]
-    row = np.arange(n)
-    track_start = np.repeat(starts, lengths)
-    track_end = track_start + np.repeat(lengths, lengths)
+    idx_type = np.int32 if n < 2**31 - 1 else np.int64  # halves the temporaries
+    row = np.arange(n, dtype=idx_type)
     last = np.maximum.accumulate(np.where(valid, row, -1))
+    has_last = last >= np.repeat(starts.astype(idx_type), lengths)
     following = np.minimum.accumulate(np.where(valid, row, n)[::-1])[::-1]
-    has_last = last >= track_start
-    has_next = following < track_end
+    del row
+    has_next = following < np.repeat((starts + lengths).astype(idx_type), lengths)
     out = np.full(n, float(fill))
     out[has_next] = values[following[has_next]]
     out[has_last] = values[last[has_last]]

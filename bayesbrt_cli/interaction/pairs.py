@@ -92,6 +92,52 @@ def candidate_pairs(
     return np.where(swap, j, i), np.where(swap, i, j)
 
 
+def _coarse_filter(
+    ci: np.ndarray,
+    cj: np.ndarray,
+    f0: np.ndarray,
+    n_over: np.ndarray,
+    starts: np.ndarray,
+    first_frame: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    max_closest_m: float,
+    max_samples_per_chunk: int,
+    stride: int = 10,
+) -> np.ndarray:
+    """(C,) bool: candidate pairs that can come within ``max_closest_m``.
+
+    Distances are sampled every ``stride`` frames of the overlap (and at its last frame).
+    Between samples the distance changes by at most (fastest per-frame step of one car +
+    of the other) * stride / 2, so a pair whose sampled distance never comes within
+    ``max_closest_m`` plus that bound cannot qualify: the pruning is exact.
+    """
+    step = np.zeros(x_m.shape[0])
+    step[1:] = np.hypot(np.diff(x_m), np.diff(y_m))
+    step[starts] = 0.0
+    max_step = np.maximum.reduceat(step, starts) if x_m.size else np.zeros(0)
+    del step
+    n_samples = (n_over - 1) // stride + 2  # every stride-th frame and the last one
+    keep = np.zeros(ci.shape[0], dtype=bool)
+    cut = np.searchsorted(
+        np.cumsum(n_samples),
+        np.arange(max_samples_per_chunk, n_samples.sum(), max_samples_per_chunk),
+    )
+    for sel in np.split(np.arange(ci.shape[0]), np.unique(cut)):
+        if sel.size == 0:
+            continue
+        a, b, m = ci[sel], cj[sel], n_samples[sel]
+        offsets = np.minimum(
+            concat_ranges(np.zeros(sel.size, np.int64), m) * stride, np.repeat(n_over[sel] - 1, m)
+        )
+        ra = np.repeat(starts[a] + f0[sel] - first_frame[a], m) + offsets
+        rb = np.repeat(starts[b] + f0[sel] - first_frame[b], m) + offsets
+        sampled = np.hypot(x_m[rb] - x_m[ra], y_m[rb] - y_m[ra])
+        closest = np.minimum.reduceat(sampled, np.cumsum(m) - m)
+        keep[sel] = closest <= max_closest_m + (max_step[a] + max_step[b]) * (stride / 2) + 1e-9
+    return keep
+
+
 def _longest_runs(
     mask: np.ndarray,
     pair_of_row: np.ndarray,
@@ -152,7 +198,7 @@ def find_interactions(
     half_y_m: float,
     min_in_domain_frames: int,
     max_closest_m: float,
-    max_rows_per_chunk: int = 2_000_000,
+    max_rows_per_chunk: int = 1_000_000,
 ) -> PairWindows:
     """Every ordered (robot, human) interaction; both role assignments are tested."""
     k = starts.shape[0]
@@ -176,32 +222,10 @@ def find_interactions(
     f0 = np.maximum(first_frame[ci], first_frame[cj])
     f1 = np.minimum(last_frame[ci], last_frame[cj])
     n_over = f1 - f0 + 1
-    # coarse pass: distances every `stride` frames. Between samples the distance changes
-    # by at most (fastest step of a + of b) * stride / 2, so a pair whose sampled distance
-    # never comes within max_closest_m plus that bound cannot qualify (exact pruning).
-    stride = 10
-    step = np.zeros(x_m.shape[0])
-    step[1:] = np.hypot(np.diff(x_m), np.diff(y_m))
-    step[starts] = 0.0
-    max_step = np.maximum.reduceat(step, starts) if x_m.size else np.zeros(0)
-    n_samples = (n_over - 1) // stride + 2  # every stride-th frame and the last one
-    offsets = np.minimum(
-        concat_ranges(np.zeros(ci.shape[0], np.int64), n_samples) * stride,
-        np.repeat(n_over - 1, n_samples),
+    keep = _coarse_filter(
+        ci, cj, f0, n_over, starts, first_frame, x_m, y_m, max_closest_m, max_rows_per_chunk
     )
-    ra = np.repeat(starts[ci] + f0 - first_frame[ci], n_samples) + offsets
-    rb = np.repeat(starts[cj] + f0 - first_frame[cj], n_samples) + offsets
-    sampled = np.hypot(x_m[rb] - x_m[ra], y_m[rb] - y_m[ra])
-    closest = (
-        np.minimum.reduceat(sampled, np.cumsum(n_samples) - n_samples)
-        if sampled.size
-        else np.zeros(0)
-    )
-    slack = (max_step[ci] + max_step[cj]) * (stride / 2)
-    keep = closest <= max_closest_m + slack + 1e-9
     ci, cj, f0, n_over = ci[keep], cj[keep], f0[keep], n_over[keep]
-    del ra, rb, sampled, offsets, step
-    cos_psi, sin_psi = np.cos(psi_rad), np.sin(psi_rad)
     reach_m = math.hypot(half_x_m, half_y_m)  # farther than this: outside the domain anyway
     pieces: list[tuple[np.ndarray, ...]] = []
     # chunk candidate pairs so the per-row temporaries stay bounded
@@ -223,7 +247,8 @@ def find_interactions(
         dxc, dyc = dx[close], dy[close]
         # the human's offset is (dx, dy) from a's side and (-dx, -dy) from b's: |px|, |py| alike
         for robot_rows, robot, human in ((rows_a, a, b), (rows_b, b, a)):
-            c, s = cos_psi[robot_rows[close]], sin_psi[robot_rows[close]]
+            heading = psi_rad[robot_rows[close]]
+            c, s = np.cos(heading), np.sin(heading)
             inside = np.zeros(dist.shape[0], dtype=bool)
             inside[close] = (np.abs(c * dxc + s * dyc) <= half_x_m) & (
                 np.abs(c * dyc - s * dxc) <= half_y_m

@@ -52,6 +52,7 @@ INTEGER_COLUMNS = ("case_id", "track_id", "frame_id", "timestamp_ms")
 VEHICLE_AGENT_TYPES = frozenset({"car", "truck", "bus", "truck_bus", "vehicle"})
 
 FRAME_PERIOD_MS = 100  # 10 Hz: timestamp_ms == 100 * frame_id (+ a constant per file)
+HEAD_BYTES = 1 << 16  # read first: header, emptiness, binary checks
 MAX_LISTED_REJECTIONS = 200  # per file in the report; every rejection is still counted
 
 _SPLIT_SUFFIX = re.compile(r"^(?P<scenario>.+?)_(train|val|test|obs)(_.*)?$")
@@ -185,7 +186,9 @@ def _header_layout(path: str, header: list[str]) -> tuple[str, list[str]]:
     return ("cases" if "case_id" in present else "recorded"), notes
 
 
-def _fast_parse(body: memoryview, names: list[str]) -> dict[str, np.ndarray] | None:
+def _fast_parse(
+    path: Path, read_options: pacsv.ReadOptions, names: list[str]
+) -> dict[str, np.ndarray] | None:
     """Strict pyarrow parse; ``None`` when the file needs the line-by-line path."""
     types = {
         n: (pa.dictionary(pa.int32(), pa.string()) if n == "agent_type" else pa.float64())
@@ -194,27 +197,30 @@ def _fast_parse(body: memoryview, names: list[str]) -> dict[str, np.ndarray] | N
     types.update({n: pa.string() for n in names if n not in NUMERIC_COLUMNS and n != "agent_type"})
     try:
         table = pacsv.read_csv(
-            pa.py_buffer(body),
-            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 24),
+            path,
+            read_options=read_options,
             convert_options=pacsv.ConvertOptions(
                 column_types=types, strings_can_be_null=False, quoted_strings_can_be_null=False
             ),
         )
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         return None
+    if any(table.column(n).null_count for n in names if n in NUMERIC_COLUMNS):
+        return None  # empty fields: let the slow path name them
     columns = {}
     for name in names:
+        # convert one column at a time and let Arrow free it: peak memory is one column above
+        # the table, not twice the table
         if name in NUMERIC_COLUMNS:
-            col = table.column(name)
-            if col.null_count:
-                return None  # empty fields: let the slow path name them
-            columns[name] = col.to_numpy()
+            columns[name] = table.column(name).to_numpy()
         elif name == "agent_type":
             encoded = table.column(name).unify_dictionaries().combine_chunks()
             columns[name] = (
                 encoded.dictionary.to_pylist(),
                 encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64),
             )
+            del encoded
+        table = table.drop_columns([name])
     return columns
 
 
@@ -355,8 +361,15 @@ def _validate_rows(
     return table
 
 
-def _has_blank_lines(data: bytes, start: int) -> bool:
-    return data.find(b"\n\n", start) >= 0 or data.find(b"\n\r\n", start) >= 0
+def _file_contains(path: Path, token: bytes, chunk: int = 1 << 24) -> bool:
+    """Whether the file contains ``token``, reading it in chunks (bounded memory)."""
+    with path.open("rb") as f:
+        tail = b""
+        while block := f.read(chunk):
+            if token in tail + block[: len(token)] or token in block:
+                return True
+            tail = block[-len(token) + 1 :] if len(token) > 1 else b""
+    return False
 
 
 def read_track_file(path: str | Path) -> FileReadResult:
@@ -370,18 +383,24 @@ def read_track_file(path: str | Path) -> FileReadResult:
     name = str(path)
     result = FileReadResult(path=name, layout="unknown", scenario=scenario_name(path))
     try:
-        data = path.read_bytes()
+        with path.open("rb") as f:
+            head = f.read(HEAD_BYTES)
+            size = path.stat().st_size
     except OSError as err:
         raise InputError(name, "file", f"cannot read ({err.strerror or err})") from None
-    if not data[:4096].strip() and not data.strip():
+    whole = len(head) == size  # the head is the whole file
+    if not head.strip() and (whole or not path.read_bytes().strip()):
         raise InputError(name, "file", "empty file")
-    if data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]
+    bom = head.startswith(b"\xef\xbb\xbf")
+    if bom:
+        head = head[3:]
         result.notes.append("UTF-8 byte-order mark skipped")
-    if _looks_binary(data[:8192]):
+    if _looks_binary(head[:8192]):
         raise InputError(name, "file", "binary content, not a CSV text file")
-    newline = data.find(b"\n")
-    header_bytes = data if newline < 0 else data[:newline]
+    newline = head.find(b"\n")
+    if newline < 0 and not whole:
+        raise InputError(name, "line 1", f"no line break in the first {HEAD_BYTES} bytes")
+    header_bytes = head if newline < 0 else head[:newline]
     try:
         header_text = header_bytes.decode("utf-8").strip("\r\n")
     except UnicodeDecodeError:
@@ -391,13 +410,14 @@ def read_track_file(path: str | Path) -> FileReadResult:
     result.layout = layout
     result.notes.extend(notes)
     names = [h.strip() for h in header]
-    body = memoryview(data)[newline + 1 :] if newline >= 0 else memoryview(b"")
-    if not bytes(body[:4096]).strip():
+    if newline < 0 or (whole and not head[newline + 1 :].strip()):
         raise InputError(name, "file", "header only, no data rows")
+    # pyarrow reads the file itself (no copy of it in memory); it skips a BOM and the header
+    read_options = pacsv.ReadOptions(column_names=names, skip_rows=1, block_size=1 << 24)
     if layout == "pedestrian":
         ids = pacsv.read_csv(
-            pa.py_buffer(body),
-            read_options=pacsv.ReadOptions(column_names=names),
+            path,
+            read_options=read_options,
             convert_options=pacsv.ConvertOptions(
                 include_columns=["track_id"], column_types={"track_id": pa.string()}
             ),
@@ -410,28 +430,32 @@ def read_track_file(path: str | Path) -> FileReadResult:
             f"{result.rows_read} rows); not paired"
         )
         return result
-    start = newline + 1
-    columns = None if data.find(b'"', start) >= 0 else _fast_parse(body, names)
+    columns = None if _file_contains(path, b'"') else _fast_parse(path, read_options, names)
+    pa.default_memory_pool().release_unused()  # parse buffers back to the OS, not kept pooled
     if columns is not None:
-        # line numbers assume no blank lines (pyarrow skips them); checked only when a row
-        # is rejected, and then the exact line-by-line path names the lines
         n_rows = len(columns["frame_id"])
         notes = list(result.notes)
         result.rows_read = n_rows
         result.table = _validate_rows(
             result, columns, np.arange(2, n_rows + 2, dtype=np.int64), layout
         )
-        if not result.rejected_row_count or not _has_blank_lines(data, start):
+        # line numbers assume no blank lines (pyarrow skips them): checked only when a row
+        # was rejected, and then the line-by-line path names the exact lines
+        if not result.rejected_row_count or not (
+            _file_contains(path, b"\n\n") or _file_contains(path, b"\n\r\n")
+        ):
             return result
         result.table, result.notes = None, notes
         result.rejections.clear()
         result.rejected_row_counts.clear()
+    data = path.read_bytes()[3 if bom else 0 :]
+    start = data.find(b"\n") + 1
     try:
-        text = bytes(body).decode("utf-8")
+        text = data[start:].decode("utf-8")
     except UnicodeDecodeError as err:
-        line = bytes(body[: err.start]).count(b"\n") + 2
+        line = data[: start + err.start].count(b"\n") + 1
         raise InputError(name, f"line {line}", "not UTF-8 text") from None
-    del body, data
+    del data
     columns, lines = _slow_parse(result, text, names, first_line=2)
     result.rows_read = len(lines) + result.rejected_row_count
     if len(lines):
