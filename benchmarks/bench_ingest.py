@@ -1,15 +1,21 @@
 """Ingest throughput and peak memory on the real FT recording and on large repeats of it.
 
-    python benchmarks/bench_ingest.py [--copies 20 200] [--maps] [--n-jobs 1]
+    python benchmarks/bench_ingest.py [--copies 20 200] [--files 200] [--maps] [--n-jobs 2]
 
-Inputs: the shared ``DR_USA_Roundabout_FT/vehicle_tracks_000.csv`` (26,216 rows), and
-files made by repeating it ``copies`` times in one recording, each copy with track ids
-shifted by 1000 and frames shifted past the previous copy (a longer recording, not
-overlapping duplicates). 200 copies are about 5.2 M rows, the size of the whole
-INTERACTION recorded set. Each run is the real command line (``bayesbrt ingest``) in a
-fresh process, so the time is end to end (start-up, reading, cleaning, pairing, writing)
+Inputs, all made from the shared ``DR_USA_Roundabout_FT/vehicle_tracks_000.csv``
+(26,216 rows, 5 minutes):
+
+* ``FT``: the file itself;
+* ``one file xN``: N repeats in ONE recording, each copy with track ids shifted by 1000
+  and frames shifted past the previous copy (a longer recording, not overlapping
+  duplicates); 200 copies are 5.2 M rows, the size of the whole INTERACTION recorded set;
+* ``N files``: N copies as separate recordings of the scenario, ids shifted (the layout of
+  the real dataset: many files of one recording each), same total for N = 200.
+
+Each run is the real command line (``bayesbrt ingest``) in a fresh process with a fresh
+output folder, so the time is end to end (start-up, reading, cleaning, pairing, writing)
 and the peak memory is the largest summed resident set of the process and its workers
-(sampled every 20 ms with psutil).
+(psutil, sampled every 20 ms). Inputs are cached under ``benchmarks/_work/``.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -28,13 +35,14 @@ import pandas as pd
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data" / "interaction"
-FT = SHARED / "recorded_trackfiles" / "DR_USA_Roundabout_FT" / "vehicle_tracks_000.csv"
+SCENARIO = "DR_USA_Roundabout_FT"
+FT = SHARED / "recorded_trackfiles" / SCENARIO / "vehicle_tracks_000.csv"
 WORK = REPO / "benchmarks" / "_work"
 
 
 def make_repeated(copies: int) -> Path:
     """``copies`` time-shifted, id-shifted repeats of FT in one file (cached)."""
-    out = WORK / f"DR_USA_Roundabout_FT_x{copies}" / "vehicle_tracks_000.csv"
+    out = WORK / f"x{copies}" / SCENARIO / "vehicle_tracks_000.csv"
     if out.is_file():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -54,25 +62,22 @@ def make_repeated(copies: int) -> Path:
 
 
 def make_files(copies: int) -> Path:
-    """``copies`` recordings of one scenario, each FT with shifted ids, as separate files
-    (the layout of the real dataset: many files of one recording each)."""
-    folder = WORK / f"DR_USA_Roundabout_FT_files{copies}"
+    """``copies`` separate recordings of the scenario, ids shifted (cached)."""
+    folder = WORK / f"files{copies}" / SCENARIO
     done = folder / ".complete"
-    if done.is_file():
-        return folder / "vehicle_tracks_000.csv"
-    folder.mkdir(parents=True, exist_ok=True)
-    raw = pd.read_csv(FT)
-    for k in range(copies):
-        part = raw.copy()
-        part["track_id"] += 1000 * k
-        part.to_csv(folder / f"vehicle_tracks_{k:03d}.csv", index=False, float_format="%.3f")
-    done.touch()
-    return folder / "vehicle_tracks_000.csv"
+    if not done.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        raw = pd.read_csv(FT)
+        for k in range(copies):
+            part = raw.copy()
+            part["track_id"] += 1000 * k
+            part.to_csv(folder / f"vehicle_tracks_{k:03d}.csv", index=False, float_format="%.3f")
+        done.touch()
+    return folder
 
 
 def _watch_tree_rss(proc: subprocess.Popen) -> int:
-    """Peak of the summed resident memory of a process and all its children (bytes),
-    sampled every 20 ms until it exits (joblib workers included)."""
+    """Peak of the summed resident memory of a process and all its children (bytes)."""
     import psutil
 
     root = psutil.Process(proc.pid)
@@ -87,25 +92,11 @@ def _watch_tree_rss(proc: subprocess.Popen) -> int:
     return peak
 
 
-def run_cli(inputs: Path, maps: bool, n_jobs: int) -> dict:
-    out = WORK / f"out_{inputs.parent.name}"
-    if out.exists():  # no reuse of cached parts: measure the real work
-        for p in sorted(out.rglob("*"), reverse=True):
-            p.unlink() if p.is_file() else p.rmdir()
-    cmd = [
-        sys.executable,
-        "-m",
-        "bayesbrt_cli",
-        "ingest",
-        str(
-            inputs.parent if inputs.parent.name.startswith("DR_USA_Roundabout_FT_files") else inputs
-        ),
-        "--out",
-        str(out),
-        "--quiet",
-        "--n-jobs",
-        str(n_jobs),
-    ]
+def run_cli(label: str, inputs: Path, maps: bool, n_jobs: int) -> dict:
+    out = WORK / "out" / label.replace(" ", "_")
+    shutil.rmtree(out, ignore_errors=True)  # no reuse of cached parts: measure the real work
+    cmd = [sys.executable, "-m", "bayesbrt_cli", "ingest", str(inputs), "--out", str(out)]
+    cmd += ["--quiet", "--n-jobs", str(n_jobs)]
     if maps:
         cmd += ["--maps", str(SHARED / "maps")]
     t0 = time.perf_counter()
@@ -115,17 +106,14 @@ def run_cli(inputs: Path, maps: bool, n_jobs: int) -> dict:
     seconds = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"ingest failed ({proc.returncode}):\n{stderr[-2000:]}")
-    report = json.loads((out / "ingest_report.json").read_text())
-    rows = report["totals"]["rows_read"]
+    totals = json.loads((out / "ingest_report.json").read_text())["totals"]
     return {
-        "input": inputs.parent.name,
-        "rows": rows,
-        "interactions": report["totals"]["interactions"],
+        "input": label,
+        "rows": totals["rows_read"],
+        "interactions": totals["interactions"],
         "seconds": round(seconds, 2),
-        "rows_per_s": int(rows / seconds),
+        "rows_per_s": int(totals["rows_read"] / seconds),
         "peak_rss_mib": round(peak / 2**20),
-        "maps": maps,
-        "n_jobs": n_jobs,
     }
 
 
@@ -133,25 +121,28 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--copies", type=int, nargs="*", default=[20, 200])
-    parser.add_argument(
-        "--files", type=int, nargs="*", default=[200], help="copies as separate files"
-    )
-    parser.add_argument("--maps", action="store_true", help="also match cars to the FT lanelet map")
-    parser.add_argument("--n-jobs", type=int, default=1)
+    parser.add_argument("--copies", type=int, nargs="*", default=[20, 200], help="one-file repeats")
+    parser.add_argument("--files", type=int, nargs="*", default=[200], help="separate-file copies")
+    parser.add_argument("--maps", action="store_true", help="match cars to the FT lanelet map")
+    parser.add_argument("--n-jobs", type=int, default=2)
     args = parser.parse_args()
     if not FT.is_file():
         raise SystemExit(f"benchmark input not found: {FT}")
+    inputs = [("FT", FT)]
+    inputs += [(f"one file x{c}", make_repeated(c)) for c in args.copies]
+    inputs += [(f"{c} files", make_files(c)) for c in args.files]
+    results = [run_cli(label, path, args.maps, args.n_jobs) for label, path in inputs]
     print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
+        f"{platform.python_version()}, numpy {np.__version__}; maps: {args.maps}; "
+        f"--n-jobs {args.n_jobs}"
     )
-    inputs = [FT] + [make_repeated(c) for c in args.copies] + [make_files(c) for c in args.files]
-    results = [run_cli(p, args.maps, args.n_jobs) for p in inputs]
     print("| input | rows | interactions | seconds | rows/s | peak RSS (MiB) |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for r in results:
         print(
-            f"| {r['input']} | {r['rows']:,} | {r['interactions']:,} | {r['seconds']} | {r['rows_per_s']:,} | {r['peak_rss_mib']} |"
+            f"| {r['input']} | {r['rows']:,} | {r['interactions']:,} | {r['seconds']} "
+            f"| {r['rows_per_s']:,} | {r['peak_rss_mib']} |"
         )
 
 

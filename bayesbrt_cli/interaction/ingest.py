@@ -18,6 +18,7 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -271,7 +272,7 @@ def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
     lmap = None
     if map_path is not None:
         try:
-            lmap = load_lanelet_map(map_path)
+            lmap = _cached_map(str(map_path), map_path.stat().st_mtime_ns)
             report["map"] = {
                 "path": str(map_path),
                 "lanelets": len(lmap.lanelets),
@@ -284,6 +285,13 @@ def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
     report["interactions"] = 0 if outcome.interactions is None else outcome.interactions.num_rows
     outcome.report = report
     return outcome
+
+
+@lru_cache(maxsize=16)
+def _cached_map(path: str, mtime_ns: int) -> LaneletMap:
+    """A map parsed once per process (each worker handles many recordings of a scenario)."""
+    del mtime_ns  # part of the cache key only
+    return load_lanelet_map(path)
 
 
 def _clean_tracks(
@@ -395,6 +403,7 @@ def _reference_paths(
     tracks: dict,
     paired: np.ndarray,
     moving: np.ndarray,
+    in_frames: np.ndarray,
     ic,
 ) -> tuple[np.ndarray, np.ndarray, list[str], list[tuple[int, ...]], list[np.ndarray]]:
     """Reference path of every paired track and each row's coordinates on it.
@@ -404,8 +413,8 @@ def _reference_paths(
     path, on which a row's arc length is the smoothed distance travelled and its lateral
     offset the raw position's distance left of the smoothed one, across the heading.
 
-    Returns (arc (N,), lateral (N,) NaN for unpaired rows, and per paired track: source,
-    route, polyline (M, 2)).
+    Returns (arc (N,), lateral (N,), NaN outside ``in_frames`` for map paths and for unpaired
+    rows, and per paired track: source, route, polyline (M, 2)).
     """
     starts, lengths = tracks["starts"], tracks["lengths"]
     n = len(table)
@@ -425,8 +434,10 @@ def _reference_paths(
         line = reference_path_xy(lmap, route) if route else np.zeros((0, 2))
         if line.shape[0] >= 2:
             sl = slice(sub_starts[j], sub_starts[j] + sub_lengths[j])
-            arc[rows[sl]], lateral[rows[sl]] = project_onto_polyline(
-                np.stack([x[sl], y[sl]], axis=1), line
+            use = in_frames[rows[sl]]  # project only the rows frames.parquet keeps
+            target = rows[sl][use]
+            arc[target], lateral[target] = project_onto_polyline(
+                np.stack([x[sl][use], y[sl][use]], axis=1), line
             )
             lines[j] = line
         else:
@@ -526,7 +537,20 @@ def _pair_and_tabulate(
     moving = tracks["speed"] > ic.moving_speed_mps
     r, h = windows.robot, windows.human
     paired = np.unique(np.concatenate([r, h]))
-    arc, lateral, sources, routes, lines = _reference_paths(lmap, table, tracks, paired, moving, ic)
+    # rows of frames.parquet: the window and up to frames_context_s either side
+    row_of = lambda k, frame: starts[k] + (frame - first_frame[k])  # noqa: E731
+    context = int(round(ic.frames_context_s / dt))
+    frames_first = np.maximum(windows.overlap_first_frame, windows.first_frame - context)
+    frames_last = np.minimum(windows.overlap_last_frame, windows.last_frame + context)
+    n_frames = frames_last - frames_first + 1
+    rows_r = kin.concat_ranges(row_of(r, frames_first), n_frames)
+    rows_h = kin.concat_ranges(row_of(h, frames_first), n_frames)
+    in_frames = np.zeros(len(table), dtype=bool)
+    in_frames[rows_r] = True
+    in_frames[rows_h] = True
+    arc, lateral, sources, routes, lines = _reference_paths(
+        lmap, table, tracks, paired, moving, in_frames, ic
+    )
     source_of = np.full(starts.shape[0], "", dtype=object)
     source_of[paired] = sources
     # path relation and PET once per unordered pair
@@ -569,7 +593,6 @@ def _pair_and_tabulate(
         )
         classes[j], pets[j] = rel.path_class, rel.pet_s
     # the interactions table, column by column
-    row_of = lambda k, frame: starts[k] + (frame - first_frame[k])  # noqa: E731
     case = table.case_id[starts[r]]
     rid, hid = table.track_id[starts[r]], table.track_id[starts[h]]
     label = f"{scenario}/{path.stem}"
@@ -579,10 +602,6 @@ def _pair_and_tabulate(
     ]
     length_med = _per_track_median(table.length_m, starts, lengths)
     width_med = _per_track_median(table.width_m, starts, lengths)
-    context = int(round(ic.frames_context_s / dt))
-    frames_first = np.maximum(windows.overlap_first_frame, windows.first_frame - context)
-    frames_last = np.minimum(windows.overlap_last_frame, windows.last_frame + context)
-    n_frames = frames_last - frames_first + 1
     pet = pets[pair_of]
     columns = {
         "interaction_id": ids,
@@ -610,8 +629,6 @@ def _pair_and_tabulate(
     }
     interactions = pa.Table.from_pydict(columns, schema=INTERACTIONS_SCHEMA)
     # per-frame table: the window and up to frames_context_s either side within the overlap
-    rows_r = kin.concat_ranges(row_of(r, frames_first), n_frames)
-    rows_h = kin.concat_ranges(row_of(h, frames_first), n_frames)
     which = np.repeat(np.arange(len(ids), dtype=np.int32), n_frames)
     frame_ids = table.frame_id[rows_r]
     in_window = (frame_ids >= windows.first_frame[which]) & (frame_ids <= windows.last_frame[which])
