@@ -226,25 +226,12 @@ def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
     try:
         result = read_track_file(path)
     except InputError as err:
-        report = {
-            "path": str(path),
-            "layout": "unknown",
-            "scenario": "",
-            "status": "rejected",
-            "rows_read": 0,
-            "rows_kept": 0,
-            "rows_rejected": {},
-            "tracks_read": 0,
-            "tracks_kept": 0,
-            "tracks_rejected": {},
-            "tracks_corrected": {},
-            "pedestrian_tracks": 0,
-            "interactions": 0,
-            "map": None,
-            "notes": [],
-            "rejections": [{"place": err.place, "reason": "file rejected", "message": err.problem}],
-            "error": str(err),
-        }
+        report = _file_report(FileReadResult(path=str(path), layout="unknown", scenario=""))
+        report["status"] = "rejected"
+        report["rejections"] = [
+            {"place": err.place, "reason": "file rejected", "message": err.problem}
+        ]
+        report["error"] = str(err)
         return FileOutcome(report)
     report = _file_report(result)
     if result.layout == "pedestrian":

@@ -23,6 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from bayesbrt_cli.interaction.geometry import wrap_angle
+
 __all__ = [
     "FlipResult",
     "bicycle_steering_from_yaw_rate",
@@ -37,11 +39,6 @@ __all__ = [
     "unwrap_per_track",
     "wrap_angle",
 ]
-
-
-def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
-    """Wrap to [-pi, pi)."""
-    return (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def contiguous_segments(
