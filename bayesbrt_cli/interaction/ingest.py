@@ -654,7 +654,7 @@ def _pair_and_tabulate(
     return FileOutcome({}, interactions, frames, paths)
 
 
-FRAME_ROWS_PER_GROUP = 500_000
+FRAME_ROWS_PER_GROUP = 250_000
 
 
 def _frames_chunks(
@@ -801,21 +801,20 @@ def _read_arrow(path: Path) -> pa.Table:
         return pa.ipc.open_file(source).read_all()
 
 
-def _load_part(part_dir: Path, frames_file: Path) -> dict | None:
+def _load_part(part_dir: Path, frames_dir: Path) -> dict | None:
     """The report of a finished part, or ``None`` (missing or damaged: redo it)."""
     try:
         report = json.loads((part_dir / "report.json").read_text())
+        for name in report.get("_frames_files", []):
+            pq.read_metadata(frames_dir / name)
         for name in report.get("_tables", []):
-            if name == "frames":
-                pq.read_metadata(frames_file)
-            else:
-                _read_arrow(part_dir / f"{name}.arrow")
+            _read_arrow(part_dir / f"{name}.arrow")
     except (OSError, ValueError, pa.ArrowException):
         return None
     return report
 
 
-def _save_part(part_dir: Path, frames_file: Path, outcome: FileOutcome, cfg: Config) -> dict:
+def _save_part(part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Config) -> dict:
     """Write one file's tables, then its report last: the report marks the part finished.
     Its frames go straight into the ``frames.parquet/`` dataset folder (streamed by row
     group, never rewritten); interactions and paths are small, cached as Arrow IPC and
@@ -827,38 +826,67 @@ def _save_part(part_dir: Path, frames_file: Path, outcome: FileOutcome, cfg: Con
         if table is not None:
             _write_arrow_atomic(table, part_dir / f"{name}.arrow")
             written.append(name)
+    frames_files = []
     if outcome.frames is not None:
-        frames_file.parent.mkdir(parents=True, exist_ok=True)
-        write_parquet_stream(outcome.frames, FRAMES_SCHEMA, frames_file, _metadata(cfg, "frames"))
-        written.append("frames")
-    report = {**outcome.report, "_tables": written}
+        frames_dir.mkdir(parents=True, exist_ok=True)
+        frames_files = write_parquet_parts(
+            outcome.frames,
+            FRAMES_SCHEMA,
+            frames_dir,
+            f"part-{part_dir.name}",
+            _metadata(cfg, "frames"),
+        )
+    report = {**outcome.report, "_tables": written, "_frames_files": frames_files}
     write_json_atomic(report, part_dir / "report.json")
     return report
 
 
-def write_parquet_stream(
+def write_parquet_parts(
     tables: Iterator[pa.Table],
     schema: pa.Schema,
-    path: Path,
+    folder: Path,
+    stem: str,
     metadata: dict[bytes, bytes] | None = None,
-) -> int:
-    """Write tables as consecutive row groups (zstd) to a temporary name, then rename."""
+    max_files: int = 2,
+) -> list[str]:
+    """Write tables as row groups of up to ``max_files`` Parquet files ``stem-K.parquet``,
+    chunks dealt round-robin and encoded by one thread per file (Parquet encoding releases
+    the GIL, so a large recording's frames are written on both cores). Each file is written
+    to a temporary name and renamed into place. Returns the file names."""
+    from concurrent.futures import Future, ThreadPoolExecutor
+
     if metadata:
         schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    rows = 0
-    with pq.ParquetWriter(tmp, schema, **_parquet_options(schema)) as writer:
-        for table in tables:
-            writer.write_table(table.cast(schema))
-            rows += table.num_rows
-    os.replace(tmp, path)
-    return rows
+    writers: list[tuple[Path, Path, pq.ParquetWriter]] = []
+    pending: list[Future | None] = [None] * max_files
+    try:
+        with ThreadPoolExecutor(max_workers=max_files) as pool:
+            for i, table in enumerate(tables):
+                k = i % max_files
+                if k == len(writers):
+                    final = folder / f"{stem}-{k}.parquet"
+                    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+                    writers.append(
+                        (tmp, final, pq.ParquetWriter(tmp, schema, **_parquet_options(schema)))
+                    )
+                if pending[k] is not None:
+                    pending[k].result()  # keep each file's row groups in order
+                pending[k] = pool.submit(writers[k][2].write_table, table.cast(schema))
+            for future in pending:
+                if future is not None:
+                    future.result()
+    finally:
+        for _, _, writer in writers:
+            writer.close()
+    for tmp, final, _ in writers:
+        os.replace(tmp, final)
+    return [final.name for _, final, _ in writers]
 
 
 def _run_one(
-    path: Path, cfg: Config, map_path: Path | None, part_dir: Path, frames_file: Path
+    path: Path, cfg: Config, map_path: Path | None, part_dir: Path, frames_dir: Path
 ) -> dict:
-    return _save_part(part_dir, frames_file, process_file(path, cfg, map_path), cfg)
+    return _save_part(part_dir, frames_dir, process_file(path, cfg, map_path), cfg)
 
 
 def ingest(
@@ -893,13 +921,13 @@ def ingest(
         map_path = _map_for(scenario_name(f), maps)
         key = _part_key(f, map_path, config_hash)
         part_dir = out / "_parts" / key
-        frames_file = out / FRAMES_DATASET / f"part-{key}.parquet"
+        frames_dir = out / FRAMES_DATASET
         part_dirs.append(part_dir)
-        cached = _load_part(part_dir, frames_file)
+        cached = _load_part(part_dir, frames_dir)
         if cached is not None:
             reports[i] = cached
         else:
-            jobs.append((i, f, map_path, part_dir, frames_file))
+            jobs.append((i, f, map_path, part_dir, frames_dir))
     n_reused = len(reports)
     with tqdm(
         total=len(files), initial=n_reused, desc="ingest", unit="file", disable=not progress
@@ -930,16 +958,16 @@ def _indexed(i: int, *args) -> tuple[int, dict]:
 FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
 
 
-def _tidy_frames_dataset(folder: Path, keys: list[str], cfg: Config) -> None:
+def _tidy_frames_dataset(folder: Path, names: list[str], cfg: Config) -> None:
     """Leave exactly this run's part files in the frames dataset (an empty one if none)."""
     if folder.is_file():  # a single-file frames.parquet from elsewhere: replace it
         folder.unlink()
     folder.mkdir(parents=True, exist_ok=True)
-    wanted = {f"part-{k}.parquet" for k in keys} or {"part-empty.parquet"}
+    wanted = set(names) or {"part-empty.parquet"}
     for f in folder.iterdir():
         if f.name not in wanted:
             f.unlink()
-    if not keys:
+    if not names:
         write_parquet_atomic(
             FRAMES_SCHEMA.empty_table(), folder / "part-empty.parquet", _metadata(cfg, "frames")
         )
@@ -971,13 +999,7 @@ def _combine(
         small["paths"], out / "reference_paths.parquet", _metadata(cfg, "reference_paths")
     )
     _tidy_frames_dataset(
-        out / FRAMES_DATASET,
-        [
-            d.name
-            for r, d in zip(reports, part_dirs, strict=True)
-            if "frames" in r.get("_tables", [])
-        ],
-        cfg,
+        out / FRAMES_DATASET, [n for r in reports for n in r.get("_frames_files", [])], cfg
     )
     totals: Counter = Counter()
     rows_rejected: Counter = Counter()

@@ -413,7 +413,7 @@ def read_track_file(path: str | Path) -> FileReadResult:
     if newline < 0 or (whole and not head[newline + 1 :].strip()):
         raise InputError(name, "file", "header only, no data rows")
     # pyarrow reads the file itself (no copy of it in memory); it skips a BOM and the header
-    read_options = pacsv.ReadOptions(column_names=names, skip_rows=1, block_size=1 << 24)
+    read_options = pacsv.ReadOptions(column_names=names, skip_rows=1, block_size=1 << 22)
     if layout == "pedestrian":
         ids = pacsv.read_csv(
             path,
