@@ -143,7 +143,8 @@ def project_onto_polyline_segments(
     ax, ay = line[:-1, 0], line[:-1, 1]
     dx, dy = np.diff(line[:, 0]), np.diff(line[:, 1])
     seg_len2 = dx * dx + dy * dy
-    inv_len2 = np.divide(1.0, seg_len2, out=np.zeros_like(seg_len2), where=seg_len2 > 0)
+    # segments shorter than a picometre are points (1 / len^2 would overflow to inf)
+    inv_len2 = np.divide(1.0, seg_len2, out=np.zeros_like(seg_len2), where=seg_len2 > 1e-24)
     seg_len = np.sqrt(seg_len2)
     cum = np.concatenate([[0.0], np.cumsum(seg_len)])
     n_seg = len(dx)

@@ -17,6 +17,7 @@ import os
 import time
 from collections import Counter
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -148,9 +149,10 @@ class FileOutcome:
     iterator of row-group-sized tables, so a large file never holds all its frames at once."""
 
     report: dict
-    interactions: pa.Table | None = None
+    interactions: pa.Table | Future | None = None  # a Future while still being computed
     frames: Iterator[pa.Table] | None = None
     paths: pa.Table | None = None
+    n_interactions: int = 0
 
 
 @dataclass
@@ -269,7 +271,7 @@ def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
             report["map"] = {"path": str(map_path), "error": str(err)}
             report["notes"].append(f"map unusable, using recorded paths: {err}")
     outcome = _pair_and_tabulate(path, result.scenario, table, tracks, cfg, lmap)
-    report["interactions"] = 0 if outcome.interactions is None else outcome.interactions.num_rows
+    report["interactions"] = outcome.n_interactions
     outcome.report = report
     return outcome
 
@@ -540,46 +542,6 @@ def _pair_and_tabulate(
     )
     source_of = np.full(starts.shape[0], "", dtype=object)
     source_of[paired] = sources
-    # path relation and PET once per unordered pair
-    xy_of = lambda sl: np.stack([table.x_m[sl], table.y_m[sl]], axis=1)  # noqa: E731
-    lo, hi = np.minimum(r, h), np.maximum(r, h)
-    pair_keys, pair_of = np.unique(lo * starts.shape[0] + hi, return_inverse=True)
-    in_pairs = np.unique(pair_keys // starts.shape[0]), np.unique(pair_keys % starts.shape[0])
-    needed = np.unique(np.concatenate(in_pairs))
-    resampled = dict(
-        zip(
-            needed.tolist(),
-            resample_tracks(
-                table.x_m[kin.concat_ranges(starts[needed], lengths[needed])],
-                table.y_m[kin.concat_ranges(starts[needed], lengths[needed])],
-                np.cumsum(lengths[needed]) - lengths[needed],
-                lengths[needed],
-                PATH_SPACING_M,
-                ic.path_conflict_distance_m,
-            ),
-            strict=True,
-        )
-    )
-
-    classes = np.empty(pair_keys.shape[0], dtype=object)
-    pets = np.empty(pair_keys.shape[0])
-    for j, key in enumerate(pair_keys.tolist()):
-        a, b = divmod(key, starts.shape[0])
-        sa = slice(starts[a], starts[a] + lengths[a])
-        sb = slice(starts[b], starts[b] + lengths[b])
-        rel = classify_paths(
-            xy_of(sa),
-            time_s[sa],
-            xy_of(sb),
-            time_s[sb],
-            ic.path_conflict_distance_m,
-            ic.path_parallel_angle_rad,
-            ic.path_shared_length_m,
-            spacing_m=PATH_SPACING_M,
-            resampled=(resampled[a], resampled[b]),
-        )
-        classes[j], pets[j] = rel.path_class, rel.pet_s
-    # the interactions table, column by column
     case = table.case_id[starts[r]]
     rid, hid = table.track_id[starts[r]], table.track_id[starts[h]]
     label = f"{scenario}/{path.stem}"
@@ -587,34 +549,82 @@ def _pair_and_tabulate(
         f"{label}/{c}/{a}-{b}"
         for c, a, b in zip(case.tolist(), rid.tolist(), hid.tolist(), strict=True)
     ]
-    length_med = _per_track_median(table.length_m, starts, lengths)
-    width_med = _per_track_median(table.width_m, starts, lengths)
-    pet = pets[pair_of]
-    columns = {
-        "interaction_id": ids,
-        "scenario": [scenario] * len(ids),
-        "source_file": [str(path)] * len(ids),
-        "case_id": case,
-        "robot_track_id": rid,
-        "human_track_id": hid,
-        "start_time_s": time_s[row_of(r, windows.first_frame)],
-        "end_time_s": time_s[row_of(r, windows.last_frame)],
-        "duration_s": (windows.last_frame - windows.first_frame + 1) * dt,
-        "overlap_start_time_s": time_s[row_of(r, windows.overlap_first_frame)],
-        "overlap_end_time_s": time_s[row_of(r, windows.overlap_last_frame)],
-        "min_distance_m": windows.min_distance_m,
-        "min_distance_time_s": time_s[row_of(r, windows.min_distance_frame)],
-        "path_class": classes[pair_of].tolist(),
-        "pet_s": pa.array(pet, mask=np.isnan(pet)),
-        "robot_length_m": length_med[r],
-        "robot_width_m": width_med[r],
-        "human_length_m": length_med[h],
-        "human_width_m": width_med[h],
-        "robot_path_source": source_of[r].tolist(),
-        "human_path_source": source_of[h].tolist(),
-        "n_frames": n_frames,
-    }
-    interactions = pa.Table.from_pydict(columns, schema=INTERACTIONS_SCHEMA)
+
+    def interactions_table() -> pa.Table:
+        """Path relations (Python loop over pairs, holds the GIL) and the interactions table;
+        run in a thread while the frames are built and encoded (which release it)."""
+        # path relation and PET once per unordered pair
+        xy_of = lambda sl: np.stack([table.x_m[sl], table.y_m[sl]], axis=1)  # noqa: E731
+        lo, hi = np.minimum(r, h), np.maximum(r, h)
+        pair_keys, pair_of = np.unique(lo * starts.shape[0] + hi, return_inverse=True)
+        in_pairs = np.unique(pair_keys // starts.shape[0]), np.unique(pair_keys % starts.shape[0])
+        needed = np.unique(np.concatenate(in_pairs))
+        resampled = dict(
+            zip(
+                needed.tolist(),
+                resample_tracks(
+                    table.x_m[kin.concat_ranges(starts[needed], lengths[needed])],
+                    table.y_m[kin.concat_ranges(starts[needed], lengths[needed])],
+                    np.cumsum(lengths[needed]) - lengths[needed],
+                    lengths[needed],
+                    PATH_SPACING_M,
+                    ic.path_conflict_distance_m,
+                ),
+                strict=True,
+            )
+        )
+
+        classes = np.empty(pair_keys.shape[0], dtype=object)
+        pets = np.empty(pair_keys.shape[0])
+        for j, key in enumerate(pair_keys.tolist()):
+            a, b = divmod(key, starts.shape[0])
+            sa = slice(starts[a], starts[a] + lengths[a])
+            sb = slice(starts[b], starts[b] + lengths[b])
+            rel = classify_paths(
+                xy_of(sa),
+                time_s[sa],
+                xy_of(sb),
+                time_s[sb],
+                ic.path_conflict_distance_m,
+                ic.path_parallel_angle_rad,
+                ic.path_shared_length_m,
+                spacing_m=PATH_SPACING_M,
+                resampled=(resampled[a], resampled[b]),
+            )
+            classes[j], pets[j] = rel.path_class, rel.pet_s
+        # the interactions table, column by column
+        length_med = _per_track_median(table.length_m, starts, lengths)
+        width_med = _per_track_median(table.width_m, starts, lengths)
+        pet = pets[pair_of]
+        columns = {
+            "interaction_id": ids,
+            "scenario": [scenario] * len(ids),
+            "source_file": [str(path)] * len(ids),
+            "case_id": case,
+            "robot_track_id": rid,
+            "human_track_id": hid,
+            "start_time_s": time_s[row_of(r, windows.first_frame)],
+            "end_time_s": time_s[row_of(r, windows.last_frame)],
+            "duration_s": (windows.last_frame - windows.first_frame + 1) * dt,
+            "overlap_start_time_s": time_s[row_of(r, windows.overlap_first_frame)],
+            "overlap_end_time_s": time_s[row_of(r, windows.overlap_last_frame)],
+            "min_distance_m": windows.min_distance_m,
+            "min_distance_time_s": time_s[row_of(r, windows.min_distance_frame)],
+            "path_class": classes[pair_of].tolist(),
+            "pet_s": pa.array(pet, mask=np.isnan(pet)),
+            "robot_length_m": length_med[r],
+            "robot_width_m": width_med[r],
+            "human_length_m": length_med[h],
+            "human_width_m": width_med[h],
+            "robot_path_source": source_of[r].tolist(),
+            "human_path_source": source_of[h].tolist(),
+            "n_frames": n_frames,
+        }
+        return pa.Table.from_pydict(columns, schema=INTERACTIONS_SCHEMA)
+
+    relations = ThreadPoolExecutor(max_workers=1)
+    interactions = relations.submit(interactions_table)
+    relations.shutdown(wait=False)
     # per-frame table: the window and up to frames_context_s either side within the overlap
     which = np.repeat(np.arange(len(ids), dtype=np.int32), n_frames)
     frame_ids = table.frame_id[rows_r]
@@ -651,7 +661,7 @@ def _pair_and_tabulate(
         },
         schema=PATHS_SCHEMA,
     )
-    return FileOutcome({}, interactions, frames, paths)
+    return FileOutcome({}, interactions, frames, paths, n_interactions=len(ids))
 
 
 FRAME_ROWS_PER_GROUP = 250_000
@@ -820,12 +830,6 @@ def _save_part(part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Conf
     group, never rewritten); interactions and paths are small, cached as Arrow IPC and
     combined into Parquet at the end."""
     part_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name in ("interactions", "paths"):
-        table = getattr(outcome, name)
-        if table is not None:
-            _write_arrow_atomic(table, part_dir / f"{name}.arrow")
-            written.append(name)
     frames_files = []
     if outcome.frames is not None:
         frames_dir.mkdir(parents=True, exist_ok=True)
@@ -836,6 +840,14 @@ def _save_part(part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Conf
             f"part-{part_dir.name}",
             _metadata(cfg, "frames"),
         )
+    if isinstance(outcome.interactions, Future):  # computed in a thread meanwhile
+        outcome.interactions = outcome.interactions.result()
+    written = []
+    for name in ("interactions", "paths"):
+        table = getattr(outcome, name)
+        if table is not None:
+            _write_arrow_atomic(table, part_dir / f"{name}.arrow")
+            written.append(name)
     report = {**outcome.report, "_tables": written, "_frames_files": frames_files}
     write_json_atomic(report, part_dir / "report.json")
     return report
@@ -853,8 +865,6 @@ def write_parquet_parts(
     chunks dealt round-robin and encoded by one thread per file (Parquet encoding releases
     the GIL, so a large recording's frames are written on both cores). Each file is written
     to a temporary name and renamed into place. Returns the file names."""
-    from concurrent.futures import Future, ThreadPoolExecutor
-
     if metadata:
         schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
     writers: list[tuple[Path, Path, pq.ParquetWriter]] = []

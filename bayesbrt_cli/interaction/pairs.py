@@ -298,9 +298,9 @@ class ResampledPath:
 
     ``xy`` (M, 2) m; ``heading_rad`` (M,) direction of travel; ``arc_m`` (M,) arc length;
     ``row`` (M,) the recorded row (within the track) each point was taken from; ``cell``
-    (M,) id of the square grid cell (side ``cell_m``) holding each point; ``near_cells``
-    sorted ids of those cells and their 8 neighbours: every place within ``cell_m`` of the
-    path lies in one of them.
+    (M,) id of the square grid cell (side ``cell_m``) holding each point; ``cells_sorted``
+    the same ids sorted (for binary search). A place within ``cell_m`` of the path lies in
+    a cell next to (or on) one of the path's cells.
     """
 
     xy: np.ndarray
@@ -308,7 +308,7 @@ class ResampledPath:
     arc_m: np.ndarray
     row: np.ndarray
     cell: np.ndarray
-    near_cells: np.ndarray
+    cells_sorted: np.ndarray
 
 
 _CELL_BITS = 22
@@ -367,8 +367,6 @@ def resample_tracks(
     out = []
     for j in range(k):
         sl = slice(first[j], first[j] + counts[j])
-        gx, gy = cx[sl], cy[sl]
-        near = ((gx[:, None] + _DX[None, :]) << _CELL_BITS) | (gy[:, None] + _DY[None, :])
         out.append(
             ResampledPath(
                 xy[sl],
@@ -376,14 +374,22 @@ def resample_tracks(
                 arc[rows[sl]],
                 rows[sl] - starts[j],
                 cell[sl],
-                np.sort(near, axis=None),
+                np.sort(cell[sl]),
             )
         )
     return out
 
 
-_DX = np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1], dtype=np.int64)
-_DY = np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1], dtype=np.int64)
+# the 3 x 3 neighbourhood of a cell id (cx << BITS | cy): the id plus these offsets
+_NEIGHBOURS = np.array(
+    [(dx << _CELL_BITS) + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64
+)
+
+
+def _next_to(path: ResampledPath, other: ResampledPath) -> np.ndarray:
+    """(M,) bool: points of ``path`` in a cell next to a cell of ``other``."""
+    around = (path.cell[:, None] + _NEIGHBOURS[None, :]).ravel()
+    return _in_sorted(around, other.cells_sorted).reshape(-1, _NEIGHBOURS.shape[0]).any(1)
 
 
 def resample_path(xy: np.ndarray, spacing_m: float = 1.0, cell_m: float = 1.5) -> ResampledPath:
@@ -435,10 +441,10 @@ def classify_paths(
     if pa.xy.shape[0] < 2 or pb.xy.shape[0] < 2:
         return none
     # grid cells: only points in cells next to the other path's cells can meet it
-    ia = np.flatnonzero(_in_sorted(pa.cell, pb.near_cells))
+    ia = np.flatnonzero(_next_to(pa, pb))
     if ia.size == 0:
         return none
-    ib = np.flatnonzero(_in_sorted(pb.cell, pa.near_cells))
+    ib = np.flatnonzero(_next_to(pb, pa))
     d2 = ((pa.xy[ia, None, :] - pb.xy[None, ib, :]) ** 2).sum(-1)
     pick = d2.argmin(1)
     nearest_b = ib[pick]
