@@ -1,0 +1,164 @@
+"""Time-dependent Hamilton-Jacobi(-Isaacs) solver for backward reachable tubes. Pure JAX.
+
+Solves, in backward time s = -tau >= 0 (Tian et al. 2022, eq. 1):
+
+    dV/ds = H(x, grad V),   V(x, 0) = l(x),   tube mode: V <- min(V, l) after every stage,
+
+so that {V(., T) <= 0} is the BRT over the horizon T. Space: upwind one-sided derivatives
+(:mod:`.schemes`) and the local Lax-Friedrichs numerical Hamiltonian
+
+    H_num = H(x, (p+ + p-) / 2) + sum_i alpha_i(x) (p+_i - p-_i) / 2
+
+(the sign of the dissipation is + because the equation is written dV/ds = H: for H = c p
+with c > 0 it reduces to the upwind c p+),
+
+with alpha_i >= max |dH/dp_i| given by the caller (independent of V here, so the time
+step is computed once). Time: forward Euler, TVD-RK2 (Heun) or TVD-RK3 (Shu-Osher), with
+dt = cfl / max_x sum_i alpha_i / dx_i, shortened so that an integer number of steps ends
+exactly at T. One compiled program per (grid, scheme, integrator, Hamiltonian): the
+problem parameters (e.g. a batch of human control boxes), the time step and the step
+count are traced values.
+
+Arrays may carry leading batch axes before the grid axes (a batch of bank members);
+``params`` broadcast against them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.schemes import SCHEMES, upwind_derivatives
+
+__all__ = ["INTEGRATORS", "SolverSettings", "TraceCounter", "solve_tube", "time_step"]
+
+INTEGRATORS = ("euler", "rk2", "rk3")
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Static choices of the numerical method."""
+
+    scheme: str = "eno2"
+    integrator: str = "rk2"
+    cfl: float = 0.75
+    tube: bool = True
+
+    def __post_init__(self) -> None:
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {SCHEMES}, got {self.scheme!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        if not 0 < self.cfl <= 1:
+            raise ValueError(f"cfl must be in (0, 1], got {self.cfl!r}")
+
+
+class TraceCounter:
+    """Counts how often the solver is traced (compiled); a test checks a bank compiles once."""
+
+    count = 0
+
+
+def time_step(alphas, grid: Grid, horizon_s: float, cfl: float) -> tuple[float, int]:
+    """(dt, n_steps) with n_steps * dt == horizon_s and dt <= the CFL limit."""
+    rate = sum(
+        np.asarray(a, dtype=np.float64) / h for a, h in zip(alphas, grid.spacing, strict=True)
+    )
+    limit = cfl / max(float(np.max(rate)), 1e-12)
+    n_steps = max(1, math.ceil(horizon_s / limit - 1e-9))
+    return horizon_s / n_steps, n_steps
+
+
+def _numerical_hamiltonian(values, hamiltonian, coords, params, alphas, grid, scheme):
+    derivs = upwind_derivatives(values, grid, scheme)
+    mid = tuple(0.5 * (left + right) for left, right in derivs)
+    h = hamiltonian(coords, mid, params)
+    for (left, right), alpha in zip(derivs, alphas, strict=True):
+        h = h + alpha * 0.5 * (right - left)  # + : dV/ds = H (not V_t + H = 0)
+    return h
+
+
+@partial(jax.jit, static_argnames=("hamiltonian", "grid", "settings"))
+def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, grid, settings):
+    TraceCounter.count += 1  # runs only while tracing
+    rhs = partial(
+        _numerical_hamiltonian,
+        hamiltonian=hamiltonian,
+        coords=coords,
+        params=params,
+        alphas=alphas,
+        grid=grid,
+        scheme=settings.scheme,
+    )
+    post = (lambda v: jnp.minimum(v, target)) if settings.tube else (lambda v: v)
+    # Shu-Osher form: stage k computes a_k v_step_start + b_k (v + dt H(v)). One stage per
+    # loop iteration, so XLA fuses one right-hand side per iteration (two stages in one
+    # body made XLA recompute the first one per neighbour: FACTS.md).
+    a, b = _STAGES[settings.integrator]
+    n_stages = len(a)
+    a = jnp.asarray(a, values.dtype)
+    b = jnp.asarray(b, values.dtype)
+
+    def stage(i, carry):
+        start, v = carry
+        k = i % n_stages
+        start = jnp.where(k == 0, v, start)
+        v = post(a[k] * start + b[k] * (v + dt * rhs(v)))
+        return start, v
+
+    return jax.lax.fori_loop(0, n_steps * n_stages, stage, (values, values))[1]
+
+
+_STAGES = {
+    "euler": ((0.0,), (1.0,)),
+    "rk2": ((0.0, 0.5), (1.0, 0.5)),
+    "rk3": ((0.0, 0.75, 1.0 / 3.0), (1.0, 0.25, 2.0 / 3.0)),
+}
+
+
+def solve_tube(
+    hamiltonian: Callable,
+    target: jnp.ndarray,
+    grid: Grid,
+    coords: tuple,
+    params,
+    alphas: tuple,
+    horizon_s: float,
+    settings: SolverSettings = SolverSettings(),
+    batch_shape: tuple[int, ...] = (),
+) -> tuple[jnp.ndarray, dict]:
+    """Solve the tube for one or a batch of parameter sets.
+
+    Args:
+      hamiltonian: ``f(coords, grads, params) -> H`` (a module-level function: it is a
+        static argument of the compiled program).
+      target: (*grid.shape) l(x); the initial value and, in tube mode, the obstacle.
+      coords: the grid's node coordinates, each broadcastable to the grid.
+      params: a pytree of arrays broadcastable to ``batch_shape + grid.shape``.
+      alphas: dissipation coefficients per axis, broadcastable to the grid (shared).
+      batch_shape: leading batch axes of the result.
+    Returns:
+      (values (*batch_shape, *grid.shape) at s = horizon_s, info with dt and n_steps).
+    """
+    dt, n_steps = time_step(alphas, grid, horizon_s, settings.cfl)
+    values = jnp.broadcast_to(target, (*batch_shape, *grid.shape))
+    out = _solve(
+        values,
+        target,
+        coords,
+        params,
+        alphas,
+        jnp.asarray(dt, target.dtype),
+        n_steps,
+        hamiltonian=hamiltonian,
+        grid=grid,
+        settings=settings,
+    )
+    return out, {"dt_s": dt, "n_steps": n_steps}

@@ -1,0 +1,322 @@
+"""The HJ reachability core against analytic solutions, brute force and invariants."""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bayesbrt_cli.reach.brt import Footprints, relative_target, solve_relative_brts
+from bayesbrt_cli.reach.dynamics import (
+    HumanBox,
+    RelativeDynamics,
+    hamiltonian,
+    optimal_robot_control,
+)
+from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.schemes import upwind_derivatives
+from bayesbrt_cli.reach.solver import SolverSettings, TraceCounter, solve_tube
+from bayesbrt_cli.reach.target import box_signed_distance
+
+# --------------------------------------------------------------------------- analytic
+
+
+def _disk_translation(n: int, scheme: str, integrator: str):
+    """x' = d, |d| <= D (the human's disturbance): the BRT of the disk |x| <= r grows at
+    speed D, V(x, s) = |x| - r - D s exactly."""
+    # float32, the production precision
+    g = Grid((-4.0, -4.0), (4.0, 4.0), (n, n), (False, False))
+    x, y = g.axes_broadcast(np.float32)
+    target = jnp.broadcast_to(jnp.sqrt(x**2 + y**2) - 1.0, g.shape)
+    alphas = (jnp.ones((1, 1)), jnp.ones((1, 1)))
+    values, _ = solve_tube(
+        _disk_hamiltonian, target, g, (x, y), jnp.asarray(1.0), alphas, 1.0,
+        SolverSettings(scheme=scheme, integrator=integrator),
+    )  # fmt: skip
+    r = np.broadcast_to(np.sqrt(x**2 + y**2), g.shape)
+    band = (r > 1.5) & (r < 2.5)  # around the zero level r = 2
+    return float(np.abs(np.asarray(values) - (r - 2.0))[band].max())
+
+
+def _disk_hamiltonian(coords, grads, speed):
+    p1, p2 = grads
+    return -speed * jnp.sqrt(p1 * p1 + p2 * p2)
+
+
+@pytest.mark.parametrize(
+    ("scheme", "integrator", "min_order"), [("first_order", "euler", 0.9), ("eno2", "rk2", 1.6)]
+)
+def test_a_disk_target_grows_at_the_disturbance_speed_with_the_expected_order(
+    scheme: str, integrator: str, min_order: float
+) -> None:
+    errors = [_disk_translation(n, scheme, integrator) for n in (41, 81, 161)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert (orders > min_order).all(), (errors, orders)
+    assert errors[-1] < (0.03 if scheme == "first_order" else 0.002)
+
+
+def _interval_game(coords, grads, params):
+    (p,) = grads
+    control, disturbance = params
+    return control * jnp.abs(p) - disturbance * jnp.abs(p)  # max_u min_d p (u + d)
+
+
+@pytest.mark.parametrize(("control", "disturbance"), [(0.5, 1.5), (1.5, 0.5)])
+def test_a_one_dimensional_pursuit_grows_only_when_the_human_is_faster(
+    control: float, disturbance: float
+) -> None:
+    """x' = u + d, |u| <= U (robot, maximises), |d| <= D (human): the BRT of |x| <= 1 is
+    |x| <= 1 + max(D - U, 0) s."""
+    g = Grid((-5.0,), (5.0,), (201,), (False,))
+    (x,) = g.axes_broadcast(np.float32)
+    target = jnp.abs(jnp.asarray(x)) - 1.0
+    alphas = (jnp.full((1,), control + disturbance),)
+    params = (jnp.asarray(control), jnp.asarray(disturbance))
+    values, _ = solve_tube(_interval_game, target, g, (x,), params, alphas, 1.5, SolverSettings())
+    growth = max(disturbance - control, 0.0) * 1.5
+    inside = np.abs(x) <= 1.0 + growth - 0.1
+    outside = np.abs(x) >= 1.0 + growth + 0.1
+    assert (np.asarray(values)[inside] <= 0).all() and (np.asarray(values)[outside] > 0).all()
+
+
+def test_eno2_is_exact_for_a_quadratic_away_from_the_ends() -> None:
+    g = Grid((-1.0,), (1.0,), (21,), (False,))
+    x = g.axis(0)
+    ((left, right),) = upwind_derivatives(jnp.asarray(3 * x**2 - x), g, "eno2")
+    np.testing.assert_allclose(np.asarray(left)[2:-2], 6 * x[2:-2] - 1, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(right)[2:-2], 6 * x[2:-2] - 1, atol=1e-5)
+
+
+def test_periodic_derivatives_wrap_around() -> None:
+    g = Grid((-math.pi,), (math.pi,), (64,), (True,))
+    x = g.axis(0)
+    ((left, right),) = upwind_derivatives(jnp.asarray(np.sin(x)), g, "eno2")
+    np.testing.assert_allclose(np.asarray(left), np.cos(x), atol=5e-3)
+    np.testing.assert_allclose(np.asarray(right), np.cos(x), atol=5e-3)
+
+
+# --------------------------------------------------------------------------- target
+
+
+def test_footprint_distance_of_cars_side_by_side_and_in_line() -> None:
+    # side by side at 2.1 m between centres (the closest real pass): 0.3 m apart, not a hit
+    assert float(box_signed_distance(0.0, 2.1, 0.0, 4.6, 1.8, 4.6, 1.8)) == pytest.approx(
+        0.3, abs=1e-6
+    )
+    assert float(box_signed_distance(6.0, 0.0, 0.0, 4.6, 1.8, 4.6, 1.8)) == pytest.approx(
+        1.4, abs=1e-6
+    )
+    # overlapping by 0.5 m lengthwise: penetration depth 0.5
+    assert float(box_signed_distance(4.1, 0.0, 0.0, 4.6, 1.8, 4.6, 1.8)) == pytest.approx(
+        -0.5, abs=1e-6
+    )
+    # crossing at right angles, corner to corner along the diagonal
+    d = float(
+        box_signed_distance(2.3 + 0.9 + 3.0, 0.9 + 2.3 + 4.0, math.pi / 2, 4.6, 1.8, 4.6, 1.8)
+    )
+    assert d == pytest.approx(5.0, abs=1e-6)
+
+
+def test_footprint_distance_matches_brute_force_on_random_poses(rng: np.random.Generator) -> None:
+    def outline(cx, cy, psi, length, width, n=200):
+        t = np.linspace(-0.5, 0.5, n)
+        pts = np.concatenate(
+            [
+                np.stack([t * length, np.full(n, width / 2)], 1),
+                np.stack([t * length, np.full(n, -width / 2)], 1),
+                np.stack([np.full(n, length / 2), t * width], 1),
+                np.stack([np.full(n, -length / 2), t * width], 1),
+            ]
+        )
+        c, s = math.cos(psi), math.sin(psi)
+        return pts @ np.array([[c, s], [-s, c]]) + [cx, cy]
+
+    for _ in range(60):
+        px, py, psi = rng.uniform(-8, 8), rng.uniform(-5, 5), rng.uniform(-math.pi, math.pi)
+        got = float(box_signed_distance(px, py, psi, 4.6, 1.8, 4.4, 1.7))
+        a, b = outline(0, 0, 0, 4.6, 1.8), outline(px, py, psi, 4.4, 1.7)
+        brute = np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1)).min()
+        if got > 0:
+            assert got == pytest.approx(brute, abs=0.03)
+        else:
+            # overlapping: some point of one outline lies inside the other box
+            c, s = math.cos(psi), math.sin(psi)
+            local = (a - [px, py]) @ np.array([[c, -s], [s, c]])
+            inside = (np.abs(local[:, 0]) <= 2.2) & (np.abs(local[:, 1]) <= 0.85)
+            inside_r = (np.abs(b[:, 0]) <= 2.3) & (np.abs(b[:, 1]) <= 0.9)
+            assert inside.any() or inside_r.any()
+            assert -got <= 2.3 + 0.9  # a penetration depth, bounded by the boxes
+
+
+# --------------------------------------------------------------------------- Hamiltonian
+
+DYN = RelativeDynamics(v_max_mps=14.0)
+BOX = HumanBox(jnp.asarray(-3.0), jnp.asarray(1.5), jnp.asarray(-0.4), jnp.asarray(0.25))
+
+
+def _brute_force_hamiltonian(x, p, box: HumanBox, dyn: RelativeDynamics) -> float:
+    px, py, psi, vr, vh = x
+    best = -np.inf
+    ar_lo = 0.0 if vr <= dyn.v_min_mps else dyn.a_r_lo
+    ar_hi = 0.0 if vr >= dyn.v_max_mps else dyn.a_r_hi
+    ah_lo = max(float(box.a_lo), 0.0) if vh <= dyn.v_min_mps else float(box.a_lo)
+    ah_hi = min(float(box.a_hi), 0.0) if vh >= dyn.v_max_mps else float(box.a_hi)
+    for beta in np.linspace(-dyn.beta_max_rad, dyn.beta_max_rad, 4001):
+        for ar in (ar_lo, ar_hi):
+            worst = np.inf
+            for ah in (ah_lo, ah_hi):
+                for w in (float(box.w_lo), float(box.w_hi)):
+                    f = (
+                        vr / dyn.lr_m * math.sin(beta) * py
+                        + vh * math.cos(psi)
+                        - vr * math.cos(beta),
+                        -vr / dyn.lr_m * math.sin(beta) * px
+                        + vh * math.sin(psi)
+                        - vr * math.sin(beta),
+                        w - vr / dyn.lr_m * math.sin(beta),
+                        ar,
+                        ah,
+                    )
+                    worst = min(worst, float(np.dot(p, f)))
+            best = max(best, worst)
+    return best
+
+
+def test_closed_form_hamiltonian_equals_brute_force_max_min(rng: np.random.Generator) -> None:
+    for k in range(25):
+        x = (
+            rng.uniform(-20, 20),
+            rng.uniform(-20, 20),
+            rng.uniform(-math.pi, math.pi),
+            rng.uniform(0, 14),
+            rng.uniform(0, 14),
+        )
+        if k < 4:  # speeds at the limits: saturation
+            x = (*x[:3], (0.0, 14.0)[k % 2], (14.0, 0.0)[k // 2 % 2])
+        p = rng.normal(size=5)
+        got = float(
+            hamiltonian(
+                tuple(jnp.asarray(v) for v in x), tuple(jnp.asarray(v) for v in p), BOX, DYN
+            )
+        )
+        assert got == pytest.approx(
+            _brute_force_hamiltonian(x, p, BOX, DYN), abs=2e-4 * (1 + abs(got))
+        )
+
+
+def test_the_optimal_robot_control_attains_the_hamiltonian(rng: np.random.Generator) -> None:
+    for _ in range(20):
+        x = tuple(
+            rng.uniform(lo, hi) for lo, hi in ((-20, 20), (-20, 20), (-3, 3), (0.5, 13), (0.5, 13))
+        )
+        p = rng.normal(size=5)
+        accel, steer = optimal_robot_control(
+            tuple(jnp.asarray(v) for v in x), tuple(jnp.asarray(v) for v in p), DYN
+        )
+        beta = math.atan(DYN.lr_m / (DYN.lr_m + DYN.lf_m) * math.tan(float(steer)))
+        px, py, psi, vr, vh = x
+        robot = (
+            p[0] * (vr / DYN.lr_m * math.sin(beta) * py - vr * math.cos(beta))
+            + p[1] * (-vr / DYN.lr_m * math.sin(beta) * px - vr * math.sin(beta))
+            - p[2] * vr / DYN.lr_m * math.sin(beta)
+            + p[3] * float(accel)
+        )
+        human = (
+            min(p[4] * -3.0, p[4] * 1.5)
+            + min(p[2] * -0.4, p[2] * 0.25)
+            + vh * (p[0] * math.cos(psi) + p[1] * math.sin(psi))
+        )
+        h = float(
+            hamiltonian(
+                tuple(jnp.asarray(v) for v in x), tuple(jnp.asarray(v) for v in p), BOX, DYN
+            )
+        )
+        assert robot + human == pytest.approx(h, abs=1e-4 * (1 + abs(h)))
+
+
+# --------------------------------------------------------------------------- 5-D invariants
+
+TINY = Grid(
+    (-12.0, -8.0, -math.pi, 0.0, 0.0),
+    (12.0, 8.0, math.pi, 10.0, 10.0),
+    (17, 17, 12, 5, 5),
+    (False, False, True, False, False),
+)
+TINY_DYN = RelativeDynamics(v_max_mps=10.0)
+FULL = (-4.0, 2.0, -0.6, 0.6)
+FAST = SolverSettings(scheme="first_order", integrator="euler")
+
+
+@pytest.fixture(scope="module")
+def tiny_bank() -> dict:
+    boxes = np.array(
+        [
+            FULL,
+            (-2.0, 1.0, -0.6, 0.6),
+            (-2.0, 1.0, -0.2, 0.3),
+            (-2.0, 1.0, -0.3, 0.2),
+            (-1.0, 0.5, -0.1, 0.1),
+        ]
+    )
+    values, info = solve_relative_brts(TINY, TINY_DYN, boxes, FULL, 1.0, settings=FAST)
+    return {
+        "boxes": boxes,
+        "values": np.asarray(values),
+        "info": info,
+        "target": np.asarray(relative_target(TINY, Footprints())),
+    }
+
+
+def test_the_brt_contains_the_target(tiny_bank: dict) -> None:
+    assert (tiny_bank["values"] <= tiny_bank["target"][None] + 1e-6).all()
+    assert np.isfinite(tiny_bank["values"]).all()
+
+
+def test_a_wider_human_box_never_gives_a_smaller_brt(tiny_bank: dict) -> None:
+    v = tiny_bank["values"]
+    # box 0 contains 1 contains 2 and 3, which contain 4
+    for wide, narrow in ((0, 1), (1, 2), (1, 3), (2, 4), (3, 4), (0, 4)):
+        assert not ((v[narrow] <= 0) & (v[wide] > 0)).any(), (wide, narrow)
+        assert (v[wide] <= v[narrow] + 0.05).all()  # values with a small tolerance (FACTS.md)
+    assert (v[0] <= 0).sum() > (v[4] <= 0).sum()  # and the difference is real
+
+
+def test_the_brt_grows_with_the_horizon() -> None:
+    short, _ = solve_relative_brts(TINY, TINY_DYN, np.array([FULL]), FULL, 0.5, settings=FAST)
+    long, _ = solve_relative_brts(TINY, TINY_DYN, np.array([FULL]), FULL, 1.0, settings=FAST)
+    short, long = np.asarray(short), np.asarray(long)
+    assert not ((short <= 0) & (long > 0)).any()
+    assert (long <= 0).sum() > (short <= 0).sum()
+
+
+def test_mirror_symmetry_py_and_psi_with_the_yaw_rate_box_mirrored(tiny_bank: dict) -> None:
+    v = tiny_bank["values"]
+    # box 2 (w in [-0.2, 0.3]) and box 3 (w in [-0.3, 0.2]) are mirror images
+    n_psi = TINY.shape[2]
+    mirror_psi = (-np.arange(n_psi)) % n_psi  # -(-pi + k d) = -pi + (n - k) d
+    mirrored = v[3][:, ::-1][:, :, mirror_psi]
+    np.testing.assert_allclose(v[2], mirrored, atol=1e-4)
+
+
+def test_the_solution_does_not_depend_on_where_the_periodic_axis_starts() -> None:
+    d = 2 * math.pi / TINY.shape[2]
+    shifted = Grid(
+        TINY.lo[:2] + (-math.pi + 3 * d,) + TINY.lo[3:],
+        TINY.hi[:2] + (math.pi + 3 * d,) + TINY.hi[3:],
+        TINY.shape,
+        TINY.periodic,
+    )
+    a, _ = solve_relative_brts(TINY, TINY_DYN, np.array([FULL]), FULL, 1.0, settings=FAST)
+    b, _ = solve_relative_brts(shifted, TINY_DYN, np.array([FULL]), FULL, 1.0, settings=FAST)
+    np.testing.assert_allclose(np.roll(np.asarray(a), -3, axis=3), np.asarray(b), atol=1e-4)
+
+
+def test_a_bank_of_boxes_compiles_once() -> None:
+    boxes = np.array([FULL, (-1.0, 1.0, -0.2, 0.2)])
+    solve_relative_brts(TINY, TINY_DYN, boxes, FULL, 1.0, settings=FAST)
+    before = TraceCounter.count
+    for shift in (0.1, 0.2, 0.3):
+        solve_relative_brts(TINY, TINY_DYN, boxes - [shift, 0, 0, 0], FULL, 1.0, settings=FAST)
+    assert TraceCounter.count == before
