@@ -126,11 +126,58 @@ def _not_yet(command: str, planned: str) -> None:
 
 @app.command("build-bank")
 def build_bank(
-    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Bank folder.")] = None,
+    config: Annotated[
+        Path, typer.Option("--config", help="Method config (TOML), e.g. configs/demo.toml.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Bank folder (created; a rerun resumes).")],
+    workers: Annotated[
+        int, typer.Option("--workers", help="Processes solving batches in parallel.")
+    ] = 1,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
-    """Precompute the bank of 5-D BRTs (not implemented yet: exits 3)."""
-    _not_yet("build-bank", "HJI reachability, issue 3")
+    """Precompute the bank of 5-D BRTs, one per box of human control bounds."""
+    from bayesbrt_cli.bank import build_bank as run_build
+    from bayesbrt_cli.config import load_config
+
+    cfg = _run(lambda: load_config(config))
+    manifest = _run(lambda: run_build(cfg, out, workers=workers, progress=not quiet))
+    mono = manifest["monotonicity"]
+    typer.echo(
+        f"build-bank: {manifest['entries']} BRTs on a {'x'.join(map(str, manifest['grid']['shape']))} grid "
+        f"({manifest['timings']['entries_reused']} reused), {manifest['timings']['seconds_per_entry_mean']:.2f} s "
+        f"per BRT; monotonicity {'ok' if mono['ok'] else 'VIOLATED'} ({mono['pairs_checked']} pairs, "
+        f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g}); "
+        f"wrote {out / 'manifest.json'}"
+    )
+
+
+@app.command("bank-info")
+def bank_info(
+    bank: Annotated[Path, typer.Argument(help="Bank folder.")],
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Draw a (px, py) slice to this PNG/PDF.")
+    ] = None,
+    entry: Annotated[int, typer.Option("--entry", help="Entry drawn beside the full box.")] = -1,
+    psi: Annotated[float, typer.Option("--psi", help="Slice: relative heading, rad.")] = 0.0,
+    v_r: Annotated[float, typer.Option("--v-r", help="Slice: robot speed, m/s.")] = 6.0,
+    v_h: Annotated[float, typer.Option("--v-h", help="Slice: human speed, m/s.")] = 6.0,
+) -> None:
+    """Print a bank's manifest; optionally draw a slice (full box vs a chosen entry)."""
+    import json as _json
+
+    from bayesbrt_cli.bank import load_bank
+
+    b = _run(lambda: load_bank(bank))
+    m = dict(b.manifest)
+    m.pop("config", None)
+    typer.echo(_json.dumps(m, indent=2))
+    if plot is not None:
+        from bayesbrt_cli.report.figures import bank_slice_figure
+
+        chosen = entry if entry >= 0 else len(b.boxes) - 1
+        fig = _run(lambda: bank_slice_figure(b, [0, chosen], psi, v_r, v_h))
+        fig.savefig(plot, dpi=120)
+        typer.echo(f"wrote {plot}")
 
 
 @app.command()

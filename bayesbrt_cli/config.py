@@ -112,12 +112,112 @@ class IngestConfig:
         return n + 1 if n % 2 == 0 else n
 
 
+SCHEMES = ("first_order", "eno2")
+INTEGRATORS = ("euler", "rk2", "rk3")
+DTYPES = ("float32", "float64")
+
+
+@dataclass(frozen=True)
+class ReachConfig:
+    """The BRT bank: grid, horizon, solver, robot controls, the human box lattice.
+
+    Robot controls from Li et al. 2020 (same relative dynamics; FACTS.md): acceleration in
+    [-5, 3] m/s^2, slip angle |beta_r| <= 0.325 rad. The full human box spans the real
+    data's smoothed controls (p0.1 / p99.9 about -3.0 / 3.1 m/s^2 and -0.53 / 0.55 rad/s,
+    FACTS.md) with margin: a in [-4, 3], w in [-0.6, 0.6]. Defaults are the ``paper``
+    preset (configs/paper.toml).
+    """
+
+    px_half_extent_m: float = 20.0  # px in [-20, 20] m
+    py_half_extent_m: float = 20.0
+    n_px: int = 41
+    n_py: int = 41
+    n_psi: int = 24  # periodic: spacing 2 pi / n_psi
+    v_max_mps: float = 14.0  # both speeds in [0, v_max]
+    n_v: int = 12
+    horizon_s: float = 2.0
+    scheme: str = "eno2"
+    integrator: str = "rk2"
+    cfl: float = 0.75
+    dtype: str = "float32"
+    a_r_lo_mps2: float = -5.0
+    a_r_hi_mps2: float = 3.0
+    beta_max_rad: float = 0.325
+    a_h_levels_mps2: tuple[float, ...] = (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
+    w_h_levels_radps: tuple[float, ...] = (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6)
+    memory_budget_mb: float = 6000.0  # per batch of bank entries solved together
+
+    def __post_init__(self) -> None:
+        for name in (
+            "px_half_extent_m",
+            "py_half_extent_m",
+            "v_max_mps",
+            "horizon_s",
+            "cfl",
+            "a_r_hi_mps2",
+            "beta_max_rad",
+            "memory_budget_mb",
+        ):
+            _positive(f"reach.{name}", getattr(self, name))
+        for name in ("n_px", "n_py", "n_psi", "n_v"):
+            value = getattr(self, name)
+            _require(
+                isinstance(value, int) and value >= 3,
+                f"reach.{name} must be an integer >= 3, got {value!r}",
+            )
+        _require(
+            self.scheme in SCHEMES, f"reach.scheme must be one of {SCHEMES}, got {self.scheme!r}"
+        )
+        _require(
+            self.integrator in INTEGRATORS,
+            f"reach.integrator must be one of {INTEGRATORS}, got {self.integrator!r}",
+        )
+        _require(self.dtype in DTYPES, f"reach.dtype must be one of {DTYPES}, got {self.dtype!r}")
+        _require(self.cfl <= 1.0, f"reach.cfl must be <= 1, got {self.cfl!r}")
+        _require(
+            self.a_r_lo_mps2 < 0,
+            f"reach.a_r_lo_mps2 must be negative (braking), got {self.a_r_lo_mps2!r}",
+        )
+        _require(
+            self.beta_max_rad < math.pi / 2,
+            f"reach.beta_max_rad must be < pi/2, got {self.beta_max_rad!r}",
+        )
+        for name in ("a_h_levels_mps2", "w_h_levels_radps"):
+            levels = getattr(self, name)
+            _require(
+                len(levels) >= 2 and all(b > a for a, b in zip(levels, levels[1:], strict=False)),
+                f"reach.{name} must be at least two strictly increasing levels (lo < hi), got {list(levels)!r}",
+            )
+
+    @property
+    def full_box(self) -> tuple[float, float, float, float]:
+        """(a_lo, a_hi, w_lo, w_hi): the first and last levels."""
+        a, w = self.a_h_levels_mps2, self.w_h_levels_radps
+        return (a[0], a[-1], w[0], w[-1])
+
+    @property
+    def spacing_m(self) -> tuple[float, float]:
+        return (
+            2 * self.px_half_extent_m / (self.n_px - 1),
+            2 * self.py_half_extent_m / (self.n_py - 1),
+        )
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole method configuration. Later stages add their sections here."""
 
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     ingest: IngestConfig = field(default_factory=IngestConfig)
+    reach: ReachConfig = field(default_factory=ReachConfig)
+
+    def __post_init__(self) -> None:
+        dx, dy = self.reach.spacing_m
+        _require(
+            max(dx, dy) <= self.vehicle.width_m,
+            f"reach grid too coarse for the footprint: spacing {max(dx, dy):.3g} m exceeds the car width "
+            f"{self.vehicle.width_m!r} m (raise reach.n_px / reach.n_py)",
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -164,6 +264,12 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
                 and not isinstance(value, bool)
             ):
                 values = {**values, key: float(value)}
+            elif isinstance(default, tuple) and isinstance(value, list):
+                if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+                    raise ConfigError(
+                        f"{source}: {section}.{key} must be a list of numbers, got {value!r}"
+                    )
+                values = {**values, key: tuple(float(v) for v in value)}
             elif type(default) is not type(value):
                 raise ConfigError(
                     f"{source}: {section}.{key} must be {type(default).__name__}, got {value!r}"
@@ -172,7 +278,10 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
             kwargs[section] = cls(**values)
         except ConfigError as err:
             raise ConfigError(f"{source}: {err}") from None
-    return Config(**kwargs)
+    try:
+        return Config(**kwargs)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
 
 
 def load_config(path: str | Path | None) -> Config:

@@ -1,0 +1,399 @@
+"""The ``build-bank`` stage and the bank on disk: one BRT per box of human control bounds.
+
+Layout of a bank folder::
+
+    manifest.json        format, config hash and config, grid, dynamics, solver, time step,
+                         timings, machine, the monotonicity check, the storage error bound
+    index.parquet        entry, a_lo, a_hi, w_lo, w_hi (m/s^2, rad/s), file, sha256,
+                         v_min, v_max, brt_fraction
+    entries/NNNN.npy     V at the horizon, float16, shape = grid (memory-mappable, no pickle)
+    entries/NNNN.json    that entry's checksum and range, written after it (resume marker)
+
+Storage: float16 keeps the sign of every value (the BRT {V <= 0} is exactly that of the
+float32 solution) and its rounding error is at most 2^-11 |V| (about 0.05 % of the value:
+5 mm at 10 m, 0.5 mm at 1 m from the boundary), so it vanishes at the zero level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bayesbrt_cli import __version__
+from bayesbrt_cli.config import Config
+from bayesbrt_cli.errors import BayesbrtError, UsageError
+
+BANK_FORMAT = "bayesbrt-bank/1"
+BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
+INDEX_SCHEMA = pa.schema(
+    [
+        ("entry", pa.int64()),
+        ("a_lo_mps2", pa.float64()),
+        ("a_hi_mps2", pa.float64()),
+        ("w_lo_radps", pa.float64()),
+        ("w_hi_radps", pa.float64()),
+        ("file", pa.string()),
+        ("sha256", pa.string()),
+        ("v_min", pa.float64()),
+        ("v_max", pa.float64()),
+        ("brt_fraction", pa.float64()),
+    ]
+)
+
+
+class BankError(BayesbrtError):
+    """A bank that cannot be used: missing, from another config, or corrupted."""
+
+
+def reach_problem(cfg: Config):
+    """(grid, dynamics, footprints, solver settings, numpy dtype) from the config."""
+    import math
+
+    from bayesbrt_cli.reach.brt import Footprints
+    from bayesbrt_cli.reach.dynamics import RelativeDynamics
+    from bayesbrt_cli.reach.grid import Grid
+    from bayesbrt_cli.reach.solver import SolverSettings
+
+    r, v = cfg.reach, cfg.vehicle
+    grid = Grid(
+        (-r.px_half_extent_m, -r.py_half_extent_m, -math.pi, 0.0, 0.0),
+        (r.px_half_extent_m, r.py_half_extent_m, math.pi, r.v_max_mps, r.v_max_mps),
+        (r.n_px, r.n_py, r.n_psi, r.n_v, r.n_v),
+        (False, False, True, False, False),
+    )
+    dyn = RelativeDynamics(
+        lr_m=v.lr_m,
+        lf_m=v.lf_m,
+        beta_max_rad=r.beta_max_rad,
+        a_r_lo=r.a_r_lo_mps2,
+        a_r_hi=r.a_r_hi_mps2,
+        v_min_mps=0.0,
+        v_max_mps=r.v_max_mps,
+    )
+    feet = Footprints(v.length_m, v.width_m, v.length_m, v.width_m)
+    settings = SolverSettings(scheme=r.scheme, integrator=r.integrator, cfl=r.cfl)
+    return grid, dyn, feet, settings, np.dtype(r.dtype)
+
+
+def bank_config_hash(cfg: Config) -> str:
+    return cfg.section_hash("vehicle", "reach")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write_atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _save_npy(path: Path, values: np.ndarray) -> None:
+    with path.open("wb") as f:
+        np.save(f, values, allow_pickle=False)
+
+
+def _entry_done(entries: Path, k: int) -> dict | None:
+    """The sidecar of a finished entry whose file still matches its checksum."""
+    meta, data = entries / f"{k:04d}.json", entries / f"{k:04d}.npy"
+    try:
+        info = json.loads(meta.read_text())
+        if info.get("sha256") == _sha256(data):
+            return info
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def _solve_batch(cfg: Config, boxes: np.ndarray, ids: list[int], entries: Path) -> list[dict]:
+    """Solve a batch of boxes in one compiled program and store each entry atomically."""
+    import jax
+
+    from bayesbrt_cli.reach.brt import solve_relative_brts
+
+    grid, dyn, feet, settings, dtype = reach_problem(cfg)
+    if dtype == np.float64:
+        jax.config.update("jax_enable_x64", True)
+    t0 = time.perf_counter()
+    values, info = solve_relative_brts(
+        grid, dyn, boxes[ids], cfg.reach.full_box, cfg.reach.horizon_s, feet, settings, dtype=dtype
+    )
+    values = np.asarray(values)
+    seconds = (time.perf_counter() - t0) / len(ids)
+    out = []
+    for j, k in enumerate(ids):
+        v = values[j].astype(np.float16)
+        data = entries / f"{k:04d}.npy"
+        _write_atomic(data, lambda p, v=v: _save_npy(p, v))
+        rec = {
+            "entry": k,
+            "sha256": _sha256(data),
+            "v_min": float(values[j].min()),
+            "v_max": float(values[j].max()),
+            "brt_fraction": float((values[j] <= 0).mean()),
+            "seconds": seconds,
+            "dt_s": info["dt_s"],
+            "n_steps": info["n_steps"],
+        }
+        _write_atomic(entries / f"{k:04d}.json", lambda p, rec=rec: p.write_text(json.dumps(rec)))
+        out.append(rec)
+    return out
+
+
+def _refuse_other_config(out: Path, cfg: Config) -> None:
+    manifest = out / "manifest.json"
+    if not manifest.is_file():
+        return
+    try:
+        old = json.loads(manifest.read_text())
+    except ValueError:
+        raise BankError(
+            f"{manifest}: not valid JSON; remove the folder or choose another --out"
+        ) from None
+    if old.get("config_hash") == bank_config_hash(cfg):
+        return
+    new = {"vehicle": dataclasses.asdict(cfg.vehicle), "reach": dataclasses.asdict(cfg.reach)}
+    diffs = [
+        f"{section}.{key}: {old.get('config', {}).get(section, {}).get(key)!r} -> {value!r}"
+        for section, values in new.items()
+        for key, value in values.items()
+        if json.dumps(old.get("config", {}).get(section, {}).get(key)) != json.dumps(value)
+    ]
+    raise UsageError(
+        f"{out}: holds a bank built under another config ({', '.join(diffs[:8]) or 'unknown fields'}); "
+        "choose another --out or remove it"
+    )
+
+
+def _monotonicity(entries: Path, boxes: np.ndarray, tolerance: float) -> dict:
+    """Nesting of the zero sets and values for every pair of boxes one level step apart."""
+    pairs = 0
+    nesting_violations = 0
+    worst = 0.0
+    for i, wide in enumerate(boxes):
+        vi = None
+        for j, narrow in enumerate(boxes):
+            if i == j or not (
+                wide[0] <= narrow[0]
+                and narrow[1] <= wide[1]
+                and wide[2] <= narrow[2]
+                and narrow[3] <= wide[3]
+            ):
+                continue
+            if sum(a != b for a, b in zip(wide, narrow, strict=True)) != 1:
+                continue  # one side moved by one or more levels: enough to cover the lattice
+            vi = np.load(entries / f"{i:04d}.npy", mmap_mode="r") if vi is None else vi
+            vj = np.load(entries / f"{j:04d}.npy", mmap_mode="r")
+            nesting_violations += int(((vj <= 0) & (vi > 0)).sum())
+            worst = max(worst, float((vi.astype(np.float32) - vj.astype(np.float32)).max()))
+            pairs += 1
+    return {
+        "pairs_checked": pairs,
+        "nesting_violations": nesting_violations,
+        "max_value_increase": worst,
+        "tolerance": tolerance,
+        "ok": nesting_violations == 0 and worst <= tolerance,
+    }
+
+
+def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = True) -> dict:
+    """Build (or finish building) the bank; returns the manifest."""
+    import jax
+    from joblib import Parallel, delayed
+    from tqdm.auto import tqdm
+
+    from bayesbrt_cli.reach.query import lattice_boxes
+
+    out = Path(out)
+    _refuse_other_config(out, cfg)
+    entries = out / "entries"
+    entries.mkdir(parents=True, exist_ok=True)
+    grid, dyn, feet, settings, dtype = reach_problem(cfg)
+    boxes = lattice_boxes(cfg.reach.a_h_levels_mps2, cfg.reach.w_h_levels_radps)
+    done = {k: rec for k in range(len(boxes)) if (rec := _entry_done(entries, k)) is not None}
+    todo = [k for k in range(len(boxes)) if k not in done]
+    per_member = grid.size * BYTES_PER_POINT * (2 if dtype == np.float64 else 1)
+    batch = max(1, int(cfg.reach.memory_budget_mb * 2**20 // per_member))
+    batches = [todo[i : i + batch] for i in range(0, len(todo), batch)]
+    t0 = time.perf_counter()
+    with tqdm(
+        total=len(boxes), initial=len(done), desc="build-bank", unit="BRT", disable=not progress
+    ) as bar:
+        if workers > 1 and len(batches) > 1:
+            results = Parallel(n_jobs=workers, return_as="generator_unordered")(
+                delayed(_solve_batch)(cfg, boxes, ids, entries) for ids in batches
+            )
+        else:
+            results = (_solve_batch(cfg, boxes, ids, entries) for ids in batches)
+        for recs in results:
+            for rec in recs:
+                done[rec["entry"]] = rec
+            bar.update(len(recs))
+    build_seconds = time.perf_counter() - t0
+    rows = [
+        {
+            "entry": k,
+            "a_lo_mps2": boxes[k, 0],
+            "a_hi_mps2": boxes[k, 1],
+            "w_lo_radps": boxes[k, 2],
+            "w_hi_radps": boxes[k, 3],
+            "file": f"entries/{k:04d}.npy",
+            "sha256": done[k]["sha256"],
+            "v_min": done[k]["v_min"],
+            "v_max": done[k]["v_max"],
+            "brt_fraction": done[k]["brt_fraction"],
+        }
+        for k in range(len(boxes))
+    ]
+    table = pa.Table.from_pylist(rows, schema=INDEX_SCHEMA).replace_schema_metadata(
+        {b"config_hash": bank_config_hash(cfg).encode(), b"units": b"m/s^2, rad/s"}
+    )
+    _write_atomic(out / "index.parquet", lambda p: pq.write_table(table, p, compression="zstd"))
+    seconds = [done[k]["seconds"] for k in range(len(boxes))]
+    manifest = {
+        "format": BANK_FORMAT,
+        "bayesbrt_version": __version__,
+        "config_hash": bank_config_hash(cfg),
+        "config": {
+            "vehicle": dataclasses.asdict(cfg.vehicle),
+            "reach": dataclasses.asdict(cfg.reach),
+        },
+        "grid": {
+            "axes": ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"],
+            "lo": list(grid.lo),
+            "hi": list(grid.hi),
+            "shape": list(grid.shape),
+            "periodic": list(grid.periodic),
+        },
+        "dynamics": dataclasses.asdict(dyn),
+        "footprints": dataclasses.asdict(feet),
+        "solver": {
+            **dataclasses.asdict(settings),
+            "dtype": str(dtype),
+            "dt_s": done[0]["dt_s"],
+            "n_steps": done[0]["n_steps"],
+            "dissipation": "local Lax-Friedrichs, shared full-box bounds",
+        },
+        "entries": len(boxes),
+        "storage": {
+            "dtype": "float16",
+            "relative_error_bound": 2.0**-11,
+            "note": "sign of V preserved exactly",
+        },
+        "timings": {
+            "seconds_this_run": round(build_seconds, 3),
+            "seconds_per_entry_mean": float(np.mean(seconds)),
+            "entries_reused": len(boxes) - len(todo),
+            "batch_size": batch,
+        },
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.machine(),
+            "cpus": os.cpu_count(),
+            "jax": jax.__version__,
+            "devices": [str(d) for d in jax.devices()],
+        },
+        "monotonicity": _monotonicity(entries, boxes, tolerance=0.1),
+        "level_delta": 0.0,
+        "level_delta_note": "calibration against a finer reference is not implemented yet: queries use the raw zero level",
+    }
+    _write_atomic(
+        out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n")
+    )
+    return manifest
+
+
+@dataclass
+class Bank:
+    """A loaded bank: lookups and queries; entries are memory-mapped and checksummed on
+    first use."""
+
+    folder: Path
+    manifest: dict
+    boxes: np.ndarray  # (E, 4)
+    sha256: list[str]
+    _cache: dict
+
+    @property
+    def grid(self):
+        from bayesbrt_cli.reach.grid import Grid
+
+        g = self.manifest["grid"]
+        return Grid(tuple(g["lo"]), tuple(g["hi"]), tuple(g["shape"]), tuple(g["periodic"]))
+
+    @property
+    def dynamics(self):
+        from bayesbrt_cli.reach.dynamics import RelativeDynamics
+
+        return RelativeDynamics(**self.manifest["dynamics"])
+
+    def lookup(self, box) -> int:
+        """Entry of the smallest lattice box containing ``box`` (outward rounding)."""
+        from bayesbrt_cli.reach.query import outward_box
+
+        r = self.manifest["config"]["reach"]
+        target = np.array(outward_box(box, r["a_h_levels_mps2"], r["w_h_levels_radps"]))
+        return int(np.flatnonzero(np.all(np.isclose(self.boxes, target), axis=1))[0])
+
+    def values(self, entry: int) -> np.ndarray:
+        if entry not in self._cache:
+            path = self.folder / "entries" / f"{entry:04d}.npy"
+            try:
+                ok = _sha256(path) == self.sha256[entry]
+            except OSError as err:
+                raise BankError(f"{path}: cannot read bank entry ({err})") from None
+            if not ok:
+                raise BankError(
+                    f"{path}: checksum mismatch, the entry is corrupted; rerun build-bank to rebuild it"
+                )
+            self._cache[entry] = np.load(path, mmap_mode="r", allow_pickle=False)
+        return self._cache[entry]
+
+    def value_at(self, entry: int, states) -> np.ndarray:
+        from bayesbrt_cli.reach.query import interpolate
+
+        return interpolate(self.values(entry), self.grid, states)
+
+    def area(
+        self, entry: int, psi_rad: float, v_r: float, v_h: float, level: float | None = None
+    ) -> float:
+        from bayesbrt_cli.reach.query import slice_area
+
+        return slice_area(
+            self.values(entry), self.grid, psi_rad, v_r, v_h, self.level if level is None else level
+        )
+
+    @property
+    def level(self) -> float:
+        return float(self.manifest.get("level_delta", 0.0))
+
+
+def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
+    """Open a bank; with ``cfg``, refuse one built under another config."""
+    folder = Path(folder)
+    try:
+        manifest = json.loads((folder / "manifest.json").read_text())
+        index = pq.read_table(folder / "index.parquet").to_pydict()
+    except (OSError, ValueError, pa.ArrowException) as err:
+        raise BankError(f"{folder}: not a complete bank ({err}); run build-bank") from None
+    if manifest.get("format") != BANK_FORMAT:
+        raise BankError(f"{folder}: unknown bank format {manifest.get('format')!r}")
+    if cfg is not None and manifest["config_hash"] != bank_config_hash(cfg):
+        _refuse_other_config(folder, cfg)
+    boxes = np.stack([index[c] for c in ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")], 1)
+    return Bank(folder, manifest, boxes, list(index["sha256"]), {})

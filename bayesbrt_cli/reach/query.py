@@ -1,0 +1,128 @@
+"""Queries on a bank of BRTs: the box lattice, conservative lookup, values at states, slice
+areas, the safe robot control. Pure numpy (no I/O): replay calls these per step.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from bayesbrt_cli.reach.dynamics import RelativeDynamics, optimal_robot_control
+from bayesbrt_cli.reach.grid import Grid
+
+__all__ = [
+    "interpolate",
+    "lattice_boxes",
+    "outward_box",
+    "safe_control",
+    "slice_area",
+]
+
+
+def lattice_boxes(a_levels, w_levels) -> np.ndarray:
+    """(E, 4) every box (a_lo, a_hi, w_lo, w_hi) with lo < hi on the levels; the full box
+    (first and last levels) is entry 0."""
+    a_pairs = [(lo, hi) for lo, hi in itertools.combinations(a_levels, 2)]
+    w_pairs = [(lo, hi) for lo, hi in itertools.combinations(w_levels, 2)]
+    boxes = [(a0, a1, w0, w1) for a0, a1 in a_pairs for w0, w1 in w_pairs]
+    full = (a_levels[0], a_levels[-1], w_levels[0], w_levels[-1])
+    boxes.remove(full)
+    return np.array([full, *boxes], dtype=np.float64)
+
+
+def _outward(lo: float, hi: float, levels: np.ndarray) -> tuple[float, float]:
+    # exact comparisons: a bound a hair beyond a level rounds out to the next one (safe side)
+    lo_i = int(np.searchsorted(levels, lo, side="right")) - 1  # largest level <= lo
+    hi_i = int(np.searchsorted(levels, hi, side="left"))  # smallest level >= hi
+    lo_i, hi_i = max(lo_i, 0), min(hi_i, levels.shape[0] - 1)
+    if hi_i <= lo_i:  # a degenerate request on a level: widen to a real interval
+        if hi_i < levels.shape[0] - 1:
+            hi_i = lo_i + 1
+        else:
+            lo_i = hi_i - 1
+    return float(levels[lo_i]), float(levels[hi_i])
+
+
+def outward_box(box, a_levels, w_levels) -> tuple[float, float, float, float]:
+    """The smallest lattice box containing ``box`` (a_lo, a_hi, w_lo, w_hi); parts beyond
+    the full box are cut to it (the full box is the most any monitor guards against)."""
+    a = np.asarray(a_levels, dtype=np.float64)
+    w = np.asarray(w_levels, dtype=np.float64)
+    a_lo, a_hi = _outward(float(box[0]), float(box[1]), a)
+    w_lo, w_hi = _outward(float(box[2]), float(box[3]), w)
+    return a_lo, a_hi, w_lo, w_hi
+
+
+def _corners(grid: Grid, states: np.ndarray):
+    """Indices (N, 5, 2) and weights (N, 5, 2) of the multilinear stencil; ``outside``
+    (N,) marks states beyond the px, py extent."""
+    states = np.asarray(states, dtype=np.float64).reshape(-1, grid.ndim)
+    idx = np.empty((states.shape[0], grid.ndim, 2), dtype=np.int64)
+    wts = np.empty((states.shape[0], grid.ndim, 2))
+    outside = np.zeros(states.shape[0], dtype=bool)
+    for i in range(grid.ndim):
+        h, n, lo = grid.spacing[i], grid.shape[i], grid.lo[i]
+        u = (states[:, i] - lo) / h
+        if grid.periodic[i]:
+            k = np.floor(u)
+            f = u - k
+            k0 = k.astype(np.int64) % n
+            idx[:, i] = np.stack([k0, (k0 + 1) % n], 1)
+        else:
+            if i < 2:
+                outside |= (u < -1e-9) | (u > n - 1 + 1e-9)
+            u = np.clip(u, 0.0, n - 1)  # speeds saturate at the grid's limits
+            k0 = np.minimum(np.floor(u).astype(np.int64), n - 2)
+            f = u - k0
+            idx[:, i] = np.stack([k0, k0 + 1], 1)
+        wts[:, i] = np.stack([1.0 - f, f], 1)
+    return idx, wts, outside
+
+
+def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarray:
+    """V at states (N, 5) by multilinear interpolation (periodic in psi, speeds clamped to
+    the grid). States beyond the px, py extent are outside every BRT: +inf."""
+    idx, wts, outside = _corners(grid, states)
+    out = np.zeros(idx.shape[0])
+    flat = np.asarray(values).reshape(-1)
+    strides = np.array([int(np.prod(grid.shape[i + 1 :])) for i in range(grid.ndim)])
+    for corner in itertools.product((0, 1), repeat=grid.ndim):
+        c = np.array(corner)
+        pos = (idx[:, np.arange(grid.ndim), c] * strides).sum(1)
+        w = wts[:, np.arange(grid.ndim), c].prod(1)
+        out += w * flat[pos].astype(np.float64)
+    out[outside] = np.inf
+    return out
+
+
+def slice_area(
+    values: np.ndarray, grid: Grid, psi_rad: float, v_r: float, v_h: float, level: float = 0.0
+) -> float:
+    """Area (m^2) of {V <= level} in the (px, py) plane at (psi, vR, vH): the slice is
+    interpolated multilinearly in (psi, vR, vH) and each node counts one cell."""
+    state = np.array([[grid.lo[0], grid.lo[1], psi_rad, v_r, v_h]])
+    idx, wts, _ = _corners(grid, state)
+    plane = np.zeros(grid.shape[:2])
+    for corner in itertools.product((0, 1), repeat=3):
+        k = [idx[0, 2 + j, corner[j]] for j in range(3)]
+        w = np.prod([wts[0, 2 + j, corner[j]] for j in range(3)])
+        plane += w * np.asarray(values[:, :, k[0], k[1], k[2]], dtype=np.float64)
+    return float((plane <= level).sum() * grid.spacing[0] * grid.spacing[1])
+
+
+def safe_control(
+    values: np.ndarray, grid: Grid, state, dyn: RelativeDynamics
+) -> tuple[float, float]:
+    """The robot's safest control (aR m/s^2, delta_f rad) at a state: the maximiser of the
+    Hamiltonian for the value's gradient (central differences of the interpolant, one grid
+    spacing wide)."""
+    state = np.asarray(state, dtype=np.float64).reshape(grid.ndim)
+    grads = []
+    for i in range(grid.ndim):
+        e = np.zeros(grid.ndim)
+        e[i] = grid.spacing[i]
+        hi_v, lo_v = interpolate(values, grid, np.stack([state + e, state - e]))
+        grads.append((hi_v - lo_v) / (2 * grid.spacing[i]) if np.isfinite(hi_v - lo_v) else 0.0)
+    accel, steer = optimal_robot_control(tuple(state), tuple(grads), dyn)
+    return float(accel), float(steer)

@@ -1,0 +1,190 @@
+"""The bank: lattice, outward lookup, queries, build/resume/checksums, config refusal."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from bayesbrt_cli.bank import BankError, build_bank, load_bank
+from bayesbrt_cli.cli import app
+from bayesbrt_cli.config import load_config
+from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.query import interpolate, lattice_boxes, outward_box, slice_area
+
+REPO = Path(__file__).resolve().parents[1]
+A_LEVELS = (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
+W_LEVELS = (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6)
+
+
+def test_the_lattice_has_every_box_with_lo_below_hi_and_the_full_box_first() -> None:
+    boxes = lattice_boxes(A_LEVELS, W_LEVELS)
+    assert len(boxes) == math.comb(8, 2) * math.comb(6, 2) == 420
+    assert tuple(boxes[0]) == (-4.0, 3.0, -0.6, 0.6)
+    assert (boxes[:, 0] < boxes[:, 1]).all() and (boxes[:, 2] < boxes[:, 3]).all()
+    assert len({tuple(b) for b in boxes}) == len(boxes)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-6, 5), st.floats(0, 5), st.floats(-1, 1), st.floats(0, 1))
+def test_outward_lookup_never_returns_a_box_smaller_than_requested(
+    a0: float, da: float, w0: float, dw: float
+) -> None:
+    request = (a0, a0 + da, w0, w0 + dw)
+    a_lo, a_hi, w_lo, w_hi = outward_box(request, A_LEVELS, W_LEVELS)
+    # contains the request, cut to the full box
+    assert a_lo <= max(request[0], A_LEVELS[0]) and a_hi >= min(request[1], A_LEVELS[-1])
+    assert w_lo <= max(request[2], W_LEVELS[0]) and w_hi >= min(request[3], W_LEVELS[-1])
+    assert a_lo < a_hi and w_lo < w_hi
+    assert (a_lo, a_hi, w_lo, w_hi) in {tuple(b) for b in lattice_boxes(A_LEVELS, W_LEVELS)}
+    # and it is the smallest: no level strictly between the (clipped) request and the sides,
+    # unless the clipped request is a single value that had to be widened to an interval
+    lo, hi = max(request[0], A_LEVELS[0]), min(request[1], A_LEVELS[-1])
+    inner = [x for x in A_LEVELS if a_lo < x <= lo] + [x for x in A_LEVELS if hi <= x < a_hi]
+    assert not inner or lo >= hi
+
+
+GRID = Grid(
+    (-10.0, -10.0, -math.pi, 0.0, 0.0),
+    (10.0, 10.0, math.pi, 10.0, 10.0),
+    (11, 11, 8, 5, 5),
+    (False, False, True, False, False),
+)
+
+
+def test_interpolation_is_exact_for_multilinear_values_and_wraps_in_psi(
+    rng: np.random.Generator,
+) -> None:
+    coords = np.meshgrid(*[GRID.axis(i) for i in range(5)], indexing="ij")
+    values = 2 * coords[0] - coords[1] + 0.5 * coords[3] * coords[4]  # multilinear, no psi
+    states = np.stack(
+        [
+            rng.uniform(-10, 10, 50),
+            rng.uniform(-10, 10, 50),
+            rng.uniform(-7, 7, 50),
+            rng.uniform(0, 10, 50),
+            rng.uniform(0, 10, 50),
+        ],
+        1,
+    )
+    want = 2 * states[:, 0] - states[:, 1] + 0.5 * states[:, 3] * states[:, 4]
+    np.testing.assert_allclose(interpolate(values, GRID, states), want, atol=1e-9)
+    # periodic: psi and psi + 2 pi agree; between the last node and -pi it interpolates across
+    psi_values = np.cos(coords[2])
+    s = states.copy()
+    s2 = states.copy()
+    s2[:, 2] += 2 * math.pi
+    np.testing.assert_allclose(
+        interpolate(psi_values, GRID, s), interpolate(psi_values, GRID, s2), atol=1e-12
+    )
+    # beyond the px, py extent: outside every BRT
+    assert np.isinf(interpolate(values, GRID, np.array([[11.0, 0, 0, 1, 1]]))).all()
+
+
+def test_slice_area_of_a_known_box() -> None:
+    coords = np.meshgrid(*[GRID.axis(i) for i in range(5)], indexing="ij")
+    values = np.maximum(np.abs(coords[0]) - 3.0, np.abs(coords[1]) - 2.0)  # 6 m x 4 m
+    area = slice_area(values, GRID, 0.3, 4.0, 4.0)
+    assert area == pytest.approx(3 * 3 * 4.0)  # 3 x 3 nodes inside, each a 2 m x 2 m cell
+
+
+@pytest.fixture(scope="module")
+def tiny_bank(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("bank")
+    build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False)
+    return out
+
+
+def test_a_tiny_bank_builds_with_a_manifest_checksums_and_a_monotone_lattice(
+    tiny_bank: Path,
+) -> None:
+    manifest = json.loads((tiny_bank / "manifest.json").read_text())
+    assert manifest["entries"] == 9 and manifest["monotonicity"]["ok"]
+    assert manifest["monotonicity"]["nesting_violations"] == 0
+    bank = load_bank(tiny_bank)
+    full = bank.values(0)
+    assert full.dtype == np.float16 and full.shape == tuple(manifest["grid"]["shape"])
+    np.load(tiny_bank / "entries" / "0000.npy", allow_pickle=False)  # no pickle in the format
+    # lookups round outward and queries answer
+    assert bank.lookup((-5.0, 4.0, -1.0, 1.0)) == 0
+    e = bank.lookup((0.5, 1.0, 0.1, 0.2))
+    assert tuple(bank.boxes[e]) == (0.0, 3.0, 0.0, 0.6)
+    v = bank.value_at(0, np.array([[0.0, 0.0, 0.0, 5.0, 5.0], [11.9, 7.9, 0.0, 0.0, 0.0]]))
+    assert v[0] < 0 < v[1]
+    assert bank.area(0, 0.0, 5.0, 5.0) >= bank.area(e, 0.0, 5.0, 5.0) > 0
+
+
+def test_a_rerun_rebuilds_only_missing_or_corrupted_entries(
+    tiny_bank: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "bank"
+    shutil.copytree(tiny_bank, out)
+    (out / "entries" / "0003.npy").unlink()
+    manifest = build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False)
+    assert manifest["timings"]["entries_reused"] == 8
+    # a corrupted entry is refused by queries, then rebuilt by build-bank
+    data = bytearray((out / "entries" / "0005.npy").read_bytes())
+    data[-10] ^= 0xFF
+    (out / "entries" / "0005.npy").write_bytes(bytes(data))
+    with pytest.raises(BankError, match="checksum"):
+        load_bank(out).values(5)
+    manifest = build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False)
+    assert manifest["timings"]["entries_reused"] == 8
+    load_bank(out).values(5)
+
+
+def test_a_bank_built_under_another_config_is_refused_naming_the_fields(
+    tiny_bank: Path, tmp_path: Path
+) -> None:
+    cfg_path = tmp_path / "other.toml"
+    cfg_path.write_text(
+        (REPO / "configs" / "tiny.toml").read_text().replace("horizon_s = 1.0", "horizon_s = 1.5")
+    )
+    with pytest.raises(UsageError, match=r"reach\.horizon_s: 1\.0 -> 1\.5"):
+        build_bank(load_config(cfg_path), tiny_bank, progress=False)
+    with pytest.raises(UsageError, match="horizon_s"):
+        load_bank(tiny_bank, load_config(cfg_path))
+
+
+@pytest.mark.parametrize(
+    ("text", "quoted"),
+    [
+        ("a_h_levels_mps2 = [1.0, 0.0]", "[1.0, 0.0]"),
+        ("horizon_s = -2.0", "-2.0"),
+        ("n_px = 5", "spacing"),
+        ("scheme = 'weno9'", "'weno9'"),
+        ("nonsense = 1", "nonsense"),
+    ],
+)
+def test_invalid_bank_configs_fail_with_one_message_quoting_the_value(
+    tmp_path: Path, text: str, quoted: str
+) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(f"[reach]\n{text}\n")
+    result = CliRunner().invoke(
+        app, ["build-bank", "--config", str(cfg), "--out", str(tmp_path / "b")]
+    )
+    assert result.exit_code == 2, result.output
+    assert quoted in result.output and "Traceback" not in result.output
+
+
+def test_bank_info_prints_the_manifest_and_draws_a_slice(tiny_bank: Path, tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        app, ["bank-info", str(tiny_bank), "--plot", str(tmp_path / "s.png")]
+    )
+    assert result.exit_code == 0, result.output
+    assert '"format": "bayesbrt-bank/1"' in result.output
+    assert (tmp_path / "s.png").stat().st_size > 10_000
+
+
+def test_bank_info_on_a_folder_that_is_no_bank_exits_1(tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["bank-info", str(tmp_path)])
+    assert result.exit_code == 1 and "not a complete bank" in result.output
