@@ -427,7 +427,7 @@ def test_invalid_config_values_are_usage_errors_quoting_the_value(
 
 
 def test_not_yet_implemented_commands_say_so_and_exit_3() -> None:
-    for command in ("build-bank", "replay", "report", "run"):
+    for command in ("replay", "report", "run"):
         result = CliRunner().invoke(app, [command])
         assert result.exit_code == 3
         assert "not implemented" in result.output
