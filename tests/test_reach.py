@@ -159,10 +159,12 @@ BOX = HumanBox(jnp.asarray(-3.0), jnp.asarray(1.5), jnp.asarray(-0.4), jnp.asarr
 def _brute_force_hamiltonian(x, p, box: HumanBox, dyn: RelativeDynamics) -> float:
     px, py, psi, vr, vh = x
     best = -np.inf
-    ar_lo = 0.0 if vr <= dyn.v_min_mps else dyn.a_r_lo
-    ar_hi = 0.0 if vr >= dyn.v_max_mps else dyn.a_r_hi
-    ah_lo = max(float(box.a_lo), 0.0) if vh <= dyn.v_min_mps else float(box.a_lo)
-    ah_hi = min(float(box.a_hi), 0.0) if vh >= dyn.v_max_mps else float(box.a_hi)
+
+    def speed_rate(a: float, v: float) -> float:  # the speed saturates at the limits
+        return min(a, 0.0) if v >= dyn.v_max_mps else max(a, 0.0) if v <= dyn.v_min_mps else a
+
+    ar_lo, ar_hi = dyn.a_r_lo, dyn.a_r_hi
+    ah_lo, ah_hi = float(box.a_lo), float(box.a_hi)
     for beta in np.linspace(-dyn.beta_max_rad, dyn.beta_max_rad, 4001):
         for ar in (ar_lo, ar_hi):
             worst = np.inf
@@ -176,8 +178,8 @@ def _brute_force_hamiltonian(x, p, box: HumanBox, dyn: RelativeDynamics) -> floa
                         + vh * math.sin(psi)
                         - vr * math.sin(beta),
                         w - vr / dyn.lr_m * math.sin(beta),
-                        ar,
-                        ah,
+                        speed_rate(ar, vr),
+                        speed_rate(ah, vh),
                     )
                     worst = min(worst, float(np.dot(p, f)))
             best = max(best, worst)
@@ -204,6 +206,26 @@ def test_closed_form_hamiltonian_equals_brute_force_max_min(rng: np.random.Gener
         assert got == pytest.approx(
             _brute_force_hamiltonian(x, p, BOX, DYN), abs=2e-4 * (1 + abs(got))
         )
+
+
+def test_saturated_speeds_with_a_box_that_excludes_zero_match_brute_force(
+    rng: np.random.Generator,
+) -> None:
+    box = HumanBox(jnp.asarray(1.0), jnp.asarray(3.0), jnp.asarray(0.1), jnp.asarray(0.3))
+    for vh in (0.0, 14.0):
+        for _ in range(5):
+            x = (
+                rng.uniform(-20, 20),
+                rng.uniform(-20, 20),
+                rng.uniform(-3, 3),
+                rng.uniform(0, 14),
+                vh,
+            )
+            p = rng.normal(size=5)
+            state = tuple(jnp.asarray(v) for v in x)
+            got = float(hamiltonian(state, tuple(jnp.asarray(v) for v in p), box, DYN))
+            want = _brute_force_hamiltonian(x, p, box, DYN)
+            assert got == pytest.approx(want, abs=2e-4 * (1 + abs(got)))
 
 
 def test_the_optimal_robot_control_attains_the_hamiltonian(rng: np.random.Generator) -> None:

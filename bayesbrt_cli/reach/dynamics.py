@@ -80,12 +80,14 @@ class RelativeDynamics:
 
 
 def _saturated(lo, hi, speed, dyn: RelativeDynamics):
-    """Acceleration bounds at a speed: none pushes beyond the speed limits."""
+    """Bounds of the speed's rate of change: at the top speed v' = min(a, 0), at the bottom
+    v' = max(a, 0), so the set {a in [lo, hi]} maps to [min(lo, 0), min(hi, 0)] and
+    [max(lo, 0), max(hi, 0)]; both stay monotone in the box (a wider box, a wider set)."""
     at_top = speed >= dyn.v_max_mps - 1e-6
     at_bottom = speed <= dyn.v_min_mps + 1e-6
-    return jnp.where(at_bottom, jnp.maximum(lo, 0.0), lo), jnp.where(
-        at_top, jnp.minimum(hi, 0.0), hi
-    )
+    lo = jnp.where(at_top, jnp.minimum(lo, 0.0), jnp.where(at_bottom, jnp.maximum(lo, 0.0), lo))
+    hi = jnp.where(at_top, jnp.minimum(hi, 0.0), jnp.where(at_bottom, jnp.maximum(hi, 0.0), hi))
+    return lo, hi
 
 
 def _steering_terms(px, py, vr, p1, p2, p3, dyn: RelativeDynamics):
