@@ -20,6 +20,9 @@ setup: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/bayesbrt ingest data/sample/recorded_trackfiles --maps data/sample/maps --out $(OUT)/demo/ingest
+	$(BIN)/bayesbrt build-bank --config configs/demo.toml --out $(OUT)/demo/bank
+	$(BIN)/bayesbrt bank-info $(OUT)/demo/bank --plot $(OUT)/demo/bank_slice.png > $(OUT)/demo/bank_info.json
+	@echo "demo: interactions in $(OUT)/demo/ingest, BRT bank in $(OUT)/demo/bank, slice figure $(OUT)/demo/bank_slice.png"
 
 test: $(STAMP)
 	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
@@ -35,6 +38,7 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_ingest.py
+	$(BIN)/python benchmarks/bench_reach.py
 
 sample: $(STAMP)
 	$(BIN)/python scripts/make_sample_data.py --out data/sample
