@@ -177,7 +177,7 @@ def bank_info(
         chosen = entry if entry >= 0 else len(b.boxes) - 1
         fig = _run(lambda: bank_slice_figure(b, [0, chosen], psi, v_r, v_h))
         fig.savefig(plot, dpi=120)
-        typer.echo(f"wrote {plot}")
+        typer.echo(f"wrote {plot}", err=True)
 
 
 @app.command()
