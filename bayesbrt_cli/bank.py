@@ -155,6 +155,71 @@ def _solve_batch(cfg: Config, boxes: np.ndarray, ids: list[int], entries: Path) 
     return out
 
 
+def _calibration_sample(n_entries: int, k: int) -> list[int]:
+    """Deterministic sample: the full box (entry 0) and entries spread over the lattice."""
+    if k <= 0:
+        return []
+    return sorted({0, *np.linspace(0, n_entries - 1, k).round().astype(int).tolist()})[:k]
+
+
+def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dict:
+    """Compare sampled entries with a WENO5 + TVD-RK3 reference on a grid with psi refined
+    ``reference_psi_factor`` times; the bank's level delta is the largest delta over them.
+    References are kept under ``reference/`` (a rerun reuses them)."""
+    from tqdm.auto import tqdm
+
+    from bayesbrt_cli.reach.brt import solve_relative_brts
+    from bayesbrt_cli.reach.calibrate import accuracy_against_reference
+    from bayesbrt_cli.reach.grid import Grid
+    from bayesbrt_cli.reach.solver import SolverSettings
+
+    r = cfg.reach
+    sample = _calibration_sample(len(boxes), r.calibration_entries)
+    if not sample:
+        return {
+            "delta": 0.0,
+            "entries": [],
+            "note": "no calibration (reach.calibration_entries = 0)",
+        }
+    grid, dyn, feet, _, dtype = reach_problem(cfg)
+    shape = list(grid.shape)
+    shape[2] *= r.reference_psi_factor
+    ref_grid = Grid(grid.lo, grid.hi, tuple(shape), grid.periodic)
+    ref_dir = out / "reference"
+    ref_dir.mkdir(exist_ok=True)
+    results = []
+    t0 = time.perf_counter()
+    for k in tqdm(sample, desc="calibrate", unit="reference", disable=not progress):
+        path = ref_dir / f"{k:04d}.npy"
+        try:
+            reference = np.load(path, allow_pickle=False)
+            assert reference.shape == ref_grid.shape
+        except (OSError, ValueError, AssertionError):
+            values, _ = solve_relative_brts(
+                ref_grid, dyn, boxes[[k]], r.full_box, r.horizon_s, feet,
+                SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl), dtype=dtype,
+            )  # fmt: skip
+            reference = np.asarray(values)[0].astype(np.float32)
+            _write_atomic(path, lambda p, v=reference: _save_npy(p, v))
+        bank_values = np.load(out / "entries" / f"{k:04d}.npy", allow_pickle=False).astype(
+            np.float32
+        )
+        acc = accuracy_against_reference(
+            bank_values, grid, reference, ref_grid, r.calibration_coverage
+        )
+        results.append({"entry": k, **acc})
+    delta = max(a["delta"] for a in results)
+    return {
+        "delta": delta,
+        "coverage": r.calibration_coverage,
+        "reference": {"scheme": "weno5", "integrator": "rk3", "shape": list(ref_grid.shape)},
+        "entries": results,
+        "worst_over_approximation_at_delta": max(a["over_approximation"] for a in results),
+        "bound_met": max(a["over_approximation"] for a in results) <= 0.20,
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+
+
 def _refuse_other_config(out: Path, cfg: Config) -> None:
     manifest = out / "manifest.json"
     if not manifest.is_file():
@@ -309,9 +374,13 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
             "devices": [str(d) for d in jax.devices()],
         },
         "monotonicity": _monotonicity(entries, boxes, tolerance=0.1),
-        "level_delta": 0.0,
-        "level_delta_note": "calibration against a finer reference is not implemented yet: queries use the raw zero level",
     }
+    calibration = _calibrate(cfg, out, boxes, progress)
+    manifest["calibration"] = calibration
+    manifest["level_delta"] = calibration["delta"]
+    manifest["level_delta_note"] = (
+        "queries count {V <= level_delta} as inside the BRT by default; level 0 is the raw set"
+    )
     _write_atomic(
         out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n")
     )

@@ -146,8 +146,23 @@ def build_bank(
         f"build-bank: {manifest['entries']} BRTs on a {'x'.join(map(str, manifest['grid']['shape']))} grid "
         f"({manifest['timings']['entries_reused']} reused), {manifest['timings']['seconds_per_entry_mean']:.2f} s "
         f"per BRT; monotonicity {'ok' if mono['ok'] else 'VIOLATED'} ({mono['pairs_checked']} pairs, "
-        f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g}); "
-        f"wrote {out / 'manifest.json'}"
+        f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g})"
+    )
+    cal = manifest["calibration"]
+    for acc in cal["entries"]:
+        typer.echo(
+            f"  entry {acc['entry']} vs reference: sign agreement {acc['sign_agreement']:.4f}, volume error "
+            f"{acc['volume_error']:+.1%}, false-safe share {acc['false_safe_share']:.1%}; delta {acc['delta']:.3g} "
+            f"over-approximates by {acc['over_approximation']:+.1%}"
+        )
+    typer.echo(
+        f"level delta {manifest['level_delta']:.3g}"
+        + (
+            ""
+            if cal.get("bound_met", True)
+            else " (the 20 % over-approximation bound is NOT met: refine the grid)"
+        )
+        + f"; wrote {out / 'manifest.json'}"
     )
 
 

@@ -112,7 +112,7 @@ class IngestConfig:
         return n + 1 if n % 2 == 0 else n
 
 
-SCHEMES = ("first_order", "eno2")
+SCHEMES = ("first_order", "eno2", "weno5")
 INTEGRATORS = ("euler", "rk2", "rk3")
 DTYPES = ("float32", "float64")
 
@@ -146,6 +146,9 @@ class ReachConfig:
     a_h_levels_mps2: tuple[float, ...] = (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
     w_h_levels_radps: tuple[float, ...] = (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6)
     memory_budget_mb: float = 6000.0  # per batch of bank entries solved together
+    calibration_entries: int = 3  # entries compared with a finer reference (0: none)
+    reference_psi_factor: int = 2  # the reference refines psi this many times
+    calibration_coverage: float = 0.995  # {V <= delta} must hold this share of the reference BRT
 
     def __post_init__(self) -> None:
         for name in (
@@ -159,6 +162,18 @@ class ReachConfig:
             "memory_budget_mb",
         ):
             _positive(f"reach.{name}", getattr(self, name))
+        _require(
+            isinstance(self.calibration_entries, int) and self.calibration_entries >= 0,
+            f"reach.calibration_entries must be an integer >= 0, got {self.calibration_entries!r}",
+        )
+        _require(
+            isinstance(self.reference_psi_factor, int) and self.reference_psi_factor >= 2,
+            f"reach.reference_psi_factor must be an integer >= 2, got {self.reference_psi_factor!r}",
+        )
+        _require(
+            0.5 <= self.calibration_coverage < 1.0,
+            f"reach.calibration_coverage must be in [0.5, 1), got {self.calibration_coverage!r}",
+        )
         for name in ("n_px", "n_py", "n_psi", "n_v"):
             value = getattr(self, name)
             _require(

@@ -188,3 +188,29 @@ def test_bank_info_prints_the_manifest_and_draws_a_slice(tiny_bank: Path, tmp_pa
 def test_bank_info_on_a_folder_that_is_no_bank_exits_1(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["bank-info", str(tmp_path)])
     assert result.exit_code == 1 and "not a complete bank" in result.output
+
+
+def test_calibration_finds_the_level_that_restores_a_shrunken_brt() -> None:
+    from bayesbrt_cli.reach.calibrate import accuracy_against_reference
+
+    coords = np.meshgrid(*[GRID.axis(i) for i in range(5)], indexing="ij")
+    reference = np.hypot(coords[0], coords[1]) - 5.0  # a 5 m disk in every slice
+    same = accuracy_against_reference(reference, GRID, reference, GRID)
+    assert same["sign_agreement"] == 1.0 and same["volume_error"] == 0.0 and same["delta"] == 0.0
+    shrunk = accuracy_against_reference(reference + 1.5, GRID, reference, GRID, coverage=0.9999)
+    assert shrunk["false_safe_share"] > 0.3 and shrunk["volume_error"] < -0.3
+    # the largest shifted value on the reference BRT's nodes (the outermost node at 4.47 m)
+    want = (reference + 1.5)[reference <= 0].max()
+    assert shrunk["delta"] == pytest.approx(want, abs=1e-9) and 0 < want <= 1.5
+    assert shrunk["over_approximation"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_bank_records_its_calibration_and_queries_use_the_level(tiny_bank: Path) -> None:
+    manifest = json.loads((tiny_bank / "manifest.json").read_text())
+    cal = manifest["calibration"]
+    assert [e["entry"] for e in cal["entries"]] == [0]
+    assert cal["reference"]["shape"][2] == 2 * manifest["grid"]["shape"][2]
+    assert manifest["level_delta"] == cal["delta"] >= 0.0
+    bank = load_bank(tiny_bank)
+    assert bank.level == manifest["level_delta"]
+    assert bank.area(0, 0.0, 5.0, 5.0) >= bank.area(0, 0.0, 5.0, 5.0, level=0.0)

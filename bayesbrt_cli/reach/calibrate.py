@@ -1,0 +1,72 @@
+"""Accuracy of a bank against a finer reference, and the calibrated safety level delta.
+
+Coarse grids and low-order schemes shrink the BRT (FACTS.md). Against a reference solution
+(WENO5 + TVD-RK3 on a grid with psi refined), we measure, at the reference's nodes (the
+bank's V interpolated there):
+
+* sign agreement: share of nodes where both say inside (V <= 0) or both outside;
+* volume error: (bank BRT volume - reference BRT volume) / reference BRT volume;
+* false-safe share: share of the reference BRT's nodes that the bank calls safe (V > 0);
+
+and calibrate the smallest level delta >= 0 such that {V_bank <= delta} contains the
+reference BRT at ``coverage`` of its nodes, with the over-approximation that delta costs.
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.query import interpolate
+
+__all__ = ["accuracy_against_reference", "calibrated_level"]
+
+
+def _nodes(grid: Grid) -> np.ndarray:
+    axes = np.meshgrid(*[grid.axis(i) for i in range(grid.ndim)], indexing="ij")
+    return np.stack([a.ravel() for a in axes], 1)
+
+
+def accuracy_against_reference(
+    values: np.ndarray,
+    grid: Grid,
+    reference: np.ndarray,
+    reference_grid: Grid,
+    coverage: float = 0.995,
+) -> dict:
+    """Raw accuracy of ``values`` (on ``grid``) against ``reference`` and the level delta.
+
+    Returns a dict: sign_agreement, volume_error, false_safe_share (raw, level 0), delta,
+    coverage, over_approximation (volume of {V <= delta} over the reference's, minus 1).
+    """
+    nodes = _nodes(reference_grid)
+    coarse = np.concatenate(
+        [
+            interpolate(values, grid, chunk)
+            for chunk in np.array_split(nodes, max(1, nodes.shape[0] // 200_000))
+        ]
+    )
+    ref_in = np.asarray(reference, dtype=np.float64).ravel() <= 0
+    coarse_in = coarse <= 0
+    n_ref = max(int(ref_in.sum()), 1)
+    delta = calibrated_level(coarse, ref_in, coverage)
+    return {
+        "sign_agreement": float((ref_in == coarse_in).mean()),
+        "volume_error": float((coarse_in.sum() - ref_in.sum()) / n_ref),
+        "false_safe_share": float((~coarse_in[ref_in]).mean()) if ref_in.any() else 0.0,
+        "delta": delta,
+        "coverage": coverage,
+        "over_approximation": float((coarse <= delta).sum() / n_ref - 1.0),
+        "reference_brt_nodes": int(ref_in.sum()),
+    }
+
+
+def calibrated_level(
+    coarse_at_reference: np.ndarray, reference_inside: np.ndarray, coverage: float
+) -> float:
+    """Smallest delta >= 0 with coarse <= delta on ``coverage`` of the reference BRT."""
+    inside = coarse_at_reference[reference_inside]
+    if inside.size == 0:
+        return 0.0
+    return max(0.0, float(np.quantile(inside, coverage, method="higher")))
