@@ -214,3 +214,61 @@ def test_the_bank_records_its_calibration_and_queries_use_the_level(tiny_bank: P
     bank = load_bank(tiny_bank)
     assert bank.level == manifest["level_delta"]
     assert bank.area(0, 0.0, 5.0, 5.0) >= bank.area(0, 0.0, 5.0, 5.0, level=0.0)
+
+
+def _relative_step(
+    x: np.ndarray, a_r: float, steer: float, a_h: float, w_h: float, dt: float, dyn
+) -> np.ndarray:
+    px, py, psi, vr, vh = x
+    beta = math.atan(dyn.lr_m / (dyn.lr_m + dyn.lf_m) * math.tan(steer))
+    f = np.array(
+        [
+            vr / dyn.lr_m * math.sin(beta) * py + vh * math.cos(psi) - vr * math.cos(beta),
+            -vr / dyn.lr_m * math.sin(beta) * px + vh * math.sin(psi) - vr * math.sin(beta),
+            w_h - vr / dyn.lr_m * math.sin(beta),
+            a_r,
+            a_h,
+        ]
+    )
+    x = x + dt * f
+    x[2] = (x[2] + math.pi) % (2 * math.pi) - math.pi
+    x[3:] = np.clip(x[3:], dyn.v_min_mps, dyn.v_max_mps)
+    return x
+
+
+def test_the_safe_control_keeps_a_worst_case_human_out_from_outside_the_calibrated_brt(
+    tiny_bank: Path,
+) -> None:
+    from bayesbrt_cli.reach.query import safe_control
+    from bayesbrt_cli.reach.target import box_signed_distance
+
+    bank = load_bank(tiny_bank)
+    grid, dyn, values = bank.grid, bank.dynamics, np.asarray(bank.values(0), np.float32)
+    a_lo, a_hi, w_lo, w_hi = bank.boxes[0]
+    rng = np.random.default_rng(7)
+    starts = []
+    while len(starts) < 15:
+        s = np.array(
+            [
+                rng.uniform(-8, 8),
+                rng.uniform(-6, 6),
+                rng.uniform(-3, 3),
+                rng.uniform(1, 9),
+                rng.uniform(1, 9),
+            ]
+        )
+        if bank.level + 0.2 < bank.value_at(0, s[None])[0] < bank.level + 1.0:
+            starts.append(s)
+    for x in starts:
+        for _ in range(20):  # the bank's horizon, 1 s, in 0.05 s steps
+            a_r, steer = safe_control(values, grid, x, dyn)
+            # the worst-case human: minimise the value's rate (the gradient's signs)
+            e = np.eye(5) * np.array(grid.spacing)
+            grad = [
+                (bank.value_at(0, (x + e[i])[None])[0] - bank.value_at(0, (x - e[i])[None])[0])
+                for i in range(5)
+            ]
+            a_h = a_lo if grad[4] > 0 else a_hi
+            w_h = w_lo if grad[2] > 0 else w_hi
+            x = _relative_step(x, a_r, steer, a_h, w_h, 0.05, dyn)
+            assert float(box_signed_distance(x[0], x[1], x[2], 4.6, 1.8, 4.6, 1.8)) > 0.0

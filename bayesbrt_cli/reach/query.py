@@ -122,7 +122,16 @@ def safe_control(
     for i in range(grid.ndim):
         e = np.zeros(grid.ndim)
         e[i] = grid.spacing[i]
-        hi_v, lo_v = interpolate(values, grid, np.stack([state + e, state - e]))
-        grads.append((hi_v - lo_v) / (2 * grid.spacing[i]) if np.isfinite(hi_v - lo_v) else 0.0)
+        hi_v, lo_v, mid = interpolate(values, grid, np.stack([state + e, state - e, state]))
+        if np.isfinite(hi_v) and np.isfinite(lo_v):
+            grads.append((hi_v - lo_v) / (2 * grid.spacing[i]))
+        elif np.isfinite(mid) and (np.isfinite(hi_v) or np.isfinite(lo_v)):  # at the extent
+            grads.append(
+                (hi_v - mid) / grid.spacing[i]
+                if np.isfinite(hi_v)
+                else (mid - lo_v) / grid.spacing[i]
+            )
+        else:
+            grads.append(0.0)
     accel, steer = optimal_robot_control(tuple(state), tuple(grads), dyn)
     return float(accel), float(steer)
