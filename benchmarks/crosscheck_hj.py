@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bayesbrt_cli.reach.brt import Footprints, solve_relative_brts
-from bayesbrt_cli.reach.dynamics import RelativeDynamics
+from bayesbrt_cli.reach.dynamics import RelativeDynamics, state_derivative
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.query import interpolate
 from bayesbrt_cli.reach.solver import SolverSettings
@@ -43,26 +43,8 @@ class RelativeDynamicsHJ(hj.Dynamics):
         super().__init__("max", "min", control, disturbance)
 
     def __call__(self, state, control, disturbance, time):
-        d = self.dyn
-        px, py, psi, vr, vh = state
-        a_r, beta = control
-        a_h, w_h = disturbance
-
-        def rate(a, v):
-            return jnp.where(
-                v >= d.v_max_mps,
-                jnp.minimum(a, 0.0),
-                jnp.where(v <= d.v_min_mps, jnp.maximum(a, 0.0), a),
-            )  # noqa: E731
-
-        return jnp.array(
-            [
-                vr / d.lr_m * jnp.sin(beta) * py + vh * jnp.cos(psi) - vr * jnp.cos(beta),
-                -vr / d.lr_m * jnp.sin(beta) * px + vh * jnp.sin(psi) - vr * jnp.sin(beta),
-                w_h - vr / d.lr_m * jnp.sin(beta),
-                rate(a_r, vr),
-                rate(a_h, vh),
-            ]
+        return state_derivative(
+            tuple(state), control[0], control[1], disturbance[0], disturbance[1], self.dyn
         )
 
     def optimal_control_and_disturbance(self, state, time, grad_value):

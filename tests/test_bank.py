@@ -219,18 +219,10 @@ def test_the_bank_records_its_calibration_and_queries_use_the_level(tiny_bank: P
 def _relative_step(
     x: np.ndarray, a_r: float, steer: float, a_h: float, w_h: float, dt: float, dyn
 ) -> np.ndarray:
-    px, py, psi, vr, vh = x
+    from bayesbrt_cli.reach.dynamics import state_derivative
+
     beta = math.atan(dyn.lr_m / (dyn.lr_m + dyn.lf_m) * math.tan(steer))
-    f = np.array(
-        [
-            vr / dyn.lr_m * math.sin(beta) * py + vh * math.cos(psi) - vr * math.cos(beta),
-            -vr / dyn.lr_m * math.sin(beta) * px + vh * math.sin(psi) - vr * math.sin(beta),
-            w_h - vr / dyn.lr_m * math.sin(beta),
-            a_r,
-            a_h,
-        ]
-    )
-    x = x + dt * f
+    x = x + dt * np.asarray(state_derivative(tuple(x), a_r, beta, a_h, w_h, dyn))
     x[2] = (x[2] + math.pi) % (2 * math.pi) - math.pi
     x[3:] = np.clip(x[3:], dyn.v_min_mps, dyn.v_max_mps)
     return x

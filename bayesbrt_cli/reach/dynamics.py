@@ -35,6 +35,7 @@ __all__ = [
     "dissipation_coefficients",
     "hamiltonian",
     "optimal_robot_control",
+    "state_derivative",
 ]
 
 
@@ -88,6 +89,37 @@ def _saturated(lo, hi, speed, dyn: RelativeDynamics):
     lo = jnp.where(at_top, jnp.minimum(lo, 0.0), jnp.where(at_bottom, jnp.maximum(lo, 0.0), lo))
     hi = jnp.where(at_top, jnp.minimum(hi, 0.0), jnp.where(at_bottom, jnp.maximum(hi, 0.0), hi))
     return lo, hi
+
+
+def state_derivative(state, a_r, beta, a_h, w_h, dyn: RelativeDynamics):
+    """f(x, u, d): the relative dynamics (module docstring), speeds saturating at the limits.
+
+    Args:
+      state: (px, py, psi, vR, vH) in m, m, rad, m/s, m/s (arrays or scalars).
+      a_r, beta: the robot's acceleration (m/s^2) and slip angle (rad).
+      a_h, w_h: the human's acceleration (m/s^2) and yaw rate (rad/s).
+    Returns:
+      The five time derivatives, stacked on a leading axis.
+    """
+    px, py, psi, vr, vh = state
+    turn = vr / dyn.lr_m * jnp.sin(beta)
+
+    def rate(a, v):
+        return jnp.where(
+            v >= dyn.v_max_mps,
+            jnp.minimum(a, 0.0),
+            jnp.where(v <= dyn.v_min_mps, jnp.maximum(a, 0.0), a),
+        )
+
+    return jnp.stack(
+        [
+            turn * py + vh * jnp.cos(psi) - vr * jnp.cos(beta),
+            -turn * px + vh * jnp.sin(psi) - vr * jnp.sin(beta),
+            w_h - turn + 0.0 * px,
+            rate(a_r, vr),
+            rate(a_h, vh),
+        ]
+    )
 
 
 def _steering_terms(px, py, vr, p1, p2, p3, dyn: RelativeDynamics):
