@@ -264,3 +264,42 @@ def test_the_safe_control_keeps_a_worst_case_human_out_from_outside_the_calibrat
             w_h = w_lo if grad[2] > 0 else w_hi
             x = _relative_step(x, a_r, steer, a_h, w_h, 0.05, dyn)
             assert float(box_signed_distance(x[0], x[1], x[2], 4.6, 1.8, 4.6, 1.8)) > 0.0
+
+
+def test_two_workers_build_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_path: Path) -> None:
+    import dataclasses
+
+    cfg = load_config(REPO / "configs" / "tiny.toml")
+    small = dataclasses.replace(
+        cfg, reach=dataclasses.replace(cfg.reach, memory_budget_mb=20.0, calibration_entries=0)
+    )
+    build_bank(small, tmp_path / "w2", workers=2, progress=False)
+    a = load_bank(tiny_bank)
+    b = load_bank(tmp_path / "w2")
+    assert json.loads((tmp_path / "w2" / "manifest.json").read_text())["timings"]["batch_size"] < 9
+    assert a.sha256 == b.sha256  # identical float16 entries
+
+
+def test_float64_is_selectable_and_agrees_with_float32() -> None:
+    import jax
+
+    from bayesbrt_cli.reach.brt import solve_relative_brts
+    from bayesbrt_cli.reach.dynamics import RelativeDynamics
+    from bayesbrt_cli.reach.solver import SolverSettings
+
+    grid = Grid(
+        (-12.0, -8.0, -math.pi, 0.0, 0.0),
+        (12.0, 8.0, math.pi, 10.0, 10.0),
+        (13, 13, 8, 4, 4),
+        (False, False, True, False, False),
+    )
+    dyn = RelativeDynamics(v_max_mps=10.0)
+    box = np.array([(-4.0, 3.0, -0.6, 0.6)])
+    fast = SolverSettings(scheme="first_order", integrator="euler")
+    single, _ = solve_relative_brts(grid, dyn, box, tuple(box[0]), 1.0, settings=fast)
+    with jax.enable_x64(True):
+        double, _ = solve_relative_brts(
+            grid, dyn, box, tuple(box[0]), 1.0, settings=fast, dtype=np.float64
+        )
+        assert double.dtype == np.float64
+        np.testing.assert_allclose(np.asarray(double), np.asarray(single), atol=1e-4)
