@@ -46,7 +46,8 @@ def _disk_hamiltonian(coords, grads, speed):
 
 
 @pytest.mark.parametrize(
-    ("scheme", "integrator", "min_order"), [("first_order", "euler", 0.9), ("eno2", "rk2", 1.6)]
+    ("scheme", "integrator", "min_order"),
+    [("first_order", "euler", 0.9), ("eno2", "rk2", 1.6), ("weno5", "rk3", 3.0)],
 )
 def test_a_disk_target_grows_at_the_disturbance_speed_with_the_expected_order(
     scheme: str, integrator: str, min_order: float
@@ -54,7 +55,7 @@ def test_a_disk_target_grows_at_the_disturbance_speed_with_the_expected_order(
     errors = [_disk_translation(n, scheme, integrator) for n in (41, 81, 161)]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert (orders > min_order).all(), (errors, orders)
-    assert errors[-1] < (0.03 if scheme == "first_order" else 0.002)
+    assert errors[-1] < {"first_order": 0.03, "eno2": 0.002, "weno5": 1e-4}[scheme]
 
 
 def _interval_game(coords, grads, params):
