@@ -68,6 +68,3 @@ class Grid:
             shape[i] = self.shape[i]
             out.append(self.axis(i).astype(dtype).reshape(shape))
         return tuple(out)
-
-    def cell_volume(self) -> float:
-        return math.prod(self.spacing)
