@@ -231,7 +231,7 @@ def _relative_step(
 def test_the_safe_control_keeps_a_worst_case_human_out_from_outside_the_calibrated_brt(
     tiny_bank: Path,
 ) -> None:
-    from bayesbrt_cli.reach.query import safe_control
+    from bayesbrt_cli.reach.query import safe_control, value_gradient
     from bayesbrt_cli.reach.target import box_signed_distance
 
     bank = load_bank(tiny_bank)
@@ -255,11 +255,7 @@ def test_the_safe_control_keeps_a_worst_case_human_out_from_outside_the_calibrat
         for _ in range(20):  # the bank's horizon, 1 s, in 0.05 s steps
             a_r, steer = safe_control(values, grid, x, dyn)
             # the worst-case human: minimise the value's rate (the gradient's signs)
-            e = np.eye(5) * np.array(grid.spacing)
-            grad = [
-                (bank.value_at(0, (x + e[i])[None])[0] - bank.value_at(0, (x - e[i])[None])[0])
-                for i in range(5)
-            ]
+            grad = value_gradient(values, grid, x)
             a_h = a_lo if grad[4] > 0 else a_hi
             w_h = w_lo if grad[2] > 0 else w_hi
             x = _relative_step(x, a_r, steer, a_h, w_h, 0.05, dyn)

@@ -17,6 +17,7 @@ __all__ = [
     "outward_box",
     "safe_control",
     "slice_area",
+    "value_gradient",
 ]
 
 
@@ -111,27 +112,31 @@ def slice_area(
     return float((plane <= level).sum() * grid.spacing[0] * grid.spacing[1])
 
 
-def safe_control(
-    values: np.ndarray, grid: Grid, state, dyn: RelativeDynamics
-) -> tuple[float, float]:
-    """The robot's safest control (aR m/s^2, delta_f rad) at a state: the maximiser of the
-    Hamiltonian for the value's gradient (central differences of the interpolant, one grid
-    spacing wide)."""
+def value_gradient(values: np.ndarray, grid: Grid, state) -> np.ndarray:
+    """(5,) gradient of the interpolated value at a state: central differences one grid
+    spacing wide, one-sided at the px, py extent (0 where no neighbour is inside)."""
     state = np.asarray(state, dtype=np.float64).reshape(grid.ndim)
-    grads = []
+    grads = np.zeros(grid.ndim)
     for i in range(grid.ndim):
         e = np.zeros(grid.ndim)
         e[i] = grid.spacing[i]
         hi_v, lo_v, mid = interpolate(values, grid, np.stack([state + e, state - e, state]))
         if np.isfinite(hi_v) and np.isfinite(lo_v):
-            grads.append((hi_v - lo_v) / (2 * grid.spacing[i]))
-        elif np.isfinite(mid) and (np.isfinite(hi_v) or np.isfinite(lo_v)):  # at the extent
-            grads.append(
-                (hi_v - mid) / grid.spacing[i]
-                if np.isfinite(hi_v)
-                else (mid - lo_v) / grid.spacing[i]
-            )
-        else:
-            grads.append(0.0)
-    accel, steer = optimal_robot_control(tuple(state), tuple(grads), dyn)
+            grads[i] = (hi_v - lo_v) / (2 * grid.spacing[i])
+        elif np.isfinite(mid) and np.isfinite(hi_v):
+            grads[i] = (hi_v - mid) / grid.spacing[i]
+        elif np.isfinite(mid) and np.isfinite(lo_v):
+            grads[i] = (mid - lo_v) / grid.spacing[i]
+    return grads
+
+
+def safe_control(
+    values: np.ndarray, grid: Grid, state, dyn: RelativeDynamics
+) -> tuple[float, float]:
+    """The robot's safest control (aR m/s^2, delta_f rad) at a state: the maximiser of the
+    Hamiltonian for the value's gradient (:func:`value_gradient`)."""
+    state = np.asarray(state, dtype=np.float64).reshape(grid.ndim)
+    accel, steer = optimal_robot_control(
+        tuple(state), tuple(value_gradient(values, grid, state)), dyn
+    )
     return float(accel), float(steer)
