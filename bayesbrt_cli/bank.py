@@ -17,7 +17,6 @@ float32 solution) and its rounding error is at most 2^-11 |V| (about 0.05 % of t
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import platform
@@ -32,6 +31,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import BayesbrtError, UsageError
+from bayesbrt_cli.files import sha256_file, write_atomic
 
 BANK_FORMAT = "bayesbrt-bank/1"
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
@@ -57,19 +57,14 @@ class BankError(BayesbrtError):
 
 def reach_problem(cfg: Config):
     """(grid, dynamics, footprints, solver settings, numpy dtype) from the config."""
-    import math
-
     from bayesbrt_cli.reach.brt import Footprints
     from bayesbrt_cli.reach.dynamics import RelativeDynamics
-    from bayesbrt_cli.reach.grid import Grid
+    from bayesbrt_cli.reach.grid import relative_grid
     from bayesbrt_cli.reach.solver import SolverSettings
 
     r, v = cfg.reach, cfg.vehicle
-    grid = Grid(
-        (-r.px_half_extent_m, -r.py_half_extent_m, -math.pi, 0.0, 0.0),
-        (r.px_half_extent_m, r.py_half_extent_m, math.pi, r.v_max_mps, r.v_max_mps),
-        (r.n_px, r.n_py, r.n_psi, r.n_v, r.n_v),
-        (False, False, True, False, False),
+    grid = relative_grid(
+        r.px_half_extent_m, r.py_half_extent_m, r.v_max_mps, (r.n_px, r.n_py, r.n_psi, r.n_v, r.n_v)
     )
     dyn = RelativeDynamics(
         lr_m=v.lr_m,
@@ -89,20 +84,6 @@ def bank_config_hash(cfg: Config) -> str:
     return cfg.section_hash("vehicle", "reach")
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def _save_npy(path: Path, values: np.ndarray) -> None:
     with path.open("wb") as f:
         np.save(f, values, allow_pickle=False)
@@ -113,7 +94,7 @@ def _entry_done(entries: Path, k: int) -> dict | None:
     meta, data = entries / f"{k:04d}.json", entries / f"{k:04d}.npy"
     try:
         info = json.loads(meta.read_text())
-        if info.get("sha256") == _sha256(data):
+        if info.get("sha256") == sha256_file(data):
             return info
     except (OSError, ValueError):
         pass
@@ -139,10 +120,10 @@ def _solve_batch(cfg: Config, boxes: np.ndarray, ids: list[int], entries: Path) 
     for j, k in enumerate(ids):
         v = values[j].astype(np.float16)
         data = entries / f"{k:04d}.npy"
-        _write_atomic(data, lambda p, v=v: _save_npy(p, v))
+        write_atomic(data, lambda p, v=v: _save_npy(p, v))
         rec = {
             "entry": k,
-            "sha256": _sha256(data),
+            "sha256": sha256_file(data),
             "v_min": float(values[j].min()),
             "v_max": float(values[j].max()),
             "brt_fraction": float((values[j] <= 0).mean()),
@@ -150,7 +131,7 @@ def _solve_batch(cfg: Config, boxes: np.ndarray, ids: list[int], entries: Path) 
             "dt_s": info["dt_s"],
             "n_steps": info["n_steps"],
         }
-        _write_atomic(entries / f"{k:04d}.json", lambda p, rec=rec: p.write_text(json.dumps(rec)))
+        write_atomic(entries / f"{k:04d}.json", lambda p, rec=rec: p.write_text(json.dumps(rec)))
         out.append(rec)
     return out
 
@@ -200,7 +181,7 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
                 SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl), dtype=dtype,
             )  # fmt: skip
             reference = np.asarray(values)[0].astype(np.float32)
-            _write_atomic(path, lambda p, v=reference: _save_npy(p, v))
+            write_atomic(path, lambda p, v=reference: _save_npy(p, v))
         bank_values = np.load(out / "entries" / f"{k:04d}.npy", allow_pickle=False).astype(
             np.float32
         )
@@ -328,7 +309,7 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     table = pa.Table.from_pylist(rows, schema=INDEX_SCHEMA).replace_schema_metadata(
         {b"config_hash": bank_config_hash(cfg).encode(), b"units": b"m/s^2, rad/s"}
     )
-    _write_atomic(out / "index.parquet", lambda p: pq.write_table(table, p, compression="zstd"))
+    write_atomic(out / "index.parquet", lambda p: pq.write_table(table, p, compression="zstd"))
     seconds = [done[k]["seconds"] for k in range(len(boxes))]
     manifest = {
         "format": BANK_FORMAT,
@@ -381,7 +362,7 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     manifest["level_delta_note"] = (
         "queries count {V <= level_delta} as inside the BRT by default; level 0 is the raw set"
     )
-    _write_atomic(
+    write_atomic(
         out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n")
     )
     return manifest
@@ -423,7 +404,7 @@ class Bank:
         if entry not in self._cache:
             path = self.folder / "entries" / f"{entry:04d}.npy"
             try:
-                ok = _sha256(path) == self.sha256[entry]
+                ok = sha256_file(path) == self.sha256[entry]
             except OSError as err:
                 raise BankError(f"{path}: cannot read bank entry ({err})") from None
             if not ok:

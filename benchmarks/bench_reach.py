@@ -13,7 +13,6 @@ Each configuration is timed twice: the first run includes compilation.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import platform
 import time
@@ -23,7 +22,7 @@ import numpy as np
 
 from bayesbrt_cli.reach.brt import solve_relative_brts
 from bayesbrt_cli.reach.dynamics import RelativeDynamics
-from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.grid import relative_grid
 from bayesbrt_cli.reach.solver import SolverSettings
 
 HJ_REACHABILITY_S = 172.0  # FACTS.md, same grid and horizon
@@ -35,12 +34,7 @@ def main() -> None:
     )
     parser.add_argument("--batch", type=int, default=1, help="boxes solved together")
     args = parser.parse_args()
-    grid = Grid(
-        (-20.0, -10.0, -math.pi, 0.0, 0.0),
-        (20.0, 10.0, math.pi, 15.0, 15.0),
-        (21, 21, 15, 9, 9),
-        (False, False, True, False, False),
-    )
+    grid = relative_grid(20.0, 10.0, 15.0, (21, 21, 15, 9, 9))
     dyn = RelativeDynamics(v_max_mps=15.0)
     full = (-4.0, 2.0, -0.6, 0.6)
     boxes = np.array([full] * args.batch)

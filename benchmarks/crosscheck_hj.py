@@ -22,7 +22,7 @@ import numpy as np
 
 from bayesbrt_cli.reach.brt import Footprints, solve_relative_brts
 from bayesbrt_cli.reach.dynamics import RelativeDynamics, state_derivative
-from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.grid import relative_grid
 from bayesbrt_cli.reach.query import interpolate
 from bayesbrt_cli.reach.solver import SolverSettings
 from bayesbrt_cli.reach.target import box_signed_distance
@@ -101,7 +101,7 @@ def main() -> None:
         hj_values = np.asarray(hj_values.block_until_ready())
         times.append(time.perf_counter() - t0)
     hj_s = times[1]
-    ours_grid = Grid(tuple(lo), tuple(hi), shape, (False, False, True, False, False))
+    ours_grid = relative_grid(20.0, 20.0, 14.0, shape)
     print(
         f"grid {shape} ({int(np.prod(shape)):,} points); hj_reachability very_high: {hj_s:.1f} s, BRT share {float((hj_values <= 0).mean()):.4f}"
     )

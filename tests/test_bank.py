@@ -17,7 +17,7 @@ from bayesbrt_cli.bank import BankError, build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import UsageError
-from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.query import interpolate, lattice_boxes, outward_box, slice_area
 
 REPO = Path(__file__).resolve().parents[1]
@@ -283,12 +283,7 @@ def test_float64_is_selectable_and_agrees_with_float32() -> None:
     from bayesbrt_cli.reach.dynamics import RelativeDynamics
     from bayesbrt_cli.reach.solver import SolverSettings
 
-    grid = Grid(
-        (-12.0, -8.0, -math.pi, 0.0, 0.0),
-        (12.0, 8.0, math.pi, 10.0, 10.0),
-        (13, 13, 8, 4, 4),
-        (False, False, True, False, False),
-    )
+    grid = relative_grid(12.0, 8.0, 10.0, (13, 13, 8, 4, 4))
     dyn = RelativeDynamics(v_max_mps=10.0)
     box = np.array([(-4.0, 3.0, -0.6, 0.6)])
     fast = SolverSettings(scheme="first_order", integrator="euler")

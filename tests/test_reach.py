@@ -15,7 +15,7 @@ from bayesbrt_cli.reach.dynamics import (
     hamiltonian,
     optimal_robot_control,
 )
-from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.schemes import upwind_derivatives
 from bayesbrt_cli.reach.solver import SolverSettings, TraceCounter, solve_tube
 from bayesbrt_cli.reach.target import box_signed_distance
@@ -261,12 +261,7 @@ def test_the_optimal_robot_control_attains_the_hamiltonian(rng: np.random.Genera
 
 # --------------------------------------------------------------------------- 5-D invariants
 
-TINY = Grid(
-    (-12.0, -8.0, -math.pi, 0.0, 0.0),
-    (12.0, 8.0, math.pi, 10.0, 10.0),
-    (17, 17, 12, 5, 5),
-    (False, False, True, False, False),
-)
+TINY = relative_grid(12.0, 8.0, 10.0, (17, 17, 12, 5, 5))
 TINY_DYN = RelativeDynamics(v_max_mps=10.0)
 FULL = (-4.0, 2.0, -0.6, 0.6)
 FAST = SolverSettings(scheme="first_order", integrator="euler")

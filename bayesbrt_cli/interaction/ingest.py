@@ -30,6 +30,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, UsageError
+from bayesbrt_cli.files import sha256_file, temporary_name, write_atomic
 from bayesbrt_cli.interaction import kinematics as kin
 from bayesbrt_cli.interaction.geometry import project_onto_polyline
 from bayesbrt_cli.interaction.lanelet_map import (
@@ -739,20 +740,12 @@ def _frames_table(
 # ---------------------------------------------------------------------------------------
 
 
-def _sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
     h = hashlib.sha256()
-    h.update(_sha256_file(path).encode())
+    h.update(sha256_file(path).encode())
     h.update(path.name.encode())
     if map_path is not None:
-        h.update(_sha256_file(map_path).encode())
+        h.update(sha256_file(map_path).encode())
     h.update(config_hash.encode())
     h.update(SCHEMA_VERSION.encode())
     return h.hexdigest()[:24]
@@ -787,23 +780,22 @@ def write_parquet_atomic(
     """Write with zstd to a temporary name in the same folder, then rename into place."""
     if metadata:
         table = table.replace_schema_metadata({**(table.schema.metadata or {}), **metadata})
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, **_parquet_options(table.schema))
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: pq.write_table(table, tmp, **_parquet_options(table.schema)))
 
 
 def write_json_atomic(data: dict, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    text = json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n"
+    write_atomic(path, lambda tmp: tmp.write_text(text))
 
 
 def _write_arrow_atomic(table: pa.Table, path: Path) -> None:
     """Arrow IPC for the small per-file caches: an order of magnitude cheaper than Parquet."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
-        writer.write_table(table)
-    os.replace(tmp, path)
+
+    def write(tmp: Path) -> None:
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table)
+
+    write_atomic(path, write)
 
 
 def _read_arrow(path: Path) -> pa.Table:
@@ -875,7 +867,7 @@ def write_parquet_parts(
                 k = i % max_files
                 if k == len(writers):
                     final = folder / f"{stem}-{k}.parquet"
-                    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+                    tmp = temporary_name(final)
                     writers.append(
                         (tmp, final, pq.ParquetWriter(tmp, schema, **_parquet_options(schema)))
                     )

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["STATE_AXES", "Grid"]
+__all__ = ["STATE_AXES", "Grid", "relative_grid"]
 
 STATE_AXES = ("px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps")
 
@@ -68,3 +68,16 @@ class Grid:
             shape[i] = self.shape[i]
             out.append(self.axis(i).astype(dtype).reshape(shape))
         return tuple(out)
+
+
+def relative_grid(
+    px_half_m: float, py_half_m: float, v_max_mps: float, shape: tuple[int, int, int, int, int]
+) -> Grid:
+    """The 5-D grid of ``STATE_AXES``: px in [-px_half, px_half], py in [-py_half, py_half],
+    psi periodic on [-pi, pi), both speeds in [0, v_max]."""
+    return Grid(
+        (-px_half_m, -py_half_m, -math.pi, 0.0, 0.0),
+        (px_half_m, py_half_m, math.pi, v_max_mps, v_max_mps),
+        tuple(shape),
+        (False, False, True, False, False),
+    )
