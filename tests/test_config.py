@@ -53,3 +53,12 @@ def test_integers_are_accepted_for_float_settings() -> None:
 def test_the_smoothing_window_is_an_odd_number_of_frames() -> None:
     assert IngestConfig().smoothing_window_frames == 11
     assert IngestConfig(smoothing_window_s=1.2).smoothing_window_frames == 13
+
+
+def test_the_config_knows_the_same_schemes_and_integrators_as_the_solver() -> None:
+    # kept as literals in config.py so that loading a config does not import JAX
+    from bayesbrt_cli import config
+    from bayesbrt_cli.reach.schemes import SCHEMES
+    from bayesbrt_cli.reach.solver import INTEGRATORS
+
+    assert config.SCHEMES == SCHEMES and config.INTEGRATORS == INTEGRATORS
