@@ -560,12 +560,13 @@ def _pair_and_tabulate(
         pair_keys, pair_of = np.unique(lo * starts.shape[0] + hi, return_inverse=True)
         in_pairs = np.unique(pair_keys // starts.shape[0]), np.unique(pair_keys % starts.shape[0])
         needed = np.unique(np.concatenate(in_pairs))
+        needed_rows = kin.concat_ranges(starts[needed], lengths[needed])
         resampled = dict(
             zip(
                 needed.tolist(),
                 resample_tracks(
-                    table.x_m[kin.concat_ranges(starts[needed], lengths[needed])],
-                    table.y_m[kin.concat_ranges(starts[needed], lengths[needed])],
+                    table.x_m[needed_rows],
+                    table.y_m[needed_rows],
                     np.cumsum(lengths[needed]) - lengths[needed],
                     lengths[needed],
                     PATH_SPACING_M,
