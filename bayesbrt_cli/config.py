@@ -219,12 +219,69 @@ class ReachConfig:
 
 
 @dataclass(frozen=True)
+class ReplayConfig:
+    """How recorded interactions are replayed through the monitors."""
+
+    monitors: tuple[str, ...] = (
+        "full",
+        "bayes",
+        "lambda_only",
+        "beta_no_game",
+        "least_conservative",
+    )
+    interactions_per_shard: int = 16  # one steps/ shard (and one resumable unit) each
+
+    def __post_init__(self) -> None:
+        from bayesbrt_cli.replay_format import MONITORS
+
+        _require(
+            len(self.monitors) >= 1
+            and all(m in MONITORS for m in self.monitors)
+            and len(set(self.monitors)) == len(self.monitors),
+            f"replay.monitors must be distinct names from {MONITORS}, got {list(self.monitors)!r}",
+        )
+        _require(
+            isinstance(self.interactions_per_shard, int) and self.interactions_per_shard >= 1,
+            f"replay.interactions_per_shard must be an integer >= 1, got {self.interactions_per_shard!r}",
+        )
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """Aggregation and figures of ``bayesbrt report``."""
+
+    bootstrap_samples: int = 2000  # resamples of interactions for the confidence intervals
+    bootstrap_seed: int = 0
+    confidence: float = 0.95
+    slice_interactions: int = 3  # interactions drawn as BRT slices (figure b)
+    slice_times: int = 4  # times per drawn interaction
+
+    def __post_init__(self) -> None:
+        for name in ("bootstrap_samples", "slice_interactions", "slice_times"):
+            value = getattr(self, name)
+            _require(
+                isinstance(value, int) and value >= 1,
+                f"report.{name} must be an integer >= 1, got {value!r}",
+            )
+        _require(
+            isinstance(self.bootstrap_seed, int) and self.bootstrap_seed >= 0,
+            f"report.bootstrap_seed must be an integer >= 0, got {self.bootstrap_seed!r}",
+        )
+        _require(
+            isinstance(self.confidence, float) and 0.5 <= self.confidence < 1.0,
+            f"report.confidence must be in [0.5, 1), got {self.confidence!r}",
+        )
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole method configuration. Later stages add their sections here."""
 
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     ingest: IngestConfig = field(default_factory=IngestConfig)
     reach: ReachConfig = field(default_factory=ReachConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
 
     def __post_init__(self) -> None:
         dx, dy = self.reach.spacing_m
@@ -280,11 +337,18 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
             ):
                 values = {**values, key: float(value)}
             elif isinstance(default, tuple) and isinstance(value, list):
-                if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+                if default and isinstance(default[0], str):
+                    if not all(isinstance(v, str) for v in value):
+                        raise ConfigError(
+                            f"{source}: {section}.{key} must be a list of strings, got {value!r}"
+                        )
+                    values = {**values, key: tuple(value)}
+                elif not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
                     raise ConfigError(
                         f"{source}: {section}.{key} must be a list of numbers, got {value!r}"
                     )
-                values = {**values, key: tuple(float(v) for v in value)}
+                else:
+                    values = {**values, key: tuple(float(v) for v in value)}
             elif type(default) is not type(value):
                 raise ConfigError(
                     f"{source}: {section}.{key} must be {type(default).__name__}, got {value!r}"
