@@ -164,3 +164,13 @@ def test_shutil_copy_of_the_output_folder_is_self_contained(tmp_path: Path) -> N
     shutil.copytree(out, copy)
     shutil.rmtree(out)
     assert len(pd.read_parquet(copy / "frames.parquet")) > 0
+
+
+def test_a_single_file_frames_table_in_the_output_folder_is_replaced(
+    tmp_path: Path, reference: dict
+) -> None:
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "frames.parquet").write_bytes(b"an older single-file frames table")
+    _ingest(out)
+    _assert_same(_tables(out), reference)

@@ -916,6 +916,8 @@ def ingest(
         raise UsageError(f"{maps}: --maps must be a folder of <scenario>.osm files")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if (out / FRAMES_DATASET).is_file():  # a single-file frames table from elsewhere: replaced
+        (out / FRAMES_DATASET).unlink()
     config_hash = cfg.section_hash("vehicle", "ingest")
     part_dirs = []
     reports: dict[int, dict] = {}
