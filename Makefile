@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out
 
-.PHONY: setup demo test lint format bench sample clean
+.PHONY: setup demo results reproduce test lint format bench sample clean
 
 # (re)install when the project's dependencies change
 $(STAMP): pyproject.toml
@@ -19,10 +19,19 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/bayesbrt ingest data/sample/recorded_trackfiles --maps data/sample/maps --out $(OUT)/demo/ingest
-	$(BIN)/bayesbrt build-bank --config configs/demo.toml --out $(OUT)/demo/bank
+	$(BIN)/bayesbrt run pipelines/demo.toml --out $(OUT)/demo
 	$(BIN)/bayesbrt bank-info $(OUT)/demo/bank --plot $(OUT)/demo/bank_slice.png > $(OUT)/demo/bank_info.json
-	@echo "demo: interactions in $(OUT)/demo/ingest, BRT bank in $(OUT)/demo/bank, slice figure $(OUT)/demo/bank_slice.png"
+	@echo "demo: summary $(OUT)/demo/report/summary.md, figures in $(OUT)/demo/report/figures/"
+
+# the README's results: the shared recordings (../shared/data/interaction) on configs/real.toml
+REAL ?= ../shared/data/interaction
+results: $(STAMP)
+	$(BIN)/bayesbrt run pipelines/real.toml --data $(REAL) --out $(OUT)/real
+
+# the paper's evaluation on a full INTERACTION release: make reproduce DATA=/path/to/INTERACTION
+reproduce: $(STAMP)
+	@test -n "$(DATA)" || (echo "usage: make reproduce DATA=/path/to/INTERACTION (holds recorded_trackfiles/ and maps/)"; exit 2)
+	$(BIN)/bayesbrt run pipelines/paper.toml --data $(DATA) --out $(OUT)/paper
 
 test: $(STAMP)
 	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
@@ -39,6 +48,8 @@ format: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_ingest.py
 	$(BIN)/python benchmarks/bench_reach.py
+	$(BIN)/python benchmarks/bench_monitor.py
+	$(BIN)/python benchmarks/bench_replay.py
 
 sample: $(STAMP)
 	$(BIN)/python scripts/make_sample_data.py --out data/sample

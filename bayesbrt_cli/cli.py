@@ -16,7 +16,7 @@ from typing import Annotated, TypeVar
 import typer
 
 from bayesbrt_cli import __version__
-from bayesbrt_cli.errors import EXIT_USAGE, BayesbrtError, NotImplementedYetError
+from bayesbrt_cli.errors import EXIT_USAGE, BayesbrtError
 
 app = typer.Typer(
     name="bayesbrt",
@@ -116,14 +116,6 @@ def ingest(
         typer.echo("warning: no interaction met the pair thresholds", err=True)
 
 
-def _not_yet(command: str, planned: str) -> None:
-    err = NotImplementedYetError(
-        f"`bayesbrt {command}` is not implemented in this version yet ({planned})"
-    )
-    typer.echo(f"error: {err}", err=True)
-    raise typer.Exit(err.exit_code)
-
-
 @app.command("build-bank")
 def build_bank(
     config: Annotated[
@@ -195,28 +187,132 @@ def bank_info(
         typer.echo(f"wrote {plot}", err=True)
 
 
+def _replay_config(config: Path | None, bank: Path):
+    """The method config: --config, or the bank's own vehicle and reach sections."""
+    from bayesbrt_cli.config import config_from_dict, load_config
+
+    if config is not None:
+        return load_config(config)
+    import json as _json
+
+    try:
+        stored = _json.loads((bank / "manifest.json").read_text())["config"]
+    except (OSError, ValueError, KeyError):
+        from bayesbrt_cli.bank import load_bank
+        from bayesbrt_cli.errors import ConfigError
+
+        load_bank(bank)  # raises the bank's own message where the bank is broken
+        raise ConfigError(f"{bank}: the bank's manifest stores no config; pass --config") from None
+    return config_from_dict(stored, source=f"{bank / 'manifest.json'}")
+
+
+def _names(values: list[str] | None) -> tuple[str, ...] | None:
+    if not values:
+        return None
+    return tuple(v.strip() for item in values for v in item.split(",") if v.strip())
+
+
 @app.command()
 def replay(
-    interactions: Annotated[Path | None, typer.Argument(help="Ingest output folder.")] = None,
+    interactions: Annotated[Path, typer.Argument(help="Ingest output folder.")],
+    bank: Annotated[Path, typer.Option("--bank", help="Bank folder (build-bank).")],
+    out: Annotated[Path, typer.Option("--out", help="Replay folder (created; a rerun resumes).")],
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="Method config (TOML); default: the bank's own config."),
+    ] = None,
+    monitors: Annotated[
+        list[str] | None,
+        typer.Option("--monitors", help="Monitors, comma-separated or repeated (default: all)."),
+    ] = None,
+    n_jobs: Annotated[int, typer.Option("--n-jobs", help="Worker processes.")] = 1,
+    backend: Annotated[str, typer.Option("--backend", help="loky (one machine) or dask.")] = "loky",
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="Dask scheduler address (default: a local cluster)."),
+    ] = None,
+    limit: Annotated[
+        int | None, typer.Option("--limit", help="At most this many interactions per scenario.")
+    ] = None,
+    scenarios: Annotated[
+        list[str] | None,
+        typer.Option("--scenarios", help="Only these scenarios (comma-separated)."),
+    ] = None,
+    level: Annotated[
+        float | None,
+        typer.Option(
+            "--level", help="BRT level: {V <= level}; default the bank's calibrated delta."
+        ),
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
-    """Replay interactions through every monitor (not implemented yet: exits 3)."""
-    _not_yet("replay", "issue 5")
+    """Replay interactions through every monitor: per-step records and per-interaction results."""
+    from bayesbrt_cli.replay import replay as run_replay
+
+    cfg = _run(lambda: _replay_config(config, bank))
+    s = _run(
+        lambda: run_replay(
+            interactions,
+            bank,
+            out,
+            cfg,
+            monitors=_names(monitors),
+            n_jobs=n_jobs,
+            backend=backend,
+            scheduler=scheduler,
+            limit=limit,
+            scenarios=_names(scenarios),
+            level=level,
+            progress=not quiet,
+        )
+    )
+    viol = ", ".join(f"{m} {v}" for m, v in s.violations.items())
+    typer.echo(
+        f"replay: {s.n_replayed} of {s.n_interactions} interactions replayed, {s.n_skipped} skipped "
+        f"(reasons in skipped.parquet); {s.n_shards} shard(s), {s.n_shards_reused} reused; "
+        f"violated: {viol}; {s.seconds:.1f} s"
+    )
+    typer.echo(f"wrote {out / 'results.parquet'}, steps/, manifest.json")
 
 
 @app.command()
 def report(
-    replay_dir: Annotated[Path | None, typer.Argument(help="Replay output folder.")] = None,
+    replay_dir: Annotated[Path, typer.Argument(help="Replay output folder.")],
+    out: Annotated[Path, typer.Option("--out", help="Report folder.")],
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="Method config (TOML); default: the replay's own config."),
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
-    """Aggregate replay results into tables and figures (not implemented yet: exits 3)."""
-    _not_yet("report", "issue 5")
+    """Aggregate replay results: summary.parquet, summary.md and figures."""
+    from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.report.stage import report as run_report
+
+    cfg = _run(lambda: load_config(config)) if config is not None else None
+    result = _run(lambda: run_report(replay_dir, out, cfg, progress=not quiet))
+    typer.echo(f"report: wrote {out / 'summary.md'}, summary.parquet, figures in {out / 'figures'}")
+    headline = result.get("headline") if isinstance(result, dict) else None
+    if headline:
+        typer.echo(str(headline))
 
 
 @app.command()
 def run(
-    pipeline: Annotated[Path | None, typer.Argument(help="Pipeline recipe (TOML).")] = None,
+    pipeline: Annotated[
+        Path, typer.Argument(help="Pipeline recipe (TOML), e.g. pipelines/demo.toml.")
+    ],
+    data: Annotated[
+        Path | None, typer.Option("--data", help="Fills {data} in the recipe's paths.")
+    ] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Overrides [pipeline] out.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
 ) -> None:
-    """Run a pipeline recipe end to end (not implemented yet: exits 3)."""
-    _not_yet("run", "issue 5")
+    """Run a pipeline recipe: ingest, build-bank, replay, report; current stages are skipped."""
+    from bayesbrt_cli.pipeline import load_recipe, run_pipeline
+
+    recipe = _run(lambda: load_recipe(pipeline, data=data, out=out))
+    _run(lambda: run_pipeline(recipe, progress=not quiet, echo=typer.echo))
 
 
 def main() -> None:

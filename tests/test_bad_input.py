@@ -426,11 +426,11 @@ def test_invalid_config_values_are_usage_errors_quoting_the_value(
         assert "Traceback" not in result.output
 
 
-def test_not_yet_implemented_commands_say_so_and_exit_3() -> None:
+def test_commands_without_their_arguments_exit_2_with_the_usage() -> None:
     for command in ("replay", "report", "run"):
         result = CliRunner().invoke(app, [command])
-        assert result.exit_code == 3
-        assert "not implemented" in result.output
+        assert result.exit_code == 2, (command, result.output)
+        assert "Usage" in result.output and "Traceback" not in result.output
 
 
 def test_blank_lines_do_not_shift_the_line_numbers_of_bad_rows(tmp_path: Path) -> None:

@@ -1,0 +1,244 @@
+"""``bayesbrt run PIPELINE.toml``: ingest, build-bank, replay and report, chained.
+
+A recipe names the data, the method config and the outputs; every relative path in it is
+relative to the current folder (run from the repository root). ``{data}`` in a path is
+replaced by ``--data``. Each stage writes a stamp (``<out>/<stage>/.stage.json``) holding
+the key of what it was run from: its inputs' fingerprints, the config sections it reads
+and its options; a stage whose stamp matches and whose outputs exist is skipped. The
+stages themselves also resume (ingest per file, the bank per entry, replay per shard), so
+an interrupted run continues where it stopped.
+
+Recipe layout::
+
+    [pipeline]
+    out = "out/demo"                 # stage outputs go to out/ingest, out/bank, ...
+    config = "configs/demo.toml"     # the method config (optional: built-in defaults)
+
+    [ingest]
+    paths = ["data/sample/recorded_trackfiles"]
+    maps = "data/sample/maps"        # optional
+    n_jobs = 1
+
+    [bank]
+    workers = 1
+
+    [replay]
+    n_jobs = 2
+    limit = 200                      # interactions per scenario (optional)
+    scenarios = []                   # optional
+    backend = "loky"
+
+    [report]                         # no options yet
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bayesbrt_cli.config import Config, load_config
+from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.files import write_atomic
+
+STAGES = ("ingest", "bank", "replay", "report")
+_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
+    "pipeline": {"out": str, "config": str},
+    "ingest": {"paths": list, "maps": str, "n_jobs": int, "one_per_pair": bool},
+    "bank": {"workers": int},
+    "replay": {
+        "n_jobs": int,
+        "limit": int,
+        "scenarios": list,
+        "backend": str,
+        "scheduler": str,
+        "monitors": list,
+    },
+    "report": {},
+}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    source: Path
+    out: Path
+    config_path: Path | None
+    cfg: Config
+    ingest_paths: tuple[Path, ...]
+    maps: Path | None
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def _fill(value: str, data: Path | None, source: Path, key: str) -> Path:
+    if "{data}" in value:
+        if data is None:
+            raise ConfigError(f"{source}: {key} = {value!r} uses {{data}}; pass --data DIR")
+        value = value.replace("{data}", str(data))
+    return Path(value)
+
+
+def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Path | None = None):
+    """Read and validate a recipe; unknown sections or keys are errors."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: pipeline recipe not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read the recipe ({err})") from None
+    for section, values in raw.items():
+        if section not in _KEYS:
+            raise ConfigError(f"{path}: unknown section [{section}] (known: {', '.join(_KEYS)})")
+        if not isinstance(values, dict):
+            raise ConfigError(f"{path}: [{section}] must be a table")
+        for key, value in values.items():
+            if key not in _KEYS[section]:
+                known = ", ".join(_KEYS[section]) or "none"
+                raise ConfigError(f"{path}: unknown key {section}.{key} (known: {known})")
+            want = _KEYS[section][key]
+            if not isinstance(value, want) or (want is int and isinstance(value, bool)):
+                raise ConfigError(
+                    f"{path}: {section}.{key} must be {getattr(want, '__name__', want)}, got {value!r}"
+                )
+    data = Path(data) if data is not None else None
+    pipe = raw.get("pipeline", {})
+    if out is None and "out" not in pipe:
+        raise ConfigError(f"{path}: [pipeline] out is missing (or pass --out)")
+    out_dir = Path(out) if out is not None else _fill(pipe["out"], data, path, "pipeline.out")
+    config_path = _fill(pipe["config"], data, path, "pipeline.config") if "config" in pipe else None
+    ing = raw.get("ingest", {})
+    if not ing.get("paths"):
+        raise ConfigError(f"{path}: ingest.paths must name at least one file or folder")
+    paths = tuple(_fill(str(p), data, path, "ingest.paths") for p in ing["paths"])
+    maps = _fill(ing["maps"], data, path, "ingest.maps") if "maps" in ing else None
+    return Recipe(
+        source=path,
+        out=out_dir,
+        config_path=config_path,
+        cfg=load_config(config_path),
+        ingest_paths=paths,
+        maps=maps,
+        options={s: dict(raw.get(s, {})) for s in STAGES},
+    )
+
+
+def _fingerprint(paths: tuple[Path, ...], suffixes: tuple[str, ...]) -> list:
+    """(path, size, mtime) of every input file under the paths: cheap change detection."""
+    out = []
+    for p in paths:
+        files = sorted(f for f in p.rglob("*") if f.suffix in suffixes) if p.is_dir() else [p]
+        for f in files:
+            try:
+                st = f.stat()
+            except OSError:
+                out.append([str(f), None, None])
+                continue
+            out.append([str(f), st.st_size, st.st_mtime_ns])
+    return out
+
+
+def _key(*parts: Any) -> str:
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _stamp_ok(folder: Path, key: str, outputs: tuple[str, ...]) -> bool:
+    try:
+        stamp = json.loads((folder / ".stage.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return stamp.get("key") == key and all((folder / o).exists() for o in outputs)
+
+
+def _stamp(folder: Path, key: str) -> None:
+    write_atomic(folder / ".stage.json", lambda p: p.write_text(json.dumps({"key": key}) + "\n"))
+
+
+def run_pipeline(
+    recipe: Recipe, progress: bool = True, echo: Callable[[str], None] = print
+) -> dict:
+    """Run the stages in order, skipping current ones. Returns the output folders."""
+    from bayesbrt_cli.bank import bank_config_hash, build_bank
+    from bayesbrt_cli.interaction.ingest import ingest
+    from bayesbrt_cli.replay import replay, replay_config_hash
+    from bayesbrt_cli.report.stage import report
+
+    cfg, opts, out = recipe.cfg, recipe.options, recipe.out
+    dirs = {s: out / s for s in STAGES}
+
+    ingest_key = _key(
+        "ingest",
+        _fingerprint(recipe.ingest_paths, (".csv",)),
+        _fingerprint((recipe.maps,), (".osm",)) if recipe.maps else None,
+        cfg.section_hash("vehicle", "ingest"),
+        opts["ingest"].get("one_per_pair", False),
+    )
+    if _stamp_ok(dirs["ingest"], ingest_key, ("interactions.parquet", "frames.parquet")):
+        echo(f"run: ingest is current ({dirs['ingest']})")
+    else:
+        icfg = cfg
+        if opts["ingest"].get("one_per_pair"):
+            import dataclasses
+
+            icfg = dataclasses.replace(
+                cfg, ingest=dataclasses.replace(cfg.ingest, pair_rule="lower_id_robot")
+            )
+        summary = ingest(
+            list(recipe.ingest_paths),
+            dirs["ingest"],
+            icfg,
+            maps_dir=recipe.maps,
+            n_jobs=opts["ingest"].get("n_jobs", 1),
+            progress=progress,
+        )
+        echo(f"run: ingest wrote {summary.report['totals']['interactions']} interactions")
+        _stamp(dirs["ingest"], ingest_key)
+
+    bank_key = _key("bank", bank_config_hash(cfg))
+    if _stamp_ok(dirs["bank"], bank_key, ("manifest.json", "index.parquet")):
+        echo(f"run: bank is current ({dirs['bank']})")
+    else:
+        manifest = build_bank(
+            cfg, dirs["bank"], workers=opts["bank"].get("workers", 1), progress=progress
+        )
+        echo(
+            f"run: bank built, {manifest['entries']} BRTs, level delta {manifest['level_delta']:.3g}"
+        )
+        _stamp(dirs["bank"], bank_key)
+
+    r = opts["replay"]
+    replay_key = _key("replay", ingest_key, bank_key, replay_config_hash(cfg), r)
+    if _stamp_ok(dirs["replay"], replay_key, ("results.parquet", "manifest.json")):
+        echo(f"run: replay is current ({dirs['replay']})")
+    else:
+        s = replay(
+            dirs["ingest"],
+            dirs["bank"],
+            dirs["replay"],
+            cfg,
+            monitors=tuple(r["monitors"]) if "monitors" in r else None,
+            n_jobs=r.get("n_jobs", 1),
+            backend=r.get("backend", "loky"),
+            scheduler=r.get("scheduler"),
+            limit=r.get("limit"),
+            scenarios=tuple(r["scenarios"]) if r.get("scenarios") else None,
+            progress=progress,
+        )
+        echo(
+            f"run: replayed {s.n_replayed} of {s.n_interactions} interactions "
+            f"({s.n_skipped} skipped) in {s.seconds:.0f} s"
+        )
+        _stamp(dirs["replay"], replay_key)
+
+    report_key = _key("report", replay_key, cfg.section_hash("report"))
+    if _stamp_ok(dirs["report"], report_key, ("summary.parquet", "summary.md")):
+        echo(f"run: report is current ({dirs['report']})")
+    else:
+        report(dirs["replay"], dirs["report"], cfg, progress=progress)
+        _stamp(dirs["report"], report_key)
+    echo(f"run: summary {dirs['report'] / 'summary.md'}, figures in {dirs['report'] / 'figures'}")
+    return {s: str(d) for s, d in dirs.items()}

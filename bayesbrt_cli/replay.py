@@ -1,0 +1,687 @@
+"""The replay stage: every recorded interaction through every monitor, in parallel.
+
+One interaction is replayed by :func:`replay_interaction` (pure given its arrays and the
+bank): the monitors' human boxes come from :func:`bayesbrt_cli.monitors.monitor_trace`,
+each box is rounded outward to a bank entry, and V and the (px, py) slice area are read at
+the recorded relative state. A monitor whose BRT contains the state (V <= level) is
+breached at that step and its replay stops there; the others go on. The boxes do not
+depend on the BRT, so the trace is computed once for all steps and cut per monitor.
+
+The driver (:func:`replay`) cuts the selected interactions, sorted by id, into fixed
+shards of ``replay.interactions_per_shard``; a shard is the unit of parallelism and of
+resuming. Its step records and result rows are written atomically and carry a key of
+everything they depend on; a rerun skips shards whose files are present, readable and
+keyed alike. The shard cut does not depend on ``--n-jobs`` or the backend, and each
+interaction is computed on its own, so results are identical whatever runs them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+
+from bayesbrt_cli import __version__
+from bayesbrt_cli.bank import Bank, load_bank
+from bayesbrt_cli.config import Config
+from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
+from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.replay_format import (
+    MONITORS,
+    ORACLE_MONITOR,
+    RESULTS_SCHEMA,
+    SKIPPED_SCHEMA,
+    STEPS_SCHEMA,
+)
+
+REPLAY_FORMAT = "bayesbrt-replay-1"
+BACKENDS = ("loky", "dask")
+FRAME_COLUMNS = [
+    "interaction_id",
+    "frame_id",
+    "time_s",
+    *(
+        f"{car}_{q}"
+        for car in ("robot", "human")
+        for q in ("x_m", "y_m", "psi_rad", "speed_mps", "accel_mps2", "yaw_rate_radps")
+    ),
+    "robot_steer_rad",
+    "px_m",
+    "py_m",
+    "psi_rel_rad",
+    "v_r_mps",
+    "v_h_mps",
+]
+STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
+
+
+class ReplayError(BayesbrtError):
+    """A replay input (interactions, bank, earlier replay output) that cannot be used."""
+
+
+def ingest_config_hash(cfg: Config) -> str:
+    return cfg.section_hash("vehicle", "ingest")
+
+
+def replay_config_hash(cfg: Config) -> str:
+    """What the step records depend on besides the bank: vehicle, human model, replay."""
+    return cfg.section_hash(*_replay_sections(cfg))
+
+
+def _replay_sections(cfg: Config) -> tuple[str, ...]:
+    return tuple(s for s in ("vehicle", "ingest", "human", "replay") if hasattr(cfg, s))
+
+
+# ---------------------------------------------------------------------------------------
+# one interaction
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class InteractionData:
+    """What one interaction's replay needs: its frames (columns of FRAME_COLUMNS as
+    arrays, sorted by frame) and both cars' reference paths ((M, 2) m)."""
+
+    interaction_id: str
+    scenario: str
+    frames: dict[str, np.ndarray]
+    robot_path_xy_m: np.ndarray
+    human_path_xy_m: np.ndarray
+    robot_size_m: tuple[float, float]  # length, width
+    human_size_m: tuple[float, float]
+
+
+def _skip_reason(data: InteractionData, horizon_steps: int) -> str | None:
+    frame_ids = data.frames["frame_id"]
+    if frame_ids.size == 0:
+        return "no frames"
+    if np.any(np.diff(frame_ids) != 1):
+        return "frames are not consecutive"
+    if frame_ids.size < 2 * horizon_steps + 1:
+        return (
+            f"too short: {frame_ids.size} frames, {2 * horizon_steps + 1} needed for "
+            f"T of history and T of future"
+        )
+    for name, values in data.frames.items():
+        if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+            return f"non-finite {name}"
+    return None
+
+
+def _trajectory(data: InteractionData, frame_period_s: float):
+    from bayesbrt_cli.monitors import PairTrajectory
+
+    f = data.frames
+    return PairTrajectory(
+        frame_period_s=frame_period_s,
+        robot_x_m=f["robot_x_m"],
+        robot_y_m=f["robot_y_m"],
+        robot_psi_rad=f["robot_psi_rad"],
+        robot_speed_mps=f["robot_speed_mps"],
+        robot_accel_mps2=f["robot_accel_mps2"],
+        robot_yaw_rate_radps=f["robot_yaw_rate_radps"],
+        robot_steer_rad=f["robot_steer_rad"],
+        human_x_m=f["human_x_m"],
+        human_y_m=f["human_y_m"],
+        human_psi_rad=f["human_psi_rad"],
+        human_speed_mps=f["human_speed_mps"],
+        human_accel_mps2=f["human_accel_mps2"],
+        human_yaw_rate_radps=f["human_yaw_rate_radps"],
+        robot_path_xy_m=data.robot_path_xy_m,
+        human_path_xy_m=data.human_path_xy_m,
+        robot_length_m=data.robot_size_m[0],
+        robot_width_m=data.robot_size_m[1],
+        human_length_m=data.human_size_m[0],
+        human_width_m=data.human_size_m[1],
+    )
+
+
+def overconservatism_pct(area_m2: np.ndarray, lc_area_m2: np.ndarray) -> np.ndarray:
+    """(A - A_lc) / A_lc x 100 per step; NaN where A_lc == 0 (excluded, not divided by)."""
+    area_m2 = np.asarray(area_m2, dtype=np.float64)
+    lc = np.asarray(lc_area_m2, dtype=np.float64)
+    out = np.full(area_m2.shape, np.nan)
+    ok = lc > 0
+    out[ok] = (area_m2[ok] - lc[ok]) / lc[ok] * 100.0
+    return out
+
+
+def replay_interaction(
+    data: InteractionData, bank: Bank, cfg: Config, monitors: tuple[str, ...], level: float
+) -> tuple[pd.DataFrame | None, pd.DataFrame | None, str | None]:
+    """Replay one interaction. Returns (step rows, result rows, None), or
+    (None, None, reason) when it cannot be replayed."""
+    from bayesbrt_cli.monitors import monitor_trace
+
+    period_s = cfg.ingest.frame_period_s
+    horizon_steps = int(round(cfg.human.horizon_s / period_s))
+    reason = _skip_reason(data, horizon_steps)
+    if reason is not None:
+        return None, None, reason
+    wanted = tuple(dict.fromkeys((*monitors, ORACLE_MONITOR)))  # the oracle scores the others
+    trace = monitor_trace(_trajectory(data, period_s), cfg, wanted)
+    frames = trace.frames
+    n_steps = int(frames.size)
+    if n_steps == 0:
+        return None, None, "too short for T of history and T of future"
+    f = data.frames
+    states = np.stack([f[c][frames] for c in STATE_COLUMNS], axis=1)  # (S, 5)
+
+    area_cache: dict[tuple[int, int], float] = {}
+
+    def evaluate(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        entries = np.array([bank.lookup(tuple(b)) for b in boxes], dtype=np.int32)
+        values = np.empty(n_steps)
+        for e in np.unique(entries):
+            rows = np.flatnonzero(entries == e)
+            values[rows] = bank.value_at(int(e), states[rows])
+        areas = np.empty(n_steps)
+        for s, e in enumerate(entries):
+            key = (int(e), s)
+            if key not in area_cache:
+                area_cache[key] = bank.area(int(e), *states[s, 2:], level=level)
+            areas[s] = area_cache[key]
+        return entries, values, areas
+
+    evaluated = {m: evaluate(trace.boxes[m]) for m in wanted}
+    lc_areas = evaluated[ORACLE_MONITOR][2]
+    step_parts, result_rows = [], []
+    for m in monitors:
+        entries, values, areas = evaluated[m]
+        inside = values <= level
+        breach = int(np.argmax(inside)) if inside.any() else None
+        n_kept_steps = n_steps if breach is None else breach + 1
+        scored = overconservatism_pct(areas, lc_areas)[: n_steps if breach is None else breach]
+        finite = scored[np.isfinite(scored)]
+        sl = slice(0, n_kept_steps)
+        belief = trace.beliefs.get(m)
+        kept = trace.n_kept.get(m)
+        step_parts.append(
+            pd.DataFrame(
+                {
+                    "interaction_id": data.interaction_id,
+                    "scenario": data.scenario,
+                    "step": np.arange(n_kept_steps, dtype=np.int32),
+                    "frame_id": f["frame_id"][frames][sl],
+                    "time_s": f["time_s"][frames][sl],
+                    "monitor": m,
+                    **{c: states[sl, j] for j, c in enumerate(STATE_COLUMNS)},
+                    "a_lo_mps2": trace.boxes[m][sl, 0],
+                    "a_hi_mps2": trace.boxes[m][sl, 1],
+                    "w_lo_radps": trace.boxes[m][sl, 2],
+                    "w_hi_radps": trace.boxes[m][sl, 3],
+                    "entry": entries[sl],
+                    **{
+                        f"entry_{c}": bank.boxes[entries[sl], j]
+                        for j, c in enumerate(
+                            ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
+                        )
+                    },
+                    "value": values[sl],
+                    "area_m2": areas[sl],
+                    "inside": inside[sl],
+                    "belief": list(belief[sl]) if belief is not None else None,
+                    "n_candidates_kept": kept[sl] if kept is not None else None,
+                }
+            )
+        )
+        result_rows.append(
+            {
+                "interaction_id": data.interaction_id,
+                "scenario": data.scenario,
+                "monitor": m,
+                "n_steps_available": n_steps,
+                "n_steps": n_kept_steps,
+                "violated": breach is not None,
+                "breach_step": breach,
+                "breach_time_s": float(f["time_s"][frames][breach]) if breach is not None else None,
+                "mean_overconservatism_pct": float(finite.mean()) if finite.size else None,
+                "n_steps_scored": int(finite.size),
+                "n_steps_lc_zero": int(scored.size - finite.size),
+                "mean_area_m2": float(areas[sl].mean()),
+            }
+        )
+    return pd.concat(step_parts, ignore_index=True), pd.DataFrame(result_rows), None
+
+
+# ---------------------------------------------------------------------------------------
+# inputs
+# ---------------------------------------------------------------------------------------
+
+
+def _table_config(path: Path, table: pa.Table) -> tuple[str | None, dict]:
+    meta = table.schema.metadata or {}
+    config_hash = meta.get(b"config_hash", b"").decode() or None
+    try:
+        stored = json.loads(meta.get(b"config", b"{}"))
+    except ValueError:
+        stored = {}
+    return config_hash, stored
+
+
+def _differing(stored: dict, current: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differing(a, b, f"{prefix}{key}.")
+        elif a != b and not (isinstance(a, list) and tuple(a) == b):
+            out.append(f"{prefix}{key} ({a!r} there, {b!r} here)")
+    return out
+
+
+def load_interactions(folder: Path, cfg: Config) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The ingest outputs' interactions and reference paths; refuse another ingest config."""
+    path = folder / "interactions.parquet"
+    try:
+        table = pq.read_table(path)
+    except FileNotFoundError:
+        raise UsageError(
+            f"{folder}: no interactions.parquet here; pass the output folder of `bayesbrt ingest`"
+        ) from None
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(path, "file", f"unreadable Parquet ({err})") from None
+    config_hash, stored = _table_config(path, table)
+    if config_hash != ingest_config_hash(cfg):
+        here = {"vehicle": cfg.to_dict()["vehicle"], "ingest": cfg.to_dict()["ingest"]}
+        diff = _differing(stored, here) or ["(no config stored)"]
+        raise ReplayError(
+            f"{path}: made under another ingest config; differing: {', '.join(diff[:8])}. "
+            f"Rerun ingest with this config or replay with the config it was made with"
+        )
+    try:
+        paths = pq.read_table(folder / "reference_paths.parquet").to_pandas()
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(
+            folder / "reference_paths.parquet", "file", f"unreadable ({err})"
+        ) from None
+    return table.to_pandas(), paths
+
+
+def _read_frames(folder: Path, ids: list[str]) -> pd.DataFrame:
+    path = folder / "frames.parquet"
+    try:
+        dataset = pads.dataset(path, format="parquet")
+        table = dataset.to_table(
+            columns=FRAME_COLUMNS, filter=pads.field("interaction_id").isin(ids)
+        )
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(path, "dataset", f"unreadable frames ({err})") from None
+    return table.to_pandas().sort_values(["interaction_id", "frame_id"], kind="stable")
+
+
+def _path_lookup(paths: pd.DataFrame) -> dict[tuple, np.ndarray]:
+    out = {}
+    for row in paths.itertuples(index=False):
+        key = (row.scenario, row.source_file, int(row.case_id), int(row.track_id))
+        out[key] = np.column_stack([np.asarray(row.x_m), np.asarray(row.y_m)])
+    return out
+
+
+def _reference_path(paths: dict, row, track: int, arrays: dict, car: str) -> np.ndarray:
+    """The track's reference path from ingest, or its recorded positions if none."""
+    found = paths.get((row.scenario, row.source_file, int(row.case_id), int(track)))
+    if found is not None and len(found) >= 2:
+        return found
+    return np.column_stack([arrays[f"{car}_x_m"], arrays[f"{car}_y_m"]])
+
+
+def _interaction_data(
+    rows: pd.DataFrame, frames: pd.DataFrame, paths: dict[tuple, np.ndarray]
+) -> list[InteractionData]:
+    groups = {k: g for k, g in frames.groupby("interaction_id", sort=False)}
+    out = []
+    for r in rows.itertuples(index=False):
+        g = groups.get(r.interaction_id)
+        arrays = (
+            {c: g[c].to_numpy() for c in FRAME_COLUMNS[1:]}
+            if g is not None
+            else {c: np.empty(0) for c in FRAME_COLUMNS[1:]}
+        )
+
+        out.append(
+            InteractionData(
+                interaction_id=r.interaction_id,
+                scenario=r.scenario,
+                frames=arrays,
+                robot_path_xy_m=_reference_path(paths, r, r.robot_track_id, arrays, "robot"),
+                human_path_xy_m=_reference_path(paths, r, r.human_track_id, arrays, "human"),
+                robot_size_m=(float(r.robot_length_m), float(r.robot_width_m)),
+                human_size_m=(float(r.human_length_m), float(r.human_width_m)),
+            )
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# shards
+# ---------------------------------------------------------------------------------------
+
+
+def _metadata(run_key: str, cfg: Config, bank_hash: str) -> dict[bytes, bytes]:
+    meta = {
+        "bayesbrt_version": __version__,
+        "config_hash": replay_config_hash(cfg),
+        "bank_config_hash": bank_hash,
+        "run_key": run_key,
+    }
+    return {k.encode(): v.encode() for k, v in meta.items()}
+
+
+def _write_parquet(path: Path, frame: pd.DataFrame, schema: pa.Schema, meta: dict) -> None:
+    table = pa.Table.from_pandas(frame, schema=schema, preserve_index=False)
+    table = table.replace_schema_metadata({**(schema.metadata or {}), **meta})
+    write_atomic(path, lambda p: pq.write_table(table, p, compression="zstd"))
+
+
+def _shard_paths(out: Path, k: int) -> dict[str, Path]:
+    return {
+        "steps": out / "steps" / f"{k:05d}.parquet",
+        "results": out / "shards" / f"{k:05d}.results.parquet",
+        "skipped": out / "shards" / f"{k:05d}.skipped.parquet",
+    }
+
+
+def _shard_done(out: Path, k: int, run_key: str) -> bool | None:
+    """True: finished with this key; False: absent or another key; None: unreadable."""
+    paths = _shard_paths(out, k)
+    if not all(p.exists() for p in paths.values()):
+        return False
+    try:
+        keys = {pq.read_schema(p).metadata.get(b"run_key", b"").decode() for p in paths.values()}
+        for p in paths.values():
+            pq.ParquetFile(p).metadata  # noqa: B018  (footer readable)
+    except (OSError, pa.ArrowException, AttributeError):
+        return None
+    return keys == {run_key}
+
+
+_BANKS: dict[str, Bank] = {}  # per worker process: each bank opened once
+
+
+def _worker_bank(folder: str) -> Bank:
+    if folder not in _BANKS:
+        _BANKS[folder] = load_bank(folder)
+    return _BANKS[folder]
+
+
+def _run_shard(
+    k: int,
+    shard: list[InteractionData],
+    bank_folder: str,
+    cfg: Config,
+    monitors: tuple[str, ...],
+    level: float,
+    out: str,
+    run_key: str,
+) -> dict:
+    """Replay one shard and write its three files atomically (results last)."""
+    bank = _worker_bank(bank_folder)
+    steps, results, skipped = [], [], []
+    for data in shard:
+        s, r, reason = replay_interaction(data, bank, cfg, monitors, level)
+        if reason is not None:
+            skipped.append(
+                {"interaction_id": data.interaction_id, "scenario": data.scenario, "reason": reason}
+            )
+        else:
+            steps.append(s)
+            results.append(r)
+    paths = _shard_paths(Path(out), k)
+    meta = _metadata(run_key, cfg, bank.manifest["config_hash"])
+    empty_steps = STEPS_SCHEMA.empty_table().to_pandas()
+    _write_parquet(
+        paths["steps"],
+        pd.concat(steps, ignore_index=True) if steps else empty_steps,
+        STEPS_SCHEMA,
+        meta,
+    )
+    _write_parquet(
+        paths["skipped"], pd.DataFrame(skipped, columns=SKIPPED_SCHEMA.names), SKIPPED_SCHEMA, meta
+    )
+    _write_parquet(
+        paths["results"],
+        pd.concat(results, ignore_index=True)
+        if results
+        else RESULTS_SCHEMA.empty_table().to_pandas(),
+        RESULTS_SCHEMA,
+        meta,
+    )
+    return {"shard": k, "replayed": len(results), "skipped": len(skipped)}
+
+
+@dataclass(frozen=True)
+class ReplaySummary:
+    out: Path
+    n_interactions: int
+    n_replayed: int
+    n_skipped: int
+    n_shards: int
+    n_shards_reused: int
+    n_shards_rebuilt_corrupt: int
+    violations: dict[str, int]
+    seconds: float
+
+
+def _run_key(cfg: Config, bank: Bank, monitors, level: float, ids: list[str]) -> str:
+    h = hashlib.sha256()
+    for part in (
+        replay_config_hash(cfg),
+        bank.manifest["config_hash"],
+        json.dumps(sorted(bank.sha256)),
+        json.dumps(list(monitors)),
+        repr(float(level)),
+        json.dumps(ids),
+        REPLAY_FORMAT,
+    ):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:24]
+
+
+def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progress: bool):
+    """Run the shard tasks; yields their summaries as they finish."""
+    from joblib import Parallel, delayed, parallel_config
+    from tqdm import tqdm
+
+    calls = [delayed(_run_shard)(*t) for t in tasks]
+    bar = tqdm(total=len(calls), desc="replay", unit="shard", disable=not progress)
+    try:
+        if backend == "dask":
+            try:
+                from dask.distributed import Client, LocalCluster
+            except ImportError:
+                raise UsageError(
+                    "--backend dask needs dask.distributed: pip install 'bayesbrt[dask]'"
+                ) from None
+            if scheduler:
+                client = Client(scheduler)
+                cluster = None
+            else:
+                cluster = LocalCluster(
+                    n_workers=max(1, n_jobs),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                )
+                client = Client(cluster)
+            try:
+                with parallel_config(backend="dask"):
+                    for summary in Parallel(n_jobs=-1, return_as="generator_unordered")(calls):
+                        bar.update()
+                        yield summary
+            finally:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
+        elif n_jobs == 1:
+            for call in calls:
+                fn, args, kwargs = call
+                yield fn(*args, **kwargs)
+                bar.update()
+        else:
+            with parallel_config(backend="loky", inner_max_num_threads=1):
+                for summary in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(calls):
+                    bar.update()
+                    yield summary
+    finally:
+        bar.close()
+
+
+def replay(
+    interactions_dir: str | Path,
+    bank_dir: str | Path,
+    out_dir: str | Path,
+    cfg: Config,
+    monitors: tuple[str, ...] | None = None,
+    n_jobs: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
+    limit: int | None = None,
+    scenarios: tuple[str, ...] | None = None,
+    level: float | None = None,
+    progress: bool = True,
+) -> ReplaySummary:
+    """Replay the ingested interactions through the monitors; see the module docstring."""
+    t0 = time.perf_counter()
+    monitors = tuple(monitors or cfg.replay.monitors)
+    unknown = [m for m in monitors if m not in MONITORS]
+    if unknown or not monitors:
+        raise UsageError(f"unknown monitor(s) {unknown!r}; known: {', '.join(MONITORS)}")
+    if backend not in BACKENDS:
+        raise UsageError(f"--backend must be one of {BACKENDS}, got {backend!r}")
+    if n_jobs < 1:
+        raise UsageError(f"--n-jobs must be >= 1, got {n_jobs}")
+    if limit is not None and limit < 1:
+        raise UsageError(f"--limit must be >= 1, got {limit}")
+    interactions_dir, out = Path(interactions_dir), Path(out_dir)
+    rows, paths = load_interactions(interactions_dir, cfg)
+    bank = load_bank(bank_dir, cfg)
+    level = bank.level if level is None else float(level)
+
+    if scenarios:
+        missing = sorted(set(scenarios) - set(rows["scenario"]))
+        if missing:
+            raise UsageError(
+                f"--scenarios {missing!r} not in {interactions_dir} "
+                f"(has: {', '.join(sorted(set(rows['scenario'])))})"
+            )
+        rows = rows[rows["scenario"].isin(scenarios)]
+    rows = rows.sort_values("interaction_id", kind="stable")
+    if limit is not None:  # first `limit` per scenario, so every scenario is represented
+        rows = rows.groupby("scenario", sort=True, group_keys=False).head(limit)
+        rows = rows.sort_values("interaction_id", kind="stable")
+    if rows.empty:
+        raise NothingUsableError(f"{interactions_dir}: no interactions to replay")
+    ids = rows["interaction_id"].tolist()
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "steps").mkdir(exist_ok=True)
+    (out / "shards").mkdir(exist_ok=True)
+    size = cfg.replay.interactions_per_shard
+    cuts = [ids[i : i + size] for i in range(0, len(ids), size)]
+    keys = [_run_key(cfg, bank, monitors, level, c) for c in cuts]
+    states = [_shard_done(out, k, key) for k, key in enumerate(keys)]
+    todo = [k for k, s in enumerate(states) if s is not True]
+    n_corrupt = sum(s is None for s in states)
+    if n_corrupt and progress:
+        bad = [str(_shard_paths(out, k)["steps"]) for k, s in enumerate(states) if s is None]
+        print(f"replay: {n_corrupt} unreadable shard(s) recomputed: {', '.join(bad[:5])}")
+
+    if todo:
+        todo_ids = [i for k in todo for i in cuts[k]]
+        frames = _read_frames(interactions_dir, todo_ids)
+        data = _interaction_data(
+            rows[rows["interaction_id"].isin(set(todo_ids))], frames, _path_lookup(paths)
+        )
+        by_id = {d.interaction_id: d for d in data}
+        tasks = [
+            (
+                k,
+                [by_id[i] for i in cuts[k]],
+                str(bank.folder.resolve()),
+                cfg,
+                monitors,
+                level,
+                str(out),
+                keys[k],
+            )
+            for k in todo
+        ]
+        if n_jobs > 1 or backend == "dask":
+            # one XLA thread per worker process: the processes are the parallelism
+            os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+        for _ in _parallel_map(tasks, n_jobs, backend, scheduler, progress):
+            pass
+
+    # combine; stale shards of an earlier, larger selection are removed
+    results = pd.concat(
+        [pd.read_parquet(_shard_paths(out, k)["results"]) for k in range(len(cuts))],
+        ignore_index=True,
+    )
+    skipped = pd.concat(
+        [pd.read_parquet(_shard_paths(out, k)["skipped"]) for k in range(len(cuts))],
+        ignore_index=True,
+    )
+    wanted = {p.name for k in range(len(cuts)) for p in _shard_paths(out, k).values()}
+    for sub in ("steps", "shards"):
+        for f in (out / sub).iterdir():
+            if f.name not in wanted:
+                f.unlink()
+    meta = _metadata("combined", cfg, bank.manifest["config_hash"])
+    _write_parquet(out / "results.parquet", results, RESULTS_SCHEMA, meta)
+    _write_parquet(out / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
+    violations = {m: int(results.loc[results["monitor"] == m, "violated"].sum()) for m in monitors}
+    seconds = time.perf_counter() - t0
+    manifest = {
+        "format": REPLAY_FORMAT,
+        "bayesbrt_version": __version__,
+        "config_hash": replay_config_hash(cfg),
+        "config": cfg.to_dict(),
+        "interactions": str(interactions_dir.resolve()),
+        "bank": str(bank.folder.resolve()),
+        "bank_config_hash": bank.manifest["config_hash"],
+        "level": level,
+        "monitors": list(monitors),
+        "oracle_monitor": ORACLE_MONITOR,
+        "n_interactions": len(ids),
+        "n_replayed": int(results["interaction_id"].nunique()),
+        "n_skipped": len(skipped),
+        "skipped_reasons": skipped["reason"].value_counts().to_dict(),
+        "n_shards": len(cuts),
+        "n_shards_reused": len(cuts) - len(todo),
+        "violations": violations,
+        "n_jobs": n_jobs,
+        "backend": backend,
+        "seconds": round(seconds, 2),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+    }
+    write_atomic(
+        out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n")
+    )
+    if results.empty:
+        raise NothingUsableError(
+            f"{interactions_dir}: none of {len(ids)} interaction(s) could be replayed "
+            f"({', '.join(f'{k}: {v}' for k, v in manifest['skipped_reasons'].items())})"
+        )
+    return ReplaySummary(
+        out=out,
+        n_interactions=len(ids),
+        n_replayed=manifest["n_replayed"],
+        n_skipped=len(skipped),
+        n_shards=len(cuts),
+        n_shards_reused=len(cuts) - len(todo),
+        n_shards_rebuilt_corrupt=n_corrupt,
+        violations=violations,
+        seconds=seconds,
+    )
