@@ -17,6 +17,7 @@ __all__ = [
     "outward_box",
     "safe_control",
     "slice_area",
+    "slice_plane",
     "value_gradient",
 ]
 
@@ -97,11 +98,11 @@ def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarra
     return out
 
 
-def slice_area(
-    values: np.ndarray, grid: Grid, psi_rad: float, v_r: float, v_h: float, level: float = 0.0
-) -> float:
-    """Area (m^2) of {V <= level} in the (px, py) plane at (psi, vR, vH): the slice is
-    interpolated multilinearly in (psi, vR, vH) and each node counts one cell."""
+def slice_plane(
+    values: np.ndarray, grid: Grid, psi_rad: float, v_r: float, v_h: float
+) -> np.ndarray:
+    """(n_px, n_py) float64: V on the (px, py) nodes at (psi, vR, vH), interpolated
+    multilinearly in (psi, vR, vH) (periodic in psi, speeds clamped to the grid)."""
     state = np.array([[grid.lo[0], grid.lo[1], psi_rad, v_r, v_h]])
     idx, wts, _ = _corners(grid, state)
     plane = np.zeros(grid.shape[:2])
@@ -109,6 +110,16 @@ def slice_area(
         k = [idx[0, 2 + j, corner[j]] for j in range(3)]
         w = np.prod([wts[0, 2 + j, corner[j]] for j in range(3)])
         plane += w * np.asarray(values[:, :, k[0], k[1], k[2]], dtype=np.float64)
+    return plane
+
+
+def slice_area(
+    values: np.ndarray, grid: Grid, psi_rad: float, v_r: float, v_h: float, level: float = 0.0
+) -> float:
+    """Area (m^2) of {V <= level} in the (px, py) plane at (psi, vR, vH): the slice is
+    interpolated multilinearly in (psi, vR, vH) (:func:`slice_plane`) and each node counts
+    one cell."""
+    plane = slice_plane(values, grid, psi_rad, v_r, v_h)
     return float((plane <= level).sum() * grid.spacing[0] * grid.spacing[1])
 
 
