@@ -9,7 +9,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["bank_slice_figure"]
+__all__ = [
+    "MONITOR_STYLE",
+    "bank_slice_figure",
+    "belief_figure",
+    "car_outline",
+    "evaluation_figure",
+    "slice_figure",
+]
 
 
 def bank_slice_figure(bank, entries: list[int], psi_rad: float, v_r: float, v_h: float):
@@ -51,4 +58,216 @@ def bank_slice_figure(bank, entries: list[int], psi_rad: float, v_r: float, v_h:
     ax.set_ylabel("py (m)")
     ax.set_title(f"BRT slice: psi_rel {psi_rad:.2f} rad, vR {v_r:g} m/s, vH {v_h:g} m/s")
     ax.legend(loc="upper right", fontsize=8)
+    return fig
+
+
+# Colours and labels shared by the report's figures (one per monitor).
+MONITOR_STYLE = {
+    "full": ("tab:red", "full"),
+    "bayes": ("tab:blue", "Bayesian"),
+    "lambda_only": ("tab:purple", "lambda-only"),
+    "beta_no_game": ("tab:orange", "beta, no game"),
+    "least_conservative": ("tab:green", "least-conservative"),
+}
+
+
+def _style(monitor: str) -> tuple[str, str]:
+    return MONITOR_STYLE.get(monitor, ("0.4", monitor))
+
+
+def _bars(ax, summary, value: str, monitors: list[str], scenarios: list[str]) -> None:
+    width = 0.8 / max(len(monitors), 1)
+    x = np.arange(len(scenarios))
+    for k, monitor in enumerate(monitors):
+        rows = summary[summary["monitor"] == monitor].set_index("scenario").reindex(scenarios)
+        mid = rows[value].to_numpy(dtype=float)
+        lo = rows[f"{value}_ci_lo"].to_numpy(dtype=float)
+        hi = rows[f"{value}_ci_hi"].to_numpy(dtype=float)
+        err = np.stack([np.clip(mid - lo, 0, None), np.clip(hi - mid, 0, None)])
+        color, label = _style(monitor)
+        ax.bar(
+            x + (k - (len(monitors) - 1) / 2) * width,
+            np.nan_to_num(mid),
+            width,
+            yerr=np.nan_to_num(err),
+            capsize=3,
+            color=color,
+            label=label,
+        )
+    ax.set_xticks(x, scenarios, rotation=20, ha="right")
+    ax.axhline(0.0, color="0.2", lw=0.8)
+
+
+def evaluation_figure(summary, confidence: float = 0.95):
+    """The paper's evaluation figure (Tian et al. 2022, Fig. 5): left, mean
+    over-conservatism % per scenario for every monitor but the oracle; right, violation %
+    per scenario for every monitor. Bars are point estimates, whiskers the bootstrap
+    intervals. ``summary``: the table of :func:`bayesbrt_cli.report.aggregate.summarize`."""
+    from bayesbrt_cli.replay_format import ORACLE_MONITOR
+    from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, _monitor_order
+
+    names = list(dict.fromkeys(summary["scenario"]))
+    scenarios = [s for s in names if s != ALL_SCENARIOS] + [s for s in names if s == ALL_SCENARIOS]
+    monitors = _monitor_order(summary["monitor"].unique())
+    fig, (left, right) = plt.subplots(
+        1, 2, figsize=(max(8.0, 2.2 * len(scenarios) + 4), 4.2), constrained_layout=True
+    )
+    _bars(
+        left,
+        summary,
+        "mean_overconservatism_pct",
+        [m for m in monitors if m != ORACLE_MONITOR],
+        scenarios,
+    )
+    left.set_ylabel("mean over-conservatism (%)")
+    left.set_title("over-conservatism vs the least-conservative BRT")
+    _bars(right, summary, "violation_pct", monitors, scenarios)
+    right.set_ylabel("violated interactions (%)")
+    right.set_title("BRT violations")
+    right.set_ylim(bottom=0.0)
+    left.legend(fontsize=8)
+    fig.suptitle(
+        f"per scenario; whiskers: {confidence:.0%} bootstrap intervals over interactions",
+        fontsize=9,
+    )
+    return fig
+
+
+def car_outline(
+    x: float, y: float, heading_rad: float, length_m: float, width_m: float
+) -> np.ndarray:
+    """(5, 2) closed outline of a car's oriented rectangle centred at (x, y)."""
+    half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1], [1, 1]]) * [length_m / 2, width_m / 2]
+    c, s = np.cos(heading_rad), np.sin(heading_rad)
+    return half @ np.array([[c, s], [-s, c]]) + [x, y]
+
+
+def slice_figure(
+    bank,
+    steps,
+    step_ids: list[int],
+    level: float,
+    length_m: float = 4.6,
+    width_m: float = 1.8,
+    monitors: tuple[str, ...] = ("full", "bayes", "least_conservative"),
+):
+    """BRT slices of one interaction in the (px, py) plane, one panel per step in
+    ``step_ids``: the contours {V <= level} of each monitor's bank entry at the step's
+    recorded (psi_rel, vR, vH), the robot at the origin heading +x and the human at
+    (px, py) heading psi_rel, both ``length_m`` x ``width_m``.
+
+    ``steps``: that interaction's STEPS_SCHEMA rows. A monitor past its breach has no row
+    at a step and is not drawn there.
+    """
+    from matplotlib.lines import Line2D
+
+    from bayesbrt_cli.reach.query import slice_plane
+
+    g = bank.grid
+    xx, yy = np.meshgrid(g.axis(0), g.axis(1), indexing="ij")
+    fig, axes = plt.subplots(
+        1, len(step_ids), figsize=(3.6 * len(step_ids), 3.6), squeeze=False, constrained_layout=True
+    )
+    drawn = []
+    for ax, step in zip(axes[0], step_ids, strict=True):
+        rows = steps[steps["step"] == step]
+        first = rows.iloc[0]
+        psi, v_r, v_h = (
+            float(first["psi_rel_rad"]),
+            float(first["v_r_mps"]),
+            float(first["v_h_mps"]),
+        )
+        for monitor in monitors:
+            row = rows[rows["monitor"] == monitor]
+            if row.empty:
+                continue
+            plane = slice_plane(bank.values(int(row["entry"].iloc[0])), g, psi, v_r, v_h)
+            color, _ = _style(monitor)
+            if plane.min() <= level < plane.max():
+                ax.contour(xx, yy, plane, levels=[level], colors=[color], linewidths=1.6)
+            if monitor not in drawn:
+                drawn.append(monitor)
+        for outline, color in (
+            (car_outline(0.0, 0.0, 0.0, length_m, width_m), "0.3"),
+            (
+                car_outline(float(first["px_m"]), float(first["py_m"]), psi, length_m, width_m),
+                "tab:brown",
+            ),
+        ):
+            ax.fill(outline[:, 0], outline[:, 1], color=color, alpha=0.6)
+        ax.set_aspect("equal")
+        ax.set_xlim(g.lo[0], g.hi[0])
+        ax.set_ylim(g.lo[1], g.hi[1])
+        ax.set_xlabel("px (m, robot frame)")
+        ax.set_title(f"t = {float(first['time_s']):.1f} s (step {step})", fontsize=9)
+    axes[0, 0].set_ylabel("py (m)")
+    handles = [Line2D([], [], color=_style(m)[0], label=_style(m)[1]) for m in drawn]
+    handles += [
+        Line2D([], [], color="0.3", lw=6, alpha=0.6, label="robot"),
+        Line2D([], [], color="tab:brown", lw=6, alpha=0.6, label="human"),
+    ]
+    axes[0, -1].legend(handles=handles, fontsize=7, loc="upper right")
+    fig.suptitle(f"{steps['interaction_id'].iloc[0]}: BRT slices {{V <= {level:.3g}}}", fontsize=10)
+    return fig
+
+
+def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "bayes"):
+    """The belief of ``monitor`` over time (role marginal and beta marginal) and the human
+    box widths a_hi - a_lo (m/s^2) and w_hi - w_lo (rad/s) every monitor asked for; a cross
+    marks a monitor's breach step.
+
+    ``steps``: one interaction's STEPS_SCHEMA rows; ``belief`` is flattened role-major over
+    ``roles`` x ``betas``.
+    """
+    from bayesbrt_cli.report.aggregate import _monitor_order
+
+    fig, axes = plt.subplots(4, 1, figsize=(7.5, 8.5), sharex=True, constrained_layout=True)
+    own = steps[steps["monitor"] == monitor].sort_values("step")
+    own = own[own["belief"].notna()]
+    if len(own):
+        belief = np.stack([np.asarray(b, dtype=float) for b in own["belief"]])
+        belief = belief.reshape(len(own), len(roles), len(betas))
+        t = own["time_s"].to_numpy()
+        for i, role in enumerate(roles):
+            axes[0].plot(t, belief[:, i, :].sum(1), label=role)
+        for j, beta in enumerate(betas):
+            axes[1].plot(t, belief[:, :, j].sum(1), label=f"beta = {beta:g}")
+    else:
+        for ax in axes[:2]:
+            ax.text(
+                0.5, 0.5, f"no belief recorded for {monitor}", ha="center", transform=ax.transAxes
+            )
+    axes[0].set_ylabel("P(role)")
+    axes[1].set_ylabel("P(beta)")
+    for ax in axes[:2]:
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(fontsize=8, loc="best")
+    # wide lines first, so that monitors asking for the same widths stay visible
+    for k, monitor_name in enumerate(_monitor_order(steps["monitor"].unique())):
+        rows = steps[steps["monitor"] == monitor_name].sort_values("step")
+        color, label = _style(monitor_name)
+        t = rows["time_s"].to_numpy()
+        for ax, (lo, hi) in zip(
+            axes[2:], (("a_lo_mps2", "a_hi_mps2"), ("w_lo_radps", "w_hi_radps")), strict=True
+        ):
+            width = (rows[hi] - rows[lo]).to_numpy()
+            ax.plot(
+                t,
+                width,
+                color=color,
+                label=label,
+                drawstyle="steps-post",
+                lw=max(3.5 - 0.6 * k, 1.0),
+            )
+            breach = rows["inside"].to_numpy()
+            if breach.any():
+                ax.plot(t[breach], width[breach], "x", color=color, ms=8)
+    axes[2].set_ylabel("a_hi - a_lo (m/s^2)")
+    axes[3].set_ylabel("w_hi - w_lo (rad/s)")
+    axes[2].legend(fontsize=8, loc="best")
+    axes[3].set_xlabel("time (s)")
+    fig.suptitle(
+        f"{steps['interaction_id'].iloc[0]}: belief of {monitor} and human control bounds",
+        fontsize=10,
+    )
     return fig

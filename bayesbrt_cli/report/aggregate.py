@@ -1,0 +1,260 @@
+"""Aggregation of replay results into the report's table (DESIGN.md section 6). Pandas and
+numpy only: no plotting, no I/O.
+
+Definitions (one row of ``results.parquet`` is one interaction and monitor):
+
+* over-conservatism of monitor m: the mean over interactions of each interaction's
+  ``mean_overconservatism_pct`` (itself the mean of (A_m - A_lc) / A_lc x 100 over the
+  steps before m's breach with A_lc > 0). Negative values are kept, not clipped;
+  interactions with a null mean (no scorable step) are excluded and counted.
+* violation %: violated interactions / interactions x 100.
+* difference against ``full``: the mean over interactions scored by both of
+  (over-conservatism of m) - (over-conservatism of full): paired, so a monitor equal to
+  full has exactly zero.
+* override %: the mean over interactions of the share of a monitor's replayed steps at
+  which its safety controller would take over, V(x) <= level + band (the BRT and its
+  boundary layer, ``band`` metres of value wide). Needs the step records.
+
+Intervals are percentile bootstrap intervals that resample interactions with replacement.
+Within a scenario every monitor uses the same resampled interactions (paired), drawn from
+a generator seeded by the report seed and the scenario's name, so a row does not depend on
+which other rows are computed.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+import pandas as pd
+
+from bayesbrt_cli.replay_format import MONITORS, REFERENCE_MONITOR
+
+__all__ = [
+    "ALL_SCENARIOS",
+    "SUMMARY_COLUMNS",
+    "bootstrap_means",
+    "override_shares",
+    "percentile_interval",
+    "summarize",
+]
+
+ALL_SCENARIOS = "all"
+_CHUNK_ELEMENTS = 1 << 22  # resample matrix elements held at once (32 MiB of float64)
+
+SUMMARY_COLUMNS = [
+    "scenario",
+    "monitor",
+    "n_interactions",
+    "n_interactions_violated",
+    "violation_pct",
+    "violation_pct_ci_lo",
+    "violation_pct_ci_hi",
+    "n_interactions_scored",
+    "n_interactions_unscored",
+    "mean_overconservatism_pct",
+    "mean_overconservatism_pct_ci_lo",
+    "mean_overconservatism_pct_ci_hi",
+    "overconservatism_vs_full_pct",
+    "overconservatism_vs_full_pct_ci_lo",
+    "overconservatism_vs_full_pct_ci_hi",
+    "n_steps",
+    "n_steps_scored",
+    "n_steps_lc_zero",
+    "mean_area_m2",
+    "override_pct",
+]
+
+
+def _seed_for(seed: int, scenario: str) -> np.random.Generator:
+    return np.random.default_rng([seed, zlib.crc32(scenario.encode())])
+
+
+def bootstrap_means(values: np.ndarray, indices_or_rng, samples: int | None = None) -> np.ndarray:
+    """(B,) means of ``values`` (n,) over resamples; NaN entries are left out of each
+    resample's mean (a resample with none left gives NaN).
+
+    ``indices_or_rng`` is either a (B, n) integer array of resampled positions (shared by
+    paired statistics) or a numpy Generator, with ``samples`` = B resamples drawn from it.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    n = values.shape[0]
+    if isinstance(indices_or_rng, np.random.Generator):
+        if samples is None:
+            raise ValueError("samples is needed with a Generator")
+        indices = indices_or_rng.integers(0, n, size=(samples, n)) if n else None
+    else:
+        indices = np.asarray(indices_or_rng)
+        samples = indices.shape[0]
+    if n == 0:
+        return np.full(samples, np.nan)
+    ok = ~np.isnan(values)
+    filled = np.where(ok, values, 0.0)
+    out = np.empty(samples)
+    rows = max(1, _CHUNK_ELEMENTS // max(n, 1))
+    for start in range(0, samples, rows):
+        block = indices[start : start + rows]
+        total = filled[block].sum(1)
+        count = ok[block].sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[start : start + rows] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    return out
+
+
+def percentile_interval(boot: np.ndarray, confidence: float) -> tuple[float, float]:
+    """The (lo, hi) percentile interval of bootstrap replicates (NaN replicates dropped;
+    (NaN, NaN) when none is left)."""
+    boot = np.asarray(boot, dtype=np.float64)
+    boot = boot[~np.isnan(boot)]
+    if boot.size == 0:
+        return (float("nan"), float("nan"))
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(boot, [alpha, 1.0 - alpha])
+    return (float(lo), float(hi))
+
+
+def override_shares(steps: pd.DataFrame, level: float, band: float) -> pd.DataFrame:
+    """Per (scenario, interaction_id, monitor): ``override_share`` = share of the
+    monitor's step rows with ``value <= level + band``.
+
+    ``steps`` needs the columns scenario, interaction_id, monitor, value (STEPS_SCHEMA).
+    """
+    flagged = steps["value"].to_numpy(dtype=np.float64) <= level + band
+    frame = steps[["scenario", "interaction_id", "monitor"]].assign(override=flagged)
+    return (
+        frame.groupby(["scenario", "interaction_id", "monitor"], sort=True, observed=True)[
+            "override"
+        ]
+        .mean()
+        .rename("override_share")
+        .reset_index()
+    )
+
+
+def _monitor_order(names) -> list[str]:
+    known = [m for m in MONITORS if m in set(names)]
+    return known + sorted(set(names) - set(known))
+
+
+def _group_rows(
+    frame: pd.DataFrame,
+    scenario: str,
+    monitors: list[str],
+    samples: int,
+    seed: int,
+    confidence: float,
+) -> list[dict]:
+    """Summary rows of one scenario (or of all pooled): ``frame`` holds its results rows."""
+    keys = (
+        frame[["scenario", "interaction_id"]]
+        .drop_duplicates()
+        .sort_values(["scenario", "interaction_id"])
+    )
+    key_index = pd.MultiIndex.from_frame(keys)
+    n = len(key_index)
+    rng = _seed_for(seed, scenario)
+    indices = rng.integers(0, n, size=(samples, n)) if n else np.zeros((samples, 0), int)
+
+    def aligned(monitor: str, column: str) -> np.ndarray:
+        rows = frame[frame["monitor"] == monitor].set_index(["scenario", "interaction_id"])
+        return rows[column].astype("float64").reindex(key_index).to_numpy()
+
+    reference = (
+        aligned(REFERENCE_MONITOR, "mean_overconservatism_pct")
+        if (frame["monitor"] == REFERENCE_MONITOR).any()
+        else None
+    )
+    out = []
+    for monitor in monitors:
+        rows = frame[frame["monitor"] == monitor]
+        if rows.empty:
+            continue
+        violated = aligned(monitor, "violated") * 100.0
+        over = aligned(monitor, "mean_overconservatism_pct")
+        present = ~np.isnan(violated)
+        scored = int((~np.isnan(over)).sum())
+        v_lo, v_hi = percentile_interval(bootstrap_means(violated, indices), confidence)
+        o_lo, o_hi = percentile_interval(bootstrap_means(over, indices), confidence)
+        if reference is not None:
+            diff = over - reference  # NaN where either is unscored
+            d_mean = float(np.nanmean(diff)) if (~np.isnan(diff)).any() else float("nan")
+            d_lo, d_hi = percentile_interval(bootstrap_means(diff, indices), confidence)
+        else:
+            d_mean = d_lo = d_hi = float("nan")
+        share = aligned(monitor, "override_share") if "override_share" in frame.columns else None
+        out.append(
+            {
+                "scenario": scenario,
+                "monitor": monitor,
+                "n_interactions": int(present.sum()),
+                "n_interactions_violated": int(rows["violated"].sum()),
+                "violation_pct": float(np.nanmean(violated)),
+                "violation_pct_ci_lo": v_lo,
+                "violation_pct_ci_hi": v_hi,
+                "n_interactions_scored": scored,
+                "n_interactions_unscored": int(present.sum()) - scored,
+                "mean_overconservatism_pct": float(np.nanmean(over)) if scored else float("nan"),
+                "mean_overconservatism_pct_ci_lo": o_lo,
+                "mean_overconservatism_pct_ci_hi": o_hi,
+                "overconservatism_vs_full_pct": d_mean,
+                "overconservatism_vs_full_pct_ci_lo": d_lo,
+                "overconservatism_vs_full_pct_ci_hi": d_hi,
+                "n_steps": int(rows["n_steps"].sum()),
+                "n_steps_scored": int(rows["n_steps_scored"].sum()),
+                "n_steps_lc_zero": int(rows["n_steps_lc_zero"].sum()),
+                "mean_area_m2": float(rows["mean_area_m2"].mean()),
+                "override_pct": (
+                    float(np.nanmean(share) * 100.0)
+                    if share is not None and (~np.isnan(share)).any()
+                    else float("nan")
+                ),
+            }
+        )
+    return out
+
+
+def summarize(
+    results: pd.DataFrame,
+    samples: int,
+    seed: int,
+    confidence: float = 0.95,
+    overrides: pd.DataFrame | None = None,
+) -> pd.DataFrame:
+    """The report's table: one row per scenario x monitor, then the scenario ``"all"``
+    (every interaction pooled) per monitor; columns :data:`SUMMARY_COLUMNS`.
+
+    Args:
+        results: rows of RESULTS_SCHEMA (one per interaction and monitor).
+        samples: bootstrap resamples of interactions (B).
+        seed: the bootstrap seed (``report.bootstrap_seed``).
+        confidence: the intervals' coverage (0.95: the 2.5 and 97.5 percentiles).
+        overrides: optional :func:`override_shares` output; without it ``override_pct``
+            is NaN.
+
+    Percentages are in percent (0-100). NaN marks a statistic with no data (a monitor
+    with no scored interaction; the difference against full when full was not replayed).
+    """
+    if samples < 1:
+        raise ValueError(f"samples must be >= 1, got {samples!r}")
+    frame = results.copy()
+    frame["scenario"] = frame["scenario"].astype(str)
+    frame["interaction_id"] = frame["interaction_id"].astype(str)
+    if overrides is not None and not overrides.empty:
+        frame = frame.merge(
+            overrides.astype({"scenario": str, "interaction_id": str}),
+            on=["scenario", "interaction_id", "monitor"],
+            how="left",
+        )
+    monitors = _monitor_order(frame["monitor"].unique())
+    rows: list[dict] = []
+    for scenario in sorted(frame["scenario"].unique()):
+        rows += _group_rows(
+            frame[frame["scenario"] == scenario], scenario, monitors, samples, seed, confidence
+        )
+    if not frame.empty:
+        rows += _group_rows(frame, ALL_SCENARIOS, monitors, samples, seed, confidence)
+    table = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+    return table.astype(
+        {c: "int64" for c in SUMMARY_COLUMNS if c.startswith("n_")}
+        | {c: "float64" for c in SUMMARY_COLUMNS if c.endswith(("_pct", "_lo", "_hi", "_m2"))}
+    )

@@ -1,0 +1,453 @@
+"""The ``report`` stage: a replay folder in, the evaluation table and figures out.
+
+Reads (bayesbrt_cli/replay_format.py)::
+
+    REPLAY_DIR/manifest.json, results.parquet, skipped.parquet, steps/NNNNN.parquet
+
+Writes (each file atomically)::
+
+    OUT/summary.parquet   SUMMARY_SCHEMA: scenario x monitor (and "all"), metrics with
+                          bootstrap intervals; config hash, level, bootstrap settings in
+                          the metadata
+    OUT/summary.md        the same table in Markdown, skipped interactions by reason
+    OUT/figures/          evaluation.{png,pdf}, slices_<id>.{png,pdf}, belief_<id>.{png,pdf}
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bayesbrt_cli.config import Config, config_from_dict
+from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
+from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.replay_format import (
+    ORACLE_MONITOR,
+    REFERENCE_MONITOR,
+    RESULTS_SCHEMA,
+    SKIPPED_SCHEMA,
+    STEPS_SCHEMA,
+)
+from bayesbrt_cli.report.aggregate import (
+    ALL_SCENARIOS,
+    SUMMARY_COLUMNS,
+    override_shares,
+    summarize,
+)
+
+__all__ = ["SUMMARY_SCHEMA", "choose_interactions", "read_replay", "report"]
+
+SUMMARY_SCHEMA = pa.schema(
+    [
+        pa.field(
+            name,
+            pa.string()
+            if name in ("scenario", "monitor")
+            else pa.int64()
+            if name.startswith("n_")
+            else pa.float64(),
+            nullable=name not in ("scenario", "monitor") and not name.startswith("n_"),
+        )
+        for name in SUMMARY_COLUMNS
+    ]
+)
+DEFAULT_ROLES = ("leader", "follower")
+DEFAULT_BETAS = (0.1, 1.0, 20.0)
+SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
+_OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value"]
+
+
+def _read_manifest(replay_dir: Path) -> dict:
+    path = replay_dir / "manifest.json"
+    if not replay_dir.is_dir():
+        raise InputError(
+            str(replay_dir), "", "not a folder; give the --out folder of bayesbrt replay"
+        )
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(
+            str(path), "", "missing: not a replay folder (or the replay did not finish)"
+        ) from None
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise InputError(str(path), "", f"not readable JSON ({err})") from None
+    if not isinstance(manifest, dict):
+        raise InputError(str(path), "", "not a JSON object")
+    for key in ("config_hash", "config", "level"):
+        if key not in manifest:
+            raise InputError(str(path), key, "missing key")
+    if not isinstance(manifest["level"], int | float) or not np.isfinite(manifest["level"]):
+        raise InputError(str(path), "level", f"must be a finite number, got {manifest['level']!r}")
+    return manifest
+
+
+def _read_table(path: Path, schema: pa.Schema, config_hash: str, columns=None) -> pa.Table:
+    """A replay Parquet file, refused when unreadable, missing columns, or made under
+    another config hash."""
+    try:
+        table = pq.read_table(path, columns=columns)
+    except FileNotFoundError:
+        raise InputError(str(path), "", "missing; rerun bayesbrt replay") from None
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(
+            str(path), "", f"not a readable Parquet file ({err}); rerun bayesbrt replay"
+        ) from None
+    wanted = columns if columns is not None else schema.names
+    missing = [c for c in wanted if c not in table.column_names]
+    if missing:
+        raise InputError(str(path), "columns", f"missing {', '.join(missing)}")
+    meta = table.schema.metadata or {}
+    found = meta.get(b"config_hash", b"").decode()
+    if found != config_hash:
+        raise InputError(
+            str(path),
+            "metadata config_hash",
+            f"{found or 'none'!r} differs from the replay manifest's {config_hash!r}; "
+            "the folder mixes outputs of different runs: rerun bayesbrt replay",
+        )
+    return table
+
+
+def _check_config(cfg: Config, manifest: dict, path: Path) -> None:
+    """A given config must equal the replay's outside the report section."""
+    given = {k: v for k, v in json.loads(json.dumps(cfg.to_dict())).items() if k != "report"}
+    stored = {k: v for k, v in manifest["config"].items() if k != "report"}
+    diffs = [
+        f"{section}.{key}"
+        for section in sorted(set(given) | set(stored))
+        for key in sorted(set(given.get(section, {})) | set(stored.get(section, {})))
+        if given.get(section, {}).get(key) != stored.get(section, {}).get(key)
+    ]
+    if diffs:
+        raise UsageError(
+            f"{path}: replayed under another config ({', '.join(diffs[:8])} differ); "
+            "omit --config to use the replay's own"
+        )
+
+
+def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, list[Path]]:
+    """(manifest, results, skipped, step shard paths) of a replay folder, validated.
+
+    Raises InputError for a missing or corrupted manifest, results or skipped file, and
+    NothingUsableError when results has no row."""
+    replay_dir = Path(replay_dir)
+    manifest = _read_manifest(replay_dir)
+    config_hash = str(manifest["config_hash"])
+    results = _read_table(replay_dir / "results.parquet", RESULTS_SCHEMA, config_hash)
+    skipped_path = replay_dir / "skipped.parquet"
+    skipped = (
+        _read_table(skipped_path, SKIPPED_SCHEMA, config_hash).to_pandas()
+        if skipped_path.exists()
+        else pd.DataFrame({n: pd.Series(dtype=str) for n in SKIPPED_SCHEMA.names})
+    )
+    if results.num_rows == 0:
+        reasons = skipped["reason"].value_counts().to_dict()
+        detail = ", ".join(f"{n} {r}" for r, n in reasons.items()) or "none skipped either"
+        raise NothingUsableError(
+            f"{replay_dir / 'results.parquet'}: no interaction was replayed ({detail})"
+        )
+    shards = sorted((replay_dir / "steps").glob("*.parquet"))
+    return manifest, results.to_pandas(), skipped, shards
+
+
+def _belief_axes(
+    labels: bytes | None, n: int, betas: tuple[float, ...] = DEFAULT_BETAS
+) -> tuple[list[str], list[float]]:
+    """Roles and betas of a flattened role-major belief from the shard's ``belief_labels``
+    metadata (a JSON list like ["leader/0.1", ...] or {"roles": [...], "betas": [...]});
+    else the design's roles (leader first) x ``betas`` (the config's ``human.betas``)."""
+    try:
+        data = json.loads(labels) if labels else None
+    except ValueError:
+        data = None
+    if isinstance(data, dict) and "roles" in data and "betas" in data:
+        roles, betas = [str(r) for r in data["roles"]], [float(b) for b in data["betas"]]
+        if len(roles) * len(betas) == n:
+            return roles, betas
+    if isinstance(data, list) and len(data) == n and all(isinstance(x, str) for x in data):
+        pairs = []
+        for label in data:
+            numbers = re.findall(r"[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?", label)
+            words = re.findall(r"[A-Za-z_]+", label.replace("beta", " "))
+            if numbers and words:
+                pairs.append((words[0], float(numbers[-1])))
+        roles = list(dict.fromkeys(r for r, _ in pairs))
+        betas = list(dict.fromkeys(b for _, b in pairs))
+        if len(pairs) == n and len(roles) * len(betas) == n:
+            return roles, betas
+    if n == len(DEFAULT_ROLES) * len(betas):
+        return list(DEFAULT_ROLES), [float(b) for b in betas]
+    return ["all roles"], [float(i) for i in range(n)]
+
+
+def choose_interactions(results: pd.DataFrame, k: int) -> list[tuple[str, str]]:
+    """(scenario, interaction_id) of the interactions drawn in the slice and belief
+    figures, deterministically: the ``k`` with the largest mean-area difference between
+    full and bayes (ties by id), plus the first interaction bayes violated (by scenario
+    and id) when none of those is violated by it. Without both monitors: the first ``k``
+    interactions by scenario and id."""
+    frame = results.astype({"scenario": str, "interaction_id": str})
+    keys = ["scenario", "interaction_id"]
+    areas = frame.pivot_table(index=keys, columns="monitor", values="mean_area_m2", aggfunc="first")
+    if REFERENCE_MONITOR in areas and "bayes" in areas:
+        diff = (areas[REFERENCE_MONITOR] - areas["bayes"]).fillna(-np.inf).rename("diff")
+        order = diff.reset_index().sort_values(["diff", *keys], ascending=[False, True, True])
+        chosen = list(order[keys].itertuples(index=False, name=None))[:k]
+        violated = frame[(frame["monitor"] == "bayes") & frame["violated"]].sort_values(keys)
+        picks = list(violated[keys].itertuples(index=False, name=None))
+        if picks and not set(picks) & set(chosen):
+            chosen.append(picks[0])
+        return chosen
+    return sorted(set(frame[keys].itertuples(index=False, name=None)))[:k]
+
+
+def _slice_steps(steps: pd.DataFrame, n: int) -> list[int]:
+    """``n`` steps spread evenly over those where any drawn monitor has a row; bayes's
+    breach step is always among them."""
+    drawn = steps[steps["monitor"].isin(SLICE_MONITORS)]
+    pool = np.unique((drawn if len(drawn) else steps)["step"].to_numpy())
+    picks = sorted(set(pool[np.linspace(0, len(pool) - 1, min(n, len(pool))).round().astype(int)]))
+    breach = steps[(steps["monitor"] == "bayes") & steps["inside"]]["step"]
+    if len(breach) and int(breach.iloc[0]) not in picks:
+        b = int(breach.iloc[0])
+        picks[int(np.argmin([abs(p - b) for p in picks]))] = b
+        picks = sorted(set(picks))
+    return [int(p) for p in picks]
+
+
+def _safe_name(interaction: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", interaction).strip("_") or "interaction"
+
+
+def _save(fig, base: Path) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    paths = []
+    try:
+        for fmt in ("png", "pdf"):
+            path = base.with_suffix(f".{fmt}")
+            write_atomic(path, lambda p, fmt=fmt: fig.savefig(p, format=fmt, dpi=150))
+            paths.append(path)
+    finally:
+        plt.close(fig)
+    return paths
+
+
+def _fmt(value: float, digits: int = 1) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _ci(row, name: str) -> str:
+    return f"{_fmt(row[name])} [{_fmt(row[f'{name}_ci_lo'])}, {_fmt(row[f'{name}_ci_hi'])}]"
+
+
+def summary_markdown(
+    summary: pd.DataFrame, skipped: pd.DataFrame, manifest: dict, cfg: Config, band: float
+) -> str:
+    """The Markdown report: the table, skipped interactions by reason, the definitions."""
+    conf = f"{cfg.report.confidence:.0%}"
+    lines = [
+        "# bayesbrt report",
+        "",
+        f"Replay config hash `{manifest['config_hash']}`, BRT level {float(manifest['level']):.4g}, "
+        f"{cfg.report.bootstrap_samples} bootstrap resamples of interactions "
+        f"(seed {cfg.report.bootstrap_seed}); brackets: {conf} percentile intervals.",
+        "",
+        "| scenario | monitor | interactions | violated | violation % | over-conservatism % "
+        "| vs full (pp) | unscored | steps | steps A_lc = 0 (excluded) | override % |",
+        "| --- | --- | ---: | ---: | --- | --- | --- | ---: | ---: | ---: | ---: |",
+    ]
+    for _, row in summary.iterrows():
+        lines.append(
+            f"| {row['scenario']} | {row['monitor']} | {row['n_interactions']} "
+            f"| {row['n_interactions_violated']} | {_ci(row, 'violation_pct')} "
+            f"| {_ci(row, 'mean_overconservatism_pct')} | {_ci(row, 'overconservatism_vs_full_pct')} "
+            f"| {row['n_interactions_unscored']} | {row['n_steps']} | {row['n_steps_lc_zero']} "
+            f"| {_fmt(row['override_pct'])} |"
+        )
+    lines += ["", "## Skipped interactions", ""]
+    if skipped.empty:
+        lines.append("None.")
+    else:
+        lines += ["| scenario | reason | interactions |", "| --- | --- | ---: |"]
+        counts = skipped.groupby(["scenario", "reason"]).size().reset_index(name="n")
+        for _, row in counts.sort_values(["scenario", "reason"]).iterrows():
+            lines.append(f"| {row['scenario']} | {row['reason']} | {row['n']} |")
+        lines.append(f"| {ALL_SCENARIOS} | (every reason) | {len(skipped)} |")
+    lines += [
+        "",
+        "## Definitions",
+        "",
+        "- over-conservatism %: per interaction, the mean over the steps before the monitor's "
+        "breach of (A_m - A_lc) / A_lc x 100 (A: the BRT's area in the (px, py) slice, lc: the "
+        "least-conservative oracle); steps with A_lc = 0 are counted and excluded; then the mean "
+        "over interactions (unscored: interactions with no such step, excluded). Negative "
+        "values are kept.",
+        "- vs full: the paired mean over interactions of (over-conservatism of the monitor - that "
+        "of full), in percentage points.",
+        "- violation %: interactions whose state entered the monitor's BRT (V <= level) / "
+        "interactions.",
+        f"- override %: mean over interactions of the share of replayed steps with "
+        f"V <= level + {band:.3g} m (the BRT and a boundary layer one grid cell wide).",
+        "- intervals: percentile bootstrap over interactions, the same resamples for every "
+        "monitor of a scenario.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: bool = True) -> dict:
+    """Aggregate a replay folder into ``summary.parquet``, ``summary.md`` and figures.
+
+    Args:
+        replay_dir: the ``--out`` folder of ``bayesbrt replay``.
+        out: the report folder (created; files in it are replaced atomically).
+        cfg: the config; ``None`` uses the one stored in the replay manifest. A given
+            config must match the replay's outside its ``report`` section.
+        progress: tqdm progress bars.
+
+    Returns:
+        dict with ``summary_parquet``, ``summary_md``, ``figures`` (paths), ``interactions``
+        (those drawn), ``headline`` ({monitor: {violation_pct, mean_overconservatism_pct}}
+        over all scenarios), ``n_results_rows``, ``n_skipped``, ``notes``.
+
+    Raises:
+        InputError: a missing or corrupted manifest, results, skipped file or step shard,
+            or files of another config hash.
+        NothingUsableError: no replayed interaction.
+        UsageError: ``cfg`` differs from the replay's config.
+    """
+    from tqdm.auto import tqdm
+
+    from bayesbrt_cli.report import figures
+
+    replay_dir, out = Path(replay_dir), Path(out)
+    manifest, results, skipped, shards = read_replay(replay_dir)
+    if cfg is None:
+        try:
+            cfg = config_from_dict(manifest["config"], source=str(replay_dir / "manifest.json"))
+        except BayesbrtError as err:
+            raise InputError(str(replay_dir / "manifest.json"), "config", str(err)) from None
+    else:
+        _check_config(cfg, manifest, replay_dir)
+    config_hash, level = str(manifest["config_hash"]), float(manifest["level"])
+    band = float(max(cfg.reach.spacing_m))
+    notes: list[str] = []
+
+    # pass 1: the value column of every shard (override shares) and where each interaction is
+    parts, where, labels = [], {}, None
+    for shard in tqdm(shards, desc="report: steps", unit="shard", disable=not progress):
+        table = _read_table(shard, STEPS_SCHEMA, config_hash, columns=_OVERRIDE_COLUMNS)
+        labels = labels or (table.schema.metadata or {}).get(b"belief_labels")
+        frame = table.to_pandas()
+        parts.append(frame)
+        for key in (
+            frame[["scenario", "interaction_id"]]
+            .drop_duplicates()
+            .itertuples(index=False, name=None)
+        ):
+            where.setdefault(key, shard)
+    if not shards:
+        notes.append("no step shards: override % and the slice and belief figures are left out")
+    steps_values = pd.concat(parts, ignore_index=True) if parts else None
+    overrides = override_shares(steps_values, level, band) if steps_values is not None else None
+
+    summary = summarize(
+        results,
+        samples=cfg.report.bootstrap_samples,
+        seed=cfg.report.bootstrap_seed,
+        confidence=cfg.report.confidence,
+        overrides=overrides,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    metadata = {
+        b"config_hash": config_hash.encode(),
+        b"report_config_hash": cfg.section_hash("report").encode(),
+        b"level": repr(level).encode(),
+        b"override_band_m": repr(band).encode(),
+        b"bootstrap": json.dumps(
+            {
+                "samples": cfg.report.bootstrap_samples,
+                "seed": cfg.report.bootstrap_seed,
+                "confidence": cfg.report.confidence,
+                "resampling": "interactions, paired across monitors within a scenario",
+            }
+        ).encode(),
+        b"units": b"*_pct: percent (0-100); *_vs_full_pct: percentage points; *_m2: m^2",
+    }
+    table = pa.Table.from_pandas(summary, schema=SUMMARY_SCHEMA, preserve_index=False)
+    table = table.replace_schema_metadata(metadata)
+    summary_parquet = out / "summary.parquet"
+    write_atomic(summary_parquet, lambda p: pq.write_table(table, p, compression="zstd"))
+    summary_md = out / "summary.md"
+    text = summary_markdown(summary, skipped, manifest, cfg, band)
+    write_atomic(summary_md, lambda p: p.write_text(text, encoding="utf-8"))
+
+    paths = _save(figures.evaluation_figure(summary, cfg.report.confidence), fig_dir / "evaluation")
+    chosen = [k for k in choose_interactions(results, cfg.report.slice_interactions) if k in where]
+    bank = None
+    if chosen:
+        from bayesbrt_cli.bank import BankError, load_bank
+
+        try:
+            bank = load_bank(manifest.get("bank", ""))
+        except BankError as err:
+            notes.append(f"slice figures left out: {err}")
+    roles = betas = None
+    for scenario, interaction in tqdm(chosen, desc="report: figures", disable=not progress):
+        shard = where[(scenario, interaction)]
+        try:
+            rows = pq.read_table(
+                shard,
+                filters=[("interaction_id", "=", interaction), ("scenario", "=", scenario)],
+            ).to_pandas()
+        except (OSError, pa.ArrowException) as err:
+            raise InputError(str(shard), "", f"not a readable Parquet file ({err})") from None
+        name = _safe_name(
+            interaction
+            if len(set(i for _, i in chosen)) == len(chosen)
+            else f"{scenario}_{interaction}"
+        )
+        if bank is not None:
+            fig = figures.slice_figure(
+                bank,
+                rows,
+                _slice_steps(rows, cfg.report.slice_times),
+                level,
+                cfg.vehicle.length_m,
+                cfg.vehicle.width_m,
+            )
+            paths += _save(fig, fig_dir / f"slices_{name}")
+        if roles is None:
+            beliefs = rows["belief"].dropna()
+            n = len(beliefs.iloc[0]) if len(beliefs) else 6
+            human = getattr(cfg, "human", None)
+            roles, betas = _belief_axes(labels, n, tuple(getattr(human, "betas", DEFAULT_BETAS)))
+        paths += _save(figures.belief_figure(rows, roles, betas), fig_dir / f"belief_{name}")
+
+    headline = {
+        row["monitor"]: {
+            "violation_pct": float(row["violation_pct"]),
+            "mean_overconservatism_pct": float(row["mean_overconservatism_pct"]),
+            "n_interactions": int(row["n_interactions"]),
+        }
+        for _, row in summary[summary["scenario"] == ALL_SCENARIOS].iterrows()
+    }
+    return {
+        "summary_parquet": summary_parquet,
+        "summary_md": summary_md,
+        "figures": paths,
+        "interactions": [f"{s}/{i}" for s, i in chosen],
+        "headline": headline,
+        "n_results_rows": len(results),
+        "n_skipped": len(skipped),
+        "notes": notes,
+    }

@@ -1,0 +1,465 @@
+"""The report stage: aggregation against hand computation, the bootstrap, the figures, the
+slice plane, and bad replay folders. The replay folder is synthetic (written here to the
+replay_format schemas) over a real tiny bank."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import matplotlib.figure
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from bayesbrt_cli.bank import build_bank, load_bank
+from bayesbrt_cli.config import load_config
+from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
+from bayesbrt_cli.reach.query import interpolate, slice_area, slice_plane
+from bayesbrt_cli.replay_format import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
+from bayesbrt_cli.report import figures
+from bayesbrt_cli.report.aggregate import (
+    bootstrap_means,
+    override_shares,
+    percentile_interval,
+    summarize,
+)
+from bayesbrt_cli.report.stage import SUMMARY_SCHEMA, choose_interactions, report
+
+REPO = Path(__file__).resolve().parents[1]
+MONITORS = ("full", "bayes", "lambda_only", "beta_no_game", "least_conservative")
+OVER_PCT = {"full": 80.0, "bayes": 30.0, "lambda_only": 20.0, "beta_no_game": 75.0}
+OVER_PCT["least_conservative"] = 0.0
+LABELS = [f"{r}/beta={b:g}" for r in ("leader", "follower") for b in (0.1, 1.0, 20.0)]
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    base = load_config(REPO / "configs" / "tiny.toml")
+    return dataclasses.replace(base, report=dataclasses.replace(base.report, bootstrap_samples=400))
+
+
+@pytest.fixture(scope="module")
+def bank(cfg, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bank")
+    build_bank(cfg, folder, progress=False)
+    return load_bank(folder, cfg)
+
+
+def _results_rows(spec: list[tuple]) -> pd.DataFrame:
+    """Results rows from (interaction, scenario, monitor, violated, mean_oc, lc_zero)."""
+    rows = []
+    for interaction, scenario, monitor, violated, mean_oc, lc_zero in spec:
+        rows.append(
+            {
+                "interaction_id": interaction,
+                "scenario": scenario,
+                "monitor": monitor,
+                "n_steps_available": 10,
+                "n_steps": 6 if violated else 10,
+                "violated": violated,
+                "breach_step": 5 if violated else None,
+                "breach_time_s": 0.5 if violated else None,
+                "mean_overconservatism_pct": mean_oc,
+                "n_steps_scored": (5 if violated else 10) - lc_zero,
+                "n_steps_lc_zero": lc_zero,
+                "mean_area_m2": 10.0,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+# -- aggregation ---------------------------------------------------------------------------
+
+
+def test_summary_numbers_match_hand_computation() -> None:
+    results = _results_rows(
+        [
+            ("i1", "A", "full", True, 50.0, 0),
+            ("i2", "A", "full", False, 30.0, 2),
+            ("i3", "A", "full", False, None, 10),  # every step had A_lc = 0: unscored
+            ("i1", "A", "bayes", False, 10.0, 0),
+            ("i2", "A", "bayes", False, -20.0, 2),  # negative: kept, not clipped
+            ("i3", "A", "bayes", True, None, 5),
+            ("j1", "B", "full", False, 100.0, 1),
+            ("j1", "B", "bayes", False, 40.0, 1),
+        ]
+    )
+    s = summarize(results, samples=200, seed=0).set_index(["scenario", "monitor"])
+    a_full, a_bayes = s.loc[("A", "full")], s.loc[("A", "bayes")]
+    assert a_full["n_interactions"] == 3 and a_full["n_interactions_violated"] == 1
+    assert a_full["violation_pct"] == pytest.approx(100 / 3)
+    assert a_full["mean_overconservatism_pct"] == pytest.approx(40.0)
+    assert a_full["n_interactions_scored"] == 2 and a_full["n_interactions_unscored"] == 1
+    assert a_bayes["mean_overconservatism_pct"] == pytest.approx(-5.0)
+    assert a_bayes["violation_pct"] == pytest.approx(100 / 3)
+    # paired over interactions scored by both: (10-50 + -20-30) / 2
+    assert a_bayes["overconservatism_vs_full_pct"] == pytest.approx(-45.0)
+    assert a_full["n_steps"] == 6 + 10 + 10 and a_full["n_steps_lc_zero"] == 12
+    assert a_full["n_steps_scored"] == 5 + 8 + 0
+    every = s.loc[("all", "bayes")]
+    assert every["n_interactions"] == 4
+    assert every["mean_overconservatism_pct"] == pytest.approx((10 - 20 + 40) / 3)
+    assert every["violation_pct"] == pytest.approx(25.0)
+    assert list(s.index.get_level_values(0)) == ["A", "A", "B", "B", "all", "all"]
+
+
+def test_bootstrap_interval_contains_the_estimate_is_seeded_and_narrows() -> None:
+    rng = np.random.default_rng(1)
+
+    def table(n: int) -> pd.DataFrame:
+        oc = rng.normal(30.0, 20.0, n)
+        hit = rng.random(n) < 0.3
+        return _results_rows(
+            [(f"i{k:04d}", "A", "bayes", bool(hit[k]), float(oc[k]), 0) for k in range(n)]
+        )
+
+    small, large = table(20), table(400)
+    a = summarize(small, samples=1000, seed=7).iloc[0]
+    b = summarize(small, samples=1000, seed=7).iloc[0]
+    c = summarize(small, samples=1000, seed=8).iloc[0]
+    big = summarize(large, samples=1000, seed=7).iloc[0]
+    for name in ("violation_pct", "mean_overconservatism_pct"):
+        assert a[f"{name}_ci_lo"] <= a[name] <= a[f"{name}_ci_hi"]
+        assert a[f"{name}_ci_lo"] == b[f"{name}_ci_lo"] and a[f"{name}_ci_hi"] == b[f"{name}_ci_hi"]
+        assert (big[f"{name}_ci_hi"] - big[f"{name}_ci_lo"]) < 0.5 * (
+            a[f"{name}_ci_hi"] - a[f"{name}_ci_lo"]
+        )
+    assert a["mean_overconservatism_pct_ci_lo"] != c["mean_overconservatism_pct_ci_lo"]
+
+
+def test_bootstrap_means_agree_with_a_loop_and_skip_nan() -> None:
+    values = np.array([1.0, np.nan, 3.0, 10.0])
+    idx = np.random.default_rng(0).integers(0, 4, size=(50, 4))
+    boot = bootstrap_means(values, idx)
+    for row, draw in zip(boot, idx, strict=True):
+        picked = values[draw][~np.isnan(values[draw])]
+        assert (np.isnan(row) and picked.size == 0) or row == pytest.approx(picked.mean())
+    lo, hi = percentile_interval(np.arange(101.0), 0.9)
+    assert (lo, hi) == (pytest.approx(5.0), pytest.approx(95.0))
+
+
+def test_a_monitor_identical_to_full_has_zero_difference() -> None:
+    rng = np.random.default_rng(2)
+    oc = rng.normal(40.0, 15.0, 30)
+    spec = []
+    for k, value in enumerate(oc):
+        for monitor in ("full", "bayes", "lambda_only"):
+            v = value if monitor != "bayes" else value - 10.0
+            spec.append((f"i{k}", "A", monitor, k % 5 == 0, float(v), 0))
+    s = summarize(_results_rows(spec), samples=300, seed=0).set_index(["scenario", "monitor"])
+    same = s.loc[("A", "lambda_only")]
+    assert same["overconservatism_vs_full_pct"] == 0.0
+    assert same["overconservatism_vs_full_pct_ci_lo"] == 0.0
+    assert same["overconservatism_vs_full_pct_ci_hi"] == 0.0
+    assert s.loc[("A", "bayes"), "overconservatism_vs_full_pct"] == pytest.approx(-10.0)
+    assert s.loc[("A", "full"), "overconservatism_vs_full_pct"] == 0.0
+
+
+def test_override_share_counts_steps_within_the_band() -> None:
+    steps = pd.DataFrame(
+        {
+            "scenario": ["A"] * 4,
+            "interaction_id": ["i1"] * 4,
+            "monitor": ["full"] * 4,
+            "value": [5.0, 1.5, 0.9, np.inf],
+        }
+    )
+    shares = override_shares(steps, level=0.5, band=1.0)
+    assert shares["override_share"].iloc[0] == pytest.approx(0.5)
+
+
+# -- slice plane ---------------------------------------------------------------------------
+
+
+def test_slice_plane_agrees_with_slice_area_and_interpolate(bank) -> None:
+    g = bank.grid
+    values = bank.values(0)
+    psi, v_r, v_h = 0.37, 3.3, 6.1
+    plane = slice_plane(values, g, psi, v_r, v_h)
+    assert plane.shape == (g.shape[0], g.shape[1]) and plane.dtype == np.float64
+    for level in (0.0, bank.level, 2.0):
+        expected = (plane <= level).sum() * g.spacing[0] * g.spacing[1]
+        assert slice_area(values, g, psi, v_r, v_h, level) == pytest.approx(expected)
+    xx, yy = np.meshgrid(g.axis(0), g.axis(1), indexing="ij")
+    states = np.stack([xx.ravel(), yy.ravel(), *(np.full(xx.size, c) for c in (psi, v_r, v_h))], 1)
+    np.testing.assert_allclose(plane.ravel(), interpolate(values, g, states), atol=1e-9)
+    # at a grid node in (psi, vR, vH): the stored slice itself
+    node = slice_plane(values, g, g.axis(2)[3], g.axis(3)[2], g.axis(4)[1])
+    np.testing.assert_allclose(node, np.asarray(values[:, :, 3, 2, 1], dtype=np.float64))
+
+
+# -- a synthetic replay folder -------------------------------------------------------------
+
+
+def _entry(bank, box) -> int:
+    return bank.lookup(box)
+
+
+def write_replay(folder: Path, cfg, bank, n_per_scenario: int = 3) -> Path:
+    """A replay folder in the replay_format schemas: two scenarios, every monitor; bayes
+    is violated by the last interaction of scenario B; one skipped interaction."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "steps").mkdir(exist_ok=True)
+    meta = {b"config_hash": cfg.hash.encode(), b"belief_labels": json.dumps(LABELS).encode()}
+    boxes = {
+        "full": cfg.reach.full_box,
+        "bayes": (0.0, 3.0, -0.6, 0.6),  # levels of configs/tiny.toml
+        "lambda_only": (-4.0, 0.0, 0.0, 0.6),
+        "beta_no_game": cfg.reach.full_box,
+        "least_conservative": (0.0, 3.0, 0.0, 0.6),
+    }
+    step_rows, result_rows = [], []
+    n_steps = 8
+    for s, scenario in enumerate(("A_roundabout", "B_merge")):
+        for k in range(n_per_scenario):
+            interaction = f"{scenario[0]}{k:02d}"
+            for monitor in MONITORS:
+                entry = _entry(bank, boxes[monitor])
+                box = bank.boxes[entry]
+                breach = 4 if (s == 1 and k == n_per_scenario - 1 and monitor == "bayes") else None
+                last = breach if breach is not None else n_steps - 1
+                areas = []
+                for step in range(last + 1):
+                    t = step * 0.1
+                    px, py, psi = 8.0 - 1.5 * step - k, 2.0 + 0.2 * s, 0.3 * step - 0.5
+                    v_r, v_h = 5.0, 4.0 + 0.1 * k
+                    value = float(bank.value_at(entry, np.array([[px, py, psi, v_r, v_h]]))[0])
+                    inside = step == breach
+                    if inside:
+                        value = min(value, bank.level - 0.1)
+                    area = bank.area(entry, psi, v_r, v_h)
+                    areas.append(area)
+                    belief = None
+                    if monitor in ("bayes", "lambda_only", "beta_no_game"):
+                        raw = np.array([1.0 + step, 1, 1, 2, 2 + k, 1.0])
+                        belief = (raw / raw.sum()).tolist()
+                    step_rows.append(
+                        {
+                            "interaction_id": interaction,
+                            "scenario": scenario,
+                            "step": step,
+                            "frame_id": 100 + step,
+                            "time_s": t,
+                            "monitor": monitor,
+                            "px_m": px,
+                            "py_m": py,
+                            "psi_rel_rad": psi,
+                            "v_r_mps": v_r,
+                            "v_h_mps": v_h,
+                            "a_lo_mps2": boxes[monitor][0] + 0.1,
+                            "a_hi_mps2": boxes[monitor][1] - 0.1,
+                            "w_lo_radps": boxes[monitor][2],
+                            "w_hi_radps": boxes[monitor][3],
+                            "entry": entry,
+                            "entry_a_lo_mps2": box[0],
+                            "entry_a_hi_mps2": box[1],
+                            "entry_w_lo_radps": box[2],
+                            "entry_w_hi_radps": box[3],
+                            "value": value,
+                            "area_m2": area,
+                            "inside": inside,
+                            "belief": belief,
+                            "n_candidates_kept": 10 if belief else None,
+                        }
+                    )
+                result_rows.append(
+                    {
+                        "interaction_id": interaction,
+                        "scenario": scenario,
+                        "monitor": monitor,
+                        "n_steps_available": n_steps,
+                        "n_steps": last + 1,
+                        "violated": breach is not None,
+                        "breach_step": breach,
+                        "breach_time_s": None if breach is None else breach * 0.1,
+                        "mean_overconservatism_pct": OVER_PCT[monitor] - 5.0 * k,
+                        "n_steps_scored": last + 1 - (breach is not None),
+                        "n_steps_lc_zero": 0,
+                        "mean_area_m2": float(np.mean(areas)),
+                    }
+                )
+    steps = pa.Table.from_pylist(step_rows, schema=STEPS_SCHEMA).replace_schema_metadata(meta)
+    half = steps.num_rows // 2
+    pq.write_table(steps.slice(0, half), folder / "steps" / "00000.parquet")
+    pq.write_table(steps.slice(half), folder / "steps" / "00001.parquet")
+    results = pa.Table.from_pylist(result_rows, schema=RESULTS_SCHEMA)
+    pq.write_table(results.replace_schema_metadata(meta), folder / "results.parquet")
+    skipped = pa.Table.from_pylist(
+        [{"interaction_id": "A99", "scenario": "A_roundabout", "reason": "too short"}],
+        schema=SKIPPED_SCHEMA,
+    )
+    pq.write_table(skipped.replace_schema_metadata(meta), folder / "skipped.parquet")
+    manifest = {
+        "config_hash": cfg.hash,
+        "config": json.loads(json.dumps(cfg.to_dict())),
+        "bank": str(bank.folder.resolve()),
+        "level": bank.level,
+        "monitors": list(MONITORS),
+        "n_interactions": 2 * n_per_scenario + 1,
+        "n_replayed": 2 * n_per_scenario,
+        "n_skipped": 1,
+    }
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def replay_dir(cfg, bank, tmp_path_factory) -> Path:
+    return write_replay(tmp_path_factory.mktemp("replay") / "replay", cfg, bank)
+
+
+@pytest.fixture(scope="module")
+def reported(replay_dir, tmp_path_factory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("report")
+    return report(replay_dir, out, progress=False), out
+
+
+def test_report_writes_the_table_markdown_and_figures(reported, cfg) -> None:
+    info, out = reported
+    table = pq.read_table(out / "summary.parquet")
+    assert table.schema.remove_metadata() == SUMMARY_SCHEMA.remove_metadata()
+    assert table.schema.metadata[b"config_hash"] == cfg.hash.encode()
+    summary = table.to_pandas().set_index(["scenario", "monitor"])
+    assert summary.loc[("B_merge", "bayes"), "n_interactions_violated"] == 1
+    assert summary.loc[("all", "bayes"), "violation_pct"] == pytest.approx(100 / 6)
+    # results' mean over-conservatism: OVER_PCT[monitor] - 5 * k, k = 0, 1, 2
+    assert summary.loc[("all", "bayes"), "mean_overconservatism_pct"] == pytest.approx(25.0)
+    assert summary.loc[("all", "bayes"), "overconservatism_vs_full_pct"] == pytest.approx(-50.0)
+    assert summary.loc[("all", "full"), "override_pct"] >= 0
+    assert info["headline"]["bayes"]["violation_pct"] == pytest.approx(100 / 6)
+    text = (out / "summary.md").read_text()
+    assert "| B_merge | bayes |" in text and "too short" in text
+    names = {p.name for p in info["figures"]}
+    assert {"evaluation.png", "evaluation.pdf"} <= names
+    assert any(n.startswith("slices_") and n.endswith(".pdf") for n in names)
+    assert any(n.startswith("belief_") and n.endswith(".png") for n in names)
+    for path in info["figures"]:
+        assert path.parent == out / "figures" and path.stat().st_size > 1000
+    # the interaction bayes violated is drawn
+    assert "B_merge/B02" in info["interactions"]
+    assert len(info["interactions"]) <= cfg.report.slice_interactions + 1
+
+
+def test_report_is_deterministic(replay_dir, reported, tmp_path) -> None:
+    _, first = reported
+    report(replay_dir, tmp_path, progress=False)
+    a = pd.read_parquet(first / "summary.parquet")
+    b = pd.read_parquet(tmp_path / "summary.parquet")
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_plot_functions_return_figures(replay_dir, bank, cfg, reported) -> None:
+    summary = pd.read_parquet(reported[1] / "summary.parquet")
+    steps = pd.read_parquet(replay_dir / "steps" / "00000.parquet")
+    one = steps[steps["interaction_id"] == steps["interaction_id"].iloc[0]]
+    roles, betas = ["leader", "follower"], [0.1, 1.0, 20.0]
+    made = [
+        figures.evaluation_figure(summary),
+        figures.slice_figure(bank, one, [0, 3, 7], bank.level),
+        figures.belief_figure(one, roles, betas),
+    ]
+    import matplotlib.pyplot as plt
+
+    for fig in made:
+        assert isinstance(fig, matplotlib.figure.Figure)
+        plt.close(fig)
+
+
+def test_car_outline_is_an_oriented_rectangle() -> None:
+    outline = figures.car_outline(2.0, -1.0, math.pi / 2, 4.6, 1.8)
+    np.testing.assert_allclose(outline[0], [2.0 - 0.9, -1.0 + 2.3], atol=1e-12)
+    np.testing.assert_allclose(outline[0], outline[-1])
+    assert np.ptp(outline[:, 1]) == pytest.approx(4.6)
+
+
+def test_chosen_interactions_are_deterministic_and_include_a_bayes_violation() -> None:
+    results = _results_rows(
+        [
+            ("i1", "A", "full", False, 10.0, 0),
+            ("i1", "A", "bayes", False, 5.0, 0),
+            ("i2", "A", "full", False, 10.0, 0),
+            ("i2", "A", "bayes", True, 5.0, 0),
+        ]
+    )
+    results.loc[0, "mean_area_m2"] = 50.0  # i1: the largest full - bayes difference
+    assert choose_interactions(results, 1) == [("A", "i1"), ("A", "i2")]
+    assert choose_interactions(results, 1) == choose_interactions(results.iloc[::-1], 1)
+
+
+# -- bad input -----------------------------------------------------------------------------
+
+
+def _copy(replay_dir: Path, dest: Path) -> Path:
+    import shutil
+
+    shutil.copytree(replay_dir, dest)
+    return dest
+
+
+def test_missing_results_is_an_input_error(replay_dir, tmp_path) -> None:
+    folder = _copy(replay_dir, tmp_path / "r")
+    (folder / "results.parquet").unlink()
+    with pytest.raises(InputError, match="results.parquet"):
+        report(folder, tmp_path / "out", progress=False)
+
+
+def test_missing_or_corrupt_manifest_is_an_input_error(replay_dir, tmp_path) -> None:
+    folder = _copy(replay_dir, tmp_path / "r")
+    (folder / "manifest.json").write_text("{not json")
+    with pytest.raises(InputError, match="manifest.json"):
+        report(folder, tmp_path / "out", progress=False)
+    (folder / "manifest.json").unlink()
+    with pytest.raises(InputError, match="not a replay folder"):
+        report(folder, tmp_path / "out", progress=False)
+
+
+def test_a_corrupted_shard_is_an_input_error_naming_it(replay_dir, tmp_path) -> None:
+    folder = _copy(replay_dir, tmp_path / "r")
+    shard = folder / "steps" / "00001.parquet"
+    data = shard.read_bytes()
+    shard.write_bytes(data[: len(data) // 3])
+    with pytest.raises(InputError, match="00001.parquet"):
+        report(folder, tmp_path / "out", progress=False)
+
+
+def test_an_empty_results_table_is_nothing_usable(replay_dir, tmp_path, cfg) -> None:
+    folder = _copy(replay_dir, tmp_path / "r")
+    empty = RESULTS_SCHEMA.empty_table().replace_schema_metadata({b"config_hash": cfg.hash})
+    pq.write_table(empty, folder / "results.parquet")
+    with pytest.raises(NothingUsableError, match="1 too short"):
+        report(folder, tmp_path / "out", progress=False)
+
+
+def test_results_of_another_config_hash_are_refused(replay_dir, tmp_path) -> None:
+    folder = _copy(replay_dir, tmp_path / "r")
+    table = pq.read_table(folder / "results.parquet")
+    pq.write_table(
+        table.replace_schema_metadata({b"config_hash": b"0123456789abcdef"}),
+        folder / "results.parquet",
+    )
+    with pytest.raises(InputError, match="config_hash"):
+        report(folder, tmp_path / "out", progress=False)
+
+
+def test_a_config_other_than_the_replays_is_refused(replay_dir, cfg, tmp_path) -> None:
+    other = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, width_m=1.7))
+    with pytest.raises(UsageError, match="vehicle.width_m"):
+        report(replay_dir, tmp_path / "out", cfg=other, progress=False)
+    # another report section is fine: it is what the report stage varies
+    fewer = dataclasses.replace(cfg, report=dataclasses.replace(cfg.report, bootstrap_samples=50))
+    info = report(replay_dir, tmp_path / "ok", cfg=fewer, progress=False)
+    assert info["summary_parquet"].exists()
+
+
+def test_belief_axes_come_from_the_labels_or_the_configs_betas() -> None:
+    from bayesbrt_cli.report.stage import _belief_axes
+
+    labels = json.dumps(LABELS).encode()
+    assert _belief_axes(labels, 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
+    assert _belief_axes(None, 4, (1.0, 5.0)) == (["leader", "follower"], [1.0, 5.0])
+    assert _belief_axes(b"{not json", 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
