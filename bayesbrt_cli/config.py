@@ -273,6 +273,181 @@ class ReportConfig:
         )
 
 
+HUMAN_FEATURES = ("speed", "accel", "yaw_rate", "jerk", "deviation", "progress", "safety")
+PRUNE_RULES = ("threshold", "cumulative")
+MIXINGS = ("prior", "previous", "none")
+
+
+@dataclass(frozen=True)
+class HumanConfig:
+    """The confidence-aware game-theoretic human model (DESIGN.md section 5; README "Human model").
+
+    Rewards are weighted sums of bounded features (``bayesbrt_cli.human.reward``); weights
+    are dimensionless, per second of horizon, one list for the human and one for the robot,
+    parallel to ``features`` (a feature not listed has weight 0). Choice sets are products
+    of acceleration and yaw-rate (robot: steering) polynomial profiles; the human's must
+    hold fewer than 1 / epsilon candidates so that a flat distribution keeps them all.
+    """
+
+    horizon_s: float = 2.0  # T: observed window and prediction (20 frames at 0.1 s)
+    betas: tuple[float, ...] = (0.1, 1.0, 20.0)  # rationality levels of the belief
+    lambda_only_beta: float = 20.0  # the lambda_only ablation's fixed beta
+    epsilon: float = 0.001  # prune candidates with marginal P <= epsilon
+    prune_rule: str = "threshold"  # or "cumulative": most likely first up to cumulative_mass
+    cumulative_mass: float = 0.85  # the authors' released code's rule (FACTS.md)
+    mixing: str = "prior"  # after each update mix with the prior ("previous", "none")
+    mixing_weight: float = 0.05  # weight of the prior (or previous belief) in the mix
+    seed: int = 0  # draws of the polynomial coefficients
+    n_accel_profiles: int = 18  # human choice set: 18 x 17 = 306 candidates
+    n_yaw_rate_profiles: int = 17
+    n_robot_accel_profiles: int = 10  # robot choice set: 10 x 5 = 50 candidates
+    n_robot_steer_profiles: int = 5
+    accel_c1_max_mps3: float = 3.0  # |c1|, |c2| of a(t) = a0 + c1 t + c2 t^2
+    accel_c2_max_mps4: float = 1.5
+    yaw_rate_c1_max_radps2: float = 0.5
+    yaw_rate_c2_max_radps3: float = 0.25
+    steer_c1_max_radps: float = 0.4
+    steer_c2_max_radps2: float = 0.2
+    speed_limit_mps: float = 10.0  # 36 km/h: urban roundabouts and intersections
+    speed_scale_mps: float = 5.0  # each feature's residual is divided by its scale
+    accel_scale_mps2: float = 2.0
+    yaw_rate_scale_radps: float = 0.3
+    jerk_scale_mps3: float = 2.0
+    deviation_scale_m: float = 1.0
+    safety_margin_m: float = 1.5  # soft barrier: half penalty at this footprint distance
+    safety_scale_m: float = 0.5  # and its width
+    features: tuple[str, ...] = HUMAN_FEATURES
+    weights: tuple[float, ...] = (0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0)
+    robot_weights: tuple[float, ...] = (0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0)
+    path_points: int = 25  # local reference path per frame, resampled to this many points
+    path_back_m: float = 10.0  # from this far behind the car
+    path_ahead_m: float = 40.0  # to this far ahead (>= v_max T = 28 m)
+    n_circles: int = 3  # circles covering each footprint (safety distance)
+    safety_stride: int = 2  # safety sampled every 2nd step (0.2 s): the leader's cost
+
+    def __post_init__(self) -> None:
+        _require(
+            isinstance(self.betas, tuple)
+            and len(self.betas) >= 1
+            and all(isinstance(b, int | float) and math.isfinite(b) and b > 0 for b in self.betas)
+            and len(set(self.betas)) == len(self.betas),
+            f"human.betas must be a non-empty list of distinct positive numbers, got {list(self.betas)!r}",
+        )
+        _positive("human.lambda_only_beta", self.lambda_only_beta)
+        _require(
+            isinstance(self.epsilon, float) and 0.0 < self.epsilon < 1.0,
+            f"human.epsilon must be in (0, 1), got {self.epsilon!r}",
+        )
+        _require(
+            self.prune_rule in PRUNE_RULES,
+            f"human.prune_rule must be one of {PRUNE_RULES}, got {self.prune_rule!r}",
+        )
+        _require(
+            isinstance(self.cumulative_mass, float) and 0.0 < self.cumulative_mass <= 1.0,
+            f"human.cumulative_mass must be in (0, 1], got {self.cumulative_mass!r}",
+        )
+        _require(
+            self.mixing in MIXINGS, f"human.mixing must be one of {MIXINGS}, got {self.mixing!r}"
+        )
+        _require(
+            isinstance(self.mixing_weight, float) and 0.0 <= self.mixing_weight < 1.0,
+            f"human.mixing_weight must be in [0, 1), got {self.mixing_weight!r}",
+        )
+        _require(
+            isinstance(self.seed, int) and self.seed >= 0,
+            f"human.seed must be an integer >= 0, got {self.seed!r}",
+        )
+        for name in (
+            "n_accel_profiles",
+            "n_yaw_rate_profiles",
+            "n_robot_accel_profiles",
+            "n_robot_steer_profiles",
+        ):
+            value = getattr(self, name)
+            _require(
+                isinstance(value, int) and value >= 3,
+                f"human.{name} must be an integer >= 3 (low, high, hold), got {value!r}",
+            )
+        _require(
+            self.n_candidates < 1.0 / self.epsilon,
+            f"human choice set too large for epsilon: n_accel_profiles x n_yaw_rate_profiles = "
+            f"{self.n_candidates} must be < 1 / epsilon = {1.0 / self.epsilon:.6g} "
+            f"(a flat distribution must keep every candidate)",
+        )
+        for name in (
+            "horizon_s",
+            "speed_limit_mps",
+            "speed_scale_mps",
+            "accel_scale_mps2",
+            "yaw_rate_scale_radps",
+            "jerk_scale_mps3",
+            "deviation_scale_m",
+            "safety_scale_m",
+            "path_back_m",
+            "path_ahead_m",
+        ):
+            _positive(f"human.{name}", getattr(self, name))
+        for name in (
+            "accel_c1_max_mps3",
+            "accel_c2_max_mps4",
+            "yaw_rate_c1_max_radps2",
+            "yaw_rate_c2_max_radps3",
+            "steer_c1_max_radps",
+            "steer_c2_max_radps2",
+        ):
+            value = getattr(self, name)
+            _require(
+                isinstance(value, int | float) and math.isfinite(value) and value >= 0,
+                f"human.{name} must be a number >= 0, got {value!r}",
+            )
+        _require(
+            isinstance(self.safety_margin_m, float) and math.isfinite(self.safety_margin_m),
+            f"human.safety_margin_m must be a finite number, got {self.safety_margin_m!r}",
+        )
+        unknown = [f for f in self.features if f not in HUMAN_FEATURES]
+        _require(
+            not unknown,
+            f"human.features: unknown feature name(s) {unknown!r} (known: {', '.join(HUMAN_FEATURES)})",
+        )
+        _require(
+            len(set(self.features)) == len(self.features),
+            f"human.features must not repeat a name, got {list(self.features)!r}",
+        )
+        for name in ("weights", "robot_weights"):
+            value = getattr(self, name)
+            _require(
+                len(value) == len(self.features)
+                and all(isinstance(w, int | float) and math.isfinite(w) and w >= 0 for w in value),
+                f"human.{name} must be {len(self.features)} numbers >= 0 (one per feature), got {list(value)!r}",
+            )
+        _require(
+            isinstance(self.path_points, int) and self.path_points >= 2,
+            f"human.path_points must be an integer >= 2, got {self.path_points!r}",
+        )
+        _require(
+            isinstance(self.n_circles, int) and 1 <= self.n_circles <= 8,
+            f"human.n_circles must be an integer in [1, 8], got {self.n_circles!r}",
+        )
+        _require(
+            isinstance(self.safety_stride, int) and self.safety_stride >= 1,
+            f"human.safety_stride must be an integer >= 1, got {self.safety_stride!r}",
+        )
+
+    @property
+    def n_candidates(self) -> int:
+        """Human choice-set size."""
+        return self.n_accel_profiles * self.n_yaw_rate_profiles
+
+    @property
+    def n_robot_candidates(self) -> int:
+        return self.n_robot_accel_profiles * self.n_robot_steer_profiles
+
+    def weight_vector(self, robot: bool = False) -> tuple[float, ...]:
+        """Weights in the order of ``HUMAN_FEATURES`` (0 for a feature not listed)."""
+        given = dict(zip(self.features, self.robot_weights if robot else self.weights, strict=True))
+        return tuple(float(given.get(name, 0.0)) for name in HUMAN_FEATURES)
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole method configuration. Later stages add their sections here."""
@@ -282,6 +457,7 @@ class Config:
     reach: ReachConfig = field(default_factory=ReachConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
+    human: HumanConfig = field(default_factory=HumanConfig)
 
     def __post_init__(self) -> None:
         dx, dy = self.reach.spacing_m

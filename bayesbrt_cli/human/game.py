@@ -1,0 +1,226 @@
+"""The game at one frame: both choice sets, the robot's best responses, and the human's
+rewards under the leader, follower and in-isolation models, for the candidates and for an
+observed window. Pure JAX (Tian et al. 2022, Sec. III-IV).
+
+- Follower: R_H(x0, uH, uR) with the robot's plan uR (in replay: its recorded controls).
+- Leader: R_H(x0, uH, uR*(uH)), uR*(uH) = argmax over the robot's choice set of
+  R_R(x0, uR, uH), the robot's own reward (same features, its own path and weights).
+- In isolation: R_H without the terms that involve the robot (no safety).
+
+The observed window (the human's recorded states and controls from the window's start)
+is scored with the same three rewards: follower against the robot's recorded controls,
+leader against the robot's best response to the observed trajectory.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bayesbrt_cli.human.choice import (
+    ProfileTable,
+    bicycle_rollout,
+    circle_cover,
+    product_controls,
+    profile_table,
+    profiles,
+    unicycle_rollout,
+)
+from bayesbrt_cli.human.reward import SAFETY, RewardParams, own_rewards, pairwise_safety
+
+__all__ = [
+    "LEADER",
+    "FOLLOWER",
+    "ISOLATED",
+    "Frame",
+    "Game",
+    "Model",
+    "game",
+    "model_from_config",
+]
+
+LEADER, FOLLOWER, ISOLATED = 0, 1, 2  # rows of Game.rewards
+
+
+class Model(NamedTuple):
+    """Everything the game needs besides the frame; arrays only (a pytree, traced)."""
+
+    human_accel: ProfileTable
+    human_yaw_rate: ProfileTable
+    robot_accel: ProfileTable
+    robot_steer: ProfileTable
+    human_reward: RewardParams
+    robot_reward: RewardParams
+    human_box: jnp.ndarray  # (4,) a_lo, a_hi m/s^2, w_lo, w_hi rad/s: the full box
+    robot_box: jnp.ndarray  # (4,) a_lo, a_hi m/s^2, steer_lo, steer_hi rad
+    dt: jnp.ndarray  # s
+    v_max: jnp.ndarray  # m/s, both cars' speeds in [0, v_max]
+    lr: jnp.ndarray  # m, robot bicycle
+    lf: jnp.ndarray
+
+
+class Frame(NamedTuple):
+    """One frame's inputs (dataset frame, m, rad, m/s). ``H`` = horizon steps."""
+
+    human_state: jnp.ndarray  # (4,) x, y, psi, v
+    human_control: jnp.ndarray  # (2,) current a m/s^2, w rad/s (choice set centre)
+    human_path: jnp.ndarray  # (P, 2) local reference path
+    human_size: jnp.ndarray  # (2,) length, width m
+    robot_state: jnp.ndarray  # (4,)
+    robot_control: jnp.ndarray  # (2,) current a, steer
+    robot_path: jnp.ndarray  # (P, 2)
+    robot_size: jnp.ndarray  # (2,)
+    robot_plan: jnp.ndarray  # (H, 2) the robot's recorded controls from this frame
+    observed_states: jnp.ndarray  # (H, 4) the human's recorded states after each step
+    observed_controls: jnp.ndarray  # (H, 2) the human's recorded a, w of each step
+
+
+class Game(NamedTuple):
+    """The game at a frame."""
+
+    bounds: jnp.ndarray  # (K, 4) each human candidate's min a, max a, min w, max w
+    rewards: jnp.ndarray  # (3, K) R_H of every candidate: leader, follower, isolated rows
+    observed: jnp.ndarray  # (3,) R_H of the observed window under the same three models
+
+
+def _reward_params(cfg_h, robot: bool) -> RewardParams:
+    return RewardParams(
+        weights=jnp.asarray(cfg_h.weight_vector(robot=robot), jnp.float32),
+        speed_limit=jnp.float32(cfg_h.speed_limit_mps),
+        speed_scale=jnp.float32(cfg_h.speed_scale_mps),
+        accel_scale=jnp.float32(cfg_h.accel_scale_mps2),
+        yaw_rate_scale=jnp.float32(cfg_h.yaw_rate_scale_radps),
+        jerk_scale=jnp.float32(cfg_h.jerk_scale_mps3),
+        deviation_scale=jnp.float32(cfg_h.deviation_scale_m),
+        safety_margin=jnp.float32(cfg_h.safety_margin_m),
+        safety_scale=jnp.float32(cfg_h.safety_scale_m),
+    )
+
+
+def robot_steer_limit(cfg) -> float:
+    """|delta_f| reachable within the reach bank's slip-angle bound:
+    atan((lr + lf) / lr tan(beta_max))."""
+    lr, lf = cfg.vehicle.lr_m, cfg.vehicle.lf_m
+    return float(np.arctan((lr + lf) / lr * np.tan(cfg.reach.beta_max_rad)))
+
+
+def model_from_config(cfg, dt: float) -> Model:
+    """The model's arrays from a :class:`~bayesbrt_cli.config.Config` (``cfg.human`` for the
+    choice sets and rewards, ``cfg.reach`` for the boxes and v_max, ``cfg.vehicle`` for the
+    robot's lr, lf). Deterministic for ``cfg.human.seed``."""
+    h = cfg.human
+    rng = np.random.default_rng(h.seed)
+    tables = [
+        profile_table(h.n_accel_profiles, h.accel_c1_max_mps3, h.accel_c2_max_mps4, rng),
+        profile_table(
+            h.n_yaw_rate_profiles, h.yaw_rate_c1_max_radps2, h.yaw_rate_c2_max_radps3, rng
+        ),
+        profile_table(h.n_robot_accel_profiles, h.accel_c1_max_mps3, h.accel_c2_max_mps4, rng),
+        profile_table(h.n_robot_steer_profiles, h.steer_c1_max_radps, h.steer_c2_max_radps2, rng),
+    ]
+    tables = [ProfileTable(*(jnp.asarray(a, jnp.float32) for a in t)) for t in tables]
+    steer = robot_steer_limit(cfg)
+    return Model(
+        *tables,
+        human_reward=_reward_params(h, robot=False),
+        robot_reward=_reward_params(h, robot=True),
+        human_box=jnp.asarray(cfg.reach.full_box, jnp.float32),
+        robot_box=jnp.asarray(
+            (cfg.reach.a_r_lo_mps2, cfg.reach.a_r_hi_mps2, -steer, steer), jnp.float32
+        ),
+        dt=jnp.float32(dt),
+        v_max=jnp.float32(cfg.reach.v_max_mps),
+        lr=jnp.float32(cfg.vehicle.lr_m),
+        lf=jnp.float32(cfg.vehicle.lf_m),
+    )
+
+
+def human_candidates(frame: Frame, model: Model, n_steps: int):
+    """(K, H, 2) the human's candidate controls (acceleration, yaw rate)."""
+    box = model.human_box
+    a = profiles(model.human_accel, frame.human_control[0], box[0], box[1], n_steps, model.dt)
+    w = profiles(model.human_yaw_rate, frame.human_control[1], box[2], box[3], n_steps, model.dt)
+    return product_controls(a, w)
+
+
+def robot_candidates(frame: Frame, model: Model, n_steps: int):
+    """(Kr, H, 2) the robot's candidate controls (acceleration, front steering)."""
+    box = model.robot_box
+    a = profiles(model.robot_accel, frame.robot_control[0], box[0], box[1], n_steps, model.dt)
+    s = profiles(model.robot_steer, frame.robot_control[1], box[2], box[3], n_steps, model.dt)
+    return product_controls(a, s)
+
+
+def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) -> Game:
+    """The three models' rewards at one frame (module docstring). ``n_steps`` (H),
+    ``n_circles`` and the safety ``stride`` are static."""
+    dt, hp, rp = model.dt, model.human_reward, model.robot_reward
+    h_cover = circle_cover(frame.human_size[0], frame.human_size[1], n_circles)
+    r_cover = circle_cover(frame.robot_size[0], frame.robot_size[1], n_circles)
+
+    def safety(xa, xb):
+        return pairwise_safety(xa, h_cover, xb, r_cover, hp, dt, stride)
+
+    # human candidates: rollouts and own rewards
+    uh = human_candidates(frame, model, n_steps)
+    xh = jax.vmap(unicycle_rollout, in_axes=(None, 0, None, None))(
+        frame.human_state, uh, dt, model.v_max
+    )
+    h_start = frame.human_state[:2]
+    own_h = own_rewards(
+        h_start, xh, uh[..., 0], uh[..., 1], frame.human_control[0], frame.human_path, hp, dt
+    )
+
+    # robot candidates: rollouts and own rewards
+    ur = robot_candidates(frame, model, n_steps)
+    xr, wr = jax.vmap(bicycle_rollout, in_axes=(None, 0, None, None, None, None))(
+        frame.robot_state, ur, dt, model.v_max, model.lr, model.lf
+    )
+    own_r = own_rewards(
+        frame.robot_state[:2], xr, ur[..., 0], wr, frame.robot_control[0], frame.robot_path, rp, dt
+    )
+
+    # the robot's recorded plan (follower model)
+    xp, _ = bicycle_rollout(
+        frame.robot_state, frame.robot_plan, dt, model.v_max, model.lr, model.lf
+    )
+
+    # leader: the robot best-responds to each human candidate; safety is symmetric, so one
+    # penalty matrix serves both rewards
+    ws, wrs = hp.weights[SAFETY], rp.weights[SAFETY]
+    pen = safety(xh, xr)  # (K, Kr)
+    best = jnp.argmax(own_r[None, :] - wrs * pen, axis=1)
+    pen_leader = jnp.take_along_axis(pen, best[:, None], axis=1)[:, 0]
+    pen_follower = safety(xh, xp[None])[:, 0]
+    rewards = jnp.stack([own_h - ws * pen_leader, own_h - ws * pen_follower, own_h])
+
+    # the observed window, scored by its own reward
+    xo, uo = frame.observed_states, frame.observed_controls
+    own_o = own_rewards(
+        h_start,
+        xo[None],
+        uo[None, :, 0],
+        uo[None, :, 1],
+        frame.human_control[0],
+        frame.human_path,
+        hp,
+        dt,
+    )[0]
+    pen_o = safety(xo[None], xr)[0]  # (Kr,)
+    best_o = jnp.argmax(own_r - wrs * pen_o)
+    pen_o_follower = safety(xo[None], xp[None])[0, 0]
+    observed = jnp.stack([own_o - ws * pen_o[best_o], own_o - ws * pen_o_follower, own_o])
+
+    bounds = jnp.stack(
+        [
+            jnp.min(uh[..., 0], axis=1),
+            jnp.max(uh[..., 0], axis=1),
+            jnp.min(uh[..., 1], axis=1),
+            jnp.max(uh[..., 1], axis=1),
+        ],
+        axis=1,
+    )
+    return Game(bounds=bounds, rewards=rewards, observed=observed)

@@ -1,0 +1,415 @@
+"""The monitors: for every replay step of one interaction, the human control box each
+monitor guards against (README "Human model").
+
+- ``full``: the full human box ``cfg.reach.full_box`` at every step.
+- ``bayes``: the confidence-aware game-theoretic model: belief over role {leader,
+  follower} x beta, updated on the observed window [i - H, i], marginal over the choice
+  set from frame i, candidates with P <= epsilon pruned, min/max of the survivors.
+- ``lambda_only``: the same with beta fixed (``cfg.human.lambda_only_beta``, 20).
+- ``beta_no_game``: the human in isolation (no robot terms in the reward), beta inferred.
+- ``least_conservative``: an ORACLE, not a monitor: min/max of the human's true recorded
+  acceleration and yaw rate over frames [i, i + H], clipped to the full box.
+
+Every box lies inside the full box. All steps of an interaction go through one compiled
+program: the game at every frame (both choice sets, the robot's best responses, the
+rewards) batched with ``lax.map``, the belief update a ``lax.scan``; the number of games is
+padded to a power of two and the reference paths are resampled to a fixed number of
+points, so an interaction of a new length reuses the compiled program of its bucket.
+
+Replay convention: the follower model's robot plan at frame i is the robot's recorded
+controls (accel, steer) over [i, i + H]; the observed window [i - H, i] is scored with the
+robot's recorded controls over that window (rolled out from its state at i - H).
+Frames with a NaN anywhere are filled by holding the nearest valid frame; a step whose
+observed window contains such a frame skips its belief update (the belief carries over).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bayesbrt_cli.config import Config
+from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.human import belief as bl
+from bayesbrt_cli.human.game import (
+    FOLLOWER,
+    ISOLATED,
+    LEADER,
+    Frame,
+    Model,
+    game,
+    model_from_config,
+)
+
+__all__ = [
+    "MONITORS",
+    "MonitorTrace",
+    "PairTrajectory",
+    "horizon_steps",
+    "monitor_trace",
+    "replay_frames",
+]
+
+MONITORS = ("full", "bayes", "lambda_only", "beta_no_game", "least_conservative")
+MODEL_MONITORS = ("bayes", "lambda_only", "beta_no_game")
+ROLES = ("leader", "follower")
+GAME_BATCH = 4  # games evaluated together inside lax.map (bounds memory)
+
+
+@dataclass(frozen=True, eq=False)
+class PairTrajectory:
+    """One interaction's recorded frames at a fixed period (float64 arrays of shape (F,)),
+    dataset frame, m, rad, m/s, m/s^2, rad/s."""
+
+    frame_period_s: float
+    robot_x_m: np.ndarray
+    robot_y_m: np.ndarray
+    robot_psi_rad: np.ndarray
+    robot_speed_mps: np.ndarray
+    robot_accel_mps2: np.ndarray
+    robot_yaw_rate_radps: np.ndarray
+    robot_steer_rad: np.ndarray
+    human_x_m: np.ndarray
+    human_y_m: np.ndarray
+    human_psi_rad: np.ndarray
+    human_speed_mps: np.ndarray
+    human_accel_mps2: np.ndarray
+    human_yaw_rate_radps: np.ndarray
+    robot_path_xy_m: np.ndarray  # (M, 2) reference path polyline of the robot car (M >= 2)
+    human_path_xy_m: np.ndarray  # (M', 2) the human's
+    robot_length_m: float
+    robot_width_m: float
+    human_length_m: float
+    human_width_m: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(np.asarray(self.human_x_m).shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class MonitorTrace:
+    """Per-step outputs of :func:`monitor_trace` (S steps)."""
+
+    frames: np.ndarray  # (S,) frame index of each step
+    boxes: dict[str, np.ndarray]  # monitor -> (S, 4) [a_lo, a_hi, w_lo, w_hi] m/s^2, rad/s
+    beliefs: dict[str, np.ndarray | None]  # monitor -> (S, K) posterior after each update
+    n_kept: dict[str, np.ndarray | None]  # monitor -> (S,) candidates surviving pruning
+    belief_labels: dict[str, list[str]]  # monitor -> labels of its K belief components
+
+
+def horizon_steps(cfg: Config, frame_period_s: float) -> int:
+    """H = round(T / frame period), at least 1."""
+    return max(1, int(round(cfg.human.horizon_s / frame_period_s)))
+
+
+def replay_frames(n_frames: int, horizon_steps: int) -> np.ndarray:
+    """Frame indices of the replay steps: from the first with T of history (index H) to the
+    last with T of future (F - 1 - H); empty if none."""
+    return np.arange(horizon_steps, n_frames - horizon_steps, dtype=np.int64)
+
+
+def belief_labels(cfg: Config) -> dict[str, list[str]]:
+    """Labels of each model monitor's belief components, role-major."""
+    h = cfg.human
+    return {
+        "bayes": [f"{r}/beta={b:g}" for r in ROLES for b in h.betas],
+        "lambda_only": [f"{r}/beta={h.lambda_only_beta:g}" for r in ROLES],
+        "beta_no_game": [f"isolated/beta={b:g}" for b in h.betas],
+    }
+
+
+# ----------------------------------------------------------------------------- numpy side
+
+
+def _filled(columns: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(F, C) the columns with NaN frames filled from the nearest valid frame before (else
+    after); (F,) bool, the frames that were valid in every column."""
+    data = np.stack([np.asarray(c, dtype=np.float64) for c in columns], axis=1)
+    valid = np.all(np.isfinite(data), axis=1)
+    if not valid.any():
+        return np.zeros_like(data), valid
+    idx = np.where(valid, np.arange(len(valid)), -1)
+    idx = np.maximum.accumulate(idx)
+    first = int(np.argmax(valid))
+    idx[idx < 0] = first
+    return data[idx], valid
+
+
+def _clean_polyline(path: np.ndarray) -> np.ndarray:
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 2)
+    path = path[np.all(np.isfinite(path), axis=1)]
+    if len(path) == 0:
+        return path
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-6])
+    return path[keep]
+
+
+def _local_paths(
+    path: np.ndarray, xy: np.ndarray, psi: np.ndarray, n_points: int, back: float, ahead: float
+) -> np.ndarray:
+    """(F, P, 2): for each frame the reference path from ``back`` m behind the car's
+    projection to ``ahead`` m in front, resampled to ``n_points`` points (straight
+    extensions beyond the path's ends; a straight line along the heading where the path
+    has fewer than two distinct points)."""
+    path = _clean_polyline(path)
+    offsets = np.linspace(-back, ahead, n_points)
+    if len(path) < 2:
+        d = np.stack([np.cos(psi), np.sin(psi)], axis=1)
+        return xy[:, None, :] + offsets[None, :, None] * d[:, None, :]
+    seg = np.diff(path, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg_len)])
+    # projection of every car position on every segment
+    rel = xy[:, None, :] - path[None, :-1, :]
+    t = np.clip(np.einsum("fsk,sk->fs", rel, seg) / (seg_len**2)[None], 0.0, 1.0)
+    closest = path[None, :-1, :] + t[..., None] * seg[None]
+    dist2 = np.sum((xy[:, None, :] - closest) ** 2, axis=-1)
+    i = np.argmin(dist2, axis=1)
+    s0 = arc[i] + t[np.arange(len(i)), i] * seg_len[i]
+    s = s0[:, None] + offsets[None, :]  # (F, P)
+    d_first, d_last = seg[0] / seg_len[0], seg[-1] / seg_len[-1]
+    out = np.empty(s.shape + (2,))
+    for k in range(2):
+        out[..., k] = np.interp(s, arc, path[:, k])
+    before, after = s < 0, s > arc[-1]
+    out[before] = path[0] + s[before][:, None] * d_first
+    out[after] = path[-1] + (s[after] - arc[-1])[:, None] * d_last
+    return out
+
+
+def _bucket(n: int) -> int:
+    """The smallest of 16, 24, 32, 48, 64, 96, ... (powers of two and 1.5 times them) >= n:
+    at most a third of the games are padding, and few distinct shapes compile."""
+    size = 16
+    while size < n:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
+
+
+def _frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
+    """The batched :class:`Frame` of every game (padded to a bucket) and which observed
+    windows hold only valid frames."""
+    h = cfg.human
+    human, valid_h = _filled(
+        [
+            traj.human_x_m,
+            traj.human_y_m,
+            traj.human_psi_rad,
+            traj.human_speed_mps,
+            traj.human_accel_mps2,
+            traj.human_yaw_rate_radps,
+        ]
+    )
+    robot, valid_r = _filled(
+        [
+            traj.robot_x_m,
+            traj.robot_y_m,
+            traj.robot_psi_rad,
+            traj.robot_speed_mps,
+            traj.robot_accel_mps2,
+            traj.robot_steer_rad,
+        ]
+    )
+    valid = valid_h & valid_r
+    n_frames = human.shape[0]
+    origin = robot[0, :2].copy()
+    human[:, :2] -= origin
+    robot[:, :2] -= origin
+    human[:, 3] = np.maximum(human[:, 3], 0.0)
+    robot[:, 3] = np.maximum(robot[:, 3], 0.0)
+    paths = [
+        _local_paths(
+            np.asarray(p, dtype=np.float64).reshape(-1, 2) - origin,
+            car[:, :2],
+            car[:, 2],
+            h.path_points,
+            h.path_back_m,
+            h.path_ahead_m,
+        )
+        for p, car in ((traj.human_path_xy_m, human), (traj.robot_path_xy_m, robot))
+    ]
+    n_games = n_frames - n_steps
+    g = np.minimum(np.arange(_bucket(n_games)), n_frames - 1)
+    window = np.minimum(g[:, None] + np.arange(n_steps)[None, :], n_frames - 1)  # (G, H)
+    after = np.minimum(window + 1, n_frames - 1)
+    f32 = np.float32
+    frame = Frame(
+        human_state=human[g][:, :4].astype(f32),
+        human_control=human[g][:, 4:6].astype(f32),
+        human_path=paths[0][g].astype(f32),
+        human_size=np.broadcast_to(
+            np.array([traj.human_length_m, traj.human_width_m], f32), (len(g), 2)
+        ),
+        robot_state=robot[g][:, :4].astype(f32),
+        robot_control=robot[g][:, 4:6].astype(f32),
+        robot_path=paths[1][g].astype(f32),
+        robot_size=np.broadcast_to(
+            np.array([traj.robot_length_m, traj.robot_width_m], f32), (len(g), 2)
+        ),
+        robot_plan=robot[window][..., 4:6].astype(f32),
+        observed_states=human[after][..., :4].astype(f32),
+        observed_controls=human[window][..., 4:6].astype(f32),
+    )
+    window_ok = np.all(valid[np.minimum(g[:, None] + np.arange(n_steps + 1), n_frames - 1)], axis=1)
+    return frame, window_ok
+
+
+# ------------------------------------------------------------------------------- JAX side
+
+
+def _monitor_step(log_b, past, now, settings, rows, betas):
+    """Update on the past game's observed window, predict from the present game."""
+    past_rewards, past_obs, valid = past
+    now_rewards, now_bounds = now
+    log_lik = bl.log_likelihoods(past_rewards[rows], past_obs[rows], betas)
+    log_prior = jnp.full_like(log_b, -jnp.log(log_b.shape[0]))
+    log_b = bl.update(
+        log_b, log_lik, log_prior, settings["mixing_weight"], settings["mix_previous"], valid
+    )
+    log_p = bl.log_marginal(log_b, now_rewards[rows], betas)
+    kept = bl.prune(log_p, settings["epsilon"], settings["cumulative"], settings["mass"])
+    box = bl.bounds_of(now_bounds, kept, settings["full_box"])
+    return log_b, (box, jnp.exp(log_b), jnp.sum(kept))
+
+
+@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride"))
+def _trace(
+    frames: Frame, window_ok, model: Model, settings, n_steps: int, n_circles: int, stride: int
+):
+    """Games at every (padded) frame, then the three model monitors' scans."""
+    games = jax.lax.map(
+        lambda f: game(f, model, n_steps, n_circles, stride), frames, batch_size=GAME_BATCH
+    )
+    n_games = games.rewards.shape[0]
+    n_scan = n_games - n_steps
+    past = (games.rewards[:n_scan], games.observed[:n_scan], window_ok[:n_scan])
+    now = (games.rewards[n_steps:], games.bounds[n_steps:])
+    specs = {
+        "bayes": ((LEADER, FOLLOWER), settings["betas"]),
+        "lambda_only": ((LEADER, FOLLOWER), settings["lambda_beta"]),
+        "beta_no_game": ((ISOLATED,), settings["betas"]),
+    }
+    out = {}
+    for name, (rows, betas) in specs.items():
+        rows = jnp.asarray(rows)
+        n_comp = rows.shape[0] * betas.shape[0]
+        init = jnp.full((n_comp,), -jnp.log(float(n_comp)))
+
+        def body(log_b, xs, rows=rows, betas=betas):
+            p, n = xs
+            return _monitor_step(log_b, p, n, settings, rows, betas)
+
+        _, out[name] = jax.lax.scan(body, init, (past, now))
+    return out
+
+
+def _settings(cfg: Config) -> dict:
+    h = cfg.human
+    return {
+        "betas": jnp.asarray(h.betas, jnp.float32),
+        "lambda_beta": jnp.asarray([h.lambda_only_beta], jnp.float32),
+        "epsilon": jnp.float32(h.epsilon),
+        "cumulative": jnp.bool_(h.prune_rule == "cumulative"),
+        "mass": jnp.float32(h.cumulative_mass),
+        "mixing_weight": jnp.float32(0.0 if h.mixing == "none" else h.mixing_weight),
+        "mix_previous": jnp.bool_(h.mixing == "previous"),
+        "full_box": jnp.asarray(cfg.reach.full_box, jnp.float32),
+    }
+
+
+_MODELS: dict[tuple[str, float], Model] = {}
+
+
+def _model(cfg: Config, dt: float) -> Model:
+    key = (cfg.hash, float(dt))
+    if key not in _MODELS:
+        _MODELS[key] = model_from_config(cfg, dt)
+    return _MODELS[key]
+
+
+# ------------------------------------------------------------------------------ the trace
+
+
+def _least_conservative(accel, yaw_rate, frames, n_steps, full_box) -> np.ndarray:
+    a = np.asarray(accel, dtype=np.float64)
+    w = np.asarray(yaw_rate, dtype=np.float64)
+    out = np.tile(np.asarray(full_box, dtype=np.float64), (len(frames), 1))
+    for s, i in enumerate(frames):
+        fa, fw = a[i : i + n_steps + 1], w[i : i + n_steps + 1]
+        fa, fw = fa[np.isfinite(fa)], fw[np.isfinite(fw)]
+        if len(fa):
+            out[s, 0:2] = fa.min(), fa.max()
+        if len(fw):
+            out[s, 2:4] = fw.min(), fw.max()
+    lo = np.array([full_box[0], full_box[0], full_box[2], full_box[2]])
+    hi = np.array([full_box[1], full_box[1], full_box[3], full_box[3]])
+    return np.clip(out, lo, hi)
+
+
+def monitor_trace(traj: PairTrajectory, cfg: Config, monitors: tuple[str, ...]) -> MonitorTrace:
+    """Every requested monitor's human box at every replay step of one interaction.
+
+    Args:
+      traj: the interaction's frames (F of them) at ``traj.frame_period_s``.
+      cfg: the configuration (``human``, ``reach``, ``vehicle`` sections).
+      monitors: names from :data:`MONITORS`.
+    Returns:
+      A :class:`MonitorTrace` over the S = max(0, F - 2H) steps of
+      :func:`replay_frames`, H = round(cfg.human.horizon_s / frame_period_s). Beliefs are
+      the posterior after each step's update, role-major over roles x betas (None for
+      ``full`` and ``least_conservative``, which also have ``n_kept`` None).
+    """
+    unknown = [m for m in monitors if m not in MONITORS]
+    if unknown:
+        raise ConfigError(f"unknown monitor(s) {unknown!r} (known: {', '.join(MONITORS)})")
+    n_steps = horizon_steps(cfg, traj.frame_period_s)
+    frames = replay_frames(traj.n_frames, n_steps)
+    n = len(frames)
+    full_box = np.asarray(cfg.reach.full_box, dtype=np.float64)
+    labels = belief_labels(cfg)
+    boxes: dict[str, np.ndarray] = {}
+    beliefs: dict[str, np.ndarray | None] = {}
+    kept: dict[str, np.ndarray | None] = {}
+    out_labels: dict[str, list[str]] = {}
+    wanted_models = [m for m in monitors if m in MODEL_MONITORS]
+    results = None
+    if wanted_models and n > 0:
+        frame, window_ok = _frames_of(traj, cfg, n_steps)
+        results = _trace(
+            frame,
+            window_ok,
+            _model(cfg, traj.frame_period_s),
+            _settings(cfg),
+            n_steps=n_steps,
+            n_circles=cfg.human.n_circles,
+            stride=cfg.human.safety_stride,
+        )
+        results = jax.device_get(results)
+    for m in monitors:
+        if m == "full":
+            boxes[m] = np.tile(full_box, (n, 1))
+            beliefs[m], kept[m], out_labels[m] = None, None, []
+        elif m == "least_conservative":
+            boxes[m] = _least_conservative(
+                traj.human_accel_mps2, traj.human_yaw_rate_radps, frames, n_steps, full_box
+            )
+            beliefs[m], kept[m], out_labels[m] = None, None, []
+        else:
+            out_labels[m] = labels[m]
+            if results is None:
+                boxes[m] = np.zeros((0, 4))
+                beliefs[m] = np.zeros((0, len(labels[m])))
+                kept[m] = np.zeros((0,), dtype=np.int64)
+            else:
+                box, b, k = results[m]
+                boxes[m] = np.asarray(box[:n], dtype=np.float64)
+                beliefs[m] = np.asarray(b[:n], dtype=np.float64)
+                kept[m] = np.asarray(k[:n], dtype=np.int64)
+    return MonitorTrace(
+        frames=frames, boxes=boxes, beliefs=beliefs, n_kept=kept, belief_labels=out_labels
+    )
