@@ -44,6 +44,7 @@ from bayesbrt_cli.human.game import (
     game,
     model_from_config,
 )
+from bayesbrt_cli.human.paths import local_paths
 
 __all__ = [
     "MONITORS",
@@ -140,48 +141,6 @@ def _filled(columns: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return data[idx], valid
 
 
-def _clean_polyline(path: np.ndarray) -> np.ndarray:
-    path = np.asarray(path, dtype=np.float64).reshape(-1, 2)
-    path = path[np.all(np.isfinite(path), axis=1)]
-    if len(path) == 0:
-        return path
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-6])
-    return path[keep]
-
-
-def _local_paths(
-    path: np.ndarray, xy: np.ndarray, psi: np.ndarray, n_points: int, back: float, ahead: float
-) -> np.ndarray:
-    """(F, P, 2): for each frame the reference path from ``back`` m behind the car's
-    projection to ``ahead`` m in front, resampled to ``n_points`` points (straight
-    extensions beyond the path's ends; a straight line along the heading where the path
-    has fewer than two distinct points)."""
-    path = _clean_polyline(path)
-    offsets = np.linspace(-back, ahead, n_points)
-    if len(path) < 2:
-        d = np.stack([np.cos(psi), np.sin(psi)], axis=1)
-        return xy[:, None, :] + offsets[None, :, None] * d[:, None, :]
-    seg = np.diff(path, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg_len)])
-    # projection of every car position on every segment
-    rel = xy[:, None, :] - path[None, :-1, :]
-    t = np.clip(np.einsum("fsk,sk->fs", rel, seg) / (seg_len**2)[None], 0.0, 1.0)
-    closest = path[None, :-1, :] + t[..., None] * seg[None]
-    dist2 = np.sum((xy[:, None, :] - closest) ** 2, axis=-1)
-    i = np.argmin(dist2, axis=1)
-    s0 = arc[i] + t[np.arange(len(i)), i] * seg_len[i]
-    s = s0[:, None] + offsets[None, :]  # (F, P)
-    d_first, d_last = seg[0] / seg_len[0], seg[-1] / seg_len[-1]
-    out = np.empty(s.shape + (2,))
-    for k in range(2):
-        out[..., k] = np.interp(s, arc, path[:, k])
-    before, after = s < 0, s > arc[-1]
-    out[before] = path[0] + s[before][:, None] * d_first
-    out[after] = path[-1] + (s[after] - arc[-1])[:, None] * d_last
-    return out
-
-
 def _bucket(n: int) -> int:
     """The smallest of 16, 24, 32, 48, 64, 96, ... (powers of two and 1.5 times them) >= n:
     at most a third of the games are padding, and few distinct shapes compile."""
@@ -223,7 +182,7 @@ def _frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
     human[:, 3] = np.maximum(human[:, 3], 0.0)
     robot[:, 3] = np.maximum(robot[:, 3], 0.0)
     paths = [
-        _local_paths(
+        local_paths(
             np.asarray(p, dtype=np.float64).reshape(-1, 2) - origin,
             car[:, :2],
             car[:, 2],
@@ -346,9 +305,14 @@ def _least_conservative(accel, yaw_rate, frames, n_steps, full_box) -> np.ndarra
             out[s, 0:2] = fa.min(), fa.max()
         if len(fw):
             out[s, 2:4] = fw.min(), fw.max()
+    return _clip_to(out, full_box)
+
+
+def _clip_to(boxes: np.ndarray, full_box: np.ndarray) -> np.ndarray:
+    """(S, 4) boxes cut to the full box (each bound within its own axis's range)."""
     lo = np.array([full_box[0], full_box[0], full_box[2], full_box[2]])
     hi = np.array([full_box[1], full_box[1], full_box[3], full_box[3]])
-    return np.clip(out, lo, hi)
+    return np.clip(boxes, lo, hi)
 
 
 def monitor_trace(traj: PairTrajectory, cfg: Config, monitors: tuple[str, ...]) -> MonitorTrace:
@@ -407,7 +371,8 @@ def monitor_trace(traj: PairTrajectory, cfg: Config, monitors: tuple[str, ...]) 
                 kept[m] = np.zeros((0,), dtype=np.int64)
             else:
                 box, b, k = results[m]
-                boxes[m] = np.asarray(box[:n], dtype=np.float64)
+                # float32 in the model: clip in float64 so that 0.6 stays <= 0.6
+                boxes[m] = _clip_to(np.asarray(box[:n], dtype=np.float64), full_box)
                 beliefs[m] = np.asarray(b[:n], dtype=np.float64)
                 kept[m] = np.asarray(k[:n], dtype=np.int64)
     return MonitorTrace(

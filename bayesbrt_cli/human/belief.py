@@ -73,6 +73,8 @@ def update(log_belief, log_lik, log_prior, mixing_weight, mix_previous, valid):
 def candidate_log_probs(rewards, betas):
     """(M * B, K) log P(candidate | model, beta): a softmax of beta R over the choice set."""
     z = betas[None, :, None] * sanitize(rewards)[:, None, :]  # (M, B, K)
+    # shift by the maximum first: at huge scales max + log(sum) would round away log(sum)
+    z = z - jnp.max(z, axis=-1, keepdims=True)
     z = z - logsumexp(z, axis=-1, keepdims=True)
     return z.reshape(-1, rewards.shape[-1])
 

@@ -84,6 +84,7 @@ class Game(NamedTuple):
     bounds: jnp.ndarray  # (K, 4) each human candidate's min a, max a, min w, max w
     rewards: jnp.ndarray  # (3, K) R_H of every candidate: leader, follower, isolated rows
     observed: jnp.ndarray  # (3,) R_H of the observed window under the same three models
+    best_response: jnp.ndarray  # (K,) int, the robot candidate best-responding to each
 
 
 def _reward_params(cfg_h, robot: bool) -> RewardParams:
@@ -223,4 +224,4 @@ def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) 
         ],
         axis=1,
     )
-    return Game(bounds=bounds, rewards=rewards, observed=observed)
+    return Game(bounds=bounds, rewards=rewards, observed=observed, best_response=best)

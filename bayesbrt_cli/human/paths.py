@@ -1,0 +1,50 @@
+"""Reference paths per frame: the stretch of a car's path around it, resampled to a fixed
+number of points (fixed shapes for the compiled model). Pure numpy."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["clean_polyline", "local_paths"]
+
+
+def clean_polyline(path: np.ndarray) -> np.ndarray:
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 2)
+    path = path[np.all(np.isfinite(path), axis=1)]
+    if len(path) == 0:
+        return path
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-6])
+    return path[keep]
+
+
+def local_paths(
+    path: np.ndarray, xy: np.ndarray, psi: np.ndarray, n_points: int, back: float, ahead: float
+) -> np.ndarray:
+    """(F, P, 2): for each frame the reference path from ``back`` m behind the car's
+    projection to ``ahead`` m in front, resampled to ``n_points`` points (straight
+    extensions beyond the path's ends; a straight line along the heading where the path
+    has fewer than two distinct points)."""
+    path = clean_polyline(path)
+    offsets = np.linspace(-back, ahead, n_points)
+    if len(path) < 2:
+        d = np.stack([np.cos(psi), np.sin(psi)], axis=1)
+        return xy[:, None, :] + offsets[None, :, None] * d[:, None, :]
+    seg = np.diff(path, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg_len)])
+    # projection of every car position on every segment
+    rel = xy[:, None, :] - path[None, :-1, :]
+    t = np.clip(np.einsum("fsk,sk->fs", rel, seg) / (seg_len**2)[None], 0.0, 1.0)
+    closest = path[None, :-1, :] + t[..., None] * seg[None]
+    dist2 = np.sum((xy[:, None, :] - closest) ** 2, axis=-1)
+    i = np.argmin(dist2, axis=1)
+    s0 = arc[i] + t[np.arange(len(i)), i] * seg_len[i]
+    s = s0[:, None] + offsets[None, :]  # (F, P)
+    d_first, d_last = seg[0] / seg_len[0], seg[-1] / seg_len[-1]
+    out = np.empty(s.shape + (2,))
+    for k in range(2):
+        out[..., k] = np.interp(s, arc, path[:, k])
+    before, after = s < 0, s > arc[-1]
+    out[before] = path[0] + s[before][:, None] * d_first
+    out[after] = path[-1] + (s[after] - arc[-1])[:, None] * d_last
+    return out
