@@ -315,6 +315,82 @@ def run(
     _run(lambda: run_pipeline(recipe, progress=not quiet, echo=typer.echo))
 
 
+@app.command()
+def simulate(
+    scene: Annotated[str | None, typer.Option("--scene", help="roundabout or highway.")] = None,
+    human: Annotated[
+        str | None, typer.Option("--human", help="modeled, noisy or unmodeled.")
+    ] = None,
+    monitors: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--monitors",
+            help="full, bayes, lambda_only, beta_no_game; comma-separated or repeated (default: full,bayes).",
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output folder (a rerun resumes).")
+    ] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
+    bank: Annotated[
+        Path | None,
+        typer.Option(
+            "--bank",
+            help="Bank folder built under the config (default: OUT/bank, built if absent).",
+        ),
+    ] = None,
+    n: Annotated[
+        int | None,
+        typer.Option("--n", help="Interactions per monitor (default simulation.interactions)."),
+    ] = None,
+    recipe: Annotated[
+        Path | None,
+        typer.Option(
+            "--recipe", help="Run a whole study recipe (pipelines/simulation.toml): Tables I-III."
+        ),
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Closed-loop simulated study: a planning robot, a simulated human, a monitor's safety filter."""
+    from bayesbrt_cli.errors import UsageError
+    from bayesbrt_cli.simulate.stage import run_study
+    from bayesbrt_cli.simulate.stage import simulate as run_simulate
+
+    if recipe is not None:
+        result = _run(lambda: run_study(recipe, out=out, progress=not quiet))
+        for text in result["tables"]:
+            typer.echo(text)
+        return
+
+    def one():
+        missing = [
+            name
+            for name, v in (("--scene", scene), ("--human", human), ("--out", out))
+            if v is None
+        ]
+        if missing:
+            raise UsageError(f"simulate needs {', '.join(missing)} (or --recipe)")
+        from bayesbrt_cli.config import load_config
+
+        cfg = load_config(config)
+        return run_simulate(
+            scene, human, _names(monitors), out, cfg, bank_dir=bank, n=n, progress=not quiet
+        )
+
+    summary = _run(one)
+    for r in summary:
+        rip = (
+            ""
+            if r["monitor"] == "bayes"
+            else f", RIP({r['monitor']}) {r['rip_mean_pct']:.2f} +- {r['rip_std_pct']:.2f} %"
+        )
+        typer.echo(
+            f"simulate {r['scene']}/{r['human']}/{r['monitor']}: {r['interactions']} interactions, "
+            f"CR {r['cr_pct']:.0f} %, SOR {r['sor_pct']:.1f} %{rip}"
+        )
+    typer.echo(f"wrote {out / 'summary.md'}, summary.parquet, rows/, steps/, figures/")
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

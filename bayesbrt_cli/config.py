@@ -448,6 +448,102 @@ class HumanConfig:
         return tuple(float(given.get(name, 0.0)) for name in HUMAN_FEATURES)
 
 
+SIM_SCENES = ("roundabout", "highway")
+SIM_HUMANS = ("modeled", "noisy", "unmodeled")
+SIM_ROLES = ("leader", "follower")
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """The closed-loop simulated study (``bayesbrt simulate``; Tian et al. 2022, Sec. VI).
+
+    Scenes are in metres and seconds; speeds must stay below ``reach.v_max_mps`` (they are
+    clipped to the bank's speed range). The safety controller takes over while the state
+    is in the monitor's BRT or its boundary layer, V(x) <= level + ``safety_band_m``.
+    """
+
+    interactions: int = 20  # per row (scene x human x monitor), the paper's 20
+    seed: int = 0  # initial conditions and the noisy human's draws
+    duration_s: float = 8.0  # each interaction, in steps of ingest.frame_period_s (0.1 s)
+    planner_beta: float = 20.0  # the robot's MPC: predictions of a follower human at this beta
+    modeled_beta: float = 20.0  # the modeled human samples its Boltzmann choice at this beta
+    noisy_beta: float = 1.0  # the noisy human's (suboptimal) rationality
+    human_role: str = "follower"  # the modeled and noisy humans' Stackelberg role
+    unmodeled_accel_lo_mps2: float = (
+        0.5  # the distracted driver's constant acceleration ~ U(lo, hi)
+    )
+    unmodeled_accel_hi_mps2: float = 1.5
+    unmodeled_yaw_rate_offset_radps: float = 0.05  # its yaw rate: the path's +- U(0.5, 1) x this
+    safety_band_m: float = 0.5  # boundary layer of the BRT where the safety controller acts
+    calibrated_level: bool = True  # BRT = {V <= bank level delta}; False: {V <= 0}
+    roundabout_radius_m: float = 20.0
+    roundabout_speed_limit_mps: float = 8.0
+    highway_lane_width_m: float = 3.5
+    highway_speed_limit_mps: float = 11.0
+    figure_interactions: int = 1  # interactions drawn per row (trajectories, belief traces)
+    slice_times: int = 3  # BRT slices per drawn trajectory
+
+    def __post_init__(self) -> None:
+        for name in ("interactions", "figure_interactions", "slice_times"):
+            value = getattr(self, name)
+            _require(
+                isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                f"simulation.{name} must be an integer >= 1, got {value!r}",
+            )
+        _require(
+            isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
+            f"simulation.seed must be an integer >= 0, got {self.seed!r}",
+        )
+        for name in (
+            "duration_s",
+            "planner_beta",
+            "modeled_beta",
+            "noisy_beta",
+            "roundabout_radius_m",
+            "roundabout_speed_limit_mps",
+            "highway_lane_width_m",
+            "highway_speed_limit_mps",
+        ):
+            _positive(f"simulation.{name}", getattr(self, name))
+        _require(
+            self.duration_s <= 120.0,
+            f"simulation.duration_s must be at most 120 s, got {self.duration_s!r}",
+        )
+        _require(
+            self.human_role in SIM_ROLES,
+            f"simulation.human_role must be one of {SIM_ROLES}, got {self.human_role!r}",
+        )
+        for name in (
+            "unmodeled_accel_lo_mps2",
+            "unmodeled_accel_hi_mps2",
+            "unmodeled_yaw_rate_offset_radps",
+            "safety_band_m",
+        ):
+            value = getattr(self, name)
+            _require(
+                isinstance(value, float) and math.isfinite(value),
+                f"simulation.{name} must be a finite number, got {value!r}",
+            )
+        _require(
+            self.unmodeled_accel_lo_mps2 <= self.unmodeled_accel_hi_mps2,
+            f"simulation.unmodeled_accel_lo_mps2 ({self.unmodeled_accel_lo_mps2!r}) must not exceed "
+            f"unmodeled_accel_hi_mps2 ({self.unmodeled_accel_hi_mps2!r})",
+        )
+        _require(
+            self.safety_band_m >= 0.0,
+            f"simulation.safety_band_m must be >= 0, got {self.safety_band_m!r}",
+        )
+        _require(
+            self.unmodeled_yaw_rate_offset_radps >= 0.0,
+            f"simulation.unmodeled_yaw_rate_offset_radps must be >= 0, got "
+            f"{self.unmodeled_yaw_rate_offset_radps!r}",
+        )
+        _require(
+            self.roundabout_radius_m >= 8.0,
+            f"simulation.roundabout_radius_m must be at least 8 m, got {self.roundabout_radius_m!r}",
+        )
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole method configuration. Later stages add their sections here."""
@@ -458,6 +554,7 @@ class Config:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     human: HumanConfig = field(default_factory=HumanConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
 
     def __post_init__(self) -> None:
         dx, dy = self.reach.spacing_m

@@ -1,0 +1,66 @@
+"""The simulated humans (Tian et al. 2022, Sec. VI "Simulated humans"). Pure numpy/JAX.
+
+- ``modeled``: a Stackelberg human in its configured role (``simulation.human_role``,
+  follower by default) with high rationality (``simulation.modeled_beta``): every step it
+  scores its whole choice set with the game's reward for that role (the follower's
+  against the robot's current plan, the leader's against the robot's best responses),
+  draws one candidate from the Boltzmann distribution P ~ exp(beta R_H), applies its first
+  control and replans at the next step.
+- ``noisy``: the same human at low rationality (``simulation.noisy_beta``).
+- ``unmodeled``: a distracted driver holding constant controls for the whole interaction:
+  an acceleration ~ U(lo, hi) and the yaw rate that would keep it on its path at its start
+  speed, off by +-U(0.5, 1) x ``unmodeled_yaw_rate_offset_radps`` (a random side): it
+  neither yields nor follows its path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.human.game import FOLLOWER, LEADER
+
+__all__ = ["HUMANS", "HumanType", "boltzmann_choice", "human_type", "unmodeled_controls"]
+
+HUMANS = ("modeled", "noisy", "unmodeled")
+
+
+@dataclass(frozen=True)
+class HumanType:
+    """What drives the simulated human: a Boltzmann choice from the game's rewards (``row``:
+    the game's LEADER or FOLLOWER row, at ``beta``), or constant controls (``row`` None)."""
+
+    name: str
+    row: int | None
+    beta: float
+
+
+def human_type(name: str, sim) -> HumanType:
+    """The :class:`HumanType` called ``name`` under the simulation config ``sim``."""
+    if name not in HUMANS:
+        raise UsageError(f"unknown human type {name!r} (known: {', '.join(HUMANS)})")
+    row = LEADER if sim.human_role == "leader" else FOLLOWER
+    if name == "modeled":
+        return HumanType(name, row, float(sim.modeled_beta))
+    if name == "noisy":
+        return HumanType(name, row, float(sim.noisy_beta))
+    return HumanType(name, None, 0.0)
+
+
+def boltzmann_choice(key, rewards, beta):
+    """Index of one candidate drawn with P(k) ~ exp(beta R_k) (``rewards`` (K,); NaN is the
+    worst reward). Traced: usable under jit."""
+    logits = beta * jnp.nan_to_num(rewards, nan=-1e30, posinf=1e30, neginf=-1e30)
+    return jax.random.categorical(key, logits)
+
+
+def unmodeled_controls(sim, path_yaw_rate: float, rng: np.random.Generator) -> np.ndarray:
+    """(2,) the distracted driver's constant acceleration (m/s^2) and yaw rate (rad/s)."""
+    accel = rng.uniform(sim.unmodeled_accel_lo_mps2, sim.unmodeled_accel_hi_mps2)
+    side = rng.choice([-1.0, 1.0])
+    yaw_rate = path_yaw_rate + side * rng.uniform(0.5, 1.0) * sim.unmodeled_yaw_rate_offset_radps
+    return np.array([accel, yaw_rate])

@@ -1,0 +1,497 @@
+"""One simulated interaction in closed loop: robot planner, simulated human, one monitor
+and its safety filter, collision detection. Pure numpy/JAX (no I/O).
+
+Every 0.1 s step ``i`` (the human model's step; state x_i of both cars):
+
+1. one compiled call (:func:`_decide`): the robot's plan (:func:`~bayesbrt_cli.simulate.
+   robot.plan`); the game at x_i with that plan (the human's choice and every model
+   monitor's prediction); the game at x_{i-H} with what both cars then did over
+   [i - H, i] (the belief update on the observed window, skipped while i < H); the
+   modeled / noisy human's Boltzmann draw; the three model monitors' belief, marginal,
+   pruning and box (as in :mod:`bayesbrt_cli.monitors`, online);
+2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state;
+   the safety filter replaces the planner's control by the optimal safe control while
+   V <= level + band;
+3. both cars move one step (forward Euler, the rollouts' equations: bicycle for the robot,
+   unicycle for the human, speeds in [0, v_max]); a collision is recorded at the first
+   step where the footprints overlap. The interaction then runs on to its end, so that
+   every monitor's executed reward covers the same time.
+
+Controls and anchors: an agent's choice set is anchored at the control it is applying
+(every polynomial profile starts there). It applies the chosen profile's first entry and
+anchors the next step's choice set at the profile's second entry, so a smooth profile is
+followed step by step (an extreme profile is applied at once). When the safety controller
+acts, the robot's anchor is the safe control it applied.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.human import belief as bl
+from bayesbrt_cli.human.choice import circle_cover
+from bayesbrt_cli.human.game import (
+    FOLLOWER,
+    ISOLATED,
+    LEADER,
+    Frame,
+    Model,
+    game,
+    human_candidates,
+    model_from_config,
+)
+from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.simulate.humans import HumanType, boltzmann_choice, unmodeled_controls
+from bayesbrt_cli.simulate.robot import plan, safety_filter
+from bayesbrt_cli.simulate.scenes import Scene, local_path
+
+__all__ = [
+    "SIM_MONITORS",
+    "Interaction",
+    "bicycle_step",
+    "executed_reward",
+    "footprints_overlap",
+    "relative_state",
+    "run_interaction",
+    "scene_model",
+    "unicycle_step",
+]
+
+SIM_MONITORS = ("full", "bayes", "lambda_only", "beta_no_game")
+MODEL_MONITORS = ("bayes", "lambda_only", "beta_no_game")
+ROLES = ("leader", "follower")
+
+
+@dataclass(frozen=True, eq=False)
+class Interaction:
+    """One closed-loop interaction (N steps; world frame, m, rad, m/s, m/s^2)."""
+
+    monitor: str
+    robot_states: np.ndarray  # (N + 1, 4) x, y, psi, v
+    human_states: np.ndarray  # (N + 1, 4)
+    robot_controls: np.ndarray  # (N, 2) applied acceleration, front steering rad
+    human_controls: np.ndarray  # (N, 2) applied acceleration, yaw rate rad/s
+    relative_states: np.ndarray  # (N, 5) px, py, psi_rel, vR, vH at each step
+    values: np.ndarray  # (N,) V of the monitor's BRT at the relative state
+    overrides: np.ndarray  # (N,) bool, the safety controller acted
+    boxes: np.ndarray  # (N, 4) the monitor's human box a_lo, a_hi, w_lo, w_hi
+    entries: np.ndarray  # (N,) its bank entry
+    n_kept: np.ndarray  # (N,) candidates kept by the monitor (choice-set size for full)
+    beliefs: np.ndarray  # (N, C) the Bayesian monitor's belief after each step's update
+    belief_labels: tuple[str, ...]
+    collision_step: int  # first step whose footprints overlap, -1 if none
+    level: float  # the BRT's level
+    reward: float  # R_R of the executed trajectory (executed_reward)
+
+    @property
+    def collided(self) -> bool:
+        return self.collision_step >= 0
+
+    @property
+    def override_rate(self) -> float:
+        """Share of steps on which the safety controller was active."""
+        return float(np.mean(self.overrides)) if len(self.overrides) else 0.0
+
+
+# ----------------------------------------------------------------------------- kinematics
+
+
+def wrap_angle(angle):
+    """Angle(s) in [-pi, pi)."""
+    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+
+
+def relative_state(robot, human) -> np.ndarray:
+    """(5,) px, py (the human's centre in the robot's frame), psi_rel, vR, vH from the cars'
+    world states (4,) each: the reach bank's state (DESIGN.md section 4)."""
+    dx, dy = human[0] - robot[0], human[1] - robot[1]
+    c, s = math.cos(robot[2]), math.sin(robot[2])
+    return np.array(
+        [
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            float(wrap_angle(human[2] - robot[2])),
+            robot[3],
+            human[3],
+        ]
+    )
+
+
+def unicycle_step(state, control, dt: float, v_max: float) -> np.ndarray:
+    """One forward-Euler step of the human's unicycle (choice.unicycle_rollout's step)."""
+    x, y, psi, v = state
+    return np.array(
+        [
+            x + dt * v * math.cos(psi),
+            y + dt * v * math.sin(psi),
+            psi + dt * control[1],
+            min(max(v + dt * control[0], 0.0), v_max),
+        ]
+    )
+
+
+def bicycle_step(state, control, dt: float, v_max: float, lr: float, lf: float) -> np.ndarray:
+    """One forward-Euler step of the robot's kinematic bicycle (choice.bicycle_rollout's)."""
+    x, y, psi, v = state
+    beta = math.atan(lr / (lr + lf) * math.tan(control[1]))
+    return np.array(
+        [
+            x + dt * v * math.cos(psi + beta),
+            y + dt * v * math.sin(psi + beta),
+            psi + dt * v / lr * math.sin(beta),
+            min(max(v + dt * control[0], 0.0), v_max),
+        ]
+    )
+
+
+def footprints_overlap(robot, human, length_r, width_r, length_h, width_h) -> bool:
+    """Whether two oriented rectangles overlap (touching counts), by the separating-axis
+    test on the four edge normals: exact for rectangles.
+
+    Args:
+      robot, human: (x, y, psi, ...) world poses of the footprints' centres.
+    """
+    d = np.array([human[0] - robot[0], human[1] - robot[1]])
+    axes_r = np.array([[math.cos(robot[2]), math.sin(robot[2])]])
+    axes_r = np.concatenate([axes_r, [[-axes_r[0, 1], axes_r[0, 0]]]])
+    axes_h = np.array([[math.cos(human[2]), math.sin(human[2])]])
+    axes_h = np.concatenate([axes_h, [[-axes_h[0, 1], axes_h[0, 0]]]])
+    half_r = np.array([length_r, width_r]) / 2
+    half_h = np.array([length_h, width_h]) / 2
+    for n in np.concatenate([axes_r, axes_h]):
+        reach_r = np.sum(half_r * np.abs(axes_r @ n))
+        reach_h = np.sum(half_h * np.abs(axes_h @ n))
+        if abs(d @ n) > reach_r + reach_h:
+            return False
+    return True
+
+
+# ---------------------------------------------------------------------------- compiled step
+
+
+def scene_model(cfg, scene: Scene) -> Model:
+    """The human model's arrays with the scene's speed limit in both rewards (traced, so
+    scenes share one compiled program)."""
+    model = _base_model(cfg)
+    limit = jnp.float32(scene.speed_limit_mps)
+    return model._replace(
+        human_reward=model.human_reward._replace(speed_limit=limit),
+        robot_reward=model.robot_reward._replace(speed_limit=limit),
+    )
+
+
+_MODELS: dict[str, Model] = {}
+
+
+def _base_model(cfg) -> Model:
+    if cfg.hash not in _MODELS:
+        _MODELS[cfg.hash] = model_from_config(cfg, cfg.ingest.frame_period_s)
+    return _MODELS[cfg.hash]
+
+
+def _settings(cfg, human: HumanType) -> dict:
+    h = cfg.human
+    return {
+        "planner_beta": jnp.float32(cfg.simulation.planner_beta),
+        "human_row": jnp.int32(FOLLOWER if human.row is None else human.row),
+        "human_beta": jnp.float32(human.beta),
+        "betas": jnp.asarray(h.betas, jnp.float32),
+        "lambda_beta": jnp.asarray([h.lambda_only_beta], jnp.float32),
+        "epsilon": jnp.float32(h.epsilon),
+        "cumulative": jnp.bool_(h.prune_rule == "cumulative"),
+        "mass": jnp.float32(h.cumulative_mass),
+        "mixing_weight": jnp.float32(0.0 if h.mixing == "none" else h.mixing_weight),
+        "mix_previous": jnp.bool_(h.mixing == "previous"),
+        "full_box": jnp.asarray(cfg.reach.full_box, jnp.float32),
+    }
+
+
+def _specs(settings):
+    return {
+        "bayes": (jnp.asarray((LEADER, FOLLOWER)), settings["betas"]),
+        "lambda_only": (jnp.asarray((LEADER, FOLLOWER)), settings["lambda_beta"]),
+        "beta_no_game": (jnp.asarray((ISOLATED,)), settings["betas"]),
+    }
+
+
+def initial_beliefs(cfg) -> dict[str, np.ndarray]:
+    """Uniform log beliefs of the three model monitors (role-major components)."""
+    n = {"bayes": 2 * len(cfg.human.betas), "lambda_only": 2, "beta_no_game": len(cfg.human.betas)}
+    return {k: np.full(v, -math.log(v), np.float32) for k, v in n.items()}
+
+
+@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride"))
+def _decide(
+    now: Frame,
+    past: Frame,
+    past_valid,
+    log_beliefs,
+    key,
+    model,
+    settings,
+    n_steps,
+    n_circles,
+    stride,
+):
+    _, robot_plan, _ = plan(now, model, settings["planner_beta"], n_steps, n_circles, stride)
+    now = now._replace(robot_plan=robot_plan)
+    g_now = game(now, model, n_steps, n_circles, stride)
+    g_past = game(past, model, n_steps, n_circles, stride)
+    choice = boltzmann_choice(key, g_now.rewards[settings["human_row"]], settings["human_beta"])
+    human_plan = human_candidates(now, model, n_steps)[choice]
+    out = {}
+    for name, (rows, betas) in _specs(settings).items():
+        log_b = log_beliefs[name]
+        log_lik = bl.log_likelihoods(g_past.rewards[rows], g_past.observed[rows], betas)
+        log_prior = jnp.full_like(log_b, -jnp.log(log_b.shape[0]))
+        log_b = bl.update(
+            log_b,
+            log_lik,
+            log_prior,
+            settings["mixing_weight"],
+            settings["mix_previous"],
+            past_valid,
+        )
+        log_p = bl.log_marginal(log_b, g_now.rewards[rows], betas)
+        kept = bl.prune(log_p, settings["epsilon"], settings["cumulative"], settings["mass"])
+        out[name] = (bl.bounds_of(g_now.bounds, kept, settings["full_box"]), log_b, jnp.sum(kept))
+    return robot_plan, human_plan, out
+
+
+# ------------------------------------------------------------------------------ the loop
+
+
+def _frame(cfg, scene, robot, robot_ctrl, human, human_ctrl, plan_, obs_states, obs_ctrls):
+    h, v = cfg.human, cfg.vehicle
+    f32 = np.float32
+
+    def path(p, xy):
+        return local_path(p, xy, h.path_points, h.path_back_m, h.path_ahead_m).astype(f32)
+
+    size = np.array([v.length_m, v.width_m], f32)
+    return Frame(
+        human_state=np.asarray(human, f32),
+        human_control=np.asarray(human_ctrl, f32),
+        human_path=path(scene.human_path, human[:2]),
+        human_size=size,
+        robot_state=np.asarray(robot, f32),
+        robot_control=np.asarray(robot_ctrl, f32),
+        robot_path=path(scene.robot_path, robot[:2]),
+        robot_size=size,
+        robot_plan=np.asarray(plan_, f32),
+        observed_states=np.asarray(obs_states, f32),
+        observed_controls=np.asarray(obs_ctrls, f32),
+    )
+
+
+def belief_labels(cfg, monitor: str) -> tuple[str, ...]:
+    betas = cfg.human.betas
+    if monitor == "bayes":
+        return tuple(f"{r}/beta={b:g}" for r in ROLES for b in betas)
+    if monitor == "lambda_only":
+        return tuple(f"{r}/beta={cfg.human.lambda_only_beta:g}" for r in ROLES)
+    if monitor == "beta_no_game":
+        return tuple(f"isolated/beta={b:g}" for b in betas)
+    return ()
+
+
+def run_interaction(
+    scene: Scene, human: HumanType, monitor: str, bank, cfg, seed: tuple[int, ...]
+) -> Interaction:
+    """Simulate one interaction of ``cfg.simulation.duration_s`` with ``monitor``'s safety
+    filter (module docstring).
+
+    Args:
+      scene: the scene and its initial condition (:func:`~bayesbrt_cli.simulate.scenes.
+        make_scene`).
+      human: the simulated human (:func:`~bayesbrt_cli.simulate.humans.human_type`).
+      monitor: one of :data:`SIM_MONITORS`.
+      bank: a loaded :class:`~bayesbrt_cli.bank.Bank` built under ``cfg``.
+      cfg: the :class:`~bayesbrt_cli.config.Config`.
+      seed: integers seeding the noisy draws and the unmodeled human's controls (the same
+        for every monitor of an initial condition: common random numbers).
+    """
+    if monitor not in SIM_MONITORS:
+        raise UsageError(
+            f"unknown monitor {monitor!r} for simulate (known: {', '.join(SIM_MONITORS)})"
+        )
+    sim, h, v = cfg.simulation, cfg.human, cfg.vehicle
+    dt = cfg.ingest.frame_period_s
+    n = max(1, int(round(sim.duration_s / dt)))
+    horizon = max(1, int(round(h.horizon_s / dt)))
+    v_max = float(cfg.reach.v_max_mps)
+    lr, lf = v.lr_m, v.lf_m
+    model, settings = scene_model(cfg, scene), _settings(cfg, human)
+    grid, dyn = bank.grid, bank.dynamics
+    level = bank.level if sim.calibrated_level else 0.0
+    full_box = np.asarray(cfg.reach.full_box, dtype=np.float64)
+    rng = np.random.default_rng(list(seed))
+    key = jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
+    constant = None
+    if human.row is None:
+        constant = unmodeled_controls(sim, scene.human_path_yaw_rate_radps, rng)
+
+    robot_states = np.zeros((n + 1, 4))
+    human_states = np.zeros((n + 1, 4))
+    robot_states[0] = np.clip(
+        scene.robot_start, [-np.inf, -np.inf, -np.inf, 0.0], [np.inf, np.inf, np.inf, v_max]
+    )
+    human_states[0] = np.clip(
+        scene.human_start, [-np.inf, -np.inf, -np.inf, 0.0], [np.inf, np.inf, np.inf, v_max]
+    )
+    robot_ctrls, human_ctrls = np.zeros((n, 2)), np.zeros((n, 2))
+    rel, values = np.zeros((n, 5)), np.zeros(n)
+    overrides = np.zeros(n, bool)
+    boxes, entries, n_kept = np.zeros((n, 4)), np.zeros(n, np.int64), np.zeros(n, np.int64)
+    labels = belief_labels(cfg, monitor)
+    beliefs = np.zeros((n, len(labels)))
+    log_beliefs = {k: jnp.asarray(b) for k, b in initial_beliefs(cfg).items()}
+    robot_anchor = np.zeros(2)
+    human_anchor = (
+        constant if constant is not None else np.array([0.0, scene.human_path_yaw_rate_radps])
+    )
+    collision = -1
+    zeros_plan = np.zeros((horizon, 2))
+    for i in range(n):
+        xr, xh = robot_states[i], human_states[i]
+        now = _frame(
+            cfg,
+            scene,
+            xr,
+            robot_anchor,
+            xh,
+            human_anchor,
+            zeros_plan,
+            np.zeros((horizon, 4)),
+            zeros_plan,
+        )
+        if i >= horizon:
+            g = i - horizon
+            past = _frame(
+                cfg, scene, robot_states[g], robot_ctrls[g], human_states[g], human_ctrls[g],
+                robot_ctrls[g:i], human_states[g + 1 : i + 1], human_ctrls[g:i],
+            )  # fmt: skip
+        else:
+            past = now
+        robot_plan, human_plan, out = _decide(
+            now,
+            past,
+            jnp.bool_(i >= horizon),
+            log_beliefs,
+            jax.random.fold_in(key, i),
+            model,
+            settings,
+            n_steps=horizon,
+            n_circles=h.n_circles,
+            stride=h.safety_stride,
+        )
+        log_beliefs = {k: o[1] for k, o in out.items()}
+        robot_plan, human_plan = (
+            np.asarray(robot_plan, np.float64),
+            np.asarray(human_plan, np.float64),
+        )
+        if monitor == "full":
+            box, kept = full_box, h.n_candidates
+        else:
+            box = np.asarray(out[monitor][0], np.float64)
+            kept = int(out[monitor][2])
+            beliefs[i] = np.exp(np.asarray(out[monitor][1], np.float64))
+        entry = bank.lookup(box)
+        rel[i] = relative_state(xr, xh)
+        rel[i, 3:] = np.clip(rel[i, 3:], 0.0, v_max)
+        u_r, active, values[i] = safety_filter(
+            bank.values(entry), grid, dyn, rel[i], level, sim.safety_band_m, robot_plan[0]
+        )
+        u_h = constant if constant is not None else human_plan[0]
+        robot_ctrls[i], human_ctrls[i], overrides[i] = u_r, u_h, active
+        boxes[i], entries[i], n_kept[i] = box, entry, kept
+        robot_anchor = u_r if active else robot_plan[1 % horizon]
+        if constant is None:
+            human_anchor = human_plan[1 % horizon]
+        robot_states[i + 1] = bicycle_step(xr, u_r, dt, v_max, lr, lf)
+        human_states[i + 1] = unicycle_step(xh, u_h, dt, v_max)
+        if collision < 0 and footprints_overlap(
+            robot_states[i + 1], human_states[i + 1], v.length_m, v.width_m, v.length_m, v.width_m
+        ):
+            collision = i + 1
+    if collision < 0 and footprints_overlap(
+        robot_states[0], human_states[0], v.length_m, v.width_m, v.length_m, v.width_m
+    ):
+        collision = 0
+    reward = executed_reward(robot_states, robot_ctrls, human_states, scene, model, cfg)
+    return Interaction(
+        monitor=monitor,
+        robot_states=robot_states,
+        human_states=human_states,
+        robot_controls=robot_ctrls,
+        human_controls=human_ctrls,
+        relative_states=rel,
+        values=values,
+        overrides=overrides,
+        boxes=boxes,
+        entries=entries,
+        n_kept=n_kept,
+        beliefs=beliefs,
+        belief_labels=labels,
+        collision_step=collision,
+        level=float(level),
+        reward=reward,
+    )
+
+
+@partial(jax.jit, static_argnames=("n_circles",))
+def _reward(robot_states, accels, yaw_rates, human_states, path, model, length, width, n_circles):
+    rp = model.robot_reward
+    own = own_rewards(
+        robot_states[0, :2],
+        robot_states[None, 1:],
+        accels[None],
+        yaw_rates[None],
+        0.0,
+        path,
+        rp,
+        model.dt,
+    )[0]
+    cover = circle_cover(length, width, n_circles)
+    pen = pairwise_safety(
+        robot_states[None, 1:],
+        cover,
+        human_states[None, 1:],
+        cover,
+        model.human_reward,
+        model.dt,
+        1,
+    )[0, 0]
+    return own - rp.weights[SAFETY] * pen
+
+
+def executed_reward(
+    robot_states, robot_controls, human_states, scene: Scene, model: Model, cfg
+) -> float:
+    """R_R of the executed trajectory: the robot's reward (its features and weights, its
+    whole reference path) summed over the interaction, safety against the human's executed
+    trajectory sampled every step. The quantity RIP compares (Sec. VI "Metrics")."""
+    v = cfg.vehicle
+    beta = np.arctan(v.lr_m / (v.lr_m + v.lf_m) * np.tan(robot_controls[:, 1]))
+    yaw_rates = robot_states[:-1, 3] / v.lr_m * np.sin(beta)
+    f32 = np.float32
+    return float(
+        _reward(
+            robot_states.astype(f32),
+            robot_controls[:, 0].astype(f32),
+            yaw_rates.astype(f32),
+            human_states.astype(f32),
+            scene.robot_path.astype(f32),
+            model,
+            f32(v.length_m),
+            f32(v.width_m),
+            n_circles=cfg.human.n_circles,
+        )
+    )

@@ -1,0 +1,588 @@
+"""The ``simulate`` stage: rows of closed-loop interactions (scene x human x monitor), the
+paper's Tables I-III side by side with ours, figures. Reads a bank, writes files.
+
+Layout of an output folder::
+
+    rows/<scene>__<human>__<monitor>.parquet   one row per interaction (RESULTS_SCHEMA)
+    steps/<scene>__<human>__<monitor>.parquet  one row per step (STEPS_SCHEMA)
+    summary.parquet, summary.md                 every (scene, human, monitor) run here
+    table1_roundabout.*, table2_highway.*, table3_ablations.*  (when their rows exist)
+    figures/<scene>__<human>_trajectories.{png,pdf}, ..._belief.{png,pdf}
+
+A row's two files are written atomically and carry the config hash and the number of
+interactions: a rerun skips every row whose files are current (resumable per row).
+
+Metrics (Sec. VI "Metrics"): CR = share of interactions with a collision (%); SOR = share
+of steps on which the safety controller is active, averaged over interactions (%);
+RIP(i) = (R_R(Bayes) - R_R(i)) / |R_R(i)| x 100 per initial condition, mean and sample
+standard deviation over the initial conditions both monitors ran.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bayesbrt_cli.config import Config, load_config
+from bayesbrt_cli.errors import ConfigError, UsageError
+from bayesbrt_cli.files import write_atomic
+
+__all__ = [
+    "PAPER_TABLE_I_II",
+    "PAPER_TABLE_III",
+    "RESULTS_SCHEMA",
+    "STEPS_SCHEMA",
+    "load_recipe",
+    "run_study",
+    "simulate",
+    "summarize",
+]
+
+RESULTS_SCHEMA = pa.schema(
+    [
+        ("scene", pa.string()),
+        ("human", pa.string()),
+        ("monitor", pa.string()),
+        ("interaction", pa.int64()),
+        ("collided", pa.bool_()),
+        ("collision_step", pa.int64()),
+        ("override_rate", pa.float64()),  # share of steps, 0..1
+        ("reward", pa.float64()),  # R_R of the executed trajectory (dimensionless)
+        ("n_steps", pa.int64()),
+        ("min_value_m", pa.float64()),
+        ("level_m", pa.float64()),
+        ("seconds", pa.float64()),
+    ]
+)
+_STATE = ["x_m", "y_m", "psi_rad", "v_mps"]
+STEPS_SCHEMA = pa.schema(
+    [
+        ("scene", pa.string()),
+        ("human", pa.string()),
+        ("monitor", pa.string()),
+        ("interaction", pa.int64()),
+        ("step", pa.int64()),
+        ("time_s", pa.float64()),
+        *[(f"robot_{c}", pa.float64()) for c in _STATE],
+        *[(f"human_{c}", pa.float64()) for c in _STATE],
+        ("robot_accel_mps2", pa.float64()),
+        ("robot_steer_rad", pa.float64()),
+        ("human_accel_mps2", pa.float64()),
+        ("human_yaw_rate_radps", pa.float64()),
+        ("px_m", pa.float64()),
+        ("py_m", pa.float64()),
+        ("psi_rel_rad", pa.float64()),
+        ("v_r_mps", pa.float64()),
+        ("v_h_mps", pa.float64()),
+        ("value_m", pa.float64()),
+        ("override", pa.bool_()),
+        ("a_lo_mps2", pa.float64()),
+        ("a_hi_mps2", pa.float64()),
+        ("w_lo_radps", pa.float64()),
+        ("w_hi_radps", pa.float64()),
+        ("entry", pa.int64()),
+        ("n_kept", pa.int64()),
+        ("belief", pa.list_(pa.float64())),
+    ]
+)
+
+# the paper's Tables I-III (Tian et al. 2022): CR %, SOR %, RIP mean and std %
+PAPER_TABLE_I_II = {
+    ("roundabout", "modeled"): (0, 23.3, 0, 4.7, 27.75, 4.03),
+    ("roundabout", "noisy"): (0, 29.8, 0, 7.3, 18.26, 3.96),
+    ("roundabout", "unmodeled"): (0, 42.1, 0, 41.7, 0.06, 0.19),
+    ("highway", "modeled"): (0, 28.3, 0, 9.2, 24.26, 6.16),
+    ("highway", "noisy"): (0, 43.2, 0, 17.4, 14.83, 4.22),
+    ("highway", "unmodeled"): (0, 64.8, 0, 62.3, 0.13, 0.08),
+}
+PAPER_TABLE_III = {
+    ("lambda_only", "unmodeled"): (25, 11.3, 9.18, 2.9),
+    ("beta_no_game", "modeled"): (0, 24.7, 29.18, 3.63),
+}
+MONITOR_LABEL = {
+    "full": "Full",
+    "bayes": "Bayes",
+    "lambda_only": "lambda-only",
+    "beta_no_game": "beta-no-game",
+}
+
+
+# ----------------------------------------------------------------------------- one row
+
+
+def _row_name(scene: str, human: str, monitor: str) -> str:
+    return f"{scene}__{human}__{monitor}"
+
+
+def _current(path: Path, config_hash: str, n: int) -> bool:
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowException):
+        return False
+    return (
+        meta.get(b"config_hash") == config_hash.encode()
+        and meta.get(b"interactions") == str(n).encode()
+    )
+
+
+def _steps_rows(scene, human, monitor, k, r, dt) -> dict[str, list]:
+    n = len(r.values)
+    cols: dict[str, list] = {
+        "scene": [scene] * n,
+        "human": [human] * n,
+        "monitor": [monitor] * n,
+        "interaction": [k] * n,
+        "step": list(range(n)),
+        "time_s": list(np.arange(n) * dt),
+    }
+    for car, states in (("robot", r.robot_states[:-1]), ("human", r.human_states[:-1])):
+        for j, c in enumerate(_STATE):
+            cols[f"{car}_{c}"] = states[:, j].tolist()
+    cols["robot_accel_mps2"] = r.robot_controls[:, 0].tolist()
+    cols["robot_steer_rad"] = r.robot_controls[:, 1].tolist()
+    cols["human_accel_mps2"] = r.human_controls[:, 0].tolist()
+    cols["human_yaw_rate_radps"] = r.human_controls[:, 1].tolist()
+    for j, c in enumerate(["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]):
+        cols[c] = r.relative_states[:, j].tolist()
+    cols["value_m"] = r.values.tolist()
+    cols["override"] = r.overrides.tolist()
+    for j, c in enumerate(["a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps"]):
+        cols[c] = r.boxes[:, j].tolist()
+    cols["entry"] = r.entries.tolist()
+    cols["n_kept"] = r.n_kept.tolist()
+    cols["belief"] = [list(b) for b in r.beliefs] if r.beliefs.shape[1] else [None] * n
+    return cols
+
+
+def run_row(scene, human, monitor, bank, cfg: Config, out: Path, n: int, progress: bool):
+    """Simulate ``n`` interactions of one (scene, human, monitor) row and write its two
+    files; reuse them when current. Returns the row's results table."""
+    import time
+
+    from tqdm import tqdm
+
+    from bayesbrt_cli.simulate.humans import HUMANS, human_type
+    from bayesbrt_cli.simulate.loop import run_interaction
+    from bayesbrt_cli.simulate.scenes import SCENES, make_scene
+
+    name = _row_name(scene, human, monitor)
+    res_path, steps_path = out / "rows" / f"{name}.parquet", out / "steps" / f"{name}.parquet"
+    if _current(res_path, cfg.hash, n) and _current(steps_path, cfg.hash, n):
+        return pq.read_table(res_path)
+    ht = human_type(human, cfg.simulation)
+    dt = cfg.ingest.frame_period_s
+    results: dict[str, list] = {f.name: [] for f in RESULTS_SCHEMA}
+    steps: dict[str, list] = {f.name: [] for f in STEPS_SCHEMA}
+    for k in tqdm(range(n), desc=name, unit="interaction", disable=not progress, leave=False):
+        sc = make_scene(scene, cfg.simulation, k)
+        t0 = time.perf_counter()
+        r = run_interaction(
+            sc,
+            ht,
+            monitor,
+            bank,
+            cfg,
+            (cfg.simulation.seed, SCENES.index(scene), HUMANS.index(human), k),
+        )
+        seconds = time.perf_counter() - t0
+        for key, value in (
+            ("scene", scene),
+            ("human", human),
+            ("monitor", monitor),
+            ("interaction", k),
+            ("collided", r.collided),
+            ("collision_step", r.collision_step),
+            ("override_rate", r.override_rate),
+            ("reward", r.reward),
+            ("n_steps", len(r.values)),
+            ("min_value_m", float(np.min(r.values))),
+            ("level_m", r.level),
+            ("seconds", seconds),
+        ):
+            results[key].append(value)
+        for key, value in _steps_rows(scene, human, monitor, k, r, dt).items():
+            steps[key].extend(value)
+    meta = {
+        b"config_hash": cfg.hash.encode(),
+        b"interactions": str(n).encode(),
+        b"bank": str(bank.folder).encode(),
+        b"units": b"m, rad, m/s, m/s^2, rad/s; override_rate a share; reward dimensionless",
+    }
+    table = pa.Table.from_pydict(results, schema=RESULTS_SCHEMA).replace_schema_metadata(meta)
+    step_table = pa.Table.from_pydict(steps, schema=STEPS_SCHEMA).replace_schema_metadata(meta)
+    for path, t in ((steps_path, step_table), (res_path, table)):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, lambda p, t=t: pq.write_table(t, p, compression="zstd"))
+    return table
+
+
+# ----------------------------------------------------------------------------- metrics
+
+
+def _rip(bayes: np.ndarray, other: np.ndarray) -> tuple[float, float]:
+    """Mean and sample std (%) of (R_bayes - R_other) / |R_other| over paired interactions."""
+    rip = 100.0 * (bayes - other) / np.abs(other)
+    rip = rip[np.isfinite(rip)]
+    if rip.size == 0:
+        return (math.nan, math.nan)
+    return (float(rip.mean()), float(rip.std(ddof=1)) if rip.size > 1 else 0.0)
+
+
+def summarize(results) -> list[dict]:
+    """Per (scene, human, monitor): interactions, CR %, SOR %, mean reward, and RIP of the
+    Bayesian monitor over it (mean, std %) on the interactions both ran."""
+    df = results.to_pandas() if hasattr(results, "to_pandas") else results
+    rows = []
+    for (scene, human, monitor), g in df.groupby(["scene", "human", "monitor"], sort=False):
+        bayes = df[(df.scene == scene) & (df.human == human) & (df.monitor == "bayes")]
+        rip = (math.nan, math.nan)
+        if monitor != "bayes" and len(bayes):
+            both = g.merge(bayes, on="interaction", suffixes=("", "_bayes"))
+            rip = _rip(both["reward_bayes"].to_numpy(), both["reward"].to_numpy())
+        rows.append(
+            {
+                "scene": scene,
+                "human": human,
+                "monitor": monitor,
+                "interactions": int(len(g)),
+                "cr_pct": 100.0 * float(g["collided"].mean()),
+                "sor_pct": 100.0 * float(g["override_rate"].mean()),
+                "reward_mean": float(g["reward"].mean()),
+                "rip_mean_pct": rip[0],
+                "rip_std_pct": rip[1],
+            }
+        )
+    return rows
+
+
+def _f(x, digits: int = 1) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _pm(mean, std) -> str:
+    return "n/a" if not np.isfinite(mean) else f"{mean:.2f} +- {std:.2f}"
+
+
+def _lookup(summary: list[dict], scene, human, monitor) -> dict | None:
+    for r in summary:
+        if (r["scene"], r["human"], r["monitor"]) == (scene, human, monitor):
+            return r
+    return None
+
+
+def table_i_ii(summary: list[dict], scene: str) -> list[dict]:
+    """Table I (roundabout) or II (highway): ours and the paper's per human type."""
+    rows = []
+    for human in ("modeled", "noisy", "unmodeled"):
+        full, bayes = (_lookup(summary, scene, human, m) for m in ("full", "bayes"))
+        if full is None or bayes is None:
+            continue
+        p = PAPER_TABLE_I_II[(scene, human)]
+        rows.append(
+            {
+                "scene": scene,
+                "human": human,
+                "interactions": min(full["interactions"], bayes["interactions"]),
+                "full_cr_pct": full["cr_pct"],
+                "full_sor_pct": full["sor_pct"],
+                "bayes_cr_pct": bayes["cr_pct"],
+                "bayes_sor_pct": bayes["sor_pct"],
+                "rip_full_mean_pct": full["rip_mean_pct"],
+                "rip_full_std_pct": full["rip_std_pct"],
+                "paper_full_cr_pct": float(p[0]),
+                "paper_full_sor_pct": p[1],
+                "paper_bayes_cr_pct": float(p[2]),
+                "paper_bayes_sor_pct": p[3],
+                "paper_rip_full_mean_pct": p[4],
+                "paper_rip_full_std_pct": p[5],
+            }
+        )
+    return rows
+
+
+def table_iii(summary: list[dict]) -> list[dict]:
+    """Table III: the ablations in the roundabout (lambda-only vs an unmodeled human,
+    beta-no-game vs a modeled one)."""
+    rows = []
+    for (monitor, human), p in PAPER_TABLE_III.items():
+        r = _lookup(summary, "roundabout", human, monitor)
+        if r is None:
+            continue
+        rows.append(
+            {
+                "scene": "roundabout",
+                "monitor": monitor,
+                "human": human,
+                "interactions": r["interactions"],
+                "cr_pct": r["cr_pct"],
+                "sor_pct": r["sor_pct"],
+                "rip_mean_pct": r["rip_mean_pct"],
+                "rip_std_pct": r["rip_std_pct"],
+                "paper_cr_pct": float(p[0]),
+                "paper_sor_pct": p[1],
+                "paper_rip_mean_pct": p[2],
+                "paper_rip_std_pct": p[3],
+            }
+        )
+    return rows
+
+
+def _md_i_ii(rows: list[dict], title: str) -> str:
+    lines = [
+        f"### {title}",
+        "",
+        "Ours (paper). CR: collision rate %; SOR: safety override rate %; RIP(Full): reward "
+        "improvement % of the Bayesian BRT over the full BRT, mean +- std over the same "
+        "initial conditions.",
+        "",
+        "| human | n | Full CR | Full SOR | Bayes CR | Bayes SOR | RIP(Full) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['human']} | {r['interactions']} "
+            f"| {_f(r['full_cr_pct'], 0)} ({r['paper_full_cr_pct']:g}) "
+            f"| {_f(r['full_sor_pct'])} ({r['paper_full_sor_pct']:g}) "
+            f"| {_f(r['bayes_cr_pct'], 0)} ({r['paper_bayes_cr_pct']:g}) "
+            f"| {_f(r['bayes_sor_pct'])} ({r['paper_bayes_sor_pct']:g}) "
+            f"| {_pm(r['rip_full_mean_pct'], r['rip_full_std_pct'])} "
+            f"({r['paper_rip_full_mean_pct']:g} +- {r['paper_rip_full_std_pct']:g}) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _md_iii(rows: list[dict]) -> str:
+    lines = [
+        "### Table III: ablations, roundabout",
+        "",
+        "Ours (paper). RIP(i): reward improvement % of the Bayesian BRT over monitor i.",
+        "",
+        "| monitor | human | n | CR | SOR | RIP(i) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {MONITOR_LABEL[r['monitor']]} | {r['human']} | {r['interactions']} "
+            f"| {_f(r['cr_pct'], 0)} ({r['paper_cr_pct']:g}) | {_f(r['sor_pct'])} ({r['paper_sor_pct']:g}) "
+            f"| {_pm(r['rip_mean_pct'], r['rip_std_pct'])} "
+            f"({r['paper_rip_mean_pct']:g} +- {r['paper_rip_std_pct']:g}) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _md_summary(rows: list[dict]) -> str:
+    lines = [
+        "| scene | human | monitor | n | CR % | SOR % | mean R_R | RIP(monitor) % |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['scene']} | {r['human']} | {r['monitor']} | {r['interactions']} | {_f(r['cr_pct'], 0)} "
+            f"| {_f(r['sor_pct'])} | {_f(r['reward_mean'], 2)} | {_pm(r['rip_mean_pct'], r['rip_std_pct'])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _write_table(rows: list[dict], base: Path, markdown: str, cfg: Config) -> list[Path]:
+    table = pa.Table.from_pylist(rows).replace_schema_metadata(
+        {b"config_hash": cfg.hash.encode(), b"units": b"percent"}
+    )
+    parquet, md = base.with_suffix(".parquet"), base.with_suffix(".md")
+    write_atomic(parquet, lambda p: pq.write_table(table, p))
+    write_atomic(md, lambda p: p.write_text(markdown))
+    return [parquet, md]
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _save(fig, base: Path) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    paths = []
+    try:
+        base.parent.mkdir(parents=True, exist_ok=True)
+        for fmt in ("png", "pdf"):
+            path = base.with_suffix(f".{fmt}")
+            write_atomic(path, lambda p, fmt=fmt: fig.savefig(p, format=fmt, dpi=130))
+            paths.append(path)
+    finally:
+        plt.close(fig)
+    return paths
+
+
+def _figures(out: Path, scene: str, human: str, monitors, bank, cfg: Config) -> list[Path]:
+    import pandas as pd
+
+    from bayesbrt_cli.simulate import figures
+    from bayesbrt_cli.simulate.scenes import make_scene
+
+    frames = []
+    for m in monitors:
+        path = out / "steps" / f"{_row_name(scene, human, m)}.parquet"
+        if path.exists():
+            frames.append(pq.read_table(path).to_pandas())
+    if not frames:
+        return []
+    steps = pd.concat(frames, ignore_index=True)
+    written = []
+    for k in range(cfg.simulation.figure_interactions):
+        one = steps[steps["interaction"] == k]
+        if one.empty:
+            continue
+        sc = make_scene(scene, cfg.simulation, k)
+        level = _level(bank, cfg)
+        fig = figures.trajectory_figure(
+            one, sc, bank, level, cfg.simulation.slice_times, cfg.vehicle
+        )
+        written += _save(fig, out / "figures" / f"{scene}__{human}__{k:02d}_trajectories")
+        bay = one[one["monitor"] == "bayes"]
+        if len(bay):
+            fig = figures.belief_figure(bay, list(cfg.human.betas))
+            written += _save(fig, out / "figures" / f"{scene}__{human}__{k:02d}_belief")
+    return written
+
+
+def _level(bank, cfg: Config) -> float:
+    return bank.level if cfg.simulation.calibrated_level else 0.0
+
+
+# ----------------------------------------------------------------------------- entries
+
+
+def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
+    from bayesbrt_cli.simulate.humans import HUMANS
+    from bayesbrt_cli.simulate.loop import SIM_MONITORS
+    from bayesbrt_cli.simulate.scenes import SCENES
+
+    if scene not in SCENES:
+        raise UsageError(f"unknown scene {scene!r} (known: {', '.join(SCENES)})")
+    if human not in HUMANS:
+        raise UsageError(f"unknown human type {human!r} (known: {', '.join(HUMANS)})")
+    monitors = tuple(monitors) if monitors else ("full", "bayes")
+    bad = [m for m in monitors if m not in SIM_MONITORS]
+    if bad or len(set(monitors)) != len(monitors):
+        raise UsageError(
+            f"--monitors must be distinct names from {', '.join(SIM_MONITORS)}, got {list(monitors)!r}"
+        )
+    return monitors
+
+
+def _open_bank(bank_dir: Path | None, out: Path, cfg: Config, progress: bool):
+    """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent."""
+    from bayesbrt_cli.bank import build_bank, load_bank
+
+    folder = Path(bank_dir) if bank_dir is not None else out / "bank"
+    if not (folder / "manifest.json").exists():
+        build_bank(cfg, folder, progress=progress)
+    return load_bank(folder, cfg)
+
+
+def simulate(
+    scene: str,
+    human: str,
+    monitors,
+    out: str | Path,
+    cfg: Config,
+    bank_dir: str | Path | None = None,
+    n: int | None = None,
+    progress: bool = True,
+) -> list[dict]:
+    """``bayesbrt simulate``: one scene and human type through every monitor asked for
+    (default full and bayes); writes the rows, ``summary.parquet``/``.md`` and figures.
+    Returns the summary rows (:func:`summarize`)."""
+    monitors = _check_names(scene, human, monitors)
+    n = cfg.simulation.interactions if n is None else n
+    if not isinstance(n, int) or n < 1:
+        raise UsageError(f"--n must be an integer >= 1, got {n!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    bank = _open_bank(Path(bank_dir) if bank_dir else None, out, cfg, progress)
+    tables = [run_row(scene, human, m, bank, cfg, out, n, progress) for m in monitors]
+    summary = summarize(pa.concat_tables(tables))
+    _write_table(summary, out / "summary", _md_summary(summary), cfg)
+    _figures(out, scene, human, monitors, bank, cfg)
+    return summary
+
+
+def load_recipe(path: str | Path) -> dict:
+    """A simulation recipe (pipelines/simulation.toml): ``[simulation]`` out, config, bank,
+    optional interactions; ``[[rows]]`` scene, human, monitors."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UsageError(f"{path}: recipe not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read the recipe ({err})") from None
+    head = data.get("simulation")
+    rows = data.get("rows")
+    if not isinstance(head, dict) or not isinstance(rows, list) or not rows:
+        raise ConfigError(f"{path}: needs a [simulation] table and at least one [[rows]] entry")
+    unknown = set(head) - {"out", "config", "bank", "interactions"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) in [simulation]: {sorted(unknown)!r}")
+    for i, row in enumerate(rows):
+        if (
+            not isinstance(row, dict)
+            or set(row) - {"scene", "human", "monitors"}
+            or "scene" not in row
+        ):
+            raise ConfigError(f"{path}: rows[{i}] needs scene, human, monitors; got {row!r}")
+        _check_names(row["scene"], row.get("human", ""), row.get("monitors"))
+    n = head.get("interactions")
+    if n is not None and (not isinstance(n, int) or n < 1):
+        raise ConfigError(f"{path}: [simulation] interactions must be an integer >= 1, got {n!r}")
+    return {
+        "out": Path(head.get("out", "out/simulation")),
+        "config": head.get("config"),
+        "bank": head.get("bank"),
+        "interactions": n,
+        "rows": rows,
+    }
+
+
+def run_study(
+    recipe_path: str | Path, out: str | Path | None = None, progress: bool = True
+) -> dict:
+    """Every row of a recipe, then Tables I-III (Parquet and Markdown) and the figures."""
+    recipe = load_recipe(recipe_path)
+    cfg = load_config(recipe["config"])
+    out = Path(out) if out is not None else recipe["out"]
+    out.mkdir(parents=True, exist_ok=True)
+    n = recipe["interactions"] or cfg.simulation.interactions
+    bank = _open_bank(Path(recipe["bank"]) if recipe["bank"] else None, out, cfg, progress)
+    tables = []
+    for row in recipe["rows"]:
+        monitors = _check_names(row["scene"], row["human"], row.get("monitors"))
+        tables += [
+            run_row(row["scene"], row["human"], m, bank, cfg, out, n, progress) for m in monitors
+        ]
+        _figures(out, row["scene"], row["human"], monitors, bank, cfg)
+    summary = summarize(pa.concat_tables(tables))
+    written = _write_table(summary, out / "summary", _md_summary(summary), cfg)
+    texts = []
+    for scene, name, title in (
+        ("roundabout", "table1_roundabout", "Table I: roundabout merge"),
+        ("highway", "table2_highway", "Table II: highway lane change"),
+    ):
+        rows = table_i_ii(summary, scene)
+        if rows:
+            texts.append(_md_i_ii(rows, title))
+            written += _write_table(rows, out / name, texts[-1], cfg)
+    rows = table_iii(summary)
+    if rows:
+        texts.append(_md_iii(rows))
+        written += _write_table(rows, out / "table3_ablations", texts[-1], cfg)
+    header = (
+        f"# Simulated study\n\nconfig {recipe['config']} (hash {cfg.hash}), bank {bank.folder}, "
+        f"{n} interactions per row, BRT level {_level(bank, cfg):.3g} + band "
+        f"{cfg.simulation.safety_band_m:g}.\n\n"
+    )
+    write_atomic(out / "tables.md", lambda p: p.write_text(header + "\n".join(texts)))
+    return {"summary": summary, "tables": texts, "written": written}
