@@ -51,7 +51,7 @@ def trajectory_figure(steps, scene, bank, level: float, n_times: int, vehicle):
     lo, hi = xy.min(0) - 8.0, xy.max(0) + 8.0
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal")
     ax.set_title(f"{scene.name}: trajectories", fontsize=9)
     ax.legend(fontsize=6, loc="best")
     g = bank.grid

@@ -1,0 +1,232 @@
+"""The closed-loop simulated study: collision detection, the safety filter against a
+worst-case human, belief under an unmodeled human, determinism, bad input, the stage."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from bayesbrt_cli.bank import build_bank, load_bank
+from bayesbrt_cli.cli import app
+from bayesbrt_cli.config import config_from_dict, load_config
+from bayesbrt_cli.reach.target import box_signed_distance
+from bayesbrt_cli.simulate import human_type, make_scene, run_interaction
+from bayesbrt_cli.simulate.loop import footprints_overlap, relative_state
+from bayesbrt_cli.simulate.robot import safety_filter
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _tiny_config(**simulation):
+    """The tiny grid with the study's human model (configs/simulation.toml) and a short
+    interaction."""
+    data = tomllib.loads((REPO / "configs" / "simulation.toml").read_text())
+    data["reach"] = tomllib.loads((REPO / "configs" / "tiny.toml").read_text())["reach"]
+    data["simulation"] = {**data.get("simulation", {}), "duration_s": 4.0, **simulation}
+    return config_from_dict(data)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    cfg = _tiny_config()
+    folder = tmp_path_factory.mktemp("simbank") / "bank"
+    build_bank(cfg, folder, progress=False)
+    return cfg, load_bank(folder, cfg)
+
+
+# --------------------------------------------------------------------------- collisions
+
+
+def test_a_collision_is_detected_exactly_when_the_footprints_overlap() -> None:
+    rng = np.random.default_rng(3)
+    robot = np.array([10.0, -4.0, 0.7, 5.0])
+    humans = [
+        np.array([*(robot[:2] + rng.uniform(-7, 7, 2)), rng.uniform(-math.pi, math.pi), 5.0])
+        for _ in range(400)
+    ]
+    x = np.stack([relative_state(robot, h) for h in humans])
+    reference = np.asarray(box_signed_distance(x[:, 0], x[:, 1], x[:, 2], 4.6, 1.8, 4.6, 1.8))
+    hits = 0
+    for human, ref in zip(humans, reference, strict=True):
+        if abs(ref) < 1e-6:
+            continue
+        overlap = footprints_overlap(robot, human, 4.6, 1.8, 4.6, 1.8)
+        assert overlap == (ref < 0), (human, ref)
+        hits += overlap
+    assert 20 < hits < 380
+    # cars side by side 2.1 m apart (real passes) are not a collision; 1.7 m apart are
+    beside = robot + np.array([-2.1 * math.sin(0.7), 2.1 * math.cos(0.7), 0.0, 0.0])
+    assert not footprints_overlap(robot, beside, 4.6, 1.8, 4.6, 1.8)
+    close = robot + np.array([-1.7 * math.sin(0.7), 1.7 * math.cos(0.7), 0.0, 0.0])
+    assert footprints_overlap(robot, close, 4.6, 1.8, 4.6, 1.8)
+
+
+# --------------------------------------------------------------------------- safety filter
+
+
+def test_the_safety_filter_keeps_a_worst_case_human_out_of_the_target_from_the_brt_boundary(
+    tiny,
+) -> None:
+    from bayesbrt_cli.reach.dynamics import state_derivative
+    from bayesbrt_cli.reach.query import value_gradient
+
+    cfg, bank = tiny
+    grid, dyn = bank.grid, bank.dynamics
+    values = np.asarray(bank.values(0), np.float32)
+    a_lo, a_hi, w_lo, w_hi = bank.boxes[0]
+    band = cfg.simulation.safety_band_m
+    rng = np.random.default_rng(11)
+    starts = []
+    while len(starts) < 10:
+        s = np.array(
+            [
+                rng.uniform(-8, 8),
+                rng.uniform(-6, 6),
+                rng.uniform(-3, 3),
+                rng.uniform(2, 8),
+                rng.uniform(2, 8),
+            ]
+        )
+        if bank.level < bank.value_at(0, s[None])[0] <= bank.level + band:  # on the boundary layer
+            starts.append(s)
+    overrides = 0
+    for x in starts:
+        for _ in range(20):  # the bank's horizon, 1 s, in 0.05 s steps
+            # the planner would drive straight at full throttle; the filter decides
+            (a_r, steer), active, _ = safety_filter(
+                values, grid, dyn, x, bank.level, band, (3.0, 0.0)
+            )
+            overrides += active
+            grad = value_gradient(values, grid, x)  # the worst-case human descends the value
+            a_h = a_lo if grad[4] > 0 else a_hi
+            w_h = w_lo if grad[2] > 0 else w_hi
+            beta = math.atan(dyn.lr_m / (dyn.lr_m + dyn.lf_m) * math.tan(steer))
+            x = x + 0.05 * np.asarray(state_derivative(tuple(x), a_r, beta, a_h, w_h, dyn))
+            x[2] = (x[2] + math.pi) % (2 * math.pi) - math.pi
+            x[3:] = np.clip(x[3:], 0.0, dyn.v_max_mps)
+            assert float(box_signed_distance(x[0], x[1], x[2], 4.6, 1.8, 4.6, 1.8)) > 0.0
+    assert overrides >= len(starts)  # the filter acted (at least at every start)
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+def test_an_unmodeled_human_drives_the_bayesian_belief_toward_low_beta(tiny) -> None:
+    cfg, bank = tiny
+    scene = make_scene("highway", cfg.simulation, 0)
+    r = run_interaction(scene, human_type("unmodeled", cfg.simulation), "bayes", bank, cfg, (0, 1))
+    betas = r.beliefs.reshape(len(r.beliefs), 2, -1).sum(1)  # (steps, betas)
+    start, end = betas[0], betas[-1]
+    assert np.allclose(start, 1.0 / 3.0, atol=1e-5)  # the prior, before a full window
+    assert end[-1] < 0.2 and end[:-1].sum() > 0.8, end  # beta = 20 rejected
+    assert np.all(np.abs(np.diff(r.human_controls, axis=0)) < 1e-12)  # constant controls
+
+
+def test_runs_are_deterministic_for_a_seed(tiny) -> None:
+    cfg, bank = tiny
+    scene = make_scene("roundabout", cfg.simulation, 2)
+    noisy = human_type("noisy", cfg.simulation)
+    a = run_interaction(scene, noisy, "bayes", bank, cfg, (0, 7))
+    b = run_interaction(
+        make_scene("roundabout", cfg.simulation, 2), noisy, "bayes", bank, cfg, (0, 7)
+    )
+    for name in ("robot_states", "human_states", "values", "overrides", "beliefs", "boxes"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.reward == b.reward and a.collision_step == b.collision_step
+    other = run_interaction(scene, noisy, "bayes", bank, cfg, (0, 8))
+    assert not np.array_equal(a.human_controls, other.human_controls)  # the seed matters
+    again = make_scene("roundabout", cfg.simulation, 2)
+    np.testing.assert_array_equal(again.human_start, scene.human_start)
+    assert not np.array_equal(
+        make_scene("roundabout", cfg.simulation, 3).human_start, scene.human_start
+    )
+
+
+def test_the_stage_writes_the_rows_and_a_rerun_reuses_them(tiny, tmp_path: Path) -> None:
+    from bayesbrt_cli.simulate.stage import simulate
+
+    cfg, bank = tiny
+    cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=2.0))
+    summary = simulate(
+        "highway", "modeled", ["full", "bayes"], tmp_path, cfg, bank.folder, n=2, progress=False
+    )
+    assert [r["monitor"] for r in summary] == ["full", "bayes"]
+    assert all(r["interactions"] == 2 and 0 <= r["sor_pct"] <= 100 for r in summary)
+    assert np.isfinite(summary[0]["rip_mean_pct"])
+    row = tmp_path / "rows" / "highway__modeled__full.parquet"
+    stamp = row.stat().st_mtime_ns
+    for name in ("summary.md", "summary.parquet", "figures/highway__modeled__00_trajectories.png"):
+        assert (tmp_path / name).exists(), name
+    simulate(
+        "highway", "modeled", ["full", "bayes"], tmp_path, cfg, bank.folder, n=2, progress=False
+    )
+    assert row.stat().st_mtime_ns == stamp
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scene", "parking", "--human", "modeled"], "unknown scene 'parking'"),
+        (["--scene", "highway", "--human", "drunk"], "unknown human type 'drunk'"),
+        (["--scene", "highway", "--human", "noisy", "--monitors", "full,oracle"], "'oracle'"),
+        (
+            ["--scene", "highway", "--human", "noisy", "--n", "0"],
+            "--n must be an integer >= 1, got 0",
+        ),
+        (["--human", "noisy"], "simulate needs --scene"),
+    ],
+)
+def test_bad_simulate_options_give_one_clear_message(
+    args: list[str], message: str, tmp_path: Path
+) -> None:
+    result = CliRunner().invoke(app, ["simulate", *args, "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+    assert result.output.count("error:") == 1
+
+
+@pytest.mark.parametrize(
+    ("section", "quoted"),
+    [
+        ({"interactions": 0}, "simulation.interactions must be an integer >= 1, got 0"),
+        ({"human_role": "boss"}, "'boss'"),
+        ({"safety_band_m": -1.0}, "-1.0"),
+        ({"unmodeled_accel_lo_mps2": 2.0, "unmodeled_accel_hi_mps2": 1.0}, "must not exceed"),
+        ({"noisy_beta": 0.0}, "simulation.noisy_beta"),
+    ],
+)
+def test_bad_simulation_config_values_are_quoted(
+    section: dict, quoted: str, tmp_path: Path
+) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(
+        "[simulation]\n" + "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in section.items())
+    )
+    result = CliRunner().invoke(
+        app,
+        [
+            "simulate",
+            "--scene",
+            "highway",
+            "--human",
+            "noisy",
+            "--out",
+            str(tmp_path / "o"),
+            "--config",
+            str(path),
+        ],
+    )
+    assert result.exit_code == 2 and quoted.replace("'", '"') in result.output.replace("'", '"'), (
+        result.output
+    )
+    assert "Traceback" not in result.output
+    assert load_config(None).simulation.interactions == 20
