@@ -63,6 +63,31 @@ FRAME_COLUMNS = [
     "v_h_mps",
 ]
 STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
+UNITS = {
+    "px_m, py_m": "m, human centre in the robot's frame",
+    "psi_rel_rad": "rad, human heading minus robot heading",
+    "a_*_mps2, w_*_radps": "human control box: m/s^2, rad/s",
+    "value": "V of the looked-up entry at the state (m, signed-distance units); inf outside px/py",
+    "area_m2": "m^2 of {V <= level} in the (px, py) slice at (psi_rel, vR, vH)",
+    "belief": "posterior over belief_labels (role-major)",
+    "mean_overconservatism_pct": "percent, (A - A_lc) / A_lc x 100",
+}
+
+
+def enable_compilation_cache() -> None:
+    """Persist XLA programs across processes (each replay worker would otherwise compile
+    the human model again): $BAYESBRT_JAX_CACHE or ~/.cache/bayesbrt/jax."""
+    import jax
+
+    folder = os.environ.get("BAYESBRT_JAX_CACHE") or str(
+        Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "bayesbrt" / "jax"
+    )
+    try:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except OSError:  # an unwritable home: compile in every process, nothing lost
+        pass
 
 
 class ReplayError(BayesbrtError):
@@ -369,11 +394,15 @@ def _interaction_data(
 
 
 def _metadata(run_key: str, cfg: Config, bank_hash: str) -> dict[bytes, bytes]:
+    from bayesbrt_cli.monitors import belief_labels
+
     meta = {
         "bayesbrt_version": __version__,
         "config_hash": replay_config_hash(cfg),
         "bank_config_hash": bank_hash,
         "run_key": run_key,
+        "belief_labels": json.dumps(belief_labels(cfg)),
+        "units": json.dumps(UNITS),
     }
     return {k.encode(): v.encode() for k, v in meta.items()}
 
@@ -426,6 +455,7 @@ def _run_shard(
     run_key: str,
 ) -> dict:
     """Replay one shard and write its three files atomically (results last)."""
+    enable_compilation_cache()
     bank = _worker_bank(bank_folder)
     steps, results, skipped = [], [], []
     for data in shard:

@@ -166,6 +166,8 @@ def _belief_axes(
         data = json.loads(labels) if labels else None
     except ValueError:
         data = None
+    if isinstance(data, dict) and "bayes" in data:  # the replay's {monitor: labels}
+        data = data["bayes"]
     if isinstance(data, dict) and "roles" in data and "betas" in data:
         roles, betas = [str(r) for r in data["roles"]], [float(b) for b in data["betas"]]
         if len(roles) * len(betas) == n:

@@ -1,0 +1,105 @@
+"""Replay throughput: interaction-steps per second through all five monitors.
+
+    python benchmarks/bench_replay.py [--data DIR] [--bank DIR] [--config FILE]
+        [--limit N] [--n-jobs N]
+
+Ingests DIR (default: the shared real recordings if present, else the embedded sample),
+builds or reuses the bank of FILE (default configs/demo.toml) under benchmarks/_work/, and
+replays up to N interactions per scenario twice: cold (fresh processes, JAX compiling)
+and warm (rerun into a fresh folder). Prints interaction-steps per second, seconds per 200
+interactions and the peak resident memory of the parent and of the worker processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import shutil
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from bayesbrt_cli.bank import build_bank
+from bayesbrt_cli.config import load_config
+from bayesbrt_cli.interaction.ingest import ingest
+from bayesbrt_cli.replay import replay
+
+REPO = Path(__file__).resolve().parents[1]
+WORK = REPO / "benchmarks" / "_work"
+REAL = REPO.parent / "shared" / "data" / "interaction"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--bank", type=Path, default=None)
+    ap.add_argument("--config", type=Path, default=REPO / "configs" / "demo.toml")
+    ap.add_argument("--limit", type=int, default=100)
+    ap.add_argument("--n-jobs", type=int, default=2)
+    args = ap.parse_args()
+    cfg = load_config(args.config)
+    if args.data is None:
+        real = REAL / "recorded_trackfiles"
+        data, maps = (
+            (real, REAL / "maps")
+            if real.exists()
+            else (
+                REPO / "data" / "sample" / "recorded_trackfiles",
+                REPO / "data" / "sample" / "maps",
+            )
+        )
+    else:
+        data, maps = (
+            args.data,
+            (args.data.parent / "maps" if (args.data.parent / "maps").exists() else None),
+        )
+    WORK.mkdir(parents=True, exist_ok=True)
+    ing = WORK / f"replay_ingest_{data.parent.name}"
+    ingest([data], ing, cfg, maps_dir=maps, n_jobs=2, progress=False)
+    bank = args.bank or WORK / f"bank_{args.config.stem}"
+    if args.bank is None:
+        build_bank(cfg, bank, progress=True)
+
+    timings = {}
+    for label in ("cold", "warm"):
+        out = WORK / f"replay_{label}"
+        shutil.rmtree(out, ignore_errors=True)
+        t0 = time.perf_counter()
+        s = replay(ing, bank, out, cfg, n_jobs=args.n_jobs, limit=args.limit, progress=False)
+        seconds = time.perf_counter() - t0
+        results = pd.read_parquet(out / "results.parquet")
+        per = results.drop_duplicates("interaction_id")
+        steps = int(per["n_steps_available"].sum())
+        timings[label] = {
+            "seconds": round(seconds, 2),
+            "interactions": s.n_replayed,
+            "skipped": s.n_skipped,
+            "interaction_steps": steps,
+            "interaction_steps_per_s": round(steps / seconds, 1),
+            "seconds_per_200_interactions": round(seconds / max(s.n_replayed, 1) * 200, 1),
+        }
+    peak_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    peak_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024**2
+    print(
+        json.dumps(
+            {
+                "data": str(data),
+                "bank": str(bank),
+                "config": str(args.config),
+                "n_jobs": args.n_jobs,
+                "limit_per_scenario": args.limit,
+                **timings,
+                "peak_rss_parent_gib": round(peak_self, 2),
+                "peak_rss_largest_worker_gib": round(peak_children, 2),
+                "machine": platform.platform(),
+            },
+            indent=2,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
