@@ -2,7 +2,7 @@
 
 Each command parses options, builds the frozen config once, calls one stage function and
 maps typed errors (:mod:`bayesbrt_cli.errors`) to one message and a documented exit code:
-0 success, 1 nothing usable, 2 usage or config error, 3 not implemented yet.
+0 success, 1 nothing usable, 2 usage or config error, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ app = typer.Typer(
     name="bayesbrt",
     help=(
         "Evaluate confidence-aware game-theoretic HJ safety monitors on INTERACTION recordings.\n\n"
-        "Exit codes: 0 success; 1 nothing usable; 2 usage or config error; 3 not implemented yet."
+        "Exit codes: 0 success; 1 nothing usable; 2 usage or config error; 130 interrupted."
     ),
     no_args_is_help=True,
     add_completion=False,

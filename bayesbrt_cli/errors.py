@@ -5,7 +5,7 @@ Exit codes (documented in the README):
 * 0 - success (something usable was produced; rejected parts are counted in the report)
 * 1 - nothing usable: every input was rejected, or a stage found no work it could do
 * 2 - usage error: bad option, missing path, invalid config file
-* 3 - the command exists but is not implemented yet in this version
+* 130 - interrupted (finished parts are kept; a rerun resumes)
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from dataclasses import dataclass
 EXIT_OK = 0
 EXIT_NOTHING_USABLE = 1
 EXIT_USAGE = 2
-EXIT_NOT_IMPLEMENTED = 3
 
 
 class BayesbrtError(Exception):
@@ -60,9 +59,3 @@ class NothingUsableError(BayesbrtError):
     """Every input was rejected; the report says why."""
 
     exit_code = EXIT_NOTHING_USABLE
-
-
-class NotImplementedYetError(BayesbrtError):
-    """A command that a later release fills; says so plainly."""
-
-    exit_code = EXIT_NOT_IMPLEMENTED
