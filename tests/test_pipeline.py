@@ -1,0 +1,107 @@
+"""`bayesbrt run`: a recipe chains the four stages, a rerun skips what is current, a
+changed input reruns what depends on it, and bad recipes get one clear message."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bayesbrt_cli.cli import app
+from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.pipeline import load_recipe, run_pipeline
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "data" / "sample"
+SMALL_MODEL = (
+    "\n[human]\nn_accel_profiles = 8\nn_yaw_rate_profiles = 7\n"
+    "n_robot_accel_profiles = 5\nn_robot_steer_profiles = 3\n"
+)
+
+
+def _recipe(tmp_path: Path) -> Path:
+    config = tmp_path / "tiny_small.toml"
+    config.write_text((REPO / "configs" / "tiny.toml").read_text() + SMALL_MODEL)
+    recipe = tmp_path / "recipe.toml"
+    recipe.write_text(
+        f"""
+[pipeline]
+out = "{tmp_path / "out"}"
+config = "{config}"
+
+[ingest]
+paths = ["{{data}}/recorded_trackfiles"]
+maps = "{{data}}/maps"
+
+[replay]
+n_jobs = 1
+limit = 2
+"""
+    )
+    return recipe
+
+
+@pytest.fixture(scope="module")
+def recipe_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _recipe(tmp_path_factory.mktemp("pipeline"))
+
+
+def test_run_chains_the_stages_and_a_rerun_skips_what_is_current(recipe_file: Path) -> None:
+    recipe = load_recipe(recipe_file, data=SAMPLE)
+    said: list[str] = []
+    dirs = run_pipeline(recipe, progress=False, echo=said.append)
+    for stage, outputs in {
+        "ingest": ["interactions.parquet", "frames.parquet"],
+        "bank": ["manifest.json", "index.parquet"],
+        "replay": ["results.parquet", "manifest.json"],
+        "report": ["summary.md", "summary.parquet"],
+    }.items():
+        for name in outputs:
+            assert (Path(dirs[stage]) / name).exists(), (stage, name)
+    again: list[str] = []
+    run_pipeline(recipe, progress=False, echo=again.append)
+    assert sum("is current" in line for line in again) == 4, again
+    # a changed report section reruns the report only
+    (Path(dirs["report"]) / "summary.md").unlink()
+    third: list[str] = []
+    run_pipeline(recipe, progress=False, echo=third.append)
+    assert sum("is current" in line for line in third) == 3, third
+    assert (Path(dirs["report"]) / "summary.md").exists()
+
+
+def test_the_cli_runs_a_recipe(recipe_file: Path) -> None:
+    result = CliRunner().invoke(app, ["run", str(recipe_file), "--data", str(SAMPLE), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert "summary.md" in result.output
+    assert result.output.count("is current") == 4  # after the test above: nothing to redo
+
+
+@pytest.mark.parametrize(
+    ("text", "quoted"),
+    [
+        ('[pipeline]\nout = "o"\n[ingest]\npaths = ["x"]\n[replay]\nnjobs = 2\n', "replay.njobs"),
+        ('[pipeline]\nout = "o"\n[ingest]\npaths = ["x"]\n[extra]\n', "[extra]"),
+        ('[pipeline]\nout = "o"\n[ingest]\npaths = []\n', "ingest.paths"),
+        ('[pipeline]\nout = "o"\n[ingest]\npaths = ["{data}/r"]\n', "--data"),
+        ('[pipeline]\nout = "o"\n[ingest]\npaths = ["x"]\n[replay]\nn_jobs = "2"\n', "n_jobs"),
+        ("[pipeline\n", "cannot read"),
+    ],
+)
+def test_bad_recipes_get_one_message_naming_the_problem(
+    tmp_path: Path, text: str, quoted: str
+) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_recipe(path)
+    assert quoted in str(err.value) and str(path) in str(err.value)
+    result = CliRunner().invoke(app, ["run", str(path)])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+
+
+def test_the_shipped_recipes_are_valid(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(REPO)  # recipes' relative paths are relative to the current folder
+    for name in ("demo", "real", "paper"):
+        recipe = load_recipe(REPO / "pipelines" / f"{name}.toml", data=tmp_path)
+        assert recipe.ingest_paths and recipe.cfg is not None
