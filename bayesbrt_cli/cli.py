@@ -391,6 +391,55 @@ def simulate(
     typer.echo(f"wrote {out / 'summary.md'}, summary.parquet, rows/, steps/, figures/")
 
 
+@app.command("fit-reward")
+def fit_reward(
+    interactions: Annotated[Path, typer.Argument(help="Ingest output folder.")],
+    out: Annotated[
+        Path, typer.Option("--out", help="Weights file to write (a [human] TOML section).")
+    ],
+    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
+    holdout: Annotated[
+        float, typer.Option("--holdout", help="Share of car pairs held out, in (0, 1).")
+    ] = 0.2,
+    limit: Annotated[
+        int | None, typer.Option("--limit", help="At most this many car pairs per scenario.")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Orders the pairs for the split.")] = 0,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Learn the human's reward weights (max-entropy IRL); held-out log-likelihoods."""
+    from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.fit_reward import fit_reward as run_fit
+    from bayesbrt_cli.fit_reward import report_path
+
+    def one():
+        cfg = load_config(config)
+        return run_fit(
+            interactions,
+            out,
+            cfg,
+            holdout_fraction=holdout,
+            seed=seed,
+            limit=limit,
+            progress=not quiet,
+        )
+
+    r = _run(one)
+    held, beta = r["heldout_mean_log_likelihood"], r["default_best_beta"]["beta"]
+    typer.echo(
+        f"fit-reward: {r['n_train_windows']} training / {r['n_holdout_windows']} held-out windows "
+        f"({r['n_train_interactions']} / {r['n_holdout_interactions']} interactions); "
+        f"held-out mean log-likelihood per window: fitted {held['fitted']:.4f}, "
+        f"configured {held['default']:.4f} (beta 1), {held['default_best_beta']:.4f} "
+        f"(best beta {beta:.3g}), uniform {held['uniform']:.4f}"
+    )
+    weights = ", ".join(
+        f"{f} {w:.4g}" for f, w in zip(r["features"], r["fitted_weights"], strict=True)
+    )
+    typer.echo(f"fitted weights: {weights}")
+    typer.echo(f"wrote {out} and {report_path(out)}")
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

@@ -1,0 +1,345 @@
+"""The fit-reward stage: the human's reward weights by maximum-entropy IRL on the ingested
+interactions (``bayesbrt_cli.human.irl``), with held-out log-likelihoods.
+
+1. The interactions (``bayesbrt ingest``'s folder, under the same ingest config) are
+   grouped into pairs (both role assignments of two cars: scenario, file, case and the two
+   track ids) and split by pair: the pairs sorted by a hash of (seed, pair), the first
+   ``holdout_fraction`` of them held out (at least one), so a car's windows never land on
+   both sides. The split is deterministic and does not depend on the order of the files.
+2. Every ``window_stride``-th frame of an interaction whose window [i, i + H] holds only
+   valid frames is a window: the human's recorded controls over T against its choice set at
+   i, under the follower model with the robot's recorded future (``irl`` docstring).
+3. The weights of ``cfg.human.features`` are fitted on the training windows (the others
+   stay 0), started from and penalised toward ``cfg.human.weights``.
+4. Held out: the mean log-likelihood per window of the fitted weights, of the configured
+   weights at beta = 1, at each of ``cfg.human.betas`` and at their best beta (fitted on
+   the training windows), and of the uniform distribution (beta -> 0: log 1 / (K + 1)).
+
+Outputs: ``out_toml``, a valid ``[human]`` section (the whole section of ``cfg`` with the
+fitted ``weights``; the metrics as comments), and ``<stem>_report.json`` beside it; both
+written atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bayesbrt_cli import __version__
+from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
+from bayesbrt_cli.errors import ConfigError, InputError, NothingUsableError, UsageError
+from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.human import irl
+from bayesbrt_cli.human.reward import FEATURES
+
+__all__ = ["FIT_FORMAT", "fit_reward", "report_path", "split_pairs"]
+
+FIT_FORMAT = "bayesbrt-fit-reward-1"
+WINDOW_STRIDE = 5  # frames between windows (0.5 s at 10 Hz): neighbours share 3/4 of T
+L2 = 1e-3  # penalty per window toward the configured weights
+MIN_TRAIN_WINDOWS = 20
+CHUNK = 32  # frames per compiled feature batch (one program for every interaction)
+
+
+def report_path(out_toml: Path) -> Path:
+    """The JSON report beside the weights file: ``<stem>_report.json``."""
+    out_toml = Path(out_toml)
+    return out_toml.with_name(f"{out_toml.stem}_report.json")
+
+
+def _pair_key(row) -> str:
+    a, b = sorted((int(row.robot_track_id), int(row.human_track_id)))
+    return f"{row.scenario}|{row.source_file}|{int(row.case_id)}|{a}-{b}"
+
+
+def split_pairs(rows: pd.DataFrame, holdout_fraction: float, seed: int) -> pd.Series:
+    """(n,) bool, True for the held-out interactions of ``rows`` (INTERACTIONS_SCHEMA):
+    whole pairs, ordered by sha256(seed, pair), the first round(fraction x pairs) held
+    out, at least one, at most all but one."""
+    keys = rows.apply(_pair_key, axis=1)
+    pairs = sorted(set(keys), key=lambda k: hashlib.sha256(f"{seed}/{k}".encode()).hexdigest())
+    if len(pairs) < 2:
+        raise NothingUsableError(
+            f"{len(pairs)} pair(s) of cars: at least 2 are needed to hold one out"
+        )
+    n_hold = min(len(pairs) - 1, max(1, round(holdout_fraction * len(pairs))))
+    held = set(pairs[:n_hold])
+    return keys.isin(held)
+
+
+def _select(rows: pd.DataFrame, limit: int | None) -> pd.DataFrame:
+    """Sorted by id; with ``limit``, the first ``limit`` pairs per scenario (both role
+    assignments of each), so every scenario is represented."""
+    rows = rows.sort_values("interaction_id", kind="stable").reset_index(drop=True)
+    if limit is None:
+        return rows
+    keys = rows.apply(_pair_key, axis=1)
+    keep = []
+    for _, group in rows.groupby("scenario", sort=True):
+        first = list(dict.fromkeys(keys[group.index]))[:limit]
+        keep.append(group[keys[group.index].isin(first)])
+    return pd.concat(keep).sort_values("interaction_id", kind="stable").reset_index(drop=True)
+
+
+def _skip_reason(frames: dict, horizon_steps: int) -> str | None:
+    ids = frames["frame_id"]
+    if ids.size == 0:
+        return "no frames"
+    if np.any(np.diff(ids) != 1):
+        return "frames are not consecutive"
+    if ids.size < horizon_steps + 1:
+        return f"too short: {ids.size} frames, {horizon_steps + 1} needed for one window of T"
+    return None
+
+
+def _windows(data, cfg: Config, n_steps: int, stride: int):
+    """The Frame fields (numpy, leading axis the windows) of one interaction's windows, or
+    None if it has none with only valid frames."""
+    from bayesbrt_cli.monitors import _frames_of
+    from bayesbrt_cli.replay import _trajectory
+
+    traj = _trajectory(data, cfg.ingest.frame_period_s)
+    frames, window_ok = _frames_of(traj, cfg, n_steps)
+    n_games = traj.n_frames - n_steps
+    starts = np.arange(0, n_games, stride)
+    starts = starts[window_ok[starts]]
+    if starts.size == 0:
+        return None
+    return [np.asarray(a)[starts] for a in frames]
+
+
+def _features(windows: list[list[np.ndarray]], model, cfg: Config, n_steps: int, progress: bool):
+    """(N, K + 1, F) float32 features of all windows, in fixed chunks of CHUNK frames (the
+    last padded by repeating its final window): one compilation for the whole run."""
+    from tqdm.auto import tqdm
+
+    from bayesbrt_cli.human.game import Frame
+
+    fields = [np.concatenate([w[j] for w in windows]) for j in range(len(Frame._fields))]
+    n = fields[0].shape[0]
+    out = []
+    for lo in tqdm(
+        range(0, n, CHUNK), desc="fit-reward features", unit="chunk", disable=not progress
+    ):
+        idx = np.minimum(np.arange(lo, lo + CHUNK), n - 1)
+        frame = Frame(*(f[idx] for f in fields))
+        phi = irl.batch_features(
+            frame, model, n_steps, cfg.human.n_circles, cfg.human.safety_stride
+        )
+        out.append(np.asarray(phi)[: min(CHUNK, n - lo)])
+    return np.concatenate(out)
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML form for {value!r}")
+
+
+def _weights_toml(human: HumanConfig, report: dict) -> str:
+    """The ``[human]`` section with the fitted weights; the metrics as comments."""
+    held = report["heldout_mean_log_likelihood"]
+    best = report["default_best_beta"]
+    lines = [
+        "# bayesbrt fit-reward: the human's reward weights by maximum-entropy IRL over the",
+        "# finite choice sets (follower model, the robot's recorded future; beta = 1 absorbed",
+        "# into the weights' scale). Every other [human] setting is the one fitted with.",
+        f"# interactions: {report['interactions']}",
+        f"# {report['n_train_interactions']} training / {report['n_holdout_interactions']} held-out "
+        f"interactions ({report['n_train_pairs']} / {report['n_holdout_pairs']} pairs), "
+        f"{report['n_train_windows']} / {report['n_holdout_windows']} windows, "
+        f"{report['n_candidates']} candidates + the observation; config hash {report['config_hash']}",
+        "# held-out mean log-likelihood per window:",
+        f"#   fitted weights           {held['fitted']:.4f}",
+        f"#   configured, beta = 1     {held['default']:.4f}",
+        f"#   configured, beta = {best['beta']:<7.4g} {held['default_best_beta']:.4f} (best on the training windows)",
+        f"#   uniform (beta -> 0)      {held['uniform']:.4f}",
+        f"# fit: {report['fit']['iterations']} Newton iterations, converged "
+        f"{str(report['fit']['converged']).lower()}, l2 = {report['fit']['l2']:g}",
+        f"# configured weights: {_toml_value(tuple(report['default_weights']))}",
+        "[human]",
+    ]
+    for f in dataclasses.fields(HumanConfig):
+        lines.append(f"{f.name} = {_toml_value(getattr(human, f.name))}")
+    return "\n".join(lines) + "\n"
+
+
+def fit_reward(
+    interactions_dir: str | Path,
+    out_toml: str | Path,
+    cfg: Config,
+    holdout_fraction: float = 0.2,
+    seed: int = 0,
+    limit: int | None = None,
+    progress: bool = True,
+    window_stride: int = WINDOW_STRIDE,
+    l2: float = L2,
+) -> dict:
+    """Fit the human's reward weights on ingested interactions (module docstring).
+
+    Args:
+      interactions_dir: the output folder of ``bayesbrt ingest`` (made under ``cfg``'s
+        ingest and vehicle sections).
+      out_toml: the weights file to write; the report goes to :func:`report_path`.
+      holdout_fraction: in (0, 1), the share of pairs held out.
+      seed: orders the pairs for the split.
+      limit: at most this many pairs per scenario (None: all).
+      window_stride: frames between windows (>= 1).
+      l2: the penalty toward ``cfg.human.weights`` (>= 0, per window).
+    Returns:
+      The report (also written as JSON).
+    """
+    from tqdm.auto import tqdm
+
+    from bayesbrt_cli.monitors import _model, horizon_steps
+    from bayesbrt_cli.replay import _interaction_data, _path_lookup, _read_frames, load_interactions
+
+    t0 = time.perf_counter()
+    if not (isinstance(holdout_fraction, float | int) and 0.0 < holdout_fraction < 1.0):
+        raise UsageError(f"--holdout must be in (0, 1), got {holdout_fraction!r}")
+    if limit is not None and limit < 1:
+        raise UsageError(f"--limit must be >= 1, got {limit}")
+    if window_stride < 1:
+        raise UsageError(f"window_stride must be >= 1, got {window_stride}")
+    if not (math.isfinite(l2) and l2 >= 0):
+        raise UsageError(f"l2 must be a finite number >= 0, got {l2!r}")
+    if seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {seed}")
+    folder, out_toml = Path(interactions_dir), Path(out_toml)
+    rows, paths = load_interactions(folder, cfg)
+    if rows.empty:
+        raise NothingUsableError(f"{folder}: no interactions to fit on")
+    rows = _select(rows, limit)
+    held = split_pairs(rows, holdout_fraction, seed).to_numpy()
+
+    period = cfg.ingest.frame_period_s
+    n_steps = horizon_steps(cfg, period)
+    frames = _read_frames(folder, rows["interaction_id"].tolist())
+    data = _interaction_data(rows, frames, _path_lookup(paths))
+    windows: dict[bool, list] = {True: [], False: []}
+    window_ids: dict[bool, list[str]] = {True: [], False: []}
+    skipped: dict[str, str] = {}
+    for d, h in tqdm(
+        list(zip(data, held, strict=True)),
+        desc="fit-reward windows",
+        unit="interaction",
+        disable=not progress,
+    ):
+        reason = _skip_reason(d.frames, n_steps)
+        w = None if reason else _windows(d, cfg, n_steps, window_stride)
+        if w is None:
+            skipped[d.interaction_id] = reason or "no window of T with only valid frames"
+            continue
+        windows[bool(h)].append(w)
+        window_ids[bool(h)] += [d.interaction_id] * len(w[0])
+    n_train = sum(len(w[0]) for w in windows[False])
+    n_hold = sum(len(w[0]) for w in windows[True])
+    if n_train < MIN_TRAIN_WINDOWS or n_hold < 1:
+        raise NothingUsableError(
+            f"{folder}: too few windows to fit on: {n_train} training (>= {MIN_TRAIN_WINDOWS} "
+            f"needed), {n_hold} held out (>= 1 needed) from {len(rows)} interaction(s), "
+            f"{len(skipped)} without a window"
+        )
+
+    model = _model(cfg, period)
+    phi = {h: _features(windows[h], model, cfg, n_steps, progress) for h in (False, True)}
+    for h in (False, True):
+        bad = ~np.all(np.isfinite(phi[h]), axis=(1, 2))
+        if bad.any():
+            first = window_ids[h][int(np.argmax(bad))]
+            raise InputError(
+                str(folder / "frames.parquet"),
+                f"interaction {first}",
+                f"non-finite reward features in {int(bad.sum())} window(s) "
+                f"(check its sizes, paths and states)",
+            )
+
+    active = np.array([FEATURES.index(f) for f in cfg.human.features], dtype=np.int64)
+    all_default = np.asarray(cfg.human.weight_vector(), dtype=np.float64)
+    default = all_default[active]
+    train, test = phi[False][..., active], phi[True][..., active]
+    fit = irl.fit_weights(train, default, l2=l2)
+    # the file's numbers are the ones scored: round first
+    fitted = np.array([float(f"{w:.6g}") for w in fit.weights])
+    best_beta = irl.fit_scale(default, train)
+    uniform = -math.log(train.shape[1])
+
+    def scores(features: np.ndarray) -> dict:
+        return {
+            "fitted": irl.mean_log_likelihood(fitted, features),
+            "default": irl.mean_log_likelihood(default, features),
+            "default_best_beta": irl.mean_log_likelihood(best_beta * default, features),
+            "default_betas": {
+                f"{b:g}": irl.mean_log_likelihood(b * default, features) for b in cfg.human.betas
+            },
+            "uniform": uniform,
+        }
+
+    held_rows, train_rows = rows[held], rows[~held]
+    report = {
+        "format": FIT_FORMAT,
+        "bayesbrt_version": __version__,
+        "config_hash": cfg.hash,
+        "interactions": str(folder.resolve()),
+        "weights_file": str(out_toml),
+        "model": "follower (the robot's recorded future), beta = 1",
+        "features": list(cfg.human.features),
+        "default_weights": default.tolist(),
+        "fitted_weights": fitted.tolist(),
+        "default_best_beta": {"beta": best_beta},
+        "heldout_mean_log_likelihood": scores(test),
+        "train_mean_log_likelihood": scores(train),
+        "fit": {
+            "iterations": fit.iterations,
+            "converged": fit.converged,
+            "projected_gradient": fit.projected_gradient,
+            "objective": fit.objective,
+            "l2": l2,
+        },
+        "holdout_fraction": holdout_fraction,
+        "seed": seed,
+        "limit": limit,
+        "window_stride": window_stride,
+        "n_candidates": int(train.shape[1] - 1),
+        "n_interactions": len(rows),
+        "n_train_interactions": int((~held).sum()),
+        "n_holdout_interactions": int(held.sum()),
+        "n_train_pairs": int(train_rows.apply(_pair_key, axis=1).nunique()),
+        "n_holdout_pairs": int(held_rows.apply(_pair_key, axis=1).nunique()),
+        "n_train_windows": n_train,
+        "n_holdout_windows": n_hold,
+        "n_skipped": len(skipped),
+        "skipped_reasons": pd.Series(list(skipped.values()), dtype=object).value_counts().to_dict(),
+        "holdout_interactions": held_rows["interaction_id"].tolist(),
+        "seconds": 0.0,
+    }
+    human = dataclasses.replace(cfg.human, weights=tuple(float(w) for w in fitted))
+    text = _weights_toml(human, report)
+    try:  # the file must load as it is
+        config_from_dict(tomllib.loads(text), source=str(out_toml))
+    except (ConfigError, tomllib.TOMLDecodeError) as err:  # pragma: no cover - a bug here
+        raise RuntimeError(f"fit-reward wrote an invalid [human] section: {err}") from err
+    report["seconds"] = round(time.perf_counter() - t0, 2)
+    out_toml.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(out_toml, lambda p: p.write_text(text, encoding="utf-8"))
+    write_atomic(
+        report_path(out_toml),
+        lambda p: p.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8"),
+    )
+    return report
