@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import time
@@ -35,6 +36,8 @@ from bayesbrt_cli.files import sha256_file, write_atomic
 
 BANK_FORMAT = "bayesbrt-bank/1"
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
+MAX_BATCH = 8  # members per compiled batch: batching gains little beyond (FACTS.md), and
+# smaller batches let the progress bar move and a killed build lose less
 INDEX_SCHEMA = pa.schema(
     [
         ("entry", pa.int64()),
@@ -101,8 +104,11 @@ def _entry_done(entries: Path, k: int) -> dict | None:
     return None
 
 
-def _solve_batch(cfg: Config, boxes: np.ndarray, ids: list[int], entries: Path) -> list[dict]:
-    """Solve a batch of boxes in one compiled program and store each entry atomically."""
+def _solve_batch(
+    cfg: Config, boxes: np.ndarray, ids: list[int], entries: Path, size: int | None = None
+) -> list[dict]:
+    """Solve a batch of boxes in one compiled program and store each entry atomically.
+    A batch shorter than ``size`` is padded with its last box (same shapes: no recompile)."""
     import jax
 
     from bayesbrt_cli.reach.brt import solve_relative_brts
@@ -111,10 +117,12 @@ def _solve_batch(cfg: Config, boxes: np.ndarray, ids: list[int], entries: Path) 
     if dtype == np.float64:
         jax.config.update("jax_enable_x64", True)
     t0 = time.perf_counter()
+    padded = list(ids) + [ids[-1]] * max(0, (size or len(ids)) - len(ids))
     values, info = solve_relative_brts(
-        grid, dyn, boxes[ids], cfg.reach.full_box, cfg.reach.horizon_s, feet, settings, dtype=dtype
-    )
-    values = np.asarray(values)
+        grid, dyn, boxes[padded], cfg.reach.full_box, cfg.reach.horizon_s, feet, settings,
+        dtype=dtype,
+    )  # fmt: skip
+    values = np.asarray(values)[: len(ids)]
     seconds = (time.perf_counter() - t0) / len(ids)
     out = []
     for j, k in enumerate(ids):
@@ -274,7 +282,9 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     done = {k: rec for k in range(len(boxes)) if (rec := _entry_done(entries, k)) is not None}
     todo = [k for k in range(len(boxes)) if k not in done]
     per_member = grid.size * BYTES_PER_POINT * (2 if dtype == np.float64 else 1)
-    batch = max(1, int(cfg.reach.memory_budget_mb * 2**20 // per_member))
+    batch = max(1, min(MAX_BATCH, int(cfg.reach.memory_budget_mb * 2**20 // per_member)))
+    if todo:  # balanced batches; the last is padded to the same size (one compilation)
+        batch = math.ceil(len(todo) / math.ceil(len(todo) / batch))
     batches = [todo[i : i + batch] for i in range(0, len(todo), batch)]
     t0 = time.perf_counter()
     with tqdm(
@@ -282,10 +292,10 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     ) as bar:
         if workers > 1 and len(batches) > 1:
             results = Parallel(n_jobs=workers, return_as="generator_unordered")(
-                delayed(_solve_batch)(cfg, boxes, ids, entries) for ids in batches
+                delayed(_solve_batch)(cfg, boxes, ids, entries, batch) for ids in batches
             )
         else:
-            results = (_solve_batch(cfg, boxes, ids, entries) for ids in batches)
+            results = (_solve_batch(cfg, boxes, ids, entries, batch) for ids in batches)
         for recs in results:
             for rec in recs:
                 done[rec["entry"]] = rec
