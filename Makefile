@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out
 
-.PHONY: setup demo results reproduce test lint format bench sample clean
+.PHONY: setup demo results reproduce simulate test lint format bench sample clean
 
 # (re)install when the project's dependencies change
 $(STAMP): pyproject.toml
@@ -32,6 +32,11 @@ results: $(STAMP)
 reproduce: $(STAMP)
 	@test -n "$(DATA)" || (echo "usage: make reproduce DATA=/path/to/INTERACTION (holds recorded_trackfiles/ and maps/)"; exit 2)
 	$(BIN)/bayesbrt run pipelines/paper.toml --data $(DATA) --out $(OUT)/paper
+
+# the closed-loop simulated study (the paper's Tables I-III) on the demo bank
+simulate: $(STAMP)
+	$(BIN)/bayesbrt simulate --recipe pipelines/simulation.toml
+	@echo "simulate: tables in $(OUT)/simulation/tables.md, figures in $(OUT)/simulation/figures/"
 
 test: $(STAMP)
 	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts

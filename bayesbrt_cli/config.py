@@ -469,6 +469,7 @@ class SimulationConfig:
     modeled_beta: float = 20.0  # the modeled human samples its Boltzmann choice at this beta
     noisy_beta: float = 1.0  # the noisy human's (suboptimal) rationality
     human_role: str = "follower"  # the modeled and noisy humans' Stackelberg role
+    human_replan_steps: int = 5  # they draw a new profile every 5 steps (0.5 s) and follow it
     unmodeled_accel_lo_mps2: float = (
         0.5  # the distracted driver's constant acceleration ~ U(lo, hi)
     )
@@ -484,7 +485,7 @@ class SimulationConfig:
     slice_times: int = 3  # BRT slices per drawn trajectory
 
     def __post_init__(self) -> None:
-        for name in ("interactions", "figure_interactions", "slice_times"):
+        for name in ("interactions", "figure_interactions", "slice_times", "human_replan_steps"):
             value = getattr(self, name)
             _require(
                 isinstance(value, int) and not isinstance(value, bool) and value >= 1,

@@ -4,24 +4,29 @@ and its safety filter, collision detection. Pure numpy/JAX (no I/O).
 Every 0.1 s step ``i`` (the human model's step; state x_i of both cars):
 
 1. one compiled call (:func:`_decide`): the robot's plan (:func:`~bayesbrt_cli.simulate.
-   robot.plan`); the game at x_i with that plan (the human's choice and every model
-   monitor's prediction); the game at x_{i-H} with what both cars then did over
-   [i - H, i] (the belief update on the observed window, skipped while i < H); the
-   modeled / noisy human's Boltzmann draw; the three model monitors' belief, marginal,
-   pruning and box (as in :mod:`bayesbrt_cli.monitors`, online);
+   robot.plan`); the game at x_i with that plan (every model monitor's prediction); the
+   game at x_{i-H} with what both cars then did over [i - H, i] (the belief update on
+   the observed window, skipped while i < H); the three model monitors' belief,
+   marginal, pruning and box (as in :mod:`bayesbrt_cli.monitors`, online);
 2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state;
    the safety filter replaces the planner's control by the optimal safe control while
    V <= level + band;
-3. both cars move one step (forward Euler, the rollouts' equations: bicycle for the robot,
+3. the modeled / noisy human's Boltzmann draw (:func:`~bayesbrt_cli.simulate.humans.
+   human_choice`), against the robot's plan or, where the filter acts, its safe control;
+4. both cars move one step (forward Euler, the rollouts' equations: bicycle for the robot,
    unicycle for the human, speeds in [0, v_max]); a collision is recorded at the first
    step where the footprints overlap. The interaction then runs on to its end, so that
    every monitor's executed reward covers the same time.
 
 Controls and anchors: an agent's choice set is anchored at the control it is applying
-(every polynomial profile starts there). It applies the chosen profile's first entry and
-anchors the next step's choice set at the profile's second entry, so a smooth profile is
-followed step by step (an extreme profile is applied at once). When the safety controller
-acts, the robot's anchor is the safe control it applied.
+(every polynomial profile starts there). The robot replans every step: it applies its
+plan's first entry and anchors the next step at the plan's second. The modeled / noisy
+human draws a profile every ``simulation.human_replan_steps`` steps (0.5 s, a reaction
+time) and follows it in between: replanning every step from profiles that all start at
+the current control procrastinates (the best plan starts by holding, so holding is all
+that is ever executed) and leaves the executed window worse than the best candidate in
+hindsight, which a rational human's should not be. When the safety controller acts, the
+robot's anchor is the safe control it applied.
 """
 
 from __future__ import annotations
@@ -44,11 +49,10 @@ from bayesbrt_cli.human.game import (
     Frame,
     Model,
     game,
-    human_candidates,
     model_from_config,
 )
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
-from bayesbrt_cli.simulate.humans import HumanType, boltzmann_choice, unmodeled_controls
+from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import plan, safety_filter
 from bayesbrt_cli.simulate.scenes import Scene, local_path
 
@@ -233,7 +237,6 @@ def _decide(
     past: Frame,
     past_valid,
     log_beliefs,
-    key,
     model,
     settings,
     n_steps,
@@ -244,8 +247,6 @@ def _decide(
     now = now._replace(robot_plan=robot_plan)
     g_now = game(now, model, n_steps, n_circles, stride)
     g_past = game(past, model, n_steps, n_circles, stride)
-    choice = boltzmann_choice(key, g_now.rewards[settings["human_row"]], settings["human_beta"])
-    human_plan = human_candidates(now, model, n_steps)[choice]
     out = {}
     for name, (rows, betas) in _specs(settings).items():
         log_b = log_beliefs[name]
@@ -262,7 +263,10 @@ def _decide(
         log_p = bl.log_marginal(log_b, g_now.rewards[rows], betas)
         kept = bl.prune(log_p, settings["epsilon"], settings["cumulative"], settings["mass"])
         out[name] = (bl.bounds_of(g_now.bounds, kept, settings["full_box"]), log_b, jnp.sum(kept))
-    return robot_plan, human_plan, out
+    return robot_plan, g_now.rewards[LEADER], out
+
+
+_human_choice = jax.jit(human_choice, static_argnames=("n_steps", "n_circles", "stride"))
 
 
 # ------------------------------------------------------------------------------ the loop
@@ -380,12 +384,11 @@ def run_interaction(
             )  # fmt: skip
         else:
             past = now
-        robot_plan, human_plan, out = _decide(
+        robot_plan, leader_rewards, out = _decide(
             now,
             past,
             jnp.bool_(i >= horizon),
             log_beliefs,
-            jax.random.fold_in(key, i),
             model,
             settings,
             n_steps=horizon,
@@ -393,10 +396,7 @@ def run_interaction(
             stride=h.safety_stride,
         )
         log_beliefs = {k: o[1] for k, o in out.items()}
-        robot_plan, human_plan = (
-            np.asarray(robot_plan, np.float64),
-            np.asarray(human_plan, np.float64),
-        )
+        robot_plan = np.asarray(robot_plan, np.float64)
         if monitor == "full":
             box, kept = full_box, h.n_candidates
         else:
@@ -409,12 +409,34 @@ def run_interaction(
         u_r, active, values[i] = safety_filter(
             bank.values(entry), grid, dyn, rel[i], level, sim.safety_band_m, robot_plan[0]
         )
-        u_h = constant if constant is not None else human_plan[0]
+        if constant is None and i % sim.human_replan_steps == 0:
+            # the human responds to what the robot will do: its plan, or the safe control
+            seen = np.tile(u_r, (horizon, 1)) if active else robot_plan
+            human_plan = np.asarray(
+                _human_choice(
+                    now._replace(robot_plan=seen.astype(np.float32)),
+                    leader_rewards,
+                    jax.random.fold_in(key, i),
+                    model,
+                    settings["human_row"],
+                    settings["human_beta"],
+                    n_steps=horizon,
+                    n_circles=h.n_circles,
+                    stride=h.safety_stride,
+                ),
+                np.float64,
+            )
+            offset = 0
+        if constant is None:
+            u_h = human_plan[min(offset, horizon - 1)]
+            offset += 1
+        else:
+            u_h = constant
         robot_ctrls[i], human_ctrls[i], overrides[i] = u_r, u_h, active
         boxes[i], entries[i], n_kept[i] = box, entry, kept
         robot_anchor = u_r if active else robot_plan[1 % horizon]
         if constant is None:
-            human_anchor = human_plan[1 % horizon]
+            human_anchor = human_plan[min(offset, horizon - 1)]
         robot_states[i + 1] = bicycle_step(xr, u_r, dt, v_max, lr, lf)
         human_states[i + 1] = unicycle_step(xh, u_h, dt, v_max)
         if collision < 0 and footprints_overlap(

@@ -6,13 +6,16 @@ A car's state is (x, y, psi, v); the robot's is about its centre of mass (the re
 dynamics' bicycle), the human's about its centre (the unicycle).
 
 - ``roundabout``: a ring of radius R around the origin driven counter-clockwise; the merge
-  point is (R, 0). The human drives on the ring and starts 14-20 m of arc before the merge
+  point is (R, 0). The human drives on the ring and starts 26-32 m of arc before the merge
   point; the robot comes in on an entry lane that runs straight, then spirals in from 5 m
   outside the ring over the last 1 rad of the ring's angle, and continues on the ring; it
-  starts 8-14 m before the merge point, slower than the human, and wants to enter in front.
+  starts 18-24 m before the merge point, slower than the human, and wants to enter in front.
 - ``highway``: two lanes along +x, the robot's on y = 0, the human's on y = lane width
-  (the left lane). The robot starts 5-10 m ahead of the human and changes lane in front of
-  it along a half-cosine over 25 m that starts 3-8 m ahead of it; the human is faster.
+  (the left lane). The robot starts 10-16 m ahead of the human and changes lane in front of
+  it along a half-cosine over 25 m that starts 15-22 m ahead of it; the human is faster.
+
+Both scenes leave about 2 s before the cars meet: the monitors' belief needs one
+observed window (T = 2 s) before its first update.
 """
 
 from __future__ import annotations
@@ -93,13 +96,15 @@ def _roundabout_paths(radius: float) -> tuple[np.ndarray, np.ndarray, float, flo
     d = entry[1] - entry[0]
     d /= np.linalg.norm(d)
     approach = entry[0] - np.linspace(40.0, 0.0, 41)[:-1, None] * d  # straight, tangent
-    ring_after = np.linspace(0.0, np.pi, 300)[1:]
+    # the ring parts run on for 5.2 rad (about 100 m at R = 20 m): the local reference
+    # path reaches 40 m ahead of a car at the end of an 8 s interaction
+    ring_after = np.linspace(0.0, 5.2, 500)[1:]
     ring = np.stack([radius * np.cos(ring_after), radius * np.sin(ring_after)], axis=1)
     robot = _resample(np.concatenate([approach, entry, ring]))
     robot_merge = float(arc_lengths(np.concatenate([approach, entry]))[-1])
-    human_theta = np.linspace(-np.pi, np.pi, 600)
+    human_theta = np.linspace(-1.6, 4.6, 600)
     human = _resample(np.stack([radius * np.cos(human_theta), radius * np.sin(human_theta)], 1))
-    return robot, human, robot_merge, np.pi * radius
+    return robot, human, robot_merge, 1.6 * radius
 
 
 def _highway_paths(lane: float, change_at: float) -> tuple[np.ndarray, np.ndarray]:
@@ -127,8 +132,8 @@ def make_scene(name: str, sim, index: int) -> Scene:
         radius = sim.roundabout_radius_m
         robot_path, human_path, robot_merge, human_merge = _roundabout_paths(radius)
         limit = sim.roundabout_speed_limit_mps
-        robot_xy, robot_psi = point_at(robot_path, robot_merge - rng.uniform(8.0, 14.0))
-        human_xy, human_psi = point_at(human_path, human_merge - rng.uniform(14.0, 20.0))
+        robot_xy, robot_psi = point_at(robot_path, robot_merge - rng.uniform(18.0, 24.0))
+        human_xy, human_psi = point_at(human_path, human_merge - rng.uniform(26.0, 32.0))
         v_r = limit * rng.uniform(0.7, 0.85)
         v_h = limit * rng.uniform(0.85, 1.0)
         path_yaw_rate = v_h / radius
@@ -136,10 +141,10 @@ def make_scene(name: str, sim, index: int) -> Scene:
         limit = sim.highway_speed_limit_mps
         robot_x = 0.0
         robot_path, human_path = _highway_paths(
-            sim.highway_lane_width_m, robot_x + rng.uniform(3.0, 8.0)
+            sim.highway_lane_width_m, robot_x + rng.uniform(15.0, 22.0)
         )
         robot_xy, robot_psi = np.array([robot_x, 0.0]), 0.0
-        human_xy = np.array([robot_x - rng.uniform(5.0, 10.0), sim.highway_lane_width_m])
+        human_xy = np.array([robot_x - rng.uniform(10.0, 16.0), sim.highway_lane_width_m])
         human_psi = 0.0
         v_r = limit * rng.uniform(0.8, 0.9)
         v_h = limit * rng.uniform(0.9, 1.0)
