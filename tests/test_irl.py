@@ -133,6 +133,12 @@ def test_the_fit_recovers_the_weights_of_a_chooser_it_describes_exactly(rng) -> 
     assert ll_fit >= irl.mean_log_likelihood(w_true, test) - 0.01
 
 
+def test_the_best_beta_of_a_direction_is_found_by_the_scale_search(rng) -> None:
+    w_true = np.array([1.5, 0.0, 0.7, 2.0, 0.3, 1.0, 0.0])
+    phi = _softmax_chooser(rng, w_true, 3000, 30)
+    assert irl.fit_scale(w_true / 4, phi) == pytest.approx(4.0, rel=0.1)
+
+
 def test_synthetic_followers_get_weights_at_least_as_likely_as_the_true_ones() -> None:
     train = np.concatenate([_crossing(s) for s in range(10)])
     test = np.concatenate([_crossing(s) for s in range(100, 104)])

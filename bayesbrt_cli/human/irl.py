@@ -24,7 +24,7 @@ beta absorbed into the scale of w (beta = 1). The fit maximises
 
     J(w) = (1 / N) sum_n log P(obs_n | w) - (l2 / 2) |w - w0|^2,   w >= 0,
 
-which is concave (a log-sum-exp of linear functions, minus a quadratic); ``fit_weights``
+which is concave (linear minus a log-sum-exp of linear functions, minus a quadratic): ``fit_weights``
 solves it by projected Newton steps with the exact F x F Hessian (JAX autodiff) and a
 backtracking line search, in float64. Deterministic: no randomness, fixed iteration order.
 """
@@ -197,9 +197,7 @@ def fit_weights(
       window_weights: (N,) >= 0 or None (all 1).
     """
     with jax.enable_x64(True):
-        phi = jnp.asarray(np.asarray(features, dtype=np.float64))
-        n = phi.shape[0]
-        ww = jnp.ones(n) if window_weights is None else jnp.asarray(window_weights, jnp.float64)
+        phi, ww = _as_float64(features, window_weights)
         w0 = np.asarray(prior, dtype=np.float64)
         lam = jnp.float64(l2)
         args = (phi, ww, jnp.asarray(w0), lam)
@@ -237,29 +235,40 @@ def fit_weights(
         )
 
 
+def _as_float64(features, window_weights):
+    phi = jnp.asarray(np.asarray(features, dtype=np.float64))
+    n = phi.shape[0]
+    ww = jnp.ones(n) if window_weights is None else jnp.asarray(window_weights, jnp.float64)
+    return phi, ww
+
+
 def mean_log_likelihood(weights, features, window_weights=None) -> float:
     """The (weighted) mean log P(obs | w) over the windows, float64."""
     with jax.enable_x64(True):
-        phi = jnp.asarray(np.asarray(features, dtype=np.float64))
-        ww = (
-            jnp.ones(phi.shape[0])
-            if window_weights is None
-            else jnp.asarray(window_weights, jnp.float64)
-        )
+        phi, ww = _as_float64(features, window_weights)
         w = jnp.asarray(np.asarray(weights, dtype=np.float64))
         return float(_value(w, phi, ww, w, jnp.float64(0.0)))
 
 
 def fit_scale(weights, features, window_weights=None, max_scale: float = 1e3) -> float:
-    """The beta >= 0 maximising the mean log-likelihood of ``beta * weights`` (the default
-    weights' best rationality): golden-section search on log10 beta in [-3, log10
-    max_scale] (the likelihood is concave in beta), float64, deterministic."""
+    """The beta >= 0 maximising the mean log-likelihood of ``beta * weights`` (the
+    configured weights' best rationality): golden-section search on log10 beta in
+    [-3, log10 max_scale] (the likelihood is concave in beta, so unimodal in log beta),
+    float64, deterministic."""
     w = np.asarray(weights, dtype=np.float64)
+    with jax.enable_x64(True):
+        phi, ww = _as_float64(features, window_weights)
+        zero = jnp.float64(0.0)
 
-    def f(log_beta: float) -> float:
-        return mean_log_likelihood(10.0**log_beta * w, features, window_weights)
+        def f(log_beta: float) -> float:
+            scaled = jnp.asarray(10.0**log_beta * w)
+            return float(_value(scaled, phi, ww, scaled, zero))
 
-    lo, hi = -3.0, float(np.log10(max_scale))
+        return _golden_max(f, -3.0, float(np.log10(max_scale)))
+
+
+def _golden_max(f, lo: float, hi: float) -> float:
+    """10 ** argmax of a unimodal ``f`` on [lo, hi] by 60 golden-section steps."""
     r = (np.sqrt(5.0) - 1.0) / 2.0
     a, b = hi - r * (hi - lo), lo + r * (hi - lo)
     fa, fb = f(a), f(b)
