@@ -42,7 +42,7 @@ reproduce: $(STAMP)
 
 # the closed-loop simulated study (the paper's Tables I-III) on the demo bank
 simulate: $(STAMP)
-	$(BIN)/bayesbrt simulate --recipe pipelines/simulation.toml
+	$(BIN)/bayesbrt simulate --recipe pipelines/simulation.toml --out $(OUT)/simulation
 	@echo "simulate: tables in $(OUT)/simulation/tables.md, figures in $(OUT)/simulation/figures/"
 
 test: $(STAMP)
