@@ -230,3 +230,27 @@ def test_bad_simulation_config_values_are_quoted(
     )
     assert "Traceback" not in result.output
     assert load_config(None).simulation.interactions == 20
+
+
+def test_a_bad_recipe_gives_one_clear_message(tmp_path: Path) -> None:
+    recipe = tmp_path / "r.toml"
+    recipe.write_text('[simulation]\nout = "x"\n[[rows]]\nscene = "moon"\nhuman = "modeled"\n')
+    result = CliRunner().invoke(app, ["simulate", "--recipe", str(recipe)])
+    assert result.exit_code == 2 and "unknown scene 'moon'" in result.output, result.output
+    assert "Traceback" not in result.output
+
+
+def test_the_simulation_numerics_import_no_io_or_plotting_library() -> None:
+    import ast
+
+    forbidden = {"pandas", "pyarrow", "matplotlib", "typer", "tqdm", "joblib"}
+    for name in ("scenes", "humans", "robot", "loop"):
+        tree = ast.parse((REPO / "bayesbrt_cli" / "simulate" / f"{name}.py").read_text())
+        imported = {
+            (node.module if isinstance(node, ast.ImportFrom) else a.name).split(".")[0]
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Import | ast.ImportFrom)
+            for a in (node.names if isinstance(node, ast.Import) else [node])
+            if not isinstance(node, ast.ImportFrom) or node.module
+        }
+        assert not imported & forbidden, name
