@@ -234,6 +234,87 @@ def _refuse_other_config(out: Path, cfg: Config) -> None:
     )
 
 
+def _children(boxes: np.ndarray, a_levels, w_levels) -> list[list[int]]:
+    """For each box, the boxes one level narrower on exactly one side (lo < hi kept)."""
+    index = {tuple(np.round(b, 9)): k for k, b in enumerate(boxes)}
+    a = list(np.round(a_levels, 9))
+    w = list(np.round(w_levels, 9))
+    out = []
+    for b in np.round(boxes, 9):
+        ia, ja, iw, jw = a.index(b[0]), a.index(b[1]), w.index(b[2]), w.index(b[3])
+        kids = []
+        for lo_a, hi_a, lo_w, hi_w in (
+            (ia + 1, ja, iw, jw),
+            (ia, ja - 1, iw, jw),
+            (ia, ja, iw + 1, jw),
+            (ia, ja, iw, jw - 1),
+        ):
+            if lo_a < hi_a and lo_w < hi_w:
+                kids.append(index[(a[lo_a], a[hi_a], w[lo_w], w[hi_w])])
+        out.append(kids)
+    return out
+
+
+def _monotone_closure(entries: Path, boxes: np.ndarray, a_levels, w_levels) -> dict:
+    """Make the stored tubes nested: V_B <- min(V_B, V_b) for every box b inside B.
+
+    The exact value function is monotone in the human box (more human controls, a larger
+    BRT), but a non-monotone scheme (ENO2, WENO5) can break it by a few points near the
+    zero level. Taking the minimum over the narrower boxes only grows a wider box's BRT
+    (the safe side) and restores what the outward lookup relies on. Boxes are processed
+    from narrow to wide, one level step at a time, so the closure is transitive; it is
+    idempotent, so a resumed build simply runs it again. Entries that change are
+    rewritten atomically with their checksums; what changed is kept in their sidecars.
+    """
+    kids = _children(boxes, a_levels, w_levels)
+    a = list(np.round(a_levels, 9))
+    w = list(np.round(w_levels, 9))
+    width = [
+        (a.index(round(b[1], 9)) - a.index(round(b[0], 9)))
+        + (w.index(round(b[3], 9)) - w.index(round(b[2], 9)))
+        for b in boxes
+    ]
+    changed = 0
+    for k in sorted(range(len(boxes)), key=lambda i: (width[i], i)):
+        if not kids[k]:
+            continue
+        data, meta = entries / f"{k:04d}.npy", entries / f"{k:04d}.json"
+        values = np.load(data, allow_pickle=False)
+        lowest = values.copy()
+        for c in kids[k]:
+            np.minimum(lowest, np.load(entries / f"{c:04d}.npy", mmap_mode="r"), out=lowest)
+        lowered = lowest < values
+        if not lowered.any():
+            continue
+        rec = json.loads(meta.read_text())
+        closure = rec.get("closure", {"points_lowered": 0, "nesting_fixed": 0, "max_lowering": 0.0})
+        closure["points_lowered"] += int(lowered.sum())
+        closure["nesting_fixed"] += int(((lowest <= 0) & (values > 0)).sum())
+        closure["max_lowering"] = max(
+            closure["max_lowering"],
+            float((values.astype(np.float32) - lowest.astype(np.float32)).max()),
+        )
+        write_atomic(data, lambda p, v=lowest: _save_npy(p, v))
+        rec.update(
+            sha256=sha256_file(data),
+            v_min=float(lowest.min()),
+            brt_fraction=float((lowest <= 0).mean()),
+            closure=closure,
+        )
+        write_atomic(meta, lambda p, r=rec: p.write_text(json.dumps(r)))
+        changed += 1
+    records = [json.loads((entries / f"{k:04d}.json").read_text()) for k in range(len(boxes))]
+    closures = [r["closure"] for r in records if "closure" in r]
+    return {
+        "entries_lowered": len(closures),
+        "entries_rewritten_this_run": changed,
+        "points_lowered": int(sum(c["points_lowered"] for c in closures)),
+        "nesting_violations_fixed": int(sum(c["nesting_fixed"] for c in closures)),
+        "max_lowering": float(max((c["max_lowering"] for c in closures), default=0.0)),
+        "note": "V_B = min(V_B, V_b) over narrower boxes b: the BRTs nest; only grows BRTs",
+    }, records
+
+
 def _monotonicity(entries: Path, boxes: np.ndarray, tolerance: float) -> dict:
     """Nesting of the zero sets and values for every pair of boxes one level step apart."""
     pairs = 0
@@ -301,6 +382,10 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
                 done[rec["entry"]] = rec
             bar.update(len(recs))
     build_seconds = time.perf_counter() - t0
+    closure, records = _monotone_closure(
+        entries, boxes, cfg.reach.a_h_levels_mps2, cfg.reach.w_h_levels_radps
+    )
+    done = {k: records[k] for k in range(len(boxes))}
     rows = [
         {
             "entry": k,
@@ -364,6 +449,7 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
             "jax": jax.__version__,
             "devices": [str(d) for d in jax.devices()],
         },
+        "monotone_closure": closure,
         "monotonicity": _monotonicity(entries, boxes, tolerance=0.1),
     }
     calibration = _calibrate(cfg, out, boxes, progress)

@@ -17,6 +17,7 @@ from bayesbrt_cli.bank import BankError, build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.files import sha256_file
 from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.query import interpolate, lattice_boxes, outward_box, slice_area
 
@@ -294,3 +295,36 @@ def test_float64_is_selectable_and_agrees_with_float32() -> None:
         )
         assert double.dtype == np.float64
         np.testing.assert_allclose(np.asarray(double), np.asarray(single), atol=1e-4)
+
+
+def test_the_monotone_closure_lowers_a_wider_box_to_its_narrower_ones_and_is_idempotent(
+    tmp_path: Path,
+) -> None:
+    from bayesbrt_cli.bank import _monotone_closure, _monotonicity, _save_npy
+
+    a_levels, w_levels = (-1.0, 0.0, 1.0), (-0.5, 0.5)
+    boxes = lattice_boxes(a_levels, w_levels)  # full [-1, 1] first, then [-1, 0], [0, 1]
+    entries = tmp_path / "entries"
+    entries.mkdir()
+    rng = np.random.default_rng(5)
+    narrow = rng.normal(size=(4, 4, 3, 2, 2)).astype(np.float16)
+    for k, box in enumerate(boxes):
+        values = narrow - np.float16(0.5) if box[0] == -1 and box[1] == 1 else narrow
+        if k == 0:
+            values = values.copy()
+            values[1, 2, 0, 1, 1] = np.float16(3.0)  # the wide box "forgot" a point
+        _save_npy(entries / f"{k:04d}.npy", values)
+        (entries / f"{k:04d}.json").write_text(
+            json.dumps({"entry": k, "sha256": sha256_file(entries / f"{k:04d}.npy")})
+        )
+    before = _monotonicity(entries, boxes, tolerance=0.0)
+    assert before["nesting_violations"] >= 0 and not before["ok"]
+    stats, records = _monotone_closure(entries, boxes, a_levels, w_levels)
+    assert stats["entries_lowered"] == 1 and stats["points_lowered"] == 1
+    after = _monotonicity(entries, boxes, tolerance=0.0)
+    assert after["ok"] and after["nesting_violations"] == 0
+    full = np.load(entries / "0000.npy")
+    assert full[1, 2, 0, 1, 1] == narrow[1, 2, 0, 1, 1]  # the min of its narrower boxes
+    assert records[0]["sha256"] == sha256_file(entries / "0000.npy")
+    again, _ = _monotone_closure(entries, boxes, a_levels, w_levels)
+    assert again["entries_rewritten_this_run"] == 0 and again["points_lowered"] == 1
