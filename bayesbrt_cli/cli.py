@@ -140,6 +140,13 @@ def build_bank(
         f"per BRT; monotonicity {'ok' if mono['ok'] else 'VIOLATED'} ({mono['pairs_checked']} pairs, "
         f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g})"
     )
+    closure = manifest.get("monotone_closure", {})
+    if closure.get("points_lowered"):
+        typer.echo(
+            f"  monotone closure: {closure['entries_lowered']} wider entries lowered to their "
+            f"narrower ones at {closure['points_lowered']} points ({closure['nesting_violations_fixed']} "
+            f"nesting violations of the scheme fixed, largest lowering {closure['max_lowering']:.3g})"
+        )
     cal = manifest["calibration"]
     for acc in cal["entries"]:
         typer.echo(
