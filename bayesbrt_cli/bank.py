@@ -315,27 +315,27 @@ def _monotone_closure(entries: Path, boxes: np.ndarray, a_levels, w_levels) -> d
     }, records
 
 
-def _monotonicity(entries: Path, boxes: np.ndarray, tolerance: float) -> dict:
-    """Nesting of the zero sets and values for every pair of boxes one level step apart."""
+def _monotonicity(
+    entries: Path, boxes: np.ndarray, tolerance: float, a_levels=None, w_levels=None
+) -> dict:
+    """Nesting of the zero sets and values for every box and each box one level narrower
+    on one side (nesting is transitive, so these pairs cover the whole lattice)."""
+    if a_levels is None or w_levels is None:  # the levels are the boxes' distinct bounds
+        a_levels = np.unique(boxes[:, :2])
+        w_levels = np.unique(boxes[:, 2:])
+    kids = _children(boxes, a_levels, w_levels)
     pairs = 0
     nesting_violations = 0
     worst = 0.0
-    for i, wide in enumerate(boxes):
-        vi = None
-        for j, narrow in enumerate(boxes):
-            if i == j or not (
-                wide[0] <= narrow[0]
-                and narrow[1] <= wide[1]
-                and wide[2] <= narrow[2]
-                and narrow[3] <= wide[3]
-            ):
-                continue
-            if sum(a != b for a, b in zip(wide, narrow, strict=True)) != 1:
-                continue  # one side moved by one or more levels: enough to cover the lattice
-            vi = np.load(entries / f"{i:04d}.npy", mmap_mode="r") if vi is None else vi
+    for i, narrower in enumerate(kids):
+        if not narrower:
+            continue
+        vi = np.load(entries / f"{i:04d}.npy", mmap_mode="r")
+        wide_out = vi > 0
+        for j in narrower:
             vj = np.load(entries / f"{j:04d}.npy", mmap_mode="r")
-            nesting_violations += int(((vj <= 0) & (vi > 0)).sum())
-            worst = max(worst, float((vi.astype(np.float32) - vj.astype(np.float32)).max()))
+            nesting_violations += int(np.count_nonzero((vj <= 0) & wide_out))
+            worst = max(worst, float(np.max(vi - vj)))  # float16: exact sign, 2^-11 relative
             pairs += 1
     return {
         "pairs_checked": pairs,
@@ -450,7 +450,9 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
             "devices": [str(d) for d in jax.devices()],
         },
         "monotone_closure": closure,
-        "monotonicity": _monotonicity(entries, boxes, tolerance=0.1),
+        "monotonicity": _monotonicity(
+            entries, boxes, 0.1, cfg.reach.a_h_levels_mps2, cfg.reach.w_h_levels_radps
+        ),
     }
     calibration = _calibrate(cfg, out, boxes, progress)
     manifest["calibration"] = calibration
