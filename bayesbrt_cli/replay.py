@@ -435,6 +435,20 @@ def _shard_done(out: Path, k: int, run_key: str) -> bool | None:
     return keys == {run_key}
 
 
+def _tolerate_worker_memory() -> None:
+    """Inside a loky worker: loky restarts a worker whose memory grew by 300 MB (its
+    "memory leak" check); a replay worker holds compiled JAX programs and memory-mapped
+    bank entries by design, and each restart costs a recompile. Allow 4 GB."""
+    try:
+        from joblib.externals.loky import process_executor
+    except ImportError:
+        return
+    if isinstance(getattr(process_executor, "_MAX_MEMORY_LEAK_SIZE", None), int):
+        process_executor._MAX_MEMORY_LEAK_SIZE = max(
+            process_executor._MAX_MEMORY_LEAK_SIZE, 4 * 2**30
+        )
+
+
 _BANKS: dict[str, Bank] = {}  # per worker process: each bank opened once
 
 
@@ -455,6 +469,7 @@ def _run_shard(
     run_key: str,
 ) -> dict:
     """Replay one shard and write its three files atomically (results last)."""
+    _tolerate_worker_memory()
     enable_compilation_cache()
     bank = _worker_bank(bank_folder)
     steps, results, skipped = [], [], []

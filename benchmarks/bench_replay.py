@@ -7,7 +7,8 @@ Ingests DIR (default: the shared real recordings if present, else the embedded s
 builds or reuses the bank of FILE (default configs/demo.toml) under benchmarks/_work/, and
 replays up to N interactions per scenario twice: cold (fresh processes, JAX compiling)
 and warm (rerun into a fresh folder). Prints interaction-steps per second, seconds per 200
-interactions and the peak resident memory of the parent and of the worker processes.
+interactions and the peak resident memory of all processes together and of the largest
+(sampled every 0.2 s with psutil, which the dask extra installs).
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import shutil
+import threading
 import time
 from pathlib import Path
 
@@ -30,6 +31,41 @@ from bayesbrt_cli.replay import replay
 REPO = Path(__file__).resolve().parents[1]
 WORK = REPO / "benchmarks" / "_work"
 REAL = REPO.parent / "shared" / "data" / "interaction"
+
+
+class PeakMemory:
+    """Samples the resident memory of this process and all its descendants (the loky
+    workers stay alive between runs, so getrusage cannot see them) every 0.2 s."""
+
+    def __init__(self) -> None:
+        self.total = 0.0
+        self.largest = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        try:
+            import psutil  # installed with the dask extra (distributed needs it)
+        except ImportError:
+            return
+        me = psutil.Process()
+        while not self._stop.wait(0.2):
+            rss = []
+            for p in [me, *me.children(recursive=True)]:
+                try:
+                    rss.append(p.memory_info().rss / 2**30)
+                except psutil.Error:
+                    pass
+            self.total = max(self.total, sum(rss))
+            self.largest = max(self.largest, max(rss, default=0.0))
+
+    def __enter__(self) -> PeakMemory:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def main() -> None:
@@ -68,7 +104,8 @@ def main() -> None:
         out = WORK / f"replay_{label}"
         shutil.rmtree(out, ignore_errors=True)
         t0 = time.perf_counter()
-        s = replay(ing, bank, out, cfg, n_jobs=args.n_jobs, limit=args.limit, progress=False)
+        with PeakMemory() as peak:
+            s = replay(ing, bank, out, cfg, n_jobs=args.n_jobs, limit=args.limit, progress=False)
         seconds = time.perf_counter() - t0
         results = pd.read_parquet(out / "results.parquet")
         per = results.drop_duplicates("interaction_id")
@@ -80,9 +117,9 @@ def main() -> None:
             "interaction_steps": steps,
             "interaction_steps_per_s": round(steps / seconds, 1),
             "seconds_per_200_interactions": round(seconds / max(s.n_replayed, 1) * 200, 1),
+            "peak_rss_all_processes_gib": round(peak.total, 2),
+            "peak_rss_largest_process_gib": round(peak.largest, 2),
         }
-    peak_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
-    peak_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024**2
     print(
         json.dumps(
             {
@@ -92,8 +129,6 @@ def main() -> None:
                 "n_jobs": args.n_jobs,
                 "limit_per_scenario": args.limit,
                 **timings,
-                "peak_rss_parent_gib": round(peak_self, 2),
-                "peak_rss_largest_worker_gib": round(peak_children, 2),
                 "machine": platform.platform(),
             },
             indent=2,
