@@ -6,7 +6,8 @@ Layout of a bank folder::
                          timings, machine, the monotonicity check, the storage error bound
     index.parquet        entry, a_lo, a_hi, w_lo, w_hi (m/s^2, rad/s), file, sha256,
                          v_min, v_max, brt_fraction
-    entries/NNNN.npy     V at the horizon, float16, shape = grid (memory-mappable, no pickle)
+    entries/NNNN.npy     V at the horizon, float16, stored as (psi, vR, vH, px, py) so that
+                         (px, py) slices are contiguous (memory-mappable, no pickle)
     entries/NNNN.json    that entry's checksum and range, written after it (resume marker)
 
 Storage: float16 keeps the sign of every value (the BRT {V <= 0} is exactly that of the
@@ -34,7 +35,12 @@ from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import BayesbrtError, UsageError
 from bayesbrt_cli.files import sha256_file, write_atomic
 
-BANK_FORMAT = "bayesbrt-bank/1"
+BANK_FORMAT = "bayesbrt-bank/2"
+# entries are stored with the (px, py) plane innermost, so that a slice (the BRT's area at
+# a (psi, vR, vH), read at every replay step) is 8 contiguous blocks instead of a stride
+# through the whole file; Bank.values returns the logical (px, py, psi, vR, vH) view
+DISK_ORDER = (2, 3, 4, 0, 1)  # logical axes in the order they are stored
+LOGICAL_ORDER = tuple(int(i) for i in np.argsort(DISK_ORDER))  # stored -> logical
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
 MAX_BATCH = 8  # members per compiled batch: batching gains little beyond (FACTS.md), and
 # smaller batches let the progress bar move and a killed build lose less
@@ -97,7 +103,7 @@ def _entry_done(entries: Path, k: int) -> dict | None:
     meta, data = entries / f"{k:04d}.json", entries / f"{k:04d}.npy"
     try:
         info = json.loads(meta.read_text())
-        if info.get("sha256") == sha256_file(data):
+        if info.get("format") == BANK_FORMAT and info.get("sha256") == sha256_file(data):
             return info
     except (OSError, ValueError):
         pass
@@ -126,11 +132,12 @@ def _solve_batch(
     seconds = (time.perf_counter() - t0) / len(ids)
     out = []
     for j, k in enumerate(ids):
-        v = values[j].astype(np.float16)
+        v = np.ascontiguousarray(values[j].astype(np.float16).transpose(DISK_ORDER))
         data = entries / f"{k:04d}.npy"
         write_atomic(data, lambda p, v=v: _save_npy(p, v))
         rec = {
             "entry": k,
+            "format": BANK_FORMAT,
             "sha256": sha256_file(data),
             "v_min": float(values[j].min()),
             "v_max": float(values[j].max()),
@@ -190,8 +197,10 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
             )  # fmt: skip
             reference = np.asarray(values)[0].astype(np.float32)
             write_atomic(path, lambda p, v=reference: _save_npy(p, v))
-        bank_values = np.load(out / "entries" / f"{k:04d}.npy", allow_pickle=False).astype(
-            np.float32
+        bank_values = (
+            np.load(out / "entries" / f"{k:04d}.npy", allow_pickle=False)
+            .transpose(LOGICAL_ORDER)
+            .astype(np.float32)
         )
         acc = accuracy_against_reference(
             bank_values, grid, reference, ref_grid, r.calibration_coverage
@@ -433,6 +442,9 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
         "entries": len(boxes),
         "storage": {
             "dtype": "float16",
+            "axis_order_on_disk": [
+                ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"][i] for i in DISK_ORDER
+            ],
             "relative_error_bound": 2.0**-11,
             "note": "sign of V preserved exactly",
         },
@@ -509,7 +521,9 @@ class Bank:
                 raise BankError(
                     f"{path}: checksum mismatch, the entry is corrupted; rerun build-bank to rebuild it"
                 )
-            self._cache[entry] = np.load(path, mmap_mode="r", allow_pickle=False)
+            self._cache[entry] = np.load(path, mmap_mode="r", allow_pickle=False).transpose(
+                LOGICAL_ORDER
+            )
         return self._cache[entry]
 
     def value_at(self, entry: int, states) -> np.ndarray:
@@ -540,7 +554,10 @@ def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
     except (OSError, ValueError, pa.ArrowException) as err:
         raise BankError(f"{folder}: not a complete bank ({err}); run build-bank") from None
     if manifest.get("format") != BANK_FORMAT:
-        raise BankError(f"{folder}: unknown bank format {manifest.get('format')!r}")
+        raise BankError(
+            f"{folder}: bank format {manifest.get('format')!r}, this version reads {BANK_FORMAT!r}; "
+            "rerun build-bank on it (its entries are rebuilt in the current format)"
+        )
     if cfg is not None and manifest["config_hash"] != bank_config_hash(cfg):
         _refuse_other_config(folder, cfg)
     boxes = np.stack([index[c] for c in ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")], 1)

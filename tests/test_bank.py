@@ -182,7 +182,7 @@ def test_bank_info_prints_the_manifest_and_draws_a_slice(tiny_bank: Path, tmp_pa
         app, ["bank-info", str(tiny_bank), "--plot", str(tmp_path / "s.png")]
     )
     assert result.exit_code == 0, result.output
-    assert '"format": "bayesbrt-bank/1"' in result.output
+    assert '"format": "bayesbrt-bank/2"' in result.output
     assert (tmp_path / "s.png").stat().st_size > 10_000
 
 
@@ -328,3 +328,34 @@ def test_the_monotone_closure_lowers_a_wider_box_to_its_narrower_ones_and_is_ide
     assert records[0]["sha256"] == sha256_file(entries / "0000.npy")
     again, _ = _monotone_closure(entries, boxes, a_levels, w_levels)
     assert again["entries_rewritten_this_run"] == 0 and again["points_lowered"] == 1
+
+
+def test_entries_are_stored_with_the_slice_plane_contiguous_and_read_back_logically(
+    tiny_bank: Path,
+) -> None:
+    bank = load_bank(tiny_bank)
+    shape = tuple(bank.manifest["grid"]["shape"])
+    stored = np.load(tiny_bank / "entries" / "0000.npy", mmap_mode="r")
+    assert stored.shape == (shape[2], shape[3], shape[4], shape[0], shape[1])
+    assert stored.flags["C_CONTIGUOUS"]
+    logical = bank.values(0)
+    assert logical.shape == shape
+    np.testing.assert_array_equal(logical[3, 5, 2, 1, 4], stored[2, 1, 4, 3, 5])
+    # interpolation reads the strided view without copying it and agrees with a copy
+    states = np.array([[1.3, -2.2, 0.4, 3.1, 6.7], [-5.0, 4.0, -2.9, 9.0, 0.5]])
+    np.testing.assert_array_equal(
+        interpolate(logical, bank.grid, states),
+        interpolate(np.ascontiguousarray(logical), bank.grid, states),
+    )
+
+
+def test_a_bank_of_an_older_format_is_refused_with_how_to_fix_it(
+    tiny_bank: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "bank"
+    shutil.copytree(tiny_bank, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["format"] = "bayesbrt-bank/1"
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(BankError, match="rerun build-bank"):
+        load_bank(out)

@@ -87,13 +87,14 @@ def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarra
     the grid). States beyond the px, py extent are outside every BRT: +inf."""
     idx, wts, outside = _corners(grid, states)
     out = np.zeros(idx.shape[0])
-    flat = np.asarray(values).reshape(-1)
-    strides = np.array([int(np.prod(grid.shape[i + 1 :])) for i in range(grid.ndim)])
+    axes = np.arange(grid.ndim)
     for corner in itertools.product((0, 1), repeat=grid.ndim):
         c = np.array(corner)
-        pos = (idx[:, np.arange(grid.ndim), c] * strides).sum(1)
-        w = wts[:, np.arange(grid.ndim), c].prod(1)
-        out += w * flat[pos].astype(np.float64)
+        # index per axis: works on any strided view (a bank entry is stored transposed)
+        # without copying it
+        at = tuple(idx[:, axes, c].T)
+        w = wts[:, axes, c].prod(1)
+        out += w * np.asarray(values[at], dtype=np.float64)
     out[outside] = np.inf
     return out
 
