@@ -38,8 +38,10 @@ class PeakMemory:
     workers stay alive between runs, so getrusage cannot see them) every 0.2 s."""
 
     def __init__(self) -> None:
-        self.total = 0.0
+        self.total = 0.0  # RSS summed: shared pages (the memory-mapped bank) counted twice
         self.largest = 0.0
+        self.pss = 0.0  # proportional set size summed: shared pages split between processes
+        self.anonymous = 0.0  # USS summed: memory private to the processes
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -50,14 +52,19 @@ class PeakMemory:
             return
         me = psutil.Process()
         while not self._stop.wait(0.2):
-            rss = []
+            rss, pss, uss = [], [], []
             for p in [me, *me.children(recursive=True)]:
                 try:
-                    rss.append(p.memory_info().rss / 2**30)
+                    info = p.memory_full_info()
                 except psutil.Error:
-                    pass
+                    continue
+                rss.append(info.rss / 2**30)
+                pss.append(getattr(info, "pss", info.rss) / 2**30)
+                uss.append(getattr(info, "uss", info.rss) / 2**30)
             self.total = max(self.total, sum(rss))
             self.largest = max(self.largest, max(rss, default=0.0))
+            self.pss = max(self.pss, sum(pss))
+            self.anonymous = max(self.anonymous, sum(uss))
 
     def __enter__(self) -> PeakMemory:
         self._thread.start()
@@ -119,6 +126,8 @@ def main() -> None:
             "seconds_per_200_interactions": round(seconds / max(s.n_replayed, 1) * 200, 1),
             "peak_rss_all_processes_gib": round(peak.total, 2),
             "peak_rss_largest_process_gib": round(peak.largest, 2),
+            "peak_pss_all_processes_gib": round(peak.pss, 2),
+            "peak_uss_all_processes_gib": round(peak.anonymous, 2),
         }
     print(
         json.dumps(
