@@ -78,9 +78,9 @@ def unmodeled_controls(sim, path_yaw_rate: float, rng: np.random.Generator) -> n
     return np.array([accel, yaw_rate])
 
 
-def follower_rewards(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int):
-    """(K,) the follower's R_H of every human candidate against ``frame.robot_plan`` (the
-    game's follower row, without the rest of the game)."""
+def human_candidate_rewards(frame: Frame, model: Model, n_steps: int):
+    """The human's candidates (K, H, 2), their unicycle rollouts (K, H + 1, 4) and their
+    own rewards without the safety term (K,)."""
     dt, hp = model.dt, model.human_reward
     uh = human_candidates(frame, model, n_steps)
     xh = jax.vmap(unicycle_rollout, in_axes=(None, 0, None, None))(
@@ -96,6 +96,14 @@ def follower_rewards(frame: Frame, model: Model, n_steps: int, n_circles: int, s
         hp,
         dt,
     )
+    return uh, xh, own
+
+
+def follower_rewards(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int):
+    """(K,) the follower's R_H of every human candidate against ``frame.robot_plan`` (the
+    game's follower row, without the rest of the game)."""
+    dt, hp = model.dt, model.human_reward
+    _, xh, own = human_candidate_rewards(frame, model, n_steps)
     xp, _ = bicycle_rollout(
         frame.robot_state, frame.robot_plan, dt, model.v_max, model.lr, model.lf
     )

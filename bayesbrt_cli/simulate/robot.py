@@ -28,9 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover, unicycle_rollout
-from bayesbrt_cli.human.game import Frame, Model, human_candidates, robot_candidates
+from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover
+from bayesbrt_cli.human.game import Frame, Model, robot_candidates
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.simulate.humans import human_candidate_rewards
 
 __all__ = ["plan", "safety_filter"]
 
@@ -53,20 +54,7 @@ def plan(frame: Frame, model: Model, beta, n_steps: int, n_circles: int, stride:
     own_r = own_rewards(
         frame.robot_state[:2], xr, ur[..., 0], wr, frame.robot_control[0], frame.robot_path, rp, dt
     )
-    uh = human_candidates(frame, model, n_steps)
-    xh = jax.vmap(unicycle_rollout, in_axes=(None, 0, None, None))(
-        frame.human_state, uh, dt, model.v_max
-    )
-    own_h = own_rewards(
-        frame.human_state[:2],
-        xh,
-        uh[..., 0],
-        uh[..., 1],
-        frame.human_control[0],
-        frame.human_path,
-        hp,
-        dt,
-    )
+    _, xh, own_h = human_candidate_rewards(frame, model, n_steps)
     pen = pairwise_safety(xh, h_cover, xr, r_cover, hp, dt, stride)  # (K, Kr)
     follower = jax.nn.softmax(beta * (own_h[:, None] - hp.weights[SAFETY] * pen), axis=0)
     expected = own_r - rp.weights[SAFETY] * jnp.sum(follower * pen, axis=0)
