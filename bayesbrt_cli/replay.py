@@ -144,24 +144,19 @@ def _skip_reason(data: InteractionData, horizon_steps: int) -> str | None:
 
 
 def _trajectory(data: InteractionData, frame_period_s: float):
+    import dataclasses
+
     from bayesbrt_cli.monitors import PairTrajectory
 
-    f = data.frames
+    # the trajectory's per-frame fields are named as the frames' columns
+    per_frame = {
+        f.name: data.frames[f.name]
+        for f in dataclasses.fields(PairTrajectory)
+        if f.name in data.frames
+    }
     return PairTrajectory(
         frame_period_s=frame_period_s,
-        robot_x_m=f["robot_x_m"],
-        robot_y_m=f["robot_y_m"],
-        robot_psi_rad=f["robot_psi_rad"],
-        robot_speed_mps=f["robot_speed_mps"],
-        robot_accel_mps2=f["robot_accel_mps2"],
-        robot_yaw_rate_radps=f["robot_yaw_rate_radps"],
-        robot_steer_rad=f["robot_steer_rad"],
-        human_x_m=f["human_x_m"],
-        human_y_m=f["human_y_m"],
-        human_psi_rad=f["human_psi_rad"],
-        human_speed_mps=f["human_speed_mps"],
-        human_accel_mps2=f["human_accel_mps2"],
-        human_yaw_rate_radps=f["human_yaw_rate_radps"],
+        **per_frame,
         robot_path_xy_m=data.robot_path_xy_m,
         human_path_xy_m=data.human_path_xy_m,
         robot_length_m=data.robot_size_m[0],
