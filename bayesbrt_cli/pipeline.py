@@ -162,16 +162,18 @@ def run_pipeline(
     recipe: Recipe, progress: bool = True, echo: Callable[[str], None] = print
 ) -> dict:
     """Run the stages in order, skipping current ones. Returns the output folders."""
-    from bayesbrt_cli.bank import bank_config_hash, build_bank
-    from bayesbrt_cli.interaction.ingest import ingest
-    from bayesbrt_cli.replay import replay, replay_config_hash
+    from bayesbrt_cli.bank import BANK_FORMAT, bank_config_hash, build_bank
+    from bayesbrt_cli.interaction.ingest import SCHEMA_VERSION, ingest
+    from bayesbrt_cli.replay import REPLAY_FORMAT, replay, replay_config_hash
     from bayesbrt_cli.report.stage import report
 
     cfg, opts, out = recipe.cfg, recipe.options, recipe.out
     dirs = {s: out / s for s in STAGES}
 
+    # each key holds the stage's output format too: a new format makes the stage rerun
     ingest_key = _key(
         "ingest",
+        SCHEMA_VERSION,
         _fingerprint(recipe.ingest_paths, (".csv",)),
         _fingerprint((recipe.maps,), (".osm",)) if recipe.maps else None,
         cfg.section_hash("vehicle", "ingest"),
@@ -198,7 +200,7 @@ def run_pipeline(
         echo(f"run: ingest wrote {summary.report['totals']['interactions']} interactions")
         _stamp(dirs["ingest"], ingest_key)
 
-    bank_key = _key("bank", bank_config_hash(cfg))
+    bank_key = _key("bank", BANK_FORMAT, bank_config_hash(cfg))
     if _stamp_ok(dirs["bank"], bank_key, ("manifest.json", "index.parquet")):
         echo(f"run: bank is current ({dirs['bank']})")
     else:
@@ -211,7 +213,7 @@ def run_pipeline(
         _stamp(dirs["bank"], bank_key)
 
     r = opts["replay"]
-    replay_key = _key("replay", ingest_key, bank_key, replay_config_hash(cfg), r)
+    replay_key = _key("replay", REPLAY_FORMAT, ingest_key, bank_key, replay_config_hash(cfg), r)
     if _stamp_ok(dirs["replay"], replay_key, ("results.parquet", "manifest.json")):
         echo(f"run: replay is current ({dirs['replay']})")
     else:

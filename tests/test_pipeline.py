@@ -105,3 +105,18 @@ def test_the_shipped_recipes_are_valid(tmp_path: Path, monkeypatch: pytest.Monke
     for name in ("demo", "real", "paper"):
         recipe = load_recipe(REPO / "pipelines" / f"{name}.toml", data=tmp_path)
         assert recipe.ingest_paths and recipe.cfg is not None
+
+
+def test_a_new_bank_format_reruns_the_bank_stage(
+    recipe_file: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import bayesbrt_cli.bank as bank_module
+
+    recipe = load_recipe(recipe_file, data=SAMPLE)
+    run_pipeline(recipe, progress=False, echo=lambda line: None)  # everything current
+    monkeypatch.setattr(bank_module, "BANK_FORMAT", "bayesbrt-bank/test")
+    said: list[str] = []
+    run_pipeline(recipe, progress=False, echo=said.append)
+    assert any("ingest is current" in line for line in said), said
+    assert not any("bank is current" in line for line in said), said  # rebuilt, then replayed
+    assert not any("replay is current" in line for line in said), said
