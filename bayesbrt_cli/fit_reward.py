@@ -103,11 +103,11 @@ def _skip_reason(frames: dict, horizon_steps: int) -> str | None:
 def _windows(data, cfg: Config, n_steps: int, stride: int):
     """The Frame fields (numpy, leading axis the windows) of one interaction's windows, or
     None if it has none with only valid frames."""
-    from bayesbrt_cli.monitors import _frames_of
+    from bayesbrt_cli.monitors import frames_of
     from bayesbrt_cli.replay import _trajectory
 
     traj = _trajectory(data, cfg.ingest.frame_period_s)
-    frames, window_ok = _frames_of(traj, cfg, n_steps)
+    frames, window_ok = frames_of(traj, cfg, n_steps)
     n_games = traj.n_frames - n_steps
     starts = np.arange(0, n_games, stride)
     starts = starts[window_ok[starts]]
@@ -207,7 +207,7 @@ def fit_reward(
     """
     from tqdm.auto import tqdm
 
-    from bayesbrt_cli.monitors import _model, horizon_steps
+    from bayesbrt_cli.monitors import cached_model, horizon_steps
     from bayesbrt_cli.replay import _interaction_data, _path_lookup, _read_frames, load_interactions
 
     t0 = time.perf_counter()
@@ -257,7 +257,7 @@ def fit_reward(
             f"{len(skipped)} without a window"
         )
 
-    model = _model(cfg, period)
+    model = cached_model(cfg, period)
     phi = {h: _features(windows[h], model, cfg, n_steps, progress) for h in (False, True)}
     for h in (False, True):
         bad = ~np.all(np.isfinite(phi[h]), axis=(1, 2))

@@ -50,7 +50,12 @@ __all__ = [
     "MONITORS",
     "MonitorTrace",
     "PairTrajectory",
+    "belief_settings",
+    "cached_model",
+    "frames_of",
     "horizon_steps",
+    "model_specs",
+    "monitor_step",
     "monitor_trace",
     "replay_frames",
 ]
@@ -150,7 +155,7 @@ def _bucket(n: int) -> int:
     return size
 
 
-def _frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
+def frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
     """The batched :class:`Frame` of every game (padded to a bucket) and which observed
     windows hold only valid frames."""
     h = cfg.human
@@ -221,7 +226,7 @@ def _frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
 # ------------------------------------------------------------------------------- JAX side
 
 
-def _monitor_step(log_b, past, now, settings, rows, betas):
+def monitor_step(log_b, past, now, settings, rows, betas):
     """Update on the past game's observed window, predict from the present game."""
     past_rewards, past_obs, valid = past
     now_rewards, now_bounds = now
@@ -248,26 +253,30 @@ def _trace(
     n_scan = n_games - n_steps
     past = (games.rewards[:n_scan], games.observed[:n_scan], window_ok[:n_scan])
     now = (games.rewards[n_steps:], games.bounds[n_steps:])
-    specs = {
-        "bayes": ((LEADER, FOLLOWER), settings["betas"]),
-        "lambda_only": ((LEADER, FOLLOWER), settings["lambda_beta"]),
-        "beta_no_game": ((ISOLATED,), settings["betas"]),
-    }
     out = {}
-    for name, (rows, betas) in specs.items():
-        rows = jnp.asarray(rows)
+    for name, (rows, betas) in model_specs(settings).items():
         n_comp = rows.shape[0] * betas.shape[0]
         init = jnp.full((n_comp,), -jnp.log(float(n_comp)))
 
         def body(log_b, xs, rows=rows, betas=betas):
             p, n = xs
-            return _monitor_step(log_b, p, n, settings, rows, betas)
+            return monitor_step(log_b, p, n, settings, rows, betas)
 
         _, out[name] = jax.lax.scan(body, init, (past, now))
     return out
 
 
-def _settings(cfg: Config) -> dict:
+def model_specs(settings) -> dict:
+    """Each model monitor's game rows and beta set: monitor -> (rows, betas)."""
+    return {
+        "bayes": (jnp.asarray((LEADER, FOLLOWER)), settings["betas"]),
+        "lambda_only": (jnp.asarray((LEADER, FOLLOWER)), settings["lambda_beta"]),
+        "beta_no_game": (jnp.asarray((ISOLATED,)), settings["betas"]),
+    }
+
+
+def belief_settings(cfg: Config) -> dict:
+    """The belief's and the pruning's settings as JAX scalars and arrays (traced values)."""
     h = cfg.human
     return {
         "betas": jnp.asarray(h.betas, jnp.float32),
@@ -284,7 +293,7 @@ def _settings(cfg: Config) -> dict:
 _MODELS: dict[tuple[str, float], Model] = {}
 
 
-def _model(cfg: Config, dt: float) -> Model:
+def cached_model(cfg: Config, dt: float) -> Model:
     key = (cfg.hash, float(dt))
     if key not in _MODELS:
         _MODELS[key] = model_from_config(cfg, dt)
@@ -343,12 +352,12 @@ def monitor_trace(traj: PairTrajectory, cfg: Config, monitors: tuple[str, ...]) 
     wanted_models = [m for m in monitors if m in MODEL_MONITORS]
     results = None
     if wanted_models and n > 0:
-        frame, window_ok = _frames_of(traj, cfg, n_steps)
+        frame, window_ok = frames_of(traj, cfg, n_steps)
         results = _trace(
             frame,
             window_ok,
-            _model(cfg, traj.frame_period_s),
-            _settings(cfg),
+            cached_model(cfg, traj.frame_period_s),
+            belief_settings(cfg),
             n_steps=n_steps,
             n_circles=cfg.human.n_circles,
             stride=cfg.human.safety_stride,

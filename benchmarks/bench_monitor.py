@@ -29,9 +29,9 @@ from bayesbrt_cli.human.game import FOLLOWER, LEADER, game
 from bayesbrt_cli.monitors import (
     MONITORS,
     PairTrajectory,
-    _frames_of,
-    _model,
-    _settings,
+    belief_settings,
+    cached_model,
+    frames_of,
     monitor_trace,
 )
 
@@ -69,8 +69,8 @@ def bench_step(cfg: Config) -> float:
     h = cfg.human
     n_steps = round(h.horizon_s / 0.1)
     traj = synthetic_pair(80, np.random.default_rng(0))
-    frames, _ = _frames_of(traj, cfg, n_steps)
-    model, settings = _model(cfg, 0.1), _settings(cfg)
+    frames, _ = frames_of(traj, cfg, n_steps)
+    model, settings = cached_model(cfg, 0.1), belief_settings(cfg)
     rows = jnp.asarray((LEADER, FOLLOWER))
     past_game = jax.jit(lambda f: game(f, model, n_steps, h.n_circles, h.safety_stride))(
         jax.tree.map(lambda a: jnp.asarray(a[0]), frames)

@@ -27,7 +27,7 @@ from bayesbrt_cli.human import irl
 from bayesbrt_cli.human.game import FOLLOWER
 from bayesbrt_cli.human.synthetic import _one_game, simulate_crossing
 from bayesbrt_cli.interaction.ingest import ingest
-from bayesbrt_cli.monitors import PairTrajectory, _frames_of, _model, horizon_steps
+from bayesbrt_cli.monitors import PairTrajectory, cached_model, frames_of, horizon_steps
 from tests.conftest import real_data_path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,9 +48,9 @@ STAGE_CFG = dataclasses.replace(
 
 def _features(cfg: Config, traj: PairTrajectory) -> np.ndarray:
     n_steps = horizon_steps(cfg, traj.frame_period_s)
-    frames, ok = _frames_of(traj, cfg, n_steps)
+    frames, ok = frames_of(traj, cfg, n_steps)
     phi = irl.batch_features(
-        frames, _model(cfg, traj.frame_period_s), n_steps, cfg.human.n_circles, 2
+        frames, cached_model(cfg, traj.frame_period_s), n_steps, cfg.human.n_circles, 2
     )
     n = traj.n_frames - n_steps
     return np.asarray(phi)[:n][ok[:n]]
@@ -77,8 +77,8 @@ def _crossing(seed: int) -> np.ndarray:
 def test_the_features_times_any_weights_are_the_games_follower_rewards() -> None:
     traj = _simulated(0)
     n_steps = horizon_steps(SCENE_CFG, 0.1)
-    frames, _ = _frames_of(traj, SCENE_CFG, n_steps)
-    model = _model(SCENE_CFG, 0.1)
+    frames, _ = frames_of(traj, SCENE_CFG, n_steps)
+    model = cached_model(SCENE_CFG, 0.1)
     frame = jax.tree.map(lambda a: a[4], frames)
     phi = np.asarray(irl.batch_features(frames, model, n_steps, 3, 2))[4]
     assert phi.shape == (SCENE_CFG.human.n_candidates + 1, 7)

@@ -40,18 +40,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from bayesbrt_cli.errors import UsageError
-from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human.choice import circle_cover
 from bayesbrt_cli.human.game import (
     FOLLOWER,
-    ISOLATED,
     LEADER,
     Frame,
     Model,
     game,
-    model_from_config,
 )
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.monitors import belief_settings, cached_model, model_specs, monitor_step
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import plan, safety_filter
 from bayesbrt_cli.simulate.scenes import Scene, local_path
@@ -183,7 +181,7 @@ def footprints_overlap(robot, human, length_r, width_r, length_h, width_h) -> bo
 def scene_model(cfg, scene: Scene) -> Model:
     """The human model's arrays with the scene's speed limit in both rewards (traced, so
     scenes share one compiled program)."""
-    model = _base_model(cfg)
+    model = cached_model(cfg, cfg.ingest.frame_period_s)
     limit = jnp.float32(scene.speed_limit_mps)
     return model._replace(
         human_reward=model.human_reward._replace(speed_limit=limit),
@@ -191,37 +189,13 @@ def scene_model(cfg, scene: Scene) -> Model:
     )
 
 
-_MODELS: dict[str, Model] = {}
-
-
-def _base_model(cfg) -> Model:
-    if cfg.hash not in _MODELS:
-        _MODELS[cfg.hash] = model_from_config(cfg, cfg.ingest.frame_period_s)
-    return _MODELS[cfg.hash]
-
-
 def _settings(cfg, human: HumanType) -> dict:
-    h = cfg.human
+    """The monitors' belief settings plus the planner's and the simulated human's."""
     return {
+        **belief_settings(cfg),
         "planner_beta": jnp.float32(cfg.simulation.planner_beta),
         "human_row": jnp.int32(FOLLOWER if human.row is None else human.row),
         "human_beta": jnp.float32(human.beta),
-        "betas": jnp.asarray(h.betas, jnp.float32),
-        "lambda_beta": jnp.asarray([h.lambda_only_beta], jnp.float32),
-        "epsilon": jnp.float32(h.epsilon),
-        "cumulative": jnp.bool_(h.prune_rule == "cumulative"),
-        "mass": jnp.float32(h.cumulative_mass),
-        "mixing_weight": jnp.float32(0.0 if h.mixing == "none" else h.mixing_weight),
-        "mix_previous": jnp.bool_(h.mixing == "previous"),
-        "full_box": jnp.asarray(cfg.reach.full_box, jnp.float32),
-    }
-
-
-def _specs(settings):
-    return {
-        "bayes": (jnp.asarray((LEADER, FOLLOWER)), settings["betas"]),
-        "lambda_only": (jnp.asarray((LEADER, FOLLOWER)), settings["lambda_beta"]),
-        "beta_no_game": (jnp.asarray((ISOLATED,)), settings["betas"]),
     }
 
 
@@ -248,21 +222,13 @@ def _decide(
     g_now = game(now, model, n_steps, n_circles, stride)
     g_past = game(past, model, n_steps, n_circles, stride)
     out = {}
-    for name, (rows, betas) in _specs(settings).items():
-        log_b = log_beliefs[name]
-        log_lik = bl.log_likelihoods(g_past.rewards[rows], g_past.observed[rows], betas)
-        log_prior = jnp.full_like(log_b, -jnp.log(log_b.shape[0]))
-        log_b = bl.update(
-            log_b,
-            log_lik,
-            log_prior,
-            settings["mixing_weight"],
-            settings["mix_previous"],
-            past_valid,
+    past_game = (g_past.rewards, g_past.observed, past_valid)
+    now_game = (g_now.rewards, g_now.bounds)
+    for name, (rows, betas) in model_specs(settings).items():
+        log_b, (box, _, n_kept) = monitor_step(
+            log_beliefs[name], past_game, now_game, settings, rows, betas
         )
-        log_p = bl.log_marginal(log_b, g_now.rewards[rows], betas)
-        kept = bl.prune(log_p, settings["epsilon"], settings["cumulative"], settings["mass"])
-        out[name] = (bl.bounds_of(g_now.bounds, kept, settings["full_box"]), log_b, jnp.sum(kept))
+        out[name] = (box, log_b, n_kept)
     return robot_plan, g_now.rewards[LEADER], out
 
 
