@@ -56,8 +56,10 @@ def report_path(out_toml: Path) -> Path:
 
 
 def _pair_key(row) -> str:
+    """The unordered pair of cars; the recording by file name, not path, so that the
+    split does not depend on where the data lie."""
     a, b = sorted((int(row.robot_track_id), int(row.human_track_id)))
-    return f"{row.scenario}|{row.source_file}|{int(row.case_id)}|{a}-{b}"
+    return f"{row.scenario}|{Path(row.source_file).name}|{int(row.case_id)}|{a}-{b}"
 
 
 def split_pairs(rows: pd.DataFrame, holdout_fraction: float, seed: int) -> pd.Series:
