@@ -158,3 +158,55 @@ def test_neighbouring_lanes_never_meet() -> None:
     b, tb = _straight(-5, 3.5, 0, 6, 100)
     rel = classify_paths(a, ta, b, tb, 1.5, math.radians(30), 8)
     assert rel.path_class == "none" and math.isnan(rel.pet_s)
+
+
+def _scene_tracks():
+    """Tracks of the scenes above plus a standstill and a U-turn: (xy (N, 2), t (N,))."""
+    ramp_in, t_in = _straight(-30 * math.cos(math.radians(30)), -15, math.radians(30), 8, 38)
+    ramp_on, t_on = _straight(ramp_in[-1, 0] + 0.8, 0, 0, 8, 60, t0=t_in[-1] + DT)
+    ramp_on[:, 1] = 0.0
+    out, t_out = _straight(10, 1, 0, 4, 60)
+    back, t_back = _straight(out[-1, 0], 2.5, math.pi, 4, 60, t0=t_out[-1] + DT)
+    return [
+        _straight(0, 0, 0, 6, 150),
+        _straight(-9, 0, 0, 6, 150),
+        _straight(-30, 0, 0, 5, 120),
+        _straight(0, -40, math.pi / 2, 5, 140),
+        _straight(-40, 0, 0, 8, 120),
+        (np.vstack([ramp_in, ramp_on]), np.concatenate([t_in, t_on])),
+        _straight(-5, 3.5, 0, 6, 100),
+        _straight(3, 0.5, 0, 0, 50),  # standing still: one resampled point
+        (np.vstack([out, back]), np.concatenate([t_out, t_back])),
+    ]
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_batched_path_relations_equal_the_one_pair_version(seed: int) -> None:
+    from bayesbrt_cli.interaction.pairs import (
+        PATH_CLASSES,
+        classify_path_pairs,
+        resample_tracks,
+        resample_tracks_flat,
+    )
+
+    rng = np.random.default_rng(seed)
+    tracks = [(xy + rng.normal(0, 0.3, xy.shape), t) for xy, t in _scene_tracks()]
+    lengths = np.array([xy.shape[0] for xy, _ in tracks])
+    starts = np.cumsum(lengths) - lengths
+    x = np.concatenate([xy[:, 0] for xy, _ in tracks])
+    y = np.concatenate([xy[:, 1] for xy, _ in tracks])
+    t = np.concatenate([tt for _, tt in tracks])
+    flat = resample_tracks_flat(x, y, starts, lengths, 1.0, 1.5)
+    one = resample_tracks(x, y, starts, lengths, 1.0, 1.5)
+    a, b = np.triu_indices(len(tracks))  # both orders matter: A plays xy_a
+    a, b = np.concatenate([a, b]), np.concatenate([b, a])
+    classes, pet, conflict = classify_path_pairs(
+        flat, a, b, x, y, t, starts, lengths, 1.5, math.radians(30), 8.0
+    )
+    for i, j, c, p, xy in zip(a, b, classes, pet, conflict, strict=True):
+        (xa, ta), (xb, tb) = tracks[i], tracks[j]
+        rel = classify_paths(xa, ta, xb, tb, 1.5, math.radians(30), 8.0, resampled=(one[i], one[j]))
+        assert PATH_CLASSES[c] == rel.path_class
+        np.testing.assert_array_equal(p, rel.pet_s)
+        np.testing.assert_array_equal(xy, rel.conflict_xy)

@@ -39,7 +39,12 @@ from bayesbrt_cli.interaction.lanelet_map import (
     reference_path_xy,
     routes_of_tracks,
 )
-from bayesbrt_cli.interaction.pairs import classify_paths, find_interactions, resample_tracks
+from bayesbrt_cli.interaction.pairs import (
+    PATH_CLASSES,
+    classify_path_pairs,
+    find_interactions,
+    resample_tracks_flat,
+)
 from bayesbrt_cli.interaction.reader import (
     FileReadResult,
     TrackTable,
@@ -487,6 +492,54 @@ def _recorded_paths(
         lines[j] = piece if piece.shape[0] >= 2 else np.array([piece[0], piece[0] + [cos0, sin0]])
 
 
+def _path_relations(
+    table: TrackTable,
+    time_s: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    r: np.ndarray,
+    h: np.ndarray,
+    ic,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Path class and PET of every interaction's two recorded paths, once per unordered
+    pair (all pairs at once, :func:`classify_path_pairs`).
+
+    Args:
+      r, h: (P,) robot and human track indices. Returns path class (P,) str (object),
+      PET per unordered pair (U,) s and (P,) index of each interaction's unordered pair.
+    """
+    k = starts.shape[0]
+    lo, hi = np.minimum(r, h), np.maximum(r, h)
+    pair_keys, pair_of = np.unique(lo * k + hi, return_inverse=True)
+    first, second = pair_keys // k, pair_keys % k
+    needed = np.unique(np.concatenate([first, second]))
+    needed_rows = kin.concat_ranges(starts[needed], lengths[needed])
+    paths = resample_tracks_flat(
+        table.x_m[needed_rows],
+        table.y_m[needed_rows],
+        np.cumsum(lengths[needed]) - lengths[needed],
+        lengths[needed],
+        PATH_SPACING_M,
+        ic.path_conflict_distance_m,
+    )
+    codes, pets, _ = classify_path_pairs(
+        paths,
+        np.searchsorted(needed, first),
+        np.searchsorted(needed, second),
+        table.x_m,
+        table.y_m,
+        time_s,
+        starts[needed],
+        lengths[needed],
+        ic.path_conflict_distance_m,
+        ic.path_parallel_angle_rad,
+        ic.path_shared_length_m,
+        spacing_m=PATH_SPACING_M,
+    )
+    classes = np.array(PATH_CLASSES, dtype=object)[codes]
+    return classes, pets, pair_of
+
+
 def _pair_and_tabulate(
     path: Path, scenario: str, table: TrackTable, tracks: dict, cfg: Config, lmap: LaneletMap | None
 ) -> FileOutcome:
@@ -514,6 +567,13 @@ def _pair_and_tabulate(
         windows = type(windows)(*(getattr(windows, f)[keep] for f in windows.__dataclass_fields__))
     if len(windows) == 0:
         return FileOutcome({})
+    time_s = table.timestamp_ms / 1000.0
+    # path relations in a thread from here on: numpy releases the GIL in their big steps,
+    # so they overlap the reference paths and the frames
+    pool = ThreadPoolExecutor(max_workers=1)
+    relations = pool.submit(
+        _path_relations, table, time_s, starts, lengths, windows.robot, windows.human, ic
+    )
     steer, valid = kin.bicycle_steering_from_yaw_rate(
         tracks["speed"],
         tracks["yaw_rate"],
@@ -523,7 +583,6 @@ def _pair_and_tabulate(
         ic.min_steer_speed_mps,
     )
     steer = kin.forward_fill_per_track(steer, valid, starts, lengths, fill=0.0)
-    time_s = table.timestamp_ms / 1000.0
     moving = tracks["speed"] > ic.moving_speed_mps
     r, h = windows.robot, windows.human
     paired = np.unique(np.concatenate([r, h]))
@@ -552,49 +611,8 @@ def _pair_and_tabulate(
     ]
 
     def interactions_table() -> pa.Table:
-        """Path relations (Python loop over pairs, holds the GIL) and the interactions table;
-        run in a thread while the frames are built and encoded (which release it)."""
-        # path relation and PET once per unordered pair
-        xy_of = lambda sl: np.stack([table.x_m[sl], table.y_m[sl]], axis=1)  # noqa: E731
-        lo, hi = np.minimum(r, h), np.maximum(r, h)
-        pair_keys, pair_of = np.unique(lo * starts.shape[0] + hi, return_inverse=True)
-        in_pairs = np.unique(pair_keys // starts.shape[0]), np.unique(pair_keys % starts.shape[0])
-        needed = np.unique(np.concatenate(in_pairs))
-        needed_rows = kin.concat_ranges(starts[needed], lengths[needed])
-        resampled = dict(
-            zip(
-                needed.tolist(),
-                resample_tracks(
-                    table.x_m[needed_rows],
-                    table.y_m[needed_rows],
-                    np.cumsum(lengths[needed]) - lengths[needed],
-                    lengths[needed],
-                    PATH_SPACING_M,
-                    ic.path_conflict_distance_m,
-                ),
-                strict=True,
-            )
-        )
-
-        classes = np.empty(pair_keys.shape[0], dtype=object)
-        pets = np.empty(pair_keys.shape[0])
-        for j, key in enumerate(pair_keys.tolist()):
-            a, b = divmod(key, starts.shape[0])
-            sa = slice(starts[a], starts[a] + lengths[a])
-            sb = slice(starts[b], starts[b] + lengths[b])
-            rel = classify_paths(
-                xy_of(sa),
-                time_s[sa],
-                xy_of(sb),
-                time_s[sb],
-                ic.path_conflict_distance_m,
-                ic.path_parallel_angle_rad,
-                ic.path_shared_length_m,
-                spacing_m=PATH_SPACING_M,
-                resampled=(resampled[a], resampled[b]),
-            )
-            classes[j], pets[j] = rel.path_class, rel.pet_s
-        # the interactions table, column by column
+        """The interactions table, column by column (path relations from the thread)."""
+        classes, pets, pair_of = relations.result()
         length_med = _per_track_median(table.length_m, starts, lengths)
         width_med = _per_track_median(table.width_m, starts, lengths)
         pet = pets[pair_of]
@@ -624,9 +642,8 @@ def _pair_and_tabulate(
         }
         return pa.Table.from_pydict(columns, schema=INTERACTIONS_SCHEMA)
 
-    relations = ThreadPoolExecutor(max_workers=1)
-    interactions = relations.submit(interactions_table)
-    relations.shutdown(wait=False)
+    interactions = pool.submit(interactions_table)  # after the relations (one worker, FIFO)
+    pool.shutdown(wait=False)
     # per-frame table: the window and up to frames_context_s either side within the overlap
     which = np.repeat(np.arange(len(ids), dtype=np.int32), n_frames)
     frame_ids = table.frame_id[rows_r]

@@ -29,11 +29,14 @@ __all__ = [
     "PairWindows",
     "PathRelation",
     "ResampledPath",
+    "ResampledTracks",
     "candidate_pairs",
+    "classify_path_pairs",
     "classify_paths",
     "find_interactions",
     "resample_path",
     "resample_tracks",
+    "resample_tracks_flat",
 ]
 
 PATH_CLASSES = ("following", "crossing", "merging", "none")
@@ -320,14 +323,42 @@ def _cell_ids(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
     return c[:, 0], c[:, 1]
 
 
-def resample_tracks(
+@dataclass(frozen=True)
+class ResampledTracks:
+    """Many recorded paths resampled by arc length (:func:`resample_tracks_flat`), back to
+    back: the points of path ``j`` are ``first[j] : first[j] + count[j]``.
+
+    ``xy`` (M, 2) m; ``heading_rad`` (M,) direction of travel; ``arc_m`` (M,) arc length
+    along its own path, m; ``row`` (M,) the recorded row (within its track) each point was
+    taken from; ``cell`` (M,) grid cell id (side ``cell_m``, as in :class:`ResampledPath`);
+    ``first``, ``count`` (K,) int64.
+    """
+
+    xy: np.ndarray
+    heading_rad: np.ndarray
+    arc_m: np.ndarray
+    row: np.ndarray
+    cell: np.ndarray
+    first: np.ndarray
+    count: np.ndarray
+    cell_m: float
+
+    def path(self, j: int) -> ResampledPath:
+        sl = slice(int(self.first[j]), int(self.first[j] + self.count[j]))
+        cell = self.cell[sl]
+        return ResampledPath(
+            self.xy[sl], self.heading_rad[sl], self.arc_m[sl], self.row[sl], cell, np.sort(cell)
+        )
+
+
+def resample_tracks_flat(
     x_m: np.ndarray,
     y_m: np.ndarray,
     starts: np.ndarray,
     lengths: np.ndarray,
     spacing_m: float,
     cell_m: float,
-) -> list[ResampledPath]:
+) -> ResampledTracks:
     """Resample many tracks (back to back in (N,) arrays) by arc length, vectorised.
 
     Points are the first recorded rows reaching arc lengths 0, spacing, 2 spacing, ...;
@@ -364,20 +395,29 @@ def resample_tracks(
     heading = np.arctan2(d[:, 1], d[:, 0])
     cx, cy = _cell_ids(xy, cell_m)
     cell = (cx << _CELL_BITS) | cy
-    out = []
-    for j in range(k):
-        sl = slice(first[j], first[j] + counts[j])
-        out.append(
-            ResampledPath(
-                xy[sl],
-                heading[sl],
-                arc[rows[sl]],
-                rows[sl] - starts[j],
-                cell[sl],
-                np.sort(cell[sl]),
-            )
-        )
-    return out
+    return ResampledTracks(
+        xy,
+        heading,
+        arc[rows],
+        rows - np.repeat(starts, counts),
+        cell,
+        first.astype(np.int64),
+        counts.astype(np.int64),
+        float(cell_m),
+    )
+
+
+def resample_tracks(
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    spacing_m: float,
+    cell_m: float,
+) -> list[ResampledPath]:
+    """:func:`resample_tracks_flat`, one :class:`ResampledPath` per track."""
+    flat = resample_tracks_flat(x_m, y_m, starts, lengths, spacing_m, cell_m)
+    return [flat.path(j) for j in range(starts.shape[0])]
 
 
 # the 3 x 3 neighbourhood of a cell id (cx << BITS | cy): the id plus these offsets
@@ -510,3 +550,227 @@ def _post_encroachment_time(
         return float("nan")
     (enter_a, leave_a), (enter_b, leave_b) = a, b
     return enter_b - leave_a if enter_a <= enter_b else enter_a - leave_b
+
+
+# ---------------------------------------------------------------------------------------
+# path relations of many pairs at once
+# ---------------------------------------------------------------------------------------
+
+_PAIR_SHIFT = 2 * _CELL_BITS  # key = local pair << _PAIR_SHIFT | cell id
+_CELL_MASK = (1 << _CELL_BITS) - 1
+# cells (cx + dx, cy - 1 .. cy + 1) are consecutive ids: one key range per column dx
+_COLUMNS = np.array([dx << _CELL_BITS for dx in (-1, 0, 1)], dtype=np.int64)
+_BIG = np.iinfo(np.int64).max
+_POINTS_PER_CHUNK = 1 << 19
+_CLASS_CODE = {name: np.int8(i) for i, name in enumerate(PATH_CLASSES)}
+
+
+def classify_path_pairs(
+    paths: ResampledTracks,
+    a: np.ndarray,
+    b: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    t_s: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    conflict_m: float,
+    parallel_rad: float,
+    shared_m: float,
+    spacing_m: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`classify_paths` for P pairs of paths at once, vectorised; same results.
+
+    Args:
+      paths: K resampled paths with ``cell_m >= conflict_m`` (every point within
+        ``conflict_m`` of a point then lies in the 3 x 3 cells around it).
+      a, b: (P,) int, the pairs' paths (indices into ``paths``); ``a`` plays ``xy_a``.
+      x_m, y_m, t_s: (N,) recorded rows in m and s; ``starts``, ``lengths`` (K,) the rows
+        of each path's track in them.
+    Returns:
+      path class (P,) int8 index into PATH_CLASSES, PET (P,) s (NaN where the paths never
+      meet or a car never enters the disc), conflict point (P, 2) m (NaN for "none").
+    """
+    if paths.cell_m < conflict_m:
+        raise ValueError(f"cell size {paths.cell_m} m is below conflict_m {conflict_m} m")
+    p = a.shape[0]
+    classes = np.full(p, _CLASS_CODE["none"], dtype=np.int8)
+    pet = np.full(p, np.nan)
+    conflict = np.full((p, 2), np.nan)
+    if p == 0:
+        return classes, pet, conflict
+    # each path's cell bounding box: points of A outside B's (grown by a cell) meet nothing
+    cx, cy = paths.cell >> _CELL_BITS, paths.cell & _CELL_MASK
+    nonempty = paths.count > 0
+    box = np.zeros((paths.count.shape[0], 4), dtype=np.int64)
+    if nonempty.any():
+        f = paths.first[nonempty]
+        box[nonempty] = np.stack(
+            [
+                np.minimum.reduceat(cx, f),
+                np.maximum.reduceat(cx, f),
+                np.minimum.reduceat(cy, f),
+                np.maximum.reduceat(cy, f),
+            ],
+            axis=1,
+        )
+    work = paths.count[a] + paths.count[b]
+    cut = np.searchsorted(
+        np.cumsum(work), np.arange(_POINTS_PER_CHUNK, work.sum(), _POINTS_PER_CHUNK)
+    )
+    for sel in np.split(np.arange(p), np.unique(cut)):
+        if sel.size:
+            classes[sel], pet[sel], conflict[sel] = _classify_chunk(
+                paths, box, a[sel], b[sel], x_m, y_m, t_s, starts, lengths,
+                conflict_m, parallel_rad, shared_m, spacing_m,
+            )  # fmt: skip
+    return classes, pet, conflict
+
+
+def _nearest_in_other(
+    paths: ResampledTracks, box: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For the points of each path ``a[i]`` that have points of ``b[i]`` in the 3 x 3 cells
+    around them: (pair, point of a, nearest point of b (the earliest among equals),
+    squared distance m^2), in pair order and then path order."""
+    p = a.shape[0]
+    n_b = paths.count[b]
+    gb = concat_ranges(paths.first[b], n_b)
+    keys = (np.repeat(np.arange(p, dtype=np.int64), n_b) << _PAIR_SHIFT) | paths.cell[gb]
+    order = np.argsort(keys, kind="stable")
+    keys, gb = keys[order], gb[order]
+    n_a = paths.count[a]
+    ga = concat_ranges(paths.first[a], n_a)
+    pair = np.repeat(np.arange(p, dtype=np.int64), n_a)
+    cell = paths.cell[ga]
+    cx, cy = cell >> _CELL_BITS, cell & _CELL_MASK
+    bb = box[b][pair]
+    near = (cx >= bb[:, 0] - 1) & (cx <= bb[:, 1] + 1) & (cy >= bb[:, 2] - 1) & (cy <= bb[:, 3] + 1)
+    q = np.flatnonzero(near)
+    ga, pair = ga[q], pair[q]
+    base = (pair << _PAIR_SHIFT) | cell[q]
+    column = base[:, None] + _COLUMNS[None, :]
+    lo = np.searchsorted(keys, (column - 1).ravel(), side="left")
+    hi = np.searchsorted(keys, (column + 1).ravel(), side="right")
+    per_q = (hi - lo).reshape(-1, 3).sum(axis=1)
+    cb = gb[concat_ranges(lo, hi - lo)]
+    cq = np.repeat(ga, per_q)
+    d2 = (paths.xy[cq, 0] - paths.xy[cb, 0]) ** 2 + (paths.xy[cq, 1] - paths.xy[cb, 1]) ** 2
+    has = np.flatnonzero(per_q > 0)
+    if has.size == 0:
+        e = np.zeros(0, np.int64)
+        return e, e, e, np.zeros(0)
+    seg = (np.cumsum(per_q) - per_q)[has]
+    d2_min = np.minimum.reduceat(d2, seg)
+    at_min = d2 == np.repeat(d2_min, per_q[has])
+    nearest = np.minimum.reduceat(np.where(at_min, cb, _BIG), seg)
+    return pair[has], ga[has], nearest, d2_min
+
+
+def _classify_chunk(
+    paths: ResampledTracks,
+    box: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    t_s: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    conflict_m: float,
+    parallel_rad: float,
+    shared_m: float,
+    spacing_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    p = a.shape[0]
+    classes = np.full(p, _CLASS_CODE["none"], dtype=np.int8)
+    pet = np.full(p, np.nan)
+    conflict = np.full((p, 2), np.nan)
+    ok = np.flatnonzero((paths.count[a] >= 2) & (paths.count[b] >= 2))
+    if ok.size == 0:
+        return classes, pet, conflict
+    pair, ga, gb, d2 = _nearest_in_other(paths, box, a[ok], b[ok])
+    d = np.sqrt(d2)
+    meet = d <= conflict_m
+    pair, ga, gb, d = pair[meet], ga[meet], gb[meet], d[meet]
+    if pair.size == 0:
+        return classes, pet, conflict
+    shared = np.abs(wrap_angle(paths.heading_rad[ga] - paths.heading_rad[gb])) < parallel_rad
+    met_pairs, group_start, group_size = np.unique(pair, return_index=True, return_counts=True)
+    n_shared = np.add.reduceat(shared.astype(np.int64), group_start)
+    is_shared = n_shared * spacing_m >= shared_m
+    # conflict point: the first shared meeting point, or else the closest meeting point
+    idx = np.arange(pair.shape[0])
+    first_shared = np.minimum.reduceat(np.where(shared, idx, _BIG), group_start)
+    d_min = np.minimum.reduceat(d, group_start)
+    closest = np.minimum.reduceat(
+        np.where(d == np.repeat(d_min, group_size), idx, _BIG), group_start
+    )
+    k = np.where(is_shared, first_shared, closest)
+    ka, kb = ga[k], gb[k]
+    starts_on = (paths.arc_m[ka] <= 2 * conflict_m) | (paths.arc_m[kb] <= 2 * conflict_m)
+    out = ok[met_pairs]
+    classes[out] = np.where(
+        is_shared,
+        np.where(starts_on, _CLASS_CODE["following"], _CLASS_CODE["merging"]),
+        _CLASS_CODE["crossing"],
+    )
+    point = paths.xy[ka]
+    conflict[out] = point
+    times = [
+        _times_in_disc(paths, side[out], point, x_m, y_m, t_s, starts, lengths, conflict_m, spacing_m)
+        for side in (a, b)
+    ]
+    (enter_a, leave_a), (enter_b, leave_b) = times
+    pet[out] = np.where(enter_a <= enter_b, enter_b - leave_a, enter_a - leave_b)
+    return classes, pet, conflict
+
+
+def _times_in_disc(
+    paths: ResampledTracks,
+    track: np.ndarray,
+    point: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    t_s: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    radius_m: float,
+    spacing_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_time_in_disc` for Q (path, point (Q, 2)) at once: (enter, leave) times (Q,)
+    in s, NaN where the car never enters the disc. Only recorded rows near it are tested."""
+    q = track.shape[0]
+    enter, leave = np.full(q, np.nan), np.full(q, np.nan)
+    n = paths.count[track]  # >= 2 (pairs with shorter paths never meet)
+    g = concat_ranges(paths.first[track], n)
+    which = np.repeat(np.arange(q), n)
+    close = (
+        np.hypot(paths.xy[g, 0] - point[which, 0], paths.xy[g, 1] - point[which, 1])
+        <= radius_m + spacing_m
+    )
+    seg = np.cumsum(n) - n
+    local = g - np.repeat(paths.first[track], n)
+    first_close = np.minimum.reduceat(np.where(close, local, _BIG), seg)
+    last_close = np.maximum.reduceat(np.where(close, local, -1), seg)
+    some = np.flatnonzero(last_close >= 0)
+    if some.size == 0:
+        return enter, leave
+    base = paths.first[track[some]]
+    lo = np.maximum(paths.row[base + first_close[some]] - 1, 0)
+    after = last_close[some] + 1
+    hi = np.where(
+        after < n[some],
+        paths.row[base + np.minimum(after, n[some] - 1)] + 1,
+        lengths[track[some]],
+    )
+    rows = concat_ranges(starts[track[some]] + lo, hi - lo)
+    which = np.repeat(np.arange(some.size), hi - lo)
+    inside = np.hypot(x_m[rows] - point[some][which, 0], y_m[rows] - point[some][which, 1]) <= radius_m
+    seg = np.cumsum(hi - lo) - (hi - lo)
+    first_in = np.minimum.reduceat(np.where(inside, rows, _BIG), seg)
+    last_in = np.maximum.reduceat(np.where(inside, rows, -1), seg)
+    found = last_in >= 0
+    enter[some[found]] = t_s[first_in[found]]
+    leave[some[found]] = t_s[last_in[found]]
+    return enter, leave
