@@ -718,7 +718,9 @@ def _classify_chunk(
     point = paths.xy[ka]
     conflict[out] = point
     times = [
-        _times_in_disc(paths, side[out], point, x_m, y_m, t_s, starts, lengths, conflict_m, spacing_m)
+        _times_in_disc(
+            paths, side[out], point, x_m, y_m, t_s, starts, lengths, conflict_m, spacing_m
+        )
         for side in (a, b)
     ]
     (enter_a, leave_a), (enter_b, leave_b) = times
@@ -766,7 +768,9 @@ def _times_in_disc(
     )
     rows = concat_ranges(starts[track[some]] + lo, hi - lo)
     which = np.repeat(np.arange(some.size), hi - lo)
-    inside = np.hypot(x_m[rows] - point[some][which, 0], y_m[rows] - point[some][which, 1]) <= radius_m
+    inside = (
+        np.hypot(x_m[rows] - point[some][which, 0], y_m[rows] - point[some][which, 1]) <= radius_m
+    )
     seg = np.cumsum(hi - lo) - (hi - lo)
     first_in = np.minimum.reduceat(np.where(inside, rows, _BIG), seg)
     last_in = np.maximum.reduceat(np.where(inside, rows, -1), seg)
