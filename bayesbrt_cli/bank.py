@@ -5,14 +5,17 @@ Layout of a bank folder::
     manifest.json        format, config hash and config, grid, dynamics, solver, time step,
                          timings, machine, the monotonicity check, the storage error bound
     index.parquet        entry, a_lo, a_hi, w_lo, w_hi (m/s^2, rad/s), file, sha256,
-                         v_min, v_max, brt_fraction
-    entries/NNNN.npy     V at the horizon, float16, stored as (psi, vR, vH, px, py) so that
-                         (px, py) slices are contiguous (memory-mappable, no pickle)
+                         v_min, v_max, brt_fraction, mirror_of (-1: stored; else the
+                         stored entry whose mirror image this one is)
+    entries/NNNN.npy     V at the horizon, float16 or uint8 codes (``reach.storage``),
+                         stored as (psi, vR, vH, px, py) so that (px, py) slices are
+                         contiguous (memory-mappable, no pickle)
     entries/NNNN.json    that entry's checksum and range, written after it (resume marker)
 
-Storage: float16 keeps the sign of every value (the BRT {V <= 0} is exactly that of the
-float32 solution) and its rounding error is at most 2^-11 |V| (about 0.05 % of the value:
-5 mm at 10 m, 0.5 mm at 1 m from the boundary), so it vanishes at the zero level.
+Storage (:mod:`bayesbrt_cli.reach.storage`): float16 keeps the sign of every value and errs
+by at most 2^-11 |V|; uint8 rounds down to 1/16 m (stored <= solved: the safe side) at half
+the size. With ``reach.mirror_entries`` only boxes with w_lo + w_hi >= 0 are solved and
+stored; the others are read as their mirror images.
 """
 
 from __future__ import annotations
@@ -34,8 +37,17 @@ from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import BayesbrtError, UsageError
 from bayesbrt_cli.files import sha256_file, write_atomic
+from bayesbrt_cli.reach.storage import STORAGE_ERROR, EntryView, decode, encode, mirror_psi_index
 
-BANK_FORMAT = "bayesbrt-bank/2"
+BANK_FORMAT = "bayesbrt-bank/3"
+# format 2 (float16, every entry stored, no mirror_of column) is read as well
+OLDER_FORMATS_READ = ("bayesbrt-bank/2",)
+
+
+def _readable(fmt) -> bool:
+    return fmt == BANK_FORMAT or fmt in OLDER_FORMATS_READ
+
+
 # entries are stored with the (px, py) plane innermost, so that a slice (the BRT's area at
 # a (psi, vR, vH), read at every replay step) is 8 contiguous blocks instead of a stride
 # through the whole file; Bank.values returns the logical (px, py, psi, vR, vH) view
@@ -56,6 +68,7 @@ INDEX_SCHEMA = pa.schema(
         ("v_min", pa.float64()),
         ("v_max", pa.float64()),
         ("brt_fraction", pa.float64()),
+        ("mirror_of", pa.int64()),
     ]
 )
 
@@ -103,11 +116,34 @@ def _entry_done(entries: Path, k: int) -> dict | None:
     meta, data = entries / f"{k:04d}.json", entries / f"{k:04d}.npy"
     try:
         info = json.loads(meta.read_text())
-        if info.get("format") == BANK_FORMAT and info.get("sha256") == sha256_file(data):
+        if _readable(info.get("format")) and info.get("sha256") == sha256_file(data):
             return info
     except (OSError, ValueError):
         pass
     return None
+
+
+def mirror_sources(boxes: np.ndarray, mirror: bool) -> np.ndarray:
+    """(E,) int: for each box, the stored entry whose mirror image it is, or -1 where the
+    box is stored itself (all boxes without ``mirror``; else those with w_lo + w_hi >= 0)."""
+    sources = np.full(len(boxes), -1, dtype=np.int64)
+    if not mirror:
+        return sources
+    index = {tuple(np.round(b, 9)): k for k, b in enumerate(boxes)}
+    for k, (a_lo, a_hi, w_lo, w_hi) in enumerate(boxes):
+        if w_lo + w_hi < -1e-9:
+            sources[k] = index[tuple(np.round((a_lo, a_hi, -w_hi, -w_lo), 9))]
+    return sources
+
+
+def _stored(entries: Path, k: int, sources: np.ndarray) -> np.ndarray:
+    """Entry ``k`` as stored (disk order (psi, vR, vH, px, py), values or codes),
+    memory-mapped; a mirror image is read from its source with py and psi mirrored."""
+    source = int(sources[k])
+    if source < 0:
+        return np.load(entries / f"{k:04d}.npy", mmap_mode="r", allow_pickle=False)
+    stored = np.load(entries / f"{source:04d}.npy", mmap_mode="r", allow_pickle=False)
+    return stored[mirror_psi_index(stored.shape[0])][..., ::-1]
 
 
 def _solve_batch(
@@ -132,7 +168,7 @@ def _solve_batch(
     seconds = (time.perf_counter() - t0) / len(ids)
     out = []
     for j, k in enumerate(ids):
-        v = np.ascontiguousarray(values[j].astype(np.float16).transpose(DISK_ORDER))
+        v = np.ascontiguousarray(encode(values[j], cfg.reach.storage).transpose(DISK_ORDER))
         data = entries / f"{k:04d}.npy"
         write_atomic(data, lambda p, v=v: _save_npy(p, v))
         rec = {
@@ -170,7 +206,14 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
     from bayesbrt_cli.reach.solver import SolverSettings
 
     r = cfg.reach
-    sample = _calibration_sample(len(boxes), r.calibration_entries)
+    sources = mirror_sources(boxes, r.mirror_entries)
+    # a mirror image has the accuracy of its source: calibrate on stored entries
+    sample = sorted(
+        {
+            k if sources[k] < 0 else int(sources[k])
+            for k in _calibration_sample(len(boxes), r.calibration_entries)
+        }
+    )
     if not sample:
         return {
             "delta": 0.0,
@@ -198,7 +241,7 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
             reference = np.asarray(values)[0].astype(np.float32)
             write_atomic(path, lambda p, v=reference: _save_npy(p, v))
         bank_values = (
-            np.load(out / "entries" / f"{k:04d}.npy", allow_pickle=False)
+            decode(_stored(out / "entries", k, sources), r.storage)
             .transpose(LOGICAL_ORDER)
             .astype(np.float32)
         )
@@ -264,7 +307,14 @@ def _children(boxes: np.ndarray, a_levels, w_levels) -> list[list[int]]:
     return out
 
 
-def _monotone_closure(entries: Path, boxes: np.ndarray, a_levels, w_levels) -> dict:
+def _monotone_closure(
+    entries: Path,
+    boxes: np.ndarray,
+    a_levels,
+    w_levels,
+    storage: str = "float16",
+    sources: np.ndarray | None = None,
+) -> dict:
     """Make the stored tubes nested: V_B <- min(V_B, V_b) for every box b inside B.
 
     The exact value function is monotone in the human box (more human controls, a larger
@@ -274,7 +324,12 @@ def _monotone_closure(entries: Path, boxes: np.ndarray, a_levels, w_levels) -> d
     from narrow to wide, one level step at a time, so the closure is transitive; it is
     idempotent, so a resumed build simply runs it again. Entries that change are
     rewritten atomically with their checksums; what changed is kept in their sidecars.
+    Only stored entries are rewritten; on a mirror-symmetric lattice the closure of a
+    mirror image is the mirror image of its source's closure. Both codecs are monotone,
+    so the minimum of stored values (or codes) is the stored minimum.
     """
+    if sources is None:
+        sources = mirror_sources(boxes, False)
     kids = _children(boxes, a_levels, w_levels)
     a = list(np.round(a_levels, 9))
     w = list(np.round(w_levels, 9))
@@ -285,35 +340,41 @@ def _monotone_closure(entries: Path, boxes: np.ndarray, a_levels, w_levels) -> d
     ]
     changed = 0
     for k in sorted(range(len(boxes)), key=lambda i: (width[i], i)):
-        if not kids[k]:
+        if not kids[k] or sources[k] >= 0:
             continue
         data, meta = entries / f"{k:04d}.npy", entries / f"{k:04d}.json"
         values = np.load(data, allow_pickle=False)
         lowest = values.copy()
         for c in kids[k]:
-            np.minimum(lowest, np.load(entries / f"{c:04d}.npy", mmap_mode="r"), out=lowest)
+            np.minimum(lowest, _stored(entries, c, sources), out=lowest)
         lowered = lowest < values
         if not lowered.any():
             continue
         rec = json.loads(meta.read_text())
         closure = rec.get("closure", {"points_lowered": 0, "nesting_fixed": 0, "max_lowering": 0.0})
         closure["points_lowered"] += int(lowered.sum())
-        closure["nesting_fixed"] += int(((lowest <= 0) & (values > 0)).sum())
+        low_m, values_m = decode(lowest, storage), decode(values, storage)
+        closure["nesting_fixed"] += int(((low_m <= 0) & (values_m > 0)).sum())
         closure["max_lowering"] = max(
             closure["max_lowering"],
-            float((values.astype(np.float32) - lowest.astype(np.float32)).max()),
+            float((values_m.astype(np.float32) - low_m.astype(np.float32)).max()),
         )
         write_atomic(data, lambda p, v=lowest: _save_npy(p, v))
         rec.update(
             sha256=sha256_file(data),
-            v_min=float(lowest.min()),
-            brt_fraction=float((lowest <= 0).mean()),
+            v_min=float(low_m.min()),
+            brt_fraction=float((low_m <= 0).mean()),
             closure=closure,
         )
         write_atomic(meta, lambda p, r=rec: p.write_text(json.dumps(r)))
         changed += 1
-    records = [json.loads((entries / f"{k:04d}.json").read_text()) for k in range(len(boxes))]
-    closures = [r["closure"] for r in records if "closure" in r]
+    stored = {
+        k: json.loads((entries / f"{k:04d}.json").read_text())
+        for k in range(len(boxes))
+        if sources[k] < 0
+    }
+    records = [stored[k] if sources[k] < 0 else stored[int(sources[k])] for k in range(len(boxes))]
+    closures = [r["closure"] for r in stored.values() if "closure" in r]
     return {
         "entries_lowered": len(closures),
         "entries_rewritten_this_run": changed,
@@ -325,7 +386,13 @@ def _monotone_closure(entries: Path, boxes: np.ndarray, a_levels, w_levels) -> d
 
 
 def _monotonicity(
-    entries: Path, boxes: np.ndarray, tolerance: float, a_levels=None, w_levels=None
+    entries: Path,
+    boxes: np.ndarray,
+    tolerance: float,
+    a_levels=None,
+    w_levels=None,
+    storage: str = "float16",
+    sources: np.ndarray | None = None,
 ) -> dict:
     """Nesting of the zero sets and values for every box and each box one level narrower
     on one side (nesting is transitive, so these pairs cover the whole lattice)."""
@@ -333,18 +400,20 @@ def _monotonicity(
         a_levels = np.unique(boxes[:, :2])
         w_levels = np.unique(boxes[:, 2:])
     kids = _children(boxes, a_levels, w_levels)
+    if sources is None:
+        sources = mirror_sources(boxes, False)
     pairs = 0
     nesting_violations = 0
     worst = 0.0
     for i, narrower in enumerate(kids):
         if not narrower:
             continue
-        vi = np.load(entries / f"{i:04d}.npy", mmap_mode="r")
+        vi = decode(_stored(entries, i, sources), storage).astype(np.float32)
         wide_out = vi > 0
         for j in narrower:
-            vj = np.load(entries / f"{j:04d}.npy", mmap_mode="r")
+            vj = decode(_stored(entries, j, sources), storage)
             nesting_violations += int(np.count_nonzero((vj <= 0) & wide_out))
-            worst = max(worst, float(np.max(vi - vj)))  # float16: exact sign, 2^-11 relative
+            worst = max(worst, float(np.max(vi - vj)))
             pairs += 1
     return {
         "pairs_checked": pairs,
@@ -369,8 +438,10 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     entries.mkdir(parents=True, exist_ok=True)
     grid, dyn, feet, settings, dtype = reach_problem(cfg)
     boxes = lattice_boxes(cfg.reach.a_h_levels_mps2, cfg.reach.w_h_levels_radps)
-    done = {k: rec for k in range(len(boxes)) if (rec := _entry_done(entries, k)) is not None}
-    todo = [k for k in range(len(boxes)) if k not in done]
+    sources = mirror_sources(boxes, cfg.reach.mirror_entries)
+    stored = [k for k in range(len(boxes)) if sources[k] < 0]
+    done = {k: rec for k in stored if (rec := _entry_done(entries, k)) is not None}
+    todo = [k for k in stored if k not in done]
     per_member = grid.size * BYTES_PER_POINT * (2 if dtype == np.float64 else 1)
     batch = max(1, min(MAX_BATCH, int(cfg.reach.memory_budget_mb * 2**20 // per_member)))
     if todo:  # balanced batches; the last is padded to the same size (one compilation)
@@ -378,7 +449,7 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     batches = [todo[i : i + batch] for i in range(0, len(todo), batch)]
     t0 = time.perf_counter()
     with tqdm(
-        total=len(boxes), initial=len(done), desc="build-bank", unit="BRT", disable=not progress
+        total=len(stored), initial=len(done), desc="build-bank", unit="BRT", disable=not progress
     ) as bar:
         if workers > 1 and len(batches) > 1:
             results = Parallel(n_jobs=workers, return_as="generator_unordered")(
@@ -392,7 +463,12 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
             bar.update(len(recs))
     build_seconds = time.perf_counter() - t0
     closure, records = _monotone_closure(
-        entries, boxes, cfg.reach.a_h_levels_mps2, cfg.reach.w_h_levels_radps
+        entries,
+        boxes,
+        cfg.reach.a_h_levels_mps2,
+        cfg.reach.w_h_levels_radps,
+        cfg.reach.storage,
+        sources,
     )
     done = {k: records[k] for k in range(len(boxes))}
     rows = [
@@ -402,11 +478,12 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
             "a_hi_mps2": boxes[k, 1],
             "w_lo_radps": boxes[k, 2],
             "w_hi_radps": boxes[k, 3],
-            "file": f"entries/{k:04d}.npy",
+            "file": f"entries/{(k if sources[k] < 0 else int(sources[k])):04d}.npy",
             "sha256": done[k]["sha256"],
             "v_min": done[k]["v_min"],
             "v_max": done[k]["v_max"],
             "brt_fraction": done[k]["brt_fraction"],
+            "mirror_of": int(sources[k]),
         }
         for k in range(len(boxes))
     ]
@@ -414,7 +491,7 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
         {b"config_hash": bank_config_hash(cfg).encode(), b"units": b"m/s^2, rad/s"}
     )
     write_atomic(out / "index.parquet", lambda p: pq.write_table(table, p, compression="zstd"))
-    seconds = [done[k]["seconds"] for k in range(len(boxes))]
+    seconds = [done[k]["seconds"] for k in stored]
     manifest = {
         "format": BANK_FORMAT,
         "bayesbrt_version": __version__,
@@ -441,17 +518,19 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
         },
         "entries": len(boxes),
         "storage": {
-            "dtype": "float16",
+            "dtype": cfg.reach.storage,
             "axis_order_on_disk": [
                 ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"][i] for i in DISK_ORDER
             ],
-            "relative_error_bound": 2.0**-11,
-            "note": "sign of V preserved exactly",
+            **STORAGE_ERROR[cfg.reach.storage],
+            "entries_stored": len(stored),
+            "entries_mirrored": len(boxes) - len(stored),
+            "bytes_on_disk": int(sum((entries / f"{k:04d}.npy").stat().st_size for k in stored)),
         },
         "timings": {
             "seconds_this_run": round(build_seconds, 3),
             "seconds_per_entry_mean": float(np.mean(seconds)),
-            "entries_reused": len(boxes) - len(todo),
+            "entries_reused": len(stored) - len(todo),
             "batch_size": batch,
         },
         "machine": {
@@ -463,7 +542,13 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
         },
         "monotone_closure": closure,
         "monotonicity": _monotonicity(
-            entries, boxes, 0.1, cfg.reach.a_h_levels_mps2, cfg.reach.w_h_levels_radps
+            entries,
+            boxes,
+            0.1,
+            cfg.reach.a_h_levels_mps2,
+            cfg.reach.w_h_levels_radps,
+            cfg.reach.storage,
+            sources,
         ),
     }
     calibration = _calibrate(cfg, out, boxes, progress)
@@ -488,6 +573,11 @@ class Bank:
     boxes: np.ndarray  # (E, 4)
     sha256: list[str]
     _cache: dict
+    mirror_of: np.ndarray | None = None  # (E,) the stored source of a mirror image, or -1
+
+    @property
+    def storage(self) -> str:
+        return self.manifest.get("storage", {}).get("dtype", "float16")
 
     @property
     def grid(self):
@@ -510,9 +600,13 @@ class Bank:
         target = np.array(outward_box(box, r["a_h_levels_mps2"], r["w_h_levels_radps"]))
         return int(np.flatnonzero(np.all(np.isclose(self.boxes, target), axis=1))[0])
 
-    def values(self, entry: int) -> np.ndarray:
+    def values(self, entry: int) -> np.ndarray | EntryView:
+        """Entry ``entry`` in the logical order (px, py, psi, vR, vH), metres: the
+        memory-mapped float16 array itself, or an :class:`EntryView` that decodes uint8
+        codes and reads mirror images as they are indexed."""
         if entry not in self._cache:
-            path = self.folder / "entries" / f"{entry:04d}.npy"
+            source = -1 if self.mirror_of is None else int(self.mirror_of[entry])
+            path = self.folder / "entries" / f"{(entry if source < 0 else source):04d}.npy"
             try:
                 ok = sha256_file(path) == self.sha256[entry]
             except OSError as err:
@@ -521,9 +615,11 @@ class Bank:
                 raise BankError(
                     f"{path}: checksum mismatch, the entry is corrupted; rerun build-bank to rebuild it"
                 )
-            self._cache[entry] = np.load(path, mmap_mode="r", allow_pickle=False).transpose(
-                LOGICAL_ORDER
-            )
+            logical = np.load(path, mmap_mode="r", allow_pickle=False).transpose(LOGICAL_ORDER)
+            if self.storage == "float16" and source < 0:
+                self._cache[entry] = logical
+            else:
+                self._cache[entry] = EntryView(logical, self.storage, mirror=source >= 0)
         return self._cache[entry]
 
     def value_at(self, entry: int, states) -> np.ndarray:
@@ -553,12 +649,14 @@ def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
         index = pq.read_table(folder / "index.parquet").to_pydict()
     except (OSError, ValueError, pa.ArrowException) as err:
         raise BankError(f"{folder}: not a complete bank ({err}); run build-bank") from None
-    if manifest.get("format") != BANK_FORMAT:
+    if not _readable(manifest.get("format")):
         raise BankError(
-            f"{folder}: bank format {manifest.get('format')!r}, this version reads {BANK_FORMAT!r}; "
+            f"{folder}: bank format {manifest.get('format')!r}, this version reads "
+            f"{' and '.join(map(repr, (BANK_FORMAT, *OLDER_FORMATS_READ)))}; "
             "rerun build-bank on it (its entries are rebuilt in the current format)"
         )
     if cfg is not None and manifest["config_hash"] != bank_config_hash(cfg):
         _refuse_other_config(folder, cfg)
     boxes = np.stack([index[c] for c in ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")], 1)
-    return Bank(folder, manifest, boxes, list(index["sha256"]), {})
+    mirror_of = np.asarray(index.get("mirror_of", [-1] * len(boxes)), dtype=np.int64)
+    return Bank(folder, manifest, boxes, list(index["sha256"]), {}, mirror_of)

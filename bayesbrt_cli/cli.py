@@ -140,6 +140,16 @@ def build_bank(
         f"per BRT; monotonicity {'ok' if mono['ok'] else 'VIOLATED'} ({mono['pairs_checked']} pairs, "
         f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g})"
     )
+    storage = manifest["storage"]
+    typer.echo(
+        f"  storage: {storage['dtype']}, {storage['entries_stored']} entries on disk"
+        + (
+            f" ({storage['entries_mirrored']} more read as mirror images)"
+            if storage["entries_mirrored"]
+            else ""
+        )
+        + f", {storage['bytes_on_disk'] / 2**20:.1f} MiB"
+    )
     closure = manifest.get("monotone_closure", {})
     if closure.get("points_lowered"):
         typer.echo(

@@ -115,6 +115,7 @@ class IngestConfig:
 SCHEMES = ("first_order", "eno2", "weno5")
 INTEGRATORS = ("euler", "rk2", "rk3")
 DTYPES = ("float32", "float64")
+STORAGES = ("float16", "uint8")
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,12 @@ class ReachConfig:
     calibration_entries: int = 3  # entries compared with a finer reference (0: none)
     reference_psi_factor: int = 2  # the reference refines psi this many times
     calibration_coverage: float = 0.995  # {V <= delta} must hold this share of the reference BRT
+    # storage of the entries: "float16" (exact sign, 2^-11 relative error) or "uint8"
+    # (1/16 m steps rounded down, so stored <= solved: half the size, error on the safe side)
+    storage: str = "float16"
+    # with mirror-symmetric yaw-rate levels, solve and store only boxes with w_lo + w_hi >= 0;
+    # the others are their mirror images (py -> -py, psi -> -psi): ~40 % less time and disk
+    mirror_entries: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -188,6 +195,14 @@ class ReachConfig:
             f"reach.integrator must be one of {INTEGRATORS}, got {self.integrator!r}",
         )
         _require(self.dtype in DTYPES, f"reach.dtype must be one of {DTYPES}, got {self.dtype!r}")
+        _require(
+            self.storage in STORAGES,
+            f"reach.storage must be one of {STORAGES}, got {self.storage!r}",
+        )
+        _require(
+            isinstance(self.mirror_entries, bool),
+            f"reach.mirror_entries must be true or false, got {self.mirror_entries!r}",
+        )
         _require(self.cfl <= 1.0, f"reach.cfl must be <= 1, got {self.cfl!r}")
         _require(
             self.a_r_lo_mps2 < 0,
@@ -203,6 +218,12 @@ class ReachConfig:
                 len(levels) >= 2 and all(b > a for a, b in zip(levels, levels[1:], strict=False)),
                 f"reach.{name} must be at least two strictly increasing levels (lo < hi), got {list(levels)!r}",
             )
+        w = self.w_h_levels_radps
+        _require(
+            not self.mirror_entries
+            or all(abs(lo + hi) <= 1e-9 for lo, hi in zip(w, reversed(w), strict=True)),
+            f"reach.mirror_entries needs yaw-rate levels symmetric about 0, got {list(w)!r}",
+        )
 
     @property
     def full_box(self) -> tuple[float, float, float, float]:
@@ -570,12 +591,25 @@ class Config:
 
     def section_hash(self, *sections: str) -> str:
         """Hash of the named sections only (a stage's outputs depend on these)."""
-        payload = {name: dataclasses.asdict(getattr(self, name)) for name in sections}
+        payload = {}
+        for name in sections:
+            section = getattr(self, name)
+            values = dataclasses.asdict(section)
+            defaults = type(section)()
+            for key in _HASHED_ONLY_WHEN_SET.get(name, ()):
+                if values[key] == getattr(defaults, key):
+                    del values[key]
+            payload[name] = values
         return _hash(payload)
 
     @property
     def hash(self) -> str:
         return _hash(self.to_dict())
+
+
+# fields added after outputs were first written: at their defaults they stay out of the
+# hash, so banks built before they existed keep their hash (and are not rebuilt)
+_HASHED_ONLY_WHEN_SET = {"reach": ("storage", "mirror_entries")}
 
 
 def _hash(payload: dict[str, Any]) -> str:

@@ -182,7 +182,7 @@ def test_bank_info_prints_the_manifest_and_draws_a_slice(tiny_bank: Path, tmp_pa
         app, ["bank-info", str(tiny_bank), "--plot", str(tmp_path / "s.png")]
     )
     assert result.exit_code == 0, result.output
-    assert '"format": "bayesbrt-bank/2"' in result.output
+    assert '"format": "bayesbrt-bank/3"' in result.output
     assert (tmp_path / "s.png").stat().st_size > 10_000
 
 

@@ -44,7 +44,9 @@ def accuracy_against_reference(
     coarse = np.concatenate(
         [
             interpolate(values, grid, chunk)
-            for chunk in np.array_split(nodes, max(1, nodes.shape[0] // 200_000))
+            for chunk in np.array_split(
+                nodes, max(1, nodes.shape[0] // 50_000)
+            )  # one gather of 32 corners each
         ]
     )
     ref_in = np.asarray(reference, dtype=np.float64).ravel() <= 0

@@ -82,19 +82,26 @@ def _corners(grid: Grid, states: np.ndarray):
     return idx, wts, outside
 
 
+_CORNERS = np.array(list(itertools.product((0, 1), repeat=5)))  # (32, 5) stencil corners
+
+
 def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarray:
     """V at states (N, 5) by multilinear interpolation (periodic in psi, speeds clamped to
-    the grid). States beyond the px, py extent are outside every BRT: +inf."""
+    the grid). States beyond the px, py extent are outside every BRT: +inf.
+
+    ``values`` is any array-like with numpy indexing (a strided view of a stored entry, an
+    :class:`~bayesbrt_cli.reach.storage.EntryView`): the 2^5 corners of every state are
+    read in one gather, without copying the entry."""
     idx, wts, outside = _corners(grid, states)
-    out = np.zeros(idx.shape[0])
+    corners = (
+        _CORNERS[:, : grid.ndim]
+        if grid.ndim == 5
+        else np.array(list(itertools.product((0, 1), repeat=grid.ndim)))
+    )
     axes = np.arange(grid.ndim)
-    for corner in itertools.product((0, 1), repeat=grid.ndim):
-        c = np.array(corner)
-        # index per axis: works on any strided view (a bank entry is stored transposed)
-        # without copying it
-        at = tuple(idx[:, axes, c].T)
-        w = wts[:, axes, c].prod(1)
-        out += w * np.asarray(values[at], dtype=np.float64)
+    at = tuple(idx[:, i, corners[:, i]] for i in axes)  # each (N, 2^d)
+    w = np.prod(wts[:, axes[None, :], corners], axis=2)  # (N, 2^d)
+    out = (w * np.asarray(values[at], dtype=np.float64)).sum(axis=1)
     out[outside] = np.inf
     return out
 
