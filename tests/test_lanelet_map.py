@@ -494,3 +494,30 @@ def test_real_track_routes_follow_the_tracks(real) -> None:
             assert near.mean() >= per_track, (name, track_id)
         within.append(near)
     assert np.concatenate(within).mean() >= pooled, name
+
+
+def test_projection_onto_many_route_centrelines_equals_one_at_a_time() -> None:
+    """The batched projection ingest uses gives the one-polyline results bit for bit, on the
+    FT map's routes (with repeated vertices and points on vertices)."""
+    from bayesbrt_cli.interaction.geometry import project_onto_polylines
+
+    path = DATA / "maps" / "DR_USA_Roundabout_FT.osm"
+    if not path.is_file():
+        pytest.skip("FT map not available")
+    lmap = load_lanelet_map(path)
+    rng = np.random.default_rng(0)
+    lines = []
+    for ll in lmap.lanelets[:30]:
+        route = [ll.lanelet_id, *lmap.successors.get(ll.lanelet_id, ())[:1]]
+        lines.append(reference_path_xy(lmap, route))
+    lines.append(np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]]))  # a zero-length segment
+    which = rng.integers(0, len(lines), 4000)
+    on = np.array([lines[w][rng.integers(len(lines[w]))] for w in which])
+    pts = on + rng.normal(0, 3, on.shape) * (rng.random((len(on), 1)) < 0.8)
+    arc, lateral, seg = project_onto_polylines(pts, which, lines)
+    for w, line in enumerate(lines):
+        m = which == w
+        want = project_onto_polyline_segments(pts[m], line)
+        np.testing.assert_array_equal(arc[m], want[0])
+        np.testing.assert_array_equal(lateral[m], want[1])
+        np.testing.assert_array_equal(seg[m], want[2])

@@ -17,6 +17,7 @@ __all__ = [
     "resample_polyline_to_count",
     "project_onto_polyline",
     "project_onto_polyline_segments",
+    "project_onto_polylines",
     "points_in_polygon",
     "polygon_signed_area",
     "wrap_angle",
@@ -276,3 +277,143 @@ def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64] | float:
     if out.ndim == 0:
         return float(out)
     return out
+
+
+#: Segments per block in :func:`project_onto_polylines`: a block's bounding box bounds the
+#: distance to all its segments from below, so most blocks are never evaluated.
+_BLOCK_SEGMENTS = 8
+#: Points per pass of :func:`project_onto_polylines` (bounds its temporaries).
+_POINTS_PER_PASS = 65_536
+
+
+def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Concatenation of ``arange(s, s + c)`` for every pair."""
+    total = int(counts.sum())
+    return np.repeat(starts, counts) + (
+        np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    )
+
+
+def project_onto_polylines(
+    points_xy: ArrayLike, line_of_point: ArrayLike, polylines: list[NDArray[np.float64]]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """:func:`project_onto_polyline_segments` of many points, each onto its own polyline
+    out of several, in one vectorised pass; the results are the same, bit for bit.
+
+    The distance to a block of consecutive segments is at least the distance to the block's
+    bounding box, and the nearest distance is at most the distance to any vertex; only
+    blocks whose box is that close are evaluated (with the same arithmetic per point and
+    segment, and the earliest segment among equals).
+
+    Args:
+        points_xy: ``(N, 2)`` points in metres.
+        line_of_point: ``(N,)`` index into ``polylines`` of each point's polyline.
+        polylines: ``(M_j, 2)`` vertices in metres, each with ``M_j >= 2``.
+
+    Returns:
+        ``(arc_length_m (N,), lateral_offset_m (N,), segment_index (N,))`` as
+        :func:`project_onto_polyline_segments` gives for each point and its polyline.
+    """
+    pts = _as_points(points_xy, "points_xy")
+    which = np.asarray(line_of_point, dtype=np.int64)
+    n = pts.shape[0]
+    arc, offset = np.empty(n), np.empty(n)
+    seg_index = np.zeros(n, dtype=np.intp)
+    if n == 0:
+        return arc, offset, seg_index
+    if any(len(line) < 2 for line in polylines):
+        raise ValueError("every polyline needs at least two vertices")
+    # segments of all polylines back to back, each polyline relative to its first vertex
+    # (as in the one-polyline version: the same rounding)
+    n_seg = np.array([len(line) - 1 for line in polylines], dtype=np.int64)
+    seg0 = np.cumsum(n_seg) - n_seg
+    origins = np.array([line[0] for line in polylines], dtype=np.float64)
+    rel = [np.asarray(line, dtype=np.float64) - line[0] for line in polylines]
+    ax = np.concatenate([r[:-1, 0] for r in rel])
+    ay = np.concatenate([r[:-1, 1] for r in rel])
+    dx = np.concatenate([np.diff(r[:, 0]) for r in rel])
+    dy = np.concatenate([np.diff(r[:, 1]) for r in rel])
+    seg_len2 = dx * dx + dy * dy
+    inv_len2 = np.divide(1.0, seg_len2, out=np.zeros_like(seg_len2), where=seg_len2 > 1e-24)
+    seg_len = np.sqrt(seg_len2)
+    # arc length at each segment's start, summed along its own polyline
+    cum = np.concatenate(
+        [
+            np.concatenate([[0.0], np.cumsum(seg_len[s : s + m])[:-1]])
+            for s, m in zip(seg0.tolist(), n_seg.tolist(), strict=True)
+        ]
+    )
+    # blocks of up to _BLOCK_SEGMENTS consecutive segments and their bounding boxes
+    n_blk = -(-n_seg // _BLOCK_SEGMENTS)
+    blk0 = np.cumsum(n_blk) - n_blk
+    blk_line = np.repeat(np.arange(len(polylines)), n_blk)
+    blk_first = seg0[blk_line] + (np.arange(blk_line.shape[0]) - blk0[blk_line]) * _BLOCK_SEGMENTS
+    blk_count = np.minimum(_BLOCK_SEGMENTS, seg0[blk_line] + n_seg[blk_line] - blk_first)
+    box = np.stack(
+        [
+            np.minimum.reduceat(np.minimum(ax, ax + dx), blk_first),
+            np.maximum.reduceat(np.maximum(ax, ax + dx), blk_first),
+            np.minimum.reduceat(np.minimum(ay, ay + dy), blk_first),
+            np.maximum.reduceat(np.maximum(ay, ay + dy), blk_first),
+        ],
+        axis=1,
+    )
+    segs = (ax, ay, dx, dy, inv_len2)
+    blocks = (n_blk, blk0, blk_first, blk_count, box)
+    for lo in range(0, n, _POINTS_PER_PASS):
+        sl = slice(lo, min(n, lo + _POINTS_PER_PASS))
+        w = which[sl]
+        px = pts[sl, 0] - origins[w, 0]
+        py = pts[sl, 1] - origins[w, 1]
+        best, tb, d2 = _nearest_segments(px, py, w, segs, blocks)
+        dist = np.sqrt(d2)
+        sx = px - ax[best]
+        sy = py - ay[best]
+        cross = dx[best] * sy - dy[best] * sx
+        arc[sl] = cum[best] + tb * seg_len[best]
+        offset[sl] = np.where(cross < 0.0, -dist, dist)
+        seg_index[sl] = best - seg0[w]
+    return arc, offset, seg_index
+
+
+def _nearest_segments(
+    px: NDArray[np.float64], py: NDArray[np.float64], which: NDArray[np.int64], segs, blocks
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Nearest segment (global index), its clamped parameter t and the squared distance of
+    each point (coordinates relative to its polyline's first vertex)."""
+    ax, ay, dx, dy, inv_len2 = segs
+    n_blk, blk0, blk_first, blk_count, box = blocks
+    n = px.shape[0]
+    per_point = n_blk[which]
+    pb = _ranges(blk0[which], per_point)  # every (point, block) of its polyline
+    ppt = np.repeat(np.arange(n), per_point)
+    qx, qy = px[ppt], py[ppt]
+    gap_x = np.maximum(np.maximum(box[pb, 0] - qx, qx - box[pb, 1]), 0.0)
+    gap_y = np.maximum(np.maximum(box[pb, 2] - qy, qy - box[pb, 3]), 0.0)
+    lower = np.hypot(gap_x, gap_y)
+    first_seg = blk_first[pb]
+    upper = np.minimum.reduceat(
+        np.hypot(qx - ax[first_seg], qy - ay[first_seg]), np.cumsum(per_point) - per_point
+    )
+    # a margin far above rounding: a block is skipped only when plainly farther
+    use = lower <= np.repeat(upper, per_point) * (1 + 1e-9) + 1e-6
+    pb, ppt = pb[use], ppt[use]
+    count = blk_count[pb]
+    seg = _ranges(blk_first[pb], count)
+    cp = np.repeat(ppt, count)  # candidates in point order, then segment order
+    rx = px[cp] - ax[seg]
+    ry = py[cp] - ay[seg]
+    t = rx * dx[seg]
+    t += ry * dy[seg]
+    t *= inv_len2[seg]
+    np.clip(t, 0.0, 1.0, out=t)
+    rx -= t * dx[seg]
+    ry -= t * dy[seg]
+    rx *= rx
+    ry *= ry
+    rx += ry  # squared distance
+    starts = np.flatnonzero(np.concatenate([[True], cp[1:] != cp[:-1]]))
+    d2 = np.minimum.reduceat(rx, starts)
+    at_min = rx == np.repeat(d2, np.diff(np.append(starts, cp.shape[0])))
+    pick = np.minimum.reduceat(np.where(at_min, np.arange(cp.shape[0]), cp.shape[0]), starts)
+    return seg[pick], t[pick], d2

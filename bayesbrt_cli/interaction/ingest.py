@@ -15,11 +15,12 @@ import json
 import math
 import os
 import time
+import weakref
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,7 @@ from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, UsageError
 from bayesbrt_cli.files import sha256_file, temporary_name, write_atomic
 from bayesbrt_cli.interaction import kinematics as kin
-from bayesbrt_cli.interaction.geometry import project_onto_polyline
+from bayesbrt_cli.interaction.geometry import project_onto_polylines
 from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
@@ -156,7 +157,7 @@ class FileOutcome:
 
     report: dict
     interactions: pa.Table | Future | None = None  # a Future while still being computed
-    frames: Iterator[pa.Table] | None = None
+    frames: Iterator[pa.Table | Callable[[], pa.Table]] | None = None
     paths: pa.Table | None = None
     n_interactions: int = 0
 
@@ -392,6 +393,21 @@ def _per_track_median(values: np.ndarray, starts: np.ndarray, lengths: np.ndarra
     return out
 
 
+_ROUTE_LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _route_line(lmap: LaneletMap, route: tuple[int, ...]) -> np.ndarray:
+    """(M, 2) reference path of a route, m: built once per map and route in a process
+    (the same routes recur in every recording of a scenario). Read-only."""
+    cache = _ROUTE_LINES.setdefault(lmap, {})
+    line = cache.get(route)
+    if line is None:
+        line = reference_path_xy(lmap, route)
+        line.setflags(write=False)
+        cache[route] = line
+    return line
+
+
 def _reference_paths(
     lmap: LaneletMap | None,
     table: TrackTable,
@@ -426,17 +442,21 @@ def _reference_paths(
         )
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
     for j, route in enumerate(routes):
-        line = reference_path_xy(lmap, route) if route else np.zeros((0, 2))
-        if line.shape[0] >= 2:
-            sl = slice(sub_starts[j], sub_starts[j] + sub_lengths[j])
-            use = in_frames[rows[sl]]  # project only the rows frames.parquet keeps
-            target = rows[sl][use]
-            arc[target], lateral[target] = project_onto_polyline(
-                np.stack([x[sl][use], y[sl][use]], axis=1), line
-            )
+        line = _route_line(lmap, route) if route else None
+        if line is not None and line.shape[0] >= 2:
             lines[j] = line
         else:
             routes[j] = ()
+    on_map = np.flatnonzero([line is not None for line in lines])
+    if on_map.size:
+        # the rows frames.parquet keeps of every map-path track, projected all at once
+        local = kin.concat_ranges(sub_starts[on_map], sub_lengths[on_map])
+        line_of = np.repeat(np.arange(on_map.size), sub_lengths[on_map])
+        use = in_frames[rows[local]]
+        local, line_of = local[use], line_of[use]
+        arc[rows[local]], lateral[rows[local]], _ = project_onto_polylines(
+            np.stack([x[local], y[local]], axis=1), line_of, [lines[j] for j in on_map.tolist()]
+        )
     fallback = np.array([line is None for line in lines], dtype=bool)
     fb = np.flatnonzero(fallback)
     # the smoothed recorded path of every fallback track, a bounded number of rows at a time
@@ -695,8 +715,9 @@ def _frames_chunks(
     in_window: np.ndarray,
     car: dict,
     time_s: np.ndarray,
-) -> Iterator[pa.Table]:
-    """The frames table in whole-interaction chunks of about FRAME_ROWS_PER_GROUP rows."""
+) -> Iterator[Callable[[], pa.Table]]:
+    """The frames table in whole-interaction chunks of about FRAME_ROWS_PER_GROUP rows, each
+    as a function that builds it (called in the encoding threads)."""
     ends = np.cumsum(n_over)
     first = 0
     while first < len(ids):
@@ -706,7 +727,8 @@ def _frames_chunks(
         last = max(last, first + 1)
         sl = slice(int(ends[first] - n_over[first]), int(ends[last - 1]))
         which = np.repeat(np.arange(last - first, dtype=np.int32), n_over[first:last])
-        yield _frames_table(
+        yield partial(
+            _frames_table,
             ids[first:last],
             which,
             rows_r[sl],
@@ -864,7 +886,7 @@ def _save_part(part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Conf
 
 
 def write_parquet_parts(
-    tables: Iterator[pa.Table],
+    tables: Iterator[pa.Table | Callable[[], pa.Table]],
     schema: pa.Schema,
     folder: Path,
     stem: str,
@@ -873,8 +895,10 @@ def write_parquet_parts(
 ) -> list[str]:
     """Write tables as row groups of up to ``max_files`` Parquet files ``stem-K.parquet``,
     chunks dealt round-robin and encoded by one thread per file (Parquet encoding releases
-    the GIL, so a large recording's frames are written on both cores). Each file is written
-    to a temporary name and renamed into place. Returns the file names."""
+    the GIL, so a large recording's frames are written on both cores). A chunk may be a
+    function that builds the table: it is then built in the encoding thread too (numpy's
+    gathers release the GIL as well). Each file is written to a temporary name and renamed
+    into place. Returns the file names."""
     if metadata:
         schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
     writers: list[tuple[Path, Path, pq.ParquetWriter]] = []
@@ -891,7 +915,7 @@ def write_parquet_parts(
                     )
                 if pending[k] is not None:
                     pending[k].result()  # keep each file's row groups in order
-                pending[k] = pool.submit(writers[k][2].write_table, table.cast(schema))
+                pending[k] = pool.submit(_build_and_write, writers[k][2], table, schema)
             for future in pending:
                 if future is not None:
                     future.result()
@@ -901,6 +925,12 @@ def write_parquet_parts(
     for tmp, final, _ in writers:
         os.replace(tmp, final)
     return [final.name for _, final, _ in writers]
+
+
+def _build_and_write(
+    writer: pq.ParquetWriter, table: pa.Table | Callable[[], pa.Table], schema: pa.Schema
+) -> None:
+    writer.write_table((table() if callable(table) else table).cast(schema))
 
 
 def _run_one(
