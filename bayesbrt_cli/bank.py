@@ -325,7 +325,8 @@ def _monotone_closure(
     idempotent, so a resumed build simply runs it again. Entries that change are
     rewritten atomically with their checksums; what changed is kept in their sidecars.
     Only stored entries are rewritten; on a mirror-symmetric lattice the closure of a
-    mirror image is the mirror image of its source's closure. Both codecs are monotone,
+    mirror image is the mirror image of its source's closure, once the boxes that are
+    their own mirror images are made exactly symmetric (also the lower of the two). Both codecs are monotone,
     so the minimum of stored values (or codes) is the stored minimum.
     """
     if sources is None:
@@ -339,14 +340,20 @@ def _monotone_closure(
         for b in boxes
     ]
     changed = 0
+    # a box that is its own mirror image (w_lo = -w_hi) is made exactly symmetric, the
+    # lower of V and its mirror image: the scheme is symmetric only up to rounding, and a
+    # mirrored wider box is compared with it, not with its mirror image
+    self_mirror = (sources >= 0).any() & (np.abs(boxes[:, 2] + boxes[:, 3]) <= 1e-9)
     for k in sorted(range(len(boxes)), key=lambda i: (width[i], i)):
-        if not kids[k] or sources[k] >= 0:
+        if (not kids[k] and not self_mirror[k]) or sources[k] >= 0:
             continue
         data, meta = entries / f"{k:04d}.npy", entries / f"{k:04d}.json"
         values = np.load(data, allow_pickle=False)
         lowest = values.copy()
         for c in kids[k]:
             np.minimum(lowest, _stored(entries, c, sources), out=lowest)
+        if self_mirror[k]:
+            np.minimum(lowest, lowest[mirror_psi_index(lowest.shape[0])][..., ::-1], out=lowest)
         lowered = lowest < values
         if not lowered.any():
             continue

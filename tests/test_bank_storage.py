@@ -119,6 +119,13 @@ def test_a_compact_bank_stores_a_third_fewer_entries_at_half_the_bytes(
     # 6 of 9 entries at 1 of 2 bytes per point (plus the .npy headers)
     assert m["storage"]["bytes_on_disk"] < 0.34 * m_full["storage"]["bytes_on_disk"]
     assert m["monotonicity"]["ok"] and m["monotonicity"]["pairs_checked"] == 12
+    # exact nesting, mirror images included: a box that is its own mirror image is made
+    # exactly symmetric, so a mirrored wider box never exceeds it
+    assert m["monotonicity"]["max_value_increase"] <= 0.0
+    bank = load_bank(compact)
+    for e in np.flatnonzero(np.abs(bank.boxes[:, 2] + bank.boxes[:, 3]) < 1e-9):
+        values = np.asarray(bank.values(int(e)))
+        np.testing.assert_array_equal(values, _mirror_copy(values))
 
 
 def test_every_compact_entry_is_the_float16_one_rounded_down_within_one_step(
