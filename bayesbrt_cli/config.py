@@ -671,19 +671,24 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
         raise ConfigError(f"{source}: {err}") from None
 
 
-def load_config(path: str | Path | None) -> Config:
-    """Load a TOML config file (``None``: the defaults)."""
-    if path is None:
-        return Config()
+def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
+    """The TOML file's tables; one :class:`ConfigError` naming the file and ``what`` it is
+    when it is missing, unreadable or not TOML (shared by configs and recipes)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
+        raise ConfigError(f"{path}: {what} not found") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read config file ({err})") from None
+        raise ConfigError(f"{path}: cannot read the {what} ({err})") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: invalid TOML ({err})") from None
-    return config_from_dict(data, source=str(path))
+        raise ConfigError(f"{path}: invalid TOML in the {what} ({err})") from None
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Load a TOML config file (``None``: the defaults)."""
+    if path is None:
+        return Config()
+    return config_from_dict(read_toml(path, "config file"), source=str(path))

@@ -106,9 +106,9 @@ def _windows(data, cfg: Config, n_steps: int, stride: int):
     """The Frame fields (numpy, leading axis the windows) of one interaction's windows, or
     None if it has none with only valid frames."""
     from bayesbrt_cli.monitors import frames_of
-    from bayesbrt_cli.replay import _trajectory
+    from bayesbrt_cli.replay import pair_trajectory
 
-    traj = _trajectory(data, cfg.ingest.frame_period_s)
+    traj = pair_trajectory(data, cfg.ingest.frame_period_s)
     frames, window_ok = frames_of(traj, cfg, n_steps)
     n_games = traj.n_frames - n_steps
     starts = np.arange(0, n_games, stride)
@@ -210,7 +210,7 @@ def fit_reward(
     from tqdm.auto import tqdm
 
     from bayesbrt_cli.monitors import cached_model, horizon_steps
-    from bayesbrt_cli.replay import _interaction_data, _path_lookup, _read_frames, load_interactions
+    from bayesbrt_cli.replay import load_interactions, read_interaction_data
 
     t0 = time.perf_counter()
     if not (isinstance(holdout_fraction, float | int) and 0.0 < holdout_fraction < 1.0):
@@ -232,8 +232,7 @@ def fit_reward(
 
     period = cfg.ingest.frame_period_s
     n_steps = horizon_steps(cfg, period)
-    frames = _read_frames(folder, rows["interaction_id"].tolist())
-    data = _interaction_data(rows, frames, _path_lookup(paths))
+    data = read_interaction_data(folder, rows, paths)
     windows: dict[bool, list] = {True: [], False: []}
     window_ids: dict[bool, list[str]] = {True: [], False: []}
     skipped: dict[str, str] = {}

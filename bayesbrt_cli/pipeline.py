@@ -35,13 +35,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bayesbrt_cli.config import Config, load_config
+from bayesbrt_cli.config import Config, load_config, read_toml
 from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.files import write_atomic
 
@@ -84,12 +83,7 @@ def _fill(value: str, data: Path | None, source: Path, key: str) -> Path:
 def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Path | None = None):
     """Read and validate a recipe; unknown sections or keys are errors."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: pipeline recipe not found") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read the recipe ({err})") from None
+    raw = read_toml(path, "pipeline recipe")
     for section, values in raw.items():
         if section not in _KEYS:
             raise ConfigError(f"{path}: unknown section [{section}] (known: {', '.join(_KEYS)})")

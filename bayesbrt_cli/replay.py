@@ -143,7 +143,8 @@ def _skip_reason(data: InteractionData, horizon_steps: int) -> str | None:
     return None
 
 
-def _trajectory(data: InteractionData, frame_period_s: float):
+def pair_trajectory(data: InteractionData, frame_period_s: float):
+    """The interaction as the monitors read it (:class:`~bayesbrt_cli.monitors.PairTrajectory`)."""
     import dataclasses
 
     from bayesbrt_cli.monitors import PairTrajectory
@@ -189,7 +190,7 @@ def replay_interaction(
     if reason is not None:
         return None, None, reason
     wanted = tuple(dict.fromkeys((*monitors, ORACLE_MONITOR)))  # the oracle scores the others
-    trace = monitor_trace(_trajectory(data, period_s), cfg, wanted)
+    trace = monitor_trace(pair_trajectory(data, period_s), cfg, wanted)
     frames = trace.frames
     n_steps = int(frames.size)
     if n_steps == 0:
@@ -326,6 +327,15 @@ def load_interactions(folder: Path, cfg: Config) -> tuple[pd.DataFrame, pd.DataF
             folder / "reference_paths.parquet", "file", f"unreadable ({err})"
         ) from None
     return table.to_pandas(), paths
+
+
+def read_interaction_data(
+    folder: Path, rows: pd.DataFrame, paths: pd.DataFrame
+) -> list[InteractionData]:
+    """Each interaction of ``rows`` (from :func:`load_interactions`) with its frames and
+    both cars' reference paths, read from the ingest folder, in the order of ``rows``."""
+    frames = _read_frames(folder, rows["interaction_id"].tolist())
+    return _interaction_data(rows, frames, _path_lookup(paths))
 
 
 def _read_frames(folder: Path, ids: list[str]) -> pd.DataFrame:
@@ -640,9 +650,8 @@ def replay(
 
     if todo:
         todo_ids = [i for k in todo for i in cuts[k]]
-        frames = _read_frames(interactions_dir, todo_ids)
-        data = _interaction_data(
-            rows[rows["interaction_id"].isin(set(todo_ids))], frames, _path_lookup(paths)
+        data = read_interaction_data(
+            interactions_dir, rows[rows["interaction_id"].isin(set(todo_ids))], paths
         )
         by_id = {d.interaction_id: d for d in data}
         tasks = [

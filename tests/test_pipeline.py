@@ -85,7 +85,7 @@ def test_the_cli_runs_a_recipe(recipe_file: Path) -> None:
         ('[pipeline]\nout = "o"\n[ingest]\npaths = []\n', "ingest.paths"),
         ('[pipeline]\nout = "o"\n[ingest]\npaths = ["{data}/r"]\n', "--data"),
         ('[pipeline]\nout = "o"\n[ingest]\npaths = ["x"]\n[replay]\nn_jobs = "2"\n', "n_jobs"),
-        ("[pipeline\n", "cannot read"),
+        ("[pipeline\n", "invalid TOML"),
     ],
 )
 def test_bad_recipes_get_one_message_naming_the_problem(

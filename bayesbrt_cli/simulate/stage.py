@@ -21,14 +21,13 @@ standard deviation over the initial conditions both monitors ran.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from bayesbrt_cli.config import Config, load_config
+from bayesbrt_cli.config import Config, load_config, read_toml
 from bayesbrt_cli.errors import ConfigError, UsageError
 from bayesbrt_cli.files import write_atomic
 
@@ -514,12 +513,7 @@ def load_recipe(path: str | Path) -> dict:
     """A simulation recipe (pipelines/simulation.toml): ``[simulation]`` out, config, bank,
     optional interactions; ``[[rows]]`` scene, human, monitors."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise UsageError(f"{path}: recipe not found") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read the recipe ({err})") from None
+    data = read_toml(path, "simulation recipe")
     head = data.get("simulation")
     rows = data.get("rows")
     if not isinstance(head, dict) or not isinstance(rows, list) or not rows:
