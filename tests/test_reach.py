@@ -16,7 +16,12 @@ from bayesbrt_cli.reach.dynamics import (
     optimal_robot_control,
 )
 from bayesbrt_cli.reach.grid import Grid, relative_grid
-from bayesbrt_cli.reach.schemes import upwind_derivatives
+from bayesbrt_cli.reach.schemes import (
+    SCHEMES,
+    storage_groups,
+    storage_shape,
+    upwind_derivatives,
+)
 from bayesbrt_cli.reach.solver import SolverSettings, TraceCounter, solve_tube
 from bayesbrt_cli.reach.target import box_signed_distance
 
@@ -96,6 +101,75 @@ def test_periodic_derivatives_wrap_around() -> None:
     ((left, right),) = upwind_derivatives(jnp.asarray(np.sin(x)), g, "eno2")
     np.testing.assert_allclose(np.asarray(left), np.cos(x), atol=5e-3)
     np.testing.assert_allclose(np.asarray(right), np.cos(x), atol=5e-3)
+
+
+def _reference_derivatives(values: np.ndarray, grid: Grid, scheme: str) -> list:
+    """The schemes written the plain way, in float64: every axis extended by three ghost
+    nodes (wrapped if periodic, else linearly extrapolated, V_{-j} = V_0 + j (V_0 - V_1)),
+    then the textbook formulas on the extended array."""
+    lead = values.ndim - grid.ndim
+    out = []
+    for k in range(grid.ndim):
+        v = np.moveaxis(np.asarray(values, np.float64), lead + k, -1)
+        n, h, g = grid.shape[k], grid.spacing[k], 3
+        if grid.periodic[k]:
+            ext = np.concatenate([v[..., n - g :], v, v[..., :g]], axis=-1)
+        else:
+            j = np.arange(1, g + 1)
+            lo = v[..., :1] + j[::-1] * (v[..., :1] - v[..., 1:2])
+            hi = v[..., -1:] + j * (v[..., -1:] - v[..., -2:-1])
+            ext = np.concatenate([lo, v, hi], axis=-1)
+        d = np.diff(ext, axis=-1) / h  # d[..., e]: between extended nodes e and e + 1
+
+        def at(o, arr=d, g=g, n=n):  # arr at node i + o, every node i (extended i + g)
+            return arr[..., g + o : g + o + n]
+
+        if scheme == "first_order":
+            left, right = at(-1), at(0)
+        elif scheme == "eno2":
+            dd = np.zeros_like(ext)
+            dd[..., 1:-1] = (ext[..., 2:] - 2 * ext[..., 1:-1] + ext[..., :-2]) / h**2
+
+            def smaller(a, b):
+                return np.where(np.abs(a) <= np.abs(b), a, b)
+
+            left = at(-1) + 0.5 * h * smaller(at(-1, dd), at(0, dd))
+            right = at(0) - 0.5 * h * smaller(at(0, dd), at(1, dd))
+        else:  # weno5: five backward differences d[i + m - 1], m = -2..2 (mirrored right)
+            from bayesbrt_cli.reach.schemes import _weno5
+
+            b = {m: at(m - 1) for m in range(-2, 4)}
+            left = np.asarray(_weno5(b[-2], b[-1], b[0], b[1], b[2]))
+            right = np.asarray(_weno5(b[3], b[2], b[1], b[0], b[-1]))
+        out.append((np.moveaxis(left, -1, lead + k), np.moveaxis(right, -1, lead + k)))
+    return out
+
+
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_upwind_derivatives_equal_a_plain_numpy_reference(
+    scheme: str, rng: np.random.Generator
+) -> None:
+    """Smooth-plus-rough values on a grid with a periodic axis, a batch axis and an
+    innermost axis that the solver merges with its neighbour (the stored layout)."""
+    grid = Grid((-2.0, -1.0, -math.pi, 0.0, 0.0), (2.0, 1.0, math.pi, 3.0, 5.0), (7, 6, 8, 4, 5),
+                (False, False, True, False, False))  # fmt: skip
+    x = np.meshgrid(*(grid.axis(k) for k in range(grid.ndim)), indexing="ij")
+    smooth = np.sin(x[0]) * np.cos(x[2]) + x[1] ** 2 * x[3] - 0.3 * x[4] * x[0]
+    values = (smooth + 0.2 * rng.normal(size=(2, *grid.shape))).astype(np.float32)
+    want = _reference_derivatives(values, grid, scheme)
+    scale = max(np.abs(w).max() for pair in want for w in pair)
+    got = upwind_derivatives(jnp.asarray(values), grid, scheme)
+    groups = storage_groups(grid)
+    assert len(groups) < grid.ndim  # the merged layout is exercised
+    stored = jnp.asarray(values).reshape((2, *storage_shape(grid, groups)))
+    got_stored = upwind_derivatives(stored, grid, scheme, groups)
+    for k in range(grid.ndim):
+        for side in (0, 1):
+            np.testing.assert_allclose(np.asarray(got[k][side]), want[k][side], rtol=0,
+                                       atol=2e-6 * scale, err_msg=f"axis {k} side {side}")  # fmt: skip
+            np.testing.assert_array_equal(
+                np.asarray(got_stored[k][side]).reshape(values.shape), np.asarray(got[k][side])
+            )
 
 
 # --------------------------------------------------------------------------- target

@@ -4,46 +4,120 @@ Every function works on an array whose trailing ``grid.ndim`` axes are the grid 
 axes, such as a batch of bank members, are carried along). Boundaries: periodic axes wrap;
 the others extrapolate linearly (ghost = edge + k * (edge - inner)), which keeps the
 gradient at the domain's edge instead of inventing a flat value there.
+
+How it is computed (for speed on XLA:CPU; the formulas are the textbook ones): the values
+are copied once per call into a flat, zero-padded buffer, and every neighbour
+``V[..., i_k + o, ...]`` is a contiguous slice of that buffer at the flat offset
+``o * stride_k``. Beyond a non-periodic end such a slice holds a wrong (but finite)
+value; the boundary rules are applied with selects on the node index, never by padding
+inside the expression. XLA then emits one vectorised loop for all axes and the stage.
+Padding each shifted view separately (``lax.pad``, ``jnp.roll``) made XLA materialise a
+copy per view and emit scalar code for the pads it fused into the loop: on the 21x21x15x
+9x9 grid an ENO2 stage took 4x longer, a WENO5 stage 6x (benchmarks/bench_reach.py).
 """
 
 from __future__ import annotations
+
+import math
 
 import jax.numpy as jnp
 from jax import lax
 
 from bayesbrt_cli.reach.grid import Grid
 
-__all__ = ["SCHEMES", "upwind_derivatives"]
+__all__ = ["SCHEMES", "natural_groups", "storage_groups", "storage_shape", "upwind_derivatives"]
 
 SCHEMES = ("first_order", "eno2", "weno5")
 
-
-def _shift(values: jnp.ndarray, offset: int, axis: int, periodic: bool) -> jnp.ndarray:
-    """values[i + offset] along ``axis``: wrapped if periodic, else 0 beyond the ends
-    (``lax.pad`` with negative padding: no gather, no concatenation on the hot path)."""
-    if periodic:
-        return jnp.roll(values, -offset, axis=axis)
-    config = [(0, 0, 0)] * values.ndim
-    config[axis] = (-offset, offset, 0) if offset > 0 else (-offset, offset, 0)
-    return lax.pad(values, jnp.zeros((), values.dtype), config)
+# nodes reached on each side of a node: first_order i +- 1, eno2 i +- 2, weno5 i +- 3
+_REACH = {"first_order": 1, "eno2": 2, "weno5": 3}
 
 
-def _shift_hold(values: jnp.ndarray, offset: int, axis: int, periodic: bool) -> jnp.ndarray:
-    """values[i + offset], holding the edge value beyond the ends (non-periodic)."""
-    if periodic:
-        return jnp.roll(values, -offset, axis=axis)
-    n = values.shape[axis]
-    shifted = _shift(values, offset, axis, periodic)
-    b = [1] * values.ndim
-    b[axis] = n
-    idx = jnp.arange(n).reshape(b) + offset
-    edge = (
-        lax.slice_in_dim(values, n - 1, n, axis=axis)
-        if offset > 0
-        else lax.slice_in_dim(values, 0, 1, axis=axis)
-    )
-    beyond = (idx > n - 1) if offset > 0 else (idx < 0)
-    return jnp.where(beyond, edge, shifted)
+def storage_groups(grid: Grid, min_inner: int = 32) -> tuple[tuple[int, ...], ...]:
+    """Grid axes grouped into the axes of the stored array: each axis alone, except the
+    trailing axes, merged until the innermost (contiguous) stored axis has at least
+    ``min_inner`` nodes. XLA:CPU vectorises a loop nest along its innermost axis only; on
+    the 21x21x15x9x9 grid an innermost axis of 9 left one 8-wide vector and a scalar
+    remainder per row, and merging it with the next one (81 nodes) made an ENO2 stage
+    1.5-1.7x faster. Row-major order is kept, so this is a reshape, not a copy.
+    """
+    inner: list[int] = []
+    for k in reversed(range(grid.ndim)):
+        if inner and math.prod(grid.shape[j] for j in inner) >= min_inner:
+            break
+        inner.insert(0, k)
+    return tuple((k,) for k in range(inner[0])) + (tuple(inner),)
+
+
+def storage_shape(grid: Grid, groups) -> tuple[int, ...]:
+    """Shape of the grid axes as stored: one size per group."""
+    return tuple(math.prod(grid.shape[k] for k in group) for group in groups)
+
+
+def natural_groups(grid: Grid) -> tuple[tuple[int, ...], ...]:
+    """Every grid axis stored as its own array axis (the public layout)."""
+    return tuple((k,) for k in range(grid.ndim))
+
+
+class _Neighbours:
+    """Shifted views of ``values`` along the grid axes, from one flat padded copy.
+
+    ``values`` has shape (*lead, *storage_shape(grid, groups)): row-major over the grid
+    axes in any grouping, so a step along grid axis k is the same flat offset (the
+    stride of k) in every layout. ``at(k, o)`` is ``values`` at node ``i_k + o`` along
+    grid axis ``k``: wrapped on a periodic axis; beyond the ends of a non-periodic axis an
+    unspecified finite value, which the caller must replace (see ``index``).
+    """
+
+    def __init__(self, values: jnp.ndarray, grid: Grid, reach: int, groups):
+        self.values = values
+        self.grid = grid
+        self.groups = groups
+        self.lead = values.ndim - len(groups)
+        self.strides = tuple(math.prod(grid.shape[k + 1 :]) for k in range(grid.ndim))
+        # the largest flat offset read: reach nodes on an open axis, also up to n - 1
+        # nodes (the wrap) on a periodic one
+        self.pad = max(
+            (max(n - 1, reach) if p else reach) * s
+            for n, s, p in zip(grid.shape, self.strides, grid.periodic, strict=True)
+        )
+        flat = values.reshape(values.shape[: self.lead] + (grid.size,))
+        config = [(0, 0, 0)] * self.lead + [(self.pad, self.pad, 0)]
+        self.padded = lax.pad(flat, jnp.zeros((), values.dtype), config)
+        self._cache: dict[tuple[int, int], jnp.ndarray] = {}
+
+    def _flat_shift(self, offset: int) -> jnp.ndarray:
+        if offset == 0:
+            return self.values
+        start = self.pad + offset
+        view = lax.slice_in_dim(self.padded, start, start + self.grid.size, axis=self.lead)
+        return view.reshape(self.values.shape)
+
+    def index(self, k: int) -> jnp.ndarray:
+        """Node index along grid axis k, int32, broadcastable to ``values`` (an iota over
+        the stored axis holding k, divided down inside a merged group: no memory)."""
+        a = next(j for j, group in enumerate(self.groups) if k in group)
+        group = self.groups[a]
+        shape = [1] * self.values.ndim
+        shape[self.lead + a] = math.prod(self.grid.shape[j] for j in group)
+        idx = lax.broadcasted_iota(jnp.int32, tuple(shape), self.lead + a)
+        inner = math.prod(self.grid.shape[j] for j in group[group.index(k) + 1 :])
+        if inner > 1:
+            idx = idx // inner
+        if k != group[0]:
+            idx = idx % self.grid.shape[k]
+        return idx
+
+    def at(self, k: int, o: int) -> jnp.ndarray:
+        if (k, o) not in self._cache:
+            n, s = self.grid.shape[k], self.strides[k]
+            view = self._flat_shift(o * s)
+            if self.grid.periodic[k] and o != 0:
+                i = self.index(k)
+                wrapped = self._flat_shift((o - n) * s if o > 0 else (o + n) * s)
+                view = jnp.where((i + o >= n) if o > 0 else (i + o < 0), wrapped, view)
+            self._cache[(k, o)] = view
+        return self._cache[(k, o)]
 
 
 def _weno5(v1, v2, v3, v4, v5):
@@ -66,16 +140,64 @@ def _weno5(v1, v2, v3, v4, v5):
     return (a1 * phi1 + a2 * phi2 + a3 * phi3) / (a1 + a2 + a3)
 
 
-def _edges(shape: tuple[int, ...], axis: int, n: int) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Boolean masks of the first and last node along ``axis``, broadcastable."""
-    b = [1] * len(shape)
-    b[axis] = n
-    idx = jnp.arange(n).reshape(b)
-    return idx == 0, idx == n - 1
+def _smaller(a, b):
+    """The argument of smaller magnitude (a on ties)."""
+    return jnp.where(jnp.abs(a) <= jnp.abs(b), a, b)
+
+
+def _axis_derivatives(nb: _Neighbours, k: int, scheme: str):
+    """(left, right) derivatives along grid axis k."""
+    grid = nb.grid
+    n, h, periodic = grid.shape[k], grid.spacing[k], grid.periodic[k]
+    v = nb.values
+    i = nb.index(k)
+
+    def back(o):
+        """Backward difference (V_j - V_{j-1}) / h at node j = i + o, unclamped."""
+        return (nb.at(k, o) - nb.at(k, o - 1)) / h
+
+    if scheme == "weno5":
+        # d_m = backward difference at node i + m, the nodes clamped to [0, n - 1] and the
+        # one at node 0 replaced by the forward one there (linear extrapolation of V), so
+        # d_m = D[clamp(i + m - 1, 0, n - 2)] with D[j] = (V_{j+1} - V_j) / h
+        if periodic:
+            d = {m: back(m) for m in range(-2, 4)}
+        else:
+            d = {1: jnp.where(i == n - 1, back(0), back(1))}  # D at clamp(i)
+            for m in range(2, 4):
+                d[m] = jnp.where(i + m - 1 > n - 2, d[m - 1], back(m))
+            for m in range(0, -3, -1):
+                d[m] = jnp.where(i + m - 1 < 0, d[m + 1], back(m))
+        left = _weno5(d[-2], d[-1], d[0], d[1], d[2])
+        right = _weno5(d[3], d[2], d[1], d[0], d[-1])
+        return left, right
+
+    up, down = nb.at(k, 1), nb.at(k, -1)
+    right = (up - v) / h
+    left = (v - down) / h
+    if not periodic:
+        right = jnp.where(i == n - 1, left, right)
+        left = jnp.where(i == 0, right, left)
+    if scheme == "first_order":
+        return left, right
+
+    def second(o):
+        """(V_{j+1} - 2 V_j + V_{j-1}) / h^2 at node j = i + o; 0 at and beyond the ends
+        of an open axis (the linear extrapolation has no curvature)."""
+        a, b, c = nb.at(k, o + 1), nb.at(k, o), nb.at(k, o - 1)
+        dd = (a - 2.0 * b + c) / (h * h)
+        if periodic:
+            return dd
+        return jnp.where((i + o >= 1) & (i + o <= n - 2), dd, 0.0)
+
+    dd_down, dd, dd_up = second(-1), second(0), second(1)
+    left = left + 0.5 * h * _smaller(dd_down, dd)
+    right = right - 0.5 * h * _smaller(dd, dd_up)
+    return left, right
 
 
 def upwind_derivatives(
-    values: jnp.ndarray, grid: Grid, scheme: str
+    values: jnp.ndarray, grid: Grid, scheme: str, groups=None
 ) -> tuple[tuple[jnp.ndarray, jnp.ndarray], ...]:
     """Left and right one-sided derivatives along every grid axis.
 
@@ -85,46 +207,16 @@ def upwind_derivatives(
         essentially non-oscillatory: the one-sided difference corrected with the smaller
         of the two adjacent second differences) or "weno5" (fifth-order weighted ENO, the
         accuracy reference).
+      groups: the storage layout of ``values`` (:func:`storage_groups`); default every
+        grid axis its own array axis, ``values`` of shape (..., *grid.shape).
     Returns:
-      One (left, right) pair per grid axis, each of the shape of ``values``.
+      One (left, right) pair per grid axis, each of the shape of ``values``, in units of
+      values per unit of that axis.
 
     Non-periodic ends use linear extrapolation: a ghost node continues the edge slope, so
     there the one-sided differences equal the inner one and second differences vanish.
     """
     if scheme not in SCHEMES:
         raise ValueError(f"unknown scheme {scheme!r}; known: {SCHEMES}")
-    lead = values.ndim - grid.ndim
-    out = []
-    for i in range(grid.ndim):
-        axis = lead + i
-        h = grid.spacing[i]
-        periodic = grid.periodic[i]
-        up = _shift(values, 1, axis, periodic)
-        down = _shift(values, -1, axis, periodic)
-        right = (up - values) / h
-        left = (values - down) / h
-        if not periodic:
-            first, last = _edges(values.shape, axis, values.shape[axis])
-            right = jnp.where(last, left, right)
-            left = jnp.where(first, right, left)
-        if scheme == "weno5":
-            # one-sided differences between nodes, held constant beyond the ends (linear
-            # extrapolation of V): backward differences d[i] = (V_i - V_{i-1}) / h
-            back = left
-            d = {k: _shift_hold(back, k, axis, periodic) for k in (-2, -1, 1, 2, 3)}
-            d[0] = back
-            left = _weno5(d[-2], d[-1], d[0], d[1], d[2])
-            right = _weno5(d[3], d[2], d[1], d[0], d[-1])
-            out.append((left, right))
-            continue
-        if scheme == "eno2":
-            dd = (up - 2.0 * values + down) / (h * h)
-            if not periodic:
-                dd = jnp.where(first | last, 0.0, dd)
-            dd_up = _shift(dd, 1, axis, periodic)
-            dd_down = _shift(dd, -1, axis, periodic)
-            smaller = lambda a, b: jnp.where(jnp.abs(a) <= jnp.abs(b), a, b)  # noqa: E731
-            left = left + 0.5 * h * smaller(dd_down, dd)
-            right = right - 0.5 * h * smaller(dd, dd_up)
-        out.append((left, right))
-    return tuple(out)
+    nb = _Neighbours(values, grid, _REACH[scheme], groups or natural_groups(grid))
+    return tuple(_axis_derivatives(nb, k, scheme) for k in range(grid.ndim))

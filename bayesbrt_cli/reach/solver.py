@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.schemes import SCHEMES, upwind_derivatives
+from bayesbrt_cli.reach.schemes import SCHEMES, storage_groups, storage_shape, upwind_derivatives
 
 __all__ = ["INTEGRATORS", "SolverSettings", "TraceCounter", "solve_tube", "time_step"]
 
@@ -76,8 +76,24 @@ def time_step(alphas, grid: Grid, horizon_s: float, cfl: float) -> tuple[float, 
     return horizon_s / n_steps, n_steps
 
 
-def _numerical_hamiltonian(values, hamiltonian, coords, params, alphas, grid, scheme):
-    derivs = upwind_derivatives(values, grid, scheme)
+def _to_storage(x, grid: Grid, groups, n_lead: int):
+    """An array broadcastable to (*lead, *grid.shape) in the stored layout: leading axes
+    kept, each group of grid axes one axis (broadcast to full size first where the group
+    has more than one axis and the array varies along any of them)."""
+    x = jnp.asarray(x)
+    x = x.reshape((1,) * (n_lead + grid.ndim - x.ndim) + x.shape)
+    full = list(x.shape)
+    for group in groups:
+        if len(group) > 1 and any(x.shape[n_lead + k] != 1 for k in group):
+            for k in group:
+                full[n_lead + k] = grid.shape[k]
+    x = jnp.broadcast_to(x, tuple(full))
+    merged = tuple(math.prod(full[n_lead + k] for k in group) for group in groups)
+    return x.reshape(tuple(full[:n_lead]) + merged)
+
+
+def _numerical_hamiltonian(values, hamiltonian, coords, params, alphas, grid, scheme, groups):
+    derivs = upwind_derivatives(values, grid, scheme, groups)
     mid = tuple(0.5 * (left + right) for left, right in derivs)
     h = hamiltonian(coords, mid, params)
     for (left, right), alpha in zip(derivs, alphas, strict=True):
@@ -88,6 +104,14 @@ def _numerical_hamiltonian(values, hamiltonian, coords, params, alphas, grid, sc
 @partial(jax.jit, static_argnames=("hamiltonian", "grid", "settings"))
 def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, grid, settings):
     TraceCounter.count += 1  # runs only while tracing
+    # the stored layout (schemes.storage_groups): the Hamiltonian is pointwise in x, so it
+    # sees coordinates, parameters and gradients in that layout too
+    groups = storage_groups(grid)
+    lead = values.shape[: values.ndim - grid.ndim]
+    store = partial(_to_storage, grid=grid, groups=groups, n_lead=len(lead))
+    values = values.reshape(lead + storage_shape(grid, groups))
+    target, coords, alphas = store(target), tuple(map(store, coords)), tuple(map(store, alphas))
+    params = jax.tree_util.tree_map(store, params)
     rhs = partial(
         _numerical_hamiltonian,
         hamiltonian=hamiltonian,
@@ -96,6 +120,7 @@ def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, 
         alphas=alphas,
         grid=grid,
         scheme=settings.scheme,
+        groups=groups,
     )
     post = (lambda v: jnp.minimum(v, target)) if settings.tube else (lambda v: v)
     # Shu-Osher form: stage k computes a_k v_step_start + b_k (v + dt H(v)). One stage per
@@ -113,7 +138,8 @@ def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, 
         v = post(a[k] * start + b[k] * (v + dt * rhs(v)))
         return start, v
 
-    return jax.lax.fori_loop(0, n_steps * n_stages, stage, (values, values))[1]
+    out = jax.lax.fori_loop(0, n_steps * n_stages, stage, (values, values))[1]
+    return out.reshape(lead + grid.shape)
 
 
 _STAGES = {
