@@ -20,7 +20,11 @@ problem parameters (e.g. a batch of human control boxes), the time step and the 
 count are traced values.
 
 Arrays may carry leading batch axes before the grid axes (a batch of bank members);
-``params`` broadcast against them.
+``params`` broadcast against them. Inside the compiled program everything is held in the
+stored layout of :func:`.schemes.storage_groups` (small trailing grid axes merged into one
+array axis, a reshape), which lets XLA:CPU vectorise the stage's single loop; results come
+back in the grid's shape. The Hamiltonian must therefore be pointwise in x (it is, for
+any HJ Hamiltonian H(x, p)): it sees coordinates, parameters and gradients in that layout.
 """
 
 from __future__ import annotations
@@ -37,7 +41,14 @@ import numpy as np
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.schemes import SCHEMES, storage_groups, storage_shape, upwind_derivatives
 
-__all__ = ["INTEGRATORS", "SolverSettings", "TraceCounter", "solve_tube", "time_step"]
+__all__ = [
+    "INTEGRATORS",
+    "SolverSettings",
+    "TraceCounter",
+    "euler_stage",
+    "solve_tube",
+    "time_step",
+]
 
 INTEGRATORS = ("euler", "rk2", "rk3")
 
@@ -101,28 +112,48 @@ def _numerical_hamiltonian(values, hamiltonian, coords, params, alphas, grid, sc
     return h
 
 
-@partial(jax.jit, static_argnames=("hamiltonian", "grid", "settings"))
-def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, grid, settings):
-    TraceCounter.count += 1  # runs only while tracing
-    # the stored layout (schemes.storage_groups): the Hamiltonian is pointwise in x, so it
-    # sees coordinates, parameters and gradients in that layout too
+def _stored_problem(values, target, coords, params, alphas, hamiltonian, grid, settings):
+    """The problem in the stored layout (schemes.storage_groups): values, the right-hand
+    side H_num(V) and the tube's obstacle step. The Hamiltonian is pointwise in x, so it
+    sees coordinates, parameters and gradients in that layout too."""
     groups = storage_groups(grid)
     lead = values.shape[: values.ndim - grid.ndim]
     store = partial(_to_storage, grid=grid, groups=groups, n_lead=len(lead))
     values = values.reshape(lead + storage_shape(grid, groups))
     target, coords, alphas = store(target), tuple(map(store, coords)), tuple(map(store, alphas))
-    params = jax.tree_util.tree_map(store, params)
     rhs = partial(
         _numerical_hamiltonian,
         hamiltonian=hamiltonian,
         coords=coords,
-        params=params,
+        params=jax.tree_util.tree_map(store, params),
         alphas=alphas,
         grid=grid,
         scheme=settings.scheme,
         groups=groups,
     )
     post = (lambda v: jnp.minimum(v, target)) if settings.tube else (lambda v: v)
+    return values, rhs, post
+
+
+@partial(jax.jit, static_argnames=("hamiltonian", "grid", "settings"))
+def euler_stage(values, target, coords, params, alphas, dt, *, hamiltonian, grid, settings):
+    """One forward-Euler stage ``post(V + dt H_num(V))`` on its own, the work of one loop
+    iteration of :func:`solve_tube` (an RK stage adds one blend with the step start):
+    for cost analysis and timing (benchmarks/bench_reach.py --roofline). Same arguments
+    as the solver; returns (*lead, *grid.shape)."""
+    v, rhs, post = _stored_problem(
+        values, target, coords, params, alphas, hamiltonian, grid, settings
+    )
+    return post(v + dt * rhs(v)).reshape(values.shape)
+
+
+@partial(jax.jit, static_argnames=("hamiltonian", "grid", "settings"))
+def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, grid, settings):
+    TraceCounter.count += 1  # runs only while tracing
+    shape = values.shape
+    values, rhs, post = _stored_problem(
+        values, target, coords, params, alphas, hamiltonian, grid, settings
+    )
     # Shu-Osher form: stage k computes a_k v_step_start + b_k (v + dt H(v)). One stage per
     # loop iteration, so XLA fuses one right-hand side per iteration (two stages in one
     # body made XLA recompute the first one per neighbour: FACTS.md).
@@ -138,8 +169,11 @@ def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, 
         v = post(a[k] * start + b[k] * (v + dt * rhs(v)))
         return start, v
 
-    out = jax.lax.fori_loop(0, n_steps * n_stages, stage, (values, values))[1]
-    return out.reshape(lead + grid.shape)
+    if n_stages == 1:  # Euler needs no step start: no select (a pass over V) per step
+        out = jax.lax.fori_loop(0, n_steps, lambda i, v: post(v + dt * rhs(v)), values)
+    else:
+        out = jax.lax.fori_loop(0, n_steps * n_stages, stage, (values, values))[1]
+    return out.reshape(shape)
 
 
 _STAGES = {
