@@ -90,7 +90,7 @@ def cpu_description() -> str:
     return f"{model}; flags: {' '.join(f for f in wanted if f in flags)}"
 
 
-def machine_peaks(repeat: int = 3) -> dict:
+def machine_peaks(repeat: int = 5) -> dict:
     """Measured peaks of this machine in float32: matmul GFLOP/s (4096^3, XLA's dot on all
     cores), fused elementwise GFLOP/s (64 dependent multiply-adds per element of a 4 M
     array, one XLA loop) and streaming GB/s (y = x + 1 over 64 M floats: 512 MB moved)."""
