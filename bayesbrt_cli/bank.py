@@ -53,6 +53,9 @@ def _readable(fmt) -> bool:
 # through the whole file; Bank.values returns the logical (px, py, psi, vR, vH) view
 DISK_ORDER = (2, 3, 4, 0, 1)  # logical axes in the order they are stored
 LOGICAL_ORDER = tuple(int(i) for i in np.argsort(DISK_ORDER))  # stored -> logical
+# the numerics' revision: entries solved by another revision are solved again on resume,
+# and `bayesbrt run` rebuilds the bank (2: the tight px dissipation bound)
+SOLVER_REVISION = 2
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
 MAX_BATCH = 8  # members per compiled batch: batching gains little beyond (FACTS.md), and
 # smaller batches let the progress bar move and a killed build lose less
@@ -116,7 +119,11 @@ def _entry_done(entries: Path, k: int) -> dict | None:
     meta, data = entries / f"{k:04d}.json", entries / f"{k:04d}.npy"
     try:
         info = json.loads(meta.read_text())
-        if _readable(info.get("format")) and info.get("sha256") == sha256_file(data):
+        if (
+            _readable(info.get("format"))
+            and info.get("solver_revision", 1) == SOLVER_REVISION
+            and info.get("sha256") == sha256_file(data)
+        ):
             return info
     except (OSError, ValueError):
         pass
@@ -174,6 +181,7 @@ def _solve_batch(
         rec = {
             "entry": k,
             "format": BANK_FORMAT,
+            "solver_revision": SOLVER_REVISION,
             "sha256": sha256_file(data),
             "v_min": float(values[j].min()),
             "v_max": float(values[j].max()),
@@ -229,7 +237,7 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
     results = []
     t0 = time.perf_counter()
     for k in tqdm(sample, desc="calibrate", unit="reference", disable=not progress):
-        path = ref_dir / f"{k:04d}.npy"
+        path = ref_dir / f"{k:04d}_rev{SOLVER_REVISION}.npy"  # another revision: solved again
         try:
             reference = np.load(path, allow_pickle=False)
             assert reference.shape == ref_grid.shape
@@ -522,6 +530,7 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
             "dt_s": done[0]["dt_s"],
             "n_steps": done[0]["n_steps"],
             "dissipation": "local Lax-Friedrichs, shared full-box bounds",
+            "revision": SOLVER_REVISION,
         },
         "entries": len(boxes),
         "storage": {

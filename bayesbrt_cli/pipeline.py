@@ -156,7 +156,7 @@ def run_pipeline(
     recipe: Recipe, progress: bool = True, echo: Callable[[str], None] = print
 ) -> dict:
     """Run the stages in order, skipping current ones. Returns the output folders."""
-    from bayesbrt_cli.bank import BANK_FORMAT, bank_config_hash, build_bank
+    from bayesbrt_cli.bank import BANK_FORMAT, SOLVER_REVISION, bank_config_hash, build_bank
     from bayesbrt_cli.interaction.ingest import SCHEMA_VERSION, ingest
     from bayesbrt_cli.replay import REPLAY_FORMAT, replay, replay_config_hash
     from bayesbrt_cli.report.stage import report
@@ -194,7 +194,7 @@ def run_pipeline(
         echo(f"run: ingest wrote {summary.report['totals']['interactions']} interactions")
         _stamp(dirs["ingest"], ingest_key)
 
-    bank_key = _key("bank", BANK_FORMAT, bank_config_hash(cfg))
+    bank_key = _key("bank", BANK_FORMAT, SOLVER_REVISION, bank_config_hash(cfg))
     if _stamp_ok(dirs["bank"], bank_key, ("manifest.json", "index.parquet")):
         echo(f"run: bank is current ({dirs['bank']})")
     else:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrt_cli.bank import reach_problem
+from bayesbrt_cli.bank import SOLVER_REVISION, reach_problem
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.reach.brt import solve_relative_brts
 from bayesbrt_cli.reach.calibrate import accuracy_against_reference
@@ -92,8 +92,9 @@ def main() -> None:
                 list(r.full_box),
                 r.cfl,
                 cfg.section_hash("vehicle"),
+                SOLVER_REVISION,
             ]
-        ).encode()  # fmt: skip
+        ).encode()
     ).hexdigest()[:12]
     WORK.mkdir(parents=True, exist_ok=True)
     cached = WORK / f"reference_{key}.npy"

@@ -412,3 +412,46 @@ def test_a_bank_of_boxes_compiles_once() -> None:
     for shift in (0.1, 0.2, 0.3):
         solve_relative_brts(TINY, TINY_DYN, boxes - [shift, 0, 0, 0], FULL, 1.0, settings=FAST)
     assert TraceCounter.count == before
+
+
+def test_the_dissipation_bounds_every_control_and_is_reached_by_one() -> None:
+    """alpha_i(x) >= |f_i(x, u, d)| for every control (LLF needs it), and tight: the worst
+    sampled control comes within 1 % of alpha for px and py (a loose bound shortens the
+    time step and adds dissipation)."""
+    from bayesbrt_cli.reach.dynamics import (
+        HumanBox,
+        RelativeDynamics,
+        dissipation_coefficients,
+        state_derivative,
+    )
+
+    dyn = RelativeDynamics()
+    rng = np.random.default_rng(5)
+    n = 400
+    state = (
+        rng.uniform(-20, 20, n),
+        rng.uniform(-20, 20, n),
+        rng.uniform(-math.pi, math.pi, n),
+        rng.uniform(0, 14, n),
+        rng.uniform(0, 14, n),
+    )
+    full = HumanBox(-4.0, 3.0, -0.6, 0.6)
+    alphas = [np.asarray(a) for a in dissipation_coefficients(state, full, dyn)]
+    worst = np.zeros((5, n))
+    for beta in np.linspace(-dyn.beta_max_rad, dyn.beta_max_rad, 401):
+        for a_r in (dyn.a_r_lo, dyn.a_r_hi):
+            for a_h in (full.a_lo, full.a_hi):
+                for w_h in (full.w_lo, full.w_hi):
+                    f = np.abs(np.asarray(state_derivative(state, a_r, beta, a_h, w_h, dyn)))
+                    worst = np.maximum(worst, f)
+    for i in range(5):
+        assert (worst[i] <= alphas[i] * (1 + 1e-5) + 1e-5).all(), i
+    # tight: with the human standing still only the robot's term is left, and the
+    # sampled slip angles reach its bound in px and py
+    still = (*state[:4], np.zeros(n))
+    alphas = [np.asarray(a) for a in dissipation_coefficients(still, full, dyn)]
+    reached = np.zeros((2, n))
+    for beta in np.linspace(-dyn.beta_max_rad, dyn.beta_max_rad, 401):
+        f = np.abs(np.asarray(state_derivative(still, 0.0, beta, 0.0, 0.0, dyn)))
+        reached = np.maximum(reached, f[:2])
+    np.testing.assert_allclose(reached, np.stack(alphas[:2]), rtol=1e-3, atol=1e-6)

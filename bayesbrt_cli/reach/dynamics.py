@@ -162,8 +162,17 @@ def dissipation_coefficients(coords, full_box: HumanBox, dyn: RelativeDynamics):
     sb = np.sin(dyn.beta_max_rad)
     w_max = jnp.maximum(jnp.abs(full_box.w_lo), jnp.abs(full_box.w_hi))
     a_max = jnp.maximum(jnp.abs(full_box.a_lo), jnp.abs(full_box.a_hi))
+    # f_px = vR (c sin(beta) - cos(beta)) + vH cos(psi), c = py / lr: over |beta| <= beta_max
+    # |c sin - cos| peaks at sqrt(1 + c^2) only if its stationary point tan(beta) = -c is
+    # inside the interval; else at an end, cos(beta_max) + |c| sin(beta_max). (The bound
+    # sqrt(1 + c^2) everywhere was up to 2.5x loose at the domain's edge, which set the time
+    # step and added dissipation.)
+    c = jnp.abs(py) / dyn.lr_m
+    turn_px = jnp.where(
+        c <= np.tan(dyn.beta_max_rad), jnp.sqrt(1.0 + c * c), np.cos(dyn.beta_max_rad) + c * sb
+    )
     return (
-        vr * jnp.sqrt(1.0 + (py / dyn.lr_m) ** 2) + vh * jnp.abs(jnp.cos(psi)),
+        vr * turn_px + vh * jnp.abs(jnp.cos(psi)),
         vr * sb * jnp.abs(px / dyn.lr_m + 1.0) + vh * jnp.abs(jnp.sin(psi)),
         w_max + vr / dyn.lr_m * sb + 0.0 * px,
         max(abs(dyn.a_r_lo), abs(dyn.a_r_hi)) + 0.0 * vr,
