@@ -4,6 +4,7 @@ areas, the safe robot control. Pure numpy (no I/O): replay calls these per step.
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -82,7 +83,10 @@ def _corners(grid: Grid, states: np.ndarray):
     return idx, wts, outside
 
 
-_CORNERS = np.array(list(itertools.product((0, 1), repeat=5)))  # (32, 5) stencil corners
+@functools.cache
+def _corner_bits(ndim: int) -> np.ndarray:
+    """(2^ndim, ndim) 0/1: which end of its cell each stencil corner takes per axis."""
+    return np.array(list(itertools.product((0, 1), repeat=ndim)))
 
 
 def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarray:
@@ -93,11 +97,7 @@ def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarra
     :class:`~bayesbrt_cli.reach.storage.EntryView`): the 2^5 corners of every state are
     read in one gather, without copying the entry."""
     idx, wts, outside = _corners(grid, states)
-    corners = (
-        _CORNERS[:, : grid.ndim]
-        if grid.ndim == 5
-        else np.array(list(itertools.product((0, 1), repeat=grid.ndim)))
-    )
+    corners = _corner_bits(grid.ndim)
     axes = np.arange(grid.ndim)
     at = tuple(idx[:, i, corners[:, i]] for i in axes)  # each (N, 2^d)
     w = np.prod(wts[:, axes[None, :], corners], axis=2)  # (N, 2^d)
