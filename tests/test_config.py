@@ -62,3 +62,18 @@ def test_the_config_knows_the_same_schemes_and_integrators_as_the_solver() -> No
     from bayesbrt_cli.reach.solver import INTEGRATORS
 
     assert config.SCHEMES == SCHEMES and config.INTEGRATORS == INTEGRATORS
+
+
+def test_the_paper_preset_has_the_shape_the_method_asks_for() -> None:
+    """configs/paper.toml: px, py in [-20, 20] m, speeds [0, 14] m/s, at least
+    41 x 41 x 24 x 12 x 12 nodes, at least 200 boxes whose levels span the full human box
+    a in [-4, 3] m/s^2, w in [-0.6, 0.6] rad/s (issue 3); stored compactly."""
+    from bayesbrt_cli.reach.query import lattice_boxes
+
+    r = load_config(REPO / "configs" / "paper.toml").reach
+    assert (r.px_half_extent_m, r.py_half_extent_m, r.v_max_mps) == (20.0, 20.0, 14.0)
+    assert min(r.n_px, r.n_py) >= 41 and r.n_psi >= 24 and r.n_v >= 12
+    boxes = lattice_boxes(r.a_h_levels_mps2, r.w_h_levels_radps)
+    assert len(boxes) >= 200
+    assert tuple(boxes[0]) == (-4.0, 3.0, -0.6, 0.6)
+    assert r.storage == "uint8" and r.mirror_entries
