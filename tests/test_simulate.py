@@ -254,3 +254,35 @@ def test_the_simulation_numerics_import_no_io_or_plotting_library() -> None:
             if not isinstance(node, ast.ImportFrom) or node.module
         }
         assert not imported & forbidden, name
+
+
+def test_a_bank_of_an_older_solver_revision_is_solved_again_before_the_study(
+    tiny, tmp_path: Path
+) -> None:
+    """`simulate` reuses a bank it finds, but not one solved by an older solver revision:
+    its entries are solved again (their sidecars say the revision) before the study."""
+    import json
+    import shutil
+
+    from bayesbrt_cli.bank import SOLVER_REVISION
+    from bayesbrt_cli.simulate.stage import _open_bank
+
+    cfg, bank = tiny
+    folder = tmp_path / "bank"
+    shutil.copytree(bank.folder, folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["solver"]["revision"] = SOLVER_REVISION - 1
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    sidecar = folder / "entries" / "0000.json"
+    info = json.loads(sidecar.read_text())
+    info["solver_revision"] = SOLVER_REVISION - 1
+    sidecar.write_text(json.dumps(info))
+    stale_mtime = (folder / "entries" / "0000.npy").stat().st_mtime_ns
+
+    reopened = _open_bank(folder, tmp_path, cfg, progress=False)
+    assert reopened.manifest["solver"]["revision"] == SOLVER_REVISION
+    assert json.loads(sidecar.read_text())["solver_revision"] == SOLVER_REVISION
+    assert (folder / "entries" / "0000.npy").stat().st_mtime_ns != stale_mtime  # re-solved
+    np.testing.assert_array_equal(
+        np.asarray(reopened.values(0), np.float32), np.asarray(bank.values(0), np.float32)
+    )

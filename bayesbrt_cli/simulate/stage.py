@@ -473,11 +473,19 @@ def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
 
 
 def _open_bank(bank_dir: Path | None, out: Path, cfg: Config, progress: bool):
-    """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent."""
-    from bayesbrt_cli.bank import build_bank, load_bank
+    """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent or
+    solved by an older solver revision (``build_bank`` then re-solves its entries)."""
+    import json
+
+    from bayesbrt_cli.bank import SOLVER_REVISION, build_bank, load_bank
 
     folder = Path(bank_dir) if bank_dir is not None else out / "bank"
-    if not (folder / "manifest.json").exists():
+    manifest = folder / "manifest.json"
+    try:
+        revision = json.loads(manifest.read_text())["solver"].get("revision", 1)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        revision = None  # absent or unreadable: build (a foreign folder is refused there)
+    if revision != SOLVER_REVISION:
         build_bank(cfg, folder, progress=progress)
     return load_bank(folder, cfg)
 
