@@ -296,3 +296,55 @@ def test_wrapped_angles_lie_in_the_half_open_interval_and_point_the_same_way(a: 
     assert -np.pi <= w < np.pi
     assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-9)
     assert math.sin(w) == pytest.approx(math.sin(a), abs=1e-9)
+
+
+# ---------------------------------------------------------------------------- polyline grids
+
+
+def _loop_and_wiggle_lines(rng: np.random.Generator) -> list[np.ndarray]:
+    """Polylines a grid must get right: a 1 m-spaced arc that comes back near its start
+    (long candidate ranges), a noisy zig-zag, a line with repeated vertices and a
+    zero-length segment, a two-vertex line, a line far from the origin."""
+    a = np.linspace(0.0, 1.9 * np.pi, 120)
+    arc = np.column_stack([20 * np.cos(a), 20 * np.sin(a)])
+    zig = np.cumsum(rng.normal(0, 1.0, (80, 2)) + [0.8, 0.0], axis=0)
+    rep = np.array([[0.0, 0.0], [0.0, 0.0], [3.0, 0.0], [3.0, 0.0], [3.0, 4.0]])
+    two = np.array([[-5.0, 7.0], [5.0, 9.0]])
+    far = arc + [1000.0, -950.0]
+    return [arc, zig, rep, two, far]
+
+
+@pytest.mark.parametrize("cell_m, corridor_m", [(1.0, 5.0), (0.5, 2.0), (2.0, 1.0)])
+def test_projection_through_polyline_grids_equals_the_block_search(
+    cell_m: float, corridor_m: float
+) -> None:
+    from bayesbrt_cli.interaction.geometry import PolylineGrid, project_onto_polylines
+
+    rng = np.random.default_rng(int(10 * cell_m))
+    lines = _loop_and_wiggle_lines(rng)
+    grids = [PolylineGrid.of(line, cell_m, corridor_m) for line in lines]
+    grids[3] = None  # a polyline without a grid
+    which = rng.integers(0, len(lines), 30_000)
+    on = np.array([lines[w][rng.integers(len(lines[w]))] for w in which])
+    spread = rng.choice([0.0, 0.5, 2.0, 8.0], (len(on), 1))  # on vertices, near, far
+    pts = on + rng.normal(0, 1, on.shape) * spread
+    got = project_onto_polylines(pts, which, lines, grids)
+    want = project_onto_polylines(pts, which, lines)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    for w, line in enumerate(lines):
+        m = which == w
+        one = project_onto_polyline_segments(pts[m], line)
+        for g, o in zip(got, one, strict=True):
+            np.testing.assert_array_equal(g[m], o)
+
+
+def test_a_polyline_grid_keeps_only_its_corridor() -> None:
+    from bayesbrt_cli.interaction.geometry import PolylineGrid
+
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    grid = PolylineGrid.of(line, cell_m=1.0, corridor_m=2.0)
+    cy = (grid.keys & ((1 << 21) - 1)) - (1 << 20)
+    assert grid.keys.size and np.all(np.abs(cy + 0.5) <= 2.0 + 1e-9)
+    assert np.all(np.diff(grid.keys) > 0)
+    assert np.all((grid.seg_lo >= 0) & (grid.seg_lo + grid.seg_n <= 2))

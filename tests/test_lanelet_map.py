@@ -521,3 +521,84 @@ def test_projection_onto_many_route_centrelines_equals_one_at_a_time() -> None:
         np.testing.assert_array_equal(arc[m], want[0])
         np.testing.assert_array_equal(lateral[m], want[1])
         np.testing.assert_array_equal(seg[m], want[2])
+
+
+# ---------------------------------------------------------------------------- raster index
+
+
+def _raster_and_brute_force(lmap: LaneletMap, pts: np.ndarray, heading: np.ndarray):
+    from bayesbrt_cli.interaction.lanelet_map import _match, _match_brute_force
+
+    assert lmap.raster is not None  # built now: _match uses it, even on its first call
+    return _match(lmap, pts, heading), _match_brute_force(lmap, pts, heading)
+
+
+def _probe_points(lmap: LaneletMap, rng: np.random.Generator, n: int) -> np.ndarray:
+    """Random points over the map and 5 m around it, every outline vertex, random points
+    on every outline edge, points a rounding error off edges, NaN and far away points."""
+    polys = [ll.polygon_xy for ll in lmap.lanelets]
+    lo = np.min([p.min(axis=0) for p in polys], axis=0) - 5.0
+    hi = np.max([p.max(axis=0) for p in polys], axis=0) + 5.0
+    uniform = rng.uniform(lo, hi, (n, 2))
+    verts = np.concatenate(polys)
+    on_edges = []
+    for p in polys:
+        q = np.roll(p, -1, axis=0)
+        for t in (rng.uniform(0, 1, (len(p), 1)), np.full((len(p), 1), 0.5)):
+            on_edges.append(p + t * (q - p))
+    on_edges = np.concatenate(on_edges)
+    nudged = on_edges + rng.choice([-1e-12, 0.0, 1e-12], on_edges.shape)
+    special = np.array([[np.nan, 0.0], [0.0, np.nan], [1e9, 1e9], [-1e9, 3.0]])
+    return np.concatenate([uniform, verts, on_edges, nudged, special])
+
+
+def test_the_raster_index_matches_exactly_like_the_brute_force(tmp_path: Path) -> None:
+    # overlapping lanelets (the same strip both ways, one two-way), a grid of lanelets with
+    # shared edges, a slanted and a concave one
+    nodes = {1: (0.0, 2.0), 2: (10.0, 2.0), 3: (0.0, -2.0), 4: (10.0, -2.0)}
+    nodes |= {5: (10.0, 2.0 + 1e-9), 6: (23.3, 7.1), 7: (10.0, -2.0), 8: (25.1, 1.7)}
+    nodes |= {9: (25.1, 1.7), 10: (30.0, 9.0), 11: (35.0, 1.0), 12: (25.1, -3.0), 13: (35.0, -3)}
+    ways = {10: [1, 2], 11: [3, 4], 12: [5, 6], 13: [7, 8], 14: [6, 10, 11], 15: [8, 12, 13]}
+    lanelets = {
+        7: {"left": 10, "right": 11},
+        8: {"left": 11, "right": 10},
+        9: {"left": 12, "right": 13},
+        10: {"left": 14, "right": 15},
+    }
+    text = _osm(nodes, ways, lanelets).replace(
+        '<relation id="8">', '<relation id="8">\n    <tag k="one_way" v="no" />', 1
+    )
+    lmap = load_lanelet_map(_write(tmp_path, text))
+    rng = np.random.default_rng(5)
+    pts = _probe_points(lmap, rng, 20_000)
+    heading = rng.uniform(-4, 4, len(pts))
+    heading[::5] = np.nan
+    (idx, diff), (want_idx, want_diff) = _raster_and_brute_force(lmap, pts, heading)
+    np.testing.assert_array_equal(idx, want_idx)
+    np.testing.assert_array_equal(diff, want_diff)
+    assert (idx >= 0).mean() > 0.15 and (idx < 0).any()
+
+
+@pytest.mark.parametrize("cell_m", [0.1, 0.25, 1.0, 3.0])
+def test_the_raster_index_is_exact_at_any_cell_size(tmp_path: Path, cell_m: float) -> None:
+    from bayesbrt_cli.interaction.lanelet_map import LaneletRaster
+
+    lmap = load_lanelet_map(_two_lane_road(tmp_path))
+    lmap.__dict__["raster"] = LaneletRaster.of(lmap.lanelets, cell_m)  # the cached property
+    rng = np.random.default_rng(int(cell_m * 10))
+    pts = _probe_points(lmap, rng, 5_000)
+    heading = rng.uniform(-4, 4, len(pts))
+    (idx, diff), (want_idx, want_diff) = _raster_and_brute_force(lmap, pts, heading)
+    np.testing.assert_array_equal(idx, want_idx)
+    np.testing.assert_array_equal(diff, want_diff)
+
+
+@pytest.mark.real_data
+def test_the_raster_index_matches_exactly_like_the_brute_force_on_real_maps(real) -> None:
+    _, lmap, df = real
+    rng = np.random.default_rng(11)
+    pts = np.concatenate([df[["x", "y"]].to_numpy(), _probe_points(lmap, rng, 100_000)])
+    heading = np.concatenate([df["psi_rad"].to_numpy(), rng.uniform(-4, 4, len(pts) - len(df))])
+    (idx, diff), (want_idx, want_diff) = _raster_and_brute_force(lmap, pts, heading)
+    np.testing.assert_array_equal(idx, want_idx)
+    np.testing.assert_array_equal(diff, want_diff)

@@ -7,6 +7,7 @@ angles are radians, counter-clockwise from +x. Arrays of points have shape ``(N,
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -18,6 +19,9 @@ __all__ = [
     "project_onto_polyline",
     "project_onto_polyline_segments",
     "project_onto_polylines",
+    "project_onto_prepared",
+    "PolylineGrid",
+    "PreparedPolylines",
     "points_in_polygon",
     "polygon_signed_area",
     "wrap_angle",
@@ -295,7 +299,10 @@ def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.
 
 
 def project_onto_polylines(
-    points_xy: ArrayLike, line_of_point: ArrayLike, polylines: list[NDArray[np.float64]]
+    points_xy: ArrayLike,
+    line_of_point: ArrayLike,
+    polylines: list[NDArray[np.float64]],
+    grids: list[PolylineGrid | None] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
     """:func:`project_onto_polyline_segments` of many points, each onto its own polyline
     out of several, in one vectorised pass; the results are the same, bit for bit.
@@ -303,12 +310,16 @@ def project_onto_polylines(
     The distance to a block of consecutive segments is at least the distance to the block's
     bounding box, and the nearest distance is at most the distance to any vertex; only
     blocks whose box is that close are evaluated (with the same arithmetic per point and
-    segment, and the earliest segment among equals).
+    segment, and the earliest segment among equals). With ``grids`` (one
+    :class:`PolylineGrid` or None per polyline, all of one cell size), a point in a cell of
+    its polyline's grid is evaluated on that cell's few candidate segments only (same
+    results).
 
     Args:
         points_xy: ``(N, 2)`` points in metres.
         line_of_point: ``(N,)`` index into ``polylines`` of each point's polyline.
         polylines: ``(M_j, 2)`` vertices in metres, each with ``M_j >= 2``.
+        grids: optional, ``grids[j]`` built from ``polylines[j]`` (or None: no grid).
 
     Returns:
         ``(arc_length_m (N,), lateral_offset_m (N,), segment_index (N,))`` as
@@ -316,73 +327,283 @@ def project_onto_polylines(
     """
     pts = _as_points(points_xy, "points_xy")
     which = np.asarray(line_of_point, dtype=np.int64)
+    if pts.shape[0] == 0:
+        return np.empty(0), np.empty(0), np.zeros(0, dtype=np.intp)
+    prep = PreparedPolylines.of(polylines)
+    have = [(j, g) for j, g in enumerate(grids or []) if g is not None]
+    if not have:
+        return project_onto_prepared(pts, which, prep)
+    cell_m = have[0][1].cell_m
+    if any(g.cell_m != cell_m for _, g in have) or len(grids) != len(polylines):
+        raise ValueError("one grid (or None) per polyline, all of the same cell size")
+    # (polyline, cell) keys of every grid cell, sorted: polyline j's keys are below j + 1's
+    keys = np.concatenate([(j << _LINE_SHIFT) | g.keys for j, g in have])
+    lo = np.concatenate([g.seg_lo + int(prep.seg0[j]) for j, g in have])
+    count = np.concatenate([g.seg_n for _, g in have])
+    if keys.shape[0] == 0:
+        return project_onto_prepared(pts, which, prep)
+    key, valid = _grid_keys(pts, cell_m)
+    key |= which << _LINE_SHIFT
+    pos = np.minimum(np.searchsorted(keys, key), keys.shape[0] - 1)
+    hit = valid & (keys[pos] == key)
+    arc, offset = np.empty(pts.shape[0]), np.empty(pts.shape[0])
+    seg_index = np.zeros(pts.shape[0], dtype=np.intp)
+    miss = np.flatnonzero(~hit)
+    if miss.size:
+        arc[miss], offset[miss], seg_index[miss] = project_onto_prepared(
+            pts[miss], which[miss], prep
+        )
+    got = np.flatnonzero(hit)
+    if got.size:
+        w = which[got]
+        arc[got], offset[got], seg_index[got] = _project_on_candidates(
+            pts[got], w, prep, lo[pos[got]], count[pos[got]]
+        )
+    return arc, offset, seg_index
+
+
+#: Bits of a :class:`PolylineGrid` cell coordinate (offset to be non-negative) in a key.
+_GRID_BITS = 21
+_GRID_OFFSET = 1 << (_GRID_BITS - 1)
+_LINE_SHIFT = 2 * _GRID_BITS
+
+
+def _grid_keys(
+    points_xy: NDArray[np.float64], cell_m: float
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """``(N,)`` cell key ``cx << 21 | cy`` (offset cell indices) of each point, and whether
+    the point is on the grid at all (finite, within +-2^20 cells)."""
+    with np.errstate(invalid="ignore"):
+        c = np.floor(points_xy / cell_m)
+        valid = (np.abs(c) < _GRID_OFFSET - 1).all(axis=1)  # False for NaN
+    c = np.where(valid[:, None], c, 0.0).astype(np.int64) + _GRID_OFFSET
+    return (c[:, 0] << _GRID_BITS) | c[:, 1], valid
+
+
+@dataclass(frozen=True, eq=False)
+class PolylineGrid:
+    """Candidate segments of one polyline per cell of a square grid, in a corridor.
+
+    For a cell of centre ``c`` and half diagonal ``r``, every segment nearest to some point
+    of the cell is within ``d(c) + 2 r`` of ``c`` (``d(c)``: the distance from ``c`` to the
+    polyline); the cell stores the range of segment indices holding all of those. Only
+    cells within ``corridor_m`` of the polyline whose range is at most ``max_run`` segments
+    are stored; points elsewhere fall back to the block search. Built once per polyline
+    (a route's, reused by every recording of the scenario).
+
+    Attributes:
+        cell_m: cell side, m; cells are ``floor(x / cell_m), floor(y / cell_m)`` in the
+            polyline's own (absolute) coordinates.
+        keys: ``(C,)`` int64 sorted cell keys (see :func:`_grid_keys`).
+        seg_lo: ``(C,)`` int64 first candidate segment; seg_n ``(C,)`` int64 how many.
+    """
+
+    cell_m: float
+    keys: NDArray[np.int64]
+    seg_lo: NDArray[np.int64]
+    seg_n: NDArray[np.int64]
+
+    @classmethod
+    def of(
+        cls,
+        polyline_xy: ArrayLike,
+        cell_m: float = 1.0,
+        corridor_m: float = 3.0,
+        max_run: int = 16,
+    ) -> PolylineGrid:
+        """Grid of an ``(M, 2)`` polyline in metres, ``M >= 2``."""
+        line = _as_points(polyline_xy, "polyline_xy")
+        if len(line) < 2:
+            raise ValueError("a polyline grid needs at least two vertices")
+        half_diag = cell_m * math.sqrt(0.5)
+        reach = corridor_m + 3 * half_diag + 1e-6
+        x1, y1, x2, y2 = line[:-1, 0], line[:-1, 1], line[1:, 0], line[1:, 1]
+        # every (segment, cell) with the cell centre within `reach` of the segment's box
+        i0 = np.floor((np.minimum(x1, x2) - reach) / cell_m).astype(np.int64)
+        i1 = np.floor((np.maximum(x1, x2) + reach) / cell_m).astype(np.int64)
+        j0 = np.floor((np.minimum(y1, y2) - reach) / cell_m).astype(np.int64)
+        j1 = np.floor((np.maximum(y1, y2) + reach) / cell_m).astype(np.int64)
+        ni, nj = i1 - i0 + 1, j1 - j0 + 1
+        seg = np.repeat(np.arange(x1.shape[0]), ni * nj)
+        k = _ranges(np.zeros_like(ni), ni * nj)
+        ci = i0[seg] + k // nj[seg]
+        cj = j0[seg] + k % nj[seg]
+        cx, cy = (ci + 0.5) * cell_m, (cj + 0.5) * cell_m
+        ex, ey = x2[seg] - x1[seg], y2[seg] - y1[seg]
+        len2 = ex * ex + ey * ey
+        rx, ry = cx - x1[seg], cy - y1[seg]
+        t = np.clip((rx * ex + ry * ey) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
+        dist = np.hypot(rx - t * ex, ry - t * ey)
+        key = ((ci + _GRID_OFFSET) << _GRID_BITS) | (cj + _GRID_OFFSET)
+        order = np.lexsort((seg, key))
+        key, seg, dist = key[order], seg[order], dist[order]
+        first = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
+        size = np.diff(np.append(first, key.shape[0]))
+        d_min = np.minimum.reduceat(dist, first)
+        cand = dist <= np.repeat(d_min + 2 * half_diag + 1e-6, size)
+        big = np.iinfo(np.int64).max
+        lo = np.minimum.reduceat(np.where(cand, seg, big), first)
+        hi = np.maximum.reduceat(np.where(cand, seg, -1), first)
+        keep = (d_min <= corridor_m) & (hi - lo < max_run)
+        return cls(float(cell_m), key[first][keep], lo[keep], (hi - lo + 1)[keep])
+
+
+def _project_on_candidates(
+    pts: NDArray[np.float64],
+    which: NDArray[np.int64],
+    prep: PreparedPolylines,
+    lo: NDArray[np.int64],
+    count: NDArray[np.int64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """:func:`project_onto_prepared` over the segments ``lo[i] : lo[i] + count[i]`` (global
+    indices, a superset of the point's nearest segments) of each point only."""
+    px = pts[:, 0] - prep.origins[which, 0]
+    py = pts[:, 1] - prep.origins[which, 1]
+    seg = _ranges(lo, count)
+    cp = np.repeat(np.arange(pts.shape[0]), count)
+    ax, ay, dx, dy = prep.ax, prep.ay, prep.dx, prep.dy
+    rx = px[cp] - ax[seg]
+    ry = py[cp] - ay[seg]
+    t = rx * dx[seg]
+    t += ry * dy[seg]
+    t *= prep.inv_len2[seg]
+    np.clip(t, 0.0, 1.0, out=t)
+    rx -= t * dx[seg]
+    ry -= t * dy[seg]
+    rx *= rx
+    ry *= ry
+    rx += ry  # squared distance
+    starts = np.cumsum(count) - count
+    d2 = np.minimum.reduceat(rx, starts)
+    pick = np.minimum.reduceat(
+        np.where(rx == np.repeat(d2, count), np.arange(cp.shape[0]), cp.shape[0]), starts
+    )
+    best, tb = seg[pick], t[pick]
+    dist = np.sqrt(d2)
+    cross = dx[best] * (py - ay[best]) - dy[best] * (px - ax[best])
+    arc = prep.cum[best] + tb * prep.seg_len[best]
+    return arc, np.where(cross < 0.0, -dist, dist), best - prep.seg0[which]
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedPolylines:
+    """Several polylines' segments back to back, with their 8-segment blocks, for
+    :func:`project_onto_prepared` (build once with :meth:`of`, reuse for many queries).
+
+    Segment arrays are ``(S,)``: start ``ax, ay`` relative to its polyline's first vertex
+    (m), direction ``dx, dy`` (m), ``inv_len2`` (1/m^2, 0 for zero-length segments),
+    ``seg_len`` (m) and ``cum`` (arc length at the segment's start, m). Per polyline
+    ``(M,)``: ``seg0``, ``n_seg``, ``origins`` ``(M, 2)`` m. Per block ``(B,)``: first
+    block of each polyline ``blk0`` and ``n_blk`` ``(M,)``, ``blk_first``, ``blk_count``
+    and the bounding ``box`` ``(B, 4)`` (xmin, xmax, ymin, ymax, relative m).
+    """
+
+    seg0: NDArray[np.int64]
+    n_seg: NDArray[np.int64]
+    origins: NDArray[np.float64]
+    ax: NDArray[np.float64]
+    ay: NDArray[np.float64]
+    dx: NDArray[np.float64]
+    dy: NDArray[np.float64]
+    inv_len2: NDArray[np.float64]
+    seg_len: NDArray[np.float64]
+    cum: NDArray[np.float64]
+    n_blk: NDArray[np.int64]
+    blk0: NDArray[np.int64]
+    blk_first: NDArray[np.int64]
+    blk_count: NDArray[np.int64]
+    box: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, polylines: list[NDArray[np.float64]]) -> PreparedPolylines:
+        """Prepare ``(M_j, 2)`` polylines in metres, each with ``M_j >= 2``."""
+        if any(len(line) < 2 for line in polylines):
+            raise ValueError("every polyline needs at least two vertices")
+        # segments of all polylines back to back, each polyline relative to its first vertex
+        # (as in the one-polyline version: the same rounding)
+        n_seg = np.array([len(line) - 1 for line in polylines], dtype=np.int64)
+        seg0 = np.cumsum(n_seg) - n_seg
+        origins = np.array([line[0] for line in polylines], dtype=np.float64).reshape(-1, 2)
+        rel = [np.asarray(line, dtype=np.float64) - line[0] for line in polylines]
+        ax = np.concatenate([r[:-1, 0] for r in rel])
+        ay = np.concatenate([r[:-1, 1] for r in rel])
+        dx = np.concatenate([np.diff(r[:, 0]) for r in rel])
+        dy = np.concatenate([np.diff(r[:, 1]) for r in rel])
+        seg_len2 = dx * dx + dy * dy
+        inv_len2 = np.divide(1.0, seg_len2, out=np.zeros_like(seg_len2), where=seg_len2 > 1e-24)
+        seg_len = np.sqrt(seg_len2)
+        # arc length at each segment's start, summed along its own polyline
+        cum = np.concatenate(
+            [
+                np.concatenate([[0.0], np.cumsum(seg_len[s : s + m])[:-1]])
+                for s, m in zip(seg0.tolist(), n_seg.tolist(), strict=True)
+            ]
+        )
+        # blocks of up to _BLOCK_SEGMENTS consecutive segments and their bounding boxes
+        n_blk = -(-n_seg // _BLOCK_SEGMENTS)
+        blk0 = np.cumsum(n_blk) - n_blk
+        blk_line = np.repeat(np.arange(len(polylines)), n_blk)
+        blk_first = (
+            seg0[blk_line] + (np.arange(blk_line.shape[0]) - blk0[blk_line]) * _BLOCK_SEGMENTS
+        )
+        blk_count = np.minimum(_BLOCK_SEGMENTS, seg0[blk_line] + n_seg[blk_line] - blk_first)
+        box = np.stack(
+            [
+                np.minimum.reduceat(np.minimum(ax, ax + dx), blk_first),
+                np.maximum.reduceat(np.maximum(ax, ax + dx), blk_first),
+                np.minimum.reduceat(np.minimum(ay, ay + dy), blk_first),
+                np.maximum.reduceat(np.maximum(ay, ay + dy), blk_first),
+            ],
+            axis=1,
+        )
+        return cls(
+            seg0, n_seg, origins, ax, ay, dx, dy, inv_len2, seg_len, cum,
+            n_blk, blk0, blk_first, blk_count, box,
+        )  # fmt: skip
+
+
+def project_onto_prepared(
+    points_xy: NDArray[np.float64], line_of_point: NDArray[np.int64], prep: PreparedPolylines
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """:func:`project_onto_polylines` onto polylines prepared once (same results).
+
+    Args:
+        points_xy: ``(N, 2)`` float64 points in metres.
+        line_of_point: ``(N,)`` int64 index of each point's polyline in ``prep``.
+
+    Returns:
+        ``(arc_length_m (N,), lateral_offset_m (N,), segment_index (N,))``.
+    """
+    pts, which = points_xy, line_of_point
     n = pts.shape[0]
     arc, offset = np.empty(n), np.empty(n)
     seg_index = np.zeros(n, dtype=np.intp)
-    if n == 0:
-        return arc, offset, seg_index
-    if any(len(line) < 2 for line in polylines):
-        raise ValueError("every polyline needs at least two vertices")
-    # segments of all polylines back to back, each polyline relative to its first vertex
-    # (as in the one-polyline version: the same rounding)
-    n_seg = np.array([len(line) - 1 for line in polylines], dtype=np.int64)
-    seg0 = np.cumsum(n_seg) - n_seg
-    origins = np.array([line[0] for line in polylines], dtype=np.float64)
-    rel = [np.asarray(line, dtype=np.float64) - line[0] for line in polylines]
-    ax = np.concatenate([r[:-1, 0] for r in rel])
-    ay = np.concatenate([r[:-1, 1] for r in rel])
-    dx = np.concatenate([np.diff(r[:, 0]) for r in rel])
-    dy = np.concatenate([np.diff(r[:, 1]) for r in rel])
-    seg_len2 = dx * dx + dy * dy
-    inv_len2 = np.divide(1.0, seg_len2, out=np.zeros_like(seg_len2), where=seg_len2 > 1e-24)
-    seg_len = np.sqrt(seg_len2)
-    # arc length at each segment's start, summed along its own polyline
-    cum = np.concatenate(
-        [
-            np.concatenate([[0.0], np.cumsum(seg_len[s : s + m])[:-1]])
-            for s, m in zip(seg0.tolist(), n_seg.tolist(), strict=True)
-        ]
-    )
-    # blocks of up to _BLOCK_SEGMENTS consecutive segments and their bounding boxes
-    n_blk = -(-n_seg // _BLOCK_SEGMENTS)
-    blk0 = np.cumsum(n_blk) - n_blk
-    blk_line = np.repeat(np.arange(len(polylines)), n_blk)
-    blk_first = seg0[blk_line] + (np.arange(blk_line.shape[0]) - blk0[blk_line]) * _BLOCK_SEGMENTS
-    blk_count = np.minimum(_BLOCK_SEGMENTS, seg0[blk_line] + n_seg[blk_line] - blk_first)
-    box = np.stack(
-        [
-            np.minimum.reduceat(np.minimum(ax, ax + dx), blk_first),
-            np.maximum.reduceat(np.maximum(ax, ax + dx), blk_first),
-            np.minimum.reduceat(np.minimum(ay, ay + dy), blk_first),
-            np.maximum.reduceat(np.maximum(ay, ay + dy), blk_first),
-        ],
-        axis=1,
-    )
-    segs = (ax, ay, dx, dy, inv_len2)
-    blocks = (n_blk, blk0, blk_first, blk_count, box)
+    ax, ay, dx, dy = prep.ax, prep.ay, prep.dx, prep.dy
     for lo in range(0, n, _POINTS_PER_PASS):
         sl = slice(lo, min(n, lo + _POINTS_PER_PASS))
         w = which[sl]
-        px = pts[sl, 0] - origins[w, 0]
-        py = pts[sl, 1] - origins[w, 1]
-        best, tb, d2 = _nearest_segments(px, py, w, segs, blocks)
+        px = pts[sl, 0] - prep.origins[w, 0]
+        py = pts[sl, 1] - prep.origins[w, 1]
+        best, tb, d2 = _nearest_segments(px, py, w, prep)
         dist = np.sqrt(d2)
         sx = px - ax[best]
         sy = py - ay[best]
         cross = dx[best] * sy - dy[best] * sx
-        arc[sl] = cum[best] + tb * seg_len[best]
+        arc[sl] = prep.cum[best] + tb * prep.seg_len[best]
         offset[sl] = np.where(cross < 0.0, -dist, dist)
-        seg_index[sl] = best - seg0[w]
+        seg_index[sl] = best - prep.seg0[w]
     return arc, offset, seg_index
 
 
 def _nearest_segments(
-    px: NDArray[np.float64], py: NDArray[np.float64], which: NDArray[np.int64], segs, blocks
+    px: NDArray[np.float64], py: NDArray[np.float64], which: NDArray[np.int64], prep
 ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     """Nearest segment (global index), its clamped parameter t and the squared distance of
     each point (coordinates relative to its polyline's first vertex)."""
-    ax, ay, dx, dy, inv_len2 = segs
-    n_blk, blk0, blk_first, blk_count, box = blocks
+    ax, ay, dx, dy, inv_len2 = prep.ax, prep.ay, prep.dx, prep.dy, prep.inv_len2
+    n_blk, blk0, blk_first, blk_count, box = (
+        prep.n_blk, prep.blk0, prep.blk_first, prep.blk_count, prep.box
+    )  # fmt: skip
     n = px.shape[0]
     per_point = n_blk[which]
     pb = _ranges(blk0[which], per_point)  # every (point, block) of its polyline

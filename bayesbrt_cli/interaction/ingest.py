@@ -33,7 +33,7 @@ from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, UsageError
 from bayesbrt_cli.files import sha256_file, temporary_name, write_atomic
 from bayesbrt_cli.interaction import kinematics as kin
-from bayesbrt_cli.interaction.geometry import project_onto_polylines
+from bayesbrt_cli.interaction.geometry import PolylineGrid, project_onto_polylines
 from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
@@ -396,16 +396,33 @@ def _per_track_median(values: np.ndarray, starts: np.ndarray, lengths: np.ndarra
 _ROUTE_LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _route_line(lmap: LaneletMap, route: tuple[int, ...]) -> np.ndarray:
-    """(M, 2) reference path of a route, m: built once per map and route in a process
-    (the same routes recur in every recording of a scenario). Read-only."""
+@dataclass
+class _RouteLine:
+    """A route's reference path (M, 2) m, read-only, and its projection grid, built when
+    the route comes up in a second recording (a grid costs ~3 ms, a few projections'
+    worth: it pays off only when the route recurs)."""
+
+    line: np.ndarray
+    grid: PolylineGrid | None = None
+    uses: int = 0
+
+    def use(self) -> _RouteLine:
+        self.uses += 1
+        if self.grid is None and self.uses >= 2 and self.line.shape[0] >= 2:
+            self.grid = PolylineGrid.of(self.line)
+        return self
+
+
+def _route_line(lmap: LaneletMap, route: tuple[int, ...]) -> _RouteLine:
+    """A route's reference path: built once per map and route in a process (the same
+    routes recur in every recording of a scenario); counts a use (per recording)."""
     cache = _ROUTE_LINES.setdefault(lmap, {})
-    line = cache.get(route)
-    if line is None:
+    entry = cache.get(route)
+    if entry is None:
         line = reference_path_xy(lmap, route)
         line.setflags(write=False)
-        cache[route] = line
-    return line
+        entry = cache[route] = _RouteLine(line)
+    return entry.use()
 
 
 def _reference_paths(
@@ -441,10 +458,13 @@ def _reference_paths(
             lmap, np.stack([x, y], axis=1), psi, moving[rows], sub_starts, sub_lengths
         )
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
+    grids: list[PolylineGrid | None] = [None] * paired.shape[0]
+    for route in set(routes) - {()}:  # one use per recording
+        _route_line(lmap, route)
     for j, route in enumerate(routes):
-        line = _route_line(lmap, route) if route else None
-        if line is not None and line.shape[0] >= 2:
-            lines[j] = line
+        entry = _ROUTE_LINES[lmap][route] if route else None
+        if entry is not None and entry.line.shape[0] >= 2:
+            lines[j], grids[j] = entry.line, entry.grid
         else:
             routes[j] = ()
     on_map = np.flatnonzero([line is not None for line in lines])
@@ -454,8 +474,12 @@ def _reference_paths(
         line_of = np.repeat(np.arange(on_map.size), sub_lengths[on_map])
         use = in_frames[rows[local]]
         local, line_of = local[use], line_of[use]
+        on = on_map.tolist()
         arc[rows[local]], lateral[rows[local]], _ = project_onto_polylines(
-            np.stack([x[local], y[local]], axis=1), line_of, [lines[j] for j in on_map.tolist()]
+            np.stack([x[local], y[local]], axis=1),
+            line_of,
+            [lines[j] for j in on],
+            [grids[j] for j in on],
         )
     fallback = np.array([line is None for line in lines], dtype=bool)
     fb = np.flatnonzero(fallback)

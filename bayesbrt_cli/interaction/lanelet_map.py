@@ -17,6 +17,7 @@ left (lanelet2 convention).
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property
@@ -29,6 +30,7 @@ from pyproj import CRS, Transformer
 
 from bayesbrt_cli.errors import MapError
 from bayesbrt_cli.interaction.geometry import (
+    PreparedPolylines,
     points_in_polygon,
     polygon_signed_area,
     polyline_arc_length,
@@ -41,6 +43,7 @@ __all__ = [
     "CENTERLINE_SPACING_M",
     "Lanelet",
     "LaneletMap",
+    "LaneletRaster",
     "load_lanelet_map",
     "local_to_latlon",
     "match_points_to_lanelets",
@@ -415,6 +418,11 @@ class LaneletMap:
     warnings: tuple[str, ...] = ()
 
     @cached_property
+    def raster(self) -> LaneletRaster:
+        """The map's :class:`LaneletRaster` (built on first use, then kept with the map)."""
+        return LaneletRaster.of(self.lanelets)
+
+    @cached_property
     def _index_by_id(self) -> dict[int, int]:
         return {ll.lanelet_id: i for i, ll in enumerate(self.lanelets)}
 
@@ -600,6 +608,294 @@ def load_lanelet_map(
 
 
 # --------------------------------------------------------------------------------------------
+# Raster index of the lanelet outlines
+# --------------------------------------------------------------------------------------------
+
+#: Side of a :class:`LaneletRaster` cell, metres (lanes are ~3.5 m wide: most points then lie
+#: in cells that a lanelet covers entirely).
+RASTER_CELL_M = 0.25
+#: A cell counts as crossed by an outline when an edge comes this close (m) to the cell
+#: itself: far above the rounding of the point-in-polygon test (~1e-13 m at map scale).
+_RASTER_MARGIN_M = 1e-6
+
+
+def _concat_ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Concatenation of ``arange(s, s + c)`` for every pair."""
+    return np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+
+
+def _segment_distance2(
+    px: NDArray[np.float64],
+    py: NDArray[np.float64],
+    x1: NDArray[np.float64],
+    y1: NDArray[np.float64],
+    x2: NDArray[np.float64],
+    y2: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``(C, E)`` squared distances (m^2) from ``(C,)`` points to ``(E,)`` segments."""
+    dx, dy = x2 - x1, y2 - y1
+    len2 = dx * dx + dy * dy
+    rx = px[:, None] - x1[None, :]
+    ry = py[:, None] - y1[None, :]
+    t = np.clip((rx * dx + ry * dy) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
+    rx -= t * dx
+    ry -= t * dy
+    return rx * rx + ry * ry
+
+
+@dataclass(frozen=True, eq=False)
+class LaneletRaster:
+    """Which lanelets' outlines cover each cell of a uniform grid over a map.
+
+    A map is matched by every recording of its scenario, so the index is built once (a few
+    tens of ms) and kept with the map (:attr:`LaneletMap.raster`). Each cell lists, in
+    lanelet order, the lanelets whose outline covers the whole cell (no edge within the
+    cell, its centre inside: every point in it is inside too, whatever the rounding) and
+    those whose outline crosses it ("boundary": those points get the exact
+    :func:`~bayesbrt_cli.interaction.geometry.points_in_polygon` test, same arithmetic).
+    Cells without an entry hold no point of any outline.
+
+    Attributes:
+        x0_m, y0_m, cell_m: the grid's lower-left corner and cell side, metres; cell
+            ``(i, j)`` spans ``[x0 + i cell, x0 + (i + 1) cell]`` in x, likewise in y.
+        nx, ny: cells per row and per column; cell id ``i * ny + j``.
+        cell_first: ``(nx * ny + 1,)`` int64, entries of cell ``c`` are
+            ``cell_first[c] : cell_first[c + 1]``.
+        entry_lanelet: ``(E,)`` intp lanelet index; entry_boundary ``(E,)`` bool.
+        entry_seg_first: ``(E + 1,)`` int64, the centreline segments that can be nearest
+            to a point of the entry's cell are ``entry_seg[entry_seg_first[e] :
+            entry_seg_first[e + 1]]`` (global segment indices into ``centerlines``,
+            increasing): those within ``d_min + 2 r`` of the cell centre, ``r`` its half
+            diagonal, hold every nearest segment of every point in the cell.
+        bbox: ``(L, 4)`` each lanelet's ``(xmin, ymin, xmax, ymax)``, m.
+        edge_first: ``(L + 1,)`` int64, the non-horizontal outline edges of lanelet ``k``
+            are ``edge_first[k] : edge_first[k + 1]``; per edge ``(G,)``: ``ex1, ey1, ey2``
+            (m, relative to the outline's vertex mean, as in ``points_in_polygon``) and
+            ``slope`` (dx / dy); ``poly_origin`` ``(L, 2)`` m.
+        centerlines: the centrelines, prepared for projection; ``seg0`` ``(L,)`` first
+            segment of each; ``segment_heading_rad`` ``(S,)`` rad; ``one_way`` ``(L,)``.
+    """
+
+    x0_m: float
+    y0_m: float
+    cell_m: float
+    nx: int
+    ny: int
+    cell_first: NDArray[np.int64]
+    entry_lanelet: NDArray[np.intp]
+    entry_boundary: NDArray[np.bool_]
+    entry_seg_first: NDArray[np.int64]
+    entry_seg: NDArray[np.int64]
+    bbox: NDArray[np.float64]
+    edge_first: NDArray[np.int64]
+    ex1: NDArray[np.float64]
+    ey1: NDArray[np.float64]
+    ey2: NDArray[np.float64]
+    slope: NDArray[np.float64]
+    poly_origin: NDArray[np.float64]
+    centerlines: PreparedPolylines
+    seg0: NDArray[np.int64]
+    segment_heading_rad: NDArray[np.float64]
+    one_way: NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, lanelets: Sequence[Lanelet], cell_m: float = RASTER_CELL_M) -> LaneletRaster:
+        """Build the index of ``lanelets`` (metres) on cells of side ``cell_m``."""
+        bbox = np.array([ll.bbox for ll in lanelets], dtype=np.float64).reshape(-1, 4)
+        x0 = float(bbox[:, 0].min()) - cell_m
+        y0 = float(bbox[:, 1].min()) - cell_m
+        nx = int(math.floor((float(bbox[:, 2].max()) - x0) / cell_m)) + 2
+        ny = int(math.floor((float(bbox[:, 3].max()) - y0) / cell_m)) + 2
+        half_diag = cell_m * math.sqrt(0.5)
+        near2 = (half_diag + _RASTER_MARGIN_M) ** 2
+        cells, owners, boundary, seg_counts, segs = [], [], [], [], []
+        centre = [ll.centerline_xy for ll in lanelets]
+        n_seg = np.array([len(c) - 1 for c in centre], dtype=np.int64)
+        seg0 = np.cumsum(n_seg) - n_seg
+        edge_parts: list[tuple[NDArray[np.float64], ...]] = []
+        origins = np.zeros((len(lanelets), 2))
+        for k, ll in enumerate(lanelets):
+            poly = ll.polygon_xy
+            # the outline's edges, as points_in_polygon sees them
+            origin = poly.mean(axis=0)
+            origins[k] = origin
+            vx, vy = poly[:, 0] - origin[0], poly[:, 1] - origin[1]
+            x2, y2 = np.roll(vx, -1), np.roll(vy, -1)
+            slanted = vy != y2
+            with np.errstate(divide="ignore", invalid="ignore"):
+                slope = (x2 - vx) / (y2 - vy)
+            edge_parts.append((vx[slanted], vy[slanted], y2[slanted], slope[slanted]))
+            if len(poly) < 3:
+                continue  # points_in_polygon: never inside
+            # cells meeting the bounding box (one cell more each side against rounding)
+            i0 = max(int(math.floor((bbox[k, 0] - x0) / cell_m)) - 1, 0)
+            i1 = min(int(math.floor((bbox[k, 2] - x0) / cell_m)) + 1, nx - 1)
+            j0 = max(int(math.floor((bbox[k, 1] - y0) / cell_m)) - 1, 0)
+            j1 = min(int(math.floor((bbox[k, 3] - y0) / cell_m)) + 1, ny - 1)
+            ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1), indexing="ij")
+            ii, jj = ii.ravel(), jj.ravel()
+            cx = x0 + (ii + 0.5) * cell_m
+            cy = y0 + (jj + 0.5) * cell_m
+            px, py = poly[:, 0], poly[:, 1]
+            qx, qy = np.roll(px, -1), np.roll(py, -1)
+            crossed = (_segment_distance2(cx, cy, px, py, qx, qy) <= near2).any(axis=1)
+            covered = ~crossed & points_in_polygon(np.stack([cx, cy], axis=1), poly)
+            keep = crossed | covered
+            cells.append(ii[keep] * ny + jj[keep])
+            owners.append(np.full(int(keep.sum()), k, dtype=np.intp))
+            boundary.append(crossed[keep])
+            c = ll.centerline_xy
+            dist = np.sqrt(
+                _segment_distance2(cx[keep], cy[keep], c[:-1, 0], c[:-1, 1], c[1:, 0], c[1:, 1])
+            )
+            near = dist <= dist.min(axis=1, initial=np.inf)[:, None] + (
+                2 * half_diag + _RASTER_MARGIN_M
+            )
+            seg_counts.append(near.sum(axis=1))
+            segs.append(seg0[k] + np.nonzero(near)[1])  # row-major: cell, then segment order
+        cell = np.concatenate(cells) if cells else np.zeros(0, np.int64)
+        owner = np.concatenate(owners) if owners else np.zeros(0, np.intp)
+        flag = np.concatenate(boundary) if boundary else np.zeros(0, bool)
+        order = np.lexsort((owner, cell))  # by cell, then lanelet order
+        cell, owner, flag = cell[order], owner[order], flag[order]
+        seg_count = np.concatenate(seg_counts) if seg_counts else np.zeros(0, np.int64)
+        seg_flat = np.concatenate(segs) if segs else np.zeros(0, np.int64)
+        seg_start = np.cumsum(seg_count) - seg_count
+        seg_count = seg_count[order]
+        entry_seg = seg_flat[_concat_ranges(seg_start[order], seg_count)]
+        entry_seg_first = np.concatenate([[0], np.cumsum(seg_count)]).astype(np.int64)
+        cell_first = np.searchsorted(cell, np.arange(nx * ny + 1)).astype(np.int64)
+        n_edges = np.array([len(part[0]) for part in edge_parts], dtype=np.int64)
+        edge_first = np.concatenate([[0], np.cumsum(n_edges)]).astype(np.int64)
+        ex1, ey1, ey2, slope = (np.concatenate([part[i] for part in edge_parts]) for i in range(4))
+        return cls(
+            x0_m=x0,
+            y0_m=y0,
+            cell_m=float(cell_m),
+            nx=nx,
+            ny=ny,
+            cell_first=cell_first,
+            entry_lanelet=owner,
+            entry_boundary=flag,
+            entry_seg_first=entry_seg_first,
+            entry_seg=entry_seg.astype(np.int64),
+            bbox=bbox,
+            edge_first=edge_first,
+            ex1=ex1,
+            ey1=ey1,
+            ey2=ey2,
+            slope=slope,
+            poly_origin=origins,
+            centerlines=PreparedPolylines.of(centre),
+            seg0=seg0,
+            segment_heading_rad=np.concatenate([ll.segment_heading_rad for ll in lanelets]),
+            one_way=np.array([ll.one_way for ll in lanelets], dtype=bool),
+        )
+
+    def containing(
+        self, points_xy: NDArray[np.float64]
+    ) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
+        """Every (point, lanelet) with the point inside the lanelet's outline: the
+        bounding-box test and then :func:`points_in_polygon`, as one lanelet at a time
+        would give.
+
+        Args:
+            points_xy: ``(N, 2)`` float64 points, m (NaN rows are in no lanelet).
+
+        Returns:
+            ``(point (Q,), entry (Q,))``: the point's row and its cell's entry (lanelet
+            ``entry_lanelet[entry]``), sorted by point, then lanelet index.
+        """
+        x, y = points_xy[:, 0], points_xy[:, 1]
+        with np.errstate(invalid="ignore"):
+            fi = np.floor((x - self.x0_m) / self.cell_m)
+            fj = np.floor((y - self.y0_m) / self.cell_m)
+            on_grid = (fi >= 0) & (fi < self.nx) & (fj >= 0) & (fj < self.ny)  # False for NaN
+        where = np.flatnonzero(on_grid)
+        cell = fi[where].astype(np.int64) * self.ny + fj[where].astype(np.int64)
+        first = self.cell_first[cell]
+        count = self.cell_first[cell + 1] - first
+        point = np.repeat(where, count)
+        entry = _concat_ranges(first, count)
+        test = np.flatnonzero(self.entry_boundary[entry])
+        if test.size:
+            keep = np.ones(point.shape[0], dtype=bool)
+            keep[test] = self._inside(
+                x[point[test]], y[point[test]], self.entry_lanelet[entry[test]]
+            )
+            point, entry = point[keep], entry[keep]
+        return point, entry
+
+    def project(
+        self, points_xy: NDArray[np.float64], entry: NDArray[np.int64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+        """Signed offset (m) from, and nearest segment of, the centreline of each point's
+        entry: what :func:`project_onto_polyline_segments` gives onto that lanelet's
+        centreline (same arithmetic, earliest segment among equals), over the entry's
+        candidate segments only.
+
+        Args:
+            points_xy: ``(Q, 2)`` float64 points, m, each in its entry's cell.
+            entry: ``(Q,)`` entries (from :meth:`containing`).
+
+        Returns:
+            ``(offset_m (Q,), segment (Q,))``, the segment index within the centreline.
+        """
+        prep = self.centerlines
+        lanelet = self.entry_lanelet[entry]
+        first = self.entry_seg_first[entry]
+        count = self.entry_seg_first[entry + 1] - first
+        seg = self.entry_seg[_concat_ranges(first, count)]
+        q = points_xy.shape[0]
+        px = points_xy[:, 0] - prep.origins[lanelet, 0]
+        py = points_xy[:, 1] - prep.origins[lanelet, 1]
+        cp = np.repeat(np.arange(q), count)
+        rx = px[cp] - prep.ax[seg]
+        ry = py[cp] - prep.ay[seg]
+        t = rx * prep.dx[seg]
+        t += ry * prep.dy[seg]
+        t *= prep.inv_len2[seg]
+        np.clip(t, 0.0, 1.0, out=t)
+        rx -= t * prep.dx[seg]
+        ry -= t * prep.dy[seg]
+        rx *= rx
+        ry *= ry
+        rx += ry  # squared distance
+        starts = np.cumsum(count) - count
+        d2 = np.minimum.reduceat(rx, starts)
+        at_min = rx == np.repeat(d2, count)
+        best = seg[
+            np.minimum.reduceat(np.where(at_min, np.arange(cp.shape[0]), cp.shape[0]), starts)
+        ]
+        dist = np.sqrt(d2)
+        cross = prep.dx[best] * (py - prep.ay[best]) - prep.dy[best] * (px - prep.ax[best])
+        return np.where(cross < 0.0, -dist, dist), best - prep.seg0[lanelet]
+
+    def _inside(
+        self, x: NDArray[np.float64], y: NDArray[np.float64], lanelet: NDArray[np.intp]
+    ) -> NDArray[np.bool_]:
+        """``(Q,)`` bounding-box test and even-odd rule of each point and its lanelet,
+        with the arithmetic of :func:`points_in_polygon` (so also its edge cases)."""
+        b = self.bbox[lanelet]
+        out = (x >= b[:, 0]) & (x <= b[:, 2]) & (y >= b[:, 1]) & (y <= b[:, 3])
+        q = np.flatnonzero(out)
+        lanelet = lanelet[q]
+        px = x[q] - self.poly_origin[lanelet, 0]
+        py = y[q] - self.poly_origin[lanelet, 1]
+        first = self.edge_first[lanelet]
+        n = self.edge_first[lanelet + 1] - first
+        pair = np.repeat(np.arange(q.shape[0]), n)
+        edge = np.repeat(first - (np.cumsum(n) - n), n) + np.arange(pair.shape[0])
+        qy = py[pair]
+        ya, yb = self.ey1[edge], self.ey2[edge]
+        straddles = (ya > qy) != (yb > qy)
+        x_cross = self.ex1[edge] + (qy - ya) * self.slope[edge]
+        crossings = np.bincount(pair[straddles & (px[pair] < x_cross)], minlength=q.shape[0])
+        out[q] = (crossings & 1).astype(bool)
+        return out
+
+
+# --------------------------------------------------------------------------------------------
 # Route matching
 # --------------------------------------------------------------------------------------------
 
@@ -629,14 +925,61 @@ def match_points_to_lanelets(
     return _match(lmap, points_xy, heading_rad)[0]
 
 
+_MATCHED_ONCE: weakref.WeakSet = weakref.WeakSet()
+
+
 def _match(
     lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike
 ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """:func:`match_points_to_lanelets` plus the ``(N,)`` heading difference in radians
-    (absolute, in ``[0, pi]``; NaN where unmatched or the heading is NaN)."""
+    (absolute, in ``[0, pi]``; NaN where unmatched or the heading is NaN).
+
+    Candidates come from the map's :class:`LaneletRaster`; the result is the same as the
+    brute force over every lanelet (:func:`_match_brute_force`), bit for bit. The first
+    call on a map is the brute force (the raster costs a few brute-force calls to build:
+    it pays off only when the map is matched again, as for every recording of a scenario).
+    """
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"points_xy must have shape (N, 2), got {pts.shape}")
+    heading = np.broadcast_to(np.asarray(heading_rad, dtype=np.float64), (len(pts),))
+    best = np.full(len(pts), -1, dtype=np.intp)
+    best_diff = np.full(len(pts), np.nan)
+    if len(pts) == 0:
+        return best, best_diff
+    if "raster" not in lmap.__dict__ and lmap not in _MATCHED_ONCE:
+        _MATCHED_ONCE.add(lmap)
+        return _match_brute_force(lmap, pts, heading)
+    raster = lmap.raster
+    point, entry = raster.containing(pts)
+    if point.size == 0:
+        return best, best_diff
+    lanelet = raster.entry_lanelet[entry]
+    offset, seg = raster.project(pts[point], entry)
+    diff = np.abs(
+        wrap_angle(heading[point] - raster.segment_heading_rad[raster.seg0[lanelet] + seg])
+    )
+    diff = np.where(raster.one_way[lanelet], diff, np.minimum(diff, np.pi - diff))
+    cost = np.where(np.isfinite(diff), diff, 0.0) + _OFFSET_TIE_BREAK * np.abs(offset)
+    # the cheapest lanelet of each point, the lowest index among equals (as a strict "<"
+    # over the lanelets in order would keep)
+    first = np.flatnonzero(np.concatenate([[True], point[1:] != point[:-1]]))
+    low = np.minimum.reduceat(cost, first)
+    size = np.diff(np.append(first, point.shape[0]))
+    pick = np.minimum.reduceat(
+        np.where(cost == np.repeat(low, size), np.arange(point.shape[0]), point.shape[0]), first
+    )
+    best[point[pick]] = lanelet[pick]
+    best_diff[point[pick]] = diff[pick]
+    return best, best_diff
+
+
+def _match_brute_force(
+    lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`_match` by one bounding-box and point-in-polygon test per lanelet over all
+    points (the reference the raster index is tested against)."""
+    pts = np.asarray(points_xy, dtype=np.float64)
     heading = np.broadcast_to(np.asarray(heading_rad, dtype=np.float64), (len(pts),))
     best = np.full(len(pts), -1, dtype=np.intp)
     best_cost = np.full(len(pts), np.inf)
