@@ -565,6 +565,25 @@ _POINTS_PER_CHUNK = 1 << 19
 _CLASS_CODE = {name: np.int8(i) for i, name in enumerate(PATH_CLASSES)}
 
 
+@dataclass(frozen=True)
+class _PairInputs:
+    """What every chunk of :func:`classify_path_pairs` reads: the K resampled paths, their
+    cell boxes (K, 4) (cx min, cx max, cy min, cy max), the recorded rows (N,) in m and s
+    with each path's rows ``starts``/``lengths`` (K,), and the thresholds (m, rad, m, m)."""
+
+    paths: ResampledTracks
+    box: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    t_s: np.ndarray
+    starts: np.ndarray
+    lengths: np.ndarray
+    conflict_m: float
+    parallel_rad: float
+    shared_m: float
+    spacing_m: float
+
+
 def classify_path_pairs(
     paths: ResampledTracks,
     a: np.ndarray,
@@ -614,16 +633,16 @@ def classify_path_pairs(
             ],
             axis=1,
         )
+    inputs = _PairInputs(
+        paths, box, x_m, y_m, t_s, starts, lengths, conflict_m, parallel_rad, shared_m, spacing_m
+    )
     work = paths.count[a] + paths.count[b]
     cut = np.searchsorted(
         np.cumsum(work), np.arange(_POINTS_PER_CHUNK, work.sum(), _POINTS_PER_CHUNK)
     )
     for sel in np.split(np.arange(p), np.unique(cut)):
         if sel.size:
-            classes[sel], pet[sel], conflict[sel] = _classify_chunk(
-                paths, box, a[sel], b[sel], x_m, y_m, t_s, starts, lengths,
-                conflict_m, parallel_rad, shared_m, spacing_m,
-            )  # fmt: skip
+            classes[sel], pet[sel], conflict[sel] = _classify_chunk(inputs, a[sel], b[sel])
     return classes, pet, conflict
 
 
@@ -668,20 +687,10 @@ def _nearest_in_other(
 
 
 def _classify_chunk(
-    paths: ResampledTracks,
-    box: np.ndarray,
-    a: np.ndarray,
-    b: np.ndarray,
-    x_m: np.ndarray,
-    y_m: np.ndarray,
-    t_s: np.ndarray,
-    starts: np.ndarray,
-    lengths: np.ndarray,
-    conflict_m: float,
-    parallel_rad: float,
-    shared_m: float,
-    spacing_m: float,
+    inputs: _PairInputs, a: np.ndarray, b: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`classify_path_pairs` of the pairs ``a``, ``b`` (P,) of one chunk."""
+    paths, conflict_m = inputs.paths, inputs.conflict_m
     p = a.shape[0]
     classes = np.full(p, _CLASS_CODE["none"], dtype=np.int8)
     pet = np.full(p, np.nan)
@@ -689,16 +698,16 @@ def _classify_chunk(
     ok = np.flatnonzero((paths.count[a] >= 2) & (paths.count[b] >= 2))
     if ok.size == 0:
         return classes, pet, conflict
-    pair, ga, gb, d2 = _nearest_in_other(paths, box, a[ok], b[ok])
+    pair, ga, gb, d2 = _nearest_in_other(paths, inputs.box, a[ok], b[ok])
     d = np.sqrt(d2)
     meet = d <= conflict_m
     pair, ga, gb, d = pair[meet], ga[meet], gb[meet], d[meet]
     if pair.size == 0:
         return classes, pet, conflict
-    shared = np.abs(wrap_angle(paths.heading_rad[ga] - paths.heading_rad[gb])) < parallel_rad
+    shared = np.abs(wrap_angle(paths.heading_rad[ga] - paths.heading_rad[gb])) < inputs.parallel_rad
     met_pairs, group_start, group_size = np.unique(pair, return_index=True, return_counts=True)
     n_shared = np.add.reduceat(shared.astype(np.int64), group_start)
-    is_shared = n_shared * spacing_m >= shared_m
+    is_shared = n_shared * inputs.spacing_m >= inputs.shared_m
     # conflict point: the first shared meeting point, or else the closest meeting point
     idx = np.arange(pair.shape[0])
     first_shared = np.minimum.reduceat(np.where(shared, idx, _BIG), group_start)
@@ -717,31 +726,21 @@ def _classify_chunk(
     )
     point = paths.xy[ka]
     conflict[out] = point
-    times = [
-        _times_in_disc(
-            paths, side[out], point, x_m, y_m, t_s, starts, lengths, conflict_m, spacing_m
-        )
-        for side in (a, b)
-    ]
+    times = [_times_in_disc(inputs, side[out], point) for side in (a, b)]
     (enter_a, leave_a), (enter_b, leave_b) = times
     pet[out] = np.where(enter_a <= enter_b, enter_b - leave_a, enter_a - leave_b)
     return classes, pet, conflict
 
 
 def _times_in_disc(
-    paths: ResampledTracks,
-    track: np.ndarray,
-    point: np.ndarray,
-    x_m: np.ndarray,
-    y_m: np.ndarray,
-    t_s: np.ndarray,
-    starts: np.ndarray,
-    lengths: np.ndarray,
-    radius_m: float,
-    spacing_m: float,
+    inputs: _PairInputs, track: np.ndarray, point: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_time_in_disc` for Q (path, point (Q, 2)) at once: (enter, leave) times (Q,)
-    in s, NaN where the car never enters the disc. Only recorded rows near it are tested."""
+    """:func:`_time_in_disc` for Q (path, point (Q, 2) m) at once, the disc of radius
+    ``conflict_m``: (enter, leave) times (Q,) in s, NaN where the car never enters the
+    disc. Only recorded rows near it are tested."""
+    paths, x_m, y_m, t_s = inputs.paths, inputs.x_m, inputs.y_m, inputs.t_s
+    starts, lengths = inputs.starts, inputs.lengths
+    radius_m, spacing_m = inputs.conflict_m, inputs.spacing_m
     q = track.shape[0]
     enter, leave = np.full(q, np.nan), np.full(q, np.nan)
     n = paths.count[track]  # >= 2 (pairs with shorter paths never meet)
