@@ -163,3 +163,18 @@ def test_a_car_reversing_smoothly_is_rejected_not_corrected() -> None:
     speed = np.concatenate([np.linspace(4, 0, 30), np.linspace(0, -4, 30)])  # slows, backs up
     res = kin.correct_heading_flips(psi, speed, 0 * speed, np.array([0]), np.array([n]))
     assert res.status[0] == "rejected_heading_opposite_velocity"
+
+
+def test_concat_ranges_equals_the_concatenated_aranges() -> None:
+    from bayesbrt_cli.interaction.kinematics import concat_ranges
+
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        k = int(rng.integers(0, 12))
+        starts = rng.integers(-20, 500, k).astype(rng.choice([np.int32, np.int64]))
+        lengths = rng.integers(-2, 7, k)  # empty and negative lengths give nothing
+        pairs = zip(starts.tolist(), lengths.tolist(), strict=True)
+        want = [np.arange(s, s + n) for s, n in pairs]
+        got = concat_ranges(starts, lengths)
+        assert got.dtype == np.int64
+        np.testing.assert_array_equal(got, np.concatenate([np.zeros(0, np.int64), *want]))

@@ -408,7 +408,7 @@ class PolylineGrid:
         cls,
         polyline_xy: ArrayLike,
         cell_m: float = 1.0,
-        corridor_m: float = 3.0,
+        corridor_m: float = 5.0,
         max_run: int = 16,
     ) -> PolylineGrid:
         """Grid of an ``(M, 2)`` polyline in metres, ``M >= 2``."""

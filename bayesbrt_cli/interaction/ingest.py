@@ -10,6 +10,7 @@ or repeated ingest redoes only what changed; the final tables are written atomic
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import json
 import math
@@ -246,7 +247,7 @@ def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
     if result.layout == "pedestrian":
         report["status"] = "not_paired"
         return FileOutcome(report)
-    table = result.table
+    table, result.table = result.table, None  # one reference: cleaning may drop columns
     if table is None or len(table) == 0:
         report["status"] = "rejected"
         report["error"] = f"{path}: no usable rows ({result.rejected_row_count} rejected)"
@@ -364,6 +365,11 @@ def _clean_tracks(
             return None, {}, status
         starts, lengths = kin.contiguous_segments((table.case_id, table.track_id), table.frame_id)
     tracks = _track_kinematics(table, starts, lengths, ic)
+    tracks["length_med"] = _per_track_median(table.length_m, starts, lengths)
+    tracks["width_med"] = _per_track_median(table.width_m, starts, lengths)
+    # free the columns no later step reads (8 bytes a row each: 250 MB on 5 M rows)
+    for name in ("vx_mps", "vy_mps", "psi_rad", "length_m", "width_m", "line"):
+        setattr(table, name, None)
     return table, tracks, status
 
 
@@ -451,11 +457,18 @@ def _reference_paths(
     sub_lengths = lengths[paired]
     rows = kin.concat_ranges(starts[paired], sub_lengths)
     sub_starts = np.cumsum(sub_lengths) - sub_lengths
-    x, y, psi = table.x_m[rows], table.y_m[rows], tracks["psi"][rows]
+    # positions are gathered (rows) where used, a bounded number at a time without a map:
+    # all paired rows at once are 3 x 8 bytes a row of the file
+    x, y, psi = table.x_m, table.y_m, tracks["psi"]
     routes: list[tuple[int, ...]] = [()] * paired.shape[0]
     if lmap is not None:
         routes = routes_of_tracks(
-            lmap, np.stack([x, y], axis=1), psi, moving[rows], sub_starts, sub_lengths
+            lmap,
+            np.stack([x[rows], y[rows]], axis=1),
+            psi[rows],
+            moving[rows],
+            sub_starts,
+            sub_lengths,
         )
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
     grids: list[PolylineGrid | None] = [None] * paired.shape[0]
@@ -476,7 +489,7 @@ def _reference_paths(
         local, line_of = local[use], line_of[use]
         on = on_map.tolist()
         arc[rows[local]], lateral[rows[local]], _ = project_onto_polylines(
-            np.stack([x[local], y[local]], axis=1),
+            np.stack([x[rows[local]], y[rows[local]]], axis=1),
             line_of,
             [lines[j] for j in on],
             [grids[j] for j in on],
@@ -510,8 +523,9 @@ def _recorded_paths(
     ic,
 ) -> None:
     """Fill arc, lateral and lines for tracks ``group`` (indices into the paired tracks)
-    from their own Savitzky-Golay-smoothed recorded paths (vectorised over the group)."""
-    local = kin.concat_ranges(sub_starts[group], sub_lengths[group])
+    from their own Savitzky-Golay-smoothed recorded paths (vectorised over the group).
+    ``x``, ``y``, ``psi`` are (N,) over the file; ``rows`` the paired tracks' rows in it."""
+    local = rows[kin.concat_ranges(sub_starts[group], sub_lengths[group])]
     lengths = sub_lengths[group]
     starts = np.cumsum(lengths) - lengths
     fx, fy, fpsi = x[local], y[local], psi[local]
@@ -524,8 +538,8 @@ def _recorded_paths(
     travelled = np.cumsum(step)
     travelled -= np.repeat(travelled[starts], lengths)
     c, sn = np.cos(fpsi), np.sin(fpsi)
-    arc[rows[local]] = travelled
-    lateral[rows[local]] = -sn * (fx - xs) + c * (fy - ys)
+    arc[local] = travelled
+    lateral[local] = -sn * (fx - xs) + c * (fy - ys)
     keep = step > 0.01  # the polyline: smoothed positions, standstill repeats dropped
     keep[starts] = True
     track = np.repeat(np.arange(group.shape[0]), lengths)
@@ -584,6 +598,36 @@ def _path_relations(
     return classes, pets, pair_of
 
 
+#: Rows per pass of :func:`_steering` (whole tracks): bounds its half-dozen temporaries.
+_STEER_ROWS_PER_PASS = 1 << 20
+
+
+def _steering(tracks: dict, veh, ic) -> np.ndarray:
+    """(N,) kinematic-bicycle steering, rad, held over the rows where it is unobservable
+    (:func:`kin.bicycle_steering_from_yaw_rate`, :func:`kin.forward_fill_per_track`), in
+    passes of whole tracks (same values: both work element- or track-wise)."""
+    starts, lengths = tracks["starts"], tracks["lengths"]
+    ends = starts + lengths
+    steer = np.empty(tracks["speed"].shape[0])
+    k = 0
+    while k < starts.shape[0]:
+        stop = max(int(np.searchsorted(ends, starts[k] + _STEER_ROWS_PER_PASS, "right")), k + 1)
+        rows = slice(int(starts[k]), int(ends[stop - 1]))
+        part, valid = kin.bicycle_steering_from_yaw_rate(
+            tracks["speed"][rows],
+            tracks["yaw_rate"][rows],
+            veh.lr_m,
+            veh.lf_m,
+            veh.max_steer_rad,
+            ic.min_steer_speed_mps,
+        )
+        steer[rows] = kin.forward_fill_per_track(
+            part, valid, starts[k:stop] - rows.start, lengths[k:stop], fill=0.0
+        )
+        k = stop
+    return steer
+
+
 def _pair_and_tabulate(
     path: Path, scenario: str, table: TrackTable, tracks: dict, cfg: Config, lmap: LaneletMap | None
 ) -> FileOutcome:
@@ -612,21 +656,14 @@ def _pair_and_tabulate(
     if len(windows) == 0:
         return FileOutcome({})
     time_s = table.timestamp_ms / 1000.0
+    table.timestamp_ms = None  # time_s from here on
     # path relations in a thread from here on: numpy releases the GIL in their big steps,
     # so they overlap the reference paths and the frames
     pool = ThreadPoolExecutor(max_workers=1)
     relations = pool.submit(
         _path_relations, table, time_s, starts, lengths, windows.robot, windows.human, ic
     )
-    steer, valid = kin.bicycle_steering_from_yaw_rate(
-        tracks["speed"],
-        tracks["yaw_rate"],
-        veh.lr_m,
-        veh.lf_m,
-        veh.max_steer_rad,
-        ic.min_steer_speed_mps,
-    )
-    steer = kin.forward_fill_per_track(steer, valid, starts, lengths, fill=0.0)
+    steer = _steering(tracks, veh, ic)
     moving = tracks["speed"] > ic.moving_speed_mps
     r, h = windows.robot, windows.human
     paired = np.unique(np.concatenate([r, h]))
@@ -657,8 +694,7 @@ def _pair_and_tabulate(
     def interactions_table() -> pa.Table:
         """The interactions table, column by column (path relations from the thread)."""
         classes, pets, pair_of = relations.result()
-        length_med = _per_track_median(table.length_m, starts, lengths)
-        width_med = _per_track_median(table.width_m, starts, lengths)
+        length_med, width_med = tracks["length_med"], tracks["width_med"]
         pet = pets[pair_of]
         columns = {
             "interaction_id": ids,
@@ -957,9 +993,25 @@ def _build_and_write(
     writer.write_table((table() if callable(table) else table).cast(schema))
 
 
+@lru_cache(maxsize=1)
+def _fixed_mmap_threshold() -> None:
+    """Keep glibc's mmap threshold at 1 MiB in this process (each joblib worker too).
+
+    glibc raises the threshold after every free of an mmapped block, up to 32 MiB; from then
+    on the many 1-32 MiB numpy temporaries of a large file come from the heap, and what is
+    freed there mostly stays resident (about 300 MB of the peak of a 5 M-row recording).
+    Fixed, blocks of 1 MiB and more are mmapped and go back to the OS when freed. A no-op
+    without glibc."""
+    try:
+        ctypes.CDLL(None).mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD = -3 in malloc.h
+    except (OSError, AttributeError, TypeError):
+        pass
+
+
 def _run_one(
     path: Path, cfg: Config, map_path: Path | None, part_dir: Path, frames_dir: Path
 ) -> dict:
+    _fixed_mmap_threshold()
     return _save_part(part_dir, frames_dir, process_file(path, cfg, map_path), cfg)
 
 

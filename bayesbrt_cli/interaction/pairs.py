@@ -369,11 +369,12 @@ def resample_tracks_flat(
     step = np.zeros(n_rows)
     step[1:] = np.hypot(np.diff(x_m), np.diff(y_m))
     step[starts] = 0.0
-    arc = np.cumsum(step)
+    arc = np.cumsum(step, out=step)  # in place: one row-sized array fewer
     arc -= np.repeat(arc[starts], lengths)
     total = arc[starts + lengths - 1]
     big = float(total.max(initial=0.0)) + 10.0 * spacing_m
-    key = np.repeat(np.arange(k) * big, lengths) + arc  # increasing across all rows
+    key = np.repeat(np.arange(k) * big, lengths)  # + arc, in place: increasing across rows
+    key += arc
     marks = (np.floor(total / spacing_m + 1e-9).astype(np.int64) + 1).clip(1)
     targets = (
         np.repeat(np.arange(k) * big, marks)
