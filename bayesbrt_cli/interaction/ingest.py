@@ -402,33 +402,37 @@ def _per_track_median(values: np.ndarray, starts: np.ndarray, lengths: np.ndarra
 _ROUTE_LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+#: Tracks on a route before its projection grid is built: a grid costs ~3 ms, the block
+#: search ~0.3 ms per track, so it pays off only on a route that recurs.
+_GRID_AFTER_TRACKS = 8
+
+
 @dataclass
 class _RouteLine:
-    """A route's reference path (M, 2) m, read-only, and its projection grid, built when
-    the route comes up in a second recording (a grid costs ~3 ms, a few projections'
-    worth: it pays off only when the route recurs)."""
+    """A route's reference path (M, 2) m, read-only, its projection grid (once the route
+    has had ``_GRID_AFTER_TRACKS`` tracks in this process) and that count."""
 
     line: np.ndarray
     grid: PolylineGrid | None = None
-    uses: int = 0
+    tracks: int = 0
 
-    def use(self) -> _RouteLine:
-        self.uses += 1
-        if self.grid is None and self.uses >= 2 and self.line.shape[0] >= 2:
+    def use(self, n_tracks: int) -> _RouteLine:
+        self.tracks += n_tracks
+        if self.grid is None and self.tracks >= _GRID_AFTER_TRACKS and self.line.shape[0] >= 2:
             self.grid = PolylineGrid.of(self.line)
         return self
 
 
-def _route_line(lmap: LaneletMap, route: tuple[int, ...]) -> _RouteLine:
+def _route_line(lmap: LaneletMap, route: tuple[int, ...], n_tracks: int = 1) -> _RouteLine:
     """A route's reference path: built once per map and route in a process (the same
-    routes recur in every recording of a scenario); counts a use (per recording)."""
+    routes recur in every recording of a scenario); counts ``n_tracks`` more tracks on it."""
     cache = _ROUTE_LINES.setdefault(lmap, {})
     entry = cache.get(route)
     if entry is None:
         line = reference_path_xy(lmap, route)
         line.setflags(write=False)
         entry = cache[route] = _RouteLine(line)
-    return entry.use()
+    return entry.use(n_tracks)
 
 
 def _reference_paths(
@@ -472,8 +476,9 @@ def _reference_paths(
         )
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
     grids: list[PolylineGrid | None] = [None] * paired.shape[0]
-    for route in set(routes) - {()}:  # one use per recording
-        _route_line(lmap, route)
+    for route, n_tracks in Counter(routes).items():
+        if route:
+            _route_line(lmap, route, n_tracks)
     for j, route in enumerate(routes):
         entry = _ROUTE_LINES[lmap][route] if route else None
         if entry is not None and entry.line.shape[0] >= 2:

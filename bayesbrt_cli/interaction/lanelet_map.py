@@ -926,6 +926,9 @@ def match_points_to_lanelets(
 
 
 _MATCHED_ONCE: weakref.WeakSet = weakref.WeakSet()
+#: Points from which a first match builds the raster right away (it costs about as much
+#: as a brute-force match of this many points).
+_RASTER_AFTER_POINTS = 50_000
 
 
 def _match(
@@ -935,10 +938,10 @@ def _match(
     (absolute, in ``[0, pi]``; NaN where unmatched or the heading is NaN).
 
     Candidates come from the map's :class:`LaneletRaster`; the result is the same as the
-    brute force over every lanelet (:func:`_match_brute_force`), bit for bit. The first
-    call on a map is the brute force (the raster costs a few brute-force calls to build:
-    it pays off only when the map is matched again, as for every recording of a scenario).
-    """
+    brute force over every lanelet (:func:`_match_brute_force`), bit for bit. A first call
+    on a map with few points is the brute force (the raster costs a few such calls to
+    build: it pays off when the map is matched again, as for every recording of a
+    scenario, or on many points)."""
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"points_xy must have shape (N, 2), got {pts.shape}")
@@ -949,7 +952,8 @@ def _match(
         return best, best_diff
     if "raster" not in lmap.__dict__ and lmap not in _MATCHED_ONCE:
         _MATCHED_ONCE.add(lmap)
-        return _match_brute_force(lmap, pts, heading)
+        if len(pts) < _RASTER_AFTER_POINTS:
+            return _match_brute_force(lmap, pts, heading)
     raster = lmap.raster
     point, entry = raster.containing(pts)
     if point.size == 0:
