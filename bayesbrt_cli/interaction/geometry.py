@@ -354,10 +354,10 @@ def project_onto_polylines(
             pts[miss], which[miss], prep
         )
     got = np.flatnonzero(hit)
-    if got.size:
-        w = which[got]
-        arc[got], offset[got], seg_index[got] = _project_on_candidates(
-            pts[got], w, prep, lo[pos[got]], count[pos[got]]
+    for start in range(0, got.shape[0], _POINTS_PER_PASS):  # bounds the temporaries
+        g = got[start : start + _POINTS_PER_PASS]
+        arc[g], offset[g], seg_index[g] = _project_on_candidates(
+            pts[g], which[g], prep, lo[pos[g]], count[pos[g]]
         )
     return arc, offset, seg_index
 

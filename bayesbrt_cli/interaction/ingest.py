@@ -10,7 +10,6 @@ or repeated ingest redoes only what changed; the final tables are written atomic
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import json
 import math
@@ -998,25 +997,9 @@ def _build_and_write(
     writer.write_table((table() if callable(table) else table).cast(schema))
 
 
-@lru_cache(maxsize=1)
-def _fixed_mmap_threshold() -> None:
-    """Keep glibc's mmap threshold at 1 MiB in this process (each joblib worker too).
-
-    glibc raises the threshold after every free of an mmapped block, up to 32 MiB; from then
-    on the many 1-32 MiB numpy temporaries of a large file come from the heap, and what is
-    freed there mostly stays resident (about 300 MB of the peak of a 5 M-row recording).
-    Fixed, blocks of 1 MiB and more are mmapped and go back to the OS when freed. A no-op
-    without glibc."""
-    try:
-        ctypes.CDLL(None).mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD = -3 in malloc.h
-    except (OSError, AttributeError, TypeError):
-        pass
-
-
 def _run_one(
     path: Path, cfg: Config, map_path: Path | None, part_dir: Path, frames_dir: Path
 ) -> dict:
-    _fixed_mmap_threshold()
     return _save_part(part_dir, frames_dir, process_file(path, cfg, map_path), cfg)
 
 

@@ -955,6 +955,22 @@ def _match(
         if len(pts) < _RASTER_AFTER_POINTS:
             return _match_brute_force(lmap, pts, heading)
     raster = lmap.raster
+    for lo in range(0, len(pts), _MATCH_POINTS_PER_PASS):
+        sl = slice(lo, min(len(pts), lo + _MATCH_POINTS_PER_PASS))
+        best[sl], best_diff[sl] = _match_raster(raster, pts[sl], heading[sl])
+    return best, best_diff
+
+
+#: Points per pass of the raster match: bounds its (point, lanelet, segment) temporaries.
+_MATCH_POINTS_PER_PASS = 1 << 16
+
+
+def _match_raster(
+    raster: LaneletRaster, pts: NDArray[np.float64], heading: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`_match` of ``(N, 2)`` points over the raster's candidates."""
+    best = np.full(len(pts), -1, dtype=np.intp)
+    best_diff = np.full(len(pts), np.nan)
     point, entry = raster.containing(pts)
     if point.size == 0:
         return best, best_diff
@@ -1092,30 +1108,28 @@ def routes_of_tracks(
     if mask.any():
         idx[mask], diff[mask] = _match(lmap, pts[mask], heading[mask])
     usable = mask & (idx >= 0) & ~(diff > max_heading_diff_rad)
+    # runs of one lanelet in each track's usable points, all tracks at once
+    rows = _concat_ranges(starts, lengths)
+    track = np.repeat(np.arange(starts.shape[0]), lengths)
+    use = usable[rows]
+    idx, track = idx[rows[use]], track[use]
+    new_run = np.ones(idx.shape[0], dtype=bool)
+    new_run[1:] = (idx[1:] != idx[:-1]) | (track[1:] != track[:-1])
+    run0 = np.flatnonzero(new_run)
+    run_len = np.diff(np.append(run0, idx.shape[0]))
+    kept = run0[run_len >= min_run_points]
+    run_idx, run_track = idx[kept], track[kept]
+    # neighbouring kept runs of the same lanelet in a track merge
+    fresh = np.ones(run_idx.shape[0], dtype=bool)
+    fresh[1:] = (run_idx[1:] != run_idx[:-1]) | (run_track[1:] != run_track[:-1])
+    run_idx, run_track = run_idx[fresh], run_track[fresh]
+    ids = np.array([ll.lanelet_id for ll in lmap.lanelets], dtype=np.int64)[run_idx].tolist()
+    bounds = np.searchsorted(run_track, np.arange(starts.shape[0] + 1)).tolist()
     routes = []
-    for start, length in zip(starts.tolist(), lengths.tolist(), strict=True):
-        sl = slice(start, start + length)
-        routes.append(_route_from_matches(lmap, idx[sl][usable[sl]], min_run_points, repair))
+    for k in range(starts.shape[0]):
+        route = ids[bounds[k] : bounds[k + 1]]
+        routes.append(tuple(_repair_route(lmap, route) if repair and route else route))
     return routes
-
-
-def _route_from_matches(
-    lmap: LaneletMap, idx: NDArray[np.intp], min_run_points: int, repair: bool
-) -> tuple[int, ...]:
-    """Run-length the matched lanelet indices of one track's usable points into a route."""
-    if len(idx) == 0:
-        return ()
-    starts = np.flatnonzero(np.concatenate([[True], idx[1:] != idx[:-1]]))
-    lengths = np.diff(np.concatenate([starts, [len(idx)]]))
-    keep = lengths >= min_run_points
-    route: list[int] = []
-    for value in idx[starts][keep].tolist():
-        lanelet_id = lmap.lanelets[value].lanelet_id
-        if not route or route[-1] != lanelet_id:
-            route.append(lanelet_id)
-    if repair:
-        route = _repair_route(lmap, route)
-    return tuple(route)
 
 
 def _dedupe_neighbours(route: list[int]) -> list[int]:
