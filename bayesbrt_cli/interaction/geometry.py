@@ -448,6 +448,32 @@ class PolylineGrid:
         return cls(float(cell_m), key[first][keep], lo[keep], (hi - lo + 1)[keep])
 
 
+def _clamped_to_segments(
+    px: NDArray[np.float64],
+    py: NDArray[np.float64],
+    cp: NDArray[np.int64],
+    seg: NDArray[np.int64],
+    prep: PreparedPolylines,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """For each candidate (point ``cp[k]``, segment ``seg[k]``, global index): the clamped
+    segment parameter t in [0, 1] and the squared distance (m^2) from the point to the
+    segment. One in-place sequence of operations, shared by both projection paths so that
+    they agree bit for bit."""
+    ax, ay, dx, dy = prep.ax, prep.ay, prep.dx, prep.dy
+    rx = px[cp] - ax[seg]
+    ry = py[cp] - ay[seg]
+    t = rx * dx[seg]
+    t += ry * dy[seg]
+    t *= prep.inv_len2[seg]
+    np.clip(t, 0.0, 1.0, out=t)
+    rx -= t * dx[seg]
+    ry -= t * dy[seg]
+    rx *= rx
+    ry *= ry
+    rx += ry
+    return t, rx
+
+
 def _project_on_candidates(
     pts: NDArray[np.float64],
     which: NDArray[np.int64],
@@ -462,17 +488,7 @@ def _project_on_candidates(
     seg = _ranges(lo, count)
     cp = np.repeat(np.arange(pts.shape[0]), count)
     ax, ay, dx, dy = prep.ax, prep.ay, prep.dx, prep.dy
-    rx = px[cp] - ax[seg]
-    ry = py[cp] - ay[seg]
-    t = rx * dx[seg]
-    t += ry * dy[seg]
-    t *= prep.inv_len2[seg]
-    np.clip(t, 0.0, 1.0, out=t)
-    rx -= t * dx[seg]
-    ry -= t * dy[seg]
-    rx *= rx
-    ry *= ry
-    rx += ry  # squared distance
+    t, rx = _clamped_to_segments(px, py, cp, seg, prep)
     starts = np.cumsum(count) - count
     d2 = np.minimum.reduceat(rx, starts)
     pick = np.minimum.reduceat(
@@ -600,7 +616,7 @@ def _nearest_segments(
 ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     """Nearest segment (global index), its clamped parameter t and the squared distance of
     each point (coordinates relative to its polyline's first vertex)."""
-    ax, ay, dx, dy, inv_len2 = prep.ax, prep.ay, prep.dx, prep.dy, prep.inv_len2
+    ax, ay = prep.ax, prep.ay
     n_blk, blk0, blk_first, blk_count, box = (
         prep.n_blk, prep.blk0, prep.blk_first, prep.blk_count, prep.box
     )  # fmt: skip
@@ -622,17 +638,7 @@ def _nearest_segments(
     count = blk_count[pb]
     seg = _ranges(blk_first[pb], count)
     cp = np.repeat(ppt, count)  # candidates in point order, then segment order
-    rx = px[cp] - ax[seg]
-    ry = py[cp] - ay[seg]
-    t = rx * dx[seg]
-    t += ry * dy[seg]
-    t *= inv_len2[seg]
-    np.clip(t, 0.0, 1.0, out=t)
-    rx -= t * dx[seg]
-    ry -= t * dy[seg]
-    rx *= rx
-    ry *= ry
-    rx += ry  # squared distance
+    t, rx = _clamped_to_segments(px, py, cp, seg, prep)
     starts = np.flatnonzero(np.concatenate([[True], cp[1:] != cp[:-1]]))
     d2 = np.minimum.reduceat(rx, starts)
     at_min = rx == np.repeat(d2, np.diff(np.append(starts, cp.shape[0])))
