@@ -169,6 +169,24 @@ def test_the_stage_writes_the_rows_and_a_rerun_reuses_them(tiny, tmp_path: Path)
     assert row.stat().st_mtime_ns == stamp
 
 
+def test_rows_made_with_another_bank_are_recomputed(tiny, tmp_path: Path) -> None:
+    """The same config against a bank with other values (a rebuilt or replaced folder) must
+    not reuse the rows: their run key names the bank's entry checksums and level."""
+    from bayesbrt_cli.simulate.stage import run_row
+
+    cfg, bank = tiny
+    cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=1.0))
+    row = tmp_path / "rows" / "highway__modeled__full.parquet"
+    run_row("highway", "modeled", "full", bank, cfg, tmp_path, 1, progress=False)
+    stamp = row.stat().st_mtime_ns
+    run_row("highway", "modeled", "full", bank, cfg, tmp_path, 1, progress=False)
+    assert row.stat().st_mtime_ns == stamp  # same bank: reused
+    # a bank built under another [reach] (same study config otherwise): another run key
+    other = dataclasses.replace(bank, manifest={**bank.manifest, "config_hash": "another"})
+    run_row("highway", "modeled", "full", other, cfg, tmp_path, 1, progress=False)
+    assert row.stat().st_mtime_ns != stamp  # another bank: recomputed
+
+
 # --------------------------------------------------------------------------- bad input
 
 

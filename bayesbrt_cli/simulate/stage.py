@@ -9,8 +9,10 @@ Layout of an output folder::
     table1_roundabout.*, table2_highway.*, table3_ablations.*  (when their rows exist)
     figures/<scene>__<human>_trajectories.{png,pdf}, ..._belief.{png,pdf}
 
-A row's two files are written atomically and carry the config hash and the number of
-interactions: a rerun skips every row whose files are current (resumable per row).
+A row's two files are written atomically and carry a run key (the config hash, the number
+of interactions, the bank's config hash and entry checksums, the level): a rerun skips
+every row whose files are current (resumable per row), and recomputes rows made with
+another bank.
 
 Metrics (Sec. VI "Metrics"): CR = share of interactions with a collision (%); SOR = share
 of steps on which the safety controller is active, averaged over interactions (%);
@@ -118,15 +120,29 @@ def _row_name(scene: str, human: str, monitor: str) -> str:
     return f"{scene}__{human}__{monitor}"
 
 
-def _current(path: Path, config_hash: str, n: int) -> bool:
+def _run_key(cfg: Config, bank, n: int) -> str:
+    """What a row's files depend on: the config, the number of interactions, and the bank
+    itself (its config hash, every entry's checksum, the level used), so that a bank
+    rebuilt or replaced under the same config is never read through stale rows."""
+    import hashlib
+    import json
+
+    payload = {
+        "config_hash": cfg.hash,
+        "interactions": n,
+        "bank_config_hash": bank.manifest.get("config_hash"),
+        "bank_entries_sha256": list(bank.sha256),
+        "level_m": _level(bank, cfg),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def _current(path: Path, run_key: str) -> bool:
     try:
         meta = pq.read_schema(path).metadata or {}
     except (OSError, pa.ArrowException):
         return False
-    return (
-        meta.get(b"config_hash") == config_hash.encode()
-        and meta.get(b"interactions") == str(n).encode()
-    )
+    return meta.get(b"run_key") == run_key.encode()
 
 
 def _steps_rows(scene, human, monitor, k, r, dt) -> dict[str, list]:
@@ -171,7 +187,8 @@ def run_row(scene, human, monitor, bank, cfg: Config, out: Path, n: int, progres
 
     name = _row_name(scene, human, monitor)
     res_path, steps_path = out / "rows" / f"{name}.parquet", out / "steps" / f"{name}.parquet"
-    if _current(res_path, cfg.hash, n) and _current(steps_path, cfg.hash, n):
+    run_key = _run_key(cfg, bank, n)
+    if _current(res_path, run_key) and _current(steps_path, run_key):
         return pq.read_table(res_path)
     ht = human_type(human, cfg.simulation)
     dt = cfg.ingest.frame_period_s
@@ -210,6 +227,7 @@ def run_row(scene, human, monitor, bank, cfg: Config, out: Path, n: int, progres
         b"config_hash": cfg.hash.encode(),
         b"interactions": str(n).encode(),
         b"bank": str(bank.folder).encode(),
+        b"run_key": run_key.encode(),
         b"units": b"m, rad, m/s, m/s^2, rad/s; override_rate a share; reward dimensionless",
     }
     table = pa.Table.from_pydict(results, schema=RESULTS_SCHEMA).replace_schema_metadata(meta)
