@@ -13,6 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "concat_ranges",
+    "first_min_per_run",
+    "project_onto_candidates",
     "polyline_arc_length",
     "resample_polyline",
     "resample_polyline_to_count",
@@ -290,12 +293,34 @@ _BLOCK_SEGMENTS = 8
 _POINTS_PER_PASS = 65_536
 
 
-def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Concatenation of ``arange(s, s + c)`` for every pair."""
-    total = int(counts.sum())
-    return np.repeat(starts, counts) + (
-        np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-    )
+def concat_ranges(starts: ArrayLike, lengths: ArrayLike) -> NDArray[np.int64]:
+    """Concatenation of ``arange(s, s + l)`` for every pair (vectorised), int64.
+
+    One output-sized array (steps of 1, a jump where a range starts, summed in place): a
+    gather of every row of a 5 M-row file costs 40 MB, not three times that."""
+    lengths = np.maximum(np.asarray(lengths, dtype=np.int64), 0)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    starts = np.broadcast_to(np.asarray(starts, dtype=np.int64), lengths.shape)
+    some = lengths > 0
+    s, n = starts[some], lengths[some]
+    out = np.ones(total, dtype=np.int64)
+    out[0] = s[0]
+    out[(np.cumsum(n) - n)[1:]] = s[1:] - (s[:-1] + n[:-1] - 1)
+    return np.cumsum(out, out=out)
+
+
+def first_min_per_run(
+    values: NDArray[np.float64], starts: NDArray[np.int64], sizes: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Per run ``starts[i] : starts[i] + sizes[i]`` (consecutive, non-empty, covering the
+    ``(K,)`` array): the smallest value and the index (into ``values``) of its first
+    occurrence, which is what a strict ``<`` scan over the run in order keeps."""
+    low = np.minimum.reduceat(values, starts)
+    k = values.shape[0]
+    pick = np.minimum.reduceat(np.where(values == np.repeat(low, sizes), np.arange(k), k), starts)
+    return low, pick
 
 
 def project_onto_polylines(
@@ -356,8 +381,9 @@ def project_onto_polylines(
     got = np.flatnonzero(hit)
     for start in range(0, got.shape[0], _POINTS_PER_PASS):  # bounds the temporaries
         g = got[start : start + _POINTS_PER_PASS]
-        arc[g], offset[g], seg_index[g] = _project_on_candidates(
-            pts[g], which[g], prep, lo[pos[g]], count[pos[g]]
+        n = count[pos[g]]
+        arc[g], offset[g], seg_index[g] = project_onto_candidates(
+            pts[g], which[g], prep, concat_ranges(lo[pos[g]], n), n
         )
     return arc, offset, seg_index
 
@@ -425,7 +451,7 @@ class PolylineGrid:
         j1 = np.floor((np.maximum(y1, y2) + reach) / cell_m).astype(np.int64)
         ni, nj = i1 - i0 + 1, j1 - j0 + 1
         seg = np.repeat(np.arange(x1.shape[0]), ni * nj)
-        k = _ranges(np.zeros_like(ni), ni * nj)
+        k = concat_ranges(np.zeros_like(ni), ni * nj)
         ci = i0[seg] + k // nj[seg]
         cj = j0[seg] + k % nj[seg]
         cx, cy = (ci + 0.5) * cell_m, (cj + 0.5) * cell_m
@@ -474,29 +500,48 @@ def _clamped_to_segments(
     return t, rx
 
 
-def _project_on_candidates(
-    pts: NDArray[np.float64],
-    which: NDArray[np.int64],
+def project_onto_candidates(
+    points_xy: NDArray[np.float64],
+    line_of_point: NDArray[np.int64],
     prep: PreparedPolylines,
-    lo: NDArray[np.int64],
+    candidates: NDArray[np.int64],
     count: NDArray[np.int64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
-    """:func:`project_onto_prepared` over the segments ``lo[i] : lo[i] + count[i]`` (global
-    indices, a superset of the point's nearest segments) of each point only."""
-    px = pts[:, 0] - prep.origins[which, 0]
-    py = pts[:, 1] - prep.origins[which, 1]
-    seg = _ranges(lo, count)
-    cp = np.repeat(np.arange(pts.shape[0]), count)
-    ax, ay, dx, dy = prep.ax, prep.ay, prep.dx, prep.dy
-    t, rx = _clamped_to_segments(px, py, cp, seg, prep)
-    starts = np.cumsum(count) - count
-    d2 = np.minimum.reduceat(rx, starts)
-    pick = np.minimum.reduceat(
-        np.where(rx == np.repeat(d2, count), np.arange(cp.shape[0]), cp.shape[0]), starts
-    )
-    best, tb = seg[pick], t[pick]
+    """:func:`project_onto_prepared` over given candidate segments only: point ``i``'s are
+    the next ``count[i] >= 1`` of ``candidates`` (global segment indices into ``prep``,
+    increasing, a superset of the point's nearest segments). Same arithmetic, so the same
+    results, earliest segment among equals.
+
+    Args:
+        points_xy: ``(N, 2)`` float64 points in metres.
+        line_of_point: ``(N,)`` int64 index of each point's polyline in ``prep``.
+        candidates: ``(K,)`` int64, ``K = count.sum()``; count ``(N,)`` int64.
+
+    Returns:
+        ``(arc_length_m (N,), lateral_offset_m (N,), segment_index (N,))``.
+    """
+    which = line_of_point
+    px = points_xy[:, 0] - prep.origins[which, 0]
+    py = points_xy[:, 1] - prep.origins[which, 1]
+    cp = np.repeat(np.arange(points_xy.shape[0]), count)
+    t, d2_each = _clamped_to_segments(px, py, cp, candidates, prep)
+    d2, pick = first_min_per_run(d2_each, np.cumsum(count) - count, count)
+    return _arc_and_offset(px, py, which, candidates[pick], t[pick], d2, prep)
+
+
+def _arc_and_offset(
+    px: NDArray[np.float64],
+    py: NDArray[np.float64],
+    which: NDArray[np.int64],
+    best: NDArray[np.int64],
+    tb: NDArray[np.float64],
+    d2: NDArray[np.float64],
+    prep: PreparedPolylines,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """Arc length (m), signed lateral offset (m, left positive) and segment index within
+    its polyline of points (relative coordinates) given their nearest segments."""
     dist = np.sqrt(d2)
-    cross = dx[best] * (py - ay[best]) - dy[best] * (px - ax[best])
+    cross = prep.dx[best] * (py - prep.ay[best]) - prep.dy[best] * (px - prep.ax[best])
     arc = prep.cum[best] + tb * prep.seg_len[best]
     return arc, np.where(cross < 0.0, -dist, dist), best - prep.seg0[which]
 
@@ -594,20 +639,13 @@ def project_onto_prepared(
     n = pts.shape[0]
     arc, offset = np.empty(n), np.empty(n)
     seg_index = np.zeros(n, dtype=np.intp)
-    ax, ay, dx, dy = prep.ax, prep.ay, prep.dx, prep.dy
     for lo in range(0, n, _POINTS_PER_PASS):
         sl = slice(lo, min(n, lo + _POINTS_PER_PASS))
         w = which[sl]
         px = pts[sl, 0] - prep.origins[w, 0]
         py = pts[sl, 1] - prep.origins[w, 1]
         best, tb, d2 = _nearest_segments(px, py, w, prep)
-        dist = np.sqrt(d2)
-        sx = px - ax[best]
-        sy = py - ay[best]
-        cross = dx[best] * sy - dy[best] * sx
-        arc[sl] = prep.cum[best] + tb * prep.seg_len[best]
-        offset[sl] = np.where(cross < 0.0, -dist, dist)
-        seg_index[sl] = best - prep.seg0[w]
+        arc[sl], offset[sl], seg_index[sl] = _arc_and_offset(px, py, w, best, tb, d2, prep)
     return arc, offset, seg_index
 
 
@@ -622,7 +660,7 @@ def _nearest_segments(
     )  # fmt: skip
     n = px.shape[0]
     per_point = n_blk[which]
-    pb = _ranges(blk0[which], per_point)  # every (point, block) of its polyline
+    pb = concat_ranges(blk0[which], per_point)  # every (point, block) of its polyline
     ppt = np.repeat(np.arange(n), per_point)
     qx, qy = px[ppt], py[ppt]
     gap_x = np.maximum(np.maximum(box[pb, 0] - qx, qx - box[pb, 1]), 0.0)
@@ -636,11 +674,9 @@ def _nearest_segments(
     use = lower <= np.repeat(upper, per_point) * (1 + 1e-9) + 1e-6
     pb, ppt = pb[use], ppt[use]
     count = blk_count[pb]
-    seg = _ranges(blk_first[pb], count)
+    seg = concat_ranges(blk_first[pb], count)
     cp = np.repeat(ppt, count)  # candidates in point order, then segment order
-    t, rx = _clamped_to_segments(px, py, cp, seg, prep)
+    t, d2_each = _clamped_to_segments(px, py, cp, seg, prep)
     starts = np.flatnonzero(np.concatenate([[True], cp[1:] != cp[:-1]]))
-    d2 = np.minimum.reduceat(rx, starts)
-    at_min = rx == np.repeat(d2, np.diff(np.append(starts, cp.shape[0])))
-    pick = np.minimum.reduceat(np.where(at_min, np.arange(cp.shape[0]), cp.shape[0]), starts)
+    d2, pick = first_min_per_run(d2_each, starts, np.diff(np.append(starts, cp.shape[0])))
     return seg[pick], t[pick], d2

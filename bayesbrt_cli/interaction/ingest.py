@@ -475,11 +475,13 @@ def _reference_paths(
         )
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
     grids: list[PolylineGrid | None] = [None] * paired.shape[0]
-    for route, n_tracks in Counter(routes).items():
-        if route:
-            _route_line(lmap, route, n_tracks)
+    entries = {
+        route: _route_line(lmap, route, n_tracks)
+        for route, n_tracks in Counter(routes).items()
+        if route
+    }
     for j, route in enumerate(routes):
-        entry = _ROUTE_LINES[lmap][route] if route else None
+        entry = entries.get(route)
         if entry is not None and entry.line.shape[0] >= 2:
             lines[j], grids[j] = entry.line, entry.grid
         else:

@@ -23,7 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from bayesbrt_cli.interaction.geometry import wrap_angle
+from bayesbrt_cli.interaction.geometry import concat_ranges, wrap_angle  # re-exported
 
 __all__ = [
     "FlipResult",
@@ -154,24 +154,6 @@ def _savgol_short(segment: np.ndarray, polyorder: int, deriv: int) -> np.ndarray
     out[half : n - half] = centre
     out[n - half :] = w[half + 1 :] @ segment[n - window :]
     return out
-
-
-def concat_ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Concatenation of ``arange(s, s + l)`` for every pair (vectorised), int64.
-
-    One output-sized array (steps of 1, a jump where a range starts, summed in place): a
-    gather of every row of a 5 M-row file costs 40 MB, not three times that."""
-    lengths = np.maximum(np.asarray(lengths, dtype=np.int64), 0)
-    total = int(lengths.sum())
-    if total == 0:
-        return np.zeros(0, np.int64)
-    starts = np.broadcast_to(np.asarray(starts, dtype=np.int64), lengths.shape)
-    some = lengths > 0
-    s, n = starts[some], lengths[some]
-    out = np.ones(total, dtype=np.int64)
-    out[0] = s[0]
-    out[(np.cumsum(n) - n)[1:]] = s[1:] - (s[:-1] + n[:-1] - 1)
-    return np.cumsum(out, out=out)
 
 
 def unwrap_per_track(angle_rad: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:

@@ -31,9 +31,12 @@ from pyproj import CRS, Transformer
 from bayesbrt_cli.errors import MapError
 from bayesbrt_cli.interaction.geometry import (
     PreparedPolylines,
+    concat_ranges,
+    first_min_per_run,
     points_in_polygon,
     polygon_signed_area,
     polyline_arc_length,
+    project_onto_candidates,
     project_onto_polyline_segments,
     resample_polyline_to_count,
     wrap_angle,
@@ -619,11 +622,6 @@ RASTER_CELL_M = 0.25
 _RASTER_MARGIN_M = 1e-6
 
 
-def _concat_ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Concatenation of ``arange(s, s + c)`` for every pair."""
-    return np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
-
-
 def _segment_distance2(
     px: NDArray[np.float64],
     py: NDArray[np.float64],
@@ -672,8 +670,9 @@ class LaneletRaster:
             are ``edge_first[k] : edge_first[k + 1]``; per edge ``(G,)``: ``ex1, ey1, ey2``
             (m, relative to the outline's vertex mean, as in ``points_in_polygon``) and
             ``slope`` (dx / dy); ``poly_origin`` ``(L, 2)`` m.
-        centerlines: the centrelines, prepared for projection; ``seg0`` ``(L,)`` first
-            segment of each; ``segment_heading_rad`` ``(S,)`` rad; ``one_way`` ``(L,)``.
+        centerlines: the centrelines, prepared for projection (``centerlines.seg0``
+            ``(L,)``: first segment of each); ``segment_heading_rad`` ``(S,)`` rad;
+            ``one_way`` ``(L,)``.
     """
 
     x0_m: float
@@ -694,7 +693,6 @@ class LaneletRaster:
     slope: NDArray[np.float64]
     poly_origin: NDArray[np.float64]
     centerlines: PreparedPolylines
-    seg0: NDArray[np.int64]
     segment_heading_rad: NDArray[np.float64]
     one_way: NDArray[np.bool_]
 
@@ -762,7 +760,7 @@ class LaneletRaster:
         seg_flat = np.concatenate(segs) if segs else np.zeros(0, np.int64)
         seg_start = np.cumsum(seg_count) - seg_count
         seg_count = seg_count[order]
-        entry_seg = seg_flat[_concat_ranges(seg_start[order], seg_count)]
+        entry_seg = seg_flat[concat_ranges(seg_start[order], seg_count)]
         entry_seg_first = np.concatenate([[0], np.cumsum(seg_count)]).astype(np.int64)
         cell_first = np.searchsorted(cell, np.arange(nx * ny + 1)).astype(np.int64)
         n_edges = np.array([len(part[0]) for part in edge_parts], dtype=np.int64)
@@ -787,7 +785,6 @@ class LaneletRaster:
             slope=slope,
             poly_origin=origins,
             centerlines=PreparedPolylines.of(centre),
-            seg0=seg0,
             segment_heading_rad=np.concatenate([ll.segment_heading_rad for ll in lanelets]),
             one_way=np.array([ll.one_way for ll in lanelets], dtype=bool),
         )
@@ -816,7 +813,7 @@ class LaneletRaster:
         first = self.cell_first[cell]
         count = self.cell_first[cell + 1] - first
         point = np.repeat(where, count)
-        entry = _concat_ranges(first, count)
+        entry = concat_ranges(first, count)
         test = np.flatnonzero(self.entry_boundary[entry])
         if test.size:
             keep = np.ones(point.shape[0], dtype=bool)
@@ -841,35 +838,13 @@ class LaneletRaster:
         Returns:
             ``(offset_m (Q,), segment (Q,))``, the segment index within the centreline.
         """
-        prep = self.centerlines
-        lanelet = self.entry_lanelet[entry]
         first = self.entry_seg_first[entry]
         count = self.entry_seg_first[entry + 1] - first
-        seg = self.entry_seg[_concat_ranges(first, count)]
-        q = points_xy.shape[0]
-        px = points_xy[:, 0] - prep.origins[lanelet, 0]
-        py = points_xy[:, 1] - prep.origins[lanelet, 1]
-        cp = np.repeat(np.arange(q), count)
-        rx = px[cp] - prep.ax[seg]
-        ry = py[cp] - prep.ay[seg]
-        t = rx * prep.dx[seg]
-        t += ry * prep.dy[seg]
-        t *= prep.inv_len2[seg]
-        np.clip(t, 0.0, 1.0, out=t)
-        rx -= t * prep.dx[seg]
-        ry -= t * prep.dy[seg]
-        rx *= rx
-        ry *= ry
-        rx += ry  # squared distance
-        starts = np.cumsum(count) - count
-        d2 = np.minimum.reduceat(rx, starts)
-        at_min = rx == np.repeat(d2, count)
-        best = seg[
-            np.minimum.reduceat(np.where(at_min, np.arange(cp.shape[0]), cp.shape[0]), starts)
-        ]
-        dist = np.sqrt(d2)
-        cross = prep.dx[best] * (py - prep.ay[best]) - prep.dy[best] * (px - prep.ax[best])
-        return np.where(cross < 0.0, -dist, dist), best - prep.seg0[lanelet]
+        candidates = self.entry_seg[concat_ranges(first, count)]
+        _, offset, seg = project_onto_candidates(
+            points_xy, self.entry_lanelet[entry], self.centerlines, candidates, count
+        )
+        return offset, seg
 
     def _inside(
         self, x: NDArray[np.float64], y: NDArray[np.float64], lanelet: NDArray[np.intp]
@@ -885,7 +860,7 @@ class LaneletRaster:
         first = self.edge_first[lanelet]
         n = self.edge_first[lanelet + 1] - first
         pair = np.repeat(np.arange(q.shape[0]), n)
-        edge = np.repeat(first - (np.cumsum(n) - n), n) + np.arange(pair.shape[0])
+        edge = concat_ranges(first, n)
         qy = py[pair]
         ya, yb = self.ey1[edge], self.ey2[edge]
         straddles = (ya > qy) != (yb > qy)
@@ -977,18 +952,16 @@ def _match_raster(
     lanelet = raster.entry_lanelet[entry]
     offset, seg = raster.project(pts[point], entry)
     diff = np.abs(
-        wrap_angle(heading[point] - raster.segment_heading_rad[raster.seg0[lanelet] + seg])
+        wrap_angle(
+            heading[point] - raster.segment_heading_rad[raster.centerlines.seg0[lanelet] + seg]
+        )
     )
     diff = np.where(raster.one_way[lanelet], diff, np.minimum(diff, np.pi - diff))
     cost = np.where(np.isfinite(diff), diff, 0.0) + _OFFSET_TIE_BREAK * np.abs(offset)
     # the cheapest lanelet of each point, the lowest index among equals (as a strict "<"
     # over the lanelets in order would keep)
     first = np.flatnonzero(np.concatenate([[True], point[1:] != point[:-1]]))
-    low = np.minimum.reduceat(cost, first)
-    size = np.diff(np.append(first, point.shape[0]))
-    pick = np.minimum.reduceat(
-        np.where(cost == np.repeat(low, size), np.arange(point.shape[0]), point.shape[0]), first
-    )
+    _, pick = first_min_per_run(cost, first, np.diff(np.append(first, point.shape[0])))
     best[point[pick]] = lanelet[pick]
     best_diff[point[pick]] = diff[pick]
     return best, best_diff
@@ -1109,7 +1082,7 @@ def routes_of_tracks(
         idx[mask], diff[mask] = _match(lmap, pts[mask], heading[mask])
     usable = mask & (idx >= 0) & ~(diff > max_heading_diff_rad)
     # runs of one lanelet in each track's usable points, all tracks at once
-    rows = _concat_ranges(starts, lengths)
+    rows = concat_ranges(starts, lengths)
     track = np.repeat(np.arange(starts.shape[0]), lengths)
     use = usable[rows]
     idx, track = idx[rows[use]], track[use]
