@@ -48,13 +48,9 @@ def _solve(grid, dyn, feet, r, scheme: str, integrator: str) -> tuple[np.ndarray
 
 def _field_over_approximation(values, grid, reference, ref_grid, coverage) -> float:
     """Over-approximation with a delta per (vR, vH) node pair instead of one scalar."""
-    from bayesbrt_cli.reach.calibrate import _nodes
-    from bayesbrt_cli.reach.query import interpolate
+    from bayesbrt_cli.reach.calibrate import values_at_reference_nodes
 
-    nodes = _nodes(ref_grid)
-    coarse = np.concatenate(
-        [interpolate(values, grid, c) for c in np.array_split(nodes, max(1, len(nodes) // 50_000))]
-    ).reshape(reference.shape)
+    coarse = values_at_reference_nodes(values, grid, ref_grid).reshape(reference.shape)
     inside = reference <= 0
     delta = np.zeros(reference.shape[3:])
     for i, j in np.ndindex(*delta.shape):

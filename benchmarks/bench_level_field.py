@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from bayesbrt_cli.bank import SOLVER_REVISION, load_bank
+from bayesbrt_cli.reach.calibrate import values_at_reference_nodes
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.query import interpolate
 
 
 def _bins(ref_grid: Grid, ring_edges_m: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -74,9 +74,6 @@ def main() -> None:
     coverage = float(cal["coverage"])
     grid = bank.grid
     ref_grid = Grid(grid.lo, grid.hi, tuple(cal["reference"]["shape"]), grid.periodic)
-    axes = np.meshgrid(*[ref_grid.axis(i) for i in range(5)], indexing="ij")
-    nodes = np.stack([a.ravel() for a in axes], 1)
-    del axes
     by_speed, by_ring = _bins(ref_grid, tuple(args.ring_edges))
     n_speed = int(by_speed.max()) + 1
     n_ring = int(by_ring.max()) + 1
@@ -87,9 +84,7 @@ def main() -> None:
         path = args.bank / "reference" / f"{k:04d}_rev{SOLVER_REVISION}.npy"
         reference = np.load(path, allow_pickle=False).ravel()
         values = np.asarray(bank.values(k), dtype=np.float32)  # checksummed, decoded
-        coarse = np.concatenate(
-            [interpolate(values, grid, c) for c in np.array_split(nodes, len(nodes) // 50_000)]
-        )
+        coarse = values_at_reference_nodes(values, grid, ref_grid)
         inside = reference <= 0
         per_entry.append(
             {

@@ -20,12 +20,26 @@ import numpy as np
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.query import interpolate
 
-__all__ = ["accuracy_against_reference", "calibrated_level"]
+__all__ = ["accuracy_against_reference", "calibrated_level", "values_at_reference_nodes"]
 
 
 def _nodes(grid: Grid) -> np.ndarray:
     axes = np.meshgrid(*[grid.axis(i) for i in range(grid.ndim)], indexing="ij")
     return np.stack([a.ravel() for a in axes], 1)
+
+
+def values_at_reference_nodes(values: np.ndarray, grid: Grid, reference_grid: Grid) -> np.ndarray:
+    """``values`` (on ``grid``, m) interpolated at every node of ``reference_grid``: a flat
+    ``(N,)`` array in the reference's C order (reshape to its shape for the axes)."""
+    nodes = _nodes(reference_grid)
+    return np.concatenate(
+        [
+            interpolate(values, grid, chunk)
+            for chunk in np.array_split(
+                nodes, max(1, nodes.shape[0] // 50_000)
+            )  # one gather of 32 corners each
+        ]
+    )
 
 
 def accuracy_against_reference(
@@ -40,15 +54,7 @@ def accuracy_against_reference(
     Returns a dict: sign_agreement, volume_error, false_safe_share (raw, level 0), delta,
     coverage, over_approximation (volume of {V <= delta} over the reference's, minus 1).
     """
-    nodes = _nodes(reference_grid)
-    coarse = np.concatenate(
-        [
-            interpolate(values, grid, chunk)
-            for chunk in np.array_split(
-                nodes, max(1, nodes.shape[0] // 50_000)
-            )  # one gather of 32 corners each
-        ]
-    )
+    coarse = values_at_reference_nodes(values, grid, reference_grid)
     ref_in = np.asarray(reference, dtype=np.float64).ravel() <= 0
     coarse_in = coarse <= 0
     n_ref = max(int(ref_in.sum()), 1)
