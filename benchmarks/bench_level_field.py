@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from bayesbrt_cli.bank import SOLVER_REVISION, load_bank
+from bayesbrt_cli.bank import SOLVER_REVISION, BankError, load_bank
 from bayesbrt_cli.reach.calibrate import values_at_reference_nodes
 from bayesbrt_cli.reach.grid import Grid
 
@@ -68,9 +69,16 @@ def main() -> None:
     parser.add_argument("--ring-edges", type=float, nargs="+", default=[5.0, 10.0, 15.0])
     args = parser.parse_args()
 
-    bank = load_bank(args.bank)
+    try:
+        bank = load_bank(args.bank)
+    except BankError as err:
+        sys.exit(str(err))
     m = bank.manifest
-    cal = m["calibration"]
+    cal = m.get("calibration", {})
+    if not cal.get("entries"):
+        sys.exit(
+            f"{args.bank}/manifest.json: no calibration entries (reach.calibration_entries = 0?)"
+        )
     coverage = float(cal["coverage"])
     grid = bank.grid
     ref_grid = Grid(grid.lo, grid.hi, tuple(cal["reference"]["shape"]), grid.periodic)
@@ -82,6 +90,8 @@ def main() -> None:
     for acc in cal["entries"]:
         k = int(acc["entry"])
         path = args.bank / "reference" / f"{k:04d}_rev{SOLVER_REVISION}.npy"
+        if not path.is_file():
+            sys.exit(f"{path}: missing (a bank of another solver revision?); rerun build-bank")
         reference = np.load(path, allow_pickle=False).ravel()
         values = np.asarray(bank.values(k), dtype=np.float32)  # checksummed, decoded
         coarse = values_at_reference_nodes(values, grid, ref_grid)
