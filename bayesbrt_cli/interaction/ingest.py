@@ -10,6 +10,7 @@ or repeated ingest redoes only what changed; the final tables are written atomic
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -230,8 +231,12 @@ def _file_report(result: FileReadResult) -> dict:
     }
 
 
-def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
-    """Read, clean, pair and tabulate one recording file (no writing)."""
+def process_file(
+    path: Path, cfg: Config, map_path: Path | None, threads: bool = True
+) -> FileOutcome:
+    """Read, clean, pair and tabulate one recording file (no writing). With ``threads``
+    the path relations and the interactions table are computed in a thread meanwhile;
+    without, in the calling thread (see :func:`_executor`)."""
     try:
         result = read_track_file(path)
     except InputError as err:
@@ -277,7 +282,7 @@ def process_file(path: Path, cfg: Config, map_path: Path | None) -> FileOutcome:
         except MapError as err:
             report["map"] = {"path": str(map_path), "error": str(err)}
             report["notes"].append(f"map unusable, using recorded paths: {err}")
-    outcome = _pair_and_tabulate(path, result.scenario, table, tracks, cfg, lmap)
+    outcome = _pair_and_tabulate(path, result.scenario, table, tracks, cfg, lmap, threads)
     report["interactions"] = outcome.n_interactions
     outcome.report = report
     return outcome
@@ -635,7 +640,13 @@ def _steering(tracks: dict, veh, ic) -> np.ndarray:
 
 
 def _pair_and_tabulate(
-    path: Path, scenario: str, table: TrackTable, tracks: dict, cfg: Config, lmap: LaneletMap | None
+    path: Path,
+    scenario: str,
+    table: TrackTable,
+    tracks: dict,
+    cfg: Config,
+    lmap: LaneletMap | None,
+    threads: bool = True,
 ) -> FileOutcome:
     ic, veh = cfg.ingest, cfg.vehicle
     dt = ic.frame_period_s
@@ -663,9 +674,9 @@ def _pair_and_tabulate(
         return FileOutcome({})
     time_s = table.timestamp_ms / 1000.0
     table.timestamp_ms = None  # time_s from here on
-    # path relations in a thread from here on: numpy releases the GIL in their big steps,
-    # so they overlap the reference paths and the frames
-    pool = ThreadPoolExecutor(max_workers=1)
+    # path relations in a thread from here on (with threads): numpy releases the GIL in
+    # their big steps, so they overlap the reference paths and the frames
+    pool = _executor(threads, 1)
     relations = pool.submit(
         _path_relations, table, time_s, starts, lengths, windows.robot, windows.human, ic
     )
@@ -846,29 +857,52 @@ def _frames_table(
 # ---------------------------------------------------------------------------------------
 
 
-def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
+def _part_key(
+    path: Path, map_path: Path | None, config_hash: str, map_digest: str | None = None
+) -> str:
+    """The cache key of one file's part; ``map_digest``: the map's SHA-256 if known."""
     h = hashlib.sha256()
     h.update(sha256_file(path).encode())
     h.update(path.name.encode())
     if map_path is not None:
-        h.update(sha256_file(map_path).encode())
+        h.update((map_digest or sha256_file(map_path)).encode())
     h.update(config_hash.encode())
     h.update(SCHEMA_VERSION.encode())
     return h.hexdigest()[:24]
 
 
+def _part_keys(files: list[Path], map_paths: list[Path | None], config_hash: str) -> list[str]:
+    """:func:`_part_key` of every file, each map hashed once, the files hashed by two
+    threads (hashlib releases the GIL on large blocks: the hashing is ahead of all work)."""
+    digests = {m: sha256_file(m) for m in set(map_paths) if m is not None}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(
+            pool.map(lambda f, m: _part_key(f, m, config_hash, digests.get(m)), files, map_paths)
+        )
+
+
 def _metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
+    config_hash, config_json = _config_metadata(cfg)
     meta = {
         "bayesbrt_version": __version__,
         "schema_version": SCHEMA_VERSION,
         "table": kind,
-        "config_hash": cfg.section_hash("vehicle", "ingest"),
-        "config": json.dumps(
-            {"vehicle": cfg.to_dict()["vehicle"], "ingest": cfg.to_dict()["ingest"]}
-        ),
+        "config_hash": config_hash,
+        "config": config_json,
         "units": json.dumps(UNITS),
     }
     return {k.encode(): v.encode() for k, v in meta.items()}
+
+
+@lru_cache(maxsize=8)
+def _config_metadata(cfg: Config) -> tuple[str, str]:
+    """The hash and JSON of the config sections the ingest depends on, once per config
+    (every file's frames carry them: the whole config's ``to_dict`` was ~0.4 ms a file)."""
+    sections = {
+        "vehicle": dataclasses.asdict(cfg.vehicle),
+        "ingest": dataclasses.asdict(cfg.ingest),
+    }
+    return cfg.section_hash("vehicle", "ingest"), json.dumps(sections)
 
 
 def _parquet_options(schema: pa.Schema) -> dict:
@@ -922,7 +956,9 @@ def _load_part(part_dir: Path, frames_dir: Path) -> dict | None:
     return report
 
 
-def _save_part(part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Config) -> dict:
+def _save_part(
+    part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool = True
+) -> dict:
     """Write one file's tables, then its report last: the report marks the part finished.
     Its frames go straight into the ``frames.parquet/`` dataset folder (streamed by row
     group, never rewritten); interactions and paths are small, cached as Arrow IPC and
@@ -937,6 +973,7 @@ def _save_part(part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Conf
             frames_dir,
             f"part-{part_dir.name}",
             _metadata(cfg, "frames"),
+            threads=threads,
         )
     if isinstance(outcome.interactions, Future):  # computed in a thread meanwhile
         outcome.interactions = outcome.interactions.result()
@@ -958,19 +995,21 @@ def write_parquet_parts(
     stem: str,
     metadata: dict[bytes, bytes] | None = None,
     max_files: int = 2,
+    threads: bool = True,
 ) -> list[str]:
     """Write tables as row groups of up to ``max_files`` Parquet files ``stem-K.parquet``,
     chunks dealt round-robin and encoded by one thread per file (Parquet encoding releases
     the GIL, so a large recording's frames are written on both cores). A chunk may be a
     function that builds the table: it is then built in the encoding thread too (numpy's
     gathers release the GIL as well). Each file is written to a temporary name and renamed
-    into place. Returns the file names."""
+    into place. Without ``threads`` the same files are written in the calling thread.
+    Returns the file names."""
     if metadata:
         schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
     writers: list[tuple[Path, Path, pq.ParquetWriter]] = []
     pending: list[Future | None] = [None] * max_files
     try:
-        with ThreadPoolExecutor(max_workers=max_files) as pool:
+        with _executor(threads, max_files) as pool:
             for i, table in enumerate(tables):
                 k = i % max_files
                 if k == len(writers):
@@ -999,10 +1038,41 @@ def _build_and_write(
     writer.write_table((table() if callable(table) else table).cast(schema))
 
 
+class _InlineExecutor:
+    """The part of :class:`ThreadPoolExecutor` used here, running each call at submit."""
+
+    def submit(self, fn: Callable, /, *args, **kwargs) -> Future:
+        future: Future = Future()
+        future.set_result(fn(*args, **kwargs))  # an exception propagates at once
+        return future
+
+    def shutdown(self, wait: bool = True) -> None:
+        del wait
+
+    def __enter__(self) -> _InlineExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+
+def _executor(threads: bool, max_workers: int) -> ThreadPoolExecutor | _InlineExecutor:
+    """Threads for a process that has the machine to itself; inline calls in a worker of a
+    parallel ingest, whose sibling workers already occupy the other cores (there the
+    threads only added thread starts and GIL hand-offs: ~10 % of the time)."""
+    return ThreadPoolExecutor(max_workers=max_workers) if threads else _InlineExecutor()
+
+
 def _run_one(
-    path: Path, cfg: Config, map_path: Path | None, part_dir: Path, frames_dir: Path
+    path: Path,
+    cfg: Config,
+    map_path: Path | None,
+    part_dir: Path,
+    frames_dir: Path,
+    threads: bool = True,
 ) -> dict:
-    return _save_part(part_dir, frames_dir, process_file(path, cfg, map_path), cfg)
+    outcome = process_file(path, cfg, map_path, threads)
+    return _save_part(part_dir, frames_dir, outcome, cfg, threads)
 
 
 def ingest(
@@ -1015,8 +1085,10 @@ def ingest(
 ) -> IngestSummary:
     """Run the ingest stage; returns the summary (also written as ``ingest_report.json``).
 
-    Files run in parallel with joblib (``n_jobs``); each file's results are kept under
-    ``OUT/_parts/`` so that a rerun only processes what is new or changed.
+    Files run in parallel with joblib (``n_jobs``), each worker without threads of its own;
+    a single process (``n_jobs=1`` or one file) uses threads within a file instead. Each
+    file's results are kept under ``OUT/_parts/`` so that a rerun only processes what is
+    new or changed.
     Raises :class:`NothingUsableError` when no file had a usable row.
     """
     from joblib import Parallel, delayed
@@ -1035,9 +1107,9 @@ def ingest(
     part_dirs = []
     reports: dict[int, dict] = {}
     jobs = []
-    for i, f in enumerate(files):
-        map_path = _map_for(scenario_name(f), maps)
-        key = _part_key(f, map_path, config_hash)
+    map_paths = [_map_for(scenario_name(f), maps) for f in files]
+    keys = _part_keys(files, map_paths, config_hash)
+    for i, (f, map_path, key) in enumerate(zip(files, map_paths, keys, strict=True)):
         part_dir = out / "_parts" / key
         frames_dir = out / FRAMES_DATASET
         part_dirs.append(part_dir)
@@ -1054,7 +1126,7 @@ def ingest(
             results = ((i, _run_one(f, cfg, m, d, ff)) for i, f, m, d, ff in jobs)
         else:
             results = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(
-                delayed(_indexed)(i, f, cfg, m, d, ff) for i, f, m, d, ff in jobs
+                delayed(_indexed)(i, f, cfg, m, d, ff, False) for i, f, m, d, ff in jobs
             )
         for i, report in results:
             reports[i] = report
