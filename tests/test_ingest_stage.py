@@ -174,3 +174,37 @@ def test_a_single_file_frames_table_in_the_output_folder_is_replaced(
     (out / "frames.parquet").write_bytes(b"an older single-file frames table")
     _ingest(out)
     _assert_same(_tables(out), reference)
+
+
+def test_a_worker_without_threads_writes_the_same_frame_files(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bayesbrt_cli.interaction import ingest as stage
+
+    # small row groups: several chunks dealt round-robin to the two files of a part
+    monkeypatch.setattr(stage, "FRAME_ROWS_PER_GROUP", 100)
+    csv = SAMPLE / "recorded_trackfiles" / "SAMPLE_Merge" / "vehicle_tracks_000.csv"
+    tables = {}
+    for threads in (True, False):
+        out = tmp_path / str(threads)
+        report = stage._run_one(csv, Config(), None, out / "part", out / "frames", threads)
+        assert len(report["_frames_files"]) == 2
+        tables[threads] = [pq.read_table(out / "frames" / name) for name in report["_frames_files"]]
+        assert pq.ParquetFile(out / "frames" / report["_frames_files"][0]).num_row_groups > 1
+        assert stage._read_arrow(out / "part" / "interactions.arrow").num_rows > 0
+    for a, b in zip(tables[True], tables[False], strict=True):
+        assert a.equals(b, check_metadata=True)
+
+
+def test_worker_count_follows_n_jobs_and_the_number_of_files() -> None:
+    import os
+
+    from bayesbrt_cli.errors import UsageError
+    from bayesbrt_cli.interaction.ingest import _worker_count
+
+    assert _worker_count(1, 10) == 1
+    assert _worker_count(2, 10) == 2
+    assert _worker_count(4, 1) == 1
+    assert _worker_count(-1, 1000) == (os.cpu_count() or 1)
+    with pytest.raises(UsageError):
+        _worker_count(0, 3)

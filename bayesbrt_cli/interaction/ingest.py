@@ -14,12 +14,14 @@ import dataclasses
 import hashlib
 import json
 import math
+import multiprocessing
 import os
+import sys
 import time
 import weakref
 from collections import Counter
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import lru_cache, partial
 from pathlib import Path
@@ -1085,13 +1087,12 @@ def ingest(
 ) -> IngestSummary:
     """Run the ingest stage; returns the summary (also written as ``ingest_report.json``).
 
-    Files run in parallel with joblib (``n_jobs``), each worker without threads of its own;
+    Files run in parallel in ``n_jobs`` worker processes, each without threads of its own;
     a single process (``n_jobs=1`` or one file) uses threads within a file instead. Each
     file's results are kept under ``OUT/_parts/`` so that a rerun only processes what is
     new or changed.
     Raises :class:`NothingUsableError` when no file had a usable row.
     """
-    from joblib import Parallel, delayed
     from tqdm.auto import tqdm
 
     t0 = time.perf_counter()
@@ -1119,18 +1120,26 @@ def ingest(
         else:
             jobs.append((i, f, map_path, part_dir, frames_dir))
     n_reused = len(reports)
-    with tqdm(
-        total=len(files), initial=n_reused, desc="ingest", unit="file", disable=not progress
-    ) as bar:
-        if n_jobs == 1 or len(jobs) <= 1:
-            results = ((i, _run_one(f, cfg, m, d, ff)) for i, f, m, d, ff in jobs)
-        else:
-            results = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(
-                delayed(_indexed)(i, f, cfg, m, d, ff, False) for i, f, m, d, ff in jobs
-            )
-        for i, report in results:
-            reports[i] = report
-            bar.update(1)
+    workers = _worker_count(n_jobs, len(jobs))
+    pool = None
+    if workers == 1:
+        results: Iterator[tuple[int, dict]] = (
+            (i, _run_one(f, cfg, m, d, ff)) for i, f, m, d, ff in jobs
+        )
+    else:  # the workers start here, before the progress bar's thread (see _worker_pool)
+        pool = _worker_pool(workers)
+        futures = [pool.submit(_indexed, i, f, cfg, m, d, ff, False) for i, f, m, d, ff in jobs]
+        results = (future.result() for future in as_completed(futures))
+    try:
+        with tqdm(
+            total=len(files), initial=n_reused, desc="ingest", unit="file", disable=not progress
+        ) as bar:
+            for i, report in results:
+                reports[i] = report
+                bar.update(1)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     ordered = [reports[i] for i in range(len(files))]
     summary = _combine(ordered, part_dirs, out, cfg, time.perf_counter() - t0, n_reused)
     if not any(r.get("rows_kept", 0) for r in ordered):
@@ -1143,6 +1152,26 @@ def ingest(
 
 def _indexed(i: int, *args) -> tuple[int, dict]:
     return i, _run_one(*args)
+
+
+def _worker_count(n_jobs: int, n_tasks: int) -> int:
+    """Worker processes for ``n_tasks`` files: ``n_jobs``, or as joblib counts a negative
+    one (-1: every core); never more than the files; 1: none (this process)."""
+    if n_jobs == 0:
+        raise UsageError("--n-jobs must not be 0 (1: no worker processes, -1: one per core)")
+    if n_jobs < 0:
+        n_jobs = max(1, (os.cpu_count() or 1) + 1 + n_jobs)
+    return max(1, min(n_jobs, n_tasks))
+
+
+def _worker_pool(workers: int) -> ProcessPoolExecutor:
+    """Processes for a parallel ingest. On Linux they are forked, so they start with the
+    stage's modules already imported: a spawned worker (joblib's loky) took 0.5-1 s to
+    start and import numpy, pyarrow and the stage before its first file. They fork at the
+    first submit, while this process has no other thread (the progress bar starts one);
+    elsewhere they are spawned (fork is unsafe on macOS and missing on Windows)."""
+    method = "fork" if sys.platform.startswith("linux") else None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method))
 
 
 FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
