@@ -11,6 +11,9 @@ Layout of a bank folder::
                          stored as (psi, vR, vH, px, py) so that (px, py) slices are
                          contiguous (memory-mappable, no pickle)
     entries/NNNN.json    that entry's checksum and range, written after it (resume marker)
+    reference/NNNN_revR.npy  the calibration references (WENO5 + TVD-RK3, psi refined)
+    level_field.npy      the calibrated level per (px, py, vR, vH) node, float32 m
+                         (``reach.level_field_ring_m`` > 0; checksum in the manifest)
 
 Storage (:mod:`bayesbrt_cli.reach.storage`): float16 keeps the sign of every value and errs
 by at most 2^-11 |V|; uint8 rounds down to 1/16 m (stored <= solved: the safe side) at half
@@ -56,6 +59,10 @@ LOGICAL_ORDER = tuple(int(i) for i in np.argsort(DISK_ORDER))  # stored -> logic
 # the numerics' revision: entries solved by another revision are solved again on resume,
 # and `bayesbrt run` rebuilds the bank (2: the tight px dissipation bound)
 SOLVER_REVISION = 2
+# the calibration's revision: a bank calibrated by another one is recalibrated by `run` and
+# `simulate` (its entries are kept; 2: the level field)
+CALIBRATION_REVISION = 2
+LEVEL_FIELD_FILE = "level_field.npy"
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
 MAX_BATCH = 8  # members per compiled batch: batching gains little beyond (FACTS.md), and
 # smaller batches let the progress bar move and a killed build lose less
@@ -204,13 +211,16 @@ def _calibration_sample(n_entries: int, k: int) -> list[int]:
 
 def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dict:
     """Compare sampled entries with a WENO5 + TVD-RK3 reference on a grid with psi refined
-    ``reference_psi_factor`` times; the bank's level delta is the largest delta over them.
+    ``reference_psi_factor`` times; the scalar delta is the largest delta over them, and
+    with ``reach.level_field_ring_m`` > 0 a level field is fitted to them as well
+    (:func:`~bayesbrt_cli.reach.levels.fit_level_field`), written to ``LEVEL_FIELD_FILE``.
     References are kept under ``reference/`` (a rerun reuses them)."""
     from tqdm.auto import tqdm
 
     from bayesbrt_cli.reach.brt import solve_relative_brts
-    from bayesbrt_cli.reach.calibrate import accuracy_against_reference
+    from bayesbrt_cli.reach.calibrate import accuracy_at_reference_nodes, values_at_reference_nodes
     from bayesbrt_cli.reach.grid import Grid
+    from bayesbrt_cli.reach.levels import fit_level_field
     from bayesbrt_cli.reach.solver import SolverSettings
 
     r = cfg.reach
@@ -222,11 +232,13 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
             for k in _calibration_sample(len(boxes), r.calibration_entries)
         }
     )
+    (out / LEVEL_FIELD_FILE).unlink(missing_ok=True)  # never left from another calibration
     if not sample:
         return {
             "delta": 0.0,
             "entries": [],
             "note": "no calibration (reach.calibration_entries = 0)",
+            "revision": CALIBRATION_REVISION,
         }
     grid, dyn, feet, _, dtype = reach_problem(cfg)
     shape = list(grid.shape)
@@ -234,7 +246,7 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
     ref_grid = Grid(grid.lo, grid.hi, tuple(shape), grid.periodic)
     ref_dir = out / "reference"
     ref_dir.mkdir(exist_ok=True)
-    results = []
+    results, coarse_all, inside_all = [], [], []
     t0 = time.perf_counter()
     for k in tqdm(sample, desc="calibrate", unit="reference", disable=not progress):
         path = ref_dir / f"{k:04d}_rev{SOLVER_REVISION}.npy"  # another revision: solved again
@@ -253,20 +265,62 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
             .transpose(LOGICAL_ORDER)
             .astype(np.float32)
         )
-        acc = accuracy_against_reference(
-            bank_values, grid, reference, ref_grid, r.calibration_coverage
-        )
+        coarse = values_at_reference_nodes(bank_values, grid, ref_grid).astype(np.float32)
+        acc = accuracy_at_reference_nodes(coarse, reference, r.calibration_coverage)
         results.append({"entry": k, **acc})
+        if r.level_field_ring_m > 0:
+            coarse_all.append(coarse)
+            inside_all.append(np.asarray(reference).ravel() <= 0)
     delta = max(a["delta"] for a in results)
-    return {
+    worst_scalar = max(a["over_approximation"] for a in results)
+    calibration = {
         "delta": delta,
         "coverage": r.calibration_coverage,
         "reference": {"scheme": "weno5", "integrator": "rk3", "shape": list(ref_grid.shape)},
         "entries": results,
-        "worst_over_approximation_at_delta": max(a["over_approximation"] for a in results),
-        "bound_met": max(a["over_approximation"] for a in results) <= 0.20,
-        "seconds": round(time.perf_counter() - t0, 3),
+        "worst_over_approximation_at_delta": worst_scalar,
     }
+    worst = worst_scalar
+    if coarse_all:
+        field, per_entry = fit_level_field(
+            coarse_all,
+            inside_all,
+            ref_grid,
+            grid,
+            r.level_field_ring_m,
+            r.calibration_coverage,
+            r.level_field_bin_coverage,
+        )
+        del coarse_all, inside_all
+        for acc, fit in zip(results, per_entry, strict=True):
+            acc["level_field"] = fit
+        worst_field = max(f["over_approximation"] for f in per_entry)
+        if worst_field < worst_scalar:  # else the scalar serves (a field is never worse)
+            write_atomic(out / LEVEL_FIELD_FILE, lambda p: _save_npy(p, field))
+            worst = worst_field
+            calibration["level_field"] = {
+                "file": LEVEL_FIELD_FILE,
+                "sha256": sha256_file(out / LEVEL_FIELD_FILE),
+                "shape": list(field.shape),
+                "axes": ["px_m", "py_m", "v_r_mps", "v_h_mps"],
+                "ring_m": r.level_field_ring_m,
+                "bin_coverage": r.level_field_bin_coverage,
+                "min_m": float(field.min()),
+                "max_m": float(field.max()),
+                "worst_over_approximation": worst_field,
+                "note": "the level per ring of max(|px|, |py|) and (vR, vH) node pair; "
+                "queries read {V <= level(x)} by default",
+            }
+        else:
+            calibration["level_field_note"] = (
+                f"a field did not beat the scalar delta ({worst_field:+.1%} against "
+                f"{worst_scalar:+.1%}): the scalar is used"
+            )
+    calibration["worst_over_approximation"] = worst
+    calibration["bound_met"] = worst <= 0.20
+    calibration["revision"] = CALIBRATION_REVISION
+    calibration["seconds"] = round(time.perf_counter() - t0, 3)
+    return calibration
 
 
 def _refuse_other_config(out: Path, cfg: Config) -> None:
@@ -571,7 +625,8 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     manifest["calibration"] = calibration
     manifest["level_delta"] = calibration["delta"]
     manifest["level_delta_note"] = (
-        "queries count {V <= level_delta} as inside the BRT by default; level 0 is the raw set"
+        "queries count {V <= level_delta} as inside the BRT by default (or {V <= level(x)} "
+        "with calibration.level_field); level 0 is the raw set"
     )
     write_atomic(
         out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n")
@@ -643,18 +698,49 @@ class Bank:
 
         return interpolate(self.values(entry), self.grid, states)
 
-    def area(
-        self, entry: int, psi_rad: float, v_r: float, v_h: float, level: float | None = None
-    ) -> float:
+    def area(self, entry: int, psi_rad: float, v_r: float, v_h: float, level=None) -> float:
+        """m^2 of {V <= level} in the (px, py) slice; ``level`` a number, a
+        :class:`~bayesbrt_cli.reach.levels.Level`, or ``None`` for the calibrated one."""
+        from bayesbrt_cli.reach.levels import Level
         from bayesbrt_cli.reach.query import slice_area
 
+        if level is None:
+            level = self.level
+        if not isinstance(level, Level):
+            level = Level.constant(level)
         return slice_area(
-            self.values(entry), self.grid, psi_rad, v_r, v_h, self.level if level is None else level
+            self.values(entry), self.grid, psi_rad, v_r, v_h, level.plane(self.grid, v_r, v_h)
         )
 
     @property
-    def level(self) -> float:
-        return float(self.manifest.get("level_delta", 0.0))
+    def level(self):
+        """The calibrated :class:`~bayesbrt_cli.reach.levels.Level`: the level field when
+        the calibration fitted one (checksummed on first use), else the scalar delta."""
+        from bayesbrt_cli.reach.levels import Level
+
+        if "level" not in self._cache:
+            info = self.manifest.get("calibration", {}).get("level_field")
+            if info is None:
+                self._cache["level"] = Level.constant(self.manifest.get("level_delta", 0.0))
+            else:
+                path = self.folder / info["file"]
+                try:
+                    ok = sha256_file(path) == info["sha256"]
+                except OSError as err:
+                    raise BankError(f"{path}: cannot read the level field ({err})") from None
+                if not ok:
+                    raise BankError(
+                        f"{path}: checksum mismatch, the level field is corrupted; "
+                        "rerun build-bank to recalibrate"
+                    )
+                nodes = np.load(path, allow_pickle=False)
+                g = self.grid
+                if nodes.shape != (g.shape[0], g.shape[1], g.shape[3], g.shape[4]):
+                    raise BankError(
+                        f"{path}: level field of shape {nodes.shape} for grid {g.shape}"
+                    )
+                self._cache["level"] = Level(nodes_m=nodes)
+        return self._cache["level"]
 
 
 def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:

@@ -159,13 +159,28 @@ def build_bank(
         )
     cal = manifest["calibration"]
     for acc in cal["entries"]:
+        field = acc.get("level_field")
         typer.echo(
             f"  entry {acc['entry']} vs reference: sign agreement {acc['sign_agreement']:.4f}, volume error "
             f"{acc['volume_error']:+.1%}, false-safe share {acc['false_safe_share']:.1%}; delta {acc['delta']:.3g} "
             f"over-approximates by {acc['over_approximation']:+.1%}"
+            + (
+                f", the level field by {field['over_approximation']:+.1%} "
+                f"(coverage {field['coverage']:.2%})"
+                if field
+                else ""
+            )
         )
+    field = cal.get("level_field")
+    worst = cal.get("worst_over_approximation", cal.get("worst_over_approximation_at_delta", 0.0))
     typer.echo(
-        f"level delta {manifest['level_delta']:.3g}"
+        (
+            f"level field {field['min_m']:.3g}-{field['max_m']:.3g} m (rings of {field['ring_m']:g} m x "
+            f"(vR, vH) nodes); scalar delta {manifest['level_delta']:.3g}"
+            if field
+            else f"level delta {manifest['level_delta']:.3g}"
+        )
+        + f"; worst over-approximation {worst:+.1%}"
         + (
             ""
             if cal.get("bound_met", True)
@@ -258,7 +273,9 @@ def replay(
     level: Annotated[
         float | None,
         typer.Option(
-            "--level", help="BRT level: {V <= level}; default the bank's calibrated delta."
+            "--level",
+            help="A constant BRT level: {V <= level}; default the bank's calibrated level "
+            "(its level field, or its scalar delta); 0 gives the raw set.",
         ),
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,

@@ -156,6 +156,13 @@ class ReachConfig:
     # with mirror-symmetric yaw-rate levels, solve and store only boxes with w_lo + w_hi >= 0;
     # the others are their mirror images (py -> -py, psi -> -psi): ~40 % less time and disk
     mirror_entries: bool = False
+    # the calibrated level varies per ring of max(|px|, |py|) this wide (m) and per (vR, vH)
+    # node pair (reach/levels.py): +17 % of volume instead of +112 % on the paper grid;
+    # 0: one scalar delta for the whole bank
+    level_field_ring_m: float = 2.5
+    # and in every one of those bins {V <= level} holds at least this share of the
+    # reference BRT (no region left uncovered for the sake of the overall share)
+    level_field_bin_coverage: float = 0.98
 
     def __post_init__(self) -> None:
         for name in (
@@ -202,6 +209,18 @@ class ReachConfig:
         _require(
             isinstance(self.mirror_entries, bool),
             f"reach.mirror_entries must be true or false, got {self.mirror_entries!r}",
+        )
+        _require(
+            isinstance(self.level_field_ring_m, int | float)
+            and math.isfinite(self.level_field_ring_m)
+            and self.level_field_ring_m >= 0,
+            f"reach.level_field_ring_m must be a width in m >= 0 (0: one scalar delta), "
+            f"got {self.level_field_ring_m!r}",
+        )
+        _require(
+            0.0 <= self.level_field_bin_coverage <= self.calibration_coverage,
+            f"reach.level_field_bin_coverage must be in [0, calibration_coverage "
+            f"{self.calibration_coverage!r}], got {self.level_field_bin_coverage!r}",
         )
         _require(self.cfl <= 1.0, f"reach.cfl must be <= 1, got {self.cfl!r}")
         _require(
@@ -497,7 +516,7 @@ class SimulationConfig:
     unmodeled_accel_hi_mps2: float = 1.5
     unmodeled_yaw_rate_offset_radps: float = 0.05  # its yaw rate: the path's +- U(0.5, 1) x this
     safety_band_m: float = 0.5  # boundary layer of the BRT where the safety controller acts
-    calibrated_level: bool = True  # BRT = {V <= bank level delta}; False: {V <= 0}
+    calibrated_level: bool = True  # BRT = {V <= the bank's calibrated level}; False: {V <= 0}
     roundabout_radius_m: float = 20.0
     roundabout_speed_limit_mps: float = 8.0
     highway_lane_width_m: float = 3.5
@@ -609,7 +628,9 @@ class Config:
 
 # fields added after outputs were first written: at their defaults they stay out of the
 # hash, so banks built before they existed keep their hash (and are not rebuilt)
-_HASHED_ONLY_WHEN_SET = {"reach": ("storage", "mirror_entries")}
+_HASHED_ONLY_WHEN_SET = {
+    "reach": ("storage", "mirror_entries", "level_field_ring_m", "level_field_bin_coverage")
+}
 
 
 def _hash(payload: dict[str, Any]) -> str:

@@ -156,7 +156,13 @@ def run_pipeline(
     recipe: Recipe, progress: bool = True, echo: Callable[[str], None] = print
 ) -> dict:
     """Run the stages in order, skipping current ones. Returns the output folders."""
-    from bayesbrt_cli.bank import BANK_FORMAT, SOLVER_REVISION, bank_config_hash, build_bank
+    from bayesbrt_cli.bank import (
+        BANK_FORMAT,
+        CALIBRATION_REVISION,
+        SOLVER_REVISION,
+        bank_config_hash,
+        build_bank,
+    )
     from bayesbrt_cli.interaction.ingest import SCHEMA_VERSION, ingest
     from bayesbrt_cli.replay import REPLAY_FORMAT, replay, replay_config_hash
     from bayesbrt_cli.report.stage import report
@@ -194,15 +200,23 @@ def run_pipeline(
         echo(f"run: ingest wrote {summary.report['totals']['interactions']} interactions")
         _stamp(dirs["ingest"], ingest_key)
 
-    bank_key = _key("bank", BANK_FORMAT, SOLVER_REVISION, bank_config_hash(cfg))
+    bank_key = _key(
+        "bank", BANK_FORMAT, SOLVER_REVISION, CALIBRATION_REVISION, bank_config_hash(cfg)
+    )
     if _stamp_ok(dirs["bank"], bank_key, ("manifest.json", "index.parquet")):
         echo(f"run: bank is current ({dirs['bank']})")
     else:
         manifest = build_bank(
             cfg, dirs["bank"], workers=opts["bank"].get("workers", 1), progress=progress
         )
+        field = manifest["calibration"].get("level_field")
         echo(
-            f"run: bank built, {manifest['entries']} BRTs, level delta {manifest['level_delta']:.3g}"
+            f"run: bank built, {manifest['entries']} BRTs, "
+            + (
+                f"level field {field['min_m']:.3g}-{field['max_m']:.3g} m"
+                if field
+                else f"level delta {manifest['level_delta']:.3g}"
+            )
         )
         _stamp(dirs["bank"], bank_key)
 

@@ -3,7 +3,8 @@
 One interaction is replayed by :func:`replay_interaction` (pure given its arrays and the
 bank): the monitors' human boxes come from :func:`bayesbrt_cli.monitors.monitor_trace`,
 each box is rounded outward to a bank entry, and V and the (px, py) slice area are read at
-the recorded relative state. A monitor whose BRT contains the state (V <= level) is
+the recorded relative state. A monitor whose BRT contains the state (V <= level, the
+level being the bank's calibrated field at the state, or a given constant) is
 breached at that step and its replay stops there; the others go on. The boxes do not
 depend on the BRT, so the trace is computed once for all steps and cut per monitor.
 
@@ -36,6 +37,7 @@ from bayesbrt_cli.bank import Bank, load_bank
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
 from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.replay_format import (
     MONITORS,
     ORACLE_MONITOR,
@@ -44,7 +46,7 @@ from bayesbrt_cli.replay_format import (
     STEPS_SCHEMA,
 )
 
-REPLAY_FORMAT = "bayesbrt-replay-1"
+REPLAY_FORMAT = "bayesbrt-replay-2"  # 2: the level_m column (a level field)
 BACKENDS = ("loky", "dask")
 FRAME_COLUMNS = [
     "interaction_id",
@@ -68,6 +70,7 @@ UNITS = {
     "psi_rel_rad": "rad, human heading minus robot heading",
     "a_*_mps2, w_*_radps": "human control box: m/s^2, rad/s",
     "value": "V of the looked-up entry at the state (m, signed-distance units); inf outside px/py",
+    "level_m": "m, the BRT's level at the state: {V <= level_m} is inside",
     "area_m2": "m^2 of {V <= level} in the (px, py) slice at (psi_rel, vR, vH)",
     "belief": "posterior over belief_labels (role-major)",
     "mean_overconservatism_pct": "percent, (A - A_lc) / A_lc x 100",
@@ -178,10 +181,11 @@ def overconservatism_pct(area_m2: np.ndarray, lc_area_m2: np.ndarray) -> np.ndar
 
 
 def replay_interaction(
-    data: InteractionData, bank: Bank, cfg: Config, monitors: tuple[str, ...], level: float
+    data: InteractionData, bank: Bank, cfg: Config, monitors: tuple[str, ...], level: Level
 ) -> tuple[pd.DataFrame | None, pd.DataFrame | None, str | None]:
-    """Replay one interaction. Returns (step rows, result rows, None), or
-    (None, None, reason) when it cannot be replayed."""
+    """Replay one interaction at ``level`` (the bank's calibrated one, or a constant).
+    Returns (step rows, result rows, None), or (None, None, reason) when it cannot be
+    replayed."""
     from bayesbrt_cli.monitors import monitor_trace
 
     period_s = cfg.ingest.frame_period_s
@@ -197,6 +201,7 @@ def replay_interaction(
         return None, None, "too short for T of history and T of future"
     f = data.frames
     states = np.stack([f[c][frames] for c in STATE_COLUMNS], axis=1)  # (S, 5)
+    level_at_states = level.at(bank.grid, states)  # (S,) m
 
     area_cache: dict[tuple[int, int], float] = {}
 
@@ -219,7 +224,7 @@ def replay_interaction(
     step_parts, result_rows = [], []
     for m in monitors:
         entries, values, areas = evaluated[m]
-        inside = values <= level
+        inside = values <= level_at_states
         breach = int(np.argmax(inside)) if inside.any() else None
         n_kept_steps = n_steps if breach is None else breach + 1
         scored = overconservatism_pct(areas, lc_areas)[: n_steps if breach is None else breach]
@@ -249,6 +254,7 @@ def replay_interaction(
                         )
                     },
                     "value": values[sl],
+                    "level_m": level_at_states[sl],
                     "area_m2": areas[sl],
                     "inside": inside[sl],
                     "belief": list(belief[sl]) if belief is not None else None,
@@ -469,14 +475,16 @@ def _run_shard(
     bank_folder: str,
     cfg: Config,
     monitors: tuple[str, ...],
-    level: float,
+    level_m: float | None,
     out: str,
     run_key: str,
 ) -> dict:
-    """Replay one shard and write its three files atomically (results last)."""
+    """Replay one shard and write its three files atomically (results last); ``level_m``
+    a constant level, or ``None`` for the bank's calibrated one."""
     _tolerate_worker_memory()
     enable_compilation_cache()
     bank = _worker_bank(bank_folder)
+    level = bank.level if level_m is None else Level.constant(level_m)
     steps, results, skipped = [], [], []
     for data in shard:
         s, r, reason = replay_interaction(data, bank, cfg, monitors, level)
@@ -523,14 +531,14 @@ class ReplaySummary:
     seconds: float
 
 
-def _run_key(cfg: Config, bank: Bank, monitors, level: float, ids: list[str]) -> str:
+def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) -> str:
     h = hashlib.sha256()
     for part in (
         replay_config_hash(cfg),
         bank.manifest["config_hash"],
         json.dumps(sorted(bank.sha256)),
         json.dumps(list(monitors)),
-        repr(float(level)),
+        level.key,
         json.dumps(ids),
         REPLAY_FORMAT,
     ):
@@ -617,7 +625,8 @@ def replay(
     interactions_dir, out = Path(interactions_dir), Path(out_dir)
     rows, paths = load_interactions(interactions_dir, cfg)
     bank = load_bank(bank_dir, cfg)
-    level = bank.level if level is None else float(level)
+    level_m = None if level is None else float(level)  # None: the calibrated level
+    level = bank.level if level_m is None else Level.constant(level_m)
 
     if scenarios:
         missing = sorted(set(scenarios) - set(rows["scenario"]))
@@ -661,7 +670,7 @@ def replay(
                 str(bank.folder.resolve()),
                 cfg,
                 monitors,
-                level,
+                level_m,
                 str(out),
                 keys[k],
             )
@@ -700,7 +709,10 @@ def replay(
         "interactions": str(interactions_dir.resolve()),
         "bank": str(bank.folder.resolve()),
         "bank_config_hash": bank.manifest["config_hash"],
-        "level": level,
+        "level": level.max_m,
+        "level_kind": "field" if level.is_field else "constant",
+        "level_description": level.describe(),
+        "level_key": level.key,
         "monitors": list(monitors),
         "oracle_monitor": ORACLE_MONITOR,
         "n_interactions": len(ids),

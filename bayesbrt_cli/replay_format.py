@@ -2,7 +2,8 @@
 
 A replay folder holds::
 
-    manifest.json       config hash, bank folder and its hash, level, monitors, counts
+    manifest.json       config hash, bank folder and its hash, level (the constant, or the
+                        calibrated field's maximum with level_kind "field"), monitors, counts
     steps/NNNNN.parquet one shard per chunk of interactions: STEPS_SCHEMA
     results.parquet     one row per interaction and monitor: RESULTS_SCHEMA
     skipped.parquet     interactions not replayed and why: SKIPPED_SCHEMA
@@ -45,10 +46,12 @@ STEPS_SCHEMA = pa.schema(
         pa.field("entry_a_hi_mps2", pa.float64(), nullable=False),
         pa.field("entry_w_lo_radps", pa.float64(), nullable=False),
         pa.field("entry_w_hi_radps", pa.float64(), nullable=False),
-        # V at the state (inf outside the grid's px/py extent) and the (px, py) slice area
+        # V at the state (inf outside the grid's px/py extent), the level there (the
+        # calibrated field's or the constant) and the (px, py) slice area of {V <= level}
         pa.field("value", pa.float64(), nullable=False),
+        pa.field("level_m", pa.float64(), nullable=False),
         pa.field("area_m2", pa.float64(), nullable=False),
-        pa.field("inside", pa.bool_(), nullable=False),  # value <= level: a breach
+        pa.field("inside", pa.bool_(), nullable=False),  # value <= level_m: a breach
         pa.field("belief", pa.list_(pa.float64()), nullable=True),
         pa.field("n_candidates_kept", pa.int32(), nullable=True),
     ]

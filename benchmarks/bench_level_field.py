@@ -1,6 +1,7 @@
 """What a calibrated level *field* would buy over the bank's one scalar delta.
 
-    python benchmarks/bench_level_field.py BANK [--ring-edges 5 10 15]
+    python benchmarks/bench_level_field.py BANK [--ring-edges 5 10 15] [--ring-m M]
+        [--bin-coverage C]
 
 Reads a built bank's calibration references (``BANK/reference/NNNN_revR.npy``, WENO5 +
 TVD-RK3 with psi refined) and its stored entries, and compares, at the references' nodes,
@@ -13,9 +14,15 @@ reference BRT at the bank's coverage (99.5 %):
   m): the misses concentrate far from the robot (RESULTS.md), so the near field needs a
   much smaller level than the far field.
 
-Each field is pooled as the bank would pool it: per bin, the largest of the sampled
-entries' own 99.5 % quantiles, so that every sampled entry is covered at >= 99.5 % in every
-bin. For each entry the table gives the volume {V <= level} over-approximates the reference
+Each of these is pooled per bin: the largest of the sampled entries' own 99.5 %
+quantiles, so that every sampled entry is covered at >= 99.5 % in every bin. Then
+
+* ``fitted field``: what ``build-bank`` records (:func:`~bayesbrt_cli.reach.levels.
+  fit_level_field`, rings of ``--ring-m`` = reach.level_field_ring_m and (vR, vH) nodes):
+  the misses allocated across bins where they cost least, each sampled entry at >= 99.5 %
+  overall and every bin at >= ``--bin-coverage``.
+
+For each entry the table gives the volume {V <= level} over-approximates the reference
 by, and (``left out``) the coverage and over-approximation when that entry's field comes
 from the *other* sampled entries only: whether the field generalises beyond its sample.
 Pure numpy; about a minute per entry on the paper grid.
@@ -33,6 +40,7 @@ import numpy as np
 from bayesbrt_cli.bank import SOLVER_REVISION, BankError, load_bank
 from bayesbrt_cli.reach.calibrate import values_at_reference_nodes
 from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.levels import fit_level_field
 
 
 def _bins(ref_grid: Grid, ring_edges_m: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -67,6 +75,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("bank", type=Path)
     parser.add_argument("--ring-edges", type=float, nargs="+", default=[5.0, 10.0, 15.0])
+    parser.add_argument("--ring-m", type=float, default=None, help="default: the bank's")
+    parser.add_argument("--bin-coverage", type=float, default=None, help="default: the bank's")
     args = parser.parse_args()
 
     try:
@@ -80,6 +90,13 @@ def main() -> None:
             f"{args.bank}/manifest.json: no calibration entries (reach.calibration_entries = 0?)"
         )
     coverage = float(cal["coverage"])
+    reach = m["config"]["reach"]
+    ring_m = args.ring_m if args.ring_m is not None else reach.get("level_field_ring_m", 2.5)
+    bin_cov = (
+        args.bin_coverage
+        if args.bin_coverage is not None
+        else reach.get("level_field_bin_coverage", 0.98)
+    )
     grid = bank.grid
     ref_grid = Grid(grid.lo, grid.hi, tuple(cal["reference"]["shape"]), grid.periodic)
     by_speed, by_ring = _bins(ref_grid, tuple(args.ring_edges))
@@ -119,20 +136,36 @@ def main() -> None:
     print()
     print(
         "| entry | box | scalar delta: over-approx. | (vR, vH) field | (ring, vR, vH) field "
-        "| (ring, vR, vH) field, entry left out: coverage / over-approx. |"
+        "| (ring, vR, vH) field, entry left out: coverage / over-approx. "
+        f"| fitted field ({ring_m:g} m rings): coverage / over-approx. "
+        "| fitted field, entry left out: coverage / over-approx. |"
     )
-    print("| ---: | --- | ---: | ---: | ---: | ---: |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     scalar = max(e["q_scalar"] for e in per_entry)
     f_speed = np.max([e["q_speed"] for e in per_entry], axis=0)
     f_ring = np.max([e["q_ring"] for e in per_entry], axis=0)
+
+    def fitted(entries):
+        field, _ = fit_level_field(
+            [e["coarse"] for e in entries], [e["inside"] for e in entries],
+            ref_grid, grid, ring_m, coverage, bin_cov,
+        )  # fmt: skip
+        return np.broadcast_to(field[:, :, None], ref_grid.shape).ravel()
+
+    f_fit = fitted(per_entry)
     for i, e in enumerate(per_entry):
-        others = [o["q_ring"] for j, o in enumerate(per_entry) if j != i]
-        loo = np.max(others, axis=0)[by_ring] if others else None
+        others = [o for j, o in enumerate(per_entry) if j != i]
+        loo = np.max([o["q_ring"] for o in others], axis=0)[by_ring] if others else None
+        loo_fit = fitted(others) if others else None
         box = ", ".join(f"{x:g}" for x in bank.boxes[e["entry"]])
         loo_text = f"{covered(e, loo):.2%} / {over(e, loo):+.0%}" if loo is not None else "-"
+        loo_fit_text = (
+            f"{covered(e, loo_fit):.2%} / {over(e, loo_fit):+.0%}" if loo_fit is not None else "-"
+        )
         print(
             f"| {e['entry']} | [{box}] | {scalar:.2f} m: {over(e, np.full(1, scalar)):+.0%} "
-            f"| {over(e, f_speed[by_speed]):+.0%} | {over(e, f_ring[by_ring]):+.0%} | {loo_text} |"
+            f"| {over(e, f_speed[by_speed]):+.0%} | {over(e, f_ring[by_ring]):+.0%} | {loo_text} "
+            f"| {covered(e, f_fit):.2%} / {over(e, f_fit):+.1%} | {loo_fit_text} |"
         )
     used = f_ring[f_ring > 0]
     print()

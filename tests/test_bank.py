@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -213,8 +214,46 @@ def test_the_bank_records_its_calibration_and_queries_use_the_level(tiny_bank: P
     assert cal["reference"]["shape"][2] == 2 * manifest["grid"]["shape"][2]
     assert manifest["level_delta"] == cal["delta"] >= 0.0
     bank = load_bank(tiny_bank)
-    assert bank.level == manifest["level_delta"]
+    # the level field: checksummed, its own coverage at least the asked share, and a
+    # smaller over-approximation than the scalar delta's on the calibrated entry
+    field = cal["level_field"]
+    assert field["sha256"] == sha256_file(tiny_bank / field["file"])
+    fit = cal["entries"][0]["level_field"]
+    assert fit["coverage"] >= cal["coverage"]
+    assert fit["over_approximation"] < cal["entries"][0]["over_approximation"]
+    assert cal["worst_over_approximation"] == field["worst_over_approximation"]
+    level = bank.level
+    assert level.is_field and level.nodes_m.shape == (17, 17, 5, 5)
+    assert 0.0 <= level.min_m <= level.max_m == field["max_m"]
     assert bank.area(0, 0.0, 5.0, 5.0) >= bank.area(0, 0.0, 5.0, 5.0, level=0.0)
+    assert bank.area(0, 0.0, 5.0, 5.0, level=level.max_m) >= bank.area(0, 0.0, 5.0, 5.0)
+
+
+def test_a_corrupted_level_field_is_refused_and_recalibrated(
+    tiny_bank: Path, tmp_path: Path
+) -> None:
+    bank_dir = tmp_path / "bank"
+    shutil.copytree(tiny_bank, bank_dir)
+    path = bank_dir / "level_field.npy"
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(BankError, match="level_field.npy: checksum mismatch"):
+        _ = load_bank(bank_dir).level
+    build_bank(load_config(REPO / "configs" / "tiny.toml"), bank_dir, progress=False)
+    assert load_bank(bank_dir).level.is_field  # entries reused, field fitted again
+
+
+def test_a_bank_without_a_level_field_reads_its_scalar_delta(tiny_bank: Path) -> None:
+    cfg = load_config(REPO / "configs" / "tiny.toml")
+    scalar = dataclasses.replace(cfg, reach=dataclasses.replace(cfg.reach, level_field_ring_m=0.0))
+    manifest = json.loads((tiny_bank / "manifest.json").read_text())
+    manifest["calibration"].pop("level_field")
+    bank = load_bank(tiny_bank)
+    bank.manifest = manifest
+    bank._cache.clear()
+    assert not bank.level.is_field and bank.level.constant_m == manifest["level_delta"]
+    assert scalar.section_hash("vehicle", "reach") != cfg.section_hash("vehicle", "reach")
 
 
 def _relative_step(
@@ -250,7 +289,8 @@ def test_the_safe_control_keeps_a_worst_case_human_out_from_outside_the_calibrat
                 rng.uniform(1, 9),
             ]
         )
-        if bank.level + 0.2 < bank.value_at(0, s[None])[0] < bank.level + 1.0:
+        level = bank.level.at(grid, s[None])[0]  # the calibrated level field there
+        if level + 0.2 < bank.value_at(0, s[None])[0] < level + 1.0:
             starts.append(s)
     for x in starts:
         for _ in range(20):  # the bank's horizon, 1 s, in 0.05 s steps

@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from bayesbrt_cli.bank import build_bank
+from bayesbrt_cli.bank import build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import BayesbrtError, NothingUsableError
@@ -102,6 +102,24 @@ def test_outputs_follow_the_published_schemas_with_the_config_hash(reference: Pa
         assert b"config_hash" in schema.metadata
 
 
+def test_a_constant_level_replaces_the_field_and_keys_its_own_shards(
+    reference: Path, inputs, cfg, tmp_path: Path
+) -> None:
+    out = tmp_path / "raw"
+    shutil.copytree(reference, out)  # same folder, another level: nothing may be reused
+    s = replay(inputs["ingest"], inputs["bank"], out, cfg, level=0.0, progress=False)
+    assert s.n_shards_reused == 0
+    steps, _ = _tables(out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["level_kind"] == "constant" and manifest["level"] == 0.0
+    assert (steps["level_m"] == 0.0).all()
+    np.testing.assert_array_equal(steps["inside"], steps["value"] <= 0.0)
+    # the raw set lies inside the calibrated one: no monitor's area grows at level 0
+    ref_steps, _ = _tables(reference)
+    both = ref_steps.merge(steps, on=["interaction_id", "monitor", "step"], suffixes=("", "_raw"))
+    assert len(both) and (both["area_m2_raw"] <= both["area_m2"] + 1e-9).all()
+
+
 def test_metrics_recomputed_from_the_step_records_match_the_results(reference: Path) -> None:
     steps, results = _tables(reference)
     lc = steps[steps["monitor"] == "least_conservative"].set_index(["interaction_id", "step"])
@@ -136,8 +154,14 @@ def test_metrics_recomputed_from_the_step_records_match_the_results(reference: P
 
 def test_inside_means_the_value_is_at_most_the_banks_level(reference: Path) -> None:
     steps, _ = _tables(reference)
-    level = json.loads((reference / "manifest.json").read_text())["level"]
-    np.testing.assert_array_equal(steps["inside"], steps["value"] <= level)
+    manifest = json.loads((reference / "manifest.json").read_text())
+    np.testing.assert_array_equal(steps["inside"], steps["value"] <= steps["level_m"])
+    # the level is the bank's calibrated field at the recorded state
+    bank = load_bank(manifest["bank"])
+    assert manifest["level_kind"] == "field" and manifest["level_key"] == bank.level.key
+    states = steps[["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]].to_numpy()
+    np.testing.assert_allclose(steps["level_m"], bank.level.at(bank.grid, states))
+    assert manifest["level"] == bank.level.max_m
 
 
 def test_looked_up_entries_contain_the_requested_boxes(reference: Path) -> None:

@@ -167,10 +167,13 @@ def test_override_share_counts_steps_within_the_band() -> None:
             "interaction_id": ["i1"] * 4,
             "monitor": ["full"] * 4,
             "value": [5.0, 1.5, 0.9, np.inf],
+            "level_m": [0.5, 0.5, 0.0, 0.5],  # a level field: the level differs per step
         }
     )
-    shares = override_shares(steps, level=0.5, band=1.0)
+    shares = override_shares(steps, band=1.0)
     assert shares["override_share"].iloc[0] == pytest.approx(0.5)
+    steps["level_m"] = [0.5, 0.4, 0.0, 0.5]  # 1.5 > 0.4 + 1: the second step is not flagged
+    assert override_shares(steps, band=1.0)["override_share"].iloc[0] == pytest.approx(0.25)
 
 
 # -- slice plane ---------------------------------------------------------------------------
@@ -182,9 +185,11 @@ def test_slice_plane_agrees_with_slice_area_and_interpolate(bank) -> None:
     psi, v_r, v_h = 0.37, 3.3, 6.1
     plane = slice_plane(values, g, psi, v_r, v_h)
     assert plane.shape == (g.shape[0], g.shape[1]) and plane.dtype == np.float64
-    for level in (0.0, bank.level, 2.0):
+    field = bank.level.plane(g, v_r, v_h)  # the calibrated level on the slice's nodes
+    for level in (0.0, field, 2.0):
         expected = (plane <= level).sum() * g.spacing[0] * g.spacing[1]
         assert slice_area(values, g, psi, v_r, v_h, level) == pytest.approx(expected)
+    assert bank.area(0, psi, v_r, v_h) == pytest.approx(slice_area(values, g, psi, v_r, v_h, field))
     xx, yy = np.meshgrid(g.axis(0), g.axis(1), indexing="ij")
     states = np.stack([xx.ravel(), yy.ravel(), *(np.full(xx.size, c) for c in (psi, v_r, v_h))], 1)
     np.testing.assert_allclose(plane.ravel(), interpolate(values, g, states), atol=1e-9)
@@ -228,10 +233,12 @@ def write_replay(folder: Path, cfg, bank, n_per_scenario: int = 3) -> Path:
                     t = step * 0.1
                     px, py, psi = 8.0 - 1.5 * step - k, 2.0 + 0.2 * s, 0.3 * step - 0.5
                     v_r, v_h = 5.0, 4.0 + 0.1 * k
-                    value = float(bank.value_at(entry, np.array([[px, py, psi, v_r, v_h]]))[0])
+                    state = np.array([[px, py, psi, v_r, v_h]])
+                    value = float(bank.value_at(entry, state)[0])
+                    level = float(bank.level.at(bank.grid, state)[0])
                     inside = step == breach
                     if inside:
-                        value = min(value, bank.level - 0.1)
+                        value = min(value, level - 0.1)
                     area = bank.area(entry, psi, v_r, v_h)
                     areas.append(area)
                     belief = None
@@ -261,6 +268,7 @@ def write_replay(folder: Path, cfg, bank, n_per_scenario: int = 3) -> Path:
                             "entry_w_lo_radps": box[2],
                             "entry_w_hi_radps": box[3],
                             "value": value,
+                            "level_m": level,
                             "area_m2": area,
                             "inside": inside,
                             "belief": belief,
@@ -298,7 +306,10 @@ def write_replay(folder: Path, cfg, bank, n_per_scenario: int = 3) -> Path:
         "config_hash": cfg.hash,
         "config": json.loads(json.dumps(cfg.to_dict())),
         "bank": str(bank.folder.resolve()),
-        "level": bank.level,
+        "level": bank.level.max_m,
+        "level_kind": "field",
+        "level_description": bank.level.describe(),
+        "level_key": bank.level.key,
         "monitors": list(MONITORS),
         "n_interactions": 2 * n_per_scenario + 1,
         "n_replayed": 2 * n_per_scenario,

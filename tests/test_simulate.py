@@ -74,13 +74,16 @@ def test_the_safety_filter_keeps_a_worst_case_human_out_of_the_target_from_the_b
     tiny,
 ) -> None:
     from bayesbrt_cli.reach.dynamics import state_derivative
-    from bayesbrt_cli.reach.query import value_gradient
+    from bayesbrt_cli.reach.grid import Grid
+    from bayesbrt_cli.reach.query import interpolate, value_gradient
 
     cfg, bank = tiny
     grid, dyn = bank.grid, bank.dynamics
     values = np.asarray(bank.values(0), np.float32)
     a_lo, a_hi, w_lo, w_hi = bank.boxes[0]
     band = cfg.simulation.safety_band_m
+    reference = np.load(bank.folder / "reference" / "0000_rev2.npy")
+    ref_grid = Grid(grid.lo, grid.hi, reference.shape, grid.periodic)
     rng = np.random.default_rng(11)
     starts = []
     while len(starts) < 10:
@@ -93,15 +96,18 @@ def test_the_safety_filter_keeps_a_worst_case_human_out_of_the_target_from_the_b
                 rng.uniform(2, 8),
             ]
         )
-        if bank.level < bank.value_at(0, s[None])[0] <= bank.level + band:  # on the boundary layer
+        level = bank.level.at(grid, s[None])[0]  # the calibrated level field there
+        on_layer = level < bank.value_at(0, s[None])[0] <= level + band
+        # and safe by the reference too: the calibration lets 0.5 % of the reference BRT
+        # lie outside {V <= level} (measured in build-bank); the filter is tested beyond it
+        if on_layer and interpolate(reference, ref_grid, s[None])[0] > 0:
             starts.append(s)
     overrides = 0
     for x in starts:
         for _ in range(20):  # the bank's horizon, 1 s, in 0.05 s steps
             # the planner would drive straight at full throttle; the filter decides
-            (a_r, steer), active, _ = safety_filter(
-                values, grid, dyn, x, bank.level, band, (3.0, 0.0)
-            )
+            level = float(bank.level.at(grid, x[None])[0])
+            (a_r, steer), active, _ = safety_filter(values, grid, dyn, x, level, band, (3.0, 0.0))
             overrides += active
             grad = value_gradient(values, grid, x)  # the worst-case human descends the value
             a_h = a_lo if grad[4] > 0 else a_hi

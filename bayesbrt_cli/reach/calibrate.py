@@ -20,7 +20,12 @@ import numpy as np
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.query import interpolate
 
-__all__ = ["accuracy_against_reference", "calibrated_level", "values_at_reference_nodes"]
+__all__ = [
+    "accuracy_against_reference",
+    "accuracy_at_reference_nodes",
+    "calibrated_level",
+    "values_at_reference_nodes",
+]
 
 
 def _nodes(grid: Grid) -> np.ndarray:
@@ -55,6 +60,14 @@ def accuracy_against_reference(
     coverage, over_approximation (volume of {V <= delta} over the reference's, minus 1).
     """
     coarse = values_at_reference_nodes(values, grid, reference_grid)
+    return accuracy_at_reference_nodes(coarse, reference, coverage)
+
+
+def accuracy_at_reference_nodes(
+    coarse: np.ndarray, reference: np.ndarray, coverage: float = 0.995
+) -> dict:
+    """:func:`accuracy_against_reference` from the bank's V already at the reference's
+    nodes (``coarse``, (N,), :func:`values_at_reference_nodes`)."""
     ref_in = np.asarray(reference, dtype=np.float64).ravel() <= 0
     coarse_in = coarse <= 0
     n_ref = max(int(ref_in.sum()), 1)

@@ -12,7 +12,7 @@ Definitions (one row of ``results.parquet`` is one interaction and monitor):
   (over-conservatism of m) - (over-conservatism of full): paired, so a monitor equal to
   full has exactly zero.
 * override %: the mean over interactions of the share of a monitor's replayed steps at
-  which its safety controller would take over, V(x) <= level + band (the BRT and its
+  which its safety controller would take over, V(x) <= level(x) + band (the BRT and its
   boundary layer, ``band`` metres of value wide). Needs the step records.
 
 Intervals are percentile bootstrap intervals that resample interactions with replacement.
@@ -113,13 +113,16 @@ def percentile_interval(boot: np.ndarray, confidence: float) -> tuple[float, flo
     return (float(lo), float(hi))
 
 
-def override_shares(steps: pd.DataFrame, level: float, band: float) -> pd.DataFrame:
+def override_shares(steps: pd.DataFrame, band: float) -> pd.DataFrame:
     """Per (scenario, interaction_id, monitor): ``override_share`` = share of the
-    monitor's step rows with ``value <= level + band``.
+    monitor's step rows with ``value <= level_m + band``.
 
-    ``steps`` needs the columns scenario, interaction_id, monitor, value (STEPS_SCHEMA).
+    ``steps`` needs the columns scenario, interaction_id, monitor, value, level_m
+    (STEPS_SCHEMA).
     """
-    flagged = steps["value"].to_numpy(dtype=np.float64) <= level + band
+    flagged = steps["value"].to_numpy(dtype=np.float64) <= (
+        steps["level_m"].to_numpy(dtype=np.float64) + band
+    )
     frame = steps[["scenario", "interaction_id", "monitor"]].assign(override=flagged)
     return (
         frame.groupby(["scenario", "interaction_id", "monitor"], sort=True, observed=True)[

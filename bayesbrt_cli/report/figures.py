@@ -20,8 +20,8 @@ __all__ = [
 
 
 def bank_slice_figure(bank, entries: list[int], psi_rad: float, v_r: float, v_h: float):
-    """Zero level sets of bank entries in the (px, py) plane at (psi, vR, vH), with the
-    robot's footprint at the origin."""
+    """The boundaries {V = level} of bank entries (at the bank's calibrated level) in the
+    (px, py) plane at (psi, vR, vH), with the robot's footprint at the origin."""
     from bayesbrt_cli.reach.query import interpolate
 
     g = bank.grid
@@ -39,10 +39,11 @@ def bank_slice_figure(bank, entries: list[int], psi_rad: float, v_r: float, v_h:
     )
     fig, ax = plt.subplots(figsize=(6, 6))
     colors = ["tab:red", "tab:blue", "tab:green", "tab:orange"]
+    level = bank.level.at(g, states).reshape(xx.shape)  # the calibrated level
     for k, (entry, color) in enumerate(zip(entries, colors, strict=False)):
-        v = interpolate(bank.values(entry), g, states).reshape(xx.shape)
+        margin = interpolate(bank.values(entry), g, states).reshape(xx.shape) - level
         box = bank.boxes[entry]
-        ax.contour(xx, yy, v, levels=[bank.level], colors=[color])
+        ax.contour(xx, yy, margin, levels=[0.0], colors=[color])
         ax.plot(
             [],
             [],
@@ -146,13 +147,14 @@ def slice_figure(
     bank,
     steps,
     step_ids: list[int],
-    level: float,
+    level,
     length_m: float = 4.6,
     width_m: float = 1.8,
     monitors: tuple[str, ...] = ("full", "bayes", "least_conservative"),
 ):
     """BRT slices of one interaction in the (px, py) plane, one panel per step in
-    ``step_ids``: the contours {V <= level} of each monitor's bank entry at the step's
+    ``step_ids``: the contours {V <= level} (``level`` a
+    :class:`~bayesbrt_cli.reach.levels.Level`) of each monitor's bank entry at the step's
     recorded (psi_rel, vR, vH), the robot at the origin heading +x and the human at
     (px, py) heading psi_rel, both ``length_m`` x ``width_m``.
 
@@ -182,9 +184,10 @@ def slice_figure(
             if row.empty:
                 continue
             plane = slice_plane(bank.values(int(row["entry"].iloc[0])), g, psi, v_r, v_h)
+            plane = plane - level.plane(g, v_r, v_h)
             color, _ = _style(monitor)
-            if plane.min() <= level < plane.max():
-                ax.contour(xx, yy, plane, levels=[level], colors=[color], linewidths=1.6)
+            if plane.min() <= 0.0 < plane.max():
+                ax.contour(xx, yy, plane, levels=[0.0], colors=[color], linewidths=1.6)
             if monitor not in drawn:
                 drawn.append(monitor)
         for outline, color in (
@@ -207,7 +210,10 @@ def slice_figure(
         Line2D([], [], color="tab:brown", lw=6, alpha=0.6, label="human"),
     ]
     axes[0, -1].legend(handles=handles, fontsize=7, loc="upper right")
-    fig.suptitle(f"{steps['interaction_id'].iloc[0]}: BRT slices {{V <= {level:.3g}}}", fontsize=10)
+    fig.suptitle(
+        f"{steps['interaction_id'].iloc[0]}: BRT slices {{V <= level}}, level {level.describe()}",
+        fontsize=10,
+    )
     return fig
 
 

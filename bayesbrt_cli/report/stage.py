@@ -60,7 +60,7 @@ SUMMARY_SCHEMA = pa.schema(
 DEFAULT_ROLES = ("leader", "follower")
 DEFAULT_BETAS = (0.1, 1.0, 20.0)
 SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
-_OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value"]
+_OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value", "level_m"]
 
 
 def _read_manifest(replay_dir: Path) -> dict:
@@ -85,6 +85,26 @@ def _read_manifest(replay_dir: Path) -> dict:
     if not isinstance(manifest["level"], int | float) or not np.isfinite(manifest["level"]):
         raise InputError(str(path), "level", f"must be a finite number, got {manifest['level']!r}")
     return manifest
+
+
+def _level_text(manifest: dict) -> str:
+    return manifest.get("level_description") or f"{float(manifest['level']):.4g} m"
+
+
+def _replayed_level(bank, manifest: dict):
+    """The :class:`~bayesbrt_cli.reach.levels.Level` the replay used, for the slice figures:
+    its constant, or the bank's field when it is still the one replayed (BankError if not)."""
+    from bayesbrt_cli.bank import BankError
+    from bayesbrt_cli.reach.levels import Level
+
+    if manifest.get("level_kind", "constant") != "field":
+        return Level.constant(float(manifest["level"]))
+    level = bank.level
+    if level.key != manifest.get("level_key"):
+        raise BankError(
+            f"{bank.folder}: its level field is not the one replayed (recalibrated since?)"
+        )
+    return level
 
 
 def _read_table(path: Path, schema: pa.Schema, config_hash: str, columns=None) -> pa.Table:
@@ -257,7 +277,7 @@ def summary_markdown(
     lines = [
         "# bayesbrt report",
         "",
-        f"Replay config hash `{manifest['config_hash']}`, BRT level {float(manifest['level']):.4g}, "
+        f"Replay config hash `{manifest['config_hash']}`, BRT level {_level_text(manifest)}, "
         f"{cfg.report.bootstrap_samples} bootstrap resamples of interactions "
         f"(seed {cfg.report.bootstrap_seed}); brackets: {conf} percentile intervals.",
         "",
@@ -358,7 +378,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
     if not shards:
         notes.append("no step shards: override % and the slice and belief figures are left out")
     steps_values = pd.concat(parts, ignore_index=True) if parts else None
-    overrides = override_shares(steps_values, level, band) if steps_values is not None else None
+    overrides = override_shares(steps_values, band) if steps_values is not None else None
 
     summary = summarize(
         results,
@@ -374,6 +394,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
         b"config_hash": config_hash.encode(),
         b"report_config_hash": cfg.section_hash("report").encode(),
         b"level": repr(level).encode(),
+        b"level_kind": str(manifest.get("level_kind", "constant")).encode(),
         b"override_band_m": repr(band).encode(),
         b"bootstrap": json.dumps(
             {
@@ -401,7 +422,9 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
 
         try:
             bank = load_bank(manifest.get("bank", ""))
+            slice_level = _replayed_level(bank, manifest)
         except BankError as err:
+            bank = None
             notes.append(f"slice figures left out: {err}")
     roles = betas = None
     for scenario, interaction in tqdm(chosen, desc="report: figures", disable=not progress):
@@ -423,7 +446,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
                 bank,
                 rows,
                 _slice_steps(rows, cfg.report.slice_times),
-                level,
+                slice_level,
                 cfg.vehicle.length_m,
                 cfg.vehicle.width_m,
             )

@@ -19,10 +19,11 @@ def _style(monitor: str) -> tuple[str, str]:
     return MONITOR_STYLE.get(monitor, ("0.4", monitor))
 
 
-def trajectory_figure(steps, scene, bank, level: float, n_times: int, vehicle):
+def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
     """One interaction under every monitor in ``steps`` (STEPS_SCHEMA rows of one initial
     condition): the paths and both cars' trajectories (world frame), then ``n_times``
-    panels at evenly spaced times with each monitor's BRT slice {V <= level} in the (px, py)
+    panels at evenly spaced times with each monitor's BRT slice {V <= level} (``level`` a
+    :class:`~bayesbrt_cli.reach.levels.Level`) in the (px, py)
     plane at that time's (psi_rel, vR, vH), drawn around its robot in the world frame, and
     both cars' footprints."""
     from matplotlib.lines import Line2D
@@ -65,12 +66,12 @@ def trajectory_figure(steps, scene, bank, level: float, n_times: int, vehicle):
             color, _ = _style(m)
             plane = slice_plane(
                 bank.values(int(r["entry"])), g, r["psi_rel_rad"], r["v_r_mps"], r["v_h_mps"]
-            )
+            ) - level.plane(g, r["v_r_mps"], r["v_h_mps"])
             c, s_ = np.cos(r["robot_psi_rad"]), np.sin(r["robot_psi_rad"])
             xx = r["robot_x_m"] + c * pxg - s_ * pyg
             yy = r["robot_y_m"] + s_ * pxg + c * pyg
-            if plane.min() <= level < plane.max():
-                ax.contour(xx, yy, plane, levels=[level], colors=[color], linewidths=1.4)
+            if plane.min() <= 0.0 < plane.max():
+                ax.contour(xx, yy, plane, levels=[0.0], colors=[color], linewidths=1.4)
             for car, fill in (("robot", 0.5), ("human", 0.25)):
                 o = car_outline(
                     r[f"{car}_x_m"],

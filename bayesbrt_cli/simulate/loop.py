@@ -10,7 +10,7 @@ Every 0.1 s step ``i`` (the human model's step; state x_i of both cars):
    marginal, pruning and box (as in :mod:`bayesbrt_cli.monitors`, online);
 2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state;
    the safety filter replaces the planner's control by the optimal safe control while
-   V <= level + band;
+   V <= level + band (the bank's calibrated level at the state, or 0);
 3. the modeled / noisy human's Boltzmann draw (:func:`~bayesbrt_cli.simulate.humans.
    human_choice`), against the robot's plan or, where the filter acts, its safe control;
 4. both cars move one step (forward Euler, the rollouts' equations: bicycle for the robot,
@@ -50,6 +50,7 @@ from bayesbrt_cli.human.game import (
 )
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
 from bayesbrt_cli.monitors import belief_settings, cached_model, model_specs, monitor_step
+from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import plan, safety_filter
 from bayesbrt_cli.simulate.scenes import Scene, local_path
@@ -89,7 +90,7 @@ class Interaction:
     beliefs: np.ndarray  # (N, C) the Bayesian monitor's belief after each step's update
     belief_labels: tuple[str, ...]
     collision_step: int  # first step whose footprints overlap, -1 if none
-    level: float  # the BRT's level
+    level: float  # the BRT's level (m; a level field's maximum)
     reward: float  # R_R of the executed trajectory (executed_reward)
 
     @property
@@ -300,7 +301,7 @@ def run_interaction(
     lr, lf = v.lr_m, v.lf_m
     model, settings = scene_model(cfg, scene), _settings(cfg, human)
     grid, dyn = bank.grid, bank.dynamics
-    level = bank.level if sim.calibrated_level else 0.0
+    level = bank.level if sim.calibrated_level else Level.constant(0.0)
     full_box = np.asarray(cfg.reach.full_box, dtype=np.float64)
     rng = np.random.default_rng(list(seed))
     key = jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
@@ -372,8 +373,9 @@ def run_interaction(
         entry = bank.lookup(box)
         rel[i] = relative_state(xr, xh)
         rel[i, 3:] = np.clip(rel[i, 3:], 0.0, v_max)
+        level_here = float(level.at(grid, rel[i][None])[0])
         u_r, active, values[i] = safety_filter(
-            bank.values(entry), grid, dyn, rel[i], level, sim.safety_band_m, robot_plan[0]
+            bank.values(entry), grid, dyn, rel[i], level_here, sim.safety_band_m, robot_plan[0]
         )
         if constant is None and i % sim.human_replan_steps == 0:
             # the human responds to what the robot will do: its plan, or the safe control
@@ -429,7 +431,7 @@ def run_interaction(
         beliefs=beliefs,
         belief_labels=labels,
         collision_step=collision,
-        level=float(level),
+        level=level.max_m,
         reward=reward,
     )
 

@@ -56,7 +56,7 @@ RESULTS_SCHEMA = pa.schema(
         ("reward", pa.float64()),  # R_R of the executed trajectory (dimensionless)
         ("n_steps", pa.int64()),
         ("min_value_m", pa.float64()),
-        ("level_m", pa.float64()),
+        ("level_m", pa.float64()),  # the level (a level field's maximum)
         ("seconds", pa.float64()),
     ]
 )
@@ -132,7 +132,7 @@ def _run_key(cfg: Config, bank, n: int) -> str:
         "interactions": n,
         "bank_config_hash": bank.manifest.get("config_hash"),
         "bank_entries_sha256": list(bank.sha256),
-        "level_m": _level(bank, cfg),
+        "level": _level(bank, cfg).key,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
 
@@ -465,8 +465,12 @@ def _figures(out: Path, scene: str, human: str, monitors, bank, cfg: Config) -> 
     return written
 
 
-def _level(bank, cfg: Config) -> float:
-    return bank.level if cfg.simulation.calibrated_level else 0.0
+def _level(bank, cfg: Config):
+    """The :class:`~bayesbrt_cli.reach.levels.Level` of the study: the bank's calibrated
+    one, or the raw set's 0."""
+    from bayesbrt_cli.reach.levels import Level
+
+    return bank.level if cfg.simulation.calibrated_level else Level.constant(0.0)
 
 
 # ----------------------------------------------------------------------------- entries
@@ -491,19 +495,21 @@ def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
 
 
 def _open_bank(bank_dir: Path | None, out: Path, cfg: Config, progress: bool):
-    """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent or
-    solved by an older solver revision (``build_bank`` then re-solves its entries)."""
+    """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent,
+    solved by an older solver revision (``build_bank`` then re-solves its entries) or
+    calibrated by an older calibration revision (then only recalibrated)."""
     import json
 
-    from bayesbrt_cli.bank import SOLVER_REVISION, build_bank, load_bank
+    from bayesbrt_cli.bank import CALIBRATION_REVISION, SOLVER_REVISION, build_bank, load_bank
 
     folder = Path(bank_dir) if bank_dir is not None else out / "bank"
     manifest = folder / "manifest.json"
     try:
-        revision = json.loads(manifest.read_text())["solver"].get("revision", 1)
+        found = json.loads(manifest.read_text())
+        revision = (found["solver"].get("revision", 1), found["calibration"].get("revision", 1))
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         revision = None  # absent or unreadable: build (a foreign folder is refused there)
-    if revision != SOLVER_REVISION:
+    if revision != (SOLVER_REVISION, CALIBRATION_REVISION):
         build_bank(cfg, folder, progress=progress)
     return load_bank(folder, cfg)
 
@@ -601,7 +607,7 @@ def run_study(
         written += _write_table(rows, out / "table3_ablations", texts[-1], cfg)
     header = (
         f"# Simulated study\n\nconfig {recipe['config']} (hash {cfg.hash}), bank {bank.folder}, "
-        f"{n} interactions per row, BRT level {_level(bank, cfg):.3g} + band "
+        f"{n} interactions per row, BRT level {_level(bank, cfg).describe()} + band "
         f"{cfg.simulation.safety_band_m:g}.\n\n"
     )
     write_atomic(out / "tables.md", lambda p: p.write_text(header + "\n".join(texts)))

@@ -1,0 +1,204 @@
+"""The calibrated safety level: one number, or a field over (px, py, vR, vH).
+
+A coarse solve shrinks the BRT, and not evenly: the misses against the finer reference
+concentrate far from the robot with a fast human (benchmarks/RESULTS.md). One scalar delta
+must cover the worst region, so it inflates the near field too (+86 to +120 % of volume on
+the paper grid). A level that varies with the state, constant per ring of
+max(|px|, |py|) ``ring_m`` wide and per (vR, vH) node pair, fits each region its own
+margin; it does not depend on psi_rel, so it adds no dissipation in the axis that matters
+most. Pure numpy (no I/O).
+
+The field is fitted to the sampled entries so that each of them still contains its
+reference BRT at ``coverage`` of the reference's nodes (as the scalar delta does), while the
+volume the margin adds, summed over the samples, is as small as the allocation below finds:
+per bin, the level minimising ``false nodes + lam * missed nodes``, with the multiplier
+``lam`` the smallest (bisection) at which every sample reaches its coverage, and never
+below the level at which the bin itself holds ``bin_coverage`` of its reference nodes. Levels are
+multiples of ``quantum_m`` (the uint8 storage step). Since every entry of a bank reads the
+same field and a wider box has a smaller V everywhere, {V <= level} stays nested.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.query import interpolate, slice_plane
+
+__all__ = ["Level", "fit_level_field", "ring_speed_bins"]
+
+LEVEL_QUANTUM_M = 1.0 / 16.0
+
+
+@dataclass(frozen=True, eq=False)
+class Level:
+    """The level that {V <= level} is read at: a constant, or a field on the bank grid's
+    (px, py, vR, vH) nodes, ``nodes_m`` (n_px, n_py, n_vR, n_vH) float32, metres,
+    interpolated multilinearly like V (speeds clamped; psi does not enter)."""
+
+    constant_m: float = 0.0
+    nodes_m: np.ndarray | None = None
+
+    @classmethod
+    def constant(cls, level_m: float) -> Level:
+        return cls(constant_m=float(level_m))
+
+    @property
+    def is_field(self) -> bool:
+        return self.nodes_m is not None
+
+    def _as_values(self, grid: Grid) -> np.ndarray:
+        """A zero-copy 5-D view of the field with a broadcast psi axis."""
+        n_px, n_py, _, n_vr, n_vh = grid.shape
+        if self.nodes_m.shape != (n_px, n_py, n_vr, n_vh):
+            raise ValueError(
+                f"level field of shape {self.nodes_m.shape} for a grid of {grid.shape}"
+            )
+        return np.broadcast_to(self.nodes_m[:, :, None], grid.shape)
+
+    def at(self, grid: Grid, states) -> np.ndarray:
+        """(N,) float64 level at states (N, 5); states beyond the px, py extent (outside
+        every BRT) get 0."""
+        states = np.asarray(states, dtype=np.float64).reshape(-1, grid.ndim)
+        if not self.is_field:
+            return np.full(states.shape[0], self.constant_m)
+        out = interpolate(self._as_values(grid), grid, states)
+        out[~np.isfinite(out)] = 0.0
+        return out
+
+    def plane(self, grid: Grid, v_r: float, v_h: float) -> np.ndarray | float:
+        """The level on the (px, py) nodes at (vR, vH): (n_px, n_py), or the constant."""
+        if not self.is_field:
+            return self.constant_m
+        return slice_plane(self._as_values(grid), grid, 0.0, v_r, v_h)
+
+    @property
+    def max_m(self) -> float:
+        return float(self.nodes_m.max()) if self.is_field else self.constant_m
+
+    @property
+    def min_m(self) -> float:
+        return float(self.nodes_m.min()) if self.is_field else self.constant_m
+
+    @cached_property
+    def key(self) -> str:
+        """What identifies the level in run keys: the constant, or the field's checksum."""
+        if not self.is_field:
+            return repr(float(self.constant_m))
+        data = np.ascontiguousarray(self.nodes_m, dtype=np.float32)
+        return "field:" + hashlib.sha256(data.tobytes()).hexdigest()[:16]
+
+    def describe(self) -> str:
+        if not self.is_field:
+            return f"{self.constant_m:.3g} m"
+        return f"calibrated field {self.min_m:.3g}-{self.max_m:.3g} m"
+
+
+def ring_speed_bins(grid: Grid, ring_m: float) -> tuple[np.ndarray, int]:
+    """Bin of every (px, py, vR, vH) node, (n_px, n_py, n_vR, n_vH) int64: the ring
+    floor(max(|px|, |py|) / ring_m) times the speed node pairs, plus the speed pair; and
+    the number of bins."""
+    px, py, _, vr, vh = (grid.axis(i) for i in range(5))
+    reach_m = np.maximum(np.abs(px)[:, None], np.abs(py)[None, :])
+    ring = np.floor(reach_m / ring_m + 1e-9).astype(np.int64)
+    n_ring = int(ring.max()) + 1
+    n_speed = len(vr) * len(vh)
+    speed = np.arange(n_speed, dtype=np.int64).reshape(len(vr), len(vh))
+    return ring[:, :, None, None] * n_speed + speed[None, None], n_ring * n_speed
+
+
+def _level_tables(coarse, inside, bins, n_bins, levels_m):
+    """Per bin and candidate level j: nodes of the reference BRT with coarse <= levels_m[j]
+    (covered) and nodes outside it with coarse <= levels_m[j] (false), both (n_bins, L)."""
+    n_lev = levels_m.size
+    j = np.minimum(np.searchsorted(levels_m, coarse, side="left"), n_lev)  # coarse <= lev[j]
+    flat = bins * (n_lev + 1) + j
+    size = n_bins * (n_lev + 1)
+    hit_in = np.bincount(flat[inside], minlength=size).reshape(n_bins, n_lev + 1)
+    hit_out = np.bincount(flat[~inside], minlength=size).reshape(n_bins, n_lev + 1)
+    return np.cumsum(hit_in, 1)[:, :n_lev], np.cumsum(hit_out, 1)[:, :n_lev], hit_in.sum(1)
+
+
+def fit_level_field(
+    coarse_at_reference: list[np.ndarray],
+    reference_inside: list[np.ndarray],
+    reference_grid: Grid,
+    grid: Grid,
+    ring_m: float,
+    coverage: float,
+    bin_coverage: float = 0.98,
+    quantum_m: float = LEVEL_QUANTUM_M,
+) -> tuple[np.ndarray, list[dict]]:
+    """The level field (n_px, n_py, n_vR, n_vH) float32 for a bank on ``grid``.
+
+    ``coarse_at_reference[e]`` (N,) is sample e's bank V at the reference's nodes (m) and
+    ``reference_inside[e]`` (N,) bool its reference BRT, both in the reference grid's C
+    order. The reference grid must share the bank's px, py, vR, vH axes (it refines psi).
+    Every bin also holds at least ``bin_coverage`` of each sample's reference BRT nodes in
+    it: the overall share alone would let the allocation leave a whole region with few
+    nodes uncovered. Returns the field and, per sample, its coverage, its smallest
+    coverage in a bin and its over-approximation (volume of {V <= level} over the
+    reference BRT's, minus 1) at the field.
+    """
+    ref_shape, shape = reference_grid.shape, grid.shape
+    if (ref_shape[0], ref_shape[1], ref_shape[3], ref_shape[4]) != (
+        shape[0],
+        shape[1],
+        shape[3],
+        shape[4],
+    ):
+        raise ValueError(f"reference grid {ref_shape} does not refine only psi of {shape}")
+    node_bins, n_bins = ring_speed_bins(grid, ring_m)
+    bins = np.broadcast_to(node_bins[:, :, None], ref_shape).ravel()
+    top = max(
+        (float(c[i].max()) for c, i in zip(coarse_at_reference, reference_inside, strict=True)
+         if i.any()),
+        default=0.0,
+    )  # fmt: skip
+    levels_m = np.arange(0.0, max(top, 0.0) + quantum_m, quantum_m)
+    tables = [
+        _level_tables(c, i, bins, n_bins, levels_m)
+        for c, i in zip(coarse_at_reference, reference_inside, strict=True)
+    ]
+    n_ref = [max(int(i.sum()), 1) for i in reference_inside]
+    covered = sum(t[0] for t in tables)
+    false = sum(t[1] for t in tables)
+    missed = sum(t[2] for t in tables)[:, None] - covered
+    rows = np.arange(n_bins)
+    floor = np.zeros(n_bins, dtype=np.int64)  # the lowest level each bin may take
+    for hit, _, n_in in tables:
+        floor = np.maximum(floor, np.argmax(hit >= bin_coverage * n_in[:, None] - 1e-9, axis=1))
+    false = np.where(np.arange(levels_m.size)[None, :] < floor[:, None], np.inf, false)
+
+    def pick(lam: float) -> np.ndarray:
+        return np.argmin(false + lam * missed, axis=1)
+
+    def covers(idx: np.ndarray) -> bool:
+        return all(
+            t[0][rows, idx].sum() >= coverage * n for t, n in zip(tables, n_ref, strict=True)
+        )
+
+    lo, hi = 1e-6, 1e9  # at hi every bin covers all its reference nodes
+    for _ in range(80):
+        mid = np.sqrt(lo * hi)
+        if covers(pick(mid)):
+            hi = mid
+        else:
+            lo = mid
+    idx = pick(hi)
+    field = levels_m[idx][node_bins].astype(np.float32)
+    report = [
+        {
+            "coverage": float(t[0][rows, idx].sum() / n),
+            "worst_bin_coverage": float(
+                (t[0][rows, idx][t[2] > 0] / t[2][t[2] > 0]).min() if (t[2] > 0).any() else 1.0
+            ),
+            "over_approximation": float((t[0][rows, idx].sum() + t[1][rows, idx].sum()) / n - 1),
+        }
+        for t, n in zip(tables, n_ref, strict=True)
+    ]
+    return field, report

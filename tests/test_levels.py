@@ -1,0 +1,95 @@
+"""The calibrated level field (reach/levels.py): coverage by construction, tighter than a
+scalar where the errors are regional, and read like V (multilinear, psi-free)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.levels import Level, fit_level_field, ring_speed_bins
+
+GRID = Grid((-10.0, -10.0, -np.pi, 0.0, 0.0), (10.0, 10.0, np.pi, 8.0, 8.0), (11, 11, 6, 3, 3),
+            (False, False, True, False, False))  # fmt: skip
+REF = Grid(GRID.lo, GRID.hi, (11, 11, 12, 3, 3), GRID.periodic)
+
+
+def _nodes(grid: Grid) -> np.ndarray:
+    axes = np.meshgrid(*[grid.axis(i) for i in range(5)], indexing="ij")
+    return np.stack([a.ravel() for a in axes], 1)
+
+
+def _samples(seed: int, n: int = 3):
+    """Reference BRTs (a disk growing with vH) and coarse values that miss them by an
+    error that grows with the distance from the robot: small near, large far."""
+    rng = np.random.default_rng(seed)
+    x = _nodes(REF)
+    r = np.hypot(x[:, 0], x[:, 1])
+    coarse, inside = [], []
+    for k in range(n):
+        radius = 3.0 + 0.5 * x[:, 4] + k
+        ref = r - radius
+        err = (0.05 + 0.2 * r) * rng.uniform(0.0, 1.0, r.size)
+        coarse.append((ref + err).astype(np.float32))
+        inside.append(ref <= 0)
+    return coarse, inside
+
+
+def _broadcast(field: np.ndarray) -> np.ndarray:
+    return np.broadcast_to(field[:, :, None], REF.shape).ravel()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("coverage", [0.9, 0.995])
+def test_every_sample_reaches_its_coverage_at_the_fitted_field(seed: int, coverage: float) -> None:
+    coarse, inside = _samples(seed)
+    field, report = fit_level_field(coarse, inside, REF, GRID, 2.5, coverage)
+    level = _broadcast(field)
+    for c, i, rep in zip(coarse, inside, report, strict=True):
+        got = float((c[i] <= level[i]).mean())
+        assert got >= coverage and got == pytest.approx(rep["coverage"])
+        assert rep["over_approximation"] == pytest.approx((c <= level).sum() / i.sum() - 1)
+    assert (field >= 0).all() and np.allclose(field * 16, np.round(field * 16))
+
+
+def test_the_field_is_tighter_than_one_scalar_when_the_errors_grow_with_distance() -> None:
+    coarse, inside = _samples(0)
+    field, report = fit_level_field(coarse, inside, REF, GRID, 2.5, 0.995)
+    scalar = max(
+        float(np.quantile(c[i], 0.995, method="higher"))
+        for c, i in zip(coarse, inside, strict=True)
+    )
+    for c, i, rep in zip(coarse, inside, report, strict=True):
+        assert rep["over_approximation"] < (c <= scalar).sum() / i.sum() - 1
+    bins, _ = ring_speed_bins(GRID, 2.5)
+    near = field[bins // 9 == 0]  # the innermost ring
+    assert near.max() < field.max()  # the near field gets a smaller level than the far
+
+
+def test_the_fit_refuses_a_reference_that_refines_more_than_psi() -> None:
+    coarse, inside = _samples(0, 1)
+    finer = Grid(GRID.lo, GRID.hi, (21, 11, 12, 3, 3), GRID.periodic)
+    with pytest.raises(ValueError, match="refine only psi"):
+        fit_level_field(coarse, inside, finer, GRID, 2.5, 0.995)
+
+
+def test_a_level_field_is_read_like_v_and_a_constant_is_constant() -> None:
+    rng = np.random.default_rng(3)
+    field = rng.uniform(0.0, 2.0, (11, 11, 3, 3)).astype(np.float32)
+    level = Level(nodes_m=field)
+    x = _nodes(GRID)
+    at = level.at(GRID, x).reshape(GRID.shape)
+    assert np.allclose(at, field[:, :, None])  # at the nodes, for every psi
+    mid = np.array([[1.0, 1.0, 0.3, 2.0, 6.0]])  # halfway between px, py and vR nodes
+    i, j = 5, 5  # px = py = 0 is node 5; 1 m is half of the 2 m spacing
+    want = field[i : i + 2, j : j + 2, 0:2, 1:3].mean()  # the 16 corners, equal weights
+    assert level.at(GRID, mid)[0] == pytest.approx(want, rel=1e-6)
+    assert level.at(GRID, [[30.0, 0.0, 0.0, 1.0, 1.0]])[0] == 0.0  # beyond the extent
+    plane = level.plane(GRID, 4.0, 8.0)
+    assert np.allclose(plane, field[:, :, 1, 2])
+    const = Level.constant(1.25)
+    assert (const.at(GRID, x[:7]) == 1.25).all() and const.plane(GRID, 1.0, 1.0) == 1.25
+    assert const.key == repr(1.25) and level.key.startswith("field:")
+    assert Level(nodes_m=field.copy()).key == level.key != Level(nodes_m=field + 0.0625).key
+    with pytest.raises(ValueError, match="level field of shape"):
+        Level(nodes_m=field[:, :, :2]).at(GRID, x[:1])
