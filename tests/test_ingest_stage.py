@@ -187,10 +187,14 @@ def test_a_worker_without_threads_writes_the_same_frame_files(
     tables = {}
     for threads in (True, False):
         out = tmp_path / str(threads)
-        report = stage._run_one(csv, Config(), None, out / "part", out / "frames", threads)
+        part_dir, report = stage._run_one(csv, Config(), None, out, out / "part", threads)
         assert len(report["_frames_files"]) == 2
-        tables[threads] = [pq.read_table(out / "frames" / name) for name in report["_frames_files"]]
-        assert pq.ParquetFile(out / "frames" / report["_frames_files"][0]).num_row_groups > 1
+        tables[threads] = [
+            pq.read_table(out / "frames.parquet" / name) for name in report["_frames_files"]
+        ]
+        assert (
+            pq.ParquetFile(out / "frames.parquet" / report["_frames_files"][0]).num_row_groups > 1
+        )
         assert stage._read_arrow(out / "part" / "interactions.arrow").num_rows > 0
     for a, b in zip(tables[True], tables[False], strict=True):
         assert a.equals(b, check_metadata=True)

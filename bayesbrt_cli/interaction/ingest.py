@@ -1069,12 +1069,31 @@ def _run_one(
     path: Path,
     cfg: Config,
     map_path: Path | None,
-    part_dir: Path,
-    frames_dir: Path,
+    out: Path,
+    part_dir: Path | None = None,
     threads: bool = True,
-) -> dict:
+) -> tuple[Path, dict]:
+    """Process and save one file into the output folder ``out``; returns its part folder
+    and report. Without ``part_dir`` (nothing to reuse: see :func:`ingest`) the part's key
+    is computed here, with ``threads`` in a thread while the file is processed (hashing a
+    5 M-row file takes ~0.4 s)."""
+    key = None
+    if part_dir is None:
+        pool = _executor(threads, 1)
+        digest = None if map_path is None else _file_digest(map_path, map_path.stat().st_mtime_ns)
+        key = pool.submit(_part_key, path, map_path, cfg.section_hash("vehicle", "ingest"), digest)
+        pool.shutdown(wait=False)
     outcome = process_file(path, cfg, map_path, threads)
-    return _save_part(part_dir, frames_dir, outcome, cfg, threads)
+    if key is not None:
+        part_dir = out / PARTS_FOLDER / key.result()
+    return part_dir, _save_part(part_dir, out / FRAMES_DATASET, outcome, cfg, threads)
+
+
+@lru_cache(maxsize=16)
+def _file_digest(path: Path, mtime_ns: int) -> str:
+    """A map's SHA-256, once per process (a worker keys many recordings of a scenario)."""
+    del mtime_ns  # part of the cache key only
+    return sha256_file(path)
 
 
 def ingest(
@@ -1105,37 +1124,41 @@ def ingest(
     if (out / FRAMES_DATASET).is_file():  # a single-file frames table from elsewhere: replaced
         (out / FRAMES_DATASET).unlink()
     config_hash = cfg.section_hash("vehicle", "ingest")
-    part_dirs = []
+    part_dirs: list[Path | None] = [None] * len(files)
     reports: dict[int, dict] = {}
     jobs = []
     map_paths = [_map_for(scenario_name(f), maps) for f in files]
-    keys = _part_keys(files, map_paths, config_hash)
-    for i, (f, map_path, key) in enumerate(zip(files, map_paths, keys, strict=True)):
-        part_dir = out / "_parts" / key
-        frames_dir = out / FRAMES_DATASET
-        part_dirs.append(part_dir)
-        cached = _load_part(part_dir, frames_dir)
-        if cached is not None:
-            reports[i] = cached
-        else:
-            jobs.append((i, f, map_path, part_dir, frames_dir))
+    parts = out / PARTS_FOLDER
+    # an output folder without parts has nothing to reuse: each job keys its own file then
+    # (its hashing overlaps the work instead of delaying all of it)
+    if not parts.is_dir() or next(parts.iterdir(), None) is None:
+        jobs = [(i, f, m, None) for i, (f, m) in enumerate(zip(files, map_paths, strict=True))]
+    else:
+        keys = _part_keys(files, map_paths, config_hash)
+        for i, (f, map_path, key) in enumerate(zip(files, map_paths, keys, strict=True)):
+            part_dirs[i] = parts / key
+            cached = _load_part(parts / key, out / FRAMES_DATASET)
+            if cached is not None:
+                reports[i] = cached
+            else:
+                jobs.append((i, f, map_path, parts / key))
     n_reused = len(reports)
     workers = _worker_count(n_jobs, len(jobs))
     pool = None
     if workers == 1:
-        results: Iterator[tuple[int, dict]] = (
-            (i, _run_one(f, cfg, m, d, ff)) for i, f, m, d, ff in jobs
+        results: Iterator[tuple[int, tuple[Path, dict]]] = (
+            (i, _run_one(f, cfg, m, out, d)) for i, f, m, d in jobs
         )
     else:  # the workers start here, before the progress bar's thread (see _worker_pool)
         pool = _worker_pool(workers)
-        futures = [pool.submit(_indexed, i, f, cfg, m, d, ff, False) for i, f, m, d, ff in jobs]
+        futures = [pool.submit(_indexed, i, f, cfg, m, out, d, False) for i, f, m, d in jobs]
         results = (future.result() for future in as_completed(futures))
     try:
         with tqdm(
             total=len(files), initial=n_reused, desc="ingest", unit="file", disable=not progress
         ) as bar:
-            for i, report in results:
-                reports[i] = report
+            for i, (part_dir, report) in results:
+                part_dirs[i], reports[i] = part_dir, report
                 bar.update(1)
     finally:
         if pool is not None:
@@ -1150,7 +1173,7 @@ def ingest(
     return summary
 
 
-def _indexed(i: int, *args) -> tuple[int, dict]:
+def _indexed(i: int, *args) -> tuple[int, tuple[Path, dict]]:
     return i, _run_one(*args)
 
 
@@ -1175,6 +1198,7 @@ def _worker_pool(workers: int) -> ProcessPoolExecutor:
 
 
 FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
+PARTS_FOLDER = "_parts"  # the per-file cache
 
 
 def _tidy_frames_dataset(folder: Path, names: list[str], cfg: Config) -> None:
