@@ -8,8 +8,9 @@ grid with psi refined ``--psi-factor`` times (cached under benchmarks/_work/accu
 by the grid); each scheme is solved on the preset's grid and compared at the reference's
 nodes (bayesbrt_cli/reach/calibrate.py): sign agreement of V, raw BRT volume error, the
 false-safe share (reference-BRT nodes the scheme calls safe), the calibrated level delta
-(99.5 % coverage) and the volume {V <= delta} over-approximates the reference by. A
-(vR, vH)-dependent delta, the share of it a field could save, is printed for comparison.
+(99.5 % coverage) and the volume {V <= delta} over-approximates the reference by, then
+the same at the level field that ``build-bank`` fits (reach/levels.py; 2.5 m rings if the
+preset sets none).
 Prints one Markdown table (paste into RESULTS.md) and the machine.
 """
 
@@ -46,20 +47,20 @@ def _solve(grid, dyn, feet, r, scheme: str, integrator: str) -> tuple[np.ndarray
     return values, time.perf_counter() - t0
 
 
-def _field_over_approximation(values, grid, reference, ref_grid, coverage) -> float:
-    """Over-approximation with a delta per (vR, vH) node pair instead of one scalar."""
+def _field_over_approximation(values, grid, reference, ref_grid, r, coverage) -> float:
+    """Over-approximation at the level field ``build-bank`` would fit to this entry alone
+    (:func:`~bayesbrt_cli.reach.levels.fit_level_field`, the preset's ring width and bin
+    coverage)."""
     from bayesbrt_cli.reach.calibrate import values_at_reference_nodes
+    from bayesbrt_cli.reach.levels import fit_level_field
 
-    coarse = values_at_reference_nodes(values, grid, ref_grid).reshape(reference.shape)
-    inside = reference <= 0
-    delta = np.zeros(reference.shape[3:])
-    for i, j in np.ndindex(*delta.shape):
-        ins = inside[..., i, j]
-        if ins.any():
-            delta[i, j] = max(
-                0.0, float(np.quantile(coarse[..., i, j][ins], coverage, method="higher"))
-            )
-    return float((coarse <= delta).sum() / max(inside.sum(), 1) - 1.0)
+    coarse = values_at_reference_nodes(values, grid, ref_grid)
+    ring_m = r.level_field_ring_m or 2.5
+    _, report = fit_level_field(
+        [coarse], [reference.ravel() <= 0], ref_grid, grid, ring_m, coverage,
+        r.level_field_bin_coverage,
+    )  # fmt: skip
+    return report[0]["over_approximation"]
 
 
 def main() -> None:
@@ -107,7 +108,7 @@ def main() -> None:
     print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}")
     print(
         "| scheme | s per BRT | sign agreement | volume error | false-safe share | delta (m) "
-        "| over-approximation at delta | with a (vR, vH) delta field |"
+        "| over-approximation at delta | at the level field |"
     )
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for spec in args.schemes:
@@ -115,11 +116,11 @@ def main() -> None:
         _solve(grid, dyn, feet, r, scheme, integrator)  # compile
         values, seconds = _solve(grid, dyn, feet, r, scheme, integrator)
         acc = accuracy_against_reference(values, grid, reference, ref_grid, args.coverage)
-        field = _field_over_approximation(values, grid, reference, ref_grid, args.coverage)
+        field = _field_over_approximation(values, grid, reference, ref_grid, r, args.coverage)
         print(
             f"| {scheme} + {integrator} | {seconds:.1f} | {acc['sign_agreement']:.2%} | "
             f"{acc['volume_error']:+.1%} | {acc['false_safe_share']:.1%} | {acc['delta']:.2f} | "
-            f"{acc['over_approximation']:+.0%} | {field:+.0%} |",
+            f"{acc['over_approximation']:+.0%} | {field:+.1%} |",
             flush=True,
         )
 

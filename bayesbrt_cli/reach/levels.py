@@ -21,13 +21,14 @@ same field and a wider box has a smaller V everywhere, {V <= level} stays nested
 from __future__ import annotations
 
 import hashlib
+import itertools
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.query import interpolate, slice_plane
+from bayesbrt_cli.reach.query import _corners
 
 __all__ = ["Level", "fit_level_field", "ring_speed_bins"]
 
@@ -51,30 +52,41 @@ class Level:
     def is_field(self) -> bool:
         return self.nodes_m is not None
 
-    def _as_values(self, grid: Grid) -> np.ndarray:
-        """A zero-copy 5-D view of the field with a broadcast psi axis."""
+    def _check(self, grid: Grid) -> None:
         n_px, n_py, _, n_vr, n_vh = grid.shape
         if self.nodes_m.shape != (n_px, n_py, n_vr, n_vh):
             raise ValueError(
                 f"level field of shape {self.nodes_m.shape} for a grid of {grid.shape}"
             )
-        return np.broadcast_to(self.nodes_m[:, :, None], grid.shape)
 
     def at(self, grid: Grid, states) -> np.ndarray:
-        """(N,) float64 level at states (N, 5); states beyond the px, py extent (outside
-        every BRT) get 0."""
+        """(N,) float64 level at states (N, 5), multilinear in (px, py, vR, vH) as
+        :func:`~bayesbrt_cli.reach.query.interpolate` is in V; states beyond the px, py
+        extent (outside every BRT) get 0."""
         states = np.asarray(states, dtype=np.float64).reshape(-1, grid.ndim)
         if not self.is_field:
             return np.full(states.shape[0], self.constant_m)
-        out = interpolate(self._as_values(grid), grid, states)
-        out[~np.isfinite(out)] = 0.0
+        self._check(grid)
+        idx, wts, outside = _corners(grid, states)
+        out = np.zeros(states.shape[0])
+        for c in itertools.product((0, 1), repeat=4):  # the 16 corners; psi does not enter
+            w = wts[:, 0, c[0]] * wts[:, 1, c[1]] * wts[:, 3, c[2]] * wts[:, 4, c[3]]
+            out += (
+                w * self.nodes_m[idx[:, 0, c[0]], idx[:, 1, c[1]], idx[:, 3, c[2]], idx[:, 4, c[3]]]
+            )
+        out[outside] = 0.0
         return out
 
     def plane(self, grid: Grid, v_r: float, v_h: float) -> np.ndarray | float:
         """The level on the (px, py) nodes at (vR, vH): (n_px, n_py), or the constant."""
         if not self.is_field:
             return self.constant_m
-        return slice_plane(self._as_values(grid), grid, 0.0, v_r, v_h)
+        self._check(grid)
+        idx, wts, _ = _corners(grid, np.array([[grid.lo[0], grid.lo[1], 0.0, v_r, v_h]]))
+        plane = np.zeros(grid.shape[:2])
+        for a, b in itertools.product((0, 1), repeat=2):
+            plane += wts[0, 3, a] * wts[0, 4, b] * self.nodes_m[:, :, idx[0, 3, a], idx[0, 4, b]]
+        return plane
 
     @property
     def max_m(self) -> float:
