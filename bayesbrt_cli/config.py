@@ -212,6 +212,7 @@ class ReachConfig:
         )
         _require(
             isinstance(self.level_field_ring_m, int | float)
+            and not isinstance(self.level_field_ring_m, bool)
             and math.isfinite(self.level_field_ring_m)
             and self.level_field_ring_m >= 0,
             f"reach.level_field_ring_m must be a width in m >= 0 (0: one scalar delta), "

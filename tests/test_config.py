@@ -37,6 +37,9 @@ def test_the_hash_changes_with_any_value_and_only_with_the_sections_asked_for() 
         ({"vehicle": {"max_steer_rad": 2.0}}, "2.0"),
         ({"vehicle": {"wheelbase": 2.0}}, "wheelbase"),
         ({"grid": {}}, "[grid]"),
+        ({"reach": {"level_field_ring_m": -1.0}}, "-1.0"),
+        ({"reach": {"level_field_ring_m": True}}, "True"),
+        ({"reach": {"level_field_bin_coverage": 0.999}}, "0.999"),
     ],
 )
 def test_bad_values_are_config_errors_that_quote_them(data: dict, quoted: str) -> None:
