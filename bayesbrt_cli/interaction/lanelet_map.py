@@ -1098,11 +1098,26 @@ def routes_of_tracks(
     run_idx, run_track = run_idx[fresh], run_track[fresh]
     ids = np.array([ll.lanelet_id for ll in lmap.lanelets], dtype=np.int64)[run_idx].tolist()
     bounds = np.searchsorted(run_track, np.arange(starts.shape[0] + 1)).tolist()
+    repaired = _REPAIRED.setdefault(lmap, {})
+    if len(repaired) > _REPAIRED_MAX:
+        repaired.clear()
     routes = []
     for k in range(starts.shape[0]):
-        route = ids[bounds[k] : bounds[k + 1]]
-        routes.append(tuple(_repair_route(lmap, route) if repair and route else route))
+        route = tuple(ids[bounds[k] : bounds[k + 1]])
+        if repair and route:
+            # the same matched sequences recur in every recording of a scenario
+            fixed = repaired.get(route)
+            if fixed is None:
+                fixed = repaired[route] = tuple(_repair_route(lmap, list(route)))
+            route = fixed
+        routes.append(route)
     return routes
+
+
+#: Repaired routes by matched sequence, per map (:func:`_repair_route` is a pure function
+#: of the map and the sequence); emptied past ``_REPAIRED_MAX`` sequences.
+_REPAIRED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_REPAIRED_MAX = 100_000
 
 
 def _dedupe_neighbours(route: list[int]) -> list[int]:
