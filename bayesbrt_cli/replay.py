@@ -25,6 +25,7 @@ import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -37,7 +38,6 @@ from bayesbrt_cli.bank import Bank, load_bank
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
 from bayesbrt_cli.files import write_atomic
-from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.replay_format import (
     MONITORS,
     ORACLE_MONITOR,
@@ -45,6 +45,9 @@ from bayesbrt_cli.replay_format import (
     SKIPPED_SCHEMA,
     STEPS_SCHEMA,
 )
+
+if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
+    from bayesbrt_cli.reach.levels import Level
 
 REPLAY_FORMAT = "bayesbrt-replay-2"  # 2: the level_m column (a level field)
 BACKENDS = ("loky", "dask")
@@ -484,7 +487,7 @@ def _run_shard(
     _tolerate_worker_memory()
     enable_compilation_cache()
     bank = _worker_bank(bank_folder)
-    level = bank.level if level_m is None else Level.constant(level_m)
+    level = bank.level if level_m is None else _constant_level(level_m)
     steps, results, skipped = [], [], []
     for data in shard:
         s, r, reason = replay_interaction(data, bank, cfg, monitors, level)
@@ -529,6 +532,12 @@ class ReplaySummary:
     n_shards_rebuilt_corrupt: int
     violations: dict[str, int]
     seconds: float
+
+
+def _constant_level(level_m: float) -> Level:
+    from bayesbrt_cli.reach.levels import Level  # imports JAX: not at module level
+
+    return Level.constant(level_m)
 
 
 def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) -> str:
@@ -626,7 +635,7 @@ def replay(
     rows, paths = load_interactions(interactions_dir, cfg)
     bank = load_bank(bank_dir, cfg)
     level_m = None if level is None else float(level)  # None: the calibrated level
-    level = bank.level if level_m is None else Level.constant(level_m)
+    level = bank.level if level_m is None else _constant_level(level_m)
 
     if scenarios:
         missing = sorted(set(scenarios) - set(rows["scenario"]))
