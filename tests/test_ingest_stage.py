@@ -212,3 +212,20 @@ def test_worker_count_follows_n_jobs_and_the_number_of_files() -> None:
     assert _worker_count(-1, 1000) == (os.cpu_count() or 1)
     with pytest.raises(UsageError):
         _worker_count(0, 3)
+
+
+def test_workers_are_spawned_not_forked_once_jax_is_loaded(monkeypatch) -> None:
+    import sys
+    import types
+
+    from bayesbrt_cli.interaction.ingest import _worker_pool
+
+    monkeypatch.delitem(sys.modules, "jax", raising=False)
+    pool = _worker_pool(1)
+    expected = "fork" if sys.platform.startswith("linux") else "spawn"
+    assert pool._mp_context.get_start_method() == expected
+    pool.shutdown()
+    monkeypatch.setitem(sys.modules, "jax", types.ModuleType("jax"))
+    pool = _worker_pool(1)
+    assert pool._mp_context.get_start_method() == "spawn"  # JAX's threads: no fork
+    pool.shutdown()

@@ -1193,7 +1193,9 @@ def _worker_pool(workers: int) -> ProcessPoolExecutor:
     start and import numpy, pyarrow and the stage before its first file. They fork at the
     first submit, while this process has no other thread (the progress bar starts one);
     elsewhere they are spawned (fork is unsafe on macOS and missing on Windows)."""
-    method = "fork" if sys.platform.startswith("linux") else None
+    # not after JAX is loaded (a test run, a caller that solved something): its threads
+    # make a fork unsafe, so such a process spawns its workers
+    method = "fork" if sys.platform.startswith("linux") and "jax" not in sys.modules else "spawn"
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method))
 
 
