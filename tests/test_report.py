@@ -429,6 +429,15 @@ def test_missing_or_corrupt_manifest_is_an_input_error(replay_dir, tmp_path) -> 
         report(folder, tmp_path / "out", progress=False)
 
 
+def test_steps_of_an_older_replay_format_ask_for_a_rerun(replay_dir, tmp_path) -> None:
+    folder = _copy(replay_dir, tmp_path / "r")
+    shard = folder / "steps" / "00000.parquet"
+    table = pq.read_table(shard)
+    pq.write_table(table.drop_columns(["level_m"]), shard)  # replay format 1 had no level_m
+    with pytest.raises(InputError, match="00000.parquet.*missing level_m; rerun bayesbrt replay"):
+        report(folder, tmp_path / "out", progress=False)
+
+
 def test_a_corrupted_shard_is_an_input_error_naming_it(replay_dir, tmp_path) -> None:
     folder = _copy(replay_dir, tmp_path / "r")
     shard = folder / "steps" / "00001.parquet"

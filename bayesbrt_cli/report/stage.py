@@ -110,18 +110,23 @@ def _replayed_level(bank, manifest: dict):
 def _read_table(path: Path, schema: pa.Schema, config_hash: str, columns=None) -> pa.Table:
     """A replay Parquet file, refused when unreadable, missing columns, or made under
     another config hash."""
+    wanted = columns if columns is not None else schema.names
     try:
-        table = pq.read_table(path, columns=columns)
+        present = pq.read_schema(path).names  # before reading: a missing column names itself
+        missing = [c for c in wanted if c not in present]
+        table = None if missing else pq.read_table(path, columns=columns)
     except FileNotFoundError:
         raise InputError(str(path), "", "missing; rerun bayesbrt replay") from None
     except (OSError, pa.ArrowException) as err:
         raise InputError(
             str(path), "", f"not a readable Parquet file ({err}); rerun bayesbrt replay"
         ) from None
-    wanted = columns if columns is not None else schema.names
-    missing = [c for c in wanted if c not in table.column_names]
     if missing:
-        raise InputError(str(path), "columns", f"missing {', '.join(missing)}")
+        raise InputError(
+            str(path),
+            "columns",
+            f"missing {', '.join(missing)}; rerun bayesbrt replay (an older format?)",
+        )
     meta = table.schema.metadata or {}
     found = meta.get(b"config_hash", b"").decode()
     if found != config_hash:
