@@ -323,6 +323,25 @@ def _calibrate(cfg: Config, out: Path, boxes: np.ndarray, progress: bool) -> dic
     return calibration
 
 
+def level_summary(manifest: dict) -> str:
+    """One line on a bank's calibrated level, from its manifest: the field's range (or the
+    scalar delta) and the worst over-approximation of the sampled references."""
+    cal = manifest.get("calibration", {})
+    field = cal.get("level_field")
+    worst = cal.get("worst_over_approximation", cal.get("worst_over_approximation_at_delta"))
+    text = (
+        f"level field {field['min_m']:.3g}-{field['max_m']:.3g} m (rings of "
+        f"{field['ring_m']:g} m x (vR, vH) nodes); scalar delta {manifest['level_delta']:.3g}"
+        if field
+        else f"level delta {manifest['level_delta']:.3g}"
+    )
+    if worst is not None:
+        text += f"; worst over-approximation {worst:+.1%}"
+    if not cal.get("bound_met", True):
+        text += " (the 20 % over-approximation bound is NOT met: refine the grid)"
+    return text
+
+
 def _refuse_other_config(out: Path, cfg: Config) -> None:
     manifest = out / "manifest.json"
     if not manifest.is_file():
@@ -699,24 +718,24 @@ class Bank:
         return interpolate(self.values(entry), self.grid, states)
 
     def area(self, entry: int, psi_rad: float, v_r: float, v_h: float, level=None) -> float:
-        """m^2 of {V <= level} in the (px, py) slice; ``level`` a number, a
-        :class:`~bayesbrt_cli.reach.levels.Level`, or ``None`` for the calibrated one."""
+        """m^2 of {V <= level} in the (px, py) slice. ``level``: ``None`` for the calibrated
+        one, a :class:`~bayesbrt_cli.reach.levels.Level`, a number, or the level already
+        on the slice's (n_px, n_py) nodes (``Level.plane`` at these speeds: replay computes
+        it once per step for all its monitors)."""
         from bayesbrt_cli.reach.levels import Level
         from bayesbrt_cli.reach.query import slice_area
 
         if level is None:
             level = self.level
-        if not isinstance(level, Level):
-            level = Level.constant(level)
-        return slice_area(
-            self.values(entry), self.grid, psi_rad, v_r, v_h, level.plane(self.grid, v_r, v_h)
-        )
+        if isinstance(level, Level):
+            level = level.plane(self.grid, v_r, v_h)
+        return slice_area(self.values(entry), self.grid, psi_rad, v_r, v_h, level)
 
     @property
     def level(self):
         """The calibrated :class:`~bayesbrt_cli.reach.levels.Level`: the level field when
         the calibration fitted one (checksummed on first use), else the scalar delta."""
-        from bayesbrt_cli.reach.levels import Level
+        from bayesbrt_cli.reach.levels import Level, field_shape
 
         if "level" not in self._cache:
             info = self.manifest.get("calibration", {}).get("level_field")
@@ -734,10 +753,9 @@ class Bank:
                         "rerun build-bank to recalibrate"
                     )
                 nodes = np.load(path, allow_pickle=False)
-                g = self.grid
-                if nodes.shape != (g.shape[0], g.shape[1], g.shape[3], g.shape[4]):
+                if nodes.shape != field_shape(self.grid):
                     raise BankError(
-                        f"{path}: level field of shape {nodes.shape} for grid {g.shape}"
+                        f"{path}: level field of shape {nodes.shape} for grid {self.grid.shape}"
                     )
                 self._cache["level"] = Level(nodes_m=nodes)
         return self._cache["level"]

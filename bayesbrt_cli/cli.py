@@ -129,6 +129,7 @@ def build_bank(
 ) -> None:
     """Precompute the bank of 5-D BRTs, one per box of human control bounds."""
     from bayesbrt_cli.bank import build_bank as run_build
+    from bayesbrt_cli.bank import level_summary
     from bayesbrt_cli.config import load_config
 
     cfg = _run(lambda: load_config(config))
@@ -171,23 +172,7 @@ def build_bank(
                 else ""
             )
         )
-    field = cal.get("level_field")
-    worst = cal.get("worst_over_approximation", cal.get("worst_over_approximation_at_delta", 0.0))
-    typer.echo(
-        (
-            f"level field {field['min_m']:.3g}-{field['max_m']:.3g} m (rings of {field['ring_m']:g} m x "
-            f"(vR, vH) nodes); scalar delta {manifest['level_delta']:.3g}"
-            if field
-            else f"level delta {manifest['level_delta']:.3g}"
-        )
-        + f"; worst over-approximation {worst:+.1%}"
-        + (
-            ""
-            if cal.get("bound_met", True)
-            else " (the 20 % over-approximation bound is NOT met: refine the grid)"
-        )
-        + f"; wrote {out / 'manifest.json'}"
-    )
+    typer.echo(f"{level_summary(manifest)}; wrote {out / 'manifest.json'}")
 
 
 @app.command("bank-info")

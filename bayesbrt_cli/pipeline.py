@@ -162,6 +162,7 @@ def run_pipeline(
         SOLVER_REVISION,
         bank_config_hash,
         build_bank,
+        level_summary,
     )
     from bayesbrt_cli.interaction.ingest import SCHEMA_VERSION, ingest
     from bayesbrt_cli.replay import REPLAY_FORMAT, replay, replay_config_hash
@@ -209,15 +210,7 @@ def run_pipeline(
         manifest = build_bank(
             cfg, dirs["bank"], workers=opts["bank"].get("workers", 1), progress=progress
         )
-        field = manifest["calibration"].get("level_field")
-        echo(
-            f"run: bank built, {manifest['entries']} BRTs, "
-            + (
-                f"level field {field['min_m']:.3g}-{field['max_m']:.3g} m"
-                if field
-                else f"level delta {manifest['level_delta']:.3g}"
-            )
-        )
+        echo(f"run: bank built, {manifest['entries']} BRTs, {level_summary(manifest)}")
         _stamp(dirs["bank"], bank_key)
 
     r = opts["replay"]

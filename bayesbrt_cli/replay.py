@@ -207,6 +207,12 @@ def replay_interaction(
     level_at_states = level.at(bank.grid, states)  # (S,) m
 
     area_cache: dict[tuple[int, int], float] = {}
+    plane_cache: dict[int, np.ndarray | float] = {}  # a step's level plane, for every monitor
+
+    def level_plane(s: int) -> np.ndarray | float:
+        if s not in plane_cache:
+            plane_cache[s] = level.plane(bank.grid, *states[s, 3:])
+        return plane_cache[s]
 
     def evaluate(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         entries = np.array([bank.lookup(tuple(b)) for b in boxes], dtype=np.int32)
@@ -218,7 +224,7 @@ def replay_interaction(
         for s, e in enumerate(entries):
             key = (int(e), s)
             if key not in area_cache:
-                area_cache[key] = bank.area(int(e), *states[s, 2:], level=level)
+                area_cache[key] = bank.area(int(e), *states[s, 2:], level=level_plane(s))
             areas[s] = area_cache[key]
         return entries, values, areas
 

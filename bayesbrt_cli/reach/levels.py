@@ -30,7 +30,7 @@ import numpy as np
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.query import _corners
 
-__all__ = ["Level", "fit_level_field", "ring_speed_bins"]
+__all__ = ["Level", "field_shape", "fit_level_field", "ring_speed_bins"]
 
 LEVEL_QUANTUM_M = 1.0 / 16.0
 
@@ -53,8 +53,7 @@ class Level:
         return self.nodes_m is not None
 
     def _check(self, grid: Grid) -> None:
-        n_px, n_py, _, n_vr, n_vh = grid.shape
-        if self.nodes_m.shape != (n_px, n_py, n_vr, n_vh):
+        if self.nodes_m.shape != field_shape(grid):
             raise ValueError(
                 f"level field of shape {self.nodes_m.shape} for a grid of {grid.shape}"
             )
@@ -110,6 +109,12 @@ class Level:
         return f"calibrated field {self.min_m:.3g}-{self.max_m:.3g} m"
 
 
+def field_shape(grid: Grid) -> tuple[int, int, int, int]:
+    """(n_px, n_py, n_vR, n_vH): a level field's nodes on ``grid`` (psi does not enter)."""
+    n_px, n_py, _, n_vr, n_vh = grid.shape
+    return n_px, n_py, n_vr, n_vh
+
+
 def ring_speed_bins(grid: Grid, ring_m: float) -> tuple[np.ndarray, int]:
     """Bin of every (px, py, vR, vH) node, (n_px, n_py, n_vR, n_vH) int64: the ring
     floor(max(|px|, |py|) / ring_m) times the speed node pairs, plus the speed pair; and
@@ -156,14 +161,9 @@ def fit_level_field(
     coverage in a bin and its over-approximation (volume of {V <= level} over the
     reference BRT's, minus 1) at the field.
     """
-    ref_shape, shape = reference_grid.shape, grid.shape
-    if (ref_shape[0], ref_shape[1], ref_shape[3], ref_shape[4]) != (
-        shape[0],
-        shape[1],
-        shape[3],
-        shape[4],
-    ):
-        raise ValueError(f"reference grid {ref_shape} does not refine only psi of {shape}")
+    ref_shape = reference_grid.shape
+    if field_shape(reference_grid) != field_shape(grid):
+        raise ValueError(f"reference grid {ref_shape} does not refine only psi of {grid.shape}")
     node_bins, n_bins = ring_speed_bins(grid, ring_m)
     bins = np.broadcast_to(node_bins[:, :, None], ref_shape).ravel()
     top = max(

@@ -122,11 +122,16 @@ def slice_plane(
 
 
 def slice_area(
-    values: np.ndarray, grid: Grid, psi_rad: float, v_r: float, v_h: float, level: float = 0.0
+    values: np.ndarray,
+    grid: Grid,
+    psi_rad: float,
+    v_r: float,
+    v_h: float,
+    level: float | np.ndarray = 0.0,
 ) -> float:
     """Area (m^2) of {V <= level} in the (px, py) plane at (psi, vR, vH): the slice is
     interpolated multilinearly in (psi, vR, vH) (:func:`slice_plane`) and each node counts
-    one cell."""
+    one cell. ``level``: a number, or (n_px, n_py) per node (a level field's plane)."""
     plane = slice_plane(values, grid, psi_rad, v_r, v_h)
     return float((plane <= level).sum() * grid.spacing[0] * grid.spacing[1])
 
