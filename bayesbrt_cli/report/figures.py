@@ -39,7 +39,7 @@ def bank_slice_figure(bank, entries: list[int], psi_rad: float, v_r: float, v_h:
     )
     fig, ax = plt.subplots(figsize=(6, 6))
     colors = ["tab:red", "tab:blue", "tab:green", "tab:orange"]
-    level = bank.level.at(g, states).reshape(xx.shape)  # the calibrated level
+    level = bank.level.plane(g, v_r, v_h)  # the calibrated level on these nodes
     for k, (entry, color) in enumerate(zip(entries, colors, strict=False)):
         margin = interpolate(bank.values(entry), g, states).reshape(xx.shape) - level
         box = bank.boxes[entry]
