@@ -1,6 +1,7 @@
 """Ingest throughput and peak memory on the real FT recording and on large repeats of it.
 
     python benchmarks/bench_ingest.py [--copies 20 200] [--files 200] [--maps] [--n-jobs 2]
+                                      [--repeat 3]
 
 Inputs, all made from the shared ``DR_USA_Roundabout_FT/vehicle_tracks_000.csv``
 (26,216 rows, 5 minutes):
@@ -16,6 +17,11 @@ Each run is the real command line (``bayesbrt ingest``) in a fresh process with 
 output folder, so the time is end to end (start-up, reading, cleaning, pairing, writing)
 and the peak memory is the largest summed resident set of the process and its workers
 (psutil, sampled every 20 ms). Inputs are cached under ``benchmarks/_work/``.
+
+Each input runs ``--repeat`` times in turn (FT, the repeats, the folders; then again): the
+table gives the median time and the range. On this project's virtual machine a run's time
+depends on the memory it is given (pages the host has reclaimed cost several times more
+to touch the first time), so one run alone says little.
 """
 
 from __future__ import annotations
@@ -125,24 +131,34 @@ def main() -> None:
     parser.add_argument("--files", type=int, nargs="*", default=[200], help="separate-file copies")
     parser.add_argument("--maps", action="store_true", help="match cars to the FT lanelet map")
     parser.add_argument("--n-jobs", type=int, default=2)
+    parser.add_argument("--repeat", type=int, default=3, help="runs of each input (median)")
     args = parser.parse_args()
     if not FT.is_file():
         raise SystemExit(f"benchmark input not found: {FT}")
     inputs = [("FT", FT)]
     inputs += [(f"one file x{c}", make_repeated(c)) for c in args.copies]
     inputs += [(f"{c} files", make_files(c)) for c in args.files]
-    results = [run_cli(label, path, args.maps, args.n_jobs) for label, path in inputs]
+    runs: dict[str, list[dict]] = {label: [] for label, _ in inputs}
+    for _ in range(max(args.repeat, 1)):  # rounds over all inputs, not one input N times
+        for label, path in inputs:
+            runs[label].append(run_cli(label, path, args.maps, args.n_jobs))
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}, numpy {np.__version__}; maps: {args.maps}; "
-        f"--n-jobs {args.n_jobs}"
+        f"--n-jobs {args.n_jobs}; {args.repeat} run(s) of each input"
     )
-    print("| input | rows | interactions | seconds | rows/s | peak RSS (MiB) |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: |")
-    for r in results:
+    print(
+        "| input | rows | interactions | seconds (median) | rows/s (median) "
+        "| seconds (range) | peak RSS (MiB, max) |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for label, rs in runs.items():
+        seconds = sorted(r["seconds"] for r in rs)
+        median = float(np.median(seconds))
         print(
-            f"| {r['input']} | {r['rows']:,} | {r['interactions']:,} | {r['seconds']} "
-            f"| {r['rows_per_s']:,} | {r['peak_rss_mib']} |"
+            f"| {label} | {rs[0]['rows']:,} | {rs[0]['interactions']:,} | {median:.2f} "
+            f"| {int(rs[0]['rows'] / median):,} | {seconds[0]:.2f}-{seconds[-1]:.2f} "
+            f"| {max(r['peak_rss_mib'] for r in rs)} |"
         )
 
 

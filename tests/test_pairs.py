@@ -97,6 +97,24 @@ def test_the_window_is_the_longest_unbroken_run_inside_the_domain() -> None:
     assert w.min_distance_m[i] == pytest.approx(3.0)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_windows_do_not_depend_on_the_chunking_or_the_threads(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    tracks = []
+    for _ in range(30):  # cars on straight lines through a 60 m square, staggered starts
+        x0, y0 = rng.uniform(-30, 30, 2)
+        heading, speed = rng.uniform(-math.pi, math.pi), rng.uniform(0, 8)
+        n = int(rng.integers(50, 300))
+        tracks.append((_straight(x0, y0, heading, speed, n)[0], int(rng.integers(1, 200)), heading))
+    args = _tracks(*tracks)
+    whole = find_interactions(**args, **THRESHOLDS)
+    assert len(whole) > 10
+    for rows, threads in ((700, 1), (700, 2), (3000, 2)):
+        split = find_interactions(**args, **THRESHOLDS, max_rows_per_chunk=rows, n_threads=threads)
+        for name in whole.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(split, name), getattr(whole, name), name)
+
+
 @settings(max_examples=30, deadline=None)
 @given(
     st.lists(

@@ -584,15 +584,21 @@ def _path_relations(
     pair_keys, pair_of = np.unique(lo * k + hi, return_inverse=True)
     first, second = pair_keys // k, pair_keys % k
     needed = np.unique(np.concatenate([first, second]))
-    needed_rows = kin.concat_ranges(starts[needed], lengths[needed])
+    if needed.shape[0] == k:  # every track is paired: its rows are the whole table
+        x_needed, y_needed = table.x_m, table.y_m
+    else:
+        needed_rows = kin.concat_ranges(starts[needed], lengths[needed])
+        x_needed, y_needed = table.x_m[needed_rows], table.y_m[needed_rows]
+        del needed_rows
     paths = resample_tracks_flat(
-        table.x_m[needed_rows],
-        table.y_m[needed_rows],
+        x_needed,
+        y_needed,
         np.cumsum(lengths[needed]) - lengths[needed],
         lengths[needed],
         PATH_SPACING_M,
         ic.path_conflict_distance_m,
     )
+    del x_needed, y_needed
     codes, pets, _ = classify_path_pairs(
         paths,
         np.searchsorted(needed, first),
@@ -668,6 +674,7 @@ def _pair_and_tabulate(
         half_y_m=ic.domain_half_extent_y_m,
         min_in_domain_frames=frames_needed(ic.min_in_domain_s),
         max_closest_m=ic.max_closest_distance_m,
+        n_threads=2 if threads else 1,
     )
     if len(windows) and ic.pair_rule == "lower_id_robot":
         keep = table.track_id[starts[windows.robot]] < table.track_id[starts[windows.human]]

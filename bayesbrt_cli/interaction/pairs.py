@@ -19,6 +19,7 @@ A run of n frames lasts n frame periods (a 40-frame case of the prediction split
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -202,8 +203,11 @@ def find_interactions(
     min_in_domain_frames: int,
     max_closest_m: float,
     max_rows_per_chunk: int = 1_000_000,
+    n_threads: int = 1,
 ) -> PairWindows:
-    """Every ordered (robot, human) interaction; both role assignments are tested."""
+    """Every ordered (robot, human) interaction; both role assignments are tested. The
+    candidate pairs' frames are scanned in chunks of about ``max_rows_per_chunk`` rows, on
+    ``n_threads`` threads; the result does not depend on either."""
     k = starts.shape[0]
     if k == 0:
         return _empty_windows()
@@ -230,14 +234,14 @@ def find_interactions(
     )
     ci, cj, f0, n_over = ci[keep], cj[keep], f0[keep], n_over[keep]
     reach_m = math.hypot(half_x_m, half_y_m)  # farther than this: outside the domain anyway
-    pieces: list[tuple[np.ndarray, ...]] = []
     # chunk candidate pairs so the per-row temporaries stay bounded
     cut = np.searchsorted(
         np.cumsum(n_over), np.arange(max_rows_per_chunk, n_over.sum(), max_rows_per_chunk)
     )
-    for sel in np.split(np.arange(ci.shape[0]), np.unique(cut)):
-        if sel.size == 0:
-            continue
+    chunks = [sel for sel in np.split(np.arange(ci.shape[0]), np.unique(cut)) if sel.size]
+
+    def windows_of(sel: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+        pieces: list[tuple[np.ndarray, ...]] = []
         a, b, fa, n = ci[sel], cj[sel], f0[sel], n_over[sel]
         rows_a = concat_ranges(starts[a] + (fa - first_frame[a]), n)
         rows_b = concat_ranges(starts[b] + (fa - first_frame[b]), n)
@@ -274,6 +278,14 @@ def find_interactions(
                     fa[pair] + (min_row - pair_first[pair]),
                 )
             )
+        return pieces
+
+    if n_threads > 1 and len(chunks) > 1:  # numpy releases the GIL in each chunk's big steps
+        with ThreadPoolExecutor(max_workers=n_threads) as pool:
+            per_chunk = list(pool.map(windows_of, chunks))
+    else:
+        per_chunk = [windows_of(sel) for sel in chunks]
+    pieces = [piece for chunk in per_chunk for piece in chunk]
     if not pieces:
         return _empty_windows()
     cols = [np.concatenate(c) for c in zip(*pieces, strict=True)]
@@ -366,8 +378,14 @@ def resample_tracks_flat(
     """
     k = starts.shape[0]
     n_rows = x_m.shape[0]
-    step = np.zeros(n_rows)
-    step[1:] = np.hypot(np.diff(x_m), np.diff(y_m))
+    # row-sized arrays are what this costs (5 M rows: 40 MB each), so the steps are made in
+    # place: two of them alive at a time, not five
+    step = np.empty(n_rows)
+    step[:1] = 0.0
+    np.subtract(x_m[1:], x_m[:-1], out=step[1:])
+    dy = np.diff(y_m)
+    np.hypot(step[1:], dy, out=step[1:])
+    del dy
     step[starts] = 0.0
     arc = np.cumsum(step, out=step)  # in place: one row-sized array fewer
     arc -= np.repeat(arc[starts], lengths)

@@ -187,47 +187,83 @@ def _header_layout(path: str, header: list[str]) -> tuple[str, list[str]]:
 
 
 def _fast_parse(
-    path: Path, read_options: pacsv.ReadOptions, names: list[str]
+    path: Path, read_options: pacsv.ReadOptions, names: list[str], int_ids: bool = True
 ) -> dict[str, np.ndarray] | None:
-    """Strict pyarrow parse; ``None`` when the file needs the line-by-line path."""
+    """Strict pyarrow parse; ``None`` when the file needs the line-by-line path.
+
+    With ``int_ids`` the id and time columns are parsed as int64 (faster than floats, and no
+    float-to-int copies later); a file that writes them as floats (``1.0``, the prediction
+    split) is parsed again with them as float64."""
     types = {
         n: (pa.dictionary(pa.int32(), pa.string()) if n == "agent_type" else pa.float64())
         for n in names
     }
-    types.update({n: pa.string() for n in names if n not in NUMERIC_COLUMNS and n != "agent_type"})
+    if int_ids:
+        types.update({n: pa.int64() for n in names if n in INTEGER_COLUMNS})
+    wanted = [n for n in names if n in NUMERIC_COLUMNS or n == "agent_type"]
+    convert = pacsv.ConvertOptions(
+        column_types={n: types[n] for n in wanted},
+        include_columns=wanted,  # extra columns are ignored: not even converted
+        strings_can_be_null=False,
+        quoted_strings_can_be_null=False,
+    )
     try:
-        table = pacsv.read_csv(
-            path,
-            read_options=read_options,
-            convert_options=pacsv.ConvertOptions(
-                column_types=types, strings_can_be_null=False, quoted_strings_can_be_null=False
-            ),
-        )
+        return _stream_columns(path, read_options, convert, types)
     except (pa.ArrowInvalid, pa.ArrowTypeError):
-        return None
-    if any(table.column(n).null_count for n in names if n in NUMERIC_COLUMNS):
-        return None  # empty fields: let the slow path name them
-    columns = {}
-    for name in names:
-        # convert one column at a time and let Arrow free it: peak memory is one column above
-        # the table, not twice the table
-        if name in NUMERIC_COLUMNS:
-            # concatenating zero-copy chunk views is ~3x faster than ChunkedArray.to_numpy
-            chunks = table.column(name).chunks
-            columns[name] = (
-                np.concatenate([c.to_numpy(zero_copy_only=False) for c in chunks])
-                if chunks
-                else np.zeros(0)
+        return _fast_parse(path, read_options, names, int_ids=False) if int_ids else None
+
+
+def _stream_columns(
+    path: Path,
+    read_options: pacsv.ReadOptions,
+    convert: pacsv.ConvertOptions,
+    types: dict[str, pa.DataType],
+) -> dict[str, np.ndarray] | None:
+    """The file's columns as numpy arrays, parsed block by block straight into them.
+
+    Streaming keeps Arrow's memory at a few blocks and writes each value once, where a
+    whole-file Arrow table converted to numpy held and touched every value twice (on 5 M rows
+    1 GB instead of 0.6 GB, and fresh pages are what this machine pays most for). ``None``
+    when a numeric field is empty (the line-by-line path names it)."""
+    numeric = [n for n in convert.include_columns if n != "agent_type"]
+    dtypes = {n: np.dtype(np.int64 if types[n] == pa.int64() else np.float64) for n in numeric}
+    out = {n: np.empty(0, dtypes[n]) for n in numeric}
+    kind_codes = np.empty(0, np.int32)
+    kinds: dict[str, int] = {}  # agent_type string -> code, over all blocks
+    size = path.stat().st_size
+    n_rows = 0
+    reader = pacsv.open_csv(path, read_options=read_options, convert_options=convert)
+    for batch in reader:
+        m = batch.num_rows
+        if n_rows + m > kind_codes.shape[0]:  # grow: rows per block times blocks, then 1.5x
+            capacity = (
+                int(1.05 * m * size / read_options.block_size) + m
+                if n_rows == 0
+                else int(1.5 * kind_codes.shape[0])
             )
-        elif name == "agent_type":
-            encoded = table.column(name).unify_dictionaries().combine_chunks()
-            columns[name] = (
-                encoded.dictionary.to_pylist(),
-                encoded.indices.to_numpy(zero_copy_only=False).astype(np.int64),
-            )
-            del encoded
-        table = table.drop_columns([name])
+            capacity = max(capacity, n_rows + m)
+            out = {n: _grown(a, n_rows, capacity) for n, a in out.items()}
+            kind_codes = _grown(kind_codes, n_rows, capacity)
+        for name in numeric:
+            column = batch.column(name)
+            if column.null_count:
+                return None  # an empty field: let the slow path name it
+            out[name][n_rows : n_rows + m] = column.to_numpy()
+        column = batch.column("agent_type")  # each block has its own dictionary
+        codes = [kinds.setdefault(k, len(kinds)) for k in column.dictionary.to_pylist()]
+        kind_codes[n_rows : n_rows + m] = np.asarray(codes, np.int32)[column.indices.to_numpy()]
+        n_rows += m
+    columns: dict = {n: a[:n_rows] for n, a in out.items()}
+    columns["agent_type"] = (list(kinds), kind_codes[:n_rows])
     return columns
+
+
+def _grown(array: np.ndarray, n_used: int, capacity: int) -> np.ndarray:
+    """A ``capacity``-long array starting with ``array[:n_used]`` (the rest unwritten: pages
+    that are never written are never resident)."""
+    grown = np.empty(capacity, array.dtype)
+    grown[:n_used] = array[:n_used]
+    return grown
 
 
 def _slow_parse(
@@ -292,12 +328,15 @@ def _validate_rows(
             keep[mask] = False
 
     if layout == "recorded":
-        columns["case_id"] = np.full(n, -1.0)
+        columns["case_id"] = np.full(n, -1, dtype=np.int64)
     for name in NUMERIC_COLUMNS:
         col = columns[name]
-        reject(~np.isfinite(col), "non-finite value", f"column {name} is NaN or infinite")
+        if col.dtype.kind == "f":  # ids parsed as integers are finite integers already
+            reject(~np.isfinite(col), "non-finite value", f"column {name} is NaN or infinite")
     for name in INTEGER_COLUMNS:
         col = columns[name]
+        if col.dtype.kind != "f":
+            continue
         with np.errstate(invalid="ignore"):
             reject(
                 np.isfinite(col) & (col != np.round(col)),
@@ -322,10 +361,10 @@ def _validate_rows(
         return None
     pick = (lambda v: v) if keep.all() else (lambda v: v[keep])  # no copies when all is well
     table = TrackTable(
-        case_id=pick(columns["case_id"]).astype(np.int64),
-        track_id=pick(columns["track_id"]).astype(np.int64),
-        frame_id=pick(columns["frame_id"]).astype(np.int64),
-        timestamp_ms=pick(columns["timestamp_ms"]).astype(np.int64),
+        case_id=pick(columns["case_id"]).astype(np.int64, copy=False),
+        track_id=pick(columns["track_id"]).astype(np.int64, copy=False),
+        frame_id=pick(columns["frame_id"]).astype(np.int64, copy=False),
+        timestamp_ms=pick(columns["timestamp_ms"]).astype(np.int64, copy=False),
         x_m=pick(columns["x"]),
         y_m=pick(columns["y"]),
         vx_mps=pick(columns["vx"]),
@@ -376,6 +415,13 @@ def _file_contains(path: Path, token: bytes, chunk: int = 1 << 24) -> bool:
                 return True
             tail = block[-len(token) + 1 :] if len(token) > 1 else b""
     return False
+
+
+def _ids_look_integer(data: bytes, names: list[str]) -> bool:
+    """Whether the first data row writes its ids as plain integers (``12``, not ``12.0``)."""
+    row = data.split(b"\n", 1)[0].rstrip(b"\r").split(b",")
+    ids = [row[i].strip() for i, n in enumerate(names) if n in INTEGER_COLUMNS and i < len(row)]
+    return bool(ids) and all(v.lstrip(b"-").isdigit() for v in ids)
 
 
 def read_track_file(path: str | Path) -> FileReadResult:
@@ -436,7 +482,11 @@ def read_track_file(path: str | Path) -> FileReadResult:
             f"{result.rows_read} rows); not paired"
         )
         return result
-    columns = None if _file_contains(path, b'"') else _fast_parse(path, read_options, names)
+    columns = (
+        None
+        if _file_contains(path, b'"')
+        else _fast_parse(path, read_options, names, _ids_look_integer(head[newline + 1 :], names))
+    )
     pa.default_memory_pool().release_unused()  # parse buffers back to the OS, not kept pooled
     if columns is not None:
         n_rows = len(columns["frame_id"])
