@@ -200,6 +200,32 @@ def test_a_worker_without_threads_writes_the_same_frame_files(
         assert a.equals(b, check_metadata=True)
 
 
+def test_small_passes_and_threads_give_the_same_tables(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The map projection's passes (on two threads) and the domain scan's chunks (likewise)
+    change nothing: each file alone in this process, as a single large recording runs."""
+    from bayesbrt_cli.interaction import ingest as stage
+    from bayesbrt_cli.interaction import pairs
+
+    files = sorted((SAMPLE / "recorded_trackfiles").rglob("*.csv"))
+    for k, csv in enumerate(files):
+        _ingest(tmp_path / f"whole{k}", paths=[csv])
+    monkeypatch.setattr(stage, "_PROJECTED_ROWS_PER_PASS", 97)
+    real_find = pairs.find_interactions
+    chunked = []
+
+    def find_in_small_chunks(*args, **kwargs):
+        chunked.append(kwargs.get("n_threads"))
+        return real_find(*args, **{**kwargs, "max_rows_per_chunk": 300})
+
+    monkeypatch.setattr(stage, "find_interactions", find_in_small_chunks)
+    for k, csv in enumerate(files):
+        _ingest(tmp_path / f"passes{k}", paths=[csv])
+        _assert_same(_tables(tmp_path / f"passes{k}"), _tables(tmp_path / f"whole{k}"))
+    assert len(chunked) == len(files) and all(n == 2 for n in chunked)
+
+
 def test_worker_count_follows_n_jobs_and_the_number_of_files() -> None:
     import os
 

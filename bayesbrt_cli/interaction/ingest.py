@@ -441,6 +441,10 @@ def _route_line(lmap: LaneletMap, route: tuple[int, ...], n_tracks: int = 1) -> 
     return entry.use(n_tracks)
 
 
+#: Rows projected onto route centrelines per pass (:func:`_reference_paths`).
+_PROJECTED_ROWS_PER_PASS = 500_000
+
+
 def _reference_paths(
     lmap: LaneletMap | None,
     table: TrackTable,
@@ -449,6 +453,7 @@ def _reference_paths(
     moving: np.ndarray,
     in_frames: np.ndarray,
     ic,
+    threads: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, list[str], list[tuple[int, ...]], list[np.ndarray]]:
     """Reference path of every paired track and each row's coordinates on it.
 
@@ -458,7 +463,8 @@ def _reference_paths(
     offset the raw position's distance left of the smoothed one, across the heading.
 
     Returns (arc (N,), lateral (N,), NaN outside ``in_frames`` for map paths and for unpaired
-    rows, and per paired track: source, route, polyline (M, 2)).
+    rows, and per paired track: source, route, polyline (M, 2)). With ``threads`` the map
+    projection runs its passes on two threads.
     """
     starts, lengths = tracks["starts"], tracks["lengths"]
     n = len(table)
@@ -481,7 +487,6 @@ def _reference_paths(
             sub_lengths,
         )
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
-    grids: list[PolylineGrid | None] = [None] * paired.shape[0]
     entries = {
         route: _route_line(lmap, route, n_tracks)
         for route, n_tracks in Counter(routes).items()
@@ -490,23 +495,38 @@ def _reference_paths(
     for j, route in enumerate(routes):
         entry = entries.get(route)
         if entry is not None and entry.line.shape[0] >= 2:
-            lines[j], grids[j] = entry.line, entry.grid
+            lines[j] = entry.line
         else:
             routes[j] = ()
     on_map = np.flatnonzero([line is not None for line in lines])
     if on_map.size:
-        # the rows frames.parquet keeps of every map-path track, projected all at once
+        # the rows frames.parquet keeps of every map-path track, each onto its route's
+        # centreline: the tracks of one route share its line, prepared once (not once per
+        # track: on 5 M rows that was 0.8 GB of segment arrays), in bounded passes
+        distinct: dict[tuple[int, ...], int] = {}
+        route_of = np.array([distinct.setdefault(routes[j], len(distinct)) for j in on_map])
+        route_lines = [entries[route].line for route in distinct]
+        route_grids = [entries[route].grid for route in distinct]
         local = kin.concat_ranges(sub_starts[on_map], sub_lengths[on_map])
-        line_of = np.repeat(np.arange(on_map.size), sub_lengths[on_map])
+        line_of = np.repeat(route_of, sub_lengths[on_map])
         use = in_frames[rows[local]]
-        local, line_of = local[use], line_of[use]
-        on = on_map.tolist()
-        arc[rows[local]], lateral[rows[local]], _ = project_onto_polylines(
-            np.stack([x[rows[local]], y[rows[local]]], axis=1),
-            line_of,
-            [lines[j] for j in on],
-            [grids[j] for j in on],
-        )
+        target, line_of = rows[local[use]], line_of[use]
+        del local, use
+
+        def project(part: slice) -> None:
+            at = target[part]
+            arc[at], lateral[at], _ = project_onto_polylines(
+                np.stack([x[at], y[at]], axis=1), line_of[part], route_lines, route_grids
+            )
+
+        pool = _executor(threads, 2)  # each pass writes rows of its own
+        passes = [
+            pool.submit(project, slice(a, a + _PROJECTED_ROWS_PER_PASS))
+            for a in range(0, target.shape[0], _PROJECTED_ROWS_PER_PASS)
+        ]
+        pool.shutdown(wait=True)
+        for done in passes:
+            done.result()
     fallback = np.array([line is None for line in lines], dtype=bool)
     fb = np.flatnonzero(fallback)
     # the smoothed recorded path of every fallback track, a bounded number of rows at a time
@@ -705,7 +725,7 @@ def _pair_and_tabulate(
     in_frames[rows_r] = True
     in_frames[rows_h] = True
     arc, lateral, sources, routes, lines = _reference_paths(
-        lmap, table, tracks, paired, moving, in_frames, ic
+        lmap, table, tracks, paired, moving, in_frames, ic, threads
     )
     source_of = np.full(starts.shape[0], "", dtype=object)
     source_of[paired] = sources
