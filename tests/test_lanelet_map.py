@@ -579,6 +579,22 @@ def test_the_raster_index_matches_exactly_like_the_brute_force(tmp_path: Path) -
     assert (idx >= 0).mean() > 0.15 and (idx < 0).any()
 
 
+def test_the_raster_passes_on_two_threads_match_the_same(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bayesbrt_cli.interaction import lanelet_map
+
+    lmap = load_lanelet_map(_two_lane_road(tmp_path))
+    rng = np.random.default_rng(7)
+    pts = _probe_points(lmap, rng, 20_000)
+    heading = rng.uniform(-4, 4, len(pts))
+    (want_idx, want_diff), _ = _raster_and_brute_force(lmap, pts, heading)
+    monkeypatch.setattr(lanelet_map, "_MATCH_POINTS_PER_PASS", 1_000)  # many passes
+    idx, diff = lanelet_map._match(lmap, pts, heading, n_threads=2)
+    np.testing.assert_array_equal(idx, want_idx)
+    np.testing.assert_array_equal(diff, want_diff)
+
+
 @pytest.mark.parametrize("cell_m", [0.1, 0.25, 1.0, 3.0])
 def test_the_raster_index_is_exact_at_any_cell_size(tmp_path: Path, cell_m: float) -> None:
     from bayesbrt_cli.interaction.lanelet_map import LaneletRaster

@@ -485,6 +485,7 @@ def _reference_paths(
             moving[rows],
             sub_starts,
             sub_lengths,
+            n_threads=2 if threads else 1,
         )
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
     entries = {

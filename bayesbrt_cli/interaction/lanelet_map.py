@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import weakref
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cache, cached_property
 from pathlib import Path
@@ -907,7 +908,7 @@ _RASTER_AFTER_POINTS = 50_000
 
 
 def _match(
-    lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike
+    lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike, n_threads: int = 1
 ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """:func:`match_points_to_lanelets` plus the ``(N,)`` heading difference in radians
     (absolute, in ``[0, pi]``; NaN where unmatched or the heading is NaN).
@@ -916,7 +917,7 @@ def _match(
     brute force over every lanelet (:func:`_match_brute_force`), bit for bit. A first call
     on a map with few points is the brute force (the raster costs a few such calls to
     build: it pays off when the map is matched again, as for every recording of a
-    scenario, or on many points)."""
+    scenario, or on many points). The raster's passes run on ``n_threads`` threads."""
     pts = np.asarray(points_xy, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"points_xy must have shape (N, 2), got {pts.shape}")
@@ -929,10 +930,20 @@ def _match(
         _MATCHED_ONCE.add(lmap)
         if len(pts) < _RASTER_AFTER_POINTS:
             return _match_brute_force(lmap, pts, heading)
-    raster = lmap.raster
-    for lo in range(0, len(pts), _MATCH_POINTS_PER_PASS):
-        sl = slice(lo, min(len(pts), lo + _MATCH_POINTS_PER_PASS))
+    raster = lmap.raster  # built here, before any thread reads it
+
+    def match_pass(sl: slice) -> None:  # each pass writes its own points
         best[sl], best_diff[sl] = _match_raster(raster, pts[sl], heading[sl])
+
+    passes = [
+        slice(lo, lo + _MATCH_POINTS_PER_PASS) for lo in range(0, len(pts), _MATCH_POINTS_PER_PASS)
+    ]
+    if n_threads > 1 and len(passes) > 1:  # numpy releases the GIL in each pass's big steps
+        with ThreadPoolExecutor(max_workers=n_threads) as pool:
+            list(pool.map(match_pass, passes))
+    else:
+        for sl in passes:
+            match_pass(sl)
     return best, best_diff
 
 
@@ -1060,9 +1071,11 @@ def routes_of_tracks(
     min_run_points: int = 3,
     repair: bool = True,
     max_heading_diff_rad: float = math.pi / 2,
+    n_threads: int = 1,
 ) -> list[tuple[int, ...]]:
     """:func:`route_of_track` for many tracks stored back to back, matching all points in one
-    pass over the lanelets (much faster than one track at a time).
+    pass over the lanelets (much faster than one track at a time), on ``n_threads``
+    threads (the same routes).
 
     Args:
         points_xy: ``(N, 2)``; heading_rad, moving_mask: ``(N,)``, all tracks back to back.
@@ -1079,7 +1092,7 @@ def routes_of_tracks(
     idx = np.full(len(pts), -1, dtype=np.intp)
     diff = np.full(len(pts), np.nan)
     if mask.any():
-        idx[mask], diff[mask] = _match(lmap, pts[mask], heading[mask])
+        idx[mask], diff[mask] = _match(lmap, pts[mask], heading[mask], n_threads)
     usable = mask & (idx >= 0) & ~(diff > max_heading_diff_rad)
     # runs of one lanelet in each track's usable points, all tracks at once
     rows = concat_ranges(starts, lengths)
