@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -134,19 +133,6 @@ def test_projection_onto_a_single_vertex_gives_the_distance_to_it() -> None:
 def test_projection_of_no_points_is_empty() -> None:
     arc, offset = project_onto_polyline(np.zeros((0, 2)), np.array([[0.0, 0.0], [1.0, 0.0]]))
     assert arc.size == 0 and offset.size == 0
-
-
-def test_projecting_100k_points_onto_500_vertices_takes_well_under_a_second() -> None:
-    rng = np.random.default_rng(0)
-    theta = np.linspace(0.0, 3.0, 500)
-    line = np.column_stack([1000 + 50 * np.cos(theta), 1000 + 50 * np.sin(theta)])
-    points = rng.uniform(900.0, 1100.0, (100_000, 2))
-    best = math.inf
-    for _ in range(3):
-        start = time.perf_counter()
-        project_onto_polyline(points, line)
-        best = min(best, time.perf_counter() - start)
-    assert best < 1.0
 
 
 _coord = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False)

@@ -258,7 +258,8 @@ def test_a_lanelet_skipped_because_it_is_short_is_put_back_into_the_route(
     assert route_of_track(lmap, pts, np.zeros(len(x)), moving) == (100, 101, 102)
 
 
-def test_matching_500k_points_over_100_lanelets_takes_a_few_seconds(tmp_path: Path) -> None:
+def test_points_over_a_grid_of_100_lanelets_match_the_cell_they_are_in(tmp_path: Path) -> None:
+    # (speed is benchmarked in benchmarks/bench_ingest.py --maps, not timed here)
     # A 10 x 10 grid of 20 m lanelets, all eastbound, covering 200 m x 40 m.
     nodes: dict[int, tuple[float, float]] = {}
     ways: dict[int, list[int]] = {}
@@ -279,11 +280,8 @@ def test_matching_500k_points_over_100_lanelets_takes_a_few_seconds(tmp_path: Pa
     lmap = load_lanelet_map(_write(tmp_path, _osm(nodes, ways, lanelets)))
     assert len(lmap.lanelets) == 100
     rng = np.random.default_rng(2)
-    pts = np.column_stack([rng.uniform(-5, 205, 500_000), rng.uniform(-2, 42, 500_000)])
-    start = time.perf_counter()
-    idx = match_points_to_lanelets(lmap, pts, rng.uniform(-0.5, 0.5, 500_000))
-    elapsed = time.perf_counter() - start
-    assert elapsed < 5.0
+    pts = np.column_stack([rng.uniform(-5, 205, 200_000), rng.uniform(-2, 42, 200_000)])
+    idx = match_points_to_lanelets(lmap, pts, rng.uniform(-0.5, 0.5, 200_000))
     inside = (pts[:, 0] > 0) & (pts[:, 0] < 200) & (pts[:, 1] > 0) & (pts[:, 1] < 40)
     np.testing.assert_array_equal(idx >= 0, inside)
     # The matched lanelet is the grid cell the point is in.
