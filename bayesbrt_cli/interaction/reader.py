@@ -223,8 +223,9 @@ def _stream_columns(
 
     Streaming keeps Arrow's memory at a few blocks and writes each value once, where a
     whole-file Arrow table converted to numpy held and touched every value twice (on 5 M rows
-    1 GB instead of 0.6 GB, and fresh pages are what this machine pays most for). ``None``
-    when a numeric field is empty (the line-by-line path names it)."""
+    1.05 GiB resident at the end of the parse instead of 0.72; fresh pages are what this
+    project's virtual machines pay most for). ``None`` when a numeric field is empty (the
+    line-by-line path names it)."""
     numeric = [n for n in convert.include_columns if n != "agent_type"]
     dtypes = {n: np.dtype(np.int64 if types[n] == pa.int64() else np.float64) for n in numeric}
     out = {n: np.empty(0, dtypes[n]) for n in numeric}
