@@ -7,13 +7,17 @@ angles are radians, counter-clockwise from +x. Arrays of points have shape ``(N,
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "concat_ranges",
+    "map_on_threads",
     "first_min_per_run",
     "project_onto_candidates",
     "polyline_arc_length",
@@ -291,6 +295,20 @@ def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64] | float:
 _BLOCK_SEGMENTS = 8
 #: Points per pass of :func:`project_onto_polylines` (bounds its temporaries).
 _POINTS_PER_PASS = 65_536
+
+
+_T = TypeVar("_T")
+_R = TypeVar("_R")
+
+
+def map_on_threads(fn: Callable[[_T], _R], items: Sequence[_T], n_threads: int = 1) -> list[_R]:
+    """``[fn(item) for item in items]``, on ``n_threads`` threads when there is more than one
+    item: for passes over disjoint parts of large arrays, whose big numpy steps release the
+    GIL. Results in the order of ``items``; an exception propagates."""
+    if n_threads > 1 and len(items) > 1:
+        with ThreadPoolExecutor(max_workers=n_threads) as pool:
+            return list(pool.map(fn, items))
+    return [fn(item) for item in items]
 
 
 def concat_ranges(starts: ArrayLike, lengths: ArrayLike) -> NDArray[np.int64]:

@@ -36,7 +36,11 @@ from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, UsageError
 from bayesbrt_cli.files import sha256_file, temporary_name, write_atomic
 from bayesbrt_cli.interaction import kinematics as kin
-from bayesbrt_cli.interaction.geometry import PolylineGrid, project_onto_polylines
+from bayesbrt_cli.interaction.geometry import (
+    PolylineGrid,
+    map_on_threads,
+    project_onto_polylines,
+)
 from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
@@ -520,14 +524,10 @@ def _reference_paths(
                 np.stack([x[at], y[at]], axis=1), line_of[part], route_lines, route_grids
             )
 
-        pool = _executor(threads, 2)  # each pass writes rows of its own
-        passes = [
-            pool.submit(project, slice(a, a + _PROJECTED_ROWS_PER_PASS))
-            for a in range(0, target.shape[0], _PROJECTED_ROWS_PER_PASS)
-        ]
-        pool.shutdown(wait=True)
-        for done in passes:
-            done.result()
+        passes = range(0, target.shape[0], _PROJECTED_ROWS_PER_PASS)
+        map_on_threads(  # each pass writes rows of its own
+            lambda a: project(slice(a, a + _PROJECTED_ROWS_PER_PASS)), passes, 2 if threads else 1
+        )
     fallback = np.array([line is None for line in lines], dtype=bool)
     fb = np.flatnonzero(fallback)
     # the smoothed recorded path of every fallback track, a bounded number of rows at a time
@@ -887,28 +887,26 @@ def _frames_table(
 # ---------------------------------------------------------------------------------------
 
 
-def _part_key(
-    path: Path, map_path: Path | None, config_hash: str, map_digest: str | None = None
-) -> str:
-    """The cache key of one file's part; ``map_digest``: the map's SHA-256 if known."""
+def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
+    """The cache key of one file's part (its map hashed once per process)."""
     h = hashlib.sha256()
     h.update(sha256_file(path).encode())
     h.update(path.name.encode())
     if map_path is not None:
-        h.update((map_digest or sha256_file(map_path)).encode())
+        h.update(_file_digest(map_path, map_path.stat().st_mtime_ns).encode())
     h.update(config_hash.encode())
     h.update(SCHEMA_VERSION.encode())
     return h.hexdigest()[:24]
 
 
 def _part_keys(files: list[Path], map_paths: list[Path | None], config_hash: str) -> list[str]:
-    """:func:`_part_key` of every file, each map hashed once, the files hashed by two
-    threads (hashlib releases the GIL on large blocks: the hashing is ahead of all work)."""
-    digests = {m: sha256_file(m) for m in set(map_paths) if m is not None}
+    """:func:`_part_key` of every file, each map hashed once (before the threads), the files
+    hashed by two threads (hashlib releases the GIL on large blocks: the hashing is ahead
+    of all work)."""
+    for m in set(map_paths) - {None}:
+        _file_digest(m, m.stat().st_mtime_ns)
     with ThreadPoolExecutor(max_workers=2) as pool:
-        return list(
-            pool.map(lambda f, m: _part_key(f, m, config_hash, digests.get(m)), files, map_paths)
-        )
+        return list(pool.map(lambda f, m: _part_key(f, m, config_hash), files, map_paths))
 
 
 def _metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
@@ -1108,8 +1106,7 @@ def _run_one(
     key = None
     if part_dir is None:
         pool = _executor(threads, 1)
-        digest = None if map_path is None else _file_digest(map_path, map_path.stat().st_mtime_ns)
-        key = pool.submit(_part_key, path, map_path, cfg.section_hash("vehicle", "ingest"), digest)
+        key = pool.submit(_part_key, path, map_path, cfg.section_hash("vehicle", "ingest"))
         pool.shutdown(wait=False)
     outcome = process_file(path, cfg, map_path, threads)
     if key is not None:
@@ -1119,7 +1116,8 @@ def _run_one(
 
 @lru_cache(maxsize=16)
 def _file_digest(path: Path, mtime_ns: int) -> str:
-    """A map's SHA-256, once per process (a worker keys many recordings of a scenario)."""
+    """A map's SHA-256, once per run and process (a worker keys many recordings of a
+    scenario; :func:`ingest` empties the cache at its start)."""
     del mtime_ns  # part of the cache key only
     return sha256_file(path)
 
@@ -1143,6 +1141,7 @@ def ingest(
     from tqdm.auto import tqdm
 
     t0 = time.perf_counter()
+    _file_digest.cache_clear()  # maps are hashed once per run, not trusted from a run before
     files = discover_inputs(paths)
     maps = Path(maps_dir) if maps_dir is not None else None
     if maps is not None and not maps.is_dir():

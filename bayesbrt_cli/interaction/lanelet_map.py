@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import weakref
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cache, cached_property
 from pathlib import Path
@@ -34,6 +33,7 @@ from bayesbrt_cli.interaction.geometry import (
     PreparedPolylines,
     concat_ranges,
     first_min_per_run,
+    map_on_threads,
     points_in_polygon,
     polygon_signed_area,
     polyline_arc_length,
@@ -938,12 +938,7 @@ def _match(
     passes = [
         slice(lo, lo + _MATCH_POINTS_PER_PASS) for lo in range(0, len(pts), _MATCH_POINTS_PER_PASS)
     ]
-    if n_threads > 1 and len(passes) > 1:  # numpy releases the GIL in each pass's big steps
-        with ThreadPoolExecutor(max_workers=n_threads) as pool:
-            list(pool.map(match_pass, passes))
-    else:
-        for sl in passes:
-            match_pass(sl)
+    map_on_threads(match_pass, passes, n_threads)
     return best, best_diff
 
 

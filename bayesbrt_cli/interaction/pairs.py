@@ -19,11 +19,11 @@ A run of n frames lasts n frame periods (a 40-frame case of the prediction split
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from bayesbrt_cli.interaction.geometry import map_on_threads
 from bayesbrt_cli.interaction.kinematics import concat_ranges, wrap_angle
 
 __all__ = [
@@ -280,11 +280,7 @@ def find_interactions(
             )
         return pieces
 
-    if n_threads > 1 and len(chunks) > 1:  # numpy releases the GIL in each chunk's big steps
-        with ThreadPoolExecutor(max_workers=n_threads) as pool:
-            per_chunk = list(pool.map(windows_of, chunks))
-    else:
-        per_chunk = [windows_of(sel) for sel in chunks]
+    per_chunk = map_on_threads(windows_of, chunks, n_threads)
     pieces = [piece for chunk in per_chunk for piece in chunk]
     if not pieces:
         return _empty_windows()

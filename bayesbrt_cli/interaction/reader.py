@@ -208,16 +208,13 @@ def _fast_parse(
         quoted_strings_can_be_null=False,
     )
     try:
-        return _stream_columns(path, read_options, convert, types)
+        return _stream_columns(path, read_options, convert)
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         return _fast_parse(path, read_options, names, int_ids=False) if int_ids else None
 
 
 def _stream_columns(
-    path: Path,
-    read_options: pacsv.ReadOptions,
-    convert: pacsv.ConvertOptions,
-    types: dict[str, pa.DataType],
+    path: Path, read_options: pacsv.ReadOptions, convert: pacsv.ConvertOptions
 ) -> dict[str, np.ndarray] | None:
     """The file's columns as numpy arrays, parsed block by block straight into them.
 
@@ -227,8 +224,7 @@ def _stream_columns(
     project's virtual machines pay most for). ``None`` when a numeric field is empty (the
     line-by-line path names it)."""
     numeric = [n for n in convert.include_columns if n != "agent_type"]
-    dtypes = {n: np.dtype(np.int64 if types[n] == pa.int64() else np.float64) for n in numeric}
-    out = {n: np.empty(0, dtypes[n]) for n in numeric}
+    out = {n: np.empty(0, convert.column_types[n].to_pandas_dtype()) for n in numeric}
     kind_codes = np.empty(0, np.int32)
     kinds: dict[str, int] = {}  # agent_type string -> code, over all blocks
     size = path.stat().st_size
