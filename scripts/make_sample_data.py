@@ -23,7 +23,16 @@ beta (zero on straight roads, up to about 0.09 rad on the roundabout's circle).
 The output is deterministic: a seeded numpy Generator draws the car sizes and speed
 jitter, the simulation uses Python floats and ``math`` only, and every number is written
 with fixed formatting (3 decimals in the CSVs, trailing zeros dropped like the real
-files; 13 decimals of a degree in the maps).
+files; 13 decimals of a degree in the maps). The same bytes come out on every platform:
+
+* the maps' latitudes and longitudes are a cubic polynomial of the local metres whose
+  coefficients are written below as exact decimal doubles (``--fit-projection`` refits
+  them to pyproj's inverse UTM and prints them), evaluated with ``+`` and ``*`` only,
+  which IEEE 754 rounds identically everywhere: no PROJ version or libm enters;
+* every printed CSV value is checked to lie at least ``ROUNDING_MARGIN`` of its last
+  decimal away from a rounding boundary, so that a platform whose ``math`` functions
+  differ in the last bits (about 1e-13 m here) prints the same digits; the script stops
+  with a message where a value comes closer.
 
 Run ``python scripts/make_sample_data.py [--out data/sample]``.
 """
@@ -38,7 +47,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pyproj
 
 REPO = Path(__file__).resolve().parents[1]
 HEADER = "track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width"
@@ -59,8 +67,27 @@ SPEED_GAIN = 0.6  # 1/s, free-road speed tracking
 MERGE_GAP_GAIN, MERGE_SPEED_GAIN = 0.25, 0.6  # 1/s^2, 1/s: falling in behind at a merge
 
 NODE_SPACING = 2.5  # m between map nodes along a border
-UTM = pyproj.Proj(proj="utm", zone=31, ellps="WGS84")
-UTM_ORIGIN = UTM(0.0, 0.0)  # the dataset's maps are in UTM minus the projected (0, 0)
+
+# The dataset's maps are in UTM (zone 31, WGS84) minus the projected (0, 0). The inverse
+# projection of the local square LONLAT_CENTRE_M +- LONLAT_HALF_WIDTH_M (both axes), as
+# (i, j, lon_deg, lat_deg) coefficients of u^i v^j with u = (x - centre) / half width,
+# v likewise; fitted to pyproj's inverse UTM, whose own forward projection of it lies within
+# 1.7e-10 m of the local point (`--fit-projection` prints the fit and its error).
+LONLAT_CENTRE_M, LONLAT_HALF_WIDTH_M = 1000.0, 250.0
+LONLAT_POLYNOMIAL = (
+    (0, 0, 0.008974348527057165, 0.009034905599133912),
+    (0, 1, -1.8486206654868714e-08, 0.002258726399357063),
+    (0, 2, -2.3107759280639515e-09, -1.5990203952598314e-13),
+    (0, 3, -5.759825651210263e-17, -1.332688922413015e-14),
+    (1, 0, 0.002243605654813949, 1.8610794176908708e-08),
+    (1, 1, 1.3816310183608737e-11, 4.652698615385685e-09),
+    (1, 2, 1.727073833337993e-12, 2.5839503005548732e-17),
+    (2, 0, 2.310775998896577e-09, -6.9547108957207504e-12),
+    (2, 1, 5.033408334056173e-17, -1.7386800726778222e-12),
+    (3, 0, -5.756478735543343e-13, -2.429153006262997e-17),
+)
+# a printed value must lie this share of its last decimal away from a rounding boundary
+ROUNDING_MARGIN = 1e-6
 
 
 # ---------------------------------------------------------------------------- geometry
@@ -264,13 +291,12 @@ class MapBuilder:
     def to_osm(self, reversed_ways: set[int]) -> str:
         """The map as lanelet2 OSM XML; the ways in reversed_ways are written backwards
         (as many real maps store some bounds against the lanelet's direction)."""
-        xy = np.array(self.nodes)
-        lon, lat = UTM(xy[:, 0] + UTM_ORIGIN[0], xy[:, 1] + UTM_ORIGIN[1], inverse=True)
         out = ['<?xml version="1.0"?>', '<osm version="0.6" generator="lanelet2">']
-        for i in range(len(self.nodes)):
+        for i, (x, y) in enumerate(self.nodes):
+            lon, lat = local_to_lonlat(float(x), float(y))
             out.append(
                 f'  <node id="{1000 + i}" visible="true" version="1" '
-                f'lat="{lat[i]:.13f}" lon="{lon[i]:.13f}" />'
+                f'lat="{lat:.13f}" lon="{lon:.13f}" />'
             )
         for w, (nodes, subtype) in enumerate(self.ways):
             out.append(f'  <way id="{10000 + w}" visible="true" version="1">')
@@ -619,9 +645,54 @@ def simulate(specs: Sequence[CarSpec], n_frames: int) -> list[Car]:
 # ---------------------------------------------------------------------------- output
 
 
+def local_to_lonlat(x: float, y: float) -> tuple[float, float]:
+    """(lon, lat) in degrees of the local point (x, y) m: LONLAT_POLYNOMIAL evaluated with
+    ``+`` and ``*`` of Python floats in a fixed order (no ``**``, which calls libm's pow),
+    so that every platform computes the same doubles."""
+    u = (x - LONLAT_CENTRE_M) / LONLAT_HALF_WIDTH_M
+    v = (y - LONLAT_CENTRE_M) / LONLAT_HALF_WIDTH_M
+    if not (-1.0 <= u <= 1.0 and -1.0 <= v <= 1.0):
+        raise SystemExit(f"map node ({x}, {y}) m is outside the fitted square of the projection")
+    u_pow, v_pow = [1.0, u, u * u, u * u * u], [1.0, v, v * v, v * v * v]
+    lon = lat = 0.0
+    for i, j, c_lon, c_lat in LONLAT_POLYNOMIAL:
+        lon += c_lon * (u_pow[i] * v_pow[j])
+        lat += c_lat * (u_pow[i] * v_pow[j])
+    return lon, lat
+
+
+def fit_projection() -> str:
+    """Refit LONLAT_POLYNOMIAL to pyproj's inverse UTM; returns its text and its error."""
+    import pyproj
+
+    utm = pyproj.Proj(proj="utm", zone=31, ellps="WGS84")
+    x0, y0 = utm(0.0, 0.0)
+    terms = [(i, j) for i in range(4) for j in range(4 - i)]
+    grid = np.linspace(-1.0, 1.0, 81)
+    u, v = (a.ravel() for a in np.meshgrid(grid, grid))
+    c, h = LONLAT_CENTRE_M, LONLAT_HALF_WIDTH_M
+    lon, lat = utm(c + h * u + x0, c + h * v + y0, inverse=True)
+    design = np.stack([u**i * v**j for i, j in terms], axis=1)
+    c_lon = np.linalg.lstsq(design, lon, rcond=None)[0]
+    c_lat = np.linalg.lstsq(design, lat, rcond=None)[0]
+    fit_lon, fit_lat = design @ c_lon, design @ c_lat
+    back_x, back_y = utm(fit_lon, fit_lat)
+    err = max(np.abs(back_x - x0 - (c + h * u)).max(), np.abs(back_y - y0 - (c + h * v)).max())
+    rows = "".join(
+        f"    ({i}, {j}, {float(a)!r}, {float(b)!r}),\n"
+        for (i, j), a, b in zip(terms, c_lon, c_lat, strict=True)
+    )
+    return f"LONLAT_POLYNOMIAL = (\n{rows})\n# forward projection of the fit: within {err:.2g} m"
+
+
 def fmt(value: float, decimals: int = 3) -> str:
     """Fixed-point with `decimals` decimals, trailing zeros dropped as in the real
-    files ("1039", "4.6", "0"), never "-0"."""
+    files ("1039", "4.6", "0"), never "-0". Stops where the value lies within
+    ROUNDING_MARGIN of its last decimal from a rounding boundary (see the module's
+    docstring): there, bits below the maths' precision would decide the digits."""
+    scaled = abs(value) * 10**decimals
+    if abs(scaled - math.floor(scaled) - 0.5) < ROUNDING_MARGIN and scaled > ROUNDING_MARGIN:
+        raise SystemExit(f"{value!r} lies on a rounding boundary of {decimals} decimals")
     text = f"{value:.{decimals}f}".rstrip("0").rstrip(".")
     return "0" if text in ("-0", "") else text
 
@@ -991,7 +1062,15 @@ def build(out: Path) -> None:
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=REPO / "data" / "sample")
+    parser.add_argument(
+        "--fit-projection",
+        action="store_true",
+        help="Print LONLAT_POLYNOMIAL refitted to pyproj's inverse UTM, and exit.",
+    )
     args = parser.parse_args(argv)
+    if args.fit_projection:
+        print(fit_projection())
+        return
     build(args.out)
     print(f"wrote sample data under {args.out}")
 

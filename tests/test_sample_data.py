@@ -7,6 +7,7 @@ with the package's own readers, so that it checks the data rather than the reade
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import subprocess
 import sys
@@ -153,7 +154,14 @@ def length(polyline: np.ndarray) -> float:
 
 
 def test_regenerating_the_sample_gives_the_committed_bytes(tmp_path: Path) -> None:
-    subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path)], check=True)
+    # pyproj is blocked: the bytes must not depend on a PROJ version (the maps' lat/lon come
+    # from the script's own polynomial, evaluated with IEEE + and * only)
+    block_pyproj = (
+        "import runpy, sys; sys.modules['pyproj'] = None; "
+        f"sys.argv = [{str(SCRIPT)!r}, '--out', {str(tmp_path)!r}]; "
+        f"runpy.run_path({str(SCRIPT)!r}, run_name='__main__')"
+    )
+    subprocess.run([sys.executable, "-c", block_pyproj], check=True)
     written = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     assert [str(p) for p in written] == sorted(
         [
@@ -369,3 +377,25 @@ def test_the_roundabout_has_one_car_that_stops_to_yield_and_one_that_enters_ahea
     assert (np.diff(cars[4].speed) / DT).min() < -2.0
     assert cars[4].speed.min() < 0.6 * cars[4].speed.max()
     assert cars[5].speed.min() > 4.0, "enters without stopping"
+
+
+def test_the_map_projection_polynomial_matches_pyproj_inverse_utm() -> None:
+    """The generator's lat/lon polynomial is the inverse of the UTM projection the readers
+    use: projected forward again, every point of its square lands within 1e-8 m (the maps'
+    13 decimals of a degree resolve 1.1e-8 m)."""
+    spec = importlib.util.spec_from_file_location("make_sample_data", SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = script  # its dataclasses look their module up there
+    try:
+        spec.loader.exec_module(script)
+    finally:
+        del sys.modules[spec.name]
+    c, h = script.LONLAT_CENTRE_M, script.LONLAT_HALF_WIDTH_M
+    grid = np.linspace(c - h, c + h, 23)
+    xs, ys = (a.ravel() for a in np.meshgrid(grid, grid))
+    lon, lat = np.array(
+        [script.local_to_lonlat(float(x), float(y)) for x, y in zip(xs, ys, strict=True)]
+    ).T
+    x, y = PROJ(lon, lat)
+    assert np.abs(x - ORIGIN[0] - xs).max() < 1e-8
+    assert np.abs(y - ORIGIN[1] - ys).max() < 1e-8
