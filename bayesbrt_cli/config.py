@@ -74,6 +74,21 @@ class IngestConfig:
     path_conflict_distance_m: float = 1.5  # two paths "meet" where centres pass within this
     path_parallel_angle_rad: float = math.radians(30.0)  # same direction if within this
     path_shared_length_m: float = 8.0  # following/merging need a shared stretch this long
+    # Physical bounds of a row (reader): rows outside are rejected and counted. Generous
+    # against the real recordings (FACTS.md; 11 files of interaction/ and interaction_dev/):
+    # |x|, |y| <= 1100 m, within 91 m of the file's median position, speeds <= 19.3 m/s,
+    # length 3.3-12.2 m, width 1.48-2.6 m, psi in [-pi, pi], steps <= 1.93 m per frame.
+    max_abs_position_m: float = 1.0e7  # |x|, |y| in any metric map frame (UTM northing < 1e7)
+    max_offset_from_median_m: float = 10_000.0  # |x - median x|, |y - median y|: one site
+    max_speed_mps: float = 100.0  # hypot(vx, vy): 360 km/h, beyond any road vehicle
+    min_length_m: float = 1.0
+    max_length_m: float = 30.0  # articulated buses and trucks are below 25 m
+    min_width_m: float = 0.5
+    max_width_m: float = 5.0  # road vehicles are at most 2.6 m wide (wide loads < 5 m)
+    max_abs_heading_rad: float = 4 * math.pi  # wrapped [-pi, pi] or [0, 2 pi), one unwrapped lap
+    # a track is cut where it moves farther between consecutive frames than
+    # max_speed_mps * frame_period_s + this (annotation noise): 12 m at the defaults
+    position_jump_slack_m: float = 2.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -103,6 +118,16 @@ class IngestConfig:
             self.smoothing_window_frames > self.smoothing_polyorder,
             f"ingest.smoothing_window_s={self.smoothing_window_s!r} gives {self.smoothing_window_frames} frames, "
             f"not more than the polynomial order {self.smoothing_polyorder}",
+        )
+        for low, high in (("min_length_m", "max_length_m"), ("min_width_m", "max_width_m")):
+            _require(
+                getattr(self, low) < getattr(self, high),
+                f"ingest.{low}={getattr(self, low)!r} must be below ingest.{high}="
+                f"{getattr(self, high)!r}",
+            )
+        _require(  # recordings write psi wrapped to [-pi, pi]: a smaller bound rejects them
+            self.max_abs_heading_rad >= math.pi,
+            f"ingest.max_abs_heading_rad must be >= pi, got {self.max_abs_heading_rad!r}",
         )
 
     @property

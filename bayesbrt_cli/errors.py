@@ -5,16 +5,20 @@ Exit codes (documented in the README):
 * 0 - success (something usable was produced; rejected parts are counted in the report)
 * 1 - nothing usable: every input was rejected, or a stage found no work it could do
 * 2 - usage error: bad option, missing path, invalid config file
+* 3 - an output could not be written (a full disk, no permission); what was complete
+  before is kept
 * 130 - interrupted (finished parts are kept; a rerun resumes)
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 EXIT_OK = 0
 EXIT_NOTHING_USABLE = 1
 EXIT_USAGE = 2
+EXIT_OUTPUT = 3
 
 
 class BayesbrtError(Exception):
@@ -59,3 +63,14 @@ class NothingUsableError(BayesbrtError):
     """Every input was rejected; the report says why."""
 
     exit_code = EXIT_NOTHING_USABLE
+
+
+class OutputError(BayesbrtError):
+    """An output file could not be written (a full disk, no permission): names the file;
+    the previous complete output is left as it was."""
+
+    exit_code = EXIT_OUTPUT
+
+    def __init__(self, path: str | Path, problem: str) -> None:
+        self.path, self.problem = str(path), problem
+        super().__init__(f"{path}: cannot write ({problem})")

@@ -1,13 +1,56 @@
-"""File helpers shared by the stages: checksums and atomic writes (no numerics)."""
+"""File helpers shared by the stages (no numerics): checksums, atomic writes, and output
+folders published as whole generations.
+
+A stage whose output is a *set* of files (ingest: interactions, frames, paths, report)
+writes the set into a staging folder and publishes it with one atomic rename of a
+symbolic link::
+
+    OUT/_generations/<id>/...        one complete set per generation
+    OUT/current -> _generations/<id> the one switch (os.replace of a symlink)
+    OUT/<name>  -> current/<name>    fixed links, so OUT/interactions.parquet just works
+
+so that a reader of ``OUT`` sees either the old complete set or the new complete set at
+every moment: an interrupted, failed or killed run leaves the old set as it was. A
+reader that opens several tables resolves ``current`` once (:func:`current_generation`)
+and reads them all from that generation. The previous generation is kept beside the
+current one, so that a reader which resolved it just before a switch can finish.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import hashlib
 import os
-from collections.abc import Callable
+import re
+import secrets
+import shutil
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["sha256_file", "temporary_name", "write_atomic"]
+from bayesbrt_cli.errors import OutputError, UsageError
+
+__all__ = [
+    "CURRENT_LINK",
+    "GENERATIONS_FOLDER",
+    "current_generation",
+    "folder_lock",
+    "link_or_copy",
+    "publish_generation",
+    "remove_leftovers",
+    "sha256_file",
+    "stage_generation",
+    "temporary_name",
+    "write_atomic",
+]
+
+GENERATIONS_FOLDER = "_generations"
+CURRENT_LINK = "current"
+STAGING_PREFIX = ".staging-"
+LOCK_FILE = ".lock"
+# temporary names this package writes (see temporary_name): ".<name>.tmp-<pid>"
+_TEMPORARY = re.compile(r"^\..+\.tmp-\d+$")
 
 
 def sha256_file(path: Path) -> str:
@@ -24,9 +67,268 @@ def temporary_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
 
+def is_temporary_name(name: str) -> bool:
+    """Whether ``name`` is one of :func:`temporary_name`'s."""
+    return bool(_TEMPORARY.match(name))
+
+
 def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
     """Call ``write(tmp)`` on a temporary sibling, then rename it to ``path``: readers see
-    the old file or the whole new one, never a half-written one."""
+    the old file or the whole new one, never a half-written one. A failed write (a full
+    disk, no permission) removes the temporary file, leaves ``path`` as it was and raises
+    :class:`OutputError` naming ``path``."""
+    path = Path(path)
     tmp = temporary_name(path)
-    write(tmp)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise OutputError(path, describe_os_error(err)) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def describe_os_error(err: OSError) -> str:
+    """What went wrong in words, without the (often missing or temporary) file name."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "no space left on the device"
+    if err.errno == errno.EFBIG:
+        return "file too large for the file system or the process's limit"
+    if err.strerror:
+        return err.strerror
+    text = str(err)
+    if re.fullmatch(r"\d+ requested and \d+ written", text):  # numpy's short write
+        return f"the device accepted only part of the data ({text}): is the disk full?"
+    return text or type(err).__name__
+
+
+def link_or_copy(source: Path, target: Path) -> None:
+    """A hard link of ``source`` at ``target`` (no copy of the data); a copy where the file
+    system has no hard links."""
+    try:
+        os.link(source, target)
+    except OSError as err:
+        if err.errno not in (errno.EPERM, errno.EXDEV, errno.EMLINK, errno.ENOTSUP):
+            raise
+        shutil.copy2(source, target)
+
+
+# ---------------------------------------------------------------------------------------
+# generations
+# ---------------------------------------------------------------------------------------
+
+
+# what marks a folder as the output of each stage (the stage's own resumable cache)
+STAGE_MARKERS = {"ingest": "_parts", "replay": "shards", "build-bank": "entries"}
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path, stage: str) -> Iterator[None]:
+    """Hold an exclusive lock on ``folder`` (its ``.lock`` file) while ``stage`` writes into
+    it. Refused with :class:`UsageError`, before anything is written: a second writer
+    (instead of interleaving its files), and a folder that is another stage's output (its
+    ``.lock`` names that stage, or it holds another stage's marker of STAGE_MARKERS), whose
+    files this stage would otherwise shadow or replace. Where the platform has no
+    ``fcntl`` the folder is not locked, but still checked."""
+    folder = Path(folder)
+    others = [
+        s for s, marker in STAGE_MARKERS.items() if s != stage and (folder / marker).exists()
+    ]
+    if others:
+        raise UsageError(
+            f"{folder}: this is the output folder of `bayesbrt {others[0]}`; "
+            f"give {stage} a folder of its own"
+        )
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{folder}: the output must be a folder, and this is a file")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(folder, describe_os_error(err)) from None
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        yield
+        return
+    with (folder / LOCK_FILE).open("a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise UsageError(
+                f"{folder}: another {stage} is writing into this folder; wait for it to finish"
+            ) from None
+        try:
+            handle.seek(0)
+            owner = handle.read().strip()
+            if owner and owner != stage:
+                raise UsageError(
+                    f"{folder}: this is the output folder of `bayesbrt {owner}`; "
+                    f"give {stage} a folder of its own"
+                )
+            if not owner:
+                handle.write(stage + "\n")
+                handle.flush()
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def current_generation(folder: Path) -> Path | None:
+    """The folder of ``folder``'s current generation, resolved once; ``None`` where the
+    folder holds no published generation (an older layout or none at all)."""
+    link = Path(folder) / CURRENT_LINK
+    if not link.is_symlink():
+        return None
+    target = link.resolve()
+    return target if target.is_dir() else None
+
+
+def stage_generation(folder: Path) -> Path:
+    """A new, empty staging folder for the next generation of ``folder``."""
+    root = Path(folder) / GENERATIONS_FOLDER
+    root.mkdir(parents=True, exist_ok=True)
+    staged = root / f"{STAGING_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
+    staged.mkdir()
+    return staged
+
+
+def publish_generation(
+    folder: Path,
+    staged: Path,
+    names: tuple[str, ...],
+    owned: Callable[[str], bool],
+    keep: int = 2,
+) -> Path:
+    """Make the complete set in ``staged`` the current generation of ``folder``.
+
+    Renames ``staged`` to a new generation id, switches ``current`` to it in one atomic
+    rename, makes every name of ``names`` a fixed link ``folder/name -> current/name`` and
+    removes all but the newest ``keep`` generations. Files this package did not write are
+    never deleted: ``owned(name)`` says which entries of a published folder (such as
+    ``frames.parquet/``) are the stage's own; any other entry found there (a user's notes)
+    is carried into the new generation as a hard link before the switch, and an old
+    generation keeps whatever it holds that was not carried. An older layout's real file
+    or folder under one of ``names`` is replaced the same way. Returns the published
+    generation's folder."""
+    folder = Path(folder)
+    root = folder / GENERATIONS_FOLDER
+    gen_id = f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}-{secrets.token_hex(3)}"
+    published = root / gen_id
+    try:
+        for name in names:
+            _carry_foreign(folder / name, staged / name, owned)
+        os.replace(staged, published)
+        link = folder / CURRENT_LINK
+        tmp_link = temporary_name(link)
+        with contextlib.suppress(FileNotFoundError):
+            tmp_link.unlink()
+        os.symlink(Path(GENERATIONS_FOLDER) / gen_id, tmp_link)
+        aside = None
+        if link.exists() and not link.is_symlink():  # a copy (copytree follows links)
+            aside = link.with_name(f"{CURRENT_LINK}.before-{gen_id}")
+            os.replace(link, aside)
+        os.replace(tmp_link, link)  # the switch
+        if aside is not None:
+            _remove_owned(aside, published, owned)
+        for name in names:
+            _fixed_link(folder / name, Path(CURRENT_LINK) / name, published / name, owned)
+    except OSError as err:
+        raise OutputError(folder, f"publishing the new outputs: {describe_os_error(err)}") from None
+    generations = sorted(
+        (p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")),
+        key=lambda p: p.name,
+    )
+    older = [p for p in generations if p.name != gen_id]
+    for old in older[: max(0, len(generations) - keep)]:
+        _remove_owned(old, published, owned)
+    return published
+
+
+def _carry_foreign(source: Path, target: Path, owned: Callable[[str], bool]) -> None:
+    """Hard-link the entries of the folder ``source`` that the stage does not own into the
+    staged folder ``target`` (where it has no entry of that name)."""
+    if not source.is_dir() or not target.is_dir():
+        return
+    for entry in source.iterdir():
+        if owned(entry.name) or is_temporary_name(entry.name):
+            continue
+        dest = target / entry.name
+        if dest.exists() or dest.is_symlink():
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.copytree(entry, dest, symlinks=True, copy_function=link_or_copy)
+        elif entry.is_symlink():
+            os.symlink(os.readlink(entry), dest)
+        else:
+            link_or_copy(entry, dest)
+
+
+def _remove_owned(path: Path, current: Path, owned: Callable[[str], bool]) -> None:
+    """Remove an old generation (or an older layout's folder): the stage's own files, and
+    other files only where the current generation holds the same file (carried there by
+    :func:`_carry_foreign`); empty folders go too, anything else stays."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+        return
+    for entry in list(path.iterdir()):
+        twin = current / entry.name
+        if entry.is_dir() and not entry.is_symlink():
+            if owned(entry.name) or twin.is_dir():
+                _remove_owned(entry, twin, owned)
+            continue
+        carried = twin.exists() and not entry.is_symlink() and os.path.samefile(entry, twin)
+        if owned(entry.name) or is_temporary_name(entry.name) or carried or entry.is_symlink():
+            with contextlib.suppress(OSError):
+                entry.unlink()
+    with contextlib.suppress(OSError):
+        path.rmdir()  # only when empty
+
+
+def _fixed_link(path: Path, target: Path, published: Path, owned: Callable[[str], bool]) -> None:
+    """``path`` becomes the symlink ``target``; an older layout's real file or folder there
+    is removed (its foreign entries were carried into ``published``)."""
+    if path.is_symlink():
+        if Path(os.readlink(path)) == target:
+            return
+        path.unlink()
+    elif path.exists():
+        _remove_owned(path, published, owned)
+        if path.exists():  # something of the user's that could not be carried: set aside
+            os.replace(path, path.with_name(f"{path.name}.before-{published.name}"))
+    tmp = temporary_name(path)
+    with contextlib.suppress(FileNotFoundError):
+        tmp.unlink()
+    os.symlink(target, tmp)
     os.replace(tmp, path)
+
+
+def remove_leftovers(folder: Path, subfolders: tuple[str, ...] = ()) -> int:
+    """Remove what an interrupted run of this package left in ``folder``: its temporary
+    files (``.<name>.tmp-<pid>``, also one level down in each of ``subfolders``) and
+    unpublished staging folders. Only names this package writes are touched. Call it
+    while holding :func:`folder_lock`. Returns how many were removed."""
+    folder = Path(folder)
+    removed = 0
+    places = [folder] + [
+        sub for name in subfolders if (folder / name).is_dir() for sub in (folder / name).iterdir()
+    ]
+    places += [folder / name for name in subfolders if (folder / name).is_dir()]
+    for place in places:
+        if not place.is_dir() or place.is_symlink():
+            continue
+        for f in place.iterdir():
+            if is_temporary_name(f.name) and (f.is_file() or f.is_symlink()):
+                with contextlib.suppress(OSError):
+                    f.unlink()
+                    removed += 1
+    root = folder / GENERATIONS_FOLDER
+    if root.is_dir():
+        for staged in root.iterdir():
+            if staged.name.startswith(STAGING_PREFIX) and staged.is_dir():
+                shutil.rmtree(staged, ignore_errors=True)
+                removed += 1
+    return removed

@@ -210,7 +210,7 @@ def fit_reward(
     from tqdm.auto import tqdm
 
     from bayesbrt_cli.monitors import cached_model, horizon_steps
-    from bayesbrt_cli.replay import load_interactions, read_interaction_data
+    from bayesbrt_cli.replay import ingest_generation, load_interactions, read_interaction_data
 
     t0 = time.perf_counter()
     if not (isinstance(holdout_fraction, float | int) and 0.0 < holdout_fraction < 1.0):
@@ -224,7 +224,8 @@ def fit_reward(
     if seed < 0:
         raise UsageError(f"--seed must be >= 0, got {seed}")
     folder, out_toml = Path(interactions_dir), Path(out_toml)
-    rows, paths = load_interactions(folder, cfg)
+    source = ingest_generation(folder)
+    rows, paths = load_interactions(source, cfg)
     if rows.empty:
         raise NothingUsableError(f"{folder}: no interactions to fit on")
     rows = _select(rows, limit)
@@ -232,7 +233,7 @@ def fit_reward(
 
     period = cfg.ingest.frame_period_s
     n_steps = horizon_steps(cfg, period)
-    data = read_interaction_data(folder, rows, paths)
+    data = read_interaction_data(source, rows, paths)
     windows: dict[bool, list] = {True: [], False: []}
     window_ids: dict[bool, list[str]] = {True: [], False: []}
     skipped: dict[str, str] = {}

@@ -20,8 +20,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import platform
+import re
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,8 +39,24 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.bank import Bank, load_bank
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
-from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.errors import (
+    BayesbrtError,
+    InputError,
+    NothingUsableError,
+    OutputError,
+    UsageError,
+)
+from bayesbrt_cli.files import (
+    current_generation,
+    describe_os_error,
+    folder_lock,
+    link_or_copy,
+    publish_generation,
+    remove_leftovers,
+    stage_generation,
+    write_atomic,
+)
+from bayesbrt_cli.processes import exit_with_parent
 from bayesbrt_cli.replay_format import (
     MONITORS,
     ORACLE_MONITOR,
@@ -316,6 +335,13 @@ def _differing(stored: dict, current: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def ingest_generation(folder: str | Path) -> Path:
+    """The folder to read an ingest output from: its current generation, resolved once so
+    that every table comes from the same complete set even while another ingest publishes
+    a new one (see :mod:`bayesbrt_cli.files`); the folder itself in the older layout."""
+    return current_generation(Path(folder)) or Path(folder)
+
+
 def load_interactions(folder: Path, cfg: Config) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The ingest outputs' interactions and reference paths; refuse another ingest config."""
     path = folder / "interactions.parquet"
@@ -433,9 +459,22 @@ def _write_parquet(path: Path, frame: pd.DataFrame, schema: pa.Schema, meta: dic
     write_atomic(path, lambda p: pq.write_table(table, p, compression="zstd"))
 
 
+# the published set (a generation of OUT: see bayesbrt_cli.files); steps/ holds a hard link
+# to every shard's steps file
+PUBLISHED_NAMES = ("manifest.json", "results.parquet", "skipped.parquet", "steps")
+_SHARD_FILE = re.compile(r"^\d{5}\.(steps|results|skipped)\.parquet$")  # under shards/
+_STEPS_FILE = re.compile(r"^\d{5}\.parquet$")  # under steps/
+
+
+def _owned(name: str) -> bool:
+    """Whether an entry of a published replay set is the stage's own."""
+    return name in PUBLISHED_NAMES or bool(_STEPS_FILE.match(name))
+
+
 def _shard_paths(out: Path, k: int) -> dict[str, Path]:
+    """A shard's cached files under ``OUT/shards/`` (the resumable part of a replay)."""
     return {
-        "steps": out / "steps" / f"{k:05d}.parquet",
+        "steps": out / "shards" / f"{k:05d}.steps.parquet",
         "results": out / "shards" / f"{k:05d}.results.parquet",
         "skipped": out / "shards" / f"{k:05d}.skipped.parquet",
     }
@@ -562,6 +601,12 @@ def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) ->
     return h.hexdigest()[:24]
 
 
+def _in_worker(fn, *args):
+    """Run ``fn(*args)`` in a loky worker that exits when this run's process dies."""
+    exit_with_parent()
+    return fn(*args)
+
+
 def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progress: bool):
     """Run the shard tasks; yields their summaries as they finish."""
     from joblib import Parallel, delayed, parallel_config
@@ -603,8 +648,9 @@ def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progr
                 yield fn(*args, **kwargs)
                 bar.update()
         else:
+            in_workers = [delayed(_in_worker)(fn, *args) for fn, args, _ in calls]
             with parallel_config(backend="loky", inner_max_num_threads=1):
-                for summary in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(calls):
+                for summary in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(in_workers):
                     bar.update()
                     yield summary
     finally:
@@ -637,8 +683,13 @@ def replay(
         raise UsageError(f"--n-jobs must be >= 1, got {n_jobs}")
     if limit is not None and limit < 1:
         raise UsageError(f"--limit must be >= 1, got {limit}")
+    if level is not None and not (
+        isinstance(level, int | float) and not isinstance(level, bool) and math.isfinite(level)
+    ):
+        raise UsageError(f"--level must be a finite number of metres, got {level!r}")
     interactions_dir, out = Path(interactions_dir), Path(out_dir)
-    rows, paths = load_interactions(interactions_dir, cfg)
+    source = ingest_generation(interactions_dir)
+    rows, paths = load_interactions(source, cfg)
     bank = load_bank(bank_dir, cfg)
     level_m = None if level is None else float(level)  # None: the calibrated level
     level = bank.level if level_m is None else _constant_level(level_m)
@@ -657,11 +708,50 @@ def replay(
         rows = rows.sort_values("interaction_id", kind="stable")
     if rows.empty:
         raise NothingUsableError(f"{interactions_dir}: no interactions to replay")
-    ids = rows["interaction_id"].tolist()
 
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "steps").mkdir(exist_ok=True)
+    with folder_lock(out, "replay"):
+        return _replay_locked(
+            out,
+            source=source,
+            rows=rows,
+            paths=paths,
+            bank=bank,
+            cfg=cfg,
+            monitors=monitors,
+            level=level,
+            level_m=level_m,
+            n_jobs=n_jobs,
+            backend=backend,
+            scheduler=scheduler,
+            progress=progress,
+            t0=t0,
+            interactions_dir=interactions_dir,
+        )
+
+
+def _replay_locked(
+    out: Path,
+    *,
+    source: Path,
+    rows: pd.DataFrame,
+    paths: pd.DataFrame,
+    bank: Bank,
+    cfg: Config,
+    monitors: tuple[str, ...],
+    level: Level,
+    level_m: float | None,
+    n_jobs: int,
+    backend: str,
+    scheduler: str | None,
+    progress: bool,
+    t0: float,
+    interactions_dir: Path,
+) -> ReplaySummary:
+    """:func:`replay` while it holds the output folder's lock: the shards (resumable), then
+    the combined tables published as one generation of ``out``."""
+    remove_leftovers(out, ("shards",))
     (out / "shards").mkdir(exist_ok=True)
+    ids = rows["interaction_id"].tolist()
     size = cfg.replay.interactions_per_shard
     cuts = [ids[i : i + size] for i in range(0, len(ids), size)]
     keys = [_run_key(cfg, bank, monitors, level, c) for c in cuts]
@@ -675,7 +765,7 @@ def replay(
     if todo:
         todo_ids = [i for k in todo for i in cuts[k]]
         data = read_interaction_data(
-            interactions_dir, rows[rows["interaction_id"].isin(set(todo_ids))], paths
+            source, rows[rows["interaction_id"].isin(set(todo_ids))], paths
         )
         by_id = {d.interaction_id: d for d in data}
         tasks = [
@@ -697,7 +787,6 @@ def replay(
         for _ in _parallel_map(tasks, n_jobs, backend, scheduler, progress):
             pass
 
-    # combine; stale shards of an earlier, larger selection are removed
     results = pd.concat(
         [pd.read_parquet(_shard_paths(out, k)["results"]) for k in range(len(cuts))],
         ignore_index=True,
@@ -706,14 +795,11 @@ def replay(
         [pd.read_parquet(_shard_paths(out, k)["skipped"]) for k in range(len(cuts))],
         ignore_index=True,
     )
+    # the shards of an earlier, larger selection go; only this stage's own shard files
     wanted = {p.name for k in range(len(cuts)) for p in _shard_paths(out, k).values()}
-    for sub in ("steps", "shards"):
-        for f in (out / sub).iterdir():
-            if f.name not in wanted:
-                f.unlink()
-    meta = _metadata("combined", cfg, bank.manifest["config_hash"])
-    _write_parquet(out / "results.parquet", results, RESULTS_SCHEMA, meta)
-    _write_parquet(out / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
+    for f in (out / "shards").iterdir():
+        if _SHARD_FILE.match(f.name) and f.name not in wanted:
+            f.unlink()
     violations = {m: int(results.loc[results["monitor"] == m, "violated"].sum()) for m in monitors}
     seconds = time.perf_counter() - t0
     manifest = {
@@ -742,13 +828,14 @@ def replay(
         "seconds": round(seconds, 2),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
     }
-    write_atomic(
-        out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n")
-    )
+    had_output = current_generation(out) is not None or (out / "results.parquet").exists()
+    if not results.empty or not had_output:
+        _publish(out, cfg, bank, cuts, results, skipped, manifest)
     if results.empty:
+        kept = "; the previous replay output is kept" if had_output else ""
         raise NothingUsableError(
             f"{interactions_dir}: none of {len(ids)} interaction(s) could be replayed "
-            f"({', '.join(f'{k}: {v}' for k, v in manifest['skipped_reasons'].items())})"
+            f"({', '.join(f'{k}: {v}' for k, v in manifest['skipped_reasons'].items())}){kept}"
         )
     return ReplaySummary(
         out=out,
@@ -761,3 +848,26 @@ def replay(
         violations=violations,
         seconds=seconds,
     )
+
+
+def _publish(out: Path, cfg: Config, bank: Bank, cuts, results, skipped, manifest: dict) -> None:
+    """Stage the combined tables, the manifest and links to the shards' steps files, then
+    publish them as the new generation of ``out`` in one switch."""
+    staged = stage_generation(out)
+    try:
+        (staged / "steps").mkdir()
+        for k in range(len(cuts)):
+            source = _shard_paths(out, k)["steps"]
+            try:
+                link_or_copy(source, staged / "steps" / f"{k:05d}.parquet")
+            except OSError as err:
+                raise OutputError(source, describe_os_error(err)) from None
+        meta = _metadata("combined", cfg, bank.manifest["config_hash"])
+        _write_parquet(staged / "results.parquet", results, RESULTS_SCHEMA, meta)
+        _write_parquet(staged / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
+        text = json.dumps(manifest, indent=2) + "\n"
+        write_atomic(staged / "manifest.json", lambda p: p.write_text(text))
+        publish_generation(out, staged, PUBLISHED_NAMES, _owned)
+    finally:
+        if staged.exists():  # not published: an error on the way
+            shutil.rmtree(staged, ignore_errors=True)

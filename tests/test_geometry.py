@@ -276,6 +276,7 @@ def test_wrap_angle_keeps_nan() -> None:
     assert math.isnan(wrap_angle(float("nan")))
 
 
+@settings(deadline=None)  # like the others here: no wall-clock limit on a busy CI host
 @given(st.floats(-1e4, 1e4, allow_nan=False))
 def test_wrapped_angles_lie_in_the_half_open_interval_and_point_the_same_way(a: float) -> None:
     w = wrap_angle(a)

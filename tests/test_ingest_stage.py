@@ -189,12 +189,9 @@ def test_a_worker_without_threads_writes_the_same_frame_files(
         out = tmp_path / str(threads)
         part_dir, report = stage._run_one(csv, Config(), None, out, out / "part", threads)
         assert len(report["_frames_files"]) == 2
-        tables[threads] = [
-            pq.read_table(out / "frames.parquet" / name) for name in report["_frames_files"]
-        ]
-        assert (
-            pq.ParquetFile(out / "frames.parquet" / report["_frames_files"][0]).num_row_groups > 1
-        )
+        # a part's frame files lie in its own folder (each published generation links them)
+        tables[threads] = [pq.read_table(part_dir / name) for name in report["_frames_files"]]
+        assert pq.ParquetFile(part_dir / report["_frames_files"][0]).num_row_groups > 1
         assert stage._read_arrow(out / "part" / "interactions.arrow").num_rows > 0
     for a, b in zip(tables[True], tables[False], strict=True):
         assert a.equals(b, check_metadata=True)

@@ -304,10 +304,11 @@ def test_an_entity_expansion_bomb_is_refused_at_once(tmp_path: Path) -> None:
         "</osm>\n"
     )
     path = _write(tmp_path, text)
-    start = time.perf_counter()
+    # CPU time, not wall time: expanding lol9 (3 GB of text) burns CPU, a busy CI host does not
+    start = time.process_time()
     with pytest.raises(MapError) as info:
         load_lanelet_map(path)
-    assert time.perf_counter() - start < 1.0
+    assert time.process_time() - start < 1.0
     assert "entity" in str(info.value)
     assert info.value.place == "line 3"  # the first declaration
     assert info.value.path == str(path)

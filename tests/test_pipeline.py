@@ -47,10 +47,19 @@ def recipe_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _recipe(tmp_path_factory.mktemp("pipeline"))
 
 
-def test_run_chains_the_stages_and_a_rerun_skips_what_is_current(recipe_file: Path) -> None:
-    recipe = load_recipe(recipe_file, data=SAMPLE)
+@pytest.fixture(scope="module")
+def built(recipe_file: Path) -> dict:
+    """The recipe run once (every test below starts from its outputs, in any order)."""
     said: list[str] = []
-    dirs = run_pipeline(recipe, progress=False, echo=said.append)
+    dirs = run_pipeline(load_recipe(recipe_file, data=SAMPLE), progress=False, echo=said.append)
+    return dirs
+
+
+def test_run_chains_the_stages_and_a_rerun_skips_what_is_current(
+    recipe_file: Path, built: dict
+) -> None:
+    recipe = load_recipe(recipe_file, data=SAMPLE)
+    dirs = built
     for stage, outputs in {
         "ingest": ["interactions.parquet", "frames.parquet"],
         "bank": ["manifest.json", "index.parquet"],
@@ -70,11 +79,11 @@ def test_run_chains_the_stages_and_a_rerun_skips_what_is_current(recipe_file: Pa
     assert (Path(dirs["report"]) / "summary.md").exists()
 
 
-def test_the_cli_runs_a_recipe(recipe_file: Path) -> None:
+def test_the_cli_runs_a_recipe(recipe_file: Path, built: dict) -> None:
     result = CliRunner().invoke(app, ["run", str(recipe_file), "--data", str(SAMPLE), "--quiet"])
     assert result.exit_code == 0, result.output
     assert "summary.md" in result.output
-    assert result.output.count("is current") == 4  # after the test above: nothing to redo
+    assert result.output.count("is current") == 4  # after the first run: nothing to redo
 
 
 @pytest.mark.parametrize(

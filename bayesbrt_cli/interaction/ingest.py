@@ -5,17 +5,22 @@ estimate controls (:mod:`.kinematics`), find robot/human pairs (:mod:`.pairs`), 
 paired car a reference path (its lanelet route's centreline when a map is given, else its
 own smoothed recorded path), and tabulate. Every file's results are cached under
 ``OUT/_parts/`` keyed by the file's content, the map and the config hash, so an interrupted
-or repeated ingest redoes only what changed; the final tables are written atomically.
+or repeated ingest redoes only what changed. The tables are published as one generation
+(:mod:`bayesbrt_cli.files`): a reader of ``OUT`` sees the previous complete set or the new
+complete set, never a mix, and a run that fails or finds nothing usable leaves the previous
+set as it was.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import math
 import multiprocessing
 import os
+import shutil
 import sys
 import time
 import weakref
@@ -33,8 +38,19 @@ import pyarrow.parquet as pq
 
 from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, UsageError
-from bayesbrt_cli.files import sha256_file, temporary_name, write_atomic
+from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, OutputError, UsageError
+from bayesbrt_cli.files import (
+    current_generation,
+    describe_os_error,
+    folder_lock,
+    link_or_copy,
+    publish_generation,
+    remove_leftovers,
+    sha256_file,
+    stage_generation,
+    temporary_name,
+    write_atomic,
+)
 from bayesbrt_cli.interaction import kinematics as kin
 from bayesbrt_cli.interaction.geometry import (
     PolylineGrid,
@@ -59,6 +75,7 @@ from bayesbrt_cli.interaction.reader import (
     read_track_file,
     scenario_name,
 )
+from bayesbrt_cli.processes import exit_with_parent
 
 __all__ = [
     "FRAMES_SCHEMA",
@@ -71,6 +88,9 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = "1"
+# how a part is kept under _parts/: 2 = its frame files inside the part's own folder
+# (they were written into the published frames.parquet/ folder before generations)
+PART_LAYOUT = "2"
 PATH_SPACING_M = 1.0  # resampling of recorded paths for the path relation
 MIN_TRACK_FRAMES = 3
 
@@ -205,10 +225,20 @@ def discover_inputs(paths: list[str | Path]) -> list[Path]:
 
 
 def _map_for(scenario: str, maps_dir: Path | None) -> Path | None:
+    """``maps_dir/<scenario>.osm``, ``None`` where there is none (recorded paths then).
+
+    Raises :class:`MapError` where that name exists but is not a file (a folder, a device):
+    silently using no map there would change every reference path."""
     if maps_dir is None:
         return None
     candidate = maps_dir / f"{scenario}.osm"
-    return candidate if candidate.is_file() else None
+    if candidate.is_file():
+        return candidate
+    if candidate.is_dir():
+        raise MapError(str(candidate), "", "is a folder, not a file (a lanelet2 .osm map)")
+    if candidate.exists():
+        raise MapError(str(candidate), "", "is not a regular file (a lanelet2 .osm map)")
+    return None
 
 
 # ---------------------------------------------------------------------------------------
@@ -244,7 +274,7 @@ def process_file(
     the path relations and the interactions table are computed in a thread meanwhile;
     without, in the calling thread (see :func:`_executor`)."""
     try:
-        result = read_track_file(path)
+        result = read_track_file(path, cfg.ingest)
     except InputError as err:
         report = _file_report(FileReadResult(path=str(path), layout="unknown", scenario=""))
         report["status"] = "rejected"
@@ -260,7 +290,10 @@ def process_file(
     table, result.table = result.table, None  # one reference: cleaning may drop columns
     if table is None or len(table) == 0:
         report["status"] = "rejected"
-        report["error"] = f"{path}: no usable rows ({result.rejected_row_count} rejected)"
+        reasons = ", ".join(f"{k} {v}" for k, v in result.rejected_row_counts.most_common(3))
+        report["error"] = (
+            f"{path}: no usable rows ({result.rejected_row_count} rejected: {reasons})"
+        )
         return FileOutcome(report)
     ic = cfg.ingest
     table, tracks, track_status = _clean_tracks(result, table, ic)
@@ -301,51 +334,75 @@ def _cached_map(path: str, mtime_ns: int) -> LaneletMap:
     return load_lanelet_map(path)
 
 
-def _clean_tracks(
-    result: FileReadResult, table: TrackTable, ic
-) -> tuple[TrackTable | None, dict, dict]:
-    """Frame gaps, too-short tracks, heading flips; then controls. Rejections are counted."""
-    status: dict = {"read": 0, "rejected": Counter(), "corrected": Counter()}
-    seg_starts, seg_lengths = kin.contiguous_segments(
-        (table.case_id, table.track_id), table.frame_id
-    )
-    # rows are sorted by (case, track): a segment starts a new track where the key changes
-    new_track = np.ones(seg_starts.shape[0], dtype=bool)
-    new_track[1:] = (np.diff(table.case_id[seg_starts]) != 0) | (
-        np.diff(table.track_id[seg_starts]) != 0
-    )
-    track_of_seg = np.cumsum(new_track) - 1
-    status["read"] = int(track_of_seg.max()) + 1 if track_of_seg.size else 0
-    # the longest contiguous segment of each track (earliest among equals)
+def _longest_runs(table: TrackTable, breaks: np.ndarray) -> tuple[np.ndarray, int]:
+    """Rows of each track's longest run between ``breaks`` (earliest among equals).
+
+    ``breaks`` (N,) marks rows that start a new run inside their track (rows are sorted by
+    (case, track)). Returns the rows kept (bool, (N,)) and how many tracks lost rows."""
+    new_track = np.ones(len(table), dtype=bool)
+    new_track[1:] = (np.diff(table.case_id) != 0) | (np.diff(table.track_id) != 0)
+    seg_starts = np.flatnonzero(new_track | breaks)
+    seg_lengths = np.diff(np.append(seg_starts, len(table)))
+    track_of_seg = np.cumsum(new_track[seg_starts]) - 1
     order = np.lexsort((seg_starts, -seg_lengths, track_of_seg))
     first = np.concatenate([[True], track_of_seg[order][1:] != track_of_seg[order][:-1]])
     keep_seg = np.zeros(seg_starts.shape[0], dtype=bool)
     keep_seg[order[first]] = True
-    row_keep = np.repeat(keep_seg, seg_lengths)
-    if (~row_keep).any():
-        gap_tracks = np.unique(track_of_seg[~keep_seg]).size
+    return np.repeat(keep_seg, seg_lengths), int(np.unique(track_of_seg[~keep_seg]).size)
+
+
+def _clean_tracks(
+    result: FileReadResult, table: TrackTable, ic
+) -> tuple[TrackTable | None, dict, dict]:
+    """Frame gaps, position jumps, too-short tracks, heading flips; then controls.
+    Rejections are counted."""
+    status: dict = {"read": 0, "rejected": Counter(), "corrected": Counter()}
+    same_track = (np.diff(table.case_id) == 0) & (np.diff(table.track_id) == 0)
+    status["read"] = int(len(table) - same_track.sum()) if len(table) else 0
+    # a frame gap: keep each track's longest contiguous run of frames
+    row_keep, gap_tracks = _longest_runs(
+        table, np.concatenate([[False], same_track & (np.diff(table.frame_id) != 1)])
+    )
+    if gap_tracks:
         result.reject_rows(
             table.line[~row_keep],
             "frame gap",
             "row after a frame gap in its track; kept the track's longest contiguous run of frames",
         )
         result.notes.append(f"{gap_tracks} track(s) had frame gaps")
-    short = keep_seg & (seg_lengths < MIN_TRACK_FRAMES)
+        table = table.take(np.flatnonzero(row_keep))
+        same_track = (np.diff(table.case_id) == 0) & (np.diff(table.track_id) == 0)
+    # a jump farther than any car drives in a frame (a glued track, a bad row the reader's
+    # bounds let through): cut there, keep the longest run (positions are bounded: no overflow)
+    max_step_m = ic.max_speed_mps * ic.frame_period_s + ic.position_jump_slack_m
+    step2 = np.diff(table.x_m) ** 2  # squares: hypot is 5x slower
+    step2 += np.diff(table.y_m) ** 2
+    jump = same_track & (step2 > max_step_m**2)
+    del step2
+    if jump.any():
+        row_keep, jump_tracks = _longest_runs(table, np.concatenate([[False], jump]))
+        result.reject_rows(
+            table.line[~row_keep],
+            "position jump",
+            f"row after a jump of more than {max_step_m:g} m in one frame (faster than "
+            f"{ic.max_speed_mps:g} m/s); kept the track's longest run without jumps",
+        )
+        status["corrected"]["cut at a position jump"] += jump_tracks
+        table = table.take(np.flatnonzero(row_keep))
+    starts, lengths = kin.contiguous_segments((table.case_id, table.track_id), table.frame_id)
+    short = lengths < MIN_TRACK_FRAMES
     if short.any():
         status["rejected"]["shorter than 3 frames"] += int(short.sum())
-        short_rows = np.repeat(short, seg_lengths)
+        short_rows = np.repeat(short, lengths)
         result.reject_rows(
             table.line[short_rows],
             "track too short",
             f"track has fewer than {MIN_TRACK_FRAMES} frames",
         )
-        row_keep &= ~short_rows
-        keep_seg &= ~short
-    if not row_keep.all():
-        table = table.take(np.flatnonzero(row_keep))
-    if len(table) == 0:
-        return None, {}, status
-    starts, lengths = kin.contiguous_segments((table.case_id, table.track_id), table.frame_id)
+        table = table.take(np.flatnonzero(~short_rows))
+        if len(table) == 0:
+            return None, {}, status
+        starts, lengths = kin.contiguous_segments((table.case_id, table.track_id), table.frame_id)
     flips = kin.correct_heading_flips(
         table.psi_rad,
         table.vx_mps,
@@ -896,6 +953,7 @@ def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
         h.update(_file_digest(map_path, map_path.stat().st_mtime_ns).encode())
     h.update(config_hash.encode())
     h.update(SCHEMA_VERSION.encode())
+    h.update(PART_LAYOUT.encode())
     return h.hexdigest()[:24]
 
 
@@ -971,12 +1029,12 @@ def _read_arrow(path: Path) -> pa.Table:
         return pa.ipc.open_file(source).read_all()
 
 
-def _load_part(part_dir: Path, frames_dir: Path) -> dict | None:
+def _load_part(part_dir: Path) -> dict | None:
     """The report of a finished part, or ``None`` (missing or damaged: redo it)."""
     try:
         report = json.loads((part_dir / "report.json").read_text())
         for name in report.get("_frames_files", []):
-            pq.read_metadata(frames_dir / name)
+            pq.read_metadata(part_dir / name)
         for name in report.get("_tables", []):
             _read_arrow(part_dir / f"{name}.arrow")
     except (OSError, ValueError, pa.ArrowException):
@@ -984,21 +1042,19 @@ def _load_part(part_dir: Path, frames_dir: Path) -> dict | None:
     return report
 
 
-def _save_part(
-    part_dir: Path, frames_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool = True
-) -> dict:
-    """Write one file's tables, then its report last: the report marks the part finished.
-    Its frames go straight into the ``frames.parquet/`` dataset folder (streamed by row
-    group, never rewritten); interactions and paths are small, cached as Arrow IPC and
-    combined into Parquet at the end."""
+def _save_part(part_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool = True) -> dict:
+    """Write one file's tables into its part folder, then its report last: the report marks
+    the part finished. Its frames are streamed by row group into Parquet files that are
+    never rewritten (each generation's ``frames.parquet/`` holds hard links to them);
+    interactions and paths are small, cached as Arrow IPC and combined into Parquet at the
+    end."""
     part_dir.mkdir(parents=True, exist_ok=True)
     frames_files = []
     if outcome.frames is not None:
-        frames_dir.mkdir(parents=True, exist_ok=True)
         frames_files = write_parquet_parts(
             outcome.frames,
             FRAMES_SCHEMA,
-            frames_dir,
+            part_dir,
             f"part-{part_dir.name}",
             _metadata(cfg, "frames"),
             threads=threads,
@@ -1031,11 +1087,13 @@ def write_parquet_parts(
     function that builds the table: it is then built in the encoding thread too (numpy's
     gathers release the GIL as well). Each file is written to a temporary name and renamed
     into place. Without ``threads`` the same files are written in the calling thread.
-    Returns the file names."""
+    Returns the file names. A failed write (a full disk) removes the temporary files and
+    raises :class:`OutputError` naming the file."""
     if metadata:
         schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
     writers: list[tuple[Path, Path, pq.ParquetWriter]] = []
     pending: list[Future | None] = [None] * max_files
+    done = False
     try:
         with _executor(threads, max_files) as pool:
             for i, table in enumerate(tables):
@@ -1052,11 +1110,21 @@ def write_parquet_parts(
             for future in pending:
                 if future is not None:
                     future.result()
-    finally:
         for _, _, writer in writers:
             writer.close()
-    for tmp, final, _ in writers:
-        os.replace(tmp, final)
+        for tmp, final, _ in writers:
+            os.replace(tmp, final)
+        done = True
+    except OSError as err:  # pyarrow's IO errors are OSErrors too
+        failed = writers[-1][1] if writers else folder / f"{stem}-0.parquet"
+        raise OutputError(failed, describe_os_error(err)) from None
+    finally:
+        if not done:
+            for tmp, _, writer in writers:
+                with contextlib.suppress(Exception):
+                    writer.close()
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
     return [final.name for _, final, _ in writers]
 
 
@@ -1111,7 +1179,7 @@ def _run_one(
     outcome = process_file(path, cfg, map_path, threads)
     if key is not None:
         part_dir = out / PARTS_FOLDER / key.result()
-    return part_dir, _save_part(part_dir, out / FRAMES_DATASET, outcome, cfg, threads)
+    return part_dir, _save_part(part_dir, outcome, cfg, threads)
 
 
 @lru_cache(maxsize=16)
@@ -1135,21 +1203,28 @@ def ingest(
     Files run in parallel in ``n_jobs`` worker processes, each without threads of its own;
     a single process (``n_jobs=1`` or one file) uses threads within a file instead. Each
     file's results are kept under ``OUT/_parts/`` so that a rerun only processes what is
-    new or changed.
-    Raises :class:`NothingUsableError` when no file had a usable row.
+    new or changed. The tables are published as one new generation of ``OUT`` when the
+    whole set is written (see :mod:`bayesbrt_cli.files`).
+    Raises :class:`NothingUsableError` when no file had a usable row: the previous output
+    is then left as it was, and this run's report is ``OUT/ingest_report.failed.json``.
     """
     from tqdm.auto import tqdm
 
     t0 = time.perf_counter()
-    _file_digest.cache_clear()  # maps are hashed once per run, not trusted from a run before
+    _worker_count(n_jobs, 1)  # a bad --n-jobs is refused before any work
     files = discover_inputs(paths)
     maps = Path(maps_dir) if maps_dir is not None else None
     if maps is not None and not maps.is_dir():
         raise UsageError(f"{maps}: --maps must be a folder of <scenario>.osm files")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if (out / FRAMES_DATASET).is_file():  # a single-file frames table from elsewhere: replaced
-        (out / FRAMES_DATASET).unlink()
+    with folder_lock(out, "ingest"):
+        remove_leftovers(out, (PARTS_FOLDER,))
+        return _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, tqdm)
+
+
+def _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, tqdm) -> IngestSummary:
+    """:func:`ingest` while it holds the output folder's lock."""
+    _file_digest.cache_clear()  # maps are hashed once per run, not trusted from a run before
     config_hash = cfg.section_hash("vehicle", "ingest")
     part_dirs: list[Path | None] = [None] * len(files)
     reports: dict[int, dict] = {}
@@ -1164,7 +1239,7 @@ def ingest(
         keys = _part_keys(files, map_paths, config_hash)
         for i, (f, map_path, key) in enumerate(zip(files, map_paths, keys, strict=True)):
             part_dirs[i] = parts / key
-            cached = _load_part(parts / key, out / FRAMES_DATASET)
+            cached = _load_part(parts / key)
             if cached is not None:
                 reports[i] = cached
             else:
@@ -1191,10 +1266,29 @@ def ingest(
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
     ordered = [reports[i] for i in range(len(files))]
-    summary = _combine(ordered, part_dirs, out, cfg, time.perf_counter() - t0, n_reused)
-    if not any(r.get("rows_kept", 0) for r in ordered):
+    usable = any(r.get("rows_kept", 0) for r in ordered)
+    had_output = current_generation(out) is not None or (out / "interactions.parquet").exists()
+    staged = stage_generation(out)
+    try:
+        report, messages = _combine(
+            ordered, part_dirs, staged, cfg, time.perf_counter() - t0, n_reused
+        )
+        summary = IngestSummary(out, report, messages)
+        failed_report = out / FAILED_REPORT
+        if usable or not had_output:
+            publish_generation(out, staged, PUBLISHED_NAMES, _owned)
+            with contextlib.suppress(FileNotFoundError):
+                failed_report.unlink()  # a failed run's report from before: superseded
+        else:  # the previous output stays as it was; this run's report beside it
+            os.replace(staged / "ingest_report.json", failed_report)
+    finally:
+        if staged.exists():  # not published (an error, or nothing usable)
+            shutil.rmtree(staged, ignore_errors=True)
+    if not usable:
+        where = out / ("ingest_report.json" if not had_output else FAILED_REPORT)
+        kept = "" if not had_output else "; the previous output is kept"
         raise NothingUsableError(
-            f"nothing usable in {len(files)} file(s); see {out / 'ingest_report.json'}"
+            f"nothing usable in {len(files)} file(s){kept}; see {where}"
             + "".join(f"\n  {m}" for m in summary.messages[:10])
         )
     return summary
@@ -1207,10 +1301,17 @@ def _indexed(i: int, *args) -> tuple[int, tuple[Path, dict]]:
 def _worker_count(n_jobs: int, n_tasks: int) -> int:
     """Worker processes for ``n_tasks`` files: ``n_jobs``, or as joblib counts a negative
     one (-1: every core); never more than the files; 1: none (this process)."""
-    if n_jobs == 0:
-        raise UsageError("--n-jobs must not be 0 (1: no worker processes, -1: one per core)")
+    cores = os.cpu_count() or 1
+    if isinstance(n_jobs, bool) or not isinstance(n_jobs, int):
+        raise UsageError(f"--n-jobs must be a whole number, got {n_jobs!r}")
+    if n_jobs == 0 or (n_jobs < 0 and cores + 1 + n_jobs < 1):
+        raise UsageError(
+            f"--n-jobs {n_jobs} leaves no worker on this machine's {cores} core(s) "
+            f"(1: no worker processes; -1: one per core; -k: all but k - 1; "
+            f"at least -{cores} here)"
+        )
     if n_jobs < 0:
-        n_jobs = max(1, (os.cpu_count() or 1) + 1 + n_jobs)
+        n_jobs = cores + 1 + n_jobs
     return max(1, min(n_jobs, n_tasks))
 
 
@@ -1223,22 +1324,45 @@ def _worker_pool(workers: int) -> ProcessPoolExecutor:
     # not after JAX is loaded (a test run, a caller that solved something): its threads
     # make a fork unsafe, so such a process spawns its workers
     method = "fork" if sys.platform.startswith("linux") and "jax" not in sys.modules else "spawn"
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method))
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context(method),
+        initializer=exit_with_parent,  # no worker outlives a killed ingest
+    )
 
 
 FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
 PARTS_FOLDER = "_parts"  # the per-file cache
 
 
-def _tidy_frames_dataset(folder: Path, names: list[str], cfg: Config) -> None:
-    """Leave exactly this run's part files in the frames dataset (an empty one if none)."""
-    if folder.is_file():  # a single-file frames.parquet from elsewhere: replace it
-        folder.unlink()
+FAILED_REPORT = "ingest_report.failed.json"  # a nothing-usable run's report
+# the names a generation publishes (OUT/<name> -> current/<name>)
+PUBLISHED_NAMES = (
+    "interactions.parquet",
+    FRAMES_DATASET,
+    "reference_paths.parquet",
+    "ingest_report.json",
+)
+
+
+def _owned(name: str) -> bool:
+    """Whether an entry of a published ingest set is the stage's own (see
+    :func:`~bayesbrt_cli.files.publish_generation`): a table, or a frames part file."""
+    return name in PUBLISHED_NAMES or (name.startswith("part-") and name.endswith(".parquet"))
+
+
+def _link_frames(folder: Path, reports: list[dict], part_dirs: list[Path], cfg: Config) -> None:
+    """The generation's frames dataset: a hard link to every part's frame files (no copy),
+    or one empty part where no file had frames."""
     folder.mkdir(parents=True, exist_ok=True)
-    wanted = set(names) or {"part-empty.parquet"}
-    for f in folder.iterdir():
-        if f.name not in wanted:
-            f.unlink()
+    names = 0
+    for report, part_dir in zip(reports, part_dirs, strict=True):
+        for name in report.get("_frames_files", []):
+            try:
+                link_or_copy(part_dir / name, folder / name)
+            except OSError as err:
+                raise OutputError(folder / name, describe_os_error(err)) from None
+            names += 1
     if not names:
         write_parquet_atomic(
             FRAMES_SCHEMA.empty_table(), folder / "part-empty.parquet", _metadata(cfg, "frames")
@@ -1252,8 +1376,9 @@ def _combine(
     cfg: Config,
     seconds: float,
     n_reused: int,
-) -> IngestSummary:
-    """Concatenate the parts into the final tables (frames streamed) and the report."""
+) -> tuple[dict, list[str]]:
+    """Write the final tables (the parts' small tables concatenated, their frames linked)
+    and the report into the folder ``out`` (a staged generation)."""
     small = {}
     for name, schema in (("interactions", INTERACTIONS_SCHEMA), ("paths", PATHS_SCHEMA)):
         parts = [
@@ -1270,9 +1395,7 @@ def _combine(
     write_parquet_atomic(
         small["paths"], out / "reference_paths.parquet", _metadata(cfg, "reference_paths")
     )
-    _tidy_frames_dataset(
-        out / FRAMES_DATASET, [n for r in reports for n in r.get("_frames_files", [])], cfg
-    )
+    _link_frames(out / FRAMES_DATASET, reports, part_dirs, cfg)
     totals: Counter = Counter()
     rows_rejected: Counter = Counter()
     tracks_rejected: Counter = Counter()
@@ -1310,7 +1433,7 @@ def _combine(
         "files": clean_reports,
     }
     write_json_atomic(report, out / "ingest_report.json")
-    return IngestSummary(out, report, messages)
+    return report, messages
 
 
 def _messages_for(rep: dict) -> list[str]:
@@ -1331,7 +1454,8 @@ def _messages_for(rep: dict) -> list[str]:
         more = f" ({count} rows with this problem)" if count > 1 else ""
         msgs.append(f"{path}: {place}{more}")
     for reason, count in rep.get("tracks_corrected", {}).items():
-        msgs.append(f"{path}: corrected heading of {count} track(s) ({reason})")
+        what = "heading of " if reason.endswith("flip") else ""
+        msgs.append(f"{path}: corrected {what}{count} track(s) ({reason})")
     for note in rep.get("notes", []):
         msgs.append(f"{path}: note: {note}")
     if rep.get("map") and rep["map"].get("warnings"):

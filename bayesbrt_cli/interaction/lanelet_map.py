@@ -253,7 +253,7 @@ class _OsmReader:
                 raise MapError(
                     self.path,
                     self._here(),
-                    f"root element is <{name}>, expected <osm> (not a lanelet2/OSM map)",
+                    f"root element is <{name[:40]}>, expected <osm> (not a lanelet2/OSM map)",
                 )
             self.seen_root = True
             return
@@ -341,6 +341,8 @@ class _OsmReader:
                 f"line {exc.lineno}",
                 f"malformed XML: {expat.ErrorString(exc.code)} (column {exc.offset + 1})",
             ) from None
+        except IsADirectoryError:
+            raise MapError(self.path, "", "is a folder, not a file (a lanelet2 .osm map)") from None
         except OSError as exc:
             raise MapError(self.path, "", f"cannot read map: {exc.strerror or exc}") from None
         if not self.seen_root:  # pragma: no cover - expat reports "no element found" first

@@ -15,6 +15,12 @@ path parses with pyarrow; a file that pyarrow cannot parse strictly (ragged rows
 non-numeric fields, blank lines) goes through a line-by-line path that names each bad
 line. Nothing here raises for a bad *row*; a file that cannot be used at all raises
 :class:`~bayesbrt_cli.errors.InputError`.
+
+Hostile input: rows outside physical bounds (``[ingest]``: positions, speeds, sizes,
+headings) are rejected before any arithmetic can overflow; a line too long to be a row or
+with bytes that are not UTF-8 is rejected alone (named by its line), the rest kept. A file
+whose header is not a recording's is refused by name and reason, never quoted: only a
+recognised recording's cells are quoted, cut to :data:`QUOTE_CHARS`.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import csv
 import io
 import re
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +37,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+from bayesbrt_cli.config import IngestConfig
 from bayesbrt_cli.errors import InputError
 
 RECORDED_COLUMNS = (
@@ -53,7 +61,11 @@ VEHICLE_AGENT_TYPES = frozenset({"car", "truck", "bus", "truck_bus", "vehicle"})
 
 FRAME_PERIOD_MS = 100  # 10 Hz: timestamp_ms == 100 * frame_id (+ a constant per file)
 HEAD_BYTES = 1 << 16  # read first: header, emptiness, binary checks
+BLOCK_BYTES = 1 << 22  # pyarrow's blocks; a longer line sends the file to the slow path
 MAX_LISTED_REJECTIONS = 200  # per file in the report; every rejection is still counted
+MAX_LINE_CHARS = 1 << 16  # a row is ~100 characters; below csv's field limit (131072)
+QUOTE_CHARS = 40  # a cell or column name of a recognised recording is quoted up to this
+MAX_ID = 1 << 53  # ids and times above are not exact as floats (and 100 * frame_id overflows)
 
 _SPLIT_SUFFIX = re.compile(r"^(?P<scenario>.+?)_(train|val|test|obs)(_.*)?$")
 
@@ -146,43 +158,76 @@ def scenario_name(path: Path) -> str:
 
 
 def _looks_binary(head: bytes) -> bool:
+    """NUL bytes, or a quarter undecodable or control bytes: a latin-1 header or a bad byte
+    in a row is text with a bad line, not binary (such lines are rejected one at a time)."""
     if b"\x00" in head:
         return True
-    try:
-        head.decode("utf-8")
-    except UnicodeDecodeError as err:
-        # a multi-byte character cut at the end of the sample is not binary
-        return err.start < len(head) - 4
-    return False
+    text = head.decode("utf-8", errors="replace")
+    controls = sum(head.count(bytes([c])) for c in range(32) if c not in (9, 10, 12, 13))
+    return text.count("\ufffd") + controls > len(head) / 4
+
+
+def _quoted(text: str) -> str:
+    """``repr`` of a recognised recording's cell or column name, cut to QUOTE_CHARS."""
+    return repr(text[:QUOTE_CHARS]) + ("..." if len(text) > QUOTE_CHARS else "")
+
+
+def _recognised(names: list[str], expected: tuple[str, ...]) -> bool:
+    """A recording's header: at least half of its columns, track_id or frame_id among them
+    (one misspelt column is a recording with a bad header, /etc/passwd is not)."""
+    present = set(names) & set(expected)
+    return 2 * len(present) >= len(expected) and bool(present & {"track_id", "frame_id"})
 
 
 def _header_layout(path: str, header: list[str]) -> tuple[str, list[str]]:
-    """Return (layout, notes) or raise InputError naming the missing columns."""
+    """Return (layout, notes) or raise InputError naming the missing columns.
+
+    The header is quoted only where it is a recording's (see :func:`_recognised`); a file
+    that is not one is refused by name and reason, its content never echoed."""
     names = [h.strip() for h in header]
     present = set(names)
-    if len(names) == 1 and any(sep in names[0] for sep in (";", "\t", "|")):
-        sep = next(s for s in (";", "\t", "|") if s in names[0])
-        raise InputError(
-            path, "line 1", f"wrong delimiter: fields appear separated by {sep!r}, expected ','"
-        )
-    if len(set(names)) != len(names):
-        dup = sorted(n for n, c in Counter(names).items() if c > 1)
-        raise InputError(path, "line 1", f"duplicated column names in header: {', '.join(dup)}")
     if "psi_rad" not in present and set(PEDESTRIAN_COLUMNS) <= present:
+        expected: tuple[str, ...] = PEDESTRIAN_COLUMNS
+    else:
+        expected = CASES_COLUMNS if "case_id" in present else RECORDED_COLUMNS
+    if not _recognised(names, expected):
+        for sep in (";", "\t", "|") if len(names) == 1 else ():
+            split = [n.strip() for n in names[0].split(sep)]
+            if _recognised(split, RECORDED_COLUMNS):
+                raise InputError(
+                    path,
+                    "line 1",
+                    f"wrong delimiter: fields appear separated by {sep!r}, expected ','",
+                )
+        lacks = [c for c in RECORDED_COLUMNS if c not in present]
+        raise InputError(
+            path,
+            "file",
+            f"not an INTERACTION recording: its header lacks the columns {','.join(lacks)}"
+            + " ("
+            + ("" if len(lacks) == len(RECORDED_COLUMNS) else f"of {','.join(RECORDED_COLUMNS)}, ")
+            + "optionally after case_id)",
+        )
+    dup = sorted(n for n, c in Counter(names).items() if c > 1)
+    if dup:
+        listed = ", ".join(_quoted(n) for n in dup[:5])
+        raise InputError(path, "line 1", f"duplicated column names in header: {listed}")
+    if expected is PEDESTRIAN_COLUMNS:
         return "pedestrian", []
-    expected = CASES_COLUMNS if "case_id" in present else RECORDED_COLUMNS
     missing = [c for c in expected if c not in present]
+    extra = [n for n in names if n not in expected]
     if missing:
+        unknown = f"; unrecognised: {', '.join(_quoted(n) for n in extra[:5])}" if extra else ""
         raise InputError(
             path,
             "line 1",
             f"header is missing column(s) {', '.join(missing)}; expected "
-            f"{','.join(RECORDED_COLUMNS)} (optionally after case_id); got {','.join(names)}",
+            f"{','.join(RECORDED_COLUMNS)} (optionally after case_id){unknown}",
         )
     notes = []
-    extra = [n for n in names if n not in expected]
     if extra:
-        notes.append(f"ignored extra column(s): {', '.join(extra)}")
+        more = f" and {len(extra) - 5} more" if len(extra) > 5 else ""
+        notes.append(f"ignored extra column(s): {', '.join(map(_quoted, extra[:5]))}{more}")
     return ("cases" if "case_id" in present else "recorded"), notes
 
 
@@ -266,12 +311,42 @@ def _grown(array: np.ndarray, n_used: int, capacity: int) -> np.ndarray:
 def _slow_parse(
     result: FileReadResult, text: str, names: list[str], first_line: int
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Line-by-line parse naming every bad line; returns parseable rows and their lines."""
+    """Line-by-line parse naming every bad line; returns parseable rows and their lines.
+
+    ``text`` is decoded with ``surrogateescape``: a line holding bytes that are not UTF-8 is
+    rejected, and so is one longer than :data:`MAX_LINE_CHARS` (csv's field limit would end
+    the parse); both go on to the csv reader as blank lines, so that the numbering holds."""
     wanted = [(i, n) for i, n in enumerate(names) if n in NUMERIC_COLUMNS or n == "agent_type"]
     values: dict[str, list] = {n: [] for _, n in wanted}
     lines: list[int] = []
-    for offset, row in enumerate(csv.reader(io.StringIO(text))):
-        line = first_line + offset
+
+    def checked(source: io.StringIO) -> Iterator[str]:
+        for offset, text_line in enumerate(source):
+            if len(text_line) > MAX_LINE_CHARS:
+                result.reject_row(
+                    first_line + offset,
+                    "line too long",
+                    f"{len(text_line)} characters, more than {MAX_LINE_CHARS}: not a row",
+                )
+                yield "\n"
+            elif not text_line.isascii() and not _is_utf8(text_line):
+                result.reject_row(
+                    first_line + offset, "not UTF-8 text", "the line has bytes that are not UTF-8"
+                )
+                yield "\n"
+            else:
+                yield text_line
+
+    rows = csv.reader(checked(io.StringIO(text)))
+    while True:
+        try:
+            row = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as err:  # a NUL, a stray carriage return, an unclosed quote
+            result.reject_row(first_line + rows.line_num - 1, "unparseable line", str(err))
+            continue
+        line = first_line + rows.line_num - 1  # the row's (last) line
         if not row or (len(row) == 1 and not row[0].strip()):
             continue  # blank line
         if len(row) != len(names):
@@ -292,7 +367,7 @@ def _slow_parse(
                 parsed[name] = float(cell)
             except ValueError:
                 result.reject_row(
-                    line, "non-numeric value", f"column {name}: {cell[:40]!r} is not a number"
+                    line, "non-numeric value", f"column {name}: {_quoted(cell)} is not a number"
                 )
                 break
         else:
@@ -311,8 +386,86 @@ def _slow_parse(
     return columns, np.asarray(lines, dtype=np.int64)
 
 
+def _is_utf8(text: str) -> bool:
+    """Whether ``text`` (decoded with ``surrogateescape``) had only UTF-8 bytes."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _median_position(x: np.ndarray, y: np.ndarray, keep: np.ndarray) -> tuple[float, float]:
+    """Median (x, y) of the kept rows, from every k-th row (at most ~65 k of them): the
+    centre of a site-sized box, which needs no exact median (nor a copy of 5 M rows)."""
+    step = max(1, x.shape[0] >> 16)
+    sample = keep[::step]
+    if not sample.any():  # every sampled row rejected: use all kept rows
+        step, sample = 1, keep
+    return float(np.median(x[::step][sample])), float(np.median(y[::step][sample]))
+
+
+def _outside(col: np.ndarray, low: float, high: float) -> np.ndarray | None:
+    """Rows of ``col`` outside [low, high], or ``None`` when there are none: two reductions
+    instead of two masks on a clean file (a NaN, already rejected, builds the mask)."""
+    if col.size == 0 or (col.min() >= low and col.max() <= high):
+        return None
+    return (col < low) | (col > high)
+
+
+def _reject_out_of_bounds(reject, columns: dict[str, np.ndarray], keep, ic: IngestConfig) -> None:
+    """Physically impossible rows (``[ingest]`` bounds), before any arithmetic on them:
+    1e308 would overflow differences and fake interactions (issue 14). ~60 ms on 5 M clean
+    rows."""
+    x, y = columns["x"], columns["y"]
+    bound = ic.max_abs_position_m
+    far = [m for m in (_outside(x, -bound, bound), _outside(y, -bound, bound)) if m is not None]
+    if far:
+        reject(np.logical_or.reduce(far), "position out of bounds", f"|x| or |y| > {bound:g} m")
+    if keep.any():
+        cx, cy = _median_position(x, y, keep)
+        e = ic.max_offset_from_median_m
+        far = [
+            m for m in (_outside(x, cx - e, cx + e), _outside(y, cy - e, cy + e)) if m is not None
+        ]
+        if far:
+            reject(
+                np.logical_or.reduce(far),
+                "position far from the recording",
+                f"x or y is more than {e:g} m from the file's median position ({cx:.0f}, {cy:.0f})",
+            )
+    vx, vy, v_max = columns["vx"], columns["vy"], ic.max_speed_mps
+    if vx.size and not (
+        max(vx.max(), -vx.min()) ** 2 + max(vy.max(), -vy.min()) ** 2 <= v_max**2
+    ):  # squares, not hypot (7x slower); an overflow to inf is rejected all the same
+        reject(vx * vx + vy * vy > v_max**2, "speed out of bounds", f"speed > {v_max:g} m/s")
+    length, width = columns["length"], columns["width"]
+    odd = [
+        m
+        for m in (
+            _outside(length, ic.min_length_m, ic.max_length_m),
+            _outside(width, ic.min_width_m, ic.max_width_m),
+        )
+        if m is not None
+    ]
+    if odd:
+        reject(
+            np.logical_or.reduce(odd),
+            "size out of bounds",
+            f"length not in [{ic.min_length_m:g}, {ic.max_length_m:g}] m "
+            f"or width not in [{ic.min_width_m:g}, {ic.max_width_m:g}] m",
+        )
+    psi = _outside(columns["psi_rad"], -ic.max_abs_heading_rad, ic.max_abs_heading_rad)
+    if psi is not None:
+        reject(psi, "heading out of bounds", f"|psi_rad| > {ic.max_abs_heading_rad:.4g} rad")
+
+
 def _validate_rows(
-    result: FileReadResult, columns: dict[str, np.ndarray], lines: np.ndarray, layout: str
+    result: FileReadResult,
+    columns: dict[str, np.ndarray],
+    lines: np.ndarray,
+    layout: str,
+    ic: IngestConfig,
 ) -> TrackTable | None:
     """Vectorised row checks; every rejected row is counted with its reason."""
     n = lines.shape[0]
@@ -340,6 +493,9 @@ def _validate_rows(
                 "non-integer id",
                 f"column {name} is not an integer",
             )
+    for name in INTEGER_COLUMNS:  # before the float ids' casts (1e308 does not fit int64)
+        col = columns[name]
+        reject((col >= MAX_ID) | (col <= -MAX_ID), "id out of range", f"|{name}| >= 2**53")
     reject(columns["timestamp_ms"] < 0, "negative timestamp", "timestamp_ms is negative")
     reject(columns["frame_id"] < 0, "negative frame id", "frame_id is negative")
     reject(columns["track_id"] < 0, "negative track id", "track_id is negative")
@@ -348,12 +504,15 @@ def _validate_rows(
         "non-positive size",
         "length or width is not positive",
     )
+    with np.errstate(over="ignore", invalid="ignore"):  # rows rejected above may be inf/NaN
+        _reject_out_of_bounds(reject, columns, keep, ic)
     kinds, kind_index = columns["agent_type"]
     vehicle_kinds = np.array([str(k).strip().lower() in VEHICLE_AGENT_TYPES for k in kinds])
     is_vehicle = vehicle_kinds[kind_index] if len(kinds) else np.zeros(n, dtype=bool)
     if (~is_vehicle & keep).any():
         bad = sorted({str(k) for k, ok in zip(kinds, vehicle_kinds, strict=True) if not ok})[:5]
-        reject(~is_vehicle, "not a vehicle", f"agent_type {', '.join(map(repr, bad))} is not a car")
+        listed = ", ".join(map(_quoted, bad))
+        reject(~is_vehicle, "not a vehicle", f"agent_type {listed} is not a car")
     if not keep.any():
         return None
     pick = (lambda v: v) if keep.all() else (lambda v: v[keep])  # no copies when all is well
@@ -421,13 +580,31 @@ def _ids_look_integer(data: bytes, names: list[str]) -> bool:
     return bool(ids) and all(v.lstrip(b"-").isdigit() for v in ids)
 
 
-def read_track_file(path: str | Path) -> FileReadResult:
-    """Read and validate one INTERACTION CSV.
+def _pedestrian_ids(path: Path, read_options: pacsv.ReadOptions, bom: bool) -> list:
+    """The track id of every row of a pedestrian file (they are counted, not paired)."""
+    try:
+        return pacsv.read_csv(
+            path,
+            read_options=read_options,
+            convert_options=pacsv.ConvertOptions(
+                include_columns=["track_id"], column_types={"track_id": pa.string()}
+            ),
+            parse_options=pacsv.ParseOptions(invalid_row_handler=lambda row: "skip"),
+        ).column("track_id")
+    except (pa.ArrowInvalid, pa.ArrowTypeError):  # a line over a block, bytes not UTF-8
+        lines = path.read_bytes()[3 if bom else 0 :].split(b"\n")[1:]
+        return [line.split(b",", 1)[0].strip() for line in lines if line.strip()]
+
+
+def read_track_file(path: str | Path, ic: IngestConfig | None = None) -> FileReadResult:
+    """Read and validate one INTERACTION CSV; ``ic`` gives the rows' physical bounds (the
+    defaults when ``None``).
 
     Raises :class:`InputError` when the file cannot be used at all (unreadable, binary,
-    empty, no header, wrong delimiter, missing columns); bad rows are rejected and counted
-    in the returned result instead.
+    empty, no header, wrong delimiter, not a recording's header); bad rows are rejected and
+    counted in the returned result instead.
     """
+    ic = IngestConfig() if ic is None else ic
     path = Path(path)
     name = str(path)
     result = FileReadResult(path=name, layout="unknown", scenario=scenario_name(path))
@@ -450,30 +627,22 @@ def read_track_file(path: str | Path) -> FileReadResult:
     if newline < 0 and not whole:
         raise InputError(name, "line 1", f"no line break in the first {HEAD_BYTES} bytes")
     header_bytes = head if newline < 0 else head[:newline]
-    try:
-        header_text = header_bytes.decode("utf-8").strip("\r\n")
-    except UnicodeDecodeError:
-        raise InputError(name, "line 1", "header is not UTF-8 text") from None
-    header = next(csv.reader([header_text]), [])
-    layout, notes = _header_layout(name, header)
+    header_text = header_bytes.decode("utf-8", errors="replace").strip("\r\n")
+    header = next(csv.reader([header_text]), [])  # within HEAD_BYTES: below csv's limit
+    layout, notes = _header_layout(name, header)  # latin-1 names: unrecognised -> refused
     result.layout = layout
+    if "\ufffd" in header_text:
+        result.notes.append("header is not UTF-8 text (its bad bytes were replaced)")
     result.notes.extend(notes)
     names = [h.strip() for h in header]
     if newline < 0 or (whole and not head[newline + 1 :].strip()):
         raise InputError(name, "file", "header only, no data rows")
     # pyarrow reads the file itself (no copy of it in memory); it skips a BOM and the header
-    read_options = pacsv.ReadOptions(column_names=names, skip_rows=1, block_size=1 << 22)
+    read_options = pacsv.ReadOptions(column_names=names, skip_rows=1, block_size=BLOCK_BYTES)
     if layout == "pedestrian":
-        ids = pacsv.read_csv(
-            path,
-            read_options=read_options,
-            convert_options=pacsv.ConvertOptions(
-                include_columns=["track_id"], column_types={"track_id": pa.string()}
-            ),
-            parse_options=pacsv.ParseOptions(invalid_row_handler=lambda row: "skip"),
-        ).column("track_id")
+        ids = _pedestrian_ids(path, read_options, bom)
         result.rows_read = len(ids)
-        result.pedestrian_tracks = len(ids.unique())
+        result.pedestrian_tracks = len(set(ids)) if isinstance(ids, list) else len(ids.unique())
         result.notes.append(
             f"pedestrian/bicycle tracks recognised ({result.pedestrian_tracks} tracks, "
             f"{result.rows_read} rows); not paired"
@@ -490,7 +659,7 @@ def read_track_file(path: str | Path) -> FileReadResult:
         notes = list(result.notes)
         result.rows_read = n_rows
         result.table = _validate_rows(
-            result, columns, np.arange(2, n_rows + 2, dtype=np.int64), layout
+            result, columns, np.arange(2, n_rows + 2, dtype=np.int64), layout, ic
         )
         # line numbers assume no blank lines (pyarrow skips them): checked only when a row
         # was rejected, and then the line-by-line path names the exact lines
@@ -503,14 +672,10 @@ def read_track_file(path: str | Path) -> FileReadResult:
         result.rejected_row_counts.clear()
     data = path.read_bytes()[3 if bom else 0 :]
     start = data.find(b"\n") + 1
-    try:
-        text = data[start:].decode("utf-8")
-    except UnicodeDecodeError as err:
-        line = data[: start + err.start].count(b"\n") + 1
-        raise InputError(name, f"line {line}", "not UTF-8 text") from None
+    text = data[start:].decode("utf-8", errors="surrogateescape")  # bad lines: _slow_parse
     del data
     columns, lines = _slow_parse(result, text, names, first_line=2)
     result.rows_read = len(lines) + result.rejected_row_count
     if len(lines):
-        result.table = _validate_rows(result, columns, lines, layout)
+        result.table = _validate_rows(result, columns, lines, layout, ic)
     return result

@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 
 from bayesbrt_cli.config import Config, config_from_dict
 from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
-from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.files import current_generation, write_atomic
 from bayesbrt_cli.replay_format import (
     ORACLE_MONITOR,
     REFERENCE_MONITOR,
@@ -160,8 +160,10 @@ def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, lis
     """(manifest, results, skipped, step shard paths) of a replay folder, validated.
 
     Raises InputError for a missing or corrupted manifest, results or skipped file, and
-    NothingUsableError when results has no row."""
+    NothingUsableError when results has no row. A replay folder's current generation is
+    resolved once, so that every file comes from the same complete set."""
     replay_dir = Path(replay_dir)
+    replay_dir = current_generation(replay_dir) or replay_dir
     manifest = _read_manifest(replay_dir)
     config_hash = str(manifest["config_hash"])
     results = _read_table(replay_dir / "results.parquet", RESULTS_SCHEMA, config_hash)
