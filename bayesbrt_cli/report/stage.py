@@ -163,6 +163,8 @@ def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, lis
     NothingUsableError when results has no row. A replay folder's current generation is
     resolved once, so that every file comes from the same complete set."""
     replay_dir = Path(replay_dir)
+    if replay_dir.is_dir() and not (replay_dir / "manifest.json").exists():
+        _read_manifest(replay_dir)  # its message names the folder given, not a generation
     replay_dir = current_generation(replay_dir) or replay_dir
     manifest = _read_manifest(replay_dir)
     config_hash = str(manifest["config_hash"])
