@@ -419,16 +419,40 @@ def test_replay_workers_exit_when_their_parent_is_killed(tmp_path: Path, replay_
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+    _kill_and_check_workers(proc)
+
+
+@POSIX
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads child processes from /proc")
+def test_ingest_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None:
+    inputs = tmp_path / "in" / "SAMPLE_RoundaboutEntry"
+    inputs.mkdir(parents=True)
+    source = (ROUNDABOUT / "vehicle_tracks_000.csv").read_bytes()
+    for k in range(200):  # enough work that the workers are busy when the parent dies
+        (inputs / f"vehicle_tracks_{k:03d}.csv").write_bytes(source)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bayesbrt_cli", "ingest", str(inputs), "--n-jobs", "2"]
+        + ["--maps", str(SAMPLE / "maps"), "--out", str(tmp_path / "o"), "--quiet"],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    _kill_and_check_workers(proc)
+
+
+def _kill_and_check_workers(proc: subprocess.Popen) -> None:
+    """Wait for two child processes of ``proc``, kill -9 it, and check that its children
+    are gone within 3 s."""
     try:
         deadline = time.monotonic() + 120
         children: list[int] = []
         while time.monotonic() < deadline and len(children) < 2 and proc.poll() is None:
-            time.sleep(0.2)
+            time.sleep(0.1)
             children = _children(proc.pid)
         if proc.poll() is not None:
-            pytest.skip("the replay finished before its workers could be seen")
+            pytest.skip("the run finished before its workers could be seen")
         assert len(children) >= 2, "no worker processes appeared"
-        time.sleep(1.0)  # the workers are busy (importing, compiling, replaying)
+        time.sleep(0.5)  # the workers are busy
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
         deadline = time.monotonic() + 3.0
