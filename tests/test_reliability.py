@@ -484,3 +484,36 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"  # a zombie has exited (its new parent reaps it)
+
+
+def test_a_failed_report_rerun_leaves_the_previous_report(
+    tmp_path: Path, replay_inputs, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bayesbrt_cli.replay import replay
+    from bayesbrt_cli.report import figures
+    from bayesbrt_cli.report.stage import report
+
+    i = replay_inputs
+    replayed, out = tmp_path / "replay", tmp_path / "report"
+    replay(i["ingest"], i["bank"], replayed, i["cfg"], progress=False)
+    first = report(replayed, out, progress=False)
+    assert all(p.exists() for p in first["figures"]) and first["summary_md"].exists()
+    before = {p.name: p.read_bytes() for p in (out / "figures").iterdir()}
+    summary = (out / "summary.md").read_text()
+    (out / "figures" / "my_notes.txt").write_text("mine")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a figure failed half way")
+
+    monkeypatch.setattr(figures, "belief_figure", broken)
+    with pytest.raises(RuntimeError):
+        report(replayed, out, progress=False)
+    assert (out / "summary.md").read_text() == summary
+    assert {p.name: p.read_bytes() for p in (out / "figures").iterdir() if p.suffix != ".txt"} == (
+        before
+    )
+    monkeypatch.undo()
+    report(replayed, out, progress=False)
+    assert (out / "figures" / "my_notes.txt").read_text() == "mine"
+    with pytest.raises(UsageError, match="output folder of `bayesbrt replay`"):
+        report(replayed, replayed, progress=False)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,14 @@ import pyarrow.parquet as pq
 
 from bayesbrt_cli.config import Config, config_from_dict
 from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
-from bayesbrt_cli.files import current_generation, write_atomic
+from bayesbrt_cli.files import (
+    current_generation,
+    folder_lock,
+    publish_generation,
+    remove_leftovers,
+    stage_generation,
+    write_atomic,
+)
 from bayesbrt_cli.replay_format import (
     ORACLE_MONITOR,
     REFERENCE_MONITOR,
@@ -356,8 +364,6 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
     """
     from tqdm.auto import tqdm
 
-    from bayesbrt_cli.report import figures
-
     replay_dir, out = Path(replay_dir), Path(out)
     manifest, results, skipped, shards = read_replay(replay_dir)
     if cfg is None:
@@ -396,7 +402,69 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
         confidence=cfg.report.confidence,
         overrides=overrides,
     )
-    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, "report"):
+        remove_leftovers(out)
+        staged = stage_generation(out)
+        try:
+            written = _write_report(
+                staged,
+                summary=summary,
+                results=results,
+                skipped=skipped,
+                manifest=manifest,
+                cfg=cfg,
+                band=band,
+                level=level,
+                labels=labels,
+                where=where,
+                notes=notes,
+                config_hash=config_hash,
+                progress=progress,
+            )
+            publish_generation(out, staged, PUBLISHED_NAMES, _owned)
+        finally:
+            if staged.exists():  # not published: an error on the way
+                shutil.rmtree(staged, ignore_errors=True)
+    # the paths as published: OUT/<name> (links into the new generation)
+    written["summary_parquet"] = out / "summary.parquet"
+    written["summary_md"] = out / "summary.md"
+    written["figures"] = [out / p.relative_to(staged) for p in written["figures"]]
+    return written
+
+
+# the published set (a generation of OUT: see bayesbrt_cli.files)
+PUBLISHED_NAMES = ("summary.parquet", "summary.md", "figures")
+
+
+def _owned(name: str) -> bool:
+    """Whether an entry of a published report is the stage's own: a table or a figure."""
+    return name in PUBLISHED_NAMES or (
+        name.endswith((".png", ".pdf")) and name.startswith(("evaluation", "slices_", "belief_"))
+    )
+
+
+def _write_report(
+    out: Path,
+    *,
+    summary: pd.DataFrame,
+    results: pd.DataFrame,
+    skipped: pd.DataFrame,
+    manifest: dict,
+    cfg: Config,
+    band: float,
+    level: float,
+    labels: bytes | None,
+    where: dict,
+    notes: list[str],
+    config_hash: str,
+    progress: bool,
+) -> dict:
+    """Write the summary tables and the figures into ``out`` (a staged generation); returns
+    :func:`report`'s dict with the staged paths."""
+    from tqdm.auto import tqdm
+
+    from bayesbrt_cli.report import figures
+
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
     metadata = {
