@@ -443,9 +443,9 @@ def test_ingest_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None
 def _kill_and_check_workers(proc: subprocess.Popen) -> None:
     """Wait for two child processes of ``proc``, kill -9 it, and check that its children
     are gone within 3 s."""
+    children: list[int] = []
     try:
         deadline = time.monotonic() + 120
-        children: list[int] = []
         while time.monotonic() < deadline and len(children) < 2 and proc.poll() is None:
             time.sleep(0.1)
             children = _children(proc.pid)
@@ -462,8 +462,9 @@ def _kill_and_check_workers(proc: subprocess.Popen) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
-        for c in _children(proc.pid):
-            os.kill(c, signal.SIGKILL)
+        for c in {*children, *_children(proc.pid)}:  # none is left behind, even on failure
+            if _alive(c):
+                os.kill(c, signal.SIGKILL)
 
 
 def _children(pid: int) -> list[int]:
