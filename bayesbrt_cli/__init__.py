@@ -12,3 +12,6 @@ except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
 __all__ = ["__version__"]
+
+# a worker process started by a stage watches that stage from here on (see .processes)
+from bayesbrt_cli import processes as _processes  # noqa: E402, F401

@@ -128,16 +128,39 @@ def build_bank(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Precompute the bank of 5-D BRTs, one per box of human control bounds."""
+    from bayesbrt_cli.bank import SOLVER_THREAD, level_summary
     from bayesbrt_cli.bank import build_bank as run_build
-    from bayesbrt_cli.bank import level_summary
     from bayesbrt_cli.config import load_config
 
     cfg = _run(lambda: load_config(config))
-    manifest = _run(lambda: run_build(cfg, out, workers=workers, progress=not quiet))
+    try:
+        manifest = _run(lambda: run_build(cfg, out, workers=workers, progress=not quiet))
+    except typer.Exit as stop:
+        import threading
+
+        if (
+            stop.exit_code == 130
+            and workers == 1  # (worker processes need the normal exit's clean-up)
+            and any(t.name == SOLVER_THREAD and t.is_alive() for t in threading.enumerate())
+        ):  # Ctrl-C while XLA compiles on the solver thread: a normal exit would wait for
+            # it (seconds); every finished entry is on disk already (atomic writes)
+            import os
+
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
+        raise
+    for message in manifest.get("messages", [])[:MAX_MESSAGES]:
+        typer.echo(f"  {message}", err=True)
+    if len(manifest.get("messages", [])) > MAX_MESSAGES:
+        typer.echo(
+            f"  ... {len(manifest['messages']) - MAX_MESSAGES} more in manifest.json", err=True
+        )
     mono = manifest["monotonicity"]
     typer.echo(
         f"build-bank: {manifest['entries']} BRTs on a {'x'.join(map(str, manifest['grid']['shape']))} grid "
-        f"({manifest['timings']['entries_reused']} reused), {manifest['timings']['seconds_per_entry_mean']:.2f} s "
+        f"({manifest['timings']['entries_reused']} reused, {manifest['timings'].get('entries_rebuilt', 0)} "
+        f"rebuilt), {manifest['timings']['seconds_per_entry_mean']:.2f} s "
         f"per BRT; monotonicity {'ok' if mono['ok'] else 'VIOLATED'} ({mono['pairs_checked']} pairs, "
         f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g})"
     )
@@ -185,16 +208,35 @@ def bank_info(
     psi: Annotated[float, typer.Option("--psi", help="Slice: relative heading, rad.")] = 0.0,
     v_r: Annotated[float, typer.Option("--v-r", help="Slice: robot speed, m/s.")] = 6.0,
     v_h: Annotated[float, typer.Option("--v-h", help="Slice: human speed, m/s.")] = 6.0,
+    verify: Annotated[
+        bool,
+        typer.Option(
+            "--verify/--no-verify",
+            help="Read every entry and the level field: checksums, shapes, dtypes, finite "
+            "values (about a second per GB). --no-verify still checks every piece's bank "
+            "identity, sidecar and header.",
+        ),
+    ] = True,
 ) -> None:
-    """Print a bank's manifest; optionally draw a slice (full box vs a chosen entry)."""
+    """Print a bank's manifest once the bank verifies; optionally draw a slice (full box vs
+    a chosen entry). A damaged bank exits 1 with the file and what is wrong."""
     import json as _json
 
     from bayesbrt_cli.bank import load_bank
 
     b = _run(lambda: load_bank(bank))
+    checked = _run(b.verify) if verify else None
     m = dict(b.manifest)
     m.pop("config", None)
     typer.echo(_json.dumps(m, indent=2))
+    typer.echo(
+        f"verified: {checked['entries_verified']} stored entries (checksums, shapes, dtypes, "
+        f"finite values){' and the level field' if checked['level_field'] else ''}"
+        if checked
+        else "checked: bank identity, sidecars and headers of every entry (--no-verify: "
+        "checksums not read)",
+        err=True,
+    )
     if plot is not None:
         from bayesbrt_cli.report.figures import bank_slice_figure
 

@@ -188,6 +188,10 @@ class ReachConfig:
     # and in every one of those bins {V <= level} holds at least this share of the
     # reference BRT (no region left uncovered for the sake of the overall share)
     level_field_bin_coverage: float = 0.98
+    # build-bank refuses a config whose solve takes more time steps than this (the CFL
+    # rule's count, bank or calibration reference), before any work: the presets take
+    # 83 (tiny) to 458 (paper reference); 10 000 is a 47 s horizon on the paper grid
+    max_time_steps: int = 10_000
 
     def __post_init__(self) -> None:
         for name in (
@@ -204,6 +208,12 @@ class ReachConfig:
         _require(
             isinstance(self.calibration_entries, int) and self.calibration_entries >= 0,
             f"reach.calibration_entries must be an integer >= 0, got {self.calibration_entries!r}",
+        )
+        _require(
+            isinstance(self.max_time_steps, int)
+            and not isinstance(self.max_time_steps, bool)
+            and self.max_time_steps >= 1,
+            f"reach.max_time_steps must be an integer >= 1, got {self.max_time_steps!r}",
         )
         _require(
             isinstance(self.reference_psi_factor, int) and self.reference_psi_factor >= 2,
@@ -655,7 +665,13 @@ class Config:
 # fields added after outputs were first written: at their defaults they stay out of the
 # hash, so banks built before they existed keep their hash (and are not rebuilt)
 _HASHED_ONLY_WHEN_SET = {
-    "reach": ("storage", "mirror_entries", "level_field_ring_m", "level_field_bin_coverage")
+    "reach": (
+        "storage",
+        "mirror_entries",
+        "level_field_ring_m",
+        "level_field_bin_coverage",
+        "max_time_steps",
+    )
 }
 
 

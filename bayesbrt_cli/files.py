@@ -135,9 +135,7 @@ def folder_lock(folder: Path, stage: str) -> Iterator[None]:
     files this stage would otherwise shadow or replace. Where the platform has no
     ``fcntl`` the folder is not locked, but still checked."""
     folder = Path(folder)
-    others = [
-        s for s, marker in STAGE_MARKERS.items() if s != stage and (folder / marker).exists()
-    ]
+    others = [s for s, marker in STAGE_MARKERS.items() if s != stage and (folder / marker).exists()]
     if others:
         raise UsageError(
             f"{folder}: this is the output folder of `bayesbrt {others[0]}`; "

@@ -148,6 +148,19 @@ def _stamp_ok(folder: Path, key: str, outputs: tuple[str, ...]) -> bool:
     return stamp.get("key") == key and all((folder / o).exists() for o in outputs)
 
 
+def _bank_readable(folder: Path) -> bool:
+    """Whether the bank opens (its pieces share one identity, its files are whole): a
+    stamped bank that does not (damaged, or written before identities) is built again,
+    which reuses every entry that verifies."""
+    from bayesbrt_cli.bank import BankError, load_bank
+
+    try:
+        load_bank(folder)
+    except BankError:
+        return False
+    return True
+
+
 def _stamp(folder: Path, key: str) -> None:
     write_atomic(folder / ".stage.json", lambda p: p.write_text(json.dumps({"key": key}) + "\n"))
 
@@ -204,7 +217,9 @@ def run_pipeline(
     bank_key = _key(
         "bank", BANK_FORMAT, SOLVER_REVISION, CALIBRATION_REVISION, bank_config_hash(cfg)
     )
-    if _stamp_ok(dirs["bank"], bank_key, ("manifest.json", "index.parquet")):
+    if _stamp_ok(dirs["bank"], bank_key, ("manifest.json", "index.parquet")) and _bank_readable(
+        dirs["bank"]
+    ):
         echo(f"run: bank is current ({dirs['bank']})")
     else:
         manifest = build_bank(

@@ -1,41 +1,88 @@
 """Worker processes that never outlive the stage that started them.
 
-A worker pool's processes (replay's loky workers, ingest's process pool) block on a queue
-while their parent works; when the parent is killed (``kill -9``, the OOM killer, a
-closed terminal) nobody tells them, and a worker in the middle of a long JAX solve runs
-on. :func:`exit_with_parent` starts, once per process, a daemon thread that watches the
-parent's process id and ends the worker at once when the parent is gone (a Linux child
-is then re-parented, so ``os.getppid()`` changes).
+A worker pool's processes (replay's and build-bank's loky workers, ingest's process pool)
+block on a queue or sit in a long JAX solve while their parent works; when the parent is
+killed (``kill -9``, the OOM killer, a closed terminal) nobody tells them. So a stage
+starts its pools inside :func:`owned_workers`, which names it in the environment the
+workers inherit (``BAYESBRT_OWNER_PID``), and a worker watches that process from a daemon
+thread, started as soon as the worker imports this package (:func:`exit_with_owner` runs
+at import), and exits at once when the owner is gone: its process id no longer exists,
+is a zombie, or (for a direct child) the worker was re-parented.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
+from collections.abc import Iterator
+from pathlib import Path
 
-__all__ = ["exit_with_parent"]
+__all__ = ["OWNER_ENV", "exit_with_owner", "in_worker", "owned_workers"]
 
-POLL_S = 0.25  # how often a worker checks its parent: it exits within this after the parent
+OWNER_ENV = "BAYESBRT_OWNER_PID"
+POLL_S = 0.25  # how often a worker checks its owner: it exits within this after the owner
 _watching: list[int] = []  # the pid of this process once its watcher runs (fork-safe)
 
 
-def exit_with_parent(poll_s: float = POLL_S) -> None:
-    """In a worker process: exit (status 1, no cleanup: the parent owns every output, and
-    each output is written atomically) as soon as the process that started it dies.
-    Idempotent. Call it only in a worker: in a stage's own process it would tie the run
-    to its shell."""
+@contextlib.contextmanager
+def owned_workers() -> Iterator[None]:
+    """Start worker pools inside this: every process started meanwhile (and its own
+    children) exits when this process dies."""
+    before = os.environ.get(OWNER_ENV)
+    os.environ[OWNER_ENV] = str(os.getpid())
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(OWNER_ENV, None)
+        else:
+            os.environ[OWNER_ENV] = before
+
+
+def _owner_gone(owner: int, parent_at_start: int) -> bool:
+    if parent_at_start == owner and os.getppid() != owner:
+        return True  # a direct child, re-parented: the owner has exited
+    try:
+        os.kill(owner, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False  # exists (another user's process cannot be ours, but be safe)
+    try:  # Linux: a killed owner nobody has reaped yet is a zombie
+        state = Path(f"/proc/{owner}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state in ("Z", "X")
+
+
+def exit_with_owner(poll_s: float = POLL_S) -> None:
+    """In a process started under :func:`owned_workers` (a worker): exit (status 1, no
+    cleanup: the owner writes every output, each atomically) as soon as the owner dies.
+    Idempotent; a no-op in a process not started under :func:`owned_workers`, and in the
+    owner itself."""
     pid = os.getpid()
-    if _watching == [pid]:
+    text = os.environ.get(OWNER_ENV, "")
+    if _watching == [pid] or not text.isdigit() or int(text) == pid:
         return
-    parent = os.getppid()
-    if parent <= 1:  # already orphaned, or the init process itself
-        os._exit(1)
+    owner, parent_at_start = int(text), os.getppid()
     _watching[:] = [pid]
+    if _owner_gone(owner, parent_at_start):
+        os._exit(1)
 
     def watch() -> None:
         event = threading.Event()
         while not event.wait(poll_s):
-            if os.getppid() != parent:
+            if _owner_gone(owner, parent_at_start):
                 os._exit(1)
 
-    threading.Thread(target=watch, name="bayesbrt-exit-with-parent", daemon=True).start()
+    threading.Thread(target=watch, name="bayesbrt-exit-with-owner", daemon=True).start()
+
+
+def in_worker(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` in a pool worker, watching its owner (see the module)."""
+    exit_with_owner()
+    return fn(*args, **kwargs)
+
+
+exit_with_owner()  # a worker starts watching as soon as it imports the package

@@ -56,7 +56,7 @@ from bayesbrt_cli.files import (
     stage_generation,
     write_atomic,
 )
-from bayesbrt_cli.processes import exit_with_parent
+from bayesbrt_cli.processes import exit_with_owner, in_worker, owned_workers
 from bayesbrt_cli.replay_format import (
     MONITORS,
     ORACLE_MONITOR,
@@ -601,12 +601,6 @@ def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) ->
     return h.hexdigest()[:24]
 
 
-def _in_worker(fn, *args):
-    """Run ``fn(*args)`` in a loky worker that exits when this run's process dies."""
-    exit_with_parent()
-    return fn(*args)
-
-
 def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progress: bool):
     """Run the shard tasks; yields their summaries as they finish."""
     from joblib import Parallel, delayed, parallel_config
@@ -626,12 +620,13 @@ def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progr
                 client = Client(scheduler)
                 cluster = None
             else:
-                cluster = LocalCluster(
-                    n_workers=max(1, n_jobs),
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                )
+                with owned_workers():  # a local cluster's processes exit if this one dies
+                    cluster = LocalCluster(
+                        n_workers=max(1, n_jobs),
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                    )
                 client = Client(cluster)
             try:
                 with parallel_config(backend="dask"):
@@ -648,8 +643,15 @@ def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progr
                 yield fn(*args, **kwargs)
                 bar.update()
         else:
-            in_workers = [delayed(_in_worker)(fn, *args) for fn, args, _ in calls]
-            with parallel_config(backend="loky", inner_max_num_threads=1):
+            in_workers = [delayed(in_worker)(fn, *args) for fn, args, _ in calls]
+            with (
+                owned_workers(),
+                parallel_config(
+                    backend="loky",
+                    inner_max_num_threads=1,
+                    initializer=exit_with_owner,  # from each worker's start, before any task
+                ),
+            ):
                 for summary in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(in_workers):
                     bar.update()
                     yield summary

@@ -348,6 +348,14 @@ def test_bad_options_are_refused_before_any_work(tmp_path: Path) -> None:
         assert result.exit_code == 2 and "--level" in result.output, result.output
         assert "Traceback" not in result.output
     assert not (tmp_path / "r").exists()
+    for workers in ("0", "-2"):
+        result = runner.invoke(
+            app,
+            ["build-bank", "--config", str(REPO / "configs" / "tiny.toml")]
+            + ["--out", str(tmp_path / "b"), "--workers", workers, "--quiet"],
+        )
+        assert result.exit_code == 2 and "--workers" in result.output, result.output
+    assert not (tmp_path / "b").exists()
 
 
 # ---------------------------------------------------------------------------------------
@@ -441,18 +449,22 @@ def test_ingest_workers_exit_when_their_parent_is_killed(tmp_path: Path) -> None
 
 
 def _kill_and_check_workers(proc: subprocess.Popen) -> None:
-    """Wait for two child processes of ``proc``, kill -9 it, and check that its children
-    are gone within 3 s."""
+    """Wait for two worker processes of ``proc`` (not counting the resource trackers that
+    multiprocessing and loky start beside them), kill -9 it, and check that every child it
+    had is gone within 3 s."""
     children: list[int] = []
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(children) < 2 and proc.poll() is None:
+        while time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
             children = _children(proc.pid)
+            if sum(not _is_resource_tracker(c) for c in children) >= 2:
+                break
         if proc.poll() is not None:
             pytest.skip("the run finished before its workers could be seen")
-        assert len(children) >= 2, "no worker processes appeared"
+        assert sum(not _is_resource_tracker(c) for c in children) >= 2, "no workers appeared"
         time.sleep(0.5)  # the workers are busy
+        children = sorted({*children, *_children(proc.pid)})
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
         deadline = time.monotonic() + 3.0
@@ -465,6 +477,13 @@ def _kill_and_check_workers(proc: subprocess.Popen) -> None:
         for c in {*children, *_children(proc.pid)}:  # none is left behind, even on failure
             if _alive(c):
                 os.kill(c, signal.SIGKILL)
+
+
+def _is_resource_tracker(pid: int) -> bool:
+    try:
+        return b"resource_tracker" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
 
 
 def _children(pid: int) -> list[int]:

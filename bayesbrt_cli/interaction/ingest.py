@@ -75,7 +75,7 @@ from bayesbrt_cli.interaction.reader import (
     read_track_file,
     scenario_name,
 )
-from bayesbrt_cli.processes import exit_with_parent
+from bayesbrt_cli.processes import exit_with_owner, owned_workers
 
 __all__ = [
     "FRAMES_SCHEMA",
@@ -1252,8 +1252,9 @@ def _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, tqdm) -> IngestS
             (i, _run_one(f, cfg, m, out, d)) for i, f, m, d in jobs
         )
     else:  # the workers start here, before the progress bar's thread (see _worker_pool)
-        pool = _worker_pool(workers)
-        futures = [pool.submit(_indexed, i, f, cfg, m, out, d, False) for i, f, m, d in jobs]
+        with owned_workers():  # forked at the submits: they exit if this process dies
+            pool = _worker_pool(workers)
+            futures = [pool.submit(_indexed, i, f, cfg, m, out, d, False) for i, f, m, d in jobs]
         results = (future.result() for future in as_completed(futures))
     try:
         with tqdm(
@@ -1327,7 +1328,7 @@ def _worker_pool(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context(method),
-        initializer=exit_with_parent,  # no worker outlives a killed ingest
+        initializer=exit_with_owner,  # no worker outlives a killed ingest
     )
 
 

@@ -7,6 +7,7 @@ and all batches of the same size, share one compiled program.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -19,10 +20,10 @@ from bayesbrt_cli.reach.dynamics import (
     dissipation_coefficients,
 )
 from bayesbrt_cli.reach.grid import STATE_AXES, Grid
-from bayesbrt_cli.reach.solver import SolverSettings, solve_tube
+from bayesbrt_cli.reach.solver import SolverSettings, solve_tube, time_step
 from bayesbrt_cli.reach.target import box_signed_distance
 
-__all__ = ["Footprints", "relative_target", "solve_relative_brts"]
+__all__ = ["Footprints", "relative_target", "relative_time_step", "solve_relative_brts"]
 
 
 @dataclass(frozen=True)
@@ -62,12 +63,15 @@ def solve_relative_brts(
     footprints: Footprints = Footprints(),
     settings: SolverSettings | None = None,
     dtype=jnp.float32,
+    between_chunks: Callable[[], None] | None = None,
 ) -> tuple[jnp.ndarray, dict]:
     """Value functions at s = horizon for a batch of human boxes.
 
     Args:
       boxes: (B, 4) rows (a_lo, a_hi, w_lo, w_hi), m/s^2 and rad/s, each inside full_box.
       full_box: the full human box; sets the shared dissipation (and so the time step).
+      between_chunks: see :func:`~bayesbrt_cli.reach.solver.solve_tube` (runs the steps in
+        chunks of about a second and calls it between them).
     Returns:
       (values (B, *grid.shape), info: dt_s, n_steps).
     """
@@ -90,4 +94,27 @@ def solve_relative_brts(
         horizon_s,
         settings,
         batch_shape=(boxes.shape[0],),
+        between_chunks=between_chunks,
     )
+
+
+def relative_time_step(
+    grid: Grid,
+    dyn: RelativeDynamics,
+    full_box: tuple[float, float, float, float],
+    horizon_s: float,
+    cfl: float,
+    dtype=jnp.float32,
+) -> tuple[float, int]:
+    """(dt s, n_steps) that :func:`solve_relative_brts` takes on ``grid``, without solving.
+
+    Every dissipation coefficient grows with both speeds (nonnegative multiples of vR and
+    vH plus constants), so the CFL rate's maximum over the grid is on the top speed
+    nodes: the coefficients are evaluated on the (px, py, psi) nodes there only, n_px x
+    n_py x n_psi values instead of the whole grid (the same dt as the solver's)."""
+    _check_grid(grid)
+    coords = list(grid.axes_broadcast(np.float64))
+    coords[3], coords[4] = coords[3][..., -1:, :], coords[4][..., -1:]  # the top speeds
+    coords = tuple(jnp.asarray(c, dtype) for c in coords)
+    full = HumanBox(*(jnp.asarray(v, dtype) for v in full_box))
+    return time_step(dissipation_coefficients(coords, full, dyn), grid, horizon_s, cfl)

@@ -19,6 +19,12 @@ exactly at T. One compiled program per (grid, scheme, integrator, Hamiltonian): 
 problem parameters (e.g. a batch of human control boxes), the time step and the step
 count are traced values.
 
+With ``between_chunks``, the steps run as a sequence of calls of about ``chunk_s`` seconds
+each (whole steps, so the result is the same program's, bit for bit), and the callback
+runs between them: a long solve then never holds the calling thread for more than a
+chunk (the bank build checks for Ctrl-C there), and an interrupted process has no
+computation left in flight that its exit would wait for.
+
 Arrays may carry leading batch axes before the grid axes (a batch of bank members);
 ``params`` broadcast against them. Inside the compiled program everything is held in the
 stored layout of :func:`.schemes.storage_groups` (small trailing grid axes merged into one
@@ -30,6 +36,7 @@ any HJ Hamiltonian H(x, p)): it sees coordinates, parameters and gradients in th
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -193,6 +200,8 @@ def solve_tube(
     horizon_s: float,
     settings: SolverSettings = SolverSettings(),
     batch_shape: tuple[int, ...] = (),
+    between_chunks: Callable[[], None] | None = None,
+    chunk_s: float = 1.0,
 ) -> tuple[jnp.ndarray, dict]:
     """Solve the tube for one or a batch of parameter sets.
 
@@ -204,21 +213,36 @@ def solve_tube(
       params: a pytree of arrays broadcastable to ``batch_shape + grid.shape``.
       alphas: dissipation coefficients per axis, broadcastable to the grid (shared).
       batch_shape: leading batch axes of the result.
+      between_chunks: called after every chunk of whole steps (about ``chunk_s`` s of
+        work each; the first is one step); ``None``: all steps in one call.
     Returns:
       (values (*batch_shape, *grid.shape) at s = horizon_s, info with dt and n_steps).
     """
     dt, n_steps = time_step(alphas, grid, horizon_s, settings.cfl)
     values = jnp.broadcast_to(target, (*batch_shape, *grid.shape))
-    out = _solve(
-        values,
-        target,
-        coords,
-        params,
-        alphas,
-        jnp.asarray(dt, target.dtype),
-        n_steps,
+    run = partial(
+        _solve,
+        target=target,
+        coords=coords,
+        params=params,
+        alphas=alphas,
+        dt=jnp.asarray(dt, target.dtype),
         hamiltonian=hamiltonian,
         grid=grid,
         settings=settings,
     )
-    return out, {"dt_s": dt, "n_steps": n_steps}
+    if between_chunks is None:
+        return run(values, n_steps=n_steps), {"dt_s": dt, "n_steps": n_steps}
+    done, chunk = 0, 1  # the first chunk (which compiles) is one step: it times a step
+    while done < n_steps:
+        chunk = min(chunk, n_steps - done)
+        t0 = time.perf_counter()
+        values = run(values, n_steps=chunk)
+        values.block_until_ready()
+        seconds = time.perf_counter() - t0
+        done += chunk
+        between_chunks()
+        # grow at most 4x a chunk: a first step that included compilation or a busy
+        # machine must not make one chunk long
+        chunk = max(1, min(4 * chunk, int(chunk * chunk_s / max(seconds, 1e-6))))
+    return values, {"dt_s": dt, "n_steps": n_steps}

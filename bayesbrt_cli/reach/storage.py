@@ -26,12 +26,14 @@ import numpy as np
 
 __all__ = [
     "STORAGE_ERROR",
+    "STORED_DTYPES",
     "UINT8_OFFSET_M",
     "UINT8_STEP_M",
     "EntryView",
     "decode",
     "encode",
     "mirror_psi_index",
+    "stored_problem",
 ]
 
 UINT8_OFFSET_M = -4.0  # code 0
@@ -54,6 +56,28 @@ STORAGE_ERROR = {
         ),
     },
 }
+
+
+# the dtype of a stored entry per codec: anything else on disk is not an entry of this bank
+STORED_DTYPES = {"float16": np.dtype(np.float16), "uint8": np.dtype(np.uint8)}
+
+
+def stored_problem(stored: np.ndarray, shape: tuple[int, ...], storage: str) -> str | None:
+    """What is wrong with a stored entry (a memory-mapped array as read), or ``None``.
+
+    Checks the shape (the disk order's, e.g. (n_psi, n_vR, n_vH, n_px, n_py)), the dtype of
+    ``storage`` and, for float16, that every value is finite (a NaN would make every
+    comparison with the level false: neither inside nor outside). Reads float16 data once,
+    one leading-axis slice at a time (no full-size temporary)."""
+    if stored.dtype != STORED_DTYPES[storage]:
+        return f"dtype {stored.dtype}, a {storage} bank stores {STORED_DTYPES[storage]}"
+    if tuple(stored.shape) != tuple(shape):
+        return f"shape {tuple(stored.shape)}, the bank's grid stores {tuple(shape)}"
+    if stored.dtype.kind == "f":
+        for part in stored.reshape((stored.shape[0], -1)):
+            if not np.isfinite(part).all():
+                return "non-finite values (NaN or infinity)"
+    return None
 
 
 def encode(values: np.ndarray, storage: str) -> np.ndarray:
