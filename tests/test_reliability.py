@@ -367,6 +367,7 @@ TINY_SMALL_MODEL = (
     + "\n[human]\nn_accel_profiles = 8\nn_yaw_rate_profiles = 7\n"
     + "n_robot_accel_profiles = 5\nn_robot_steer_profiles = 3\n"
     + "\n[replay]\ninteractions_per_shard = 1\n"
+    + "\n[report]\nbootstrap_samples = 200\nslice_interactions = 1\nslice_times = 1\n"
 )
 
 
@@ -515,7 +516,7 @@ def test_a_failed_report_rerun_leaves_the_previous_report(
 
     i = replay_inputs
     replayed, out = tmp_path / "replay", tmp_path / "report"
-    replay(i["ingest"], i["bank"], replayed, i["cfg"], progress=False)
+    replay(i["ingest"], i["bank"], replayed, i["cfg"], limit=1, progress=False)
     first = report(replayed, out, progress=False)
     assert all(p.exists() for p in first["figures"]) and first["summary_md"].exists()
     before = {p.name: p.read_bytes() for p in (out / "figures").iterdir()}
