@@ -108,13 +108,16 @@ def describe_os_error(err: OSError) -> str:
 
 def link_or_copy(source: Path, target: Path) -> None:
     """A hard link of ``source`` at ``target`` (no copy of the data); a copy where the file
-    system has no hard links."""
+    system has no hard links. A failure raises :class:`OutputError` naming ``target``."""
     try:
-        os.link(source, target)
+        try:
+            os.link(source, target)
+        except OSError as err:
+            if err.errno not in (errno.EPERM, errno.EXDEV, errno.EMLINK, errno.ENOTSUP):
+                raise
+            shutil.copy2(source, target)
     except OSError as err:
-        if err.errno not in (errno.EPERM, errno.EXDEV, errno.EMLINK, errno.ENOTSUP):
-            raise
-        shutil.copy2(source, target)
+        raise OutputError(target, describe_os_error(err)) from None
 
 
 # ---------------------------------------------------------------------------------------
@@ -185,13 +188,20 @@ def current_generation(folder: Path) -> Path | None:
     return target if target.is_dir() else None
 
 
-def stage_generation(folder: Path) -> Path:
-    """A new, empty staging folder for the next generation of ``folder``."""
+@contextlib.contextmanager
+def stage_generation(folder: Path) -> Iterator[Path]:
+    """A new, empty staging folder for the next generation of ``folder``; write the set
+    into it and :func:`publish_generation` it inside the ``with``. What is not published
+    by the end (an error on the way, or a run that keeps the old set) is removed."""
     root = Path(folder) / GENERATIONS_FOLDER
     root.mkdir(parents=True, exist_ok=True)
     staged = root / f"{STAGING_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
     staged.mkdir()
-    return staged
+    try:
+        yield staged
+    finally:
+        if staged.exists():  # not published
+            shutil.rmtree(staged, ignore_errors=True)
 
 
 def publish_generation(

@@ -24,7 +24,6 @@ import math
 import os
 import platform
 import re
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,12 +42,10 @@ from bayesbrt_cli.errors import (
     BayesbrtError,
     InputError,
     NothingUsableError,
-    OutputError,
     UsageError,
 )
 from bayesbrt_cli.files import (
     current_generation,
-    describe_os_error,
     folder_lock,
     link_or_copy,
     publish_generation,
@@ -855,21 +852,13 @@ def _replay_locked(
 def _publish(out: Path, cfg: Config, bank: Bank, cuts, results, skipped, manifest: dict) -> None:
     """Stage the combined tables, the manifest and links to the shards' steps files, then
     publish them as the new generation of ``out`` in one switch."""
-    staged = stage_generation(out)
-    try:
+    with stage_generation(out) as staged:
         (staged / "steps").mkdir()
         for k in range(len(cuts)):
-            source = _shard_paths(out, k)["steps"]
-            try:
-                link_or_copy(source, staged / "steps" / f"{k:05d}.parquet")
-            except OSError as err:
-                raise OutputError(source, describe_os_error(err)) from None
+            link_or_copy(_shard_paths(out, k)["steps"], staged / "steps" / f"{k:05d}.parquet")
         meta = _metadata("combined", cfg, bank.manifest["config_hash"])
         _write_parquet(staged / "results.parquet", results, RESULTS_SCHEMA, meta)
         _write_parquet(staged / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
         text = json.dumps(manifest, indent=2) + "\n"
         write_atomic(staged / "manifest.json", lambda p: p.write_text(text))
         publish_generation(out, staged, PUBLISHED_NAMES, _owned)
-    finally:
-        if staged.exists():  # not published: an error on the way
-            shutil.rmtree(staged, ignore_errors=True)

@@ -20,7 +20,6 @@ import json
 import math
 import multiprocessing
 import os
-import shutil
 import sys
 import time
 import weakref
@@ -1208,8 +1207,6 @@ def ingest(
     Raises :class:`NothingUsableError` when no file had a usable row: the previous output
     is then left as it was, and this run's report is ``OUT/ingest_report.failed.json``.
     """
-    from tqdm.auto import tqdm
-
     t0 = time.perf_counter()
     _worker_count(n_jobs, 1)  # a bad --n-jobs is refused before any work
     files = discover_inputs(paths)
@@ -1219,11 +1216,21 @@ def ingest(
     out = Path(out_dir)
     with folder_lock(out, "ingest"):
         remove_leftovers(out, (PARTS_FOLDER,))
-        return _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, tqdm)
+        return _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0)
 
 
-def _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, tqdm) -> IngestSummary:
+def _ingest_locked(
+    files: list[Path],
+    out: Path,
+    cfg: Config,
+    maps: Path | None,
+    n_jobs: int,
+    progress: bool,
+    t0: float,
+) -> IngestSummary:
     """:func:`ingest` while it holds the output folder's lock."""
+    from tqdm.auto import tqdm
+
     _file_digest.cache_clear()  # maps are hashed once per run, not trusted from a run before
     config_hash = cfg.section_hash("vehicle", "ingest")
     part_dirs: list[Path | None] = [None] * len(files)
@@ -1269,8 +1276,7 @@ def _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, tqdm) -> IngestS
     ordered = [reports[i] for i in range(len(files))]
     usable = any(r.get("rows_kept", 0) for r in ordered)
     had_output = current_generation(out) is not None or (out / "interactions.parquet").exists()
-    staged = stage_generation(out)
-    try:
+    with stage_generation(out) as staged:
         report, messages = _combine(
             ordered, part_dirs, staged, cfg, time.perf_counter() - t0, n_reused
         )
@@ -1282,9 +1288,6 @@ def _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, tqdm) -> IngestS
                 failed_report.unlink()  # a failed run's report from before: superseded
         else:  # the previous output stays as it was; this run's report beside it
             os.replace(staged / "ingest_report.json", failed_report)
-    finally:
-        if staged.exists():  # not published (an error, or nothing usable)
-            shutil.rmtree(staged, ignore_errors=True)
     if not usable:
         where = out / ("ingest_report.json" if not had_output else FAILED_REPORT)
         kept = "" if not had_output else "; the previous output is kept"
@@ -1359,10 +1362,7 @@ def _link_frames(folder: Path, reports: list[dict], part_dirs: list[Path], cfg: 
     names = 0
     for report, part_dir in zip(reports, part_dirs, strict=True):
         for name in report.get("_frames_files", []):
-            try:
-                link_or_copy(part_dir / name, folder / name)
-            except OSError as err:
-                raise OutputError(folder / name, describe_os_error(err)) from None
+            link_or_copy(part_dir / name, folder / name)
             names += 1
     if not names:
         write_parquet_atomic(

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -404,8 +403,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
     )
     with folder_lock(out, "report"):
         remove_leftovers(out)
-        staged = stage_generation(out)
-        try:
+        with stage_generation(out) as staged:
             written = _write_report(
                 staged,
                 summary=summary,
@@ -422,9 +420,6 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
                 progress=progress,
             )
             publish_generation(out, staged, PUBLISHED_NAMES, _owned)
-        finally:
-            if staged.exists():  # not published: an error on the way
-                shutil.rmtree(staged, ignore_errors=True)
     # the paths as published: OUT/<name> (links into the new generation)
     written["summary_parquet"] = out / "summary.parquet"
     written["summary_md"] = out / "summary.md"
