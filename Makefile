@@ -52,7 +52,7 @@ simulate: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
 	$(BIN)/ruff format --check bayesbrt_cli tests benchmarks scripts
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses=4
 
 lint: $(STAMP)
 	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
