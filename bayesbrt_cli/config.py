@@ -352,6 +352,7 @@ class ReportConfig:
 HUMAN_FEATURES = ("speed", "accel", "yaw_rate", "jerk", "deviation", "progress", "safety")
 PRUNE_RULES = ("threshold", "cumulative")
 MIXINGS = ("prior", "previous", "none")
+CONTROL_ESTIMATES = ("causal", "centred")
 
 
 @dataclass(frozen=True)
@@ -373,6 +374,9 @@ class HumanConfig:
     cumulative_mass: float = 0.85  # the authors' released code's rule (FACTS.md)
     mixing: str = "prior"  # after each update mix with the prior ("previous", "none")
     mixing_weight: float = 0.05  # weight of the prior (or previous belief) in the mix
+    # the human controls the monitors read: "causal" (one-sided filter, frames <= i: a
+    # monitor online) or "centred" (also frames i+1..i+5: a non-causal upper bound)
+    control_estimate: str = "causal"
     seed: int = 0  # draws of the polynomial coefficients
     n_accel_profiles: int = 18  # human choice set: 18 x 17 = 306 candidates
     n_yaw_rate_profiles: int = 17
@@ -424,6 +428,10 @@ class HumanConfig:
         )
         _require(
             self.mixing in MIXINGS, f"human.mixing must be one of {MIXINGS}, got {self.mixing!r}"
+        )
+        _require(
+            self.control_estimate in CONTROL_ESTIMATES,
+            f"human.control_estimate must be one of {CONTROL_ESTIMATES}, got {self.control_estimate!r}",
         )
         _require(
             isinstance(self.mixing_weight, float) and 0.0 <= self.mixing_weight < 1.0,

@@ -10,6 +10,12 @@ monitor guards against (README "Human model").
 - ``least_conservative``: an ORACLE, not a monitor: min/max of the human's true recorded
   acceleration and yaw rate over frames [i, i + H], clipped to the full box.
 
+Causality: the model monitors read the human's controls as one-sided estimates
+(``human_*_causal_*``, from frames <= i), so the belief and the candidates' anchor at
+step i use nothing recorded after frame i (``human.control_estimate = "centred"`` reads
+the centred estimates instead: a non-causal upper bound, labelled so). The robot's
+recorded future controls are its own plan, which the robot knows.
+
 Every box lies inside the full box. All steps of an interaction go through one compiled
 program: the game at every frame (both choice sets, the robot's best responses, the
 rewards) batched with ``lax.map``, the belief update a ``lax.scan``; the number of games is
@@ -83,8 +89,10 @@ class PairTrajectory:
     human_y_m: np.ndarray
     human_psi_rad: np.ndarray
     human_speed_mps: np.ndarray
-    human_accel_mps2: np.ndarray
+    human_accel_mps2: np.ndarray  # centred estimates: the oracle's (they see 0.5 s ahead)
     human_yaw_rate_radps: np.ndarray
+    human_accel_causal_mps2: np.ndarray  # one-sided estimates: what a monitor can know
+    human_yaw_rate_causal_radps: np.ndarray
     robot_path_xy_m: np.ndarray  # (M, 2) reference path polyline of the robot car (M >= 2)
     human_path_xy_m: np.ndarray  # (M', 2) the human's
     robot_length_m: float
@@ -159,14 +167,15 @@ def frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
     """The batched :class:`Frame` of every game (padded to a bucket) and which observed
     windows hold only valid frames."""
     h = cfg.human
+    causal = h.control_estimate == "causal"
     human, valid_h = _filled(
         [
             traj.human_x_m,
             traj.human_y_m,
             traj.human_psi_rad,
             traj.human_speed_mps,
-            traj.human_accel_mps2,
-            traj.human_yaw_rate_radps,
+            traj.human_accel_causal_mps2 if causal else traj.human_accel_mps2,
+            traj.human_yaw_rate_causal_radps if causal else traj.human_yaw_rate_radps,
         ]
     )
     robot, valid_r = _filled(

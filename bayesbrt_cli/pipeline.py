@@ -177,7 +177,8 @@ def run_pipeline(
         build_bank,
         level_summary,
     )
-    from bayesbrt_cli.interaction.ingest import SCHEMA_VERSION, ingest
+    from bayesbrt_cli.ingest_format import SCHEMA_VERSION
+    from bayesbrt_cli.interaction.ingest import ingest
     from bayesbrt_cli.replay import REPLAY_FORMAT, replay, replay_config_hash
     from bayesbrt_cli.report.stage import report
 

@@ -53,10 +53,12 @@ from bayesbrt_cli.files import (
     stage_generation,
     write_atomic,
 )
+from bayesbrt_cli.ingest_format import SCHEMA_VERSION as INGEST_SCHEMA_VERSION
 from bayesbrt_cli.processes import exit_with_owner, in_worker, owned_workers
 from bayesbrt_cli.replay_format import (
     MONITORS,
     ORACLE_MONITOR,
+    REFERENCE_MONITOR,
     RESULTS_SCHEMA,
     SKIPPED_SCHEMA,
     STEPS_SCHEMA,
@@ -65,7 +67,8 @@ from bayesbrt_cli.replay_format import (
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
     from bayesbrt_cli.reach.levels import Level
 
-REPLAY_FORMAT = "bayesbrt-replay-2"  # 2: the level_m column (a level field)
+# 2: the level_m column (a level field); 3: box misses, the paired difference against full
+REPLAY_FORMAT = "bayesbrt-replay-3"
 BACKENDS = ("loky", "dask")
 FRAME_COLUMNS = [
     "interaction_id",
@@ -76,6 +79,8 @@ FRAME_COLUMNS = [
         for car in ("robot", "human")
         for q in ("x_m", "y_m", "psi_rad", "speed_mps", "accel_mps2", "yaw_rate_radps")
     ),
+    "human_accel_causal_mps2",
+    "human_yaw_rate_causal_radps",
     "robot_steer_rad",
     "px_m",
     "py_m",
@@ -199,6 +204,19 @@ def overconservatism_pct(area_m2: np.ndarray, lc_area_m2: np.ndarray) -> np.ndar
     return out
 
 
+def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """(S,) True where the guarded box (S, 4) [a_lo, a_hi, w_lo, w_hi] does not contain the
+    box of the controls the human applied over the next T (the oracle's box, (S, 4)): the
+    steps at which the monitor's BRT did not cover what the human went on to do."""
+    guarded, applied = np.asarray(guarded, np.float64), np.asarray(applied, np.float64)
+    return (
+        (guarded[:, 0] > applied[:, 0] + tol)
+        | (guarded[:, 1] < applied[:, 1] - tol)
+        | (guarded[:, 2] > applied[:, 2] + tol)
+        | (guarded[:, 3] < applied[:, 3] - tol)
+    )
+
+
 def replay_interaction(
     data: InteractionData, bank: Bank, cfg: Config, monitors: tuple[str, ...], level: Level
 ) -> tuple[pd.DataFrame | None, pd.DataFrame | None, str | None]:
@@ -212,7 +230,8 @@ def replay_interaction(
     reason = _skip_reason(data, horizon_steps)
     if reason is not None:
         return None, None, reason
-    wanted = tuple(dict.fromkeys((*monitors, ORACLE_MONITOR)))  # the oracle scores the others
+    # the oracle scores the others; full is the paired reference
+    wanted = tuple(dict.fromkeys((*monitors, ORACLE_MONITOR, REFERENCE_MONITOR)))
     trace = monitor_trace(pair_trajectory(data, period_s), cfg, wanted)
     frames = trace.frames
     n_steps = int(frames.size)
@@ -246,14 +265,28 @@ def replay_interaction(
 
     evaluated = {m: evaluate(trace.boxes[m]) for m in wanted}
     lc_areas = evaluated[ORACLE_MONITOR][2]
+    oracle_box = trace.boxes[ORACLE_MONITOR]
+
+    def breach_of(m: str) -> int | None:
+        inside = evaluated[m][1] <= level_at_states
+        return int(np.argmax(inside)) if inside.any() else None
+
+    full_breach = breach_of(REFERENCE_MONITOR)
+    full_over = overconservatism_pct(evaluated[REFERENCE_MONITOR][2], lc_areas)
     step_parts, result_rows = [], []
     for m in monitors:
         entries, values, areas = evaluated[m]
         inside = values <= level_at_states
-        breach = int(np.argmax(inside)) if inside.any() else None
+        breach = breach_of(m)
         n_kept_steps = n_steps if breach is None else breach + 1
-        scored = overconservatism_pct(areas, lc_areas)[: n_steps if breach is None else breach]
+        over = overconservatism_pct(areas, lc_areas)
+        scored = over[: n_steps if breach is None else breach]
         finite = scored[np.isfinite(scored)]
+        # paired with full: the steps before either monitor's breach, scored for both
+        common = min(n_steps if b is None else b for b in (breach, full_breach))
+        paired = (over - full_over)[:common]
+        paired = paired[np.isfinite(paired)]
+        missed = box_misses(bank.boxes[entries], oracle_box)
         sl = slice(0, n_kept_steps)
         belief = trace.beliefs.get(m)
         kept = trace.n_kept.get(m)
@@ -282,6 +315,7 @@ def replay_interaction(
                     "level_m": level_at_states[sl],
                     "area_m2": areas[sl],
                     "inside": inside[sl],
+                    "box_miss": missed[sl],
                     "belief": list(belief[sl]) if belief is not None else None,
                     "n_candidates_kept": kept[sl] if kept is not None else None,
                 }
@@ -301,6 +335,11 @@ def replay_interaction(
                 "n_steps_scored": int(finite.size),
                 "n_steps_lc_zero": int(scored.size - finite.size),
                 "mean_area_m2": float(areas[sl].mean()),
+                "n_steps_box_miss": int(missed[sl].sum()),
+                "paired_overconservatism_vs_full_pct": (
+                    float(paired.mean()) if paired.size else None
+                ),
+                "n_steps_paired": int(paired.size),
             }
         )
     return pd.concat(step_parts, ignore_index=True), pd.DataFrame(result_rows), None
@@ -351,6 +390,12 @@ def load_interactions(folder: Path, cfg: Config) -> tuple[pd.DataFrame, pd.DataF
     except (OSError, pa.ArrowException) as err:
         raise InputError(path, "file", f"unreadable Parquet ({err})") from None
     config_hash, stored = _table_config(path, table)
+    version = (table.schema.metadata or {}).get(b"schema_version", b"?").decode()
+    if version != INGEST_SCHEMA_VERSION:
+        raise ReplayError(
+            f"{path}: written by an ingest of schema {version}, this replay reads schema "
+            f"{INGEST_SCHEMA_VERSION} (causal control estimates); rerun `bayesbrt ingest`"
+        )
     if config_hash != ingest_config_hash(cfg):
         here = {"vehicle": cfg.to_dict()["vehicle"], "ingest": cfg.to_dict()["ingest"]}
         diff = _differing(stored, here) or ["(no config stored)"]

@@ -52,6 +52,9 @@ STEPS_SCHEMA = pa.schema(
         pa.field("level_m", pa.float64(), nullable=False),
         pa.field("area_m2", pa.float64(), nullable=False),
         pa.field("inside", pa.bool_(), nullable=False),  # value <= level_m: a breach
+        # the bank entry's box does not contain the box of the controls the human applied
+        # over the next T (the oracle's box): the BRT did not cover what the human did
+        pa.field("box_miss", pa.bool_(), nullable=False),
         pa.field("belief", pa.list_(pa.float64()), nullable=True),
         pa.field("n_candidates_kept", pa.int32(), nullable=True),
     ]
@@ -73,6 +76,11 @@ RESULTS_SCHEMA = pa.schema(
         pa.field("n_steps_scored", pa.int32(), nullable=False),
         pa.field("n_steps_lc_zero", pa.int32(), nullable=False),  # excluded, not divided by
         pa.field("mean_area_m2", pa.float64(), nullable=False),
+        pa.field("n_steps_box_miss", pa.int32(), nullable=False),  # of the n_steps replayed
+        # paired against full: mean over the steps before either one's breach (A_lc > 0) of
+        # the monitor's over-conservatism minus full's, percentage points; null if none
+        pa.field("paired_overconservatism_vs_full_pct", pa.float64(), nullable=True),
+        pa.field("n_steps_paired", pa.int32(), nullable=False),
     ]
 )
 

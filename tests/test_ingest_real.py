@@ -11,7 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.interaction.ingest import FRAMES_SCHEMA, INTERACTIONS_SCHEMA, PATHS_SCHEMA, ingest
+from bayesbrt_cli.ingest_format import FRAMES_SCHEMA, INTERACTIONS_SCHEMA, PATHS_SCHEMA
+from bayesbrt_cli.interaction.ingest import ingest
 
 from .conftest import real_data_path
 

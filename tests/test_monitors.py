@@ -20,6 +20,7 @@ def _straight_pair(n_frames: int = 70, human_speed: float = 5.0, rng=None) -> Pa
     t = np.arange(n_frames) * 0.1
     z = np.zeros(n_frames)
     rng = rng or np.random.default_rng(3)
+    accel, yaw_rate = rng.normal(0, 1.5, n_frames), rng.normal(0, 0.4, n_frames)
     return PairTrajectory(
         frame_period_s=0.1,
         robot_x_m=1000 - 20 + 6 * t,
@@ -33,8 +34,10 @@ def _straight_pair(n_frames: int = 70, human_speed: float = 5.0, rng=None) -> Pa
         human_y_m=900 - 20 + human_speed * t,
         human_psi_rad=z + np.pi / 2,
         human_speed_mps=z + human_speed,
-        human_accel_mps2=rng.normal(0, 1.5, n_frames),
-        human_yaw_rate_radps=rng.normal(0, 0.4, n_frames),
+        human_accel_mps2=accel,
+        human_yaw_rate_radps=yaw_rate,
+        human_accel_causal_mps2=accel,
+        human_yaw_rate_causal_radps=yaw_rate,
         robot_path_xy_m=np.array([[950.0, 900.0], [1050.0, 900.0]]),
         human_path_xy_m=np.array([[1000.0, 850.0], [1000.0, 950.0]]),
         robot_length_m=4.6,
@@ -100,6 +103,8 @@ def test_a_stationary_human_and_missing_frames_give_finite_results() -> None:
         traj,
         human_accel_mps2=np.zeros(70),
         human_yaw_rate_radps=np.zeros(70),
+        human_accel_causal_mps2=np.zeros(70),
+        human_yaw_rate_causal_radps=np.zeros(70),
         human_path_xy_m=np.array([[1000.0, 850.0], [1000.0, 850.0]]),  # degenerate path
     )
     trace = monitor_trace(traj, CFG, MONITORS)

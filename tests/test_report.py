@@ -68,6 +68,9 @@ def _results_rows(spec: list[tuple]) -> pd.DataFrame:
                 "n_steps_scored": (5 if violated else 10) - lc_zero,
                 "n_steps_lc_zero": lc_zero,
                 "mean_area_m2": 10.0,
+                "n_steps_box_miss": 0,
+                "paired_overconservatism_vs_full_pct": None,
+                "n_steps_paired": 0,
             }
         )
     return pd.DataFrame(rows)
@@ -106,6 +109,32 @@ def test_summary_numbers_match_hand_computation() -> None:
     assert every["mean_overconservatism_pct"] == pytest.approx((10 - 20 + 40) / 3)
     assert every["violation_pct"] == pytest.approx(25.0)
     assert list(s.index.get_level_values(0)) == ["A", "A", "B", "B", "all", "all"]
+
+
+def test_box_miss_and_the_paired_difference_match_hand_computation() -> None:
+    results = _results_rows(
+        [
+            ("i1", "A", "full", False, 50.0, 0),
+            ("i2", "A", "full", True, 30.0, 0),
+            ("i1", "A", "bayes", False, 10.0, 0),
+            ("i2", "A", "bayes", False, 20.0, 0),
+        ]
+    )
+    bayes = results["monitor"] == "bayes"
+    results.loc[bayes, "n_steps_box_miss"] = [1, 4]  # of 10 steps each
+    results.loc[bayes, "paired_overconservatism_vs_full_pct"] = [-40.0, -6.0]
+    results.loc[bayes, "n_steps_paired"] = [10, 5]
+    results.loc[~bayes, "paired_overconservatism_vs_full_pct"] = 0.0
+    s = summarize(results, samples=500, seed=0).set_index(["scenario", "monitor"])
+    b, f = s.loc[("A", "bayes")], s.loc[("A", "full")]
+    assert b["box_miss_pct"] == pytest.approx(5 / 20 * 100) and b["n_steps_box_miss"] == 5
+    assert f["box_miss_pct"] == 0.0
+    # pooled ratio: resampling {i1, i2} gives 10 %, 25 % or 40 %
+    assert 10.0 - 1e-9 <= b["box_miss_pct_ci_lo"] <= b["box_miss_pct_ci_hi"] <= 40.0 + 1e-9
+    assert b["paired_overconservatism_vs_full_pct"] == pytest.approx(-23.0)
+    assert b["n_steps_paired"] == 15
+    # the unpaired difference scores full's violated interaction on its own steps
+    assert b["overconservatism_vs_full_pct"] == pytest.approx(-25.0)
 
 
 def test_bootstrap_interval_contains_the_estimate_is_seeded_and_narrows() -> None:
@@ -271,6 +300,7 @@ def write_replay(folder: Path, cfg, bank, n_per_scenario: int = 3) -> Path:
                             "level_m": level,
                             "area_m2": area,
                             "inside": inside,
+                            "box_miss": monitor == "bayes" and step % 3 == 0,
                             "belief": belief,
                             "n_candidates_kept": 10 if belief else None,
                         }
@@ -289,6 +319,11 @@ def write_replay(folder: Path, cfg, bank, n_per_scenario: int = 3) -> Path:
                         "n_steps_scored": last + 1 - (breach is not None),
                         "n_steps_lc_zero": 0,
                         "mean_area_m2": float(np.mean(areas)),
+                        "n_steps_box_miss": (last + 3) // 3 if monitor == "bayes" else 0,
+                        "paired_overconservatism_vs_full_pct": (
+                            OVER_PCT[monitor] - OVER_PCT["full"]
+                        ),
+                        "n_steps_paired": last,
                     }
                 )
     steps = pa.Table.from_pylist(step_rows, schema=STEPS_SCHEMA).replace_schema_metadata(meta)

@@ -187,6 +187,9 @@ def simulate_crossing(
         human_speed_mps=hs[:, 3],
         human_accel_mps2=hc[:, 0],
         human_yaw_rate_radps=hc[:, 1],
+        # the simulated controls are exact, not estimated: both estimates are them
+        human_accel_causal_mps2=hc[:, 0],
+        human_yaw_rate_causal_radps=hc[:, 1],
         robot_path_xy_m=robot_path,
         human_path_xy_m=human_path,
         robot_length_m=float(size[0]),

@@ -50,6 +50,13 @@ from bayesbrt_cli.files import (
     temporary_name,
     write_atomic,
 )
+from bayesbrt_cli.ingest_format import (
+    FRAMES_SCHEMA,
+    INTERACTIONS_SCHEMA,
+    PATHS_SCHEMA,
+    SCHEMA_VERSION,
+    UNITS,
+)
 from bayesbrt_cli.interaction import kinematics as kin
 from bayesbrt_cli.interaction.geometry import (
     PolylineGrid,
@@ -77,103 +84,17 @@ from bayesbrt_cli.interaction.reader import (
 from bayesbrt_cli.processes import exit_with_owner, owned_workers
 
 __all__ = [
-    "FRAMES_SCHEMA",
-    "INTERACTIONS_SCHEMA",
-    "PATHS_SCHEMA",
     "IngestSummary",
     "discover_inputs",
     "ingest",
     "process_file",
 ]
 
-SCHEMA_VERSION = "1"
 # how a part is kept under _parts/: 2 = its frame files inside the part's own folder
 # (they were written into the published frames.parquet/ folder before generations)
 PART_LAYOUT = "2"
 PATH_SPACING_M = 1.0  # resampling of recorded paths for the path relation
 MIN_TRACK_FRAMES = 3
-
-INTERACTIONS_SCHEMA = pa.schema(
-    [
-        ("interaction_id", pa.string()),
-        ("scenario", pa.string()),
-        ("source_file", pa.string()),
-        ("case_id", pa.int64()),
-        ("robot_track_id", pa.int64()),
-        ("human_track_id", pa.int64()),
-        ("start_time_s", pa.float64()),
-        ("end_time_s", pa.float64()),
-        ("duration_s", pa.float64()),
-        ("overlap_start_time_s", pa.float64()),
-        ("overlap_end_time_s", pa.float64()),
-        ("min_distance_m", pa.float64()),
-        ("min_distance_time_s", pa.float64()),
-        ("path_class", pa.string()),
-        ("pet_s", pa.float64()),
-        ("robot_length_m", pa.float64()),
-        ("robot_width_m", pa.float64()),
-        ("human_length_m", pa.float64()),
-        ("human_width_m", pa.float64()),
-        ("robot_path_source", pa.string()),
-        ("human_path_source", pa.string()),
-        ("n_frames", pa.int64()),
-    ]
-)
-
-_CAR_COLUMNS = (
-    ("x_m", pa.float64()),
-    ("y_m", pa.float64()),
-    ("psi_rad", pa.float64()),
-    ("speed_mps", pa.float64()),
-    ("accel_mps2", pa.float64()),
-    ("yaw_rate_radps", pa.float64()),
-    ("steer_rad", pa.float64()),
-    ("arc_length_m", pa.float64()),
-    ("lateral_offset_m", pa.float64()),
-)
-
-FRAMES_SCHEMA = pa.schema(
-    [
-        ("interaction_id", pa.string()),
-        ("frame_id", pa.int64()),
-        ("time_s", pa.float64()),
-        ("in_window", pa.bool_()),
-        *[(f"robot_{n}", t) for n, t in _CAR_COLUMNS],
-        *[(f"human_{n}", t) for n, t in _CAR_COLUMNS],
-        ("px_m", pa.float64()),
-        ("py_m", pa.float64()),
-        ("psi_rel_rad", pa.float64()),
-        ("v_r_mps", pa.float64()),
-        ("v_h_mps", pa.float64()),
-        ("distance_m", pa.float64()),
-    ]
-)
-
-PATHS_SCHEMA = pa.schema(
-    [
-        ("scenario", pa.string()),
-        ("source_file", pa.string()),
-        ("case_id", pa.int64()),
-        ("track_id", pa.int64()),
-        ("path_source", pa.string()),
-        ("route_lanelet_ids", pa.list_(pa.int64())),
-        ("x_m", pa.list_(pa.float64())),
-        ("y_m", pa.list_(pa.float64())),
-    ]
-)
-
-UNITS = {
-    "time_s": "s",
-    "x_m": "m (dataset's local frame)",
-    "psi_rad": "rad, unwrapped per track",
-    "speed_mps": "m/s",
-    "accel_mps2": "m/s^2 (Savitzky-Golay derivative of speed)",
-    "yaw_rate_radps": "rad/s (Savitzky-Golay derivative of unwrapped psi)",
-    "steer_rad": "rad, kinematic-bicycle front steering angle",
-    "px_m, py_m": "m, human centre in the robot's frame (x along robot heading)",
-    "psi_rel_rad": "rad in [-pi, pi), human heading minus robot heading",
-    "arc_length_m, lateral_offset_m": "m along / left of the car's reference path",
-}
 
 
 @dataclass
@@ -451,6 +372,8 @@ def _track_kinematics(table: TrackTable, starts: np.ndarray, lengths: np.ndarray
         "speed": speed,
         "accel": kin.savgol_per_track(speed, starts, lengths, w, p, deriv=1, dt_s=dt),
         "yaw_rate": kin.savgol_per_track(psi, starts, lengths, w, p, deriv=1, dt_s=dt),
+        "accel_causal": kin.causal_savgol_per_track(speed, starts, lengths, w, p, 1, dt),
+        "yaw_rate_causal": kin.causal_savgol_per_track(psi, starts, lengths, w, p, 1, dt),
     }
 
 
@@ -838,6 +761,8 @@ def _pair_and_tabulate(
         "speed_mps": tracks["speed"],
         "accel_mps2": tracks["accel"],
         "yaw_rate_radps": tracks["yaw_rate"],
+        "accel_causal_mps2": tracks["accel_causal"],
+        "yaw_rate_causal_radps": tracks["yaw_rate_causal"],
         "steer_rad": steer,
         "arc_length_m": arc,
         "lateral_offset_m": lateral,

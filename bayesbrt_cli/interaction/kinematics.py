@@ -28,6 +28,7 @@ from bayesbrt_cli.interaction.geometry import concat_ranges, wrap_angle  # re-ex
 __all__ = [
     "FlipResult",
     "bicycle_steering_from_yaw_rate",
+    "causal_savgol_per_track",
     "concat_ranges",
     "contiguous_segments",
     "correct_heading_flips",
@@ -129,6 +130,47 @@ def savgol_per_track(
         out[start : start + length] = _savgol_short(
             values[start : start + length], polyorder, deriv
         )
+    return out * scale
+
+
+def causal_savgol_per_track(
+    values: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    window: int,
+    polyorder: int,
+    deriv: int = 0,
+    dt_s: float = 1.0,
+) -> np.ndarray:
+    """The one-sided (causal) Savitzky-Golay value or derivative per second of each track:
+    at every row, the polynomial fitted to that row and the ``window - 1`` before it (fewer
+    at a track's start, with the order cut to fit), evaluated at the row itself. A row's
+    value depends on no later row, so a monitor can compute it online.
+
+    Args:
+      values: (N,) samples of all tracks back to back.
+      starts, lengths: (K,) track extents in ``values``; every row must belong to a track.
+      window: frames in a full window (any size >= 1).
+    Returns:
+      (N,) filtered values, in units of ``values`` per second**deriv.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    out = np.empty_like(values)
+    if values.size == 0:
+        return out
+    scale = 1.0 / dt_s**deriv
+    long = lengths >= window
+    if long.any():
+        end = savgol_weights(window, min(polyorder, window - 1), deriv)[window - 1]
+        ends = np.correlate(values, end, mode="valid")  # ends[i]: the window [i, i + window)
+        rows = concat_ranges(starts[long] + window - 1, lengths[long] - window + 1)
+        out[rows] = ends[rows - window + 1]
+    for k in range(min(window - 1, int(lengths.max()))):  # row k of a track: k + 1 samples
+        has = lengths > k
+        n = k + 1
+        w = savgol_weights(n, min(polyorder, n - 1), deriv)[n - 1]
+        s = starts[has]
+        out[s + k] = values[s[:, None] + np.arange(n)[None, :]] @ w
     return out * scale
 
 

@@ -11,6 +11,13 @@ Definitions (one row of ``results.parquet`` is one interaction and monitor):
 * difference against ``full``: the mean over interactions scored by both of
   (over-conservatism of m) - (over-conservatism of full): paired, so a monitor equal to
   full has exactly zero.
+* paired vs full: the mean over interactions of each interaction's
+  ``paired_overconservatism_vs_full_pct``: the difference of the two monitors'
+  over-conservatism over the steps both replayed (before either breach), so a monitor
+  that breaches later is not scored on more steps than full.
+* box miss %: the steps at which the monitor's BRT entry did not contain the box of the
+  controls the human applied over the next T, over all the monitor's replayed steps
+  (pooled: missed steps / steps); its interval resamples interactions.
 * override %: the mean over interactions of the share of a monitor's replayed steps at
   which its safety controller would take over, V(x) <= level(x) + band (the BRT and its
   boundary layer, ``band`` metres of value wide). Needs the step records.
@@ -34,6 +41,7 @@ __all__ = [
     "ALL_SCENARIOS",
     "SUMMARY_COLUMNS",
     "bootstrap_means",
+    "bootstrap_ratios",
     "override_shares",
     "percentile_interval",
     "summarize",
@@ -58,6 +66,14 @@ SUMMARY_COLUMNS = [
     "overconservatism_vs_full_pct",
     "overconservatism_vs_full_pct_ci_lo",
     "overconservatism_vs_full_pct_ci_hi",
+    "paired_overconservatism_vs_full_pct",
+    "paired_overconservatism_vs_full_pct_ci_lo",
+    "paired_overconservatism_vs_full_pct_ci_hi",
+    "n_steps_paired",
+    "box_miss_pct",
+    "box_miss_pct_ci_lo",
+    "box_miss_pct_ci_hi",
+    "n_steps_box_miss",
     "n_steps",
     "n_steps_scored",
     "n_steps_lc_zero",
@@ -98,6 +114,24 @@ def bootstrap_means(values: np.ndarray, indices_or_rng, samples: int | None = No
         count = ok[block].sum(1)
         with np.errstate(invalid="ignore", divide="ignore"):
             out[start : start + rows] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    return out
+
+
+def bootstrap_ratios(numerator: np.ndarray, denominator: np.ndarray, indices) -> np.ndarray:
+    """(B,) sum(numerator) / sum(denominator) over each resample (B, n) of positions (NaN
+    entries count as 0 in both; a resample with a zero denominator gives NaN)."""
+    num = np.nan_to_num(np.asarray(numerator, dtype=np.float64))
+    den = np.nan_to_num(np.asarray(denominator, dtype=np.float64))
+    indices = np.asarray(indices)
+    if num.shape[0] == 0:
+        return np.full(indices.shape[0], np.nan)
+    out = np.empty(indices.shape[0])
+    rows = max(1, _CHUNK_ELEMENTS // max(num.shape[0], 1))
+    for start in range(0, indices.shape[0], rows):
+        block = indices[start : start + rows]
+        total = den[block].sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[start : start + rows] = np.where(total > 0, num[block].sum(1) / total, np.nan)
     return out
 
 
@@ -184,6 +218,13 @@ def _group_rows(
             d_lo, d_hi = percentile_interval(bootstrap_means(diff, indices), confidence)
         else:
             d_mean = d_lo = d_hi = float("nan")
+        paired = aligned(monitor, "paired_overconservatism_vs_full_pct")
+        p_lo, p_hi = percentile_interval(bootstrap_means(paired, indices), confidence)
+        missed, stepped = aligned(monitor, "n_steps_box_miss"), aligned(monitor, "n_steps")
+        m_lo, m_hi = percentile_interval(
+            bootstrap_ratios(missed * 100.0, stepped, indices), confidence
+        )
+        n_stepped = float(np.nansum(stepped))
         share = aligned(monitor, "override_share") if "override_share" in frame.columns else None
         out.append(
             {
@@ -202,6 +243,18 @@ def _group_rows(
                 "overconservatism_vs_full_pct": d_mean,
                 "overconservatism_vs_full_pct_ci_lo": d_lo,
                 "overconservatism_vs_full_pct_ci_hi": d_hi,
+                "paired_overconservatism_vs_full_pct": (
+                    float(np.nanmean(paired)) if (~np.isnan(paired)).any() else float("nan")
+                ),
+                "paired_overconservatism_vs_full_pct_ci_lo": p_lo,
+                "paired_overconservatism_vs_full_pct_ci_hi": p_hi,
+                "n_steps_paired": int(rows["n_steps_paired"].sum()),
+                "box_miss_pct": (
+                    float(np.nansum(missed) / n_stepped * 100.0) if n_stepped else float("nan")
+                ),
+                "box_miss_pct_ci_lo": m_lo,
+                "box_miss_pct_ci_hi": m_hi,
+                "n_steps_box_miss": int(rows["n_steps_box_miss"].sum()),
                 "n_steps": int(rows["n_steps"].sum()),
                 "n_steps_scored": int(rows["n_steps_scored"].sum()),
                 "n_steps_lc_zero": int(rows["n_steps_lc_zero"].sum()),

@@ -298,14 +298,16 @@ def summary_markdown(
         f"(seed {cfg.report.bootstrap_seed}); brackets: {conf} percentile intervals.",
         "",
         "| scenario | monitor | interactions | violated | violation % | over-conservatism % "
-        "| vs full (pp) | unscored | steps | steps A_lc = 0 (excluded) | override % |",
-        "| --- | --- | ---: | ---: | --- | --- | --- | ---: | ---: | ---: | ---: |",
+        "| vs full (pp) | paired vs full (pp) | box miss % | unscored | steps "
+        "| steps A_lc = 0 (excluded) | override % |",
+        "| --- | --- | ---: | ---: | --- | --- | --- | --- | --- | ---: | ---: | ---: | ---: |",
     ]
     for _, row in summary.iterrows():
         lines.append(
             f"| {row['scenario']} | {row['monitor']} | {row['n_interactions']} "
             f"| {row['n_interactions_violated']} | {_ci(row, 'violation_pct')} "
             f"| {_ci(row, 'mean_overconservatism_pct')} | {_ci(row, 'overconservatism_vs_full_pct')} "
+            f"| {_ci(row, 'paired_overconservatism_vs_full_pct')} | {_ci(row, 'box_miss_pct')} "
             f"| {row['n_interactions_unscored']} | {row['n_steps']} | {row['n_steps_lc_zero']} "
             f"| {_fmt(row['override_pct'])} |"
         )
@@ -329,6 +331,12 @@ def summary_markdown(
         "values are kept.",
         "- vs full: the paired mean over interactions of (over-conservatism of the monitor - that "
         "of full), in percentage points.",
+        "- paired vs full: the same difference over only the steps both monitors replayed "
+        "(before either one's breach), so a monitor that breaches later is not scored on more "
+        "steps; per interaction, then the mean over interactions.",
+        "- box miss %: replayed steps at which the monitor's bank entry did not contain the "
+        "box of the controls the human applied over the next T (the oracle's box) / replayed "
+        "steps, pooled; the cost of pruning. The full box never misses.",
         "- violation %: interactions whose state entered the monitor's BRT (V <= level) / "
         "interactions.",
         f"- override %: mean over interactions of the share of replayed steps with "
