@@ -377,6 +377,26 @@ def run(
 
 
 @app.command()
+def sweep(
+    recipe: Annotated[
+        Path, typer.Argument(help="Sweep recipe (TOML), e.g. pipelines/sweep_dev.toml.")
+    ],
+    data: Annotated[
+        Path | None, typer.Option("--data", help="Fills {data} in the recipe's paths.")
+    ] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Overrides [sweep] out.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
+) -> None:
+    """Replay the same interactions through a list of human-model variants (shared ingest
+    and banks, each step resumable); write one table, the trade-off figure and the default
+    chosen by the rule stated in the table."""
+    from bayesbrt_cli.pipeline import load_sweep, run_sweep
+
+    plan = _run(lambda: load_sweep(recipe, data=data, out=out))
+    _run(lambda: run_sweep(plan, progress=not quiet, echo=typer.echo))
+
+
+@app.command()
 def simulate(
     scene: Annotated[str | None, typer.Option("--scene", help="roundabout or highway.")] = None,
     human: Annotated[

@@ -192,6 +192,7 @@ def fit_reward(
     progress: bool = True,
     window_stride: int = WINDOW_STRIDE,
     l2: float = L2,
+    scenarios: tuple[str, ...] | None = None,
 ) -> dict:
     """Fit the human's reward weights on ingested interactions (module docstring).
 
@@ -204,6 +205,8 @@ def fit_reward(
       limit: at most this many pairs per scenario (None: all).
       window_stride: frames between windows (>= 1).
       l2: the penalty toward ``cfg.human.weights`` (>= 0, per window).
+      scenarios: fit on these scenarios only (None: all); a leave-one-scenario-out fit
+        passes every scenario but the one it is for.
     Returns:
       The report (also written as JSON).
     """
@@ -228,6 +231,10 @@ def fit_reward(
     rows, paths = load_interactions(source, cfg)
     if rows.empty:
         raise NothingUsableError(f"{folder}: no interactions to fit on")
+    if scenarios is not None:
+        rows = rows[rows["scenario"].isin(list(scenarios))]
+        if rows.empty:
+            raise NothingUsableError(f"{folder}: no interactions of {', '.join(scenarios)}")
     rows = _select(rows, limit)
     held = split_pairs(rows, holdout_fraction, seed).to_numpy()
 

@@ -227,3 +227,16 @@ def test_the_default_weights_keep_every_candidate_at_low_beta() -> None:
     np.testing.assert_allclose(
         trace.boxes["bayes"], np.tile(cfg.reach.full_box, (len(trace.frames), 1)), atol=1e-6
     )
+
+
+def test_a_rational_follower_gets_a_much_narrower_box_that_still_covers_what_it_does() -> None:
+    from bayesbrt_cli.replay import box_misses
+
+    _, trace = _run("follower", 20.0, 0, robot_start_m=15.0, robot_accel_mps2=1.0)
+    a_lo, a_hi, w_lo, w_hi = SCENE_CFG.reach.full_box
+    box = trace.boxes["bayes"]
+    share = (box[:, 1] - box[:, 0]) * (box[:, 3] - box[:, 2]) / ((a_hi - a_lo) * (w_hi - w_lo))
+    assert np.median(share) < 0.5  # measured 0.40
+    # box miss: the box of what the human then did (the oracle's) lies inside on every step
+    assert box_misses(box, trace.boxes["least_conservative"]).mean() <= 0.02
+    # the erratic (distracted) human gets the full box: see the test above

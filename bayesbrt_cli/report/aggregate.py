@@ -42,9 +42,11 @@ __all__ = [
     "SUMMARY_COLUMNS",
     "bootstrap_means",
     "bootstrap_ratios",
+    "choose_default",
     "override_shares",
     "percentile_interval",
     "summarize",
+    "sweep_table",
 ]
 
 ALL_SCENARIOS = "all"
@@ -313,4 +315,56 @@ def summarize(
     return table.astype(
         {c: "int64" for c in SUMMARY_COLUMNS if c.startswith("n_")}
         | {c: "float64" for c in SUMMARY_COLUMNS if c.endswith(("_pct", "_lo", "_hi", "_m2"))}
+    )
+
+
+# ------------------------------------------------------------------------------- the sweep
+
+SWEEP_MONITOR = "bayes"  # the monitor a variant is judged by
+
+
+def sweep_table(
+    results_by_variant: dict[str, pd.DataFrame], samples: int, seed: int, confidence: float = 0.95
+) -> pd.DataFrame:
+    """One :func:`summarize` table per variant, stacked, with a ``variant`` column first.
+    Every variant is resampled with the same seed, so two variants that replayed the same
+    interactions are compared on the same resamples."""
+    parts = []
+    for name, results in results_by_variant.items():
+        table = summarize(results, samples=samples, seed=seed, confidence=confidence)
+        parts.append(table.assign(variant=name))
+    columns = ["variant", *SUMMARY_COLUMNS]
+    if not parts:
+        return pd.DataFrame(columns=columns)
+    return pd.concat(parts, ignore_index=True)[columns]
+
+
+def choose_default(
+    table: pd.DataFrame,
+    eligible: dict[str, bool],
+    max_box_miss_pct: float,
+    monitor: str = SWEEP_MONITOR,
+) -> tuple[str | None, str]:
+    """The rule stated before the run (issue 15): among the ``eligible`` variants (causal
+    inputs, no in-sample weights), the one with the largest pooled paired over-conservatism
+    reduction against full whose pooled box-miss rate is at most ``max_box_miss_pct``.
+    Returns (variant or None, the reason in one sentence)."""
+    pooled = table[(table["scenario"] == ALL_SCENARIOS) & (table["monitor"] == monitor)]
+    candidates = []
+    for row in pooled.itertuples(index=False):
+        if not eligible.get(row.variant, False):
+            continue
+        reduction = -float(row.paired_overconservatism_vs_full_pct)
+        if np.isnan(reduction) or np.isnan(row.box_miss_pct):
+            continue
+        if row.box_miss_pct <= max_box_miss_pct:
+            candidates.append((reduction, row.variant, float(row.box_miss_pct)))
+    if not candidates:
+        return None, (
+            f"no eligible variant kept its pooled box-miss rate at or below {max_box_miss_pct:g} %"
+        )
+    reduction, name, miss = max(candidates)
+    return name, (
+        f"{name}: the largest pooled paired reduction ({reduction:.1f} points) among the "
+        f"eligible variants with box miss <= {max_box_miss_pct:g} % ({miss:.1f} %)"
     )

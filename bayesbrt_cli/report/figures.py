@@ -16,6 +16,7 @@ __all__ = [
     "car_outline",
     "evaluation_figure",
     "slice_figure",
+    "tradeoff_figure",
 ]
 
 
@@ -276,4 +277,52 @@ def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "b
         f"{steps['interaction_id'].iloc[0]}: belief of {monitor} and human control bounds",
         fontsize=10,
     )
+    return fig
+
+
+def tradeoff_figure(table, chosen: str | None, monitor: str = "bayes"):
+    """The sweep's trade-off: per variant, the paired over-conservatism reduction against
+    full (points; up is less conservative) against the box-miss % (left panel) and the
+    violation % (right), pooled (large markers, 95 % interval bars) and per scenario
+    (small markers). ``table`` is :func:`~bayesbrt_cli.report.aggregate.sweep_table`'s."""
+    rows = table[table["monitor"] == monitor]
+    variants = list(dict.fromkeys(rows["variant"]))
+    colors = plt.get_cmap("tab10")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5), sharey=True)
+    for k, name in enumerate(variants):
+        mine = rows[rows["variant"] == name]
+        pooled = mine[mine["scenario"] == "all"]
+        per = mine[mine["scenario"] != "all"]
+        y = -per["paired_overconservatism_vs_full_pct"].to_numpy(float)
+        for ax, x in zip(axes, ("box_miss_pct", "violation_pct"), strict=True):
+            ax.scatter(per[x], y, s=12, color=colors(k % 10), alpha=0.45)
+            if pooled.empty:
+                continue
+            p = pooled.iloc[0]
+            py = -p["paired_overconservatism_vs_full_pct"]
+            ax.errorbar(
+                p[x],
+                py,
+                xerr=[[p[x] - p[f"{x}_ci_lo"]], [p[f"{x}_ci_hi"] - p[x]]],
+                yerr=[
+                    [py + p["paired_overconservatism_vs_full_pct_ci_hi"]],
+                    [-p["paired_overconservatism_vs_full_pct_ci_lo"] - py],
+                ],
+                fmt="*" if name == chosen else "o",
+                markersize=14 if name == chosen else 8,
+                color=colors(k % 10),
+                capsize=3,
+                label=name + (" (chosen)" if name == chosen else ""),
+            )
+    axes[0].set_xlabel("box miss (% of steps)")
+    axes[1].set_xlabel("violated interactions (%)")
+    axes[0].set_ylabel("over-conservatism reduction vs full, paired (points)")
+    for ax in axes:
+        ax.axhline(0.0, color="0.6", lw=0.8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle(
+        f"{monitor} monitor per variant: pooled (large, 95 % intervals) and per scenario (small)"
+    )
+    fig.tight_layout()
     return fig
