@@ -584,9 +584,9 @@ def run_sweep(sweep: Sweep, progress: bool = True, echo: Callable[[str], None] =
 def _write_sweep(sweep: Sweep, replays: dict[str, list[Path]], echo) -> dict:
     import pandas as pd
 
-    from bayesbrt_cli.report.aggregate import choose_default, sweep_table
+    from bayesbrt_cli.report.aggregate import choose_default, paper_findings, sweep_table
     from bayesbrt_cli.report.figures import tradeoff_figure
-    from bayesbrt_cli.report.stage import read_replay
+    from bayesbrt_cli.report.stage import findings_markdown, read_replay
 
     out, cfg = sweep.recipe.out, sweep.recipe.cfg
     results = {
@@ -600,7 +600,17 @@ def _write_sweep(sweep: Sweep, replays: dict[str, list[Path]], echo) -> dict:
     chosen, reason = choose_default(table, eligible, sweep.max_box_miss_pct)
     parquet, md, fig_path = out / "sweep.parquet", out / "sweep.md", out / "tradeoff.png"
     write_atomic(parquet, lambda p: table.to_parquet(p, index=False))
-    write_atomic(md, lambda p: p.write_text(_sweep_markdown(sweep, table, chosen, reason)))
+    text = _sweep_markdown(sweep, table, chosen, reason)
+    if chosen is not None:
+        mine = table[table["variant"] == chosen].drop(columns="variant")
+        text += (
+            "\n".join(
+                ["", f"## The paper's four findings for the chosen default ({chosen})", ""]
+                + findings_markdown(paper_findings(mine))
+            )
+            + "\n"
+        )
+    write_atomic(md, lambda p: p.write_text(text))
     fig = tradeoff_figure(table, chosen)
     write_atomic(fig_path, lambda p: fig.savefig(p, format="png", dpi=130))
     echo(f"sweep: {md}, {parquet}, {fig_path}; default: {reason}")

@@ -518,3 +518,27 @@ def test_belief_axes_come_from_the_labels_or_the_configs_betas() -> None:
     assert _belief_axes(labels, 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
     assert _belief_axes(None, 4, (1.0, 5.0)) == (["leader", "follower"], [1.0, 5.0])
     assert _belief_axes(b"{not json", 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
+
+
+def test_the_papers_findings_are_judged_by_their_intervals() -> None:
+    from bayesbrt_cli.report.aggregate import paper_findings
+
+    spec = []
+    for k in range(30):
+        spec.append((f"i{k}", "A", "full", k < 6, 60.0 + k, 0))
+        spec.append((f"i{k}", "A", "bayes", k < 6, 20.0 + k, 0))  # 40 points less, always
+    results = _results_rows(spec)
+    bayes = results["monitor"] == "bayes"
+    results.loc[bayes, "paired_overconservatism_vs_full_pct"] = -40.0
+    found = paper_findings(summarize(results, samples=300, seed=0))
+    verdict = found[found["scenario"] == "A"].set_index("finding")["verdict"]
+    assert verdict["less over-conservative than full"] == "holds"
+    assert verdict["violated less often than full"] == "not shown"  # the same interactions
+    assert verdict["more conservative than the oracle"] == "holds"
+    assert verdict["real drivers still violate it"] == "holds"
+    # an oracle-beating monitor reverses (iii)
+    results.loc[bayes, "mean_overconservatism_pct"] = -10.0
+    found = paper_findings(summarize(results, samples=300, seed=0)).set_index(
+        ["scenario", "finding"]
+    )
+    assert found.loc[("A", "more conservative than the oracle"), "verdict"] == "reversed"

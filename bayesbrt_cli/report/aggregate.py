@@ -11,6 +11,8 @@ Definitions (one row of ``results.parquet`` is one interaction and monitor):
 * difference against ``full``: the mean over interactions scored by both of
   (over-conservatism of m) - (over-conservatism of full): paired, so a monitor equal to
   full has exactly zero.
+* violation vs full: the paired mean over interactions of (violated by the monitor -
+  violated by full) x 100, percentage points.
 * paired vs full: the mean over interactions of each interaction's
   ``paired_overconservatism_vs_full_pct``: the difference of the two monitors'
   over-conservatism over the steps both replayed (before either breach), so a monitor
@@ -44,6 +46,7 @@ __all__ = [
     "bootstrap_ratios",
     "choose_default",
     "override_shares",
+    "paper_findings",
     "percentile_interval",
     "summarize",
     "sweep_table",
@@ -68,6 +71,9 @@ SUMMARY_COLUMNS = [
     "overconservatism_vs_full_pct",
     "overconservatism_vs_full_pct_ci_lo",
     "overconservatism_vs_full_pct_ci_hi",
+    "violation_vs_full_pct",
+    "violation_vs_full_pct_ci_lo",
+    "violation_vs_full_pct_ci_hi",
     "paired_overconservatism_vs_full_pct",
     "paired_overconservatism_vs_full_pct_ci_lo",
     "paired_overconservatism_vs_full_pct_ci_hi",
@@ -198,11 +204,9 @@ def _group_rows(
         rows = frame[frame["monitor"] == monitor].set_index(["scenario", "interaction_id"])
         return rows[column].astype("float64").reindex(key_index).to_numpy()
 
-    reference = (
-        aligned(REFERENCE_MONITOR, "mean_overconservatism_pct")
-        if (frame["monitor"] == REFERENCE_MONITOR).any()
-        else None
-    )
+    has_reference = (frame["monitor"] == REFERENCE_MONITOR).any()
+    reference = aligned(REFERENCE_MONITOR, "mean_overconservatism_pct") if has_reference else None
+    reference_violated = aligned(REFERENCE_MONITOR, "violated") * 100.0 if has_reference else None
     out = []
     for monitor in monitors:
         rows = frame[frame["monitor"] == monitor]
@@ -218,8 +222,12 @@ def _group_rows(
             diff = over - reference  # NaN where either is unscored
             d_mean = float(np.nanmean(diff)) if (~np.isnan(diff)).any() else float("nan")
             d_lo, d_hi = percentile_interval(bootstrap_means(diff, indices), confidence)
+            v_diff = violated - reference_violated
+            vd_mean = float(np.nanmean(v_diff)) if (~np.isnan(v_diff)).any() else float("nan")
+            vd_lo, vd_hi = percentile_interval(bootstrap_means(v_diff, indices), confidence)
         else:
             d_mean = d_lo = d_hi = float("nan")
+            vd_mean = vd_lo = vd_hi = float("nan")
         paired = aligned(monitor, "paired_overconservatism_vs_full_pct")
         p_lo, p_hi = percentile_interval(bootstrap_means(paired, indices), confidence)
         missed, stepped = aligned(monitor, "n_steps_box_miss"), aligned(monitor, "n_steps")
@@ -245,6 +253,9 @@ def _group_rows(
                 "overconservatism_vs_full_pct": d_mean,
                 "overconservatism_vs_full_pct_ci_lo": d_lo,
                 "overconservatism_vs_full_pct_ci_hi": d_hi,
+                "violation_vs_full_pct": vd_mean,
+                "violation_vs_full_pct_ci_lo": vd_lo,
+                "violation_vs_full_pct_ci_hi": vd_hi,
                 "paired_overconservatism_vs_full_pct": (
                     float(np.nanmean(paired)) if (~np.isnan(paired)).any() else float("nan")
                 ),
@@ -368,3 +379,54 @@ def choose_default(
         f"{name}: the largest pooled paired reduction ({reduction:.1f} points) among the "
         f"eligible variants with box miss <= {max_box_miss_pct:g} % ({miss:.1f} %)"
     )
+
+
+FINDINGS = (
+    ("less over-conservative than full", "paired_overconservatism_vs_full_pct", "below"),
+    ("violated less often than full", "violation_vs_full_pct", "below"),
+    ("more conservative than the oracle", "mean_overconservatism_pct", "above"),
+)
+
+
+def paper_findings(table: pd.DataFrame, monitor: str = SWEEP_MONITOR) -> pd.DataFrame:
+    """The paper's four real-data findings for ``monitor``, per scenario of a
+    :func:`summarize` table: (i) less over-conservative than full (paired), (ii) violated
+    less often than full (paired), (iii) still more conservative than the oracle, (iv) real
+    drivers still violate it. A finding ``holds`` when its whole interval lies on the
+    paper's side of 0, is ``reversed`` when it lies on the other, and is ``not shown``
+    when the interval contains 0; (iv) holds when at least one interaction violated.
+    Columns: scenario, finding, verdict, evidence."""
+    rows = []
+    mine = table[table["monitor"] == monitor]
+    for _, row in mine.iterrows():
+        for text, column, side in FINDINGS:
+            value, lo, hi = row[column], row[f"{column}_ci_lo"], row[f"{column}_ci_hi"]
+            if np.isnan(value):
+                verdict = "no data"
+            elif (hi < 0) if side == "below" else (lo > 0):
+                verdict = "holds"
+            elif (lo > 0) if side == "below" else (hi < 0):
+                verdict = "reversed"
+            else:
+                verdict = "not shown"
+            rows.append(
+                {
+                    "scenario": row["scenario"],
+                    "finding": text,
+                    "verdict": verdict,
+                    "evidence": f"{value:.1f} [{lo:.1f}, {hi:.1f}]",
+                }
+            )
+        n_violated, n = int(row["n_interactions_violated"]), int(row["n_interactions"])
+        rows.append(
+            {
+                "scenario": row["scenario"],
+                "finding": "real drivers still violate it",
+                "verdict": "holds" if n_violated > 0 else "not shown",
+                "evidence": (
+                    f"{n_violated} of {n} interactions ({row['violation_pct']:.1f} "
+                    f"[{row['violation_pct_ci_lo']:.1f}, {row['violation_pct_ci_hi']:.1f}] %)"
+                ),
+            }
+        )
+    return pd.DataFrame(rows, columns=["scenario", "finding", "verdict", "evidence"])

@@ -45,10 +45,17 @@ from bayesbrt_cli.report.aggregate import (
     ALL_SCENARIOS,
     SUMMARY_COLUMNS,
     override_shares,
+    paper_findings,
     summarize,
 )
 
-__all__ = ["SUMMARY_SCHEMA", "choose_interactions", "read_replay", "report"]
+__all__ = [
+    "SUMMARY_SCHEMA",
+    "choose_interactions",
+    "findings_markdown",
+    "read_replay",
+    "report",
+]
 
 SUMMARY_SCHEMA = pa.schema(
     [
@@ -285,6 +292,29 @@ def _ci(row, name: str) -> str:
     return f"{_fmt(row[name])} [{_fmt(row[f'{name}_ci_lo'])}, {_fmt(row[f'{name}_ci_hi'])}]"
 
 
+def findings_markdown(findings) -> list[str]:
+    """Markdown lines: one row per scenario, one column per finding, each cell the verdict
+    (holds / not shown / reversed) and its evidence (estimate [95 % interval])."""
+    names = list(dict.fromkeys(findings["finding"]))
+    lines = [
+        "| scenario | "
+        + " | ".join(f"({i}) {n}" for i, n in zip("i ii iii iv".split(), names, strict=False))
+        + " |",
+        "| --- |" + " --- |" * len(names),
+    ]
+    for scenario, rows in findings.groupby("scenario", sort=False):
+        cells = {r.finding: f"{r.verdict}: {r.evidence}" for r in rows.itertuples(index=False)}
+        lines.append(f"| {scenario} | " + " | ".join(cells.get(n, "-") for n in names) + " |")
+    lines += [
+        "",
+        "holds: the 95 % interval lies on the paper's side of 0 (for (iv): at least one "
+        "violated interaction); not shown: the interval contains 0; reversed: it lies on the "
+        "other side. (i) paired over-conservatism difference (points), (ii) paired violation "
+        "difference (points), (iii) over-conservatism against the oracle (%).",
+    ]
+    return lines
+
+
 def summary_markdown(
     summary: pd.DataFrame, skipped: pd.DataFrame, manifest: dict, cfg: Config, band: float
 ) -> str:
@@ -311,6 +341,9 @@ def summary_markdown(
             f"| {row['n_interactions_unscored']} | {row['n_steps']} | {row['n_steps_lc_zero']} "
             f"| {_fmt(row['override_pct'])} |"
         )
+    if (summary["monitor"] == "bayes").any() and (summary["monitor"] == "full").any():
+        lines += ["", "## The paper's four findings for the bayes monitor", ""]
+        lines += findings_markdown(paper_findings(summary))
     lines += ["", "## Skipped interactions", ""]
     if skipped.empty:
         lines.append("None.")
