@@ -384,6 +384,9 @@ def test_report_writes_the_table_markdown_and_figures(reported, cfg) -> None:
     assert {"evaluation.png", "evaluation.pdf"} <= names
     assert any(n.startswith("slices_") and n.endswith(".pdf") for n in names)
     assert any(n.startswith("belief_") and n.endswith(".png") for n in names)
+    assert any(n.startswith("boxes_") and n.endswith(".png") for n in names)
+    assert {"entries.png", "entries.pdf"} <= names
+    assert "four findings" in text and "| all |" in text
     for path in info["figures"]:
         assert path.parent == out / "figures" and path.stat().st_size > 1000
     # the interaction bayes violated is drawn

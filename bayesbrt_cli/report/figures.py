@@ -13,7 +13,9 @@ __all__ = [
     "MONITOR_STYLE",
     "bank_slice_figure",
     "belief_figure",
+    "box_trace_figure",
     "car_outline",
+    "entry_histogram_figure",
     "evaluation_figure",
     "slice_figure",
     "tradeoff_figure",
@@ -324,5 +326,74 @@ def tradeoff_figure(table, chosen: str | None, monitor: str = "bayes"):
     fig.suptitle(
         f"{monitor} monitor per variant: pooled (large, 95 % intervals) and per scenario (small)"
     )
+    fig.tight_layout()
+    return fig
+
+
+def box_trace_figure(steps, monitor: str = "bayes", oracle: str = "least_conservative"):
+    """The box ``monitor`` guarded against over time (its bank entry, shaded; the box it
+    asked for, lines) beside the oracle's box (the controls the human then applied),
+    for acceleration and yaw rate; red marks a box-miss step. ``steps``: one
+    interaction's STEPS_SCHEMA rows."""
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True, constrained_layout=True)
+    own = steps[steps["monitor"] == monitor].sort_values("step")
+    lc = steps[steps["monitor"] == oracle].sort_values("step")
+    for ax, axis, unit in zip(axes, ("a", "w"), ("m/s^2", "rad/s"), strict=True):
+        lo, hi = ("a_lo_mps2", "a_hi_mps2") if axis == "a" else ("w_lo_radps", "w_hi_radps")
+        if len(own):
+            t = own["time_s"].to_numpy()
+            ax.fill_between(
+                t,
+                own[f"entry_{lo}"],
+                own[f"entry_{hi}"],
+                step="post",
+                color="tab:blue",
+                alpha=0.25,
+                label=f"{monitor}: bank entry",
+            )
+            ax.plot(t, own[lo], color="tab:blue", drawstyle="steps-post", lw=1, label="asked for")
+            ax.plot(t, own[hi], color="tab:blue", drawstyle="steps-post", lw=1)
+            if "box_miss" in own and own["box_miss"].any():
+                miss = own["box_miss"].to_numpy(bool)
+                ax.plot(t[miss], np.zeros(miss.sum()), "|", color="red", ms=12, label="box miss")
+        if len(lc):
+            t = lc["time_s"].to_numpy()
+            ax.plot(t, lc[lo], color="black", drawstyle="steps-post", lw=1.5, label="oracle")
+            ax.plot(t, lc[hi], color="black", drawstyle="steps-post", lw=1.5)
+        ax.set_ylabel(f"{axis} ({unit})")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    axes[1].set_xlabel("time (s)")
+    name = steps["interaction_id"].iloc[0] if len(steps) else "?"
+    fig.suptitle(f"{name}: the box {monitor} guarded against and the oracle's", fontsize=10)
+    return fig
+
+
+def entry_histogram_figure(counts, boxes, top: int = 12):
+    """Which bank entry each monitor used: the share of its steps per entry, for the
+    ``top`` entries used most overall. ``counts``: DataFrame (monitor, entry, n_steps);
+    ``boxes``: (E, 4) the bank's boxes (labels)."""
+    total = counts.groupby("entry")["n_steps"].sum().sort_values(ascending=False)
+    entries = total.index[:top].tolist()
+    from bayesbrt_cli.report.aggregate import _monitor_order
+
+    monitors = _monitor_order(counts["monitor"].unique())
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.7 * len(entries) + 3), 4.5))
+    width = 0.8 / max(len(monitors), 1)
+    for k, m in enumerate(monitors):
+        mine = counts[counts["monitor"] == m].set_index("entry")["n_steps"]
+        share = mine.reindex(entries).fillna(0).to_numpy() / max(mine.sum(), 1) * 100
+        color, label = _style(m)
+        ax.bar(np.arange(len(entries)) + k * width, share, width, color=color, label=label)
+    labels = []
+    for e in entries:
+        b = boxes[int(e)] if boxes is not None and int(e) < len(boxes) else None
+        labels.append(
+            f"{e}\na [{b[0]:g}, {b[1]:g}]\nw [{b[2]:g}, {b[3]:g}]" if b is not None else str(e)
+        )
+    ax.set_xticks(np.arange(len(entries)) + 0.4 - width / 2, labels, fontsize=7)
+    ax.set_ylabel("share of the monitor's steps (%)")
+    ax.set_title("bank entries looked up, per monitor")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig

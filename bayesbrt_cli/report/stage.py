@@ -74,7 +74,7 @@ SUMMARY_SCHEMA = pa.schema(
 DEFAULT_ROLES = ("leader", "follower")
 DEFAULT_BETAS = (0.1, 1.0, 20.0)
 SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
-_OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value", "level_m"]
+_OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value", "level_m", "entry"]
 
 
 def _read_manifest(replay_dir: Path) -> dict:
@@ -434,6 +434,14 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
         notes.append("no step shards: override % and the slice and belief figures are left out")
     steps_values = pd.concat(parts, ignore_index=True) if parts else None
     overrides = override_shares(steps_values, band) if steps_values is not None else None
+    entry_counts = (
+        steps_values.groupby(["monitor", "entry"], observed=True)
+        .size()
+        .rename("n_steps")
+        .reset_index()
+        if steps_values is not None
+        else None
+    )
 
     summary = summarize(
         results,
@@ -456,6 +464,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
                 level=level,
                 labels=labels,
                 where=where,
+                entry_counts=entry_counts,
                 notes=notes,
                 config_hash=config_hash,
                 progress=progress,
@@ -491,6 +500,7 @@ def _write_report(
     level: float,
     labels: bytes | None,
     where: dict,
+    entry_counts: pd.DataFrame | None,
     notes: list[str],
     config_hash: str,
     progress: bool,
@@ -570,6 +580,11 @@ def _write_report(
             human = getattr(cfg, "human", None)
             roles, betas = _belief_axes(labels, n, tuple(getattr(human, "betas", DEFAULT_BETAS)))
         paths += _save(figures.belief_figure(rows, roles, betas), fig_dir / f"belief_{name}")
+        paths += _save(figures.box_trace_figure(rows), fig_dir / f"boxes_{name}")
+    if entry_counts is not None and not entry_counts.empty:
+        boxes = bank.boxes if bank is not None else None
+        fig = figures.entry_histogram_figure(entry_counts, boxes)
+        paths += _save(fig, fig_dir / "entries")
 
     headline = {
         row["monitor"]: {
