@@ -15,6 +15,19 @@ REAL_DATA = REPO.parent / "shared" / "data" / "interaction"
 HEADER = "track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width"
 
 
+DEV_DATA = REPO.parent / "shared" / "data" / "interaction_dev"
+
+
+def dev_data_path(*parts: str) -> Path:
+    """A path under ../shared/data/interaction_dev (eight locations), or skip the test."""
+    path = DEV_DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(
+            f"the development set is not available at {path} (only CI and the team have it)"
+        )
+    return path
+
+
 def real_data_path(*parts: str) -> Path:
     """A path under ../shared/data/interaction, or skip the test with the reason."""
     path = REAL_DATA.joinpath(*parts)

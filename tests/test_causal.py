@@ -110,3 +110,28 @@ def test_the_control_estimate_is_validated_and_part_of_the_config_hash() -> None
     centred = Config(human=HumanConfig(control_estimate="centred"))
     assert centred.hash != Config().hash
     assert dataclasses.replace(Config().human).control_estimate == "causal"
+
+
+def test_on_the_eight_dev_locations_the_causal_estimates_track_the_centred_ones(
+    tmp_path,
+) -> None:
+    import pyarrow.dataset as pads
+
+    from bayesbrt_cli.interaction.ingest import ingest
+    from tests.conftest import dev_data_path
+
+    data = dev_data_path()
+    ingest(
+        [data / "recorded_trackfiles"], tmp_path, Config(), maps_dir=data / "maps", progress=False
+    )
+    frames = pads.dataset(tmp_path / "frames.parquet").to_table().to_pandas()
+    assert frames["interaction_id"].str.split("/").str[0].nunique() == 8
+    for car in ("robot", "human"):
+        for q, unit, bound in (("accel", "mps2", 0.2), ("yaw_rate", "radps", 0.01)):
+            causal = frames[f"{car}_{q}_causal_{unit}"].to_numpy()
+            centred = frames[f"{car}_{q}_{unit}"].to_numpy()
+            ok = np.isfinite(centred)
+            assert np.isfinite(causal[ok]).all()
+            # the same signal, later and noisier: medians measured 0.065 m/s^2, 0.0017 rad/s
+            gap = np.abs(causal[ok] - centred[ok])
+            assert np.median(gap) < bound and gap.max() > 0, (car, q, np.median(gap))
