@@ -13,6 +13,7 @@ Recipe layout::
     [pipeline]
     out = "out/demo"                 # stage outputs go to out/ingest, out/bank, ...
     config = "configs/demo.toml"     # the method config (optional: built-in defaults)
+    presets = []                     # optional: overlays on it, in order (configs/presets/)
 
     [ingest]
     paths = ["data/sample/recorded_trackfiles"]
@@ -47,7 +48,7 @@ from bayesbrt_cli.files import write_atomic
 
 STAGES = ("ingest", "bank", "replay", "report")
 _KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
-    "pipeline": {"out": str, "config": str},
+    "pipeline": {"out": str, "config": str, "presets": list},
     "ingest": {"paths": list, "maps": str, "n_jobs": int, "one_per_pair": bool},
     "bank": {"workers": int},
     "replay": {
@@ -105,6 +106,15 @@ def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Pat
         raise ConfigError(f"{path}: [pipeline] out is missing (or pass --out)")
     out_dir = Path(out) if out is not None else _fill(pipe["out"], data, path, "pipeline.out")
     config_path = _fill(pipe["config"], data, path, "pipeline.config") if "config" in pipe else None
+    cfg = load_config(config_path)
+    for preset in pipe.get("presets", []):
+        if not isinstance(preset, str):
+            raise ConfigError(f"{path}: pipeline.presets must be a list of files, got {preset!r}")
+        try:
+            merged = overlay(cfg.to_dict(), read_toml(preset, "preset"))
+            cfg = config_from_dict(merged, source=preset)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: pipeline.presets: {err}") from None
     ing = raw.get("ingest", {})
     if not ing.get("paths"):
         raise ConfigError(f"{path}: ingest.paths must name at least one file or folder")
@@ -114,7 +124,7 @@ def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Pat
         source=path,
         out=out_dir,
         config_path=config_path,
-        cfg=load_config(config_path),
+        cfg=cfg,
         ingest_paths=paths,
         maps=maps,
         options={s: dict(raw.get(s, {})) for s in STAGES},

@@ -144,3 +144,27 @@ fit = "leave_one_scenario_out"
     rerun = run_sweep(load_sweep(_recipe(tmp_path, variants)), progress=False, echo=again.append)
     assert not any(w in s for s in again for w in ("replayed", "built", "fitted")), again
     pd.testing.assert_frame_equal(pd.read_parquet(rerun["table"]), table)
+
+
+def test_a_run_recipe_applies_its_presets_in_order(tmp_path: Path) -> None:
+    from bayesbrt_cli.pipeline import load_recipe
+
+    presets = REPO / "configs" / "presets"
+    path = tmp_path / "run.toml"
+
+    def write(names: list[str]) -> Path:
+        listed = ", ".join(f'"{n}"' for n in names)
+        path.write_text(
+            f'[pipeline]\nout = "{tmp_path}/out"\nconfig = "{REPO / "configs" / "real.toml"}"\n'
+            f"presets = [{listed}]\n"
+            f'[ingest]\npaths = ["{REPO / "data" / "sample" / "recorded_trackfiles"}"]\n'
+        )
+        return path
+
+    cfg = load_recipe(write([str(presets / "authors_code.toml"), str(presets / "paper.toml")])).cfg
+    # authors_code's cumulative rule, then paper's betas and threshold rule on top of it
+    assert cfg.human.betas == (0.1, 1.0, 20.0) and cfg.human.prune_rule == "threshold"
+    assert cfg.human.mixing == "previous" and cfg.reach.n_px == 25  # real.toml's grid
+    with pytest.raises(ConfigError) as info:
+        load_recipe(write([str(tmp_path / "missing.toml")]))
+    assert "run.toml" in str(info.value) and "missing.toml" in str(info.value)
