@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out
 
-.PHONY: setup demo results reproduce simulate test lint format bench sample clean
+.PHONY: setup demo results results-shared reproduce simulate test lint format bench sample clean
 
 # (re)install when the project's dependencies change
 $(STAMP): pyproject.toml
@@ -23,9 +23,23 @@ demo: $(STAMP)
 	$(BIN)/bayesbrt bank-info $(OUT)/demo/bank --plot $(OUT)/demo/bank_slice.png > $(OUT)/demo/bank_info.json
 	@echo "demo: summary $(OUT)/demo/report/summary.md, figures in $(OUT)/demo/report/figures/"
 
-# the README's results: the shared recordings (../shared/data/interaction) on configs/real.toml
-REAL ?= ../shared/data/interaction
+# the README's results (issue 15): the development set, eight locations
+# (../shared/data/interaction_dev): the sweep of human-model variants at 60 interactions per
+# scenario, then the default its rule chose at 200 per scenario
+DEV ?= ../shared/data/interaction_dev
 results: $(STAMP)
+	$(BIN)/bayesbrt sweep pipelines/sweep_dev.toml --data $(DEV) --out $(OUT)/sweep_dev
+	$(BIN)/bayesbrt run pipelines/results_dev.toml --data $(DEV) --out $(OUT)/results_dev
+	mkdir -p docs/results
+	cp $(OUT)/sweep_dev/sweep.md docs/results/sweep_dev.md
+	cp $(OUT)/sweep_dev/tradeoff.png docs/results/tradeoff_dev.png
+	cp $(OUT)/results_dev/report/summary.md docs/results/summary_dev.md
+	cp $(OUT)/results_dev/report/figures/evaluation.png docs/results/evaluation_dev.png
+	cp $(OUT)/results_dev/report/figures/entries.png docs/results/entries_dev.png
+
+# the earlier results on the two shared recordings (docs/results/HISTORY.md)
+REAL ?= ../shared/data/interaction
+results-shared: $(STAMP)
 	$(BIN)/bayesbrt run pipelines/real.toml --data $(REAL) --out $(OUT)/real
 	$(BIN)/bayesbrt replay $(OUT)/real/ingest --bank $(OUT)/real/bank --out $(OUT)/real/replay_level0 --level 0 --limit 200 --n-jobs 2
 	$(BIN)/bayesbrt report $(OUT)/real/replay_level0 --out $(OUT)/real/report_level0

@@ -111,9 +111,21 @@ def test_bad_recipes_get_one_message_naming_the_problem(
 
 def test_the_shipped_recipes_are_valid(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(REPO)  # recipes' relative paths are relative to the current folder
-    for name in ("demo", "real", "paper"):
+    from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.pipeline import load_sweep
+
+    for name in ("demo", "real", "paper", "dev", "results_dev"):
         recipe = load_recipe(REPO / "pipelines" / f"{name}.toml", data=tmp_path)
-        assert recipe.ingest_paths and recipe.cfg is not None
+        assert recipe.ingest_paths and all(
+            str(tmp_path) in str(p) or "data/sample" in str(p) for p in recipe.ingest_paths
+        )
+        assert recipe.cfg.hash == load_config(recipe.config_path).hash or name == "results_dev"
+    # the results' default is the fine lattice on the real.toml grid
+    chosen = load_recipe(REPO / "pipelines" / "results_dev.toml", data=tmp_path).cfg
+    assert len(chosen.reach.a_h_levels_mps2) == 8 and chosen.reach.n_px == 25
+    sweep = load_sweep(REPO / "pipelines" / "sweep_dev.toml", data=tmp_path)
+    assert len(sweep.variants) == 8 and sweep.max_box_miss_pct == 5.0
+    assert [v.name for v in sweep.variants if not v.eligible] == ["centred_upper_bound"]
 
 
 def test_a_new_bank_format_reruns_the_bank_stage(
