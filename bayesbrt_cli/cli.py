@@ -110,7 +110,7 @@ def ingest(
         f"{t['interactions']} interactions" + (f" ({classes})" if classes else "")
     )
     typer.echo(
-        f"wrote {out / 'interactions.parquet'}, frames.parquet, reference_paths.parquet, ingest_report.json"
+        f"wrote {out / 'interactions.parquet'}, frames.parquet, reference_paths.parquet, route_hypotheses.parquet, ingest_report.json"
     )
     if t["interactions"] == 0:
         typer.echo("warning: no interaction met the pair thresholds", err=True)

@@ -353,6 +353,7 @@ HUMAN_FEATURES = ("speed", "accel", "yaw_rate", "jerk", "deviation", "progress",
 PRUNE_RULES = ("threshold", "cumulative")
 MIXINGS = ("prior", "previous", "none")
 CONTROL_ESTIMATES = ("causal", "centred")
+ROUTE_SOURCES = ("recorded", "map")
 
 
 @dataclass(frozen=True)
@@ -377,6 +378,10 @@ class HumanConfig:
     # the human controls the monitors read: "causal" (one-sided filter, frames <= i: a
     # monitor online) or "centred" (also frames i+1..i+5: a non-causal upper bound)
     control_estimate: str = "causal"
+    # the human's reference path: "recorded" (its map-matched recorded route, which holds
+    # where it will go: an upper bound) or "map" (the successor chains the map allows from
+    # the lanelet it is in, each a hypothesis; the box is the union over them)
+    route_source: str = "recorded"
     seed: int = 0  # draws of the polynomial coefficients
     n_accel_profiles: int = 18  # human choice set: 18 x 17 = 306 candidates
     n_yaw_rate_profiles: int = 17
@@ -428,6 +433,10 @@ class HumanConfig:
         )
         _require(
             self.mixing in MIXINGS, f"human.mixing must be one of {MIXINGS}, got {self.mixing!r}"
+        )
+        _require(
+            self.route_source in ROUTE_SOURCES,
+            f"human.route_source must be one of {ROUTE_SOURCES}, got {self.route_source!r}",
         )
         _require(
             self.control_estimate in CONTROL_ESTIMATES,

@@ -6,6 +6,8 @@ An ingest folder holds (see README "Outputs")::
     interactions.parquet     one row per ordered (robot, human) interaction: INTERACTIONS_SCHEMA
     frames.parquet/          one row per interaction and frame, both cars: FRAMES_SCHEMA
     reference_paths.parquet  one row per paired track, its reference path: PATHS_SCHEMA
+    route_hypotheses.parquet the map's successor chains from every lanelet a human is
+                             matched to: ROUTES_SCHEMA (empty without maps)
 
 Every table carries ``schema_version``, the config hash and the config in its metadata.
 """
@@ -19,12 +21,14 @@ __all__ = [
     "FRAMES_SCHEMA",
     "INTERACTIONS_SCHEMA",
     "PATHS_SCHEMA",
+    "ROUTES_SCHEMA",
     "SCHEMA_VERSION",
     "UNITS",
 ]
 
-# 2: causal (one-sided) estimates of acceleration and yaw rate beside the centred ones
-SCHEMA_VERSION = "2"
+# 2: causal (one-sided) estimates of acceleration and yaw rate beside the centred ones;
+# 3: the human's lanelet per frame and the map's route hypotheses from each lanelet
+SCHEMA_VERSION = "3"
 
 INTERACTIONS_SCHEMA = pa.schema(
     [
@@ -75,6 +79,9 @@ FRAMES_SCHEMA = pa.schema(
         ("in_window", pa.bool_()),
         *[(f"robot_{n}", t) for n, t in CAR_COLUMNS],
         *[(f"human_{n}", t) for n, t in CAR_COLUMNS],
+        # the lanelet the human is in at this frame, matched from this frame's position and
+        # heading alone (-1: none, or no map); its route hypotheses: ROUTES_SCHEMA
+        ("human_lanelet_id", pa.int64()),
         ("px_m", pa.float64()),
         ("py_m", pa.float64()),
         ("psi_rel_rad", pa.float64()),
@@ -93,6 +100,18 @@ PATHS_SCHEMA = pa.schema(
         ("path_source", pa.string()),
         ("route_lanelet_ids", pa.list_(pa.int64())),
         ("x_m", pa.list_(pa.float64())),
+        ("y_m", pa.list_(pa.float64())),
+    ]
+)
+
+ROUTES_SCHEMA = pa.schema(
+    [
+        ("scenario", pa.string()),
+        ("source_file", pa.string()),
+        ("lanelet_id", pa.int64()),  # the lanelet a hypothesis starts from
+        ("hypothesis", pa.int32()),  # 0, 1, ...: the successor chains in map order
+        ("lanelet_ids", pa.list_(pa.int64())),  # the chain, starting with lanelet_id
+        ("x_m", pa.list_(pa.float64())),  # its centreline, m
         ("y_m", pa.list_(pa.float64())),
     ]
 )

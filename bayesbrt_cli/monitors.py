@@ -53,6 +53,7 @@ from bayesbrt_cli.human.game import (
 from bayesbrt_cli.human.paths import local_paths
 
 __all__ = [
+    "MODEL_MONITORS",
     "MONITORS",
     "MonitorTrace",
     "PairTrajectory",
@@ -99,6 +100,9 @@ class PairTrajectory:
     robot_width_m: float
     human_length_m: float
     human_width_m: float
+    # (F, P, 2) m, dataset frame: the human's local reference path at every frame, given
+    # directly (a route hypothesis per frame); None: cut from human_path_xy_m
+    human_local_paths: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -204,7 +208,12 @@ def frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
             h.path_back_m,
             h.path_ahead_m,
         )
-        for p, car in ((traj.human_path_xy_m, human), (traj.robot_path_xy_m, robot))
+        if given is None
+        else np.asarray(given, dtype=np.float64) - origin
+        for p, car, given in (
+            (traj.human_path_xy_m, human, traj.human_local_paths),
+            (traj.robot_path_xy_m, robot, None),
+        )
     ]
     n_games = n_frames - n_steps
     g = np.minimum(np.arange(_bucket(n_games)), n_frames - 1)

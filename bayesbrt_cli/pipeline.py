@@ -648,12 +648,13 @@ def _sweep_markdown(sweep: Sweep, table, chosen: str | None, reason: str) -> str
         "",
         f"**Chosen: {reason}.**" if chosen else f"**No variant chosen: {reason}.**",
         "",
-        "| variant | causal | in-sample | follows |",
-        "| --- | --- | --- | --- |",
+        "| variant | causal controls | human's route | in-sample | follows |",
+        "| --- | --- | --- | --- | --- |",
     ]
     for v in sweep.variants:
+        route = "map hypotheses" if v.cfg.human.route_source == "map" else "recorded (upper bound)"
         lines.append(
-            f"| {v.name} | {'yes' if v.causal else 'no (upper bound)'} "
+            f"| {v.name} | {'yes' if v.causal else 'no (upper bound)'} | {route} "
             f"| {'yes' if v.in_sample else 'no'} | {v.cites or '-'} |"
         )
     lines += [

@@ -18,6 +18,7 @@ interaction is computed on its own, so results are identical whatever runs them.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -81,6 +82,7 @@ FRAME_COLUMNS = [
     ),
     "human_accel_causal_mps2",
     "human_yaw_rate_causal_radps",
+    "human_lanelet_id",
     "robot_steer_rad",
     "px_m",
     "py_m",
@@ -151,6 +153,9 @@ class InteractionData:
     human_path_xy_m: np.ndarray
     robot_size_m: tuple[float, float]  # length, width
     human_size_m: tuple[float, float]
+    # lanelet id -> the map's route hypotheses from it ((M, 2) m each, in order); empty
+    # without a map
+    human_routes: dict[int, list[np.ndarray]] = dataclasses.field(default_factory=dict)
 
 
 def _skip_reason(data: InteractionData, horizon_steps: int) -> str | None:
@@ -172,8 +177,6 @@ def _skip_reason(data: InteractionData, horizon_steps: int) -> str | None:
 
 def pair_trajectory(data: InteractionData, frame_period_s: float):
     """The interaction as the monitors read it (:class:`~bayesbrt_cli.monitors.PairTrajectory`)."""
-    import dataclasses
-
     from bayesbrt_cli.monitors import PairTrajectory
 
     # the trajectory's per-frame fields are named as the frames' columns
@@ -204,6 +207,70 @@ def overconservatism_pct(area_m2: np.ndarray, lc_area_m2: np.ndarray) -> np.ndar
     return out
 
 
+def route_hypothesis_paths(data: InteractionData, cfg: Config) -> list[np.ndarray]:
+    """The human's local reference path at every frame under each route hypothesis slot:
+    K arrays of (F, P, 2) m, K the most hypotheses any frame has. Slot k at frame f is the
+    k-th successor chain from the lanelet the human is in at f (the last one where it has
+    fewer); a frame in no lanelet keeps the recorded path. Nothing after frame f is used."""
+    from bayesbrt_cli.human.paths import local_paths
+
+    h = cfg.human
+    f = data.frames
+    lanelets = np.asarray(f["human_lanelet_id"], dtype=np.int64)
+    xy = np.stack([f["human_x_m"], f["human_y_m"]], axis=1)
+    psi = np.asarray(f["human_psi_rad"], dtype=np.float64)
+    known = {
+        int(i): data.human_routes[int(i)]
+        for i in np.unique(lanelets)
+        if int(i) in data.human_routes
+    }
+    n_slots = max((len(v) for v in known.values()), default=1)
+    recorded = local_paths(
+        data.human_path_xy_m, xy, psi, h.path_points, h.path_back_m, h.path_ahead_m
+    )
+    slots = [recorded.copy() for _ in range(n_slots)]
+    for lanelet_id, lines in known.items():
+        rows = np.flatnonzero(lanelets == lanelet_id)
+        for k in range(n_slots):
+            line = lines[min(k, len(lines) - 1)]
+            slots[k][rows] = local_paths(
+                line, xy[rows], psi[rows], h.path_points, h.path_back_m, h.path_ahead_m
+            )
+    return slots
+
+
+def interaction_trace(
+    data: InteractionData, cfg: Config, monitors: tuple[str, ...], period_s: float
+):
+    """The monitors' trace; with ``human.route_source = "map"`` the model monitors run once
+    per route hypothesis slot and guard against the union of their boxes (the worst case
+    over the routes the map allows); beliefs and kept counts are those of slot 0."""
+    from bayesbrt_cli.monitors import MODEL_MONITORS, monitor_trace
+
+    traj = pair_trajectory(data, period_s)
+    if cfg.human.route_source != "map" or not data.human_routes:
+        return monitor_trace(traj, cfg, monitors)
+    slots = route_hypothesis_paths(data, cfg)
+    traces = [
+        monitor_trace(dataclasses.replace(traj, human_local_paths=paths), cfg, monitors)
+        for paths in slots
+    ]
+    first = traces[0]
+    for m in monitors:
+        if m in MODEL_MONITORS and first.boxes[m].shape[0]:
+            stacked = np.stack([t.boxes[m] for t in traces])  # (K, S, 4)
+            first.boxes[m] = np.concatenate(
+                [
+                    stacked[..., 0:1].min(0),
+                    stacked[..., 1:2].max(0),
+                    stacked[..., 2:3].min(0),
+                    stacked[..., 3:4].max(0),
+                ],
+                axis=1,
+            )
+    return first
+
+
 def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """(S,) True where the guarded box (S, 4) [a_lo, a_hi, w_lo, w_hi] does not contain the
     box of the controls the human applied over the next T (the oracle's box, (S, 4)): the
@@ -223,7 +290,6 @@ def replay_interaction(
     """Replay one interaction at ``level`` (the bank's calibrated one, or a constant).
     Returns (step rows, result rows, None), or (None, None, reason) when it cannot be
     replayed."""
-    from bayesbrt_cli.monitors import monitor_trace
 
     period_s = cfg.ingest.frame_period_s
     horizon_steps = int(round(cfg.human.horizon_s / period_s))
@@ -232,7 +298,7 @@ def replay_interaction(
         return None, None, reason
     # the oracle scores the others; full is the paired reference
     wanted = tuple(dict.fromkeys((*monitors, ORACLE_MONITOR, REFERENCE_MONITOR)))
-    trace = monitor_trace(pair_trajectory(data, period_s), cfg, wanted)
+    trace = interaction_trace(data, cfg, wanted, period_s)
     frames = trace.frames
     n_steps = int(frames.size)
     if n_steps == 0:
@@ -418,7 +484,27 @@ def read_interaction_data(
     """Each interaction of ``rows`` (from :func:`load_interactions`) with its frames and
     both cars' reference paths, read from the ingest folder, in the order of ``rows``."""
     frames = _read_frames(folder, rows["interaction_id"].tolist())
-    return _interaction_data(rows, frames, _path_lookup(paths))
+    return _interaction_data(rows, frames, _path_lookup(paths), _route_lookup(folder, rows))
+
+
+def _route_lookup(folder: Path, rows: pd.DataFrame) -> dict[tuple, dict[int, list[np.ndarray]]]:
+    """(scenario, source_file) -> lanelet id -> its route hypotheses' polylines, in order."""
+    path = folder / "route_hypotheses.parquet"
+    if not path.exists():
+        return {}
+    try:
+        table = pq.read_table(path).to_pandas()
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(path, "file", f"unreadable ({err})") from None
+    wanted = set(zip(rows["scenario"], rows["source_file"], strict=True))
+    out: dict[tuple, dict[int, list[np.ndarray]]] = {}
+    table = table.sort_values(["scenario", "source_file", "lanelet_id", "hypothesis"])
+    for r in table.itertuples(index=False):
+        key = (r.scenario, r.source_file)
+        if key in wanted:
+            line = np.column_stack([np.asarray(r.x_m), np.asarray(r.y_m)])
+            out.setdefault(key, {}).setdefault(int(r.lanelet_id), []).append(line)
+    return out
 
 
 def _read_frames(folder: Path, ids: list[str]) -> pd.DataFrame:
@@ -450,7 +536,7 @@ def _reference_path(paths: dict, row, track: int, arrays: dict, car: str) -> np.
 
 
 def _interaction_data(
-    rows: pd.DataFrame, frames: pd.DataFrame, paths: dict[tuple, np.ndarray]
+    rows: pd.DataFrame, frames: pd.DataFrame, paths: dict[tuple, np.ndarray], routes: dict
 ) -> list[InteractionData]:
     groups = {k: g for k, g in frames.groupby("interaction_id", sort=False)}
     out = []
@@ -471,6 +557,7 @@ def _interaction_data(
                 human_path_xy_m=_reference_path(paths, r, r.human_track_id, arrays, "human"),
                 robot_size_m=(float(r.robot_length_m), float(r.robot_width_m)),
                 human_size_m=(float(r.human_length_m), float(r.human_width_m)),
+                human_routes=routes.get((r.scenario, r.source_file), {}),
             )
         )
     return out

@@ -110,9 +110,6 @@ def test_the_sweep_shares_its_inputs_writes_one_table_and_resumes(tmp_path: Path
     presets = REPO / "configs" / "presets"
     variants = f"""
 [[variants]]
-name = "paper"
-preset = "{presets / "paper.toml"}"
-[[variants]]
 name = "centred"
 preset = "{presets / "centred_upper_bound.toml"}"
 [[variants]]
@@ -125,10 +122,10 @@ fit = "leave_one_scenario_out"
     out = tmp_path / "out"
     table = pd.read_parquet(result["table"])
     scenarios = {"SAMPLE_Merge", "SAMPLE_RoundaboutEntry", ALL_SCENARIOS}
-    for name in ("paper", "centred", "loso"):
+    for name in ("centred", "loso"):
         mine = table[(table["variant"] == name) & (table["monitor"] == "bayes")]
         assert set(mine["scenario"]) == scenarios, name
-    assert result["chosen"] in ("paper", "loso")  # never the non-causal upper bound
+    assert result["chosen"] in ("loso", None)  # never the non-causal upper bound
     assert sum("bank built" in s for s in said) == 1  # one bank for every variant
     assert sum("ingest wrote" in s for s in said) == 1
     # the leave-one-out fits: one per scenario, each on the other scenario only

@@ -54,6 +54,7 @@ from bayesbrt_cli.ingest_format import (
     FRAMES_SCHEMA,
     INTERACTIONS_SCHEMA,
     PATHS_SCHEMA,
+    ROUTES_SCHEMA,
     SCHEMA_VERSION,
     UNITS,
 )
@@ -66,8 +67,10 @@ from bayesbrt_cli.interaction.geometry import (
 from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
+    match_points_to_lanelets,
     reference_path_xy,
     routes_of_tracks,
+    successor_chains,
 )
 from bayesbrt_cli.interaction.pairs import (
     PATH_CLASSES,
@@ -94,6 +97,10 @@ __all__ = [
 # (they were written into the published frames.parquet/ folder before generations)
 PART_LAYOUT = "2"
 PATH_SPACING_M = 1.0  # resampling of recorded paths for the path relation
+# route hypotheses: successor chains covering this far beyond the human's lanelet (the
+# human model's 40 m of path ahead plus 2 s at 14 m/s), at most this many per lanelet
+ROUTE_AHEAD_M = 70.0
+MAX_ROUTE_HYPOTHESES = 4
 MIN_TRACK_FRAMES = 3
 
 
@@ -107,6 +114,7 @@ class FileOutcome:
     frames: Iterator[pa.Table | Callable[[], pa.Table]] | None = None
     paths: pa.Table | None = None
     n_interactions: int = 0
+    routes: pa.Table | None = None
 
 
 @dataclass
@@ -767,7 +775,12 @@ def _pair_and_tabulate(
         "arc_length_m": arc,
         "lateral_offset_m": lateral,
     }
-    frames = _frames_chunks(ids, n_frames, rows_r, rows_h, frame_ids, in_window, car, time_s)
+    human_lanelet, routes_table = _human_lanelets(
+        lmap, table, tracks["psi"], rows_h, n_frames, scenario, str(path)
+    )
+    frames = _frames_chunks(
+        ids, n_frames, rows_r, rows_h, frame_ids, in_window, car, time_s, human_lanelet
+    )
     lens = np.array([line.shape[0] for line in lines], dtype=np.int32)
     offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.int32)
     flat = np.concatenate(lines) if lines else np.zeros((0, 2))
@@ -788,7 +801,54 @@ def _pair_and_tabulate(
         },
         schema=PATHS_SCHEMA,
     )
-    return FileOutcome({}, interactions, frames, paths, n_interactions=len(ids))
+    return FileOutcome(
+        {}, interactions, frames, paths, n_interactions=len(ids), routes=routes_table
+    )
+
+
+def _human_lanelets(
+    lmap: LaneletMap | None,
+    table: TrackTable,
+    psi: np.ndarray,
+    rows_h: np.ndarray,
+    n_frames: np.ndarray,
+    scenario: str,
+    source_file: str,
+) -> tuple[np.ndarray, pa.Table]:
+    """The human's lanelet at every frame row (aligned with ``rows_h``) and the route
+    hypotheses from each of them. A row is matched from its own position and heading
+    alone; where it matches none, the last match earlier in the same interaction holds
+    (-1 before any, or without a map). Nothing later than the row is used, so a monitor
+    could do the same online."""
+    out = np.full(rows_h.shape[0], -1, dtype=np.int64)
+    if lmap is None or rows_h.size == 0:
+        return out, ROUTES_SCHEMA.empty_table()
+    unique, inverse = np.unique(rows_h, return_inverse=True)
+    idx = match_points_to_lanelets(
+        lmap, np.stack([table.x_m[unique], table.y_m[unique]], axis=1), psi[unique]
+    )
+    ids = np.array([ll.lanelet_id for ll in lmap.lanelets], dtype=np.int64)
+    matched = np.where(idx >= 0, ids[np.maximum(idx, 0)], -1)[inverse]
+    # hold the last match within each interaction (its rows are consecutive, in frame order):
+    # the running maximum of matched row positions, unless it lies in an earlier interaction
+    n = matched.shape[0]
+    start_of = np.repeat(np.cumsum(n_frames) - n_frames, n_frames)
+    last = np.maximum.accumulate(np.where(matched >= 0, np.arange(n), -1))
+    out = np.where(last >= start_of, matched[np.maximum(last, 0)], -1)
+    cols: dict[str, list] = {n: [] for n in ROUTES_SCHEMA.names}
+    for lanelet_id in sorted(set(out[out >= 0].tolist())):
+        chains = successor_chains(lmap, lanelet_id, ROUTE_AHEAD_M, MAX_ROUTE_HYPOTHESES)
+        before = sorted(lmap.predecessors.get(lanelet_id, ()))[:1]  # a stretch behind the car
+        for k, chain in enumerate(chains):
+            line = reference_path_xy(lmap, (*before, *chain))
+            cols["scenario"].append(scenario)
+            cols["source_file"].append(source_file)
+            cols["lanelet_id"].append(lanelet_id)
+            cols["hypothesis"].append(k)
+            cols["lanelet_ids"].append(list(chain))
+            cols["x_m"].append(line[:, 0].tolist())
+            cols["y_m"].append(line[:, 1].tolist())
+    return out, pa.Table.from_pydict(cols, schema=ROUTES_SCHEMA)
 
 
 FRAME_ROWS_PER_GROUP = 250_000
@@ -803,6 +863,7 @@ def _frames_chunks(
     in_window: np.ndarray,
     car: dict,
     time_s: np.ndarray,
+    human_lanelet: np.ndarray,
 ) -> Iterator[Callable[[], pa.Table]]:
     """The frames table in whole-interaction chunks of about FRAME_ROWS_PER_GROUP rows, each
     as a function that builds it (called in the encoding threads)."""
@@ -825,6 +886,7 @@ def _frames_chunks(
             in_window[sl],
             car,
             time_s,
+            human_lanelet[sl],
         )
         first = last
 
@@ -838,6 +900,7 @@ def _frames_table(
     in_window: np.ndarray,
     car: dict,
     time_s: np.ndarray,
+    human_lanelet: np.ndarray,
 ) -> pa.Table:
     cols: dict[str, pa.Array | np.ndarray] = {
         "interaction_id": pa.DictionaryArray.from_arrays(
@@ -860,6 +923,7 @@ def _frames_table(
     cols["v_r_mps"] = car["speed_mps"][rows_r]
     cols["v_h_mps"] = car["speed_mps"][rows_h]
     cols["distance_m"] = np.hypot(dx, dy)
+    cols["human_lanelet_id"] = human_lanelet
     return pa.Table.from_pydict(cols, schema=FRAMES_SCHEMA)
 
 
@@ -986,7 +1050,7 @@ def _save_part(part_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool 
     if isinstance(outcome.interactions, Future):  # computed in a thread meanwhile
         outcome.interactions = outcome.interactions.result()
     written = []
-    for name in ("interactions", "paths"):
+    for name in ("interactions", "paths", "routes"):
         table = getattr(outcome, name)
         if table is not None:
             _write_arrow_atomic(table, part_dir / f"{name}.arrow")
@@ -1270,6 +1334,7 @@ PUBLISHED_NAMES = (
     "interactions.parquet",
     FRAMES_DATASET,
     "reference_paths.parquet",
+    "route_hypotheses.parquet",
     "ingest_report.json",
 )
 
@@ -1306,7 +1371,11 @@ def _combine(
     """Write the final tables (the parts' small tables concatenated, their frames linked)
     and the report into the folder ``out`` (a staged generation)."""
     small = {}
-    for name, schema in (("interactions", INTERACTIONS_SCHEMA), ("paths", PATHS_SCHEMA)):
+    for name, schema in (
+        ("interactions", INTERACTIONS_SCHEMA),
+        ("paths", PATHS_SCHEMA),
+        ("routes", ROUTES_SCHEMA),
+    ):
         parts = [
             _read_arrow(d / f"{name}.arrow")
             for r, d in zip(reports, part_dirs, strict=True)
@@ -1320,6 +1389,9 @@ def _combine(
     )
     write_parquet_atomic(
         small["paths"], out / "reference_paths.parquet", _metadata(cfg, "reference_paths")
+    )
+    write_parquet_atomic(
+        small["routes"], out / "route_hypotheses.parquet", _metadata(cfg, "route_hypotheses")
     )
     _link_frames(out / FRAMES_DATASET, reports, part_dirs, cfg)
     totals: Counter = Counter()

@@ -55,6 +55,7 @@ __all__ = [
     "reference_path_xy",
     "route_of_track",
     "routes_of_tracks",
+    "successor_chains",
     "utm_zone_for_longitude",
 ]
 
@@ -1197,3 +1198,32 @@ def reference_path_xy(lmap: LaneletMap, route: Sequence[int]) -> NDArray[np.floa
     if not pieces:
         return np.zeros((0, 2), dtype=np.float64)
     return np.vstack(pieces)
+
+
+def successor_chains(
+    lmap: LaneletMap, lanelet_id: int, ahead_m: float, max_chains: int = 4
+) -> list[tuple[int, ...]]:
+    """The routes the map allows from a lanelet: ``lanelet_id`` followed by successors,
+    branching at every fork, each chain ending once its successors cover ``ahead_m``
+    metres or where the map has no successor (or would revisit a lanelet). Depth first, in
+    order of lanelet id, at most ``max_chains`` chains (the first ones found). Uses only
+    the map, never a track: a monitor can compute it online from the lanelet it is in.
+
+    Returns:
+        Chains of lanelet ids, each starting with ``lanelet_id``; ``[(lanelet_id,)]`` for a
+        lanelet without successors.
+    """
+    chains: list[tuple[int, ...]] = []
+
+    def walk(chain: tuple[int, ...], covered_m: float) -> None:
+        if len(chains) >= max_chains:
+            return
+        nexts = [n for n in sorted(lmap.successors.get(chain[-1], ())) if n not in chain]
+        if covered_m >= ahead_m or not nexts:
+            chains.append(chain)
+            return
+        for n in nexts:
+            walk((*chain, n), covered_m + lmap.lanelet(n).length_m)
+
+    walk((int(lanelet_id),), 0.0)
+    return chains

@@ -1,0 +1,121 @@
+"""Route hypotheses from the map (issue 15): the routes a monitor may assume for the human
+come from the lanelet it is in and the map's successors, never from its recorded route."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+import pytest
+
+from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
+from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.interaction.ingest import ingest
+from bayesbrt_cli.interaction.lanelet_map import (
+    load_lanelet_map,
+    match_points_to_lanelets,
+    successor_chains,
+)
+from bayesbrt_cli.monitors import monitor_trace
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "data" / "sample"
+
+
+def _graph(successors: dict[int, tuple[int, ...]], length_m: float = 30.0):
+    """A stand-in map: only the successor graph and the lanelets' lengths."""
+    return SimpleNamespace(
+        successors=successors, lanelet=lambda i: SimpleNamespace(length_m=length_m)
+    )
+
+
+def test_successor_chains_branch_at_every_fork_and_stop_once_far_enough() -> None:
+    # 1 -> 2 -> {3, 4}; 3 -> 5; 4 ends; 5 -> 1 (a loop back)
+    g = _graph({1: (2,), 2: (4, 3), 3: (5,), 5: (1,)})
+    assert successor_chains(g, 1, ahead_m=200.0) == [(1, 2, 3, 5), (1, 2, 4)]
+    assert successor_chains(g, 1, ahead_m=50.0) == [(1, 2, 3), (1, 2, 4)]  # 60 m covered
+    assert successor_chains(g, 1, ahead_m=20.0) == [(1, 2)]
+    assert successor_chains(g, 4, ahead_m=100.0) == [(4,)]  # no successor
+    assert successor_chains(g, 1, ahead_m=200.0, max_chains=1) == [(1, 2, 3, 5)]
+
+
+@pytest.fixture(scope="module")
+def sample_ingest(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("routes") / "ingest"
+    ingest(
+        [SAMPLE / "recorded_trackfiles"], out, Config(), maps_dir=SAMPLE / "maps", progress=False
+    )
+    return out
+
+
+def test_the_humans_lanelet_at_a_frame_is_matched_from_that_frame_alone(
+    sample_ingest: Path,
+) -> None:
+    frames = pads.dataset(sample_ingest / "frames.parquet").to_table().to_pandas()
+    for scenario in ("SAMPLE_Merge", "SAMPLE_RoundaboutEntry"):
+        lmap = load_lanelet_map(SAMPLE / "maps" / f"{scenario}.osm")
+        rows = frames[frames["interaction_id"].str.startswith(scenario)]
+        idx = match_points_to_lanelets(
+            lmap, rows[["human_x_m", "human_y_m"]].to_numpy(), rows["human_psi_rad"].to_numpy()
+        )
+        ids = np.array([ll.lanelet_id for ll in lmap.lanelets])
+        alone = np.where(idx >= 0, ids[np.maximum(idx, 0)], -1)
+        stored = rows["human_lanelet_id"].to_numpy()
+        matched = alone >= 0
+        assert matched.mean() > 0.9
+        np.testing.assert_array_equal(stored[matched], alone[matched])
+
+
+def test_every_stored_hypothesis_follows_the_maps_successors(sample_ingest: Path) -> None:
+    routes = pq.read_table(sample_ingest / "route_hypotheses.parquet").to_pandas()
+    frames = pads.dataset(sample_ingest / "frames.parquet").to_table().to_pandas()
+    assert set(frames["human_lanelet_id"][frames["human_lanelet_id"] >= 0]) <= set(
+        routes["lanelet_id"]
+    )
+    for scenario, group in routes.groupby("scenario"):
+        lmap = load_lanelet_map(SAMPLE / "maps" / f"{scenario}.osm")
+        for r in group.itertuples(index=False):
+            chain = list(r.lanelet_ids)
+            assert chain[0] == r.lanelet_id
+            assert all(
+                b in lmap.successors.get(a, ()) for a, b in zip(chain, chain[1:], strict=False)
+            )
+            assert len(r.x_m) == len(r.y_m) >= 2
+
+
+def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union(
+    sample_ingest: Path,
+) -> None:
+    from bayesbrt_cli import replay as rp
+
+    cfg = Config(human=HumanConfig(route_source="map"))
+    rows, paths = rp.load_interactions(sample_ingest, cfg)
+    data = rp.read_interaction_data(sample_ingest, rows.head(4), paths)
+    d = next(x for x in data if x.human_routes)
+    slots = rp.route_hypothesis_paths(d, cfg)
+    on_map = np.asarray(d.frames["human_lanelet_id"]) >= 0
+    assert on_map.any()
+    # a recorded route that says something else entirely changes no frame on the map
+    elsewhere = dataclasses.replace(d, human_path_xy_m=d.human_path_xy_m + 500.0)
+    for a, b in zip(slots, rp.route_hypothesis_paths(elsewhere, cfg), strict=True):
+        np.testing.assert_array_equal(a[on_map], b[on_map])
+    trace = rp.interaction_trace(d, cfg, ("bayes",), 0.1)
+    for paths_k in slots:
+        one = monitor_trace(
+            dataclasses.replace(rp.pair_trajectory(d, 0.1), human_local_paths=paths_k),
+            cfg,
+            ("bayes",),
+        ).boxes["bayes"]
+        box = trace.boxes["bayes"]
+        assert np.all(box[:, 0] <= one[:, 0] + 1e-12) and np.all(box[:, 1] >= one[:, 1] - 1e-12)
+        assert np.all(box[:, 2] <= one[:, 2] + 1e-12) and np.all(box[:, 3] >= one[:, 3] - 1e-12)
+
+
+def test_the_route_source_is_validated() -> None:
+    with pytest.raises(ConfigError, match="route_source"):
+        config_from_dict({"human": {"route_source": "future"}}, source="x.toml")
+    assert Config(human=HumanConfig(route_source="map")).hash != Config().hash
