@@ -36,6 +36,8 @@ results: $(STAMP)
 	cp $(OUT)/results_dev/report/summary.md docs/results/summary_dev.md
 	cp $(OUT)/results_dev/report/figures/evaluation.png docs/results/evaluation_dev.png
 	cp $(OUT)/results_dev/report/figures/entries.png docs/results/entries_dev.png
+	$(BIN)/bayesbrt sweep pipelines/sweep_routes_dev.toml --data $(DEV) --out $(OUT)/sweep_routes_dev
+	cp $(OUT)/sweep_routes_dev/sweep.md docs/results/sweep_routes_dev.md
 
 # the earlier results on the two shared recordings (docs/results/HISTORY.md)
 REAL ?= ../shared/data/interaction
