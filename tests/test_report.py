@@ -382,7 +382,10 @@ def test_report_writes_the_table_markdown_and_figures(reported, cfg) -> None:
     assert "| B_merge | bayes |" in text and "too short" in text
     names = {p.name for p in info["figures"]}
     assert {"evaluation.png", "evaluation.pdf"} <= names
-    assert any(n.startswith("slices_") and n.endswith(".pdf") for n in names)
+    assert any(n.startswith("slices_") and n.endswith(".png") for n in names)
+    assert not any(
+        n.startswith(("slices_", "belief_", "boxes_")) and n.endswith(".pdf") for n in names
+    )
     assert any(n.startswith("belief_") and n.endswith(".png") for n in names)
     assert any(n.startswith("boxes_") and n.endswith(".png") for n in names)
     assert {"entries.png", "entries.pdf"} <= names

@@ -270,12 +270,15 @@ def _safe_name(interaction: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", interaction).strip("_") or "interaction"
 
 
-def _save(fig, base: Path) -> list[Path]:
+def _save(fig, base: Path, formats: tuple[str, ...] = ("png",)) -> list[Path]:
+    """Write ``fig`` as ``base.<fmt>`` for each format (atomically) and close it. The
+    summary figures also go to PDF; the per-interaction ones are PNG only (their PDFs
+    took as long again to write, for figures nobody prints)."""
     import matplotlib.pyplot as plt
 
     paths = []
     try:
-        for fmt in ("png", "pdf"):
+        for fmt in formats:
             path = base.with_suffix(f".{fmt}")
             write_atomic(path, lambda p, fmt=fmt: fig.savefig(p, format=fmt, dpi=150))
             paths.append(path)
@@ -537,7 +540,11 @@ def _write_report(
     text = summary_markdown(summary, skipped, manifest, cfg, band)
     write_atomic(summary_md, lambda p: p.write_text(text, encoding="utf-8"))
 
-    paths = _save(figures.evaluation_figure(summary, cfg.report.confidence), fig_dir / "evaluation")
+    paths = _save(
+        figures.evaluation_figure(summary, cfg.report.confidence),
+        fig_dir / "evaluation",
+        ("png", "pdf"),
+    )
     chosen = [k for k in choose_interactions(results, cfg.report.slice_interactions) if k in where]
     bank = None
     if chosen:
@@ -584,7 +591,7 @@ def _write_report(
     if entry_counts is not None and not entry_counts.empty:
         boxes = bank.boxes if bank is not None else None
         fig = figures.entry_histogram_figure(entry_counts, boxes)
-        paths += _save(fig, fig_dir / "entries")
+        paths += _save(fig, fig_dir / "entries", ("png", "pdf"))
 
     headline = {
         row["monitor"]: {
