@@ -17,6 +17,8 @@ SAMPLE = REPO / "data" / "sample"
 SMALL_MODEL = (
     "\n[human]\nn_accel_profiles = 8\nn_yaw_rate_profiles = 7\n"
     "n_robot_accel_profiles = 5\nn_robot_steer_profiles = 3\n"
+    # one drawn interaction and fewer resamples: the report's figures are not tested here
+    "\n[report]\nslice_interactions = 1\nslice_times = 1\nbootstrap_samples = 200\n"
 )
 
 
