@@ -68,7 +68,7 @@ simulate: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
 	$(BIN)/ruff format --check bayesbrt_cli tests benchmarks scripts
-	$(BIN)/python -m pytest -q -n auto --maxprocesses=4
+	$(BIN)/python -m pytest -q -n auto --maxprocesses=4 --dist worksteal
 
 lint: $(STAMP)
 	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
