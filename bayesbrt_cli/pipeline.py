@@ -89,32 +89,14 @@ def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Pat
     for section, values in raw.items():
         if section not in _KEYS:
             raise ConfigError(f"{path}: unknown section [{section}] (known: {', '.join(_KEYS)})")
-        if not isinstance(values, dict):
-            raise ConfigError(f"{path}: [{section}] must be a table")
-        for key, value in values.items():
-            if key not in _KEYS[section]:
-                known = ", ".join(_KEYS[section]) or "none"
-                raise ConfigError(f"{path}: unknown key {section}.{key} (known: {known})")
-            want = _KEYS[section][key]
-            if not isinstance(value, want) or (want is int and isinstance(value, bool)):
-                raise ConfigError(
-                    f"{path}: {section}.{key} must be {getattr(want, '__name__', want)}, got {value!r}"
-                )
+        _check_table(path, section, values, _KEYS[section], label=f"[{section}]")
     data = Path(data) if data is not None else None
     pipe = raw.get("pipeline", {})
     if out is None and "out" not in pipe:
         raise ConfigError(f"{path}: [pipeline] out is missing (or pass --out)")
     out_dir = Path(out) if out is not None else _fill(pipe["out"], data, path, "pipeline.out")
     config_path = _fill(pipe["config"], data, path, "pipeline.config") if "config" in pipe else None
-    cfg = load_config(config_path)
-    for preset in pipe.get("presets", []):
-        if not isinstance(preset, str):
-            raise ConfigError(f"{path}: pipeline.presets must be a list of files, got {preset!r}")
-        try:
-            merged = overlay(cfg.to_dict(), read_toml(preset, "preset"))
-            cfg = config_from_dict(merged, source=preset)
-        except ConfigError as err:
-            raise ConfigError(f"{path}: pipeline.presets: {err}") from None
+    cfg = _with_presets(load_config(config_path), pipe.get("presets", []), path, "pipeline.presets")
     ing = raw.get("ingest", {})
     if not ing.get("paths"):
         raise ConfigError(f"{path}: ingest.paths must name at least one file or folder")
@@ -356,9 +338,11 @@ def overlay(base: dict[str, Any], preset: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _check_table(path: Path, where: str, values: Any, keys: dict) -> None:
+def _check_table(path: Path, where: str, values: Any, keys: dict, label: str | None = None) -> None:
+    """One table of a recipe: a table (``label`` names it, else ``where``), only ``keys``,
+    each of its type; one ConfigError naming the file and the key otherwise."""
     if not isinstance(values, dict):
-        raise ConfigError(f"{path}: {where} must be a table")
+        raise ConfigError(f"{path}: {label or where} must be a table")
     for key, value in values.items():
         if key not in keys:
             raise ConfigError(
@@ -368,6 +352,22 @@ def _check_table(path: Path, where: str, values: Any, keys: dict) -> None:
         if not isinstance(value, want) or (want is int and isinstance(value, bool)):
             name = getattr(want, "__name__", "number")
             raise ConfigError(f"{path}: {where}.{key} must be {name}, got {value!r}")
+
+
+def _with_presets(
+    cfg: Config, presets: list, path: Path, where: str, what: str = "preset"
+) -> Config:
+    """``cfg`` with each preset file's sections overlaid in order (:func:`overlay`); a
+    preset that is not a file name, missing, unreadable or invalid is one ConfigError
+    naming the recipe, ``where`` it is listed and the preset's own problem."""
+    for preset in presets:
+        if not isinstance(preset, str):
+            raise ConfigError(f"{path}: {where} must be a file or a list of files, got {preset!r}")
+        try:
+            cfg = config_from_dict(overlay(cfg.to_dict(), read_toml(preset, what)), source=preset)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {where}: {err}") from None
+    return cfg
 
 
 def load_sweep(path: str | Path, data: str | Path | None = None, out: str | Path | None = None):
@@ -424,16 +424,9 @@ def load_sweep(path: str | Path, data: str | Path | None = None, out: str | Path
                 f"{path}: {where}.fit must be {LEAVE_ONE_SCENARIO_OUT!r}, got {fit!r}"
             )
         given = entry.get("preset", [])
-        presets = tuple(Path(p) for p in ([given] if isinstance(given, str) else given))
-        if not all(isinstance(p, str) for p in ([given] if isinstance(given, str) else given)):
-            raise ConfigError(f"{path}: {where}.preset must be a file or a list of files")
-        cfg, merged = base, base.to_dict()
-        for preset in presets:
-            try:
-                merged = overlay(merged, read_toml(preset, f"preset of variant {name!r}"))
-                cfg = config_from_dict(merged, source=str(preset))
-            except ConfigError as err:
-                raise ConfigError(f"{path}: {where}.preset: {err}") from None
+        given = [given] if isinstance(given, str) else given
+        cfg = _with_presets(base, given, path, f"{where}.preset", f"preset of variant {name!r}")
+        presets = tuple(Path(p) for p in given)
         variants.append(
             Variant(
                 name=name,

@@ -333,17 +333,14 @@ def replay_interaction(
     lc_areas = evaluated[ORACLE_MONITOR][2]
     oracle_box = trace.boxes[ORACLE_MONITOR]
 
-    def breach_of(m: str) -> int | None:
-        inside = evaluated[m][1] <= level_at_states
-        return int(np.argmax(inside)) if inside.any() else None
-
-    full_breach = breach_of(REFERENCE_MONITOR)
+    full_inside = evaluated[REFERENCE_MONITOR][1] <= level_at_states
+    full_breach = int(np.argmax(full_inside)) if full_inside.any() else None
     full_over = overconservatism_pct(evaluated[REFERENCE_MONITOR][2], lc_areas)
     step_parts, result_rows = [], []
     for m in monitors:
         entries, values, areas = evaluated[m]
         inside = values <= level_at_states
-        breach = breach_of(m)
+        breach = int(np.argmax(inside)) if inside.any() else None
         n_kept_steps = n_steps if breach is None else breach + 1
         over = overconservatism_pct(areas, lc_areas)
         scored = over[: n_steps if breach is None else breach]

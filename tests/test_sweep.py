@@ -86,6 +86,7 @@ limit = 2
         ('[[variants]]\nname = "a"\ncolour = "red"', "", "unknown key variants[0].colour"),
         ('[[variants]]\nname = "a"\nfit = "in_sample"', "", "leave_one_scenario_out"),
         ('[[variants]]\nname = "a"\npreset = "/nonexistent/p.toml"', "", "not found"),
+        ('[[variants]]\nname = "a"\npreset = [1]', "", "variants[0].preset must be a file"),
         ('[[variants]]\nname = "a"', "max_box_miss_pct = 120", "max_box_miss_pct"),
         ('[[variants]]\nname = "a"', "limit = 3", "unknown key sweep.limit"),
     ],
