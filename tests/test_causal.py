@@ -37,7 +37,8 @@ def test_a_causal_estimate_never_changes_when_the_track_is_cut_after_its_row(
     rows = np.concatenate([np.arange(s, s + k) for s, k in zip(starts, kept, strict=True)])
     cut_starts = np.concatenate([[0], np.cumsum(kept)[:-1]])
     again = causal_savgol_per_track(values[rows], cut_starts, kept, 11, 2, 1, 0.1)
-    np.testing.assert_array_equal(again, full[rows])
+    # equal up to the summation order a CPU may pick for arrays of another length
+    np.testing.assert_allclose(again, full[rows], rtol=0, atol=1e-12)
     # the centred filter does look ahead: it is the oracle's
     centred = savgol_per_track(values, starts, lengths, 11, 2, 1, 0.1)
     centred_cut = savgol_per_track(values[rows], cut_starts, kept, 11, 2, 1, 0.1)
@@ -83,14 +84,16 @@ def test_no_monitor_box_at_step_i_depends_on_the_human_after_frame_i(estimate: s
     later = monitor_trace(PairTrajectory(**changed), cfg, MODEL_MONITORS)
     seen = before.frames <= cut
     assert seen.sum() >= 10 and (~seen).sum() >= 5
+    # float32 model: a leak of the future moves boxes and beliefs far beyond 1e-6
+    close = lambda a, b: np.allclose(a, b, rtol=0, atol=1e-6)  # noqa: E731
     if estimate == "causal":
         for m in MODEL_MONITORS:
-            np.testing.assert_array_equal(later.boxes[m][seen], before.boxes[m][seen], err_msg=m)
-            np.testing.assert_array_equal(later.beliefs[m][seen], before.beliefs[m][seen])
+            assert close(later.boxes[m][seen], before.boxes[m][seen]), m
+            assert close(later.beliefs[m][seen], before.beliefs[m][seen]), m
     else:  # the centred estimates see 0.5 s ahead: the check above has teeth
         assert any(
-            not np.array_equal(later.boxes[m][seen], before.boxes[m][seen])
-            or not np.array_equal(later.beliefs[m][seen], before.beliefs[m][seen])
+            not close(later.boxes[m][seen], before.boxes[m][seen])
+            or not close(later.beliefs[m][seen], before.beliefs[m][seen])
             for m in MODEL_MONITORS
         )
 
