@@ -100,8 +100,9 @@ class PairTrajectory:
     robot_width_m: float
     human_length_m: float
     human_width_m: float
-    # (F, P, 2) m, dataset frame: the human's local reference path at every frame, given
-    # directly (a route hypothesis per frame); None: cut from human_path_xy_m
+    # m, dataset frame: the human's local reference path at every frame, given directly:
+    # (F, P, 2) one route hypothesis per frame, or (S, F, P, 2) S of them (the model
+    # monitors guard the union of their boxes); None: cut from human_path_xy_m
     human_local_paths: np.ndarray | None = None
 
     @property
@@ -167,6 +168,11 @@ def _bucket(n: int) -> int:
     return size
 
 
+def _frame_major(paths: np.ndarray) -> np.ndarray:
+    """(F, P, 2) as it is; (S, F, P, 2) route hypotheses as (F, S, P, 2)."""
+    return np.moveaxis(paths, 0, 1) if paths.ndim == 4 else paths
+
+
 def frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
     """The batched :class:`Frame` of every game (padded to a bucket) and which observed
     windows hold only valid frames."""
@@ -209,7 +215,7 @@ def frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
             h.path_ahead_m,
         )
         if given is None
-        else np.asarray(given, dtype=np.float64) - origin
+        else _frame_major(np.asarray(given, dtype=np.float64) - origin)
         for p, car, given in (
             (traj.human_path_xy_m, human, traj.human_local_paths),
             (traj.robot_path_xy_m, robot, None),
@@ -263,10 +269,13 @@ def monitor_step(log_b, past, now, settings, rows, betas):
 def _trace(
     frames: Frame, window_ok, model: Model, settings, n_steps: int, n_circles: int, stride: int
 ):
-    """Games at every (padded) frame, then the three model monitors' scans."""
+    """Games at every (padded) frame, then the three model monitors' scans. With S route
+    hypotheses (``frames.human_path`` (G, S, P, 2)) each hypothesis has its own belief
+    and box, and a step's box is their union (beliefs and kept counts: hypothesis 0)."""
     games = jax.lax.map(
         lambda f: game(f, model, n_steps, n_circles, stride), frames, batch_size=GAME_BATCH
     )
+    hypotheses = games.rewards.ndim == 4  # (G, S, 3, K)
     n_games = games.rewards.shape[0]
     n_scan = n_games - n_steps
     past = (games.rewards[:n_scan], games.observed[:n_scan], window_ok[:n_scan])
@@ -278,8 +287,19 @@ def _trace(
 
         def body(log_b, xs, rows=rows, betas=betas):
             p, n = xs
-            return monitor_step(log_b, p, n, settings, rows, betas)
+            if not hypotheses:
+                return monitor_step(log_b, p, n, settings, rows, betas)
+            (past_r, past_o, ok), (now_r, now_b) = p, n
+            log_b, (box, b, k) = jax.vmap(
+                lambda lb, pr, po, nr: monitor_step(
+                    lb, (pr, po, ok), (nr, now_b), settings, rows, betas
+                )
+            )(log_b, past_r, past_o, now_r)
+            union = jnp.stack([box[:, 0].min(), box[:, 1].max(), box[:, 2].min(), box[:, 3].max()])
+            return log_b, (union, b[0], k[0])
 
+        if hypotheses:
+            init = jnp.broadcast_to(init, (games.rewards.shape[1], n_comp))
         _, out[name] = jax.lax.scan(body, init, (past, now))
     return out
 

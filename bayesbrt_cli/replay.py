@@ -242,33 +242,24 @@ def route_hypothesis_paths(data: InteractionData, cfg: Config) -> list[np.ndarra
 def interaction_trace(
     data: InteractionData, cfg: Config, monitors: tuple[str, ...], period_s: float
 ):
-    """The monitors' trace; with ``human.route_source = "map"`` the model monitors run once
-    per route hypothesis slot and guard against the union of their boxes (the worst case
-    over the routes the map allows); beliefs and kept counts are those of slot 0."""
-    from bayesbrt_cli.monitors import MODEL_MONITORS, monitor_trace
+    """The monitors' trace; with ``human.route_source = "map"`` the model monitors keep
+    one belief per route hypothesis slot and guard against the union of their boxes (the
+    worst case over the routes the map allows); beliefs and kept counts are those of slot
+    0. The slots share one game per frame: only the human's own rewards depend on the
+    route (:func:`bayesbrt_cli.human.game.game`)."""
+    from bayesbrt_cli.monitors import monitor_trace
 
     traj = pair_trajectory(data, period_s)
     if cfg.human.route_source != "map" or not data.human_routes:
         return monitor_trace(traj, cfg, monitors)
     slots = route_hypothesis_paths(data, cfg)
-    traces = [
-        monitor_trace(dataclasses.replace(traj, human_local_paths=paths), cfg, monitors)
-        for paths in slots
-    ]
-    first = traces[0]
-    for m in monitors:
-        if m in MODEL_MONITORS and first.boxes[m].shape[0]:
-            stacked = np.stack([t.boxes[m] for t in traces])  # (K, S, 4)
-            first.boxes[m] = np.concatenate(
-                [
-                    stacked[..., 0:1].min(0),
-                    stacked[..., 1:2].max(0),
-                    stacked[..., 2:3].min(0),
-                    stacked[..., 3:4].max(0),
-                ],
-                axis=1,
-            )
-    return first
+    if len(slots) == 1:
+        return monitor_trace(dataclasses.replace(traj, human_local_paths=slots[0]), cfg, monitors)
+    # 2 or 4 slots (the last one repeated: the union is the same), so that few shapes compile
+    padded = slots + slots[-1:] * ((2 if len(slots) == 2 else 4) - len(slots))
+    return monitor_trace(
+        dataclasses.replace(traj, human_local_paths=np.stack(padded)), cfg, monitors
+    )
 
 
 def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> np.ndarray:

@@ -347,9 +347,11 @@ def test_builds_beyond_the_available_memory_or_disk_are_refused(
 
 def _interrupted(cfg: Path, out: Path, ready: Callable[[], bool]) -> tuple[int, float, str]:
     """Start ``bayesbrt build-bank``, send SIGINT once ``ready()``; (exit code, seconds
-    from the signal to the exit, stderr)."""
+    from the signal to the exit, "exit code; stderr; stdout" for the messages)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bayesbrt_cli", "build-bank", "--config", str(cfg)]
+        # -X faulthandler: a crash of the interpreter (not a user error) says where it was
+        [sys.executable, "-X", "faulthandler", "-m", "bayesbrt_cli", "build-bank"]
+        + ["--config", str(cfg)]
         + ["--out", str(out), "--quiet"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -361,8 +363,9 @@ def _interrupted(cfg: Path, out: Path, ready: Callable[[], bool]) -> tuple[int, 
     assert proc.poll() is None, f"the build ended before the interrupt: {proc.communicate()}"
     t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    return proc.returncode, time.monotonic() - t0, err
+    out_text, err = proc.communicate(timeout=60)
+    detail = f"exit {proc.returncode}; stderr: {err!r}; stdout: {out_text!r}"
+    return proc.returncode, time.monotonic() - t0, detail
 
 
 def test_ctrl_c_always_stops_a_build_with_130_and_a_rerun_resumes(tmp_path: Path) -> None:
@@ -381,12 +384,13 @@ def test_ctrl_c_always_stops_a_build_with_130_and_a_rerun_resumes(tmp_path: Path
         lambda before: reference.is_dir(),  # calibrating
     ]
     kept: dict[str, float] = {}
-    for ready in tries:
+    for phase, ready in enumerate(tries):
         assert not reference.exists()
         code, seconds, err = _interrupted(cfg, out, lambda ready=ready, before=kept: ready(before))
-        assert code == 130, err
-        assert seconds < 2.5, f"{seconds:.2f} s to stop"
-        assert "interrupted" in err and "Traceback" not in err and "Exception ignored" not in err
+        assert code == 130, f"phase {phase}: {err}"
+        assert seconds < 2.5, f"phase {phase}: {seconds:.2f} s to stop"
+        assert "interrupted" in err and "Traceback" not in err, f"phase {phase}: {err}"
+        assert "Exception ignored" not in err, f"phase {phase}: {err}"
         now = finished()
         assert {name: now[name] for name in kept} == kept  # finished entries are not solved again
         kept = now

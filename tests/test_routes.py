@@ -96,23 +96,38 @@ def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union
     rows, paths = rp.load_interactions(sample_ingest, cfg)
     data = rp.read_interaction_data(sample_ingest, rows.head(4), paths)
     d = next(x for x in data if x.human_routes)
+    # the sample's map has no splits: a second and third hypothesis per lanelet, the
+    # first one shifted by a lane either side (three slots: padded to four inside)
+    d = dataclasses.replace(
+        d,
+        human_routes={
+            k: [v[0], v[0] + [0.0, 3.5], v[0] - [0.0, 3.5]] for k, v in d.human_routes.items()
+        },
+    )
     slots = rp.route_hypothesis_paths(d, cfg)
     on_map = np.asarray(d.frames["human_lanelet_id"]) >= 0
-    assert on_map.any()
+    assert on_map.any() and len(slots) >= 2  # a union of several
     # a recorded route that says something else entirely changes no frame on the map
     elsewhere = dataclasses.replace(d, human_path_xy_m=d.human_path_xy_m + 500.0)
     for a, b in zip(slots, rp.route_hypothesis_paths(elsewhere, cfg), strict=True):
         np.testing.assert_array_equal(a[on_map], b[on_map])
+    # the slots share one game per frame; each alone, run as its own trace, gives the
+    # same boxes, and the guarded box is exactly their union
     trace = rp.interaction_trace(d, cfg, ("bayes",), 0.1)
-    for paths_k in slots:
-        one = monitor_trace(
-            dataclasses.replace(rp.pair_trajectory(d, 0.1), human_local_paths=paths_k),
-            cfg,
-            ("bayes",),
-        ).boxes["bayes"]
-        box = trace.boxes["bayes"]
-        assert np.all(box[:, 0] <= one[:, 0] + 1e-12) and np.all(box[:, 1] >= one[:, 1] - 1e-12)
-        assert np.all(box[:, 2] <= one[:, 2] + 1e-12) and np.all(box[:, 3] >= one[:, 3] - 1e-12)
+    alone = np.stack(
+        [
+            monitor_trace(
+                dataclasses.replace(rp.pair_trajectory(d, 0.1), human_local_paths=paths_k),
+                cfg,
+                ("bayes",),
+            ).boxes["bayes"]
+            for paths_k in slots
+        ]
+    )  # (K, S, 4)
+    union = np.stack([alone[..., 0].min(0), alone[..., 1].max(0)], axis=1)
+    union = np.concatenate([union, alone[..., 2:3].min(0), alone[..., 3:4].max(0)], axis=1)
+    np.testing.assert_allclose(trace.boxes["bayes"], union, rtol=0, atol=1e-6)
+    assert not np.allclose(union, alone[0])  # the other slots widen it somewhere
 
 
 def test_the_route_source_is_validated() -> None:

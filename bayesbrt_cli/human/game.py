@@ -67,7 +67,7 @@ class Frame(NamedTuple):
 
     human_state: jnp.ndarray  # (4,) x, y, psi, v
     human_control: jnp.ndarray  # (2,) current a m/s^2, w rad/s (choice set centre)
-    human_path: jnp.ndarray  # (P, 2) local reference path
+    human_path: jnp.ndarray  # (P, 2) local reference path, or (S, P, 2): S route hypotheses
     human_size: jnp.ndarray  # (2,) length, width m
     robot_state: jnp.ndarray  # (4,)
     robot_control: jnp.ndarray  # (2,) current a, steer
@@ -84,6 +84,7 @@ class Game(NamedTuple):
     bounds: jnp.ndarray  # (K, 4) each human candidate's min a, max a, min w, max w
     rewards: jnp.ndarray  # (3, K) R_H of every candidate: leader, follower, isolated rows
     observed: jnp.ndarray  # (3,) R_H of the observed window under the same three models
+    # with S route hypotheses (Frame.human_path (S, P, 2)): rewards (S, 3, K), observed (S, 3)
     best_response: jnp.ndarray  # (K,) int, the robot candidate best-responding to each
 
 
@@ -157,7 +158,8 @@ def robot_candidates(frame: Frame, model: Model, n_steps: int):
 
 def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) -> Game:
     """The three models' rewards at one frame (module docstring). ``n_steps`` (H),
-    ``n_circles`` and the safety ``stride`` are static."""
+    ``n_circles`` and the safety ``stride`` are static. With S route hypotheses
+    (``frame.human_path`` (S, P, 2)) the rewards are per hypothesis (see :class:`Game`)."""
     dt, hp, rp = model.dt, model.human_reward, model.robot_reward
     h_cover = circle_cover(frame.human_size[0], frame.human_size[1], n_circles)
     r_cover = circle_cover(frame.robot_size[0], frame.robot_size[1], n_circles)
@@ -171,9 +173,19 @@ def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) 
         frame.human_state, uh, dt, model.v_max
     )
     h_start = frame.human_state[:2]
-    own_h = own_rewards(
-        h_start, xh, uh[..., 0], uh[..., 1], frame.human_control[0], frame.human_path, hp, dt
-    )
+    xo, uo = frame.observed_states, frame.observed_controls
+
+    def human_own(path):
+        """The human's own rewards along one reference path: the candidates' (K,) and the
+        observed window's (). Only these depend on the path, so route hypotheses share the
+        rollouts, the robot's side and every safety distance."""
+        a0 = frame.human_control[0]
+        own_h = own_rewards(h_start, xh, uh[..., 0], uh[..., 1], a0, path, hp, dt)
+        own_o = own_rewards(h_start, xo[None], uo[None, :, 0], uo[None, :, 1], a0, path, hp, dt)
+        return own_h, own_o[0]
+
+    hypotheses = frame.human_path.ndim == 3  # static: a shape
+    own_h, own_o = (jax.vmap(human_own) if hypotheses else human_own)(frame.human_path)
 
     # robot candidates: rollouts and own rewards
     ur = robot_candidates(frame, model, n_steps)
@@ -196,24 +208,15 @@ def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) 
     best = jnp.argmax(own_r[None, :] - wrs * pen, axis=1)
     pen_leader = jnp.take_along_axis(pen, best[:, None], axis=1)[:, 0]
     pen_follower = safety(xh, xp[None])[:, 0]
-    rewards = jnp.stack([own_h - ws * pen_leader, own_h - ws * pen_follower, own_h])
+    rewards = jnp.stack([own_h - ws * pen_leader, own_h - ws * pen_follower, own_h], axis=-2)
 
-    # the observed window, scored by its own reward
-    xo, uo = frame.observed_states, frame.observed_controls
-    own_o = own_rewards(
-        h_start,
-        xo[None],
-        uo[None, :, 0],
-        uo[None, :, 1],
-        frame.human_control[0],
-        frame.human_path,
-        hp,
-        dt,
-    )[0]
+    # the observed window, scored by the same rewards
     pen_o = safety(xo[None], xr)[0]  # (Kr,)
     best_o = jnp.argmax(own_r - wrs * pen_o)
     pen_o_follower = safety(xo[None], xp[None])[0, 0]
-    observed = jnp.stack([own_o - ws * pen_o[best_o], own_o - ws * pen_o_follower, own_o])
+    observed = jnp.stack(
+        [own_o - ws * pen_o[best_o], own_o - ws * pen_o_follower, own_o], axis=-1
+    )
 
     bounds = jnp.stack(
         [

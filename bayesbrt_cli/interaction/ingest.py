@@ -67,9 +67,9 @@ from bayesbrt_cli.interaction.geometry import (
 from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
-    match_points_to_lanelets,
+    match_points,
     reference_path_xy,
-    routes_of_tracks,
+    routes_from_matches,
     successor_chains,
 )
 from bayesbrt_cli.interaction.pairs import (
@@ -445,7 +445,9 @@ def _reference_paths(
     in_frames: np.ndarray,
     ic,
     threads: bool = False,
-) -> tuple[np.ndarray, np.ndarray, list[str], list[tuple[int, ...]], list[np.ndarray]]:
+) -> tuple[
+    np.ndarray, np.ndarray, list[str], list[tuple[int, ...]], list[np.ndarray], np.ndarray
+]:
     """Reference path of every paired track and each row's coordinates on it.
 
     A track's reference path is the concatenated centreline of its lanelet route when a map
@@ -454,8 +456,10 @@ def _reference_paths(
     offset the raw position's distance left of the smoothed one, across the heading.
 
     Returns (arc (N,), lateral (N,), NaN outside ``in_frames`` for map paths and for unpaired
-    rows, and per paired track: source, route, polyline (M, 2)). With ``threads`` the map
-    projection runs its passes on two threads.
+    rows; per paired track: source, route, polyline (M, 2); and each row's lanelet as
+    matched for the routes, (N,) indices into ``lmap.lanelets``: -1 none, -2 not matched
+    (no map, not paired or not moving)). With ``threads`` the map projection runs its
+    passes on two threads.
     """
     starts, lengths = tracks["starts"], tracks["lengths"]
     n = len(table)
@@ -468,16 +472,19 @@ def _reference_paths(
     # all paired rows at once are 3 x 8 bytes a row of the file
     x, y, psi = table.x_m, table.y_m, tracks["psi"]
     routes: list[tuple[int, ...]] = [()] * paired.shape[0]
+    row_lanelet = np.full(n, -2, dtype=np.intp)
     if lmap is not None:
-        routes = routes_of_tracks(
-            lmap,
-            np.stack([x[rows], y[rows]], axis=1),
-            psi[rows],
-            moving[rows],
-            sub_starts,
-            sub_lengths,
-            n_threads=2 if threads else 1,
-        )
+        use = moving[rows]
+        idx = np.full(rows.shape[0], -1, dtype=np.intp)
+        diff = np.full(rows.shape[0], np.nan)
+        at = rows[use]
+        if at.size:
+            idx[use], diff[use] = match_points(
+                lmap, np.stack([x[at], y[at]], axis=1), psi[at], n_threads=2 if threads else 1
+            )
+        row_lanelet[at] = idx[use]
+        routes = routes_from_matches(lmap, idx, diff, use, sub_starts, sub_lengths)
+        del idx, diff, at, use
     lines: list[np.ndarray | None] = [None] * paired.shape[0]
     entries = {
         route: _route_line(lmap, route, n_tracks)
@@ -527,7 +534,7 @@ def _reference_paths(
                 group, sub_starts, sub_lengths, rows, x, y, psi, arc, lateral, lines, ic
             )
     sources = ["recorded" if f else "map" for f in fallback.tolist()]
-    return arc, lateral, sources, routes, lines
+    return arc, lateral, sources, routes, lines, row_lanelet
 
 
 def _recorded_paths(
@@ -712,7 +719,7 @@ def _pair_and_tabulate(
     in_frames = np.zeros(len(table), dtype=bool)
     in_frames[rows_r] = True
     in_frames[rows_h] = True
-    arc, lateral, sources, routes, lines = _reference_paths(
+    arc, lateral, sources, routes, lines, row_lanelet = _reference_paths(
         lmap, table, tracks, paired, moving, in_frames, ic, threads
     )
     source_of = np.full(starts.shape[0], "", dtype=object)
@@ -776,8 +783,9 @@ def _pair_and_tabulate(
         "lateral_offset_m": lateral,
     }
     human_lanelet, routes_table = _human_lanelets(
-        lmap, table, tracks["psi"], rows_h, n_frames, scenario, str(path)
+        lmap, table, tracks["psi"], rows_h, n_frames, row_lanelet, scenario, str(path)
     )
+    del row_lanelet
     frames = _frames_chunks(
         ids, n_frames, rows_r, rows_h, frame_ids, in_window, car, time_s, human_lanelet
     )
@@ -812,21 +820,24 @@ def _human_lanelets(
     psi: np.ndarray,
     rows_h: np.ndarray,
     n_frames: np.ndarray,
+    row_lanelet: np.ndarray,
     scenario: str,
     source_file: str,
 ) -> tuple[np.ndarray, pa.Table]:
     """The human's lanelet at every frame row (aligned with ``rows_h``) and the route
     hypotheses from each of them. A row is matched from its own position and heading
-    alone; where it matches none, the last match earlier in the same interaction holds
-    (-1 before any, or without a map). Nothing later than the row is used, so a monitor
-    could do the same online."""
+    alone (``row_lanelet``: the rows matched already, -2 elsewhere); where it matches
+    none, the last match earlier in the same interaction holds (-1 before any, or without
+    a map). Nothing later than the row is used, so a monitor could do the same online."""
     out = np.full(rows_h.shape[0], -1, dtype=np.int64)
     if lmap is None or rows_h.size == 0:
         return out, ROUTES_SCHEMA.empty_table()
     unique, inverse = np.unique(rows_h, return_inverse=True)
-    idx = match_points_to_lanelets(
-        lmap, np.stack([table.x_m[unique], table.y_m[unique]], axis=1), psi[unique]
-    )
+    idx = row_lanelet[unique]
+    todo = np.flatnonzero(idx == -2)  # rows the route match skipped (standing still)
+    if todo.size:
+        at = unique[todo]
+        idx[todo] = match_points(lmap, np.stack([table.x_m[at], table.y_m[at]], axis=1), psi[at])[0]
     ids = np.array([ll.lanelet_id for ll in lmap.lanelets], dtype=np.int64)
     matched = np.where(idx >= 0, ids[np.maximum(idx, 0)], -1)[inverse]
     # hold the last match within each interaction (its rows are consecutive, in frame order):

@@ -50,10 +50,12 @@ __all__ = [
     "LaneletRaster",
     "load_lanelet_map",
     "local_to_latlon",
+    "match_points",
     "match_points_to_lanelets",
     "project_latlon_to_local",
     "reference_path_xy",
     "route_of_track",
+    "routes_from_matches",
     "routes_of_tracks",
     "successor_chains",
     "utm_zone_for_longitude",
@@ -904,6 +906,16 @@ def match_points_to_lanelets(
     return _match(lmap, points_xy, heading_rad)[0]
 
 
+def match_points(
+    lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike, n_threads: int = 1
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`match_points_to_lanelets` on ``n_threads`` threads, with each point's heading
+    difference to its lanelet: ``(N,)`` indices into ``lmap.lanelets`` (-1: none) and
+    ``(N,)`` radians in ``[0, pi]`` (NaN where unmatched or the heading is NaN). Each point
+    is matched alone: a subset of points gets the same answers."""
+    return _match(lmap, points_xy, heading_rad, n_threads)
+
+
 _MATCHED_ONCE: weakref.WeakSet = weakref.WeakSet()
 #: Points from which a first match builds the raster right away (it costs about as much
 #: as a brute-force match of this many points).
@@ -1085,12 +1097,33 @@ def routes_of_tracks(
     pts = np.asarray(points_xy, dtype=np.float64)
     mask = np.asarray(moving_mask, dtype=bool)
     heading = np.broadcast_to(np.asarray(heading_rad, dtype=np.float64), (len(pts),))
-    starts = np.asarray(starts, dtype=np.int64)
-    lengths = np.asarray(lengths, dtype=np.int64)
     idx = np.full(len(pts), -1, dtype=np.intp)
     diff = np.full(len(pts), np.nan)
     if mask.any():
         idx[mask], diff[mask] = _match(lmap, pts[mask], heading[mask], n_threads)
+    return routes_from_matches(
+        lmap, idx, diff, mask, starts, lengths, min_run_points, repair, max_heading_diff_rad
+    )
+
+
+def routes_from_matches(
+    lmap: LaneletMap,
+    lanelet_index: NDArray[np.intp],
+    heading_diff_rad: NDArray[np.float64],
+    moving_mask: ArrayLike,
+    starts: ArrayLike,
+    lengths: ArrayLike,
+    min_run_points: int = 3,
+    repair: bool = True,
+    max_heading_diff_rad: float = math.pi / 2,
+) -> list[tuple[int, ...]]:
+    """The second half of :func:`routes_of_tracks`: the routes from points already matched
+    (:func:`match_points`; ``(N,)`` each, only the moving points' entries are read), for a
+    caller that needs the per-point matches as well."""
+    mask = np.asarray(moving_mask, dtype=bool)
+    idx, diff = np.asarray(lanelet_index), np.asarray(heading_diff_rad)
+    starts = np.asarray(starts, dtype=np.int64)
+    lengths = np.asarray(lengths, dtype=np.int64)
     usable = mask & (idx >= 0) & ~(diff > max_heading_diff_rad)
     # runs of one lanelet in each track's usable points, all tracks at once
     rows = concat_ranges(starts, lengths)
