@@ -214,9 +214,7 @@ def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) 
     pen_o = safety(xo[None], xr)[0]  # (Kr,)
     best_o = jnp.argmax(own_r - wrs * pen_o)
     pen_o_follower = safety(xo[None], xp[None])[0, 0]
-    observed = jnp.stack(
-        [own_o - ws * pen_o[best_o], own_o - ws * pen_o_follower, own_o], axis=-1
-    )
+    observed = jnp.stack([own_o - ws * pen_o[best_o], own_o - ws * pen_o_follower, own_o], axis=-1)
 
     bounds = jnp.stack(
         [

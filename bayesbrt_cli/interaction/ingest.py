@@ -445,9 +445,7 @@ def _reference_paths(
     in_frames: np.ndarray,
     ic,
     threads: bool = False,
-) -> tuple[
-    np.ndarray, np.ndarray, list[str], list[tuple[int, ...]], list[np.ndarray], np.ndarray
-]:
+) -> tuple[np.ndarray, np.ndarray, list[str], list[tuple[int, ...]], list[np.ndarray], np.ndarray]:
     """Reference path of every paired track and each row's coordinates on it.
 
     A track's reference path is the concatenated centreline of its lanelet route when a map
