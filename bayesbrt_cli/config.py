@@ -378,10 +378,11 @@ class HumanConfig:
     # the human controls the monitors read: "causal" (one-sided filter, frames <= i: a
     # monitor online) or "centred" (also frames i+1..i+5: a non-causal upper bound)
     control_estimate: str = "causal"
-    # the human's reference path: "recorded" (its map-matched recorded route, which holds
-    # where it will go: an upper bound) or "map" (the successor chains the map allows from
-    # the lanelet it is in, each a hypothesis; the box is the union over them)
-    route_source: str = "recorded"
+    # the human's reference path: "map" (the successor chains the map allows from the
+    # lanelet it is in, each a hypothesis; the box is the union over them: what a monitor
+    # online can know) or "recorded" (its map-matched recorded route, which holds where it
+    # will go: an upper bound)
+    route_source: str = "map"
     seed: int = 0  # draws of the polynomial coefficients
     n_accel_profiles: int = 18  # human choice set: 18 x 17 = 306 candidates
     n_yaw_rate_profiles: int = 17

@@ -314,9 +314,15 @@ class Variant:
         return self.cfg.human.control_estimate == "causal"
 
     @property
+    def online(self) -> bool:
+        """The human's route from the map (hypotheses), not from its recorded future."""
+        return self.cfg.human.route_source == "map"
+
+    @property
     def eligible(self) -> bool:
-        """Whether the rule may choose it: causal inputs and no in-sample weights."""
-        return self.causal and not self.in_sample
+        """Whether the rule may choose it: causal inputs, the map's route hypotheses and no
+        in-sample weights (what a monitor online could do, scored out of sample)."""
+        return self.causal and self.online and not self.in_sample
 
 
 @dataclass(frozen=True)
@@ -634,8 +640,8 @@ def _sweep_markdown(sweep: Sweep, table, chosen: str | None, reason: str) -> str
     lines = [
         "# Sweep: human-model variants on the same interactions",
         "",
-        "The rule, fixed before the run: among the variants with causal inputs and no "
-        "in-sample weights, the one with the largest pooled paired over-conservatism "
+        "The rule, fixed before the run: among the variants with causal inputs, the map's "
+        "route hypotheses and no in-sample weights, the one with the largest pooled paired over-conservatism "
         f"reduction against full whose pooled box-miss rate is at most "
         f"{sweep.max_box_miss_pct:g} % of steps.",
         "",
@@ -645,7 +651,7 @@ def _sweep_markdown(sweep: Sweep, table, chosen: str | None, reason: str) -> str
         "| --- | --- | --- | --- | --- |",
     ]
     for v in sweep.variants:
-        route = "map hypotheses" if v.cfg.human.route_source == "map" else "recorded (upper bound)"
+        route = "map hypotheses" if v.online else "recorded (upper bound)"
         lines.append(
             f"| {v.name} | {'yes' if v.causal else 'no (upper bound)'} | {route} "
             f"| {'yes' if v.in_sample else 'no'} | {v.cites or '-'} |"

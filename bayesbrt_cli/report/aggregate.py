@@ -357,7 +357,7 @@ def choose_default(
     monitor: str = SWEEP_MONITOR,
 ) -> tuple[str | None, str]:
     """The rule stated before the run (issue 15): among the ``eligible`` variants (causal
-    inputs, no in-sample weights), the one with the largest pooled paired over-conservatism
+    inputs, the map's route hypotheses, no in-sample weights), the one with the largest pooled paired over-conservatism
     reduction against full whose pooled box-miss rate is at most ``max_box_miss_pct``.
     Returns (variant or None, the reason in one sentence)."""
     pooled = table[(table["scenario"] == ALL_SCENARIOS) & (table["monitor"] == monitor)]
