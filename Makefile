@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(BIN)/bayesbrt bank-info $(OUT)/demo/bank --plot $(OUT)/demo/bank_slice.png > $(OUT)/demo/bank_info.json
 	@echo "demo: summary $(OUT)/demo/report/summary.md, figures in $(OUT)/demo/report/figures/"
 
-# the README's results (issue 15): the development set, eight locations
+# the results (docs/results.md, issue 15): the development set, eight locations
 # (../shared/data/interaction_dev): the sweep of human-model variants at 60 interactions per
 # scenario, then the default its rule chose at 200 per scenario
 DEV ?= ../shared/data/interaction_dev
@@ -36,8 +36,6 @@ results: $(STAMP)
 	cp $(OUT)/results_dev/report/summary.md docs/results/summary_dev.md
 	cp $(OUT)/results_dev/report/figures/evaluation.png docs/results/evaluation_dev.png
 	cp $(OUT)/results_dev/report/figures/entries.png docs/results/entries_dev.png
-	$(BIN)/bayesbrt sweep pipelines/sweep_routes_dev.toml --data $(DEV) --out $(OUT)/sweep_routes_dev
-	cp $(OUT)/sweep_routes_dev/sweep.md docs/results/sweep_routes_dev.md
 
 # the earlier results on the two shared recordings (docs/results/HISTORY.md)
 REAL ?= ../shared/data/interaction

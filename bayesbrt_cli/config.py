@@ -358,7 +358,7 @@ ROUTE_SOURCES = ("recorded", "map")
 
 @dataclass(frozen=True)
 class HumanConfig:
-    """The confidence-aware game-theoretic human model (DESIGN.md section 5; README "Human model").
+    """The confidence-aware game-theoretic human model (DESIGN.md section 5; docs/method.md).
 
     Rewards are weighted sums of bounded features (``bayesbrt_cli.human.reward``); weights
     are dimensionless, per second of horizon, one list for the human and one for the robot,

@@ -1,6 +1,6 @@
 """Typed errors. Core code raises these; only the CLI maps them to messages and exit codes.
 
-Exit codes (documented in the README):
+Exit codes (documented in the README and docs/ingest.md):
 
 * 0 - success (something usable was produced; rejected parts are counted in the report)
 * 1 - nothing usable: every input was rejected, or a stage found no work it could do

@@ -1,7 +1,7 @@
 """The ingest stage's output formats, shared by ``ingest`` (writer) and the stages that read
 it (``replay``, ``fit-reward``, ``run``).
 
-An ingest folder holds (see README "Outputs")::
+An ingest folder holds (see docs/ingest.md, "Outputs")::
 
     interactions.parquet     one row per ordered (robot, human) interaction: INTERACTIONS_SCHEMA
     frames.parquet/          one row per interaction and frame, both cars: FRAMES_SCHEMA

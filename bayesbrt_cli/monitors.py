@@ -1,5 +1,5 @@
 """The monitors: for every replay step of one interaction, the human control box each
-monitor guards against (README "Human model").
+monitor guards against (docs/method.md).
 
 - ``full``: the full human box ``cfg.reach.full_box`` at every step.
 - ``bayes``: the confidence-aware game-theoretic model: belief over role {leader,

@@ -377,7 +377,7 @@ def _with_presets(
 
 
 def load_sweep(path: str | Path, data: str | Path | None = None, out: str | Path | None = None):
-    """Read and validate a sweep recipe (format in the README, "Sweep"); unknown sections
+    """Read and validate a sweep recipe (format in docs/pipelines.md, "bayesbrt sweep"); unknown sections
     or keys, a missing or invalid preset, and duplicate names are errors."""
     path = Path(path)
     raw = read_toml(path, "sweep recipe")

@@ -4,13 +4,17 @@ and a third crossing), which the bad-input tests corrupt one way at a time."""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+TINY_CONFIG = REPO / "configs" / "tiny.toml"
 REAL_DATA = REPO.parent / "shared" / "data" / "interaction"
 HEADER = "track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width"
 
@@ -69,3 +73,28 @@ def good_csv(tmp_path: Path) -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20221213)
+
+
+@pytest.fixture(scope="session")
+def tiny_bank_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The bank of configs/tiny.toml, built once per test run and shared by every module
+    (and every xdist worker of the run: the first to get the lock builds it) instead of
+    once per module. It serves any config with tiny.toml's [vehicle] and [reach]: the
+    bank's identity covers only those. Read it; a test that changes a bank copies it."""
+    from bayesbrt_cli.bank import build_bank
+    from bayesbrt_cli.config import load_config
+
+    run_root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # workers' base temps share this run's parent
+        run_root = run_root.parent
+    out, done = run_root / "shared_tiny_bank", run_root / "shared_tiny_bank.done"
+    with open(run_root / "shared_tiny_bank.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not done.exists():
+                build_bank(load_config(TINY_CONFIG), out, progress=False)
+                done.touch()
+        finally:
+            with contextlib.suppress(OSError):
+                fcntl.flock(lock, fcntl.LOCK_UN)
+    return out

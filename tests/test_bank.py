@@ -99,10 +99,8 @@ def test_slice_area_of_a_known_box() -> None:
 
 
 @pytest.fixture(scope="module")
-def tiny_bank(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("bank")
-    build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False)
-    return out
+def tiny_bank(tiny_bank_dir: Path) -> Path:
+    return tiny_bank_dir  # conftest: built once per run
 
 
 def test_a_tiny_bank_builds_with_a_manifest_checksums_and_a_monotone_lattice(

@@ -44,10 +44,8 @@ def _tiny(**reach):
 
 
 @pytest.fixture(scope="module")
-def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("base") / "bank"
-    build_bank(_tiny(), out, progress=False)
-    return out
+def base(tiny_bank_dir: Path) -> Path:
+    return tiny_bank_dir  # conftest: _tiny()'s bank, built once per run
 
 
 @pytest.fixture(scope="module")

@@ -100,11 +100,12 @@ def _tiny(**reach) -> object:
 
 
 @pytest.fixture(scope="module")
-def two_banks(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def two_banks(tmp_path_factory: pytest.TempPathFactory, tiny_bank_dir: Path) -> tuple[Path, Path]:
+    """tiny's float16 bank (conftest, built once per run) and its compact twin."""
+    assert _tiny().reach.storage == "float16"
     out = tmp_path_factory.mktemp("banks")
-    build_bank(_tiny(), out / "float16", progress=False)
     build_bank(_tiny(storage="uint8", mirror_entries=True), out / "compact", progress=False)
-    return out / "float16", out / "compact"
+    return tiny_bank_dir, out / "compact"
 
 
 def test_a_compact_bank_stores_a_third_fewer_entries_at_half_the_bytes(

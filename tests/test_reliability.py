@@ -372,8 +372,7 @@ TINY_SMALL_MODEL = (
 
 
 @pytest.fixture(scope="module")
-def replay_inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from bayesbrt_cli.bank import build_bank
+def replay_inputs(tmp_path_factory: pytest.TempPathFactory, tiny_bank_dir: Path) -> dict[str, Path]:
     from bayesbrt_cli.config import load_config
 
     root = tmp_path_factory.mktemp("reliability_replay")
@@ -381,8 +380,8 @@ def replay_inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     config.write_text(TINY_SMALL_MODEL)
     cfg = load_config(config)
     ingest([MERGE], root / "ingest", cfg, maps_dir=SAMPLE / "maps", progress=False)
-    build_bank(cfg, root / "bank", progress=False)
-    return {"ingest": root / "ingest", "bank": root / "bank", "config": config, "cfg": cfg}
+    # the small model changes [human] only: tiny's bank (conftest, built once per run)
+    return {"ingest": root / "ingest", "bank": tiny_bank_dir, "config": config, "cfg": cfg}
 
 
 def test_replay_into_the_ingest_or_the_bank_folder_is_refused_and_changes_nothing(

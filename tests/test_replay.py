@@ -45,7 +45,7 @@ def cfg():
 
 
 @pytest.fixture(scope="module")
-def inputs(tmp_path_factory: pytest.TempPathFactory, cfg) -> dict[str, Path]:
+def inputs(tmp_path_factory: pytest.TempPathFactory, cfg, tiny_bank_dir: Path) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("replay_inputs")
     ingest(
         [SAMPLE / "recorded_trackfiles"],
@@ -54,8 +54,7 @@ def inputs(tmp_path_factory: pytest.TempPathFactory, cfg) -> dict[str, Path]:
         maps_dir=SAMPLE / "maps",
         progress=False,
     )
-    build_bank(cfg, root / "bank", progress=False)
-    return {"ingest": root / "ingest", "bank": root / "bank"}
+    return {"ingest": root / "ingest", "bank": tiny_bank_dir}  # cfg's [reach] is tiny's
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from bayesbrt_cli.bank import build_bank, load_bank
+from bayesbrt_cli.bank import load_bank
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
 from bayesbrt_cli.reach.query import interpolate, slice_area, slice_plane
@@ -44,10 +44,8 @@ def cfg():
 
 
 @pytest.fixture(scope="module")
-def bank(cfg, tmp_path_factory):
-    folder = tmp_path_factory.mktemp("bank")
-    build_bank(cfg, folder, progress=False)
-    return load_bank(folder, cfg)
+def bank(cfg, tiny_bank_dir):
+    return load_bank(tiny_bank_dir, cfg)  # conftest: tiny's bank, built once per run
 
 
 def _results_rows(spec: list[tuple]) -> pd.DataFrame:

@@ -133,4 +133,5 @@ def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union
 def test_the_route_source_is_validated() -> None:
     with pytest.raises(ConfigError, match="route_source"):
         config_from_dict({"human": {"route_source": "future"}}, source="x.toml")
-    assert Config(human=HumanConfig(route_source="map")).hash != Config().hash
+    assert Config().human.route_source == "map"  # the default: what a monitor online knows
+    assert Config(human=HumanConfig(route_source="recorded")).hash != Config().hash

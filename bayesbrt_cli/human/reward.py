@@ -15,7 +15,7 @@ reference path, s_j the arc length of the projection on it, D_j the distance bet
 two footprints (circle covers, sampled every ``stride`` steps) and a_{-1} the current acceleration. Every penalty is in
 [0, 1] per second, so the spread of R over any choice set is bounded by
 dt H (sum of penalty weights + w_progress * progress range); that bound is what makes a
-low-beta distribution flat (README "Human model"). Weights are >= 0 and dimensionless.
+low-beta distribution flat (docs/method.md). Weights are >= 0 and dimensionless.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The closed-loop simulated study (Tian et al. 2022, Sec. VI; README "Simulated study"):
+"""The closed-loop simulated study (Tian et al. 2022, Sec. VI; docs/simulate.md):
 scenes, simulated humans, the robot's planner and safety filter, the loop. The numerical
 modules (scenes, humans, robot, loop) are pure numpy/JAX; ``stage`` reads and writes files."""
 
