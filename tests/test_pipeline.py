@@ -126,8 +126,16 @@ def test_the_shipped_recipes_are_valid(tmp_path: Path, monkeypatch: pytest.Monke
     chosen = load_recipe(REPO / "pipelines" / "results_dev.toml", data=tmp_path).cfg
     assert len(chosen.reach.a_h_levels_mps2) == 8 and chosen.reach.n_px == 25
     sweep = load_sweep(REPO / "pipelines" / "sweep_dev.toml", data=tmp_path)
-    assert len(sweep.variants) == 8 and sweep.max_box_miss_pct == 5.0
-    assert [v.name for v in sweep.variants if not v.eligible] == ["centred_upper_bound"]
+    assert len(sweep.variants) == 9 and sweep.max_box_miss_pct == 5.0
+    # the two upper bounds, each for one reason: the recorded route, the centred controls
+    assert [v.name for v in sweep.variants if not v.eligible] == [
+        "fine_lattice_recorded_route",
+        "centred_upper_bound",
+    ]
+    assert [v.name for v in sweep.variants if not v.online] == ["fine_lattice_recorded_route"]
+    assert [v.name for v in sweep.variants if not v.causal] == ["centred_upper_bound"]
+    # the chosen default is what results_dev replays: fine_lattice with the map's routes
+    assert chosen.human.route_source == "map"
 
 
 def test_a_new_bank_format_reruns_the_bank_stage(
