@@ -41,3 +41,47 @@ def test_only_the_cli_exits_the_process() -> None:
             continue
         text = path.read_text()
         assert "sys.exit" not in text and "typer.Exit" not in text, path
+
+
+def _private_imports(path: Path) -> list[str]:
+    """``from bayesbrt_cli.x import _name`` and ``module._name`` for a bayesbrt module."""
+    tree = ast.parse(path.read_text())
+    modules: set[str] = set()
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            modules.update(
+                a.asname or a.name for a in node.names if a.name.startswith("bayesbrt_cli")
+            )
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("bayesbrt_cli"):
+            for a in node.names:
+                if a.name.startswith("_") and not a.name.startswith("__"):
+                    found.append(f"{path.name}:{node.lineno} imports {node.module}.{a.name}")
+                target = PACKAGE.parent.joinpath(*f"{node.module}.{a.name}".split("."))
+                if target.with_suffix(".py").exists() or target.is_dir():
+                    modules.add(a.asname or a.name)  # a module imported by name
+    for node in ast.walk(tree):
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in modules
+            and node.attr.startswith("_")
+            and not node.attr.startswith("__")
+        ):
+            found.append(f"{path.name}:{node.lineno} uses {node.value.id}.{node.attr}")
+    return found
+
+
+def test_the_package_uses_none_of_its_private_names_across_modules() -> None:
+    found = [hit for path in sorted(PACKAGE.rglob("*.py")) for hit in _private_imports(path)]
+    assert not found, found
+
+
+def test_the_private_name_check_sees_both_forms(tmp_path: Path) -> None:
+    probe = tmp_path / "probe.py"
+    probe.write_text(
+        "from bayesbrt_cli.reach.query import _hidden\n"
+        "from bayesbrt_cli import monitors\n"
+        "monitors._trace\n"
+    )
+    assert len(_private_imports(probe)) == 2

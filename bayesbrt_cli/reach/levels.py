@@ -28,7 +28,7 @@ from functools import cached_property
 import numpy as np
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.query import _corners
+from bayesbrt_cli.reach.query import multilinear_stencil
 
 __all__ = ["Level", "field_shape", "fit_level_field", "ring_speed_bins"]
 
@@ -66,7 +66,7 @@ class Level:
         if not self.is_field:
             return np.full(states.shape[0], self.constant_m)
         self._check(grid)
-        idx, wts, outside = _corners(grid, states)
+        idx, wts, outside = multilinear_stencil(grid, states)
         out = np.zeros(states.shape[0])
         for c in itertools.product((0, 1), repeat=4):  # the 16 corners; psi does not enter
             w = wts[:, 0, c[0]] * wts[:, 1, c[1]] * wts[:, 3, c[2]] * wts[:, 4, c[3]]
@@ -81,7 +81,7 @@ class Level:
         if not self.is_field:
             return self.constant_m
         self._check(grid)
-        idx, wts, _ = _corners(grid, np.array([[grid.lo[0], grid.lo[1], 0.0, v_r, v_h]]))
+        idx, wts, _ = multilinear_stencil(grid, np.array([[grid.lo[0], grid.lo[1], 0.0, v_r, v_h]]))
         plane = np.zeros(grid.shape[:2])
         for a, b in itertools.product((0, 1), repeat=2):
             plane += wts[0, 3, a] * wts[0, 4, b] * self.nodes_m[:, :, idx[0, 3, a], idx[0, 4, b]]

@@ -15,6 +15,7 @@ from bayesbrt_cli.reach.grid import Grid
 __all__ = [
     "interpolate",
     "lattice_boxes",
+    "multilinear_stencil",
     "outward_box",
     "safe_control",
     "slice_area",
@@ -57,7 +58,7 @@ def outward_box(box, a_levels, w_levels) -> tuple[float, float, float, float]:
     return a_lo, a_hi, w_lo, w_hi
 
 
-def _corners(grid: Grid, states: np.ndarray):
+def multilinear_stencil(grid: Grid, states: np.ndarray):
     """Indices (N, 5, 2) and weights (N, 5, 2) of the multilinear stencil; ``outside``
     (N,) marks states beyond the px, py extent."""
     states = np.asarray(states, dtype=np.float64).reshape(-1, grid.ndim)
@@ -96,7 +97,7 @@ def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarra
     ``values`` is any array-like with numpy indexing (a strided view of a stored entry, an
     :class:`~bayesbrt_cli.reach.storage.EntryView`): the 2^5 corners of every state are
     read in one gather, without copying the entry."""
-    idx, wts, outside = _corners(grid, states)
+    idx, wts, outside = multilinear_stencil(grid, states)
     corners = _corner_bits(grid.ndim)
     axes = np.arange(grid.ndim)
     at = tuple(idx[:, i, corners[:, i]] for i in axes)  # each (N, 2^d)
@@ -112,7 +113,7 @@ def slice_plane(
     """(n_px, n_py) float64: V on the (px, py) nodes at (psi, vR, vH), interpolated
     multilinearly in (psi, vR, vH) (periodic in psi, speeds clamped to the grid)."""
     state = np.array([[grid.lo[0], grid.lo[1], psi_rad, v_r, v_h]])
-    idx, wts, _ = _corners(grid, state)
+    idx, wts, _ = multilinear_stencil(grid, state)
     plane = np.zeros(grid.shape[:2])
     for corner in itertools.product((0, 1), repeat=3):
         k = [idx[0, 2 + j, corner[j]] for j in range(3)]

@@ -45,6 +45,7 @@ __all__ = [
     "bootstrap_means",
     "bootstrap_ratios",
     "choose_default",
+    "monitor_order",
     "override_shares",
     "paper_findings",
     "percentile_interval",
@@ -176,7 +177,8 @@ def override_shares(steps: pd.DataFrame, band: float) -> pd.DataFrame:
     )
 
 
-def _monitor_order(names) -> list[str]:
+def monitor_order(names) -> list[str]:
+    """``names`` in the order of MONITORS, any others after them, sorted (tables, figures)."""
     known = [m for m in MONITORS if m in set(names)]
     return known + sorted(set(names) - set(known))
 
@@ -314,7 +316,7 @@ def summarize(
             on=["scenario", "interaction_id", "monitor"],
             how="left",
         )
-    monitors = _monitor_order(frame["monitor"].unique())
+    monitors = monitor_order(frame["monitor"].unique())
     rows: list[dict] = []
     for scenario in sorted(frame["scenario"].unique()):
         rows += _group_rows(

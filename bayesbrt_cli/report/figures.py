@@ -108,11 +108,11 @@ def evaluation_figure(summary, confidence: float = 0.95):
     per scenario for every monitor. Bars are point estimates, whiskers the bootstrap
     intervals. ``summary``: the table of :func:`bayesbrt_cli.report.aggregate.summarize`."""
     from bayesbrt_cli.replay_format import ORACLE_MONITOR
-    from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, _monitor_order
+    from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, monitor_order
 
     names = list(dict.fromkeys(summary["scenario"]))
     scenarios = [s for s in names if s != ALL_SCENARIOS] + [s for s in names if s == ALL_SCENARIOS]
-    monitors = _monitor_order(summary["monitor"].unique())
+    monitors = monitor_order(summary["monitor"].unique())
     fig, (left, right) = plt.subplots(
         1, 2, figsize=(max(8.0, 2.2 * len(scenarios) + 4), 4.2), constrained_layout=True
     )
@@ -228,7 +228,7 @@ def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "b
     ``steps``: one interaction's STEPS_SCHEMA rows; ``belief`` is flattened role-major over
     ``roles`` x ``betas``.
     """
-    from bayesbrt_cli.report.aggregate import _monitor_order
+    from bayesbrt_cli.report.aggregate import monitor_order
 
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 8.5), sharex=True, constrained_layout=True)
     own = steps[steps["monitor"] == monitor].sort_values("step")
@@ -252,7 +252,7 @@ def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "b
         ax.set_ylim(-0.02, 1.02)
         ax.legend(fontsize=8, loc="best")
     # wide lines first, so that monitors asking for the same widths stay visible
-    for k, monitor_name in enumerate(_monitor_order(steps["monitor"].unique())):
+    for k, monitor_name in enumerate(monitor_order(steps["monitor"].unique())):
         rows = steps[steps["monitor"] == monitor_name].sort_values("step")
         color, label = _style(monitor_name)
         t = rows["time_s"].to_numpy()
@@ -375,9 +375,9 @@ def entry_histogram_figure(counts, boxes, top: int = 12):
     ``boxes``: (E, 4) the bank's boxes (labels)."""
     total = counts.groupby("entry")["n_steps"].sum().sort_values(ascending=False)
     entries = total.index[:top].tolist()
-    from bayesbrt_cli.report.aggregate import _monitor_order
+    from bayesbrt_cli.report.aggregate import monitor_order
 
-    monitors = _monitor_order(counts["monitor"].unique())
+    monitors = monitor_order(counts["monitor"].unique())
     fig, ax = plt.subplots(figsize=(max(7.0, 0.7 * len(entries) + 3), 4.5))
     width = 0.8 / max(len(monitors), 1)
     for k, m in enumerate(monitors):
