@@ -253,13 +253,10 @@ def interaction_trace(
     if cfg.human.route_source != "map" or not data.human_routes:
         return monitor_trace(traj, cfg, monitors)
     slots = route_hypothesis_paths(data, cfg)
-    if len(slots) == 1:
-        return monitor_trace(dataclasses.replace(traj, human_local_paths=slots[0]), cfg, monitors)
-    # 2 or 4 slots (the last one repeated: the union is the same), so that few shapes compile
-    padded = slots + slots[-1:] * ((2 if len(slots) == 2 else 4) - len(slots))
-    return monitor_trace(
-        dataclasses.replace(traj, human_local_paths=np.stack(padded)), cfg, monitors
-    )
+    # 1, 2 or 4 slots (the last one repeated: the union is the same): few shapes compile
+    slots += slots[-1:] * ((len(slots) if len(slots) <= 2 else 4) - len(slots))
+    paths = slots[0] if len(slots) == 1 else np.stack(slots)
+    return monitor_trace(dataclasses.replace(traj, human_local_paths=paths), cfg, monitors)
 
 
 def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> np.ndarray:

@@ -4,7 +4,6 @@ and a third crossing), which the bad-input tests corrupt one way at a time."""
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import math
 import os
@@ -89,12 +88,8 @@ def tiny_bank_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         run_root = run_root.parent
     out, done = run_root / "shared_tiny_bank", run_root / "shared_tiny_bank.done"
     with open(run_root / "shared_tiny_bank.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            if not done.exists():
-                build_bank(load_config(TINY_CONFIG), out, progress=False)
-                done.touch()
-        finally:
-            with contextlib.suppress(OSError):
-                fcntl.flock(lock, fcntl.LOCK_UN)
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not done.exists():
+            build_bank(load_config(TINY_CONFIG), out, progress=False)
+            done.touch()
     return out
