@@ -354,6 +354,9 @@ def _interrupted(cfg: Path, out: Path, ready: Callable[[], bool]) -> tuple[int, 
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # as at a terminal: a test run started in the background (``make test &``, a CI
+        # runner) passes SIGINT on ignored, and the build then rightly keeps going (nohup)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 120
     while not ready() and proc.poll() is None and time.monotonic() < deadline:
