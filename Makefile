@@ -58,9 +58,9 @@ reproduce: $(STAMP)
 	@test -n "$(DATA)" || (echo "usage: make reproduce DATA=/path/to/INTERACTION (holds recorded_trackfiles/ and maps/)"; exit 2)
 	$(BIN)/bayesbrt run pipelines/paper.toml --data $(DATA) --out $(OUT)/paper
 
-# the closed-loop simulated study (the paper's Tables I-III) on the demo bank
+# the closed-loop simulated study (the paper's Tables I-III); builds its bank first
 simulate: $(STAMP)
-	$(BIN)/bayesbrt simulate --recipe pipelines/simulation.toml --out $(OUT)/simulation
+	$(BIN)/bayesbrt simulate --recipe pipelines/simulation.toml --out $(OUT)/simulation --workers 2
 	@echo "simulate: tables in $(OUT)/simulation/tables.md, figures in $(OUT)/simulation/figures/"
 
 test: $(STAMP)

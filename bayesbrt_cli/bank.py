@@ -655,6 +655,47 @@ def _solve_batch(
     return out
 
 
+def _target_floor(cfg: Config, out: Path, boxes, sources, grid, ref_grid):
+    """The level field's least level per bin that holds the target's boundary layer inside
+    {V <= level} for every entry (``reach.level_target_floor_m``;
+    :func:`~bayesbrt_cli.reach.levels.target_floor`), from the narrowest entries (the
+    lattice's leaves: every other box contains one, so its V is lower). Points: every
+    0.1 m in (px, py) where the footprints' signed distance is in (-depth, 0], at the
+    reference's psi nodes and the grid's (vR, vH) nodes. Returns (floor, a note)."""
+    from bayesbrt_cli.reach.levels import target_floor
+    from bayesbrt_cli.reach.target import target_boundary_points
+
+    r, v = cfg.reach, cfg.vehicle
+    a_levels, w_levels = np.unique(boxes[:, :2]), np.unique(boxes[:, 2:])
+    leaves = [k for k, kids in enumerate(_children(boxes, a_levels, w_levels)) if not kids]
+    sizes = (v.length_m, v.width_m, v.length_m, v.width_m)
+    reach_m = 0.5 * math.hypot(v.length_m, v.width_m)  # a footprint's circumradius
+    planar = target_boundary_points(
+        v.length_m / 2 + reach_m,
+        v.width_m / 2 + reach_m,
+        ref_grid.axis(2),
+        sizes,
+        r.level_target_floor_m,
+    )
+    speeds = np.array(np.meshgrid(grid.axis(3), grid.axis(4), indexing="ij")).reshape(2, -1).T
+    points = np.concatenate(
+        [np.repeat(planar, len(speeds), 0), np.tile(speeds, (len(planar), 1))], axis=1
+    )
+    values = [
+        decode(_stored(out / "entries", k, sources), r.storage).transpose(LOGICAL_ORDER)
+        for k in leaves
+    ]
+    floor = target_floor(values, grid, points, r.level_field_ring_m)
+    note = {
+        "depth_m": r.level_target_floor_m,
+        "points": int(points.shape[0]),
+        "entries": len(leaves),
+        "max_floor_m": float(floor.max()),
+        "bins_raised": int((floor > 0).sum()),
+    }
+    return floor, note
+
+
 def _calibration_sample(n_entries: int, k: int) -> list[int]:
     """Deterministic sample: the full box (entry 0) and entries spread over the lattice."""
     if k <= 0:
@@ -784,6 +825,9 @@ def _calibrate(
     }
     worst = worst_scalar
     if coarse_all:
+        floor, floor_note = None, None
+        if r.level_target_floor_m > 0:
+            floor, floor_note = _target_floor(cfg, out, boxes, sources, grid, ref_grid)
         field, per_entry = fit_level_field(
             coarse_all,
             inside_all,
@@ -792,6 +836,7 @@ def _calibrate(
             r.level_field_ring_m,
             r.calibration_coverage,
             r.level_field_bin_coverage,
+            floor_m=floor,
         )
         del coarse_all, inside_all
         for acc, fit in zip(results, per_entry, strict=True):
@@ -819,6 +864,8 @@ def _calibrate(
                 "note": "the level per ring of max(|px|, |py|) and (vR, vH) node pair; "
                 "queries read {V <= level(x)} by default",
             }
+            if floor_note is not None:
+                calibration["level_field"]["target_floor"] = floor_note
         else:
             calibration["level_field_note"] = (
                 f"a field did not beat the scalar delta ({worst_field:+.1%} against "

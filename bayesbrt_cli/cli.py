@@ -430,6 +430,10 @@ def simulate(
             "--recipe", help="Run a whole study recipe (pipelines/simulation.toml): Tables I-III."
         ),
     ] = None,
+    workers: Annotated[
+        int,
+        typer.Option("--workers", help="Processes sharing each row's initial conditions."),
+    ] = 1,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Closed-loop simulated study: a planning robot, a simulated human, a monitor's safety filter."""
@@ -438,7 +442,7 @@ def simulate(
     from bayesbrt_cli.simulate.stage import simulate as run_simulate
 
     if recipe is not None:
-        result = _run(lambda: run_study(recipe, out=out, progress=not quiet))
+        result = _run(lambda: run_study(recipe, out=out, progress=not quiet, workers=workers))
         for text in result["tables"]:
             typer.echo(text)
         return
@@ -455,7 +459,15 @@ def simulate(
 
         cfg = load_config(config)
         return run_simulate(
-            scene, human, _names(monitors), out, cfg, bank_dir=bank, n=n, progress=not quiet
+            scene,
+            human,
+            _names(monitors),
+            out,
+            cfg,
+            bank_dir=bank,
+            n=n,
+            progress=not quiet,
+            workers=workers,
         )
 
     summary = _run(one)
@@ -463,11 +475,13 @@ def simulate(
         rip = (
             ""
             if r["monitor"] == "bayes"
-            else f", RIP({r['monitor']}) {r['rip_mean_pct']:.2f} +- {r['rip_std_pct']:.2f} %"
+            else f", RIP({r['monitor']}) {r['rip_mean_pct']:.2f} % "
+            f"[{r['rip_lo_pct']:.2f}, {r['rip_hi_pct']:.2f}]"
         )
         typer.echo(
             f"simulate {r['scene']}/{r['human']}/{r['monitor']}: {r['interactions']} interactions, "
-            f"CR {r['cr_pct']:.0f} %, SOR {r['sor_pct']:.1f} %{rip}"
+            f"CR {r['cr_pct']:.0f} % [{r['cr_lo_pct']:.0f}, {r['cr_hi_pct']:.0f}], "
+            f"SOR {r['sor_pct']:.1f} % [{r['sor_lo_pct']:.1f}, {r['sor_hi_pct']:.1f}]{rip}"
         )
     typer.echo(f"wrote {out / 'summary.md'}, summary.parquet, rows/, steps/, figures/")
 

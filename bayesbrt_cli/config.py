@@ -188,6 +188,11 @@ class ReachConfig:
     # and in every one of those bins {V <= level} holds at least this share of the
     # reference BRT (no region left uncovered for the sake of the overall share)
     level_field_bin_coverage: float = 0.98
+    # > 0: the level field also holds the target itself inside {V <= level} for every
+    # entry, sampled every 0.1 m in (px, py) where the footprints' signed distance is in
+    # (-this, 0] m (the grid's interpolation lifts V above 0 there near the corners, which
+    # the psi-refined reference cannot see); 0: off (issue 16)
+    level_target_floor_m: float = 0.0
     # build-bank refuses a config whose solve takes more time steps than this (the CFL
     # rule's count, bank or calibration reference), before any work: the presets take
     # 83 (tiny) to 458 (paper reference); 10 000 is a 47 s horizon on the paper grid
@@ -252,6 +257,18 @@ class ReachConfig:
             and self.level_field_ring_m >= 0,
             f"reach.level_field_ring_m must be a width in m >= 0 (0: one scalar delta), "
             f"got {self.level_field_ring_m!r}",
+        )
+        _require(
+            isinstance(self.level_target_floor_m, int | float)
+            and not isinstance(self.level_target_floor_m, bool)
+            and math.isfinite(self.level_target_floor_m)
+            and 0 <= self.level_target_floor_m <= 5,
+            f"reach.level_target_floor_m must be a depth in m in [0, 5] (0: off), "
+            f"got {self.level_target_floor_m!r}",
+        )
+        _require(
+            self.level_target_floor_m == 0 or self.level_field_ring_m > 0,
+            "reach.level_target_floor_m needs the level field (reach.level_field_ring_m > 0)",
         )
         _require(
             0.0 <= self.level_field_bin_coverage <= self.calibration_coverage,
@@ -560,6 +577,10 @@ class SimulationConfig:
     seed: int = 0  # initial conditions and the noisy human's draws
     duration_s: float = 8.0  # each interaction, in steps of ingest.frame_period_s (0.1 s)
     planner_beta: float = 20.0  # the robot's MPC: predictions of a follower human at this beta
+    # the robot's collision-avoidance feature: half penalty at this footprint distance (m;
+    # the human model's is human.safety_margin_m). 0: a cost of contact only, the paper's
+    # "collision-avoidance objective"; staying away from the BRT is the filter's job
+    planner_safety_margin_m: float = 0.0
     modeled_beta: float = 20.0  # the modeled human samples its Boltzmann choice at this beta
     noisy_beta: float = 1.0  # the noisy human's (suboptimal) rationality
     human_role: str = "follower"  # the modeled and noisy humans' Stackelberg role
@@ -613,6 +634,7 @@ class SimulationConfig:
             "unmodeled_accel_hi_mps2",
             "unmodeled_yaw_rate_offset_radps",
             "safety_band_m",
+            "planner_safety_margin_m",
         ):
             value = getattr(self, name)
             _require(
@@ -688,6 +710,7 @@ _HASHED_ONLY_WHEN_SET = {
         "mirror_entries",
         "level_field_ring_m",
         "level_field_bin_coverage",
+        "level_target_floor_m",
         "max_time_steps",
     )
 }

@@ -279,8 +279,10 @@ def replay_interaction(
     Returns (step rows, result rows, None), or (None, None, reason) when it cannot be
     replayed."""
 
+    from bayesbrt_cli.monitors import horizon_steps as steps_of_horizon
+
     period_s = cfg.ingest.frame_period_s
-    horizon_steps = int(round(cfg.human.horizon_s / period_s))
+    horizon_steps = steps_of_horizon(cfg, period_s)  # the monitors' H, one rule
     reason = _skip_reason(data, horizon_steps)
     if reason is not None:
         return None, None, reason

@@ -3,7 +3,7 @@ set of tables.
 
     python benchmarks/bench_simulate.py [--config FILE] [--bank DIR] [--tables]
 
-Uses configs/simulation.toml and the demo bank (out/demo/bank, built if absent). Prints
+Uses configs/simulation.toml and its bank (out/simulation/bank, built if absent). Prints
 the seconds of one roundabout interaction (modeled human, 8 s = 80 steps) under each of
 full, bayes, lambda_only and beta_no_game, cold (JAX compiling) and warm. With
 ``--tables``: the whole recipe pipelines/simulation.toml into a fresh folder under
@@ -40,7 +40,7 @@ def one_interaction(cfg, bank) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "simulation.toml")
-    ap.add_argument("--bank", type=Path, default=REPO / "out" / "demo" / "bank")
+    ap.add_argument("--bank", type=Path, default=REPO / "out" / "simulation" / "bank")
     ap.add_argument("--tables", action="store_true")
     args = ap.parse_args()
     cfg = load_config(args.config)

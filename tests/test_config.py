@@ -40,6 +40,9 @@ def test_the_hash_changes_with_any_value_and_only_with_the_sections_asked_for() 
         ({"reach": {"level_field_ring_m": -1.0}}, "-1.0"),
         ({"reach": {"level_field_ring_m": True}}, "True"),
         ({"reach": {"level_field_bin_coverage": 0.999}}, "0.999"),
+        ({"reach": {"level_target_floor_m": -0.5}}, "-0.5"),
+        ({"reach": {"level_target_floor_m": 0.5, "level_field_ring_m": 0.0}}, "level field"),
+        ({"simulation": {"planner_safety_margin_m": "0"}}, "'0'"),
     ],
 )
 def test_bad_values_are_config_errors_that_quote_them(data: dict, quoted: str) -> None:

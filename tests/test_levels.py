@@ -93,3 +93,33 @@ def test_a_level_field_is_read_like_v_and_a_constant_is_constant() -> None:
     assert Level(nodes_m=field.copy()).key == level.key != Level(nodes_m=field + 0.0625).key
     with pytest.raises(ValueError, match="level field of shape"):
         Level(nodes_m=field[:, :, :2]).at(GRID, x[:1])
+
+
+def test_a_target_floor_puts_every_target_point_inside_for_every_entry() -> None:
+    from bayesbrt_cli.reach.levels import target_floor
+    from bayesbrt_cli.reach.target import box_signed_distance, target_boundary_points
+
+    coarse, inside = _samples(0)
+    rng = np.random.default_rng(4)
+    x = _nodes(GRID)
+    # two entries whose V near the robot sits above the target (interpolation's lift)
+    values = [
+        (np.hypot(x[:, 0], x[:, 1]) - 3.0 + lift).reshape(GRID.shape).astype(np.float32)
+        for lift in (0.4, 0.7)
+    ]
+    sizes = (4.6, 1.8, 4.6, 1.8)
+    planar = target_boundary_points(4.8, 3.4, REF.axis(2), sizes, 0.5, spacing_m=0.2)
+    d = np.asarray(box_signed_distance(planar[:, 0], planar[:, 1], planar[:, 2], *sizes))
+    assert planar.size and (d <= 0).all() and (d > -0.5).all()
+    speeds = rng.uniform(0.0, 8.0, (planar.shape[0], 2))
+    points = np.concatenate([planar, speeds], 1)
+    floor = target_floor(values, GRID, points, 2.5)
+    field, _ = fit_level_field(coarse, inside, REF, GRID, 2.5, 0.995, floor_m=floor)
+    level = Level(nodes_m=field).at(GRID, points)
+    from bayesbrt_cli.reach.query import interpolate
+
+    for v in values:  # every point of the target's boundary layer is inside every entry
+        assert (interpolate(v, GRID, points) <= level + 1e-6).all()
+    without, _ = fit_level_field(coarse, inside, REF, GRID, 2.5, 0.995)
+    assert (field >= without).all() and (field > without).any()  # only ever raised
+    assert (interpolate(values[1], GRID, points) > Level(nodes_m=without).at(GRID, points)).any()

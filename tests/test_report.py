@@ -22,13 +22,9 @@ from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
 from bayesbrt_cli.reach.query import interpolate, slice_area, slice_plane
 from bayesbrt_cli.replay_format import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
 from bayesbrt_cli.report import figures
-from bayesbrt_cli.report.aggregate import (
-    bootstrap_means,
-    override_shares,
-    percentile_interval,
-    summarize,
-)
+from bayesbrt_cli.report.aggregate import override_shares, summarize
 from bayesbrt_cli.report.stage import SUMMARY_SCHEMA, choose_interactions, report
+from bayesbrt_cli.stats import bootstrap_means, percentile_interval
 
 REPO = Path(__file__).resolve().parents[1]
 MONITORS = ("full", "bayes", "lambda_only", "beta_no_game", "least_conservative")

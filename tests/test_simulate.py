@@ -120,6 +120,69 @@ def test_the_safety_filter_keeps_a_worst_case_human_out_of_the_target_from_the_b
     assert overrides >= len(starts)  # the filter acted (at least at every start)
 
 
+def test_the_filter_engages_for_a_planner_that_drives_straight_at_the_human(tiny) -> None:
+    """A planner that aims at the human at full throttle collides on its own; behind the
+    filter it is overridden (SOR > 0) and does not collide with a human holding its
+    course."""
+    from bayesbrt_cli.reach.dynamics import state_derivative
+
+    cfg, bank = tiny
+    grid, dyn = bank.grid, bank.dynamics
+    full = bank.lookup(np.asarray(cfg.reach.full_box, float))
+    values = np.asarray(bank.values(full), np.float32)
+
+    def drive(filtered: bool) -> tuple[int, bool]:
+        x = np.array([9.0, 1.5, math.pi, 6.0, 3.0])  # the human ahead, oncoming, offset
+        overrides = 0
+        for _ in range(60):  # 3 s in 0.05 s steps
+            aim = (3.0, float(np.clip(math.atan2(x[1], x[0]), -0.5, 0.5)))
+            control, active = aim, False
+            if filtered:
+                level = float(bank.level.at(grid, x[None])[0])
+                control, active, _ = safety_filter(
+                    values, grid, dyn, x, level, cfg.simulation.safety_band_m, aim
+                )
+            overrides += active
+            beta = math.atan(dyn.lr_m / (dyn.lr_m + dyn.lf_m) * math.tan(control[1]))
+            x = x + 0.05 * np.asarray(state_derivative(tuple(x), control[0], beta, 0.0, 0.0, dyn))
+            x[3:] = np.clip(x[3:], 0.0, dyn.v_max_mps)
+            if float(box_signed_distance(x[0], x[1], x[2], 4.6, 1.8, 4.6, 1.8)) <= 0.0:
+                return overrides, True
+        return overrides, False
+
+    assert drive(filtered=False) == (0, True)  # the planner alone hits the human
+    overrides, collided = drive(filtered=True)
+    assert overrides > 0 and not collided
+
+
+def test_the_run_key_changes_when_the_planners_settings_change(tiny, tmp_path: Path) -> None:
+    from bayesbrt_cli.simulate.stage import simulate
+
+    cfg, bank = tiny
+    cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=1.0))
+    row = tmp_path / "rows" / "highway__modeled__full.parquet"
+
+    def run(c) -> int:
+        simulate("highway", "modeled", ["full"], tmp_path, c, bank.folder, n=1, progress=False)
+        return row.stat().st_mtime_ns
+
+    first = run(cfg)
+    assert run(cfg) == first  # the same settings: reused
+    changes = [
+        {"planner_safety_margin_m": 1.5},
+        {"planner_beta": 5.0},
+    ]
+    stamps = [first]
+    for change in changes:
+        other = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, **change))
+        stamps.append(run(other))
+    weights = tuple(2 * w for w in cfg.human.robot_weights)
+    stamps.append(
+        run(dataclasses.replace(cfg, human=dataclasses.replace(cfg.human, robot_weights=weights)))
+    )
+    assert len(set(stamps)) == len(stamps)  # each planner setting recomputed the row
+
+
 # --------------------------------------------------------------------------- the loop
 
 

@@ -30,7 +30,7 @@ import numpy as np
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.query import multilinear_stencil
 
-__all__ = ["Level", "field_shape", "fit_level_field", "ring_speed_bins"]
+__all__ = ["Level", "field_shape", "fit_level_field", "ring_speed_bins", "target_floor"]
 
 LEVEL_QUANTUM_M = 1.0 / 16.0
 
@@ -128,6 +128,35 @@ def ring_speed_bins(grid: Grid, ring_m: float) -> tuple[np.ndarray, int]:
     return ring[:, :, None, None] * n_speed + speed[None, None], n_ring * n_speed
 
 
+def target_floor(
+    values: list[np.ndarray], grid: Grid, points: np.ndarray, ring_m: float
+) -> np.ndarray:
+    """(n_bins,) float64 m: the least level each bin of :func:`ring_speed_bins` must take
+    so that the target points ``points`` (M, 5) (states inside the collision set) are in
+    {V <= level} for each of ``values`` (arrays on ``grid``; pass the narrowest entries:
+    a wider box's V is lower), read from their nodewise maximum. A point's level is interpolated from the bins of its
+    stencil's (px, py, vR, vH) nodes, so every one of them takes the point's V: then any
+    convex combination of them does too. 0 where no point asks for more."""
+    from bayesbrt_cli.reach.query import interpolate
+
+    node_bins, n_bins = ring_speed_bins(grid, ring_m)
+    floor = np.zeros(n_bins)
+    if points.shape[0] == 0:
+        return floor
+    # the nodewise maximum, interpolated once: at least the largest interpolated V (the
+    # weights are non-negative), so the floor errs on the safe side
+    top = np.asarray(values[0], dtype=np.float32)
+    for v in values[1:]:
+        top = np.maximum(top, np.asarray(v, dtype=np.float32))
+    need = interpolate(top, grid, points)
+    ok = np.isfinite(need) & (need > 0)
+    idx, _, _ = multilinear_stencil(grid, points[ok])
+    for c in itertools.product((0, 1), repeat=4):
+        b = node_bins[idx[:, 0, c[0]], idx[:, 1, c[1]], idx[:, 3, c[2]], idx[:, 4, c[3]]]
+        np.maximum.at(floor, b, need[ok])
+    return floor
+
+
 def _level_tables(coarse, inside, bins, n_bins, levels_m):
     """Per bin and candidate level j: nodes of the reference BRT with coarse <= levels_m[j]
     (covered) and nodes outside it with coarse <= levels_m[j] (false), both (n_bins, L)."""
@@ -149,6 +178,7 @@ def fit_level_field(
     coverage: float,
     bin_coverage: float = 0.98,
     quantum_m: float = LEVEL_QUANTUM_M,
+    floor_m: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list[dict]]:
     """The level field (n_px, n_py, n_vR, n_vH) float32 for a bank on ``grid``.
 
@@ -159,7 +189,8 @@ def fit_level_field(
     it: the overall share alone would let the allocation leave a whole region with few
     nodes uncovered. Returns the field and, per sample, its coverage, its smallest
     coverage in a bin and its over-approximation (volume of {V <= level} over the
-    reference BRT's, minus 1) at the field.
+    reference BRT's, minus 1) at the field. ``floor_m`` (n_bins,), if given, is a least
+    level per bin (:func:`target_floor`), rounded up to the quantum.
     """
     ref_shape = reference_grid.shape
     if field_shape(reference_grid) != field_shape(grid):
@@ -171,6 +202,8 @@ def fit_level_field(
          if i.any()),
         default=0.0,
     )  # fmt: skip
+    if floor_m is not None:  # and a level at or above the highest floor
+        top = max(top, float(np.max(floor_m)) + quantum_m)
     levels_m = np.arange(0.0, max(top, 0.0) + quantum_m, quantum_m)
     tables = [
         _level_tables(c, i, bins, n_bins, levels_m)
@@ -184,6 +217,9 @@ def fit_level_field(
     floor = np.zeros(n_bins, dtype=np.int64)  # the lowest level each bin may take
     for hit, _, n_in in tables:
         floor = np.maximum(floor, np.argmax(hit >= bin_coverage * n_in[:, None] - 1e-9, axis=1))
+    if floor_m is not None:  # the smallest level index at or above each bin's floor
+        least = np.searchsorted(levels_m, np.asarray(floor_m) - 1e-9, side="left")
+        floor = np.maximum(floor, np.minimum(least, levels_m.size - 1))
     false = np.where(np.arange(levels_m.size)[None, :] < floor[:, None], np.inf, false)
 
     def pick(lam: float) -> np.ndarray:

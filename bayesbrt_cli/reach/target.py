@@ -11,8 +11,9 @@ ordinary side-by-side passes (2.1 m between centres in the real data) collisions
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["box_signed_distance"]
+__all__ = ["box_signed_distance", "target_boundary_points"]
 
 
 def _corners(cx, cy, c, s, half_l, half_w):
@@ -59,3 +60,26 @@ def box_signed_distance(px, py, psi, length_r, width_r, length_h, width_h):
         gaps.append(centre - radius_r - radius_h)
     gap = jnp.max(jnp.stack(gaps), axis=0)
     return jnp.where(gap > 0, dist, gap)
+
+
+def target_boundary_points(
+    px_max_m: float,
+    py_max_m: float,
+    psi_rad: np.ndarray,
+    sizes_m: tuple[float, float, float, float],
+    depth_m: float,
+    spacing_m: float = 0.1,
+) -> np.ndarray:
+    """(M, 3) float64 px, py, psi of the target's boundary layer: every point of a
+    ``spacing_m`` lattice in |px| <= px_max_m, |py| <= py_max_m at each of ``psi_rad`` whose
+    footprints' signed distance is in (-depth_m, 0] (the cars touch or overlap by less
+    than ``depth_m``). ``sizes_m``: length_r, width_r, length_h, width_h."""
+    px = np.arange(-px_max_m, px_max_m + 1e-9, spacing_m)
+    py = np.arange(-py_max_m, py_max_m + 1e-9, spacing_m)
+    gx, gy = np.meshgrid(px, py, indexing="ij")
+    out = []
+    for psi in np.asarray(psi_rad, dtype=np.float64):
+        d = np.asarray(box_signed_distance(gx, gy, psi + 0.0 * gx, *sizes_m))
+        keep = (d <= 0.0) & (d > -depth_m)
+        out.append(np.stack([gx[keep], gy[keep], np.full(keep.sum(), psi)], 1))
+    return np.concatenate(out) if out else np.zeros((0, 3))

@@ -38,23 +38,20 @@ import numpy as np
 import pandas as pd
 
 from bayesbrt_cli.replay_format import MONITORS, REFERENCE_MONITOR
+from bayesbrt_cli.stats import bootstrap_means, bootstrap_ratios, percentile_interval
 
 __all__ = [
     "ALL_SCENARIOS",
     "SUMMARY_COLUMNS",
-    "bootstrap_means",
-    "bootstrap_ratios",
     "choose_default",
     "monitor_order",
     "override_shares",
     "paper_findings",
-    "percentile_interval",
     "summarize",
     "sweep_table",
 ]
 
 ALL_SCENARIOS = "all"
-_CHUNK_ELEMENTS = 1 << 22  # resample matrix elements held at once (32 MiB of float64)
 
 SUMMARY_COLUMNS = [
     "scenario",
@@ -93,67 +90,6 @@ SUMMARY_COLUMNS = [
 
 def _seed_for(seed: int, scenario: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(scenario.encode())])
-
-
-def bootstrap_means(values: np.ndarray, indices_or_rng, samples: int | None = None) -> np.ndarray:
-    """(B,) means of ``values`` (n,) over resamples; NaN entries are left out of each
-    resample's mean (a resample with none left gives NaN).
-
-    ``indices_or_rng`` is either a (B, n) integer array of resampled positions (shared by
-    paired statistics) or a numpy Generator, with ``samples`` = B resamples drawn from it.
-    """
-    values = np.asarray(values, dtype=np.float64)
-    n = values.shape[0]
-    if isinstance(indices_or_rng, np.random.Generator):
-        if samples is None:
-            raise ValueError("samples is needed with a Generator")
-        indices = indices_or_rng.integers(0, n, size=(samples, n)) if n else None
-    else:
-        indices = np.asarray(indices_or_rng)
-        samples = indices.shape[0]
-    if n == 0:
-        return np.full(samples, np.nan)
-    ok = ~np.isnan(values)
-    filled = np.where(ok, values, 0.0)
-    out = np.empty(samples)
-    rows = max(1, _CHUNK_ELEMENTS // max(n, 1))
-    for start in range(0, samples, rows):
-        block = indices[start : start + rows]
-        total = filled[block].sum(1)
-        count = ok[block].sum(1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[start : start + rows] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-    return out
-
-
-def bootstrap_ratios(numerator: np.ndarray, denominator: np.ndarray, indices) -> np.ndarray:
-    """(B,) sum(numerator) / sum(denominator) over each resample (B, n) of positions (NaN
-    entries count as 0 in both; a resample with a zero denominator gives NaN)."""
-    num = np.nan_to_num(np.asarray(numerator, dtype=np.float64))
-    den = np.nan_to_num(np.asarray(denominator, dtype=np.float64))
-    indices = np.asarray(indices)
-    if num.shape[0] == 0:
-        return np.full(indices.shape[0], np.nan)
-    out = np.empty(indices.shape[0])
-    rows = max(1, _CHUNK_ELEMENTS // max(num.shape[0], 1))
-    for start in range(0, indices.shape[0], rows):
-        block = indices[start : start + rows]
-        total = den[block].sum(1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[start : start + rows] = np.where(total > 0, num[block].sum(1) / total, np.nan)
-    return out
-
-
-def percentile_interval(boot: np.ndarray, confidence: float) -> tuple[float, float]:
-    """The (lo, hi) percentile interval of bootstrap replicates (NaN replicates dropped;
-    (NaN, NaN) when none is left)."""
-    boot = np.asarray(boot, dtype=np.float64)
-    boot = boot[~np.isnan(boot)]
-    if boot.size == 0:
-        return (float("nan"), float("nan"))
-    alpha = (1.0 - confidence) / 2.0
-    lo, hi = np.quantile(boot, [alpha, 1.0 - alpha])
-    return (float(lo), float(hi))
 
 
 def override_shares(steps: pd.DataFrame, band: float) -> pd.DataFrame:

@@ -49,7 +49,13 @@ from bayesbrt_cli.human.game import (
     game,
 )
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
-from bayesbrt_cli.monitors import belief_settings, cached_model, model_specs, monitor_step
+from bayesbrt_cli.monitors import (
+    belief_settings,
+    cached_model,
+    horizon_steps,
+    model_specs,
+    monitor_step,
+)
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import plan, safety_filter
@@ -186,7 +192,10 @@ def scene_model(cfg, scene: Scene) -> Model:
     limit = jnp.float32(scene.speed_limit_mps)
     return model._replace(
         human_reward=model.human_reward._replace(speed_limit=limit),
-        robot_reward=model.robot_reward._replace(speed_limit=limit),
+        robot_reward=model.robot_reward._replace(
+            speed_limit=limit,
+            safety_margin=jnp.float32(cfg.simulation.planner_safety_margin_m),
+        ),
     )
 
 
@@ -296,7 +305,7 @@ def run_interaction(
     sim, h, v = cfg.simulation, cfg.human, cfg.vehicle
     dt = cfg.ingest.frame_period_s
     n = max(1, int(round(sim.duration_s / dt)))
-    horizon = max(1, int(round(h.horizon_s / dt)))
+    horizon = horizon_steps(cfg, dt)
     v_max = float(cfg.reach.v_max_mps)
     lr, lf = v.lr_m, v.lf_m
     model, settings = scene_model(cfg, scene), _settings(cfg, human)
@@ -455,7 +464,7 @@ def _reward(robot_states, accels, yaw_rates, human_states, path, model, length, 
         cover,
         human_states[None, 1:],
         cover,
-        model.human_reward,
+        rp,
         model.dt,
         1,
     )[0, 0]

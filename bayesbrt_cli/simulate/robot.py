@@ -55,9 +55,10 @@ def plan(frame: Frame, model: Model, beta, n_steps: int, n_circles: int, stride:
         frame.robot_state[:2], xr, ur[..., 0], wr, frame.robot_control[0], frame.robot_path, rp, dt
     )
     _, xh, own_h = human_candidate_rewards(frame, model, n_steps)
-    pen = pairwise_safety(xh, h_cover, xr, r_cover, hp, dt, stride)  # (K, Kr)
-    follower = jax.nn.softmax(beta * (own_h[:, None] - hp.weights[SAFETY] * pen), axis=0)
-    expected = own_r - rp.weights[SAFETY] * jnp.sum(follower * pen, axis=0)
+    pen_h = pairwise_safety(xh, h_cover, xr, r_cover, hp, dt, stride)  # (K, Kr)
+    follower = jax.nn.softmax(beta * (own_h[:, None] - hp.weights[SAFETY] * pen_h), axis=0)
+    pen_r = pairwise_safety(xh, h_cover, xr, r_cover, rp, dt, stride)  # the robot's barrier
+    expected = own_r - rp.weights[SAFETY] * jnp.sum(follower * pen_r, axis=0)
     best = jnp.argmax(expected)
     return best, ur[best], expected
 

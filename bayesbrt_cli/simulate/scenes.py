@@ -6,13 +6,16 @@ A car's state is (x, y, psi, v); the robot's is about its centre of mass (the re
 dynamics' bicycle), the human's about its centre (the unicycle).
 
 - ``roundabout``: a ring of radius R around the origin driven counter-clockwise; the merge
-  point is (R, 0). The human drives on the ring and starts 26-32 m of arc before the merge
-  point; the robot comes in on an entry lane that runs straight, then spirals in from 5 m
-  outside the ring over the last 1 rad of the ring's angle, and continues on the ring; it
-  starts 18-24 m before the merge point, slower than the human, and wants to enter in front.
+  point is (R, 0). The robot comes in on an entry lane that runs straight, then spirals in
+  from 5 m outside the ring over the last 1 rad of the ring's angle, and continues on the
+  ring; it starts 18-24 m before the merge point, slower than the human, and wants to enter
+  in front. The human drives on the ring and would reach the merge point U(-0.5, 0.5) s
+  after the robot at both cars' start speeds: a conflict by construction, which one car
+  must resolve by yielding.
 - ``highway``: two lanes along +x, the robot's on y = 0, the human's on y = lane width
-  (the left lane). The robot starts 10-16 m ahead of the human and changes lane in front of
-  it along a half-cosine over 25 m that starts 15-22 m ahead of it; the human is faster.
+  (the left lane). The robot starts 3-9 m ahead of the human and changes lane in front of
+  it along a half-cosine over 25 m that starts 10-16 m ahead of it; the human is faster,
+  so the robot cuts in unless the human makes room.
 
 Both scenes leave about 2 s before the cars meet: the monitors' belief needs one
 observed window (T = 2 s) before its first update.
@@ -132,19 +135,22 @@ def make_scene(name: str, sim, index: int) -> Scene:
         radius = sim.roundabout_radius_m
         robot_path, human_path, robot_merge, human_merge = _roundabout_paths(radius)
         limit = sim.roundabout_speed_limit_mps
-        robot_xy, robot_psi = point_at(robot_path, robot_merge - rng.uniform(18.0, 24.0))
-        human_xy, human_psi = point_at(human_path, human_merge - rng.uniform(26.0, 32.0))
+        robot_gap = rng.uniform(18.0, 24.0)
+        robot_xy, robot_psi = point_at(robot_path, robot_merge - robot_gap)
         v_r = limit * rng.uniform(0.7, 0.85)
         v_h = limit * rng.uniform(0.85, 1.0)
+        lead = rng.uniform(-0.5, 0.5)  # the human's arrival after the robot's, s
+        human_gap = v_h * (robot_gap / v_r + lead)
+        human_xy, human_psi = point_at(human_path, human_merge - human_gap)
         path_yaw_rate = v_h / radius
     else:
         limit = sim.highway_speed_limit_mps
         robot_x = 0.0
         robot_path, human_path = _highway_paths(
-            sim.highway_lane_width_m, robot_x + rng.uniform(15.0, 22.0)
+            sim.highway_lane_width_m, robot_x + rng.uniform(10.0, 16.0)
         )
         robot_xy, robot_psi = np.array([robot_x, 0.0]), 0.0
-        human_xy = np.array([robot_x - rng.uniform(10.0, 16.0), sim.highway_lane_width_m])
+        human_xy = np.array([robot_x - rng.uniform(3.0, 9.0), sim.highway_lane_width_m])
         human_psi = 0.0
         v_r = limit * rng.uniform(0.8, 0.9)
         v_h = limit * rng.uniform(0.9, 1.0)

@@ -174,27 +174,28 @@ def _steps_rows(scene, human, monitor, k, r, dt) -> dict[str, list]:
     return cols
 
 
-def run_row(scene, human, monitor, bank, cfg: Config, out: Path, n: int, progress: bool):
-    """Simulate ``n`` interactions of one (scene, human, monitor) row and write its two
-    files; reuse them when current. Returns the row's results table."""
-    import time
+_BANKS: dict = {}  # a worker's open banks, by (folder, config hash): opened once per process
 
-    from tqdm import tqdm
+
+def _interactions(scene, human, monitor, bank, cfg: Config, ks) -> list[tuple[dict, dict]]:
+    """The results row and the step columns of interactions ``ks`` of one row."""
+    import time
 
     from bayesbrt_cli.simulate.humans import HUMANS, human_type
     from bayesbrt_cli.simulate.loop import run_interaction
     from bayesbrt_cli.simulate.scenes import SCENES, make_scene
 
-    name = _row_name(scene, human, monitor)
-    res_path, steps_path = out / "rows" / f"{name}.parquet", out / "steps" / f"{name}.parquet"
-    run_key = _run_key(cfg, bank, n)
-    if _current(res_path, run_key) and _current(steps_path, run_key):
-        return pq.read_table(res_path)
+    if not hasattr(bank, "grid"):  # a folder, in a worker process
+        from bayesbrt_cli.bank import load_bank
+
+        key = (str(bank), cfg.hash)
+        if key not in _BANKS:
+            _BANKS[key] = load_bank(bank, cfg)
+        bank = _BANKS[key]
     ht = human_type(human, cfg.simulation)
     dt = cfg.ingest.frame_period_s
-    results: dict[str, list] = {f.name: [] for f in RESULTS_SCHEMA}
-    steps: dict[str, list] = {f.name: [] for f in STEPS_SCHEMA}
-    for k in tqdm(range(n), desc=name, unit="interaction", disable=not progress, leave=False):
+    out = []
+    for k in ks:
         sc = make_scene(scene, cfg.simulation, k)
         t0 = time.perf_counter()
         r = run_interaction(
@@ -205,23 +206,72 @@ def run_row(scene, human, monitor, bank, cfg: Config, out: Path, n: int, progres
             cfg,
             (cfg.simulation.seed, SCENES.index(scene), HUMANS.index(human), k),
         )
-        seconds = time.perf_counter() - t0
-        for key, value in (
-            ("scene", scene),
-            ("human", human),
-            ("monitor", monitor),
-            ("interaction", k),
-            ("collided", r.collided),
-            ("collision_step", r.collision_step),
-            ("override_rate", r.override_rate),
-            ("reward", r.reward),
-            ("n_steps", len(r.values)),
-            ("min_value_m", float(np.min(r.values))),
-            ("level_m", r.level),
-            ("seconds", seconds),
+        row = {
+            "scene": scene,
+            "human": human,
+            "monitor": monitor,
+            "interaction": k,
+            "collided": r.collided,
+            "collision_step": r.collision_step,
+            "override_rate": r.override_rate,
+            "reward": r.reward,
+            "n_steps": len(r.values),
+            "min_value_m": float(np.min(r.values)),
+            "level_m": r.level,
+            "seconds": time.perf_counter() - t0,
+        }
+        out.append((row, _steps_rows(scene, human, monitor, k, r, dt)))
+    return out
+
+
+def run_row(
+    scene, human, monitor, bank, cfg: Config, out: Path, n: int, progress: bool, workers: int = 1
+):
+    """Simulate ``n`` interactions of one (scene, human, monitor) row and write its two
+    files; reuse them when current. With ``workers`` > 1 the initial conditions are split
+    over that many processes (each opens the bank once and compiles once); the tables are
+    the same as with one. Returns the row's results table."""
+    from tqdm import tqdm
+
+    name = _row_name(scene, human, monitor)
+    res_path, steps_path = out / "rows" / f"{name}.parquet", out / "steps" / f"{name}.parquet"
+    run_key = _run_key(cfg, bank, n)
+    if _current(res_path, run_key) and _current(steps_path, run_key):
+        return pq.read_table(res_path)
+    results: dict[str, list] = {f.name: [] for f in RESULTS_SCHEMA}
+    steps: dict[str, list] = {f.name: [] for f in STEPS_SCHEMA}
+    bar = tqdm(total=n, desc=name, unit="interaction", disable=not progress, leave=False)
+    if workers <= 1 or n == 1:
+        done = []
+        for k in range(n):
+            done += _interactions(scene, human, monitor, bank, cfg, [k])
+            bar.update()
+    else:
+        from joblib import Parallel, delayed, parallel_config
+
+        from bayesbrt_cli.processes import exit_with_owner, in_worker, owned_workers
+
+        chunks = [list(range(n))[i::workers] for i in range(workers)]
+        calls = [
+            delayed(in_worker)(_interactions, scene, human, monitor, bank.folder, cfg, ks)
+            for ks in chunks
+            if ks
+        ]
+        with (
+            owned_workers(),
+            parallel_config(backend="loky", inner_max_num_threads=1, initializer=exit_with_owner),
         ):
+            parts = Parallel(n_jobs=len(calls), return_as="generator_unordered")(calls)
+            done = []
+            for part in parts:
+                done += part
+                bar.update(len(part))
+        done.sort(key=lambda rs: rs[0]["interaction"])
+    bar.close()
+    for row, cols in done:
+        for key, value in row.items():
             results[key].append(value)
-        for key, value in _steps_rows(scene, human, monitor, k, r, dt).items():
+        for key, value in cols.items():
             steps[key].extend(value)
     meta = {
         b"config_hash": cfg.hash.encode(),
@@ -241,37 +291,78 @@ def run_row(scene, human, monitor, bank, cfg: Config, out: Path, n: int, progres
 # ----------------------------------------------------------------------------- metrics
 
 
-def _rip(bayes: np.ndarray, other: np.ndarray) -> tuple[float, float]:
-    """Mean and sample std (%) of (R_bayes - R_other) / |R_other| over paired interactions."""
-    rip = 100.0 * (bayes - other) / np.abs(other)
-    rip = rip[np.isfinite(rip)]
-    if rip.size == 0:
+BOOTSTRAP_SAMPLES = 10_000
+CONFIDENCE = 0.95
+
+
+def _rng(*names: str) -> np.random.Generator:
+    """The bootstrap's generator, seeded by the row's names only (reruns give the same
+    intervals)."""
+    import zlib
+
+    return np.random.default_rng([zlib.crc32("|".join(names).encode())])
+
+
+def _mean_interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the mean of ``values`` (resampling the initial
+    conditions); (NaN, NaN) for none, (v, v) for one."""
+    from bayesbrt_cli.stats import bootstrap_means, percentile_interval
+
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
         return (math.nan, math.nan)
-    return (float(rip.mean()), float(rip.std(ddof=1)) if rip.size > 1 else 0.0)
+    return percentile_interval(bootstrap_means(values, rng, BOOTSTRAP_SAMPLES), CONFIDENCE)
+
+
+def rip_values(bayes: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """(n,) RIP (%) per initial condition: (R_bayes - R_other) / |R_other| x 100, paired
+    (the same initial condition under both monitors); non-finite ones (R_other = 0) left
+    out."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rip = 100.0 * (np.asarray(bayes, float) - np.asarray(other, float)) / np.abs(other)
+    return rip[np.isfinite(rip)]
 
 
 def summarize(results) -> list[dict]:
-    """Per (scene, human, monitor): interactions, CR %, SOR %, mean reward, and RIP of the
-    Bayesian monitor over it (mean, std %) on the interactions both ran."""
+    """Per (scene, human, monitor): interactions; CR % with its 95 % Wilson interval; SOR %
+    (mean over interactions of the share of steps overridden) with a 95 % bootstrap
+    interval; the mean reward; and RIP of the Bayesian monitor over this one (%: mean,
+    sample std and a 95 % bootstrap interval over the initial conditions both ran: paired)."""
+    from bayesbrt_cli.stats import wilson_interval
+
     df = results.to_pandas() if hasattr(results, "to_pandas") else results
     rows = []
     for (scene, human, monitor), g in df.groupby(["scene", "human", "monitor"], sort=False):
         bayes = df[(df.scene == scene) & (df.human == human) & (df.monitor == "bayes")]
-        rip = (math.nan, math.nan)
+        rip = np.array([])
         if monitor != "bayes" and len(bayes):
             both = g.merge(bayes, on="interaction", suffixes=("", "_bayes"))
-            rip = _rip(both["reward_bayes"].to_numpy(), both["reward"].to_numpy())
+            rip = rip_values(both["reward_bayes"].to_numpy(), both["reward"].to_numpy())
+        n, collided = int(len(g)), int(g["collided"].sum())
+        cr_lo, cr_hi = wilson_interval(collided, n, CONFIDENCE)
+        sor = 100.0 * g["override_rate"].to_numpy(dtype=np.float64)
+        sor_lo, sor_hi = _mean_interval(sor, _rng(scene, human, monitor, "sor"))
+        rip_lo, rip_hi = _mean_interval(rip, _rng(scene, human, monitor, "rip"))
         rows.append(
             {
                 "scene": scene,
                 "human": human,
                 "monitor": monitor,
-                "interactions": int(len(g)),
-                "cr_pct": 100.0 * float(g["collided"].mean()),
-                "sor_pct": 100.0 * float(g["override_rate"].mean()),
+                "interactions": n,
+                "collisions": collided,
+                "cr_pct": 100.0 * collided / n,
+                "cr_lo_pct": 100.0 * cr_lo,
+                "cr_hi_pct": 100.0 * cr_hi,
+                "sor_pct": float(sor.mean()),
+                "sor_lo_pct": sor_lo,
+                "sor_hi_pct": sor_hi,
+                "overridden_interactions": int((sor > 0).sum()),
                 "reward_mean": float(g["reward"].mean()),
-                "rip_mean_pct": rip[0],
-                "rip_std_pct": rip[1],
+                "rip_pairs": int(rip.size),
+                "rip_mean_pct": float(rip.mean()) if rip.size else math.nan,
+                "rip_std_pct": float(rip.std(ddof=1)) if rip.size > 1 else math.nan,
+                "rip_lo_pct": rip_lo,
+                "rip_hi_pct": rip_hi,
             }
         )
     return rows
@@ -281,8 +372,21 @@ def _f(x, digits: int = 1) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
 
 
-def _pm(mean, std) -> str:
-    return "n/a" if not np.isfinite(mean) else f"{mean:.2f} +- {std:.2f}"
+def _ci(value, lo, hi, digits: int = 1) -> str:
+    """``value [lo, hi]``: an estimate with its 95 % interval."""
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return f"{value:.{digits}f} [{_f(lo, digits)}, {_f(hi, digits)}]"
+
+
+def _rip_cell(r: dict, prefix: str = "rip") -> str:
+    mean = r[f"{prefix}_mean_pct"]
+    if not np.isfinite(mean):
+        return "n/a"
+    return (
+        f"{mean:.2f} [{_f(r[f'{prefix}_lo_pct'], 2)}, {_f(r[f'{prefix}_hi_pct'], 2)}] "
+        f"sd {_f(r[f'{prefix}_std_pct'], 2)}"
+    )
 
 
 def _lookup(summary: list[dict], scene, human, monitor) -> dict | None:
@@ -305,12 +409,17 @@ def table_i_ii(summary: list[dict], scene: str) -> list[dict]:
                 "scene": scene,
                 "human": human,
                 "interactions": min(full["interactions"], bayes["interactions"]),
-                "full_cr_pct": full["cr_pct"],
-                "full_sor_pct": full["sor_pct"],
-                "bayes_cr_pct": bayes["cr_pct"],
-                "bayes_sor_pct": bayes["sor_pct"],
+                **{
+                    f"{m}_{k}": r[k]
+                    for m, r in (("full", full), ("bayes", bayes))
+                    for k in ("cr_pct", "cr_lo_pct", "cr_hi_pct", "sor_pct", "sor_lo_pct")
+                    + ("sor_hi_pct",)
+                },
+                "rip_full_pairs": full["rip_pairs"],
                 "rip_full_mean_pct": full["rip_mean_pct"],
                 "rip_full_std_pct": full["rip_std_pct"],
+                "rip_full_lo_pct": full["rip_lo_pct"],
+                "rip_full_hi_pct": full["rip_hi_pct"],
                 "paper_full_cr_pct": float(p[0]),
                 "paper_full_sor_pct": p[1],
                 "paper_bayes_cr_pct": float(p[2]),
@@ -336,10 +445,12 @@ def table_iii(summary: list[dict]) -> list[dict]:
                 "monitor": monitor,
                 "human": human,
                 "interactions": r["interactions"],
-                "cr_pct": r["cr_pct"],
-                "sor_pct": r["sor_pct"],
-                "rip_mean_pct": r["rip_mean_pct"],
-                "rip_std_pct": r["rip_std_pct"],
+                **{
+                    k: r[k]
+                    for k in ("cr_pct", "cr_lo_pct", "cr_hi_pct", "sor_pct", "sor_lo_pct")
+                    + ("sor_hi_pct", "rip_pairs", "rip_mean_pct", "rip_std_pct")
+                    + ("rip_lo_pct", "rip_hi_pct")
+                },
                 "paper_cr_pct": float(p[0]),
                 "paper_sor_pct": p[1],
                 "paper_rip_mean_pct": p[2],
@@ -353,21 +464,28 @@ def _md_i_ii(rows: list[dict], title: str) -> str:
     lines = [
         f"### {title}",
         "",
-        "Ours (paper). CR: collision rate %; SOR: safety override rate %; RIP(Full): reward "
-        "improvement % of the Bayesian BRT over the full BRT, mean +- std over the same "
-        "initial conditions.",
+        "Ours [95 % interval] (paper's). CR: collision rate % (Wilson interval); SOR: safety "
+        "override rate %, mean over interactions (bootstrap interval); RIP(Full): reward "
+        "improvement % of the Bayesian BRT over the full BRT, per initial condition (paired), "
+        "mean [bootstrap interval] and sample std. The paper: 20 interactions per row.",
         "",
         "| human | n | Full CR | Full SOR | Bayes CR | Bayes SOR | RIP(Full) |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
+        cells = []
+        for m in ("full", "bayes"):
+            cells.append(
+                f"{_ci(r[f'{m}_cr_pct'], r[f'{m}_cr_lo_pct'], r[f'{m}_cr_hi_pct'], 0)} "
+                f"({r[f'paper_{m}_cr_pct']:g})"
+            )
+            cells.append(
+                f"{_ci(r[f'{m}_sor_pct'], r[f'{m}_sor_lo_pct'], r[f'{m}_sor_hi_pct'])} "
+                f"({r[f'paper_{m}_sor_pct']:g})"
+            )
         lines.append(
-            f"| {r['human']} | {r['interactions']} "
-            f"| {_f(r['full_cr_pct'], 0)} ({r['paper_full_cr_pct']:g}) "
-            f"| {_f(r['full_sor_pct'])} ({r['paper_full_sor_pct']:g}) "
-            f"| {_f(r['bayes_cr_pct'], 0)} ({r['paper_bayes_cr_pct']:g}) "
-            f"| {_f(r['bayes_sor_pct'])} ({r['paper_bayes_sor_pct']:g}) "
-            f"| {_pm(r['rip_full_mean_pct'], r['rip_full_std_pct'])} "
+            f"| {r['human']} | {r['interactions']} | " + " | ".join(cells) + " | "
+            f"{_rip_cell(r, 'rip_full')} "
             f"({r['paper_rip_full_mean_pct']:g} +- {r['paper_rip_full_std_pct']:g}) |"
         )
     return "\n".join(lines) + "\n"
@@ -377,7 +495,8 @@ def _md_iii(rows: list[dict]) -> str:
     lines = [
         "### Table III: ablations, roundabout",
         "",
-        "Ours (paper). RIP(i): reward improvement % of the Bayesian BRT over monitor i.",
+        "Ours [95 % interval] (paper's). RIP(i): reward improvement % of the Bayesian BRT over "
+        "monitor i, paired over the same initial conditions.",
         "",
         "| monitor | human | n | CR | SOR | RIP(i) |",
         "| --- | --- | --- | --- | --- | --- |",
@@ -385,22 +504,24 @@ def _md_iii(rows: list[dict]) -> str:
     for r in rows:
         lines.append(
             f"| {MONITOR_LABEL[r['monitor']]} | {r['human']} | {r['interactions']} "
-            f"| {_f(r['cr_pct'], 0)} ({r['paper_cr_pct']:g}) | {_f(r['sor_pct'])} ({r['paper_sor_pct']:g}) "
-            f"| {_pm(r['rip_mean_pct'], r['rip_std_pct'])} "
-            f"({r['paper_rip_mean_pct']:g} +- {r['paper_rip_std_pct']:g}) |"
+            f"| {_ci(r['cr_pct'], r['cr_lo_pct'], r['cr_hi_pct'], 0)} ({r['paper_cr_pct']:g}) "
+            f"| {_ci(r['sor_pct'], r['sor_lo_pct'], r['sor_hi_pct'])} ({r['paper_sor_pct']:g}) "
+            f"| {_rip_cell(r)} ({r['paper_rip_mean_pct']:g} +- {r['paper_rip_std_pct']:g}) |"
         )
     return "\n".join(lines) + "\n"
 
 
 def _md_summary(rows: list[dict]) -> str:
     lines = [
-        "| scene | human | monitor | n | CR % | SOR % | mean R_R | RIP(monitor) % |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| scene | human | monitor | n | CR % | SOR % | overridden | mean R_R | RIP(monitor) % |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         lines.append(
-            f"| {r['scene']} | {r['human']} | {r['monitor']} | {r['interactions']} | {_f(r['cr_pct'], 0)} "
-            f"| {_f(r['sor_pct'])} | {_f(r['reward_mean'], 2)} | {_pm(r['rip_mean_pct'], r['rip_std_pct'])} |"
+            f"| {r['scene']} | {r['human']} | {r['monitor']} | {r['interactions']} "
+            f"| {_ci(r['cr_pct'], r['cr_lo_pct'], r['cr_hi_pct'], 0)} "
+            f"| {_ci(r['sor_pct'], r['sor_lo_pct'], r['sor_hi_pct'])} "
+            f"| {r['overridden_interactions']} | {_f(r['reward_mean'], 2)} | {_rip_cell(r)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -476,6 +597,12 @@ def _level(bank, cfg: Config):
 # ----------------------------------------------------------------------------- entries
 
 
+def _check_workers(workers) -> int:
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise UsageError(f"--workers must be a whole number >= 1, got {workers!r}")
+    return workers
+
+
 def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
     from bayesbrt_cli.simulate.humans import HUMANS
     from bayesbrt_cli.simulate.loop import SIM_MONITORS
@@ -523,18 +650,20 @@ def simulate(
     bank_dir: str | Path | None = None,
     n: int | None = None,
     progress: bool = True,
+    workers: int = 1,
 ) -> list[dict]:
     """``bayesbrt simulate``: one scene and human type through every monitor asked for
     (default full and bayes); writes the rows, ``summary.parquet``/``.md`` and figures.
     Returns the summary rows (:func:`summarize`)."""
     monitors = _check_names(scene, human, monitors)
+    _check_workers(workers)
     n = cfg.simulation.interactions if n is None else n
     if not isinstance(n, int) or n < 1:
         raise UsageError(f"--n must be an integer >= 1, got {n!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     bank = _open_bank(Path(bank_dir) if bank_dir else None, out, cfg, progress)
-    tables = [run_row(scene, human, m, bank, cfg, out, n, progress) for m in monitors]
+    tables = [run_row(scene, human, m, bank, cfg, out, n, progress, workers) for m in monitors]
     summary = summarize(pa.concat_tables(tables))
     _write_table(summary, out / "summary", _md_summary(summary), cfg)
     _figures(out, scene, human, monitors, bank, cfg)
@@ -574,9 +703,13 @@ def load_recipe(path: str | Path) -> dict:
 
 
 def run_study(
-    recipe_path: str | Path, out: str | Path | None = None, progress: bool = True
+    recipe_path: str | Path,
+    out: str | Path | None = None,
+    progress: bool = True,
+    workers: int = 1,
 ) -> dict:
     """Every row of a recipe, then Tables I-III (Parquet and Markdown) and the figures."""
+    _check_workers(workers)
     recipe = load_recipe(recipe_path)
     cfg = load_config(recipe["config"])
     out = Path(out) if out is not None else recipe["out"]
@@ -587,7 +720,8 @@ def run_study(
     for row in recipe["rows"]:
         monitors = _check_names(row["scene"], row["human"], row.get("monitors"))
         tables += [
-            run_row(row["scene"], row["human"], m, bank, cfg, out, n, progress) for m in monitors
+            run_row(row["scene"], row["human"], m, bank, cfg, out, n, progress, workers)
+            for m in monitors
         ]
         _figures(out, row["scene"], row["human"], monitors, bank, cfg)
     summary = summarize(pa.concat_tables(tables))
