@@ -156,14 +156,14 @@ def test_the_filter_engages_for_a_planner_that_drives_straight_at_the_human(tiny
 
 
 def test_the_run_key_changes_when_the_planners_settings_change(tiny, tmp_path: Path) -> None:
-    from bayesbrt_cli.simulate.stage import simulate
+    from bayesbrt_cli.simulate.stage import run_row
 
     cfg, bank = tiny
-    cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=1.0))
+    cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=0.3))
     row = tmp_path / "rows" / "highway__modeled__full.parquet"
 
     def run(c) -> int:
-        simulate("highway", "modeled", ["full"], tmp_path, c, bank.folder, n=1, progress=False)
+        run_row("highway", "modeled", "full", bank, c, tmp_path, 1, progress=False)
         return row.stat().st_mtime_ns
 
     first = run(cfg)
@@ -244,7 +244,8 @@ def test_rows_made_with_another_bank_are_recomputed(tiny, tmp_path: Path) -> Non
     from bayesbrt_cli.simulate.stage import run_row
 
     cfg, bank = tiny
-    cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=1.0))
+    sim = dataclasses.replace(cfg.simulation, duration_s=0.3, figure_interactions=1)
+    cfg = dataclasses.replace(cfg, simulation=sim)
     row = tmp_path / "rows" / "highway__modeled__full.parquet"
     run_row("highway", "modeled", "full", bank, cfg, tmp_path, 1, progress=False)
     stamp = row.stat().st_mtime_ns
