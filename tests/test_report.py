@@ -411,6 +411,27 @@ def test_plot_functions_return_figures(replay_dir, bank, cfg, reported) -> None:
     ]
     import matplotlib.pyplot as plt
 
+    evaluation, slices, belief = made
+    # the evaluation figure: a bar per (scenario, monitor) with data, heights = the table's
+    left, right = evaluation.axes[:2]
+    # (over-conservatism is measured against least_conservative: it is not drawn there)
+    drawn = ~summary["monitor"].isin(["oracle", "least_conservative"])
+    shown = summary[drawn]["mean_overconservatism_pct"].dropna()
+    heights = sorted(round(p.get_height(), 6) for p in left.patches)
+    assert heights == sorted(round(float(h), 6) for h in shown)
+    assert len(right.patches) == summary["violation_pct"].notna().sum()
+    # the slice figure: one panel per step, each with both cars and at least one BRT contour
+    panels = [ax for ax in slices.axes if ax.get_title().startswith("t = ")]
+    assert [ax.get_title().split("step ")[1].rstrip(")") for ax in panels] == ["0", "3", "7"]
+    for ax in panels:
+        assert len(ax.patches) >= 2  # the robot's and the human's outlines
+    assert any(ax.collections for ax in panels)  # contours of {V <= level}
+    # the belief figure: P(role) and P(beta) each sum to 1 at every step
+    role_lines, beta_lines = belief.axes[0].get_lines(), belief.axes[1].get_lines()
+    assert len(role_lines) == 2 and len(beta_lines) == 3
+    for lines in (role_lines, beta_lines):
+        total = np.sum([line.get_ydata() for line in lines], axis=0)
+        assert np.allclose(total, 1.0, atol=1e-5)
     for fig in made:
         assert isinstance(fig, matplotlib.figure.Figure)
         plt.close(fig)
