@@ -67,7 +67,7 @@ from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config, ReachConfig
 from bayesbrt_cli.errors import BayesbrtError, ConfigError, UsageError
 from bayesbrt_cli.files import folder_lock, remove_leftovers, sha256_file, write_atomic
-from bayesbrt_cli.processes import in_worker, owned_workers
+from bayesbrt_cli.processes import check_workers, in_worker, owned_workers
 from bayesbrt_cli.reach.storage import (
     STORAGE_ERROR,
     STORED_DTYPES,
@@ -681,11 +681,11 @@ def _target_floor(cfg: Config, out: Path, boxes, sources, grid, ref_grid):
     points = np.concatenate(
         [np.repeat(planar, len(speeds), 0), np.tile(speeds, (len(planar), 1))], axis=1
     )
-    values = [
-        decode(_stored(out / "entries", k, sources), r.storage).transpose(LOGICAL_ORDER)
-        for k in leaves
-    ]
-    floor = target_floor(values, grid, points, r.level_field_ring_m)
+    top = None  # the leaves' nodewise maximum, one entry in memory at a time
+    for k in leaves:
+        v_k = decode(_stored(out / "entries", k, sources), r.storage).transpose(LOGICAL_ORDER)
+        top = np.asarray(v_k, np.float32) if top is None else np.maximum(top, v_k)
+    floor = target_floor(top, grid, points, r.level_field_ring_m)
     note = {
         "depth_m": r.level_target_floor_m,
         "points": int(points.shape[0]),
@@ -1169,8 +1169,7 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     manifest's ``messages``; a damaged manifest is rebuilt from the entries. Ctrl-C
     raises KeyboardInterrupt within about a second (finished entries kept; a rerun
     resumes)."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise UsageError(f"--workers must be a whole number >= 1, got {workers!r}")
+    check_workers(workers)
     out = Path(out)
     _refuse_other_config(out, cfg, entries_decide=True)
     estimate = _refuse_impossible(cfg, out, workers)

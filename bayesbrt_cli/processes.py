@@ -15,10 +15,17 @@ from __future__ import annotations
 import contextlib
 import os
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
-__all__ = ["OWNER_ENV", "exit_with_owner", "in_worker", "owned_workers"]
+__all__ = [
+    "OWNER_ENV",
+    "check_workers",
+    "exit_with_owner",
+    "in_worker",
+    "owned_workers",
+    "run_in_workers",
+]
 
 OWNER_ENV = "BAYESBRT_OWNER_PID"
 POLL_S = 0.25  # how often a worker checks its owner: it exits within this after the owner
@@ -83,6 +90,33 @@ def in_worker(fn, *args, **kwargs):
     """``fn(*args, **kwargs)`` in a pool worker, watching its owner (see the module)."""
     exit_with_owner()
     return fn(*args, **kwargs)
+
+
+def check_workers(workers, option: str = "--workers") -> int:
+    """``workers`` if it is a whole number >= 1, else the UsageError every stage gives."""
+    from bayesbrt_cli.errors import UsageError
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise UsageError(f"{option} must be a whole number >= 1, got {workers!r}")
+    return workers
+
+
+def run_in_workers(calls: Iterable[tuple[Callable, tuple]], n_jobs: int) -> Iterator:
+    """``fn(*args)`` for each (fn, args) of ``calls`` in ``n_jobs`` loky worker processes,
+    results in the order they finish. Each worker runs one BLAS/XLA thread and watches this
+    process from its start (:func:`exit_with_owner`); all exit if it dies."""
+    from joblib import Parallel, delayed, parallel_config
+
+    in_workers = [delayed(in_worker)(fn, *args) for fn, args in calls]
+    with (
+        owned_workers(),
+        parallel_config(
+            backend="loky",
+            inner_max_num_threads=1,
+            initializer=exit_with_owner,  # from each worker's start, before any task
+        ),
+    ):
+        yield from Parallel(n_jobs=n_jobs, return_as="generator_unordered")(in_workers)
 
 
 exit_with_owner()  # a worker starts watching as soon as it imports the package

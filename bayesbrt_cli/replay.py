@@ -55,7 +55,7 @@ from bayesbrt_cli.files import (
     write_atomic,
 )
 from bayesbrt_cli.ingest_format import SCHEMA_VERSION as INGEST_SCHEMA_VERSION
-from bayesbrt_cli.processes import exit_with_owner, in_worker, owned_workers
+from bayesbrt_cli.processes import owned_workers, run_in_workers
 from bayesbrt_cli.replay_format import (
     MONITORS,
     ORACLE_MONITOR,
@@ -759,18 +759,9 @@ def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progr
                 yield fn(*args, **kwargs)
                 bar.update()
         else:
-            in_workers = [delayed(in_worker)(fn, *args) for fn, args, _ in calls]
-            with (
-                owned_workers(),
-                parallel_config(
-                    backend="loky",
-                    inner_max_num_threads=1,
-                    initializer=exit_with_owner,  # from each worker's start, before any task
-                ),
-            ):
-                for summary in Parallel(n_jobs=n_jobs, return_as="generator_unordered")(in_workers):
-                    bar.update()
-                    yield summary
+            for summary in run_in_workers([(fn, args) for fn, args, _ in calls], n_jobs):
+                bar.update()
+                yield summary
     finally:
         bar.close()
 

@@ -4,7 +4,7 @@ set of tables.
     python benchmarks/bench_simulate.py [--config FILE] [--bank DIR] [--tables]
 
 Uses configs/simulation.toml and its bank (out/simulation/bank, built if absent). Prints
-the seconds of one roundabout interaction (modeled human, 8 s = 80 steps) under each of
+the seconds of one roundabout interaction (modeled human, simulation.duration_s) under each of
 full, bayes, lambda_only and beta_no_game, cold (JAX compiling) and warm. With
 ``--tables``: the whole recipe pipelines/simulation.toml into a fresh folder under
 benchmarks/_work/, timed (targets: <= 10 s per interaction, <= 30 min for the tables).

@@ -113,7 +113,7 @@ def test_a_target_floor_puts_every_target_point_inside_for_every_entry() -> None
     assert planar.size and (d <= 0).all() and (d > -0.5).all()
     speeds = rng.uniform(0.0, 8.0, (planar.shape[0], 2))
     points = np.concatenate([planar, speeds], 1)
-    floor = target_floor(values, GRID, points, 2.5)
+    floor = target_floor(np.maximum(*values), GRID, points, 2.5)
     field, _ = fit_level_field(coarse, inside, REF, GRID, 2.5, 0.995, floor_m=floor)
     level = Level(nodes_m=field).at(GRID, points)
     from bayesbrt_cli.reach.query import interpolate

@@ -29,8 +29,10 @@ __all__ = [
     "FEATURES",
     "RewardParams",
     "own_rewards",
+    "pairwise_distances",
     "pairwise_safety",
     "path_projections",
+    "soft_barrier",
 ]
 
 FEATURES = ("speed", "accel", "yaw_rate", "jerk", "deviation", "progress", "safety")
@@ -115,16 +117,13 @@ def _circles(states, offsets):
     return jnp.transpose(x, (1, 2, 0)), jnp.transpose(y, (1, 2, 0))
 
 
-def pairwise_safety(states_a, cover_a, states_b, cover_b, params: RewardParams, dt, stride: int):
-    """(Ka, Kb) soft-barrier penalties between every trajectory of ``states_a`` (Ka, H, 4)
-    and every one of ``states_b`` (Kb, H, 4):
-
-        stride dt sum_j sigmoid((m - D_j) / s_m),  j = stride - 1, 2 stride - 1, ...
-
-    D_j = min over circle pairs of the centre distance minus both radii (negative when the
-    covers overlap); ``cover_*`` = (offsets (n,), radius). ``stride`` (static) samples the
-    steps: the pair distances are the costliest part of the leader model.
-    """
+def pairwise_distances(states_a, cover_a, states_b, cover_b, stride: int):
+    """(H', Ka, Kb) footprint distances D_j between every trajectory of ``states_a``
+    (Ka, H, 4) and every one of ``states_b`` (Kb, H, 4) at steps j = stride - 1,
+    2 stride - 1, ...: the smallest centre distance over circle pairs minus both radii
+    (negative when the covers overlap); ``cover_*`` = (offsets (n,), radius). ``stride``
+    (static) samples the steps: the pair distances are the costliest part of the leader
+    model."""
     ax, ay = _circles(states_a[:, stride - 1 :: stride], cover_a[0])
     bx, by = _circles(states_b[:, stride - 1 :: stride], cover_b[0])
     dist2 = None
@@ -134,6 +133,23 @@ def pairwise_safety(states_a, cover_a, states_b, cover_b, params: RewardParams, 
             dy = ay[:, i, :, None] - by[:, j, None, :]
             d2 = dx * dx + dy * dy
             dist2 = d2 if dist2 is None else jnp.minimum(dist2, d2)
-    dist = jnp.sqrt(dist2) - cover_a[1] - cover_b[1]  # (H', Ka, Kb)
+    return jnp.sqrt(dist2) - cover_a[1] - cover_b[1]
+
+
+def soft_barrier(dist, params: RewardParams, dt, stride: int):
+    """(Ka, Kb) stride dt sum_j sigmoid((m - D_j) / s_m) of :func:`pairwise_distances`'
+    (H', Ka, Kb) ``dist``, with the margin m and scale s_m of ``params``."""
     barrier = jax.nn.sigmoid((params.safety_margin - dist) / params.safety_scale)
     return stride * dt * jnp.sum(barrier, axis=0)
+
+
+def pairwise_safety(states_a, cover_a, states_b, cover_b, params: RewardParams, dt, stride: int):
+    """(Ka, Kb) soft-barrier penalties between every trajectory of ``states_a`` (Ka, H, 4)
+    and every one of ``states_b`` (Kb, H, 4):
+
+        stride dt sum_j sigmoid((m - D_j) / s_m),  j = stride - 1, 2 stride - 1, ...
+
+    (:func:`soft_barrier` of :func:`pairwise_distances`).
+    """
+    dist = pairwise_distances(states_a, cover_a, states_b, cover_b, stride)
+    return soft_barrier(dist, params, dt, stride)

@@ -128,27 +128,22 @@ def ring_speed_bins(grid: Grid, ring_m: float) -> tuple[np.ndarray, int]:
     return ring[:, :, None, None] * n_speed + speed[None, None], n_ring * n_speed
 
 
-def target_floor(
-    values: list[np.ndarray], grid: Grid, points: np.ndarray, ring_m: float
-) -> np.ndarray:
+def target_floor(values: np.ndarray, grid: Grid, points: np.ndarray, ring_m: float) -> np.ndarray:
     """(n_bins,) float64 m: the least level each bin of :func:`ring_speed_bins` must take
     so that the target points ``points`` (M, 5) (states inside the collision set) are in
-    {V <= level} for each of ``values`` (arrays on ``grid``; pass the narrowest entries:
-    a wider box's V is lower), read from their nodewise maximum. A point's level is interpolated from the bins of its
-    stencil's (px, py, vR, vH) nodes, so every one of them takes the point's V: then any
-    convex combination of them does too. 0 where no point asks for more."""
+    {V <= level} for every entry whose V on ``grid`` is at most ``values`` at every node
+    (pass the nodewise maximum of the narrowest entries: a wider box's V is lower; the
+    interpolation's weights are non-negative, so it bounds theirs). A point's level is
+    interpolated from the bins of its stencil's (px, py, vR, vH) nodes, so every one of
+    them takes the point's V: then any convex combination of them does too. 0 where no
+    point asks for more."""
     from bayesbrt_cli.reach.query import interpolate
 
     node_bins, n_bins = ring_speed_bins(grid, ring_m)
     floor = np.zeros(n_bins)
     if points.shape[0] == 0:
         return floor
-    # the nodewise maximum, interpolated once: at least the largest interpolated V (the
-    # weights are non-negative), so the floor errs on the safe side
-    top = np.asarray(values[0], dtype=np.float32)
-    for v in values[1:]:
-        top = np.maximum(top, np.asarray(v, dtype=np.float32))
-    need = interpolate(top, grid, points)
+    need = interpolate(values, grid, points)
     ok = np.isfinite(need) & (need > 0)
     idx, _, _ = multilinear_stencil(grid, points[ok])
     for c in itertools.product((0, 1), repeat=4):

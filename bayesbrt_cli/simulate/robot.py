@@ -30,7 +30,7 @@ import numpy as np
 
 from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover
 from bayesbrt_cli.human.game import Frame, Model, robot_candidates
-from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_distances, soft_barrier
 from bayesbrt_cli.simulate.humans import human_candidate_rewards
 
 __all__ = ["plan", "safety_filter"]
@@ -55,9 +55,10 @@ def plan(frame: Frame, model: Model, beta, n_steps: int, n_circles: int, stride:
         frame.robot_state[:2], xr, ur[..., 0], wr, frame.robot_control[0], frame.robot_path, rp, dt
     )
     _, xh, own_h = human_candidate_rewards(frame, model, n_steps)
-    pen_h = pairwise_safety(xh, h_cover, xr, r_cover, hp, dt, stride)  # (K, Kr)
+    dist = pairwise_distances(xh, h_cover, xr, r_cover, stride)  # once, for both barriers
+    pen_h = soft_barrier(dist, hp, dt, stride)  # (K, Kr): the human's, for its response
     follower = jax.nn.softmax(beta * (own_h[:, None] - hp.weights[SAFETY] * pen_h), axis=0)
-    pen_r = pairwise_safety(xh, h_cover, xr, r_cover, rp, dt, stride)  # the robot's barrier
+    pen_r = soft_barrier(dist, rp, dt, stride)  # the robot's own (its margin)
     expected = own_r - rp.weights[SAFETY] * jnp.sum(follower * pen_r, axis=0)
     best = jnp.argmax(expected)
     return best, ur[best], expected

@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli.config import Config, load_config, read_toml
 from bayesbrt_cli.errors import ConfigError, UsageError
 from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.processes import check_workers, run_in_workers
 
 __all__ = [
     "PAPER_TABLE_I_II",
@@ -247,25 +248,14 @@ def run_row(
             done += _interactions(scene, human, monitor, bank, cfg, [k])
             bar.update()
     else:
-        from joblib import Parallel, delayed, parallel_config
-
-        from bayesbrt_cli.processes import exit_with_owner, in_worker, owned_workers
-
         chunks = [list(range(n))[i::workers] for i in range(workers)]
         calls = [
-            delayed(in_worker)(_interactions, scene, human, monitor, bank.folder, cfg, ks)
-            for ks in chunks
-            if ks
+            (_interactions, (scene, human, monitor, bank.folder, cfg, ks)) for ks in chunks if ks
         ]
-        with (
-            owned_workers(),
-            parallel_config(backend="loky", inner_max_num_threads=1, initializer=exit_with_owner),
-        ):
-            parts = Parallel(n_jobs=len(calls), return_as="generator_unordered")(calls)
-            done = []
-            for part in parts:
-                done += part
-                bar.update(len(part))
+        done = []
+        for part in run_in_workers(calls, len(calls)):
+            done += part
+            bar.update(len(part))
         done.sort(key=lambda rs: rs[0]["interaction"])
     bar.close()
     for row, cols in done:
@@ -597,12 +587,6 @@ def _level(bank, cfg: Config):
 # ----------------------------------------------------------------------------- entries
 
 
-def _check_workers(workers) -> int:
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise UsageError(f"--workers must be a whole number >= 1, got {workers!r}")
-    return workers
-
-
 def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
     from bayesbrt_cli.simulate.humans import HUMANS
     from bayesbrt_cli.simulate.loop import SIM_MONITORS
@@ -656,7 +640,7 @@ def simulate(
     (default full and bayes); writes the rows, ``summary.parquet``/``.md`` and figures.
     Returns the summary rows (:func:`summarize`)."""
     monitors = _check_names(scene, human, monitors)
-    _check_workers(workers)
+    check_workers(workers)
     n = cfg.simulation.interactions if n is None else n
     if not isinstance(n, int) or n < 1:
         raise UsageError(f"--n must be an integer >= 1, got {n!r}")
@@ -709,7 +693,7 @@ def run_study(
     workers: int = 1,
 ) -> dict:
     """Every row of a recipe, then Tables I-III (Parquet and Markdown) and the figures."""
-    _check_workers(workers)
+    check_workers(workers)
     recipe = load_recipe(recipe_path)
     cfg = load_config(recipe["config"])
     out = Path(out) if out is not None else recipe["out"]
