@@ -459,7 +459,8 @@ def _stored_count(r: ReachConfig) -> tuple[int, int]:
 def build_estimate(cfg: Config, workers: int = 1, available: int | None = None) -> dict:
     """What a build of ``cfg`` needs, from the config alone (nothing is allocated):
 
-    * memory, bytes, per phase; N nodes (grid.size), N_ref = N x reference_psi_factor,
+    * memory, bytes, per phase; N nodes (grid.size), N_ref the reference's nodes (N x
+      reference_psi_factor x about reference_pxy_factor^2),
       f = 2 for float64 (else 1), B the batch:
       solve = workers x B x N x (BYTES_PER_POINT + 4) x f + 6 N (the solver's working
       arrays per member, 300 B per node measured, its float result on the host, then
@@ -476,12 +477,13 @@ def build_estimate(cfg: Config, workers: int = 1, available: int | None = None) 
     within ``reach.memory_budget_mb`` and ``available`` bytes (at least one member).
     """
     from bayesbrt_cli.reach.brt import relative_time_step
-    from bayesbrt_cli.reach.grid import Grid
+    from bayesbrt_cli.reach.levels import reference_grid
 
     r = cfg.reach
     grid, dyn, _, _, dtype = reach_problem(cfg)
     wide = 2 if dtype == np.float64 else 1
-    n, n_ref = grid.size, grid.size * r.reference_psi_factor
+    ref = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor)
+    n, n_ref = grid.size, ref.size
     n_boxes, n_stored = _stored_count(r)
     per_member = n * (BYTES_PER_POINT + 4) * wide
     fit = min(MAX_BATCH, n_stored, int(r.memory_budget_mb * 2**20 // per_member))
@@ -509,9 +511,6 @@ def build_estimate(cfg: Config, workers: int = 1, available: int | None = None) 
     if available is not None and phases[phase] > available * MEMORY_HEADROOM:
         return estimate  # the steps are not counted for a build refused for its memory
     dt, steps = relative_time_step(grid, dyn, r.full_box, r.horizon_s, r.cfl)
-    shape = list(grid.shape)
-    shape[2] *= r.reference_psi_factor
-    ref = Grid(grid.lo, grid.hi, tuple(shape), grid.periodic)
     ref_dt, ref_steps = relative_time_step(ref, dyn, r.full_box, r.horizon_s, r.cfl)
     estimate.update(
         dt_s=dt,
@@ -545,7 +544,8 @@ def _refuse_impossible(cfg: Config, out: Path, workers: int) -> dict:
             f"{BYTES_PER_POINT} B per node and member while solving, batches of "
             f"{est['batch_size']}, reach.memory_budget_mb = {r.memory_budget_mb:g}); this "
             f"machine has {_gib(available)} available ({source}): coarsen the grid "
-            "(reach.n_px, n_py, n_psi, n_v) or lower reach.reference_psi_factor"
+            "(reach.n_px, n_py, n_psi, n_v) or lower reach.reference_psi_factor / "
+            "reference_pxy_factor"
         )
     if est["n_steps"] > r.max_time_steps or est["reference_n_steps"] > r.max_time_steps:
         which, steps, dt = (
@@ -755,8 +755,7 @@ def _calibrate(
 
     from bayesbrt_cli.reach.brt import solve_relative_brts
     from bayesbrt_cli.reach.calibrate import accuracy_at_reference_nodes, values_at_reference_nodes
-    from bayesbrt_cli.reach.grid import Grid
-    from bayesbrt_cli.reach.levels import fit_level_field
+    from bayesbrt_cli.reach.levels import fit_level_field, reference_grid
     from bayesbrt_cli.reach.solver import SolverSettings
 
     r = cfg.reach
@@ -780,9 +779,7 @@ def _calibrate(
             "revision": CALIBRATION_REVISION,
         }
     grid, dyn, feet, _, dtype = reach_problem(cfg)
-    shape = list(grid.shape)
-    shape[2] *= r.reference_psi_factor
-    ref_grid = Grid(grid.lo, grid.hi, tuple(shape), grid.periodic)
+    ref_grid = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor)
     ref_dir = out / "reference"
     ref_dir.mkdir(exist_ok=True)
     results, coarse_all, inside_all = [], [], []

@@ -174,6 +174,10 @@ class ReachConfig:
     memory_budget_mb: float = 6000.0  # per batch of bank entries solved together
     calibration_entries: int = 3  # entries compared with a finer reference (0: none)
     reference_psi_factor: int = 2  # the reference refines psi this many times
+    # and px, py this many times (1: the bank's px, py nodes); 2 resolves the footprints'
+    # corners that a coarse (px, py) spacing interpolates away (issue 16), at ~8x the
+    # reference's time
+    reference_pxy_factor: int = 1
     calibration_coverage: float = 0.995  # {V <= delta} must hold this share of the reference BRT
     # storage of the entries: "float16" (exact sign, 2^-11 relative error) or "uint8"
     # (1/16 m steps rounded down, so stored <= solved: half the size, error on the safe side)
@@ -223,6 +227,13 @@ class ReachConfig:
         _require(
             isinstance(self.reference_psi_factor, int) and self.reference_psi_factor >= 2,
             f"reach.reference_psi_factor must be an integer >= 2, got {self.reference_psi_factor!r}",
+        )
+        _require(
+            isinstance(self.reference_pxy_factor, int)
+            and not isinstance(self.reference_pxy_factor, bool)
+            and 1 <= self.reference_pxy_factor <= 4,
+            f"reach.reference_pxy_factor must be an integer in [1, 4], "
+            f"got {self.reference_pxy_factor!r}",
         )
         _require(
             0.5 <= self.calibration_coverage < 1.0,
@@ -592,6 +603,10 @@ class SimulationConfig:
     unmodeled_yaw_rate_offset_radps: float = 0.05  # its yaw rate: the path's +- U(0.5, 1) x this
     safety_band_m: float = 0.5  # boundary layer of the BRT where the safety controller acts
     calibrated_level: bool = True  # BRT = {V <= the bank's calibrated level}; False: {V <= 0}
+    # the planner's control also stands only if one step of it, against each corner of the
+    # monitor's human box, stays out of the boundary layer: the discrete-time switch, which
+    # a 0.1 s held control otherwise crosses at the worst closing speeds (issue 16)
+    filter_lookahead: bool = True
     roundabout_radius_m: float = 20.0
     roundabout_speed_limit_mps: float = 8.0
     highway_lane_width_m: float = 3.5
@@ -610,6 +625,11 @@ class SimulationConfig:
             isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
             f"simulation.seed must be an integer >= 0, got {self.seed!r}",
         )
+        for name in ("calibrated_level", "filter_lookahead"):
+            _require(
+                isinstance(getattr(self, name), bool),
+                f"simulation.{name} must be true or false, got {getattr(self, name)!r}",
+            )
         for name in (
             "duration_s",
             "planner_beta",
@@ -711,6 +731,7 @@ _HASHED_ONLY_WHEN_SET = {
         "level_field_ring_m",
         "level_field_bin_coverage",
         "level_target_floor_m",
+        "reference_pxy_factor",
         "max_time_steps",
     )
 }

@@ -43,6 +43,9 @@ def test_the_hash_changes_with_any_value_and_only_with_the_sections_asked_for() 
         ({"reach": {"level_target_floor_m": -0.5}}, "-0.5"),
         ({"reach": {"level_target_floor_m": 0.5, "level_field_ring_m": 0.0}}, "level field"),
         ({"simulation": {"planner_safety_margin_m": "0"}}, "'0'"),
+        ({"reach": {"reference_pxy_factor": 5}}, "5"),
+        ({"reach": {"reference_pxy_factor": True}}, "True"),
+        ({"simulation": {"filter_lookahead": "yes"}}, "'yes'"),
     ],
 )
 def test_bad_values_are_config_errors_that_quote_them(data: dict, quoted: str) -> None:
@@ -83,3 +86,15 @@ def test_the_paper_preset_has_the_shape_the_method_asks_for() -> None:
     assert len(boxes) >= 200
     assert tuple(boxes[0]) == (-4.0, 3.0, -0.6, 0.6)
     assert r.storage == "uint8" and r.mirror_entries
+
+
+def test_a_reference_refined_in_px_py_is_part_of_a_banks_identity_only_when_set() -> None:
+    from bayesbrt_cli.bank import bank_config_hash
+
+    base = config_from_dict({})
+    assert bank_config_hash(config_from_dict({"reach": {"reference_pxy_factor": 1}})) == (
+        bank_config_hash(base)
+    )  # a bank built before the setting existed keeps its identity
+    assert bank_config_hash(config_from_dict({"reach": {"reference_pxy_factor": 2}})) != (
+        bank_config_hash(base)
+    )

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.levels import Level, fit_level_field, ring_speed_bins
+from bayesbrt_cli.reach.levels import Level, fit_level_field, reference_grid, ring_speed_bins
 
 GRID = Grid((-10.0, -10.0, -np.pi, 0.0, 0.0), (10.0, 10.0, np.pi, 8.0, 8.0), (11, 11, 6, 3, 3),
             (False, False, True, False, False))  # fmt: skip
@@ -66,11 +66,38 @@ def test_the_field_is_tighter_than_one_scalar_when_the_errors_grow_with_distance
     assert near.max() < field.max()  # the near field gets a smaller level than the far
 
 
-def test_the_fit_refuses_a_reference_that_refines_more_than_psi() -> None:
+def test_the_fit_refuses_a_reference_it_cannot_read() -> None:
     coarse, inside = _samples(0, 1)
-    finer = Grid(GRID.lo, GRID.hi, (21, 11, 12, 3, 3), GRID.periodic)
-    with pytest.raises(ValueError, match="refine only psi"):
-        fit_level_field(coarse, inside, finer, GRID, 2.5, 0.995)
+    for shape in ((21, 11, 12, 3, 3), (16, 16, 12, 3, 3), (11, 11, 12, 5, 3)):
+        with pytest.raises(ValueError, match="does not refine"):
+            fit_level_field(coarse, inside, Grid(GRID.lo, GRID.hi, shape, GRID.periodic),
+                            GRID, 2.5, 0.995)  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_reference_refined_in_px_py_is_covered_where_the_field_is_read(seed: int) -> None:
+    """Reference nodes between the bank's (px, py) nodes read the field bilinearly from
+    up to four bins: the reported coverage and over-approximation are those of the field
+    as read there, and the coverage is met."""
+    finer = reference_grid(GRID, 2, 2)
+    assert finer.shape == (21, 21, 12, 3, 3)
+    rng = np.random.default_rng(seed)
+    x = _nodes(finer)
+    r = np.hypot(x[:, 0], x[:, 1])
+    coarse, inside = [], []
+    for k in range(2):
+        ref = r - (3.0 + 0.5 * x[:, 4] + k)
+        coarse.append((ref + (0.05 + 0.2 * r) * rng.uniform(0, 1, r.size)).astype(np.float32))
+        inside.append(ref <= 0)
+    field, report = fit_level_field(coarse, inside, finer, GRID, 2.5, 0.995)
+    level = Level(nodes_m=field).at(GRID, x)
+    for c, i, rep in zip(coarse, inside, report, strict=True):
+        got = float((c[i] <= level[i] + 1e-6).mean())
+        assert got == pytest.approx(rep["coverage"]) and got >= 0.995
+        assert rep["over_approximation"] == pytest.approx((c <= level + 1e-6).sum() / i.sum() - 1)
+    psi_only = reference_grid(GRID, 2)  # every bank node stays a reference node
+    assert psi_only.shape == REF.shape and psi_only.lo == GRID.lo and psi_only.hi == GRID.hi
+    assert np.allclose(finer.axis(0)[::2], GRID.axis(0))
 
 
 def test_a_level_field_is_read_like_v_and_a_constant_is_constant() -> None:

@@ -21,13 +21,17 @@ from bayesbrt_cli.simulate.loop import footprints_overlap, relative_state
 from bayesbrt_cli.simulate.robot import safety_filter
 
 REPO = Path(__file__).resolve().parents[1]
+SIZES = (4.6, 1.8, 4.6, 1.8)  # the footprints: length_r, width_r, length_h, width_h (m)
 
 
 def _tiny_config(**simulation):
     """The tiny grid with the study's human model (configs/simulation.toml) and a short
     interaction."""
     data = tomllib.loads((REPO / "configs" / "simulation.toml").read_text())
-    data["reach"] = tomllib.loads((REPO / "configs" / "tiny.toml").read_text())["reach"]
+    data["reach"] = {
+        **tomllib.loads((REPO / "configs" / "tiny.toml").read_text())["reach"],
+        "level_target_floor_m": 0.5,  # the study's
+    }
     data["simulation"] = {**data.get("simulation", {}), "duration_s": 4.0, **simulation}
     return config_from_dict(data)
 
@@ -51,20 +55,20 @@ def test_a_collision_is_detected_exactly_when_the_footprints_overlap() -> None:
         for _ in range(400)
     ]
     x = np.stack([relative_state(robot, h) for h in humans])
-    reference = np.asarray(box_signed_distance(x[:, 0], x[:, 1], x[:, 2], 4.6, 1.8, 4.6, 1.8))
+    reference = np.asarray(box_signed_distance(x[:, 0], x[:, 1], x[:, 2], *SIZES))
     hits = 0
     for human, ref in zip(humans, reference, strict=True):
         if abs(ref) < 1e-6:
             continue
-        overlap = footprints_overlap(robot, human, 4.6, 1.8, 4.6, 1.8)
+        overlap = footprints_overlap(robot, human, *SIZES)
         assert overlap == (ref < 0), (human, ref)
         hits += overlap
     assert 20 < hits < 380
     # cars side by side 2.1 m apart (real passes) are not a collision; 1.7 m apart are
     beside = robot + np.array([-2.1 * math.sin(0.7), 2.1 * math.cos(0.7), 0.0, 0.0])
-    assert not footprints_overlap(robot, beside, 4.6, 1.8, 4.6, 1.8)
+    assert not footprints_overlap(robot, beside, *SIZES)
     close = robot + np.array([-1.7 * math.sin(0.7), 1.7 * math.cos(0.7), 0.0, 0.0])
-    assert footprints_overlap(robot, close, 4.6, 1.8, 4.6, 1.8)
+    assert footprints_overlap(robot, close, *SIZES)
 
 
 # --------------------------------------------------------------------------- safety filter
@@ -73,17 +77,17 @@ def test_a_collision_is_detected_exactly_when_the_footprints_overlap() -> None:
 def test_the_safety_filter_keeps_a_worst_case_human_out_of_the_target_from_the_brt_boundary(
     tiny,
 ) -> None:
-    from bayesbrt_cli.reach.dynamics import state_derivative
-    from bayesbrt_cli.reach.grid import Grid
-    from bayesbrt_cli.reach.query import interpolate, value_gradient
+    from bayesbrt_cli.reach.levels import reference_grid
+    from bayesbrt_cli.reach.query import interpolate
+    from bayesbrt_cli.simulate.escape import escape_trials
 
     cfg, bank = tiny
-    grid, dyn = bank.grid, bank.dynamics
+    grid = bank.grid
     values = np.asarray(bank.values(0), np.float32)
-    a_lo, a_hi, w_lo, w_hi = bank.boxes[0]
     band = cfg.simulation.safety_band_m
     reference = np.load(bank.folder / "reference" / "0000_rev2.npy")
-    ref_grid = Grid(grid.lo, grid.hi, reference.shape, grid.periodic)
+    ref_grid = reference_grid(grid, cfg.reach.reference_psi_factor)
+    assert ref_grid.shape == reference.shape
     rng = np.random.default_rng(11)
     starts = []
     while len(starts) < 10:
@@ -102,22 +106,51 @@ def test_the_safety_filter_keeps_a_worst_case_human_out_of_the_target_from_the_b
         # lie outside {V <= level} (measured in build-bank); the filter is tested beyond it
         if on_layer and interpolate(reference, ref_grid, s[None])[0] > 0:
             starts.append(s)
-    overrides = 0
-    for x in starts:
-        for _ in range(20):  # the bank's horizon, 1 s, in 0.05 s steps
-            # the planner would drive straight at full throttle; the filter decides
-            level = float(bank.level.at(grid, x[None])[0])
-            (a_r, steer), active, _ = safety_filter(values, grid, dyn, x, level, band, (3.0, 0.0))
-            overrides += active
-            grad = value_gradient(values, grid, x)  # the worst-case human descends the value
-            a_h = a_lo if grad[4] > 0 else a_hi
-            w_h = w_lo if grad[2] > 0 else w_hi
-            beta = math.atan(dyn.lr_m / (dyn.lr_m + dyn.lf_m) * math.tan(steer))
-            x = x + 0.05 * np.asarray(state_derivative(tuple(x), a_r, beta, a_h, w_h, dyn))
-            x[2] = (x[2] + math.pi) % (2 * math.pi) - math.pi
-            x[3:] = np.clip(x[3:], 0.0, dyn.v_max_mps)
-            assert float(box_signed_distance(x[0], x[1], x[2], 4.6, 1.8, 4.6, 1.8)) > 0.0
-    assert overrides >= len(starts)  # the filter acted (at least at every start)
+    trials = escape_trials(
+        values, grid, bank.level, bank.dynamics, SIZES, bank.boxes[0], np.array(starts), band,
+        decision_s=0.05, duration_s=cfg.reach.horizon_s, lookahead=False, substep_s=0.05,
+    )  # fmt: skip
+    assert trials.n_collided == 0 and (trials.min_distance_m > 0).all()
+
+
+def test_from_just_outside_the_calibrated_set_near_the_corners_the_filter_never_collides(
+    tiny,
+) -> None:
+    """Issue 16's grid-artefact test: footprints at most 1 m apart near a corner, V just
+    above the calibrated level (the filter's inside test says "outside"), a planner
+    driving at the human, the filter deciding every 0.1 s (the study's) and holding its
+    control in between, the optimal disturbance of the full box, for the bank's horizon.
+    The starts are also outside the reference's BRT: the calibration lets 0.5 % of the
+    reference BRT lie outside {V <= level} (build-bank measures and reports it), and the
+    two draws of 60 that fall there are the only ones that collide. With the study's
+    settings (band 0.5 m, look-ahead) no start collides; the bare switch at the BRT's
+    boundary (band 0, no look-ahead) collides from some, so the check can fail."""
+    from bayesbrt_cli.reach.levels import reference_grid
+    from bayesbrt_cli.reach.query import interpolate
+    from bayesbrt_cli.simulate.escape import corner_starts, escape_trials
+
+    cfg, bank = tiny
+    assert cfg.reach.level_target_floor_m > 0 and cfg.simulation.filter_lookahead
+    box = np.asarray(cfg.reach.full_box, float)
+    full = bank.lookup(box)
+    values = np.asarray(bank.values(full), np.float32)
+    reference = np.load(bank.folder / "reference" / f"{full:04d}_rev2.npy")
+    ref_grid = reference_grid(bank.grid, cfg.reach.reference_psi_factor)
+    starts = corner_starts(
+        values, bank.grid, bank.level, SIZES, 60, np.random.default_rng(5), max_distance_m=1.0
+    )
+    assert len(starts) == 60
+    starts = starts[interpolate(reference, ref_grid, starts) > 0]
+    assert len(starts) >= 50
+
+    def collisions(band: float, lookahead: bool) -> int:
+        return escape_trials(
+            values, bank.grid, bank.level, bank.dynamics, SIZES, box, starts, band,
+            decision_s=0.1, duration_s=cfg.reach.horizon_s, lookahead=lookahead,
+        ).n_collided  # fmt: skip
+
+    assert collisions(cfg.simulation.safety_band_m, True) == 0
+    assert collisions(0.0, False) > 0
 
 
 def test_the_filter_engages_for_a_planner_that_drives_straight_at_the_human(tiny) -> None:
@@ -146,7 +179,7 @@ def test_the_filter_engages_for_a_planner_that_drives_straight_at_the_human(tiny
             beta = math.atan(dyn.lr_m / (dyn.lr_m + dyn.lf_m) * math.tan(control[1]))
             x = x + 0.05 * np.asarray(state_derivative(tuple(x), control[0], beta, 0.0, 0.0, dyn))
             x[3:] = np.clip(x[3:], 0.0, dyn.v_max_mps)
-            if float(box_signed_distance(x[0], x[1], x[2], 4.6, 1.8, 4.6, 1.8)) <= 0.0:
+            if float(box_signed_distance(x[0], x[1], x[2], *SIZES)) <= 0.0:
                 return overrides, True
         return overrides, False
 

@@ -30,7 +30,14 @@ import numpy as np
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.query import multilinear_stencil
 
-__all__ = ["Level", "field_shape", "fit_level_field", "ring_speed_bins", "target_floor"]
+__all__ = [
+    "Level",
+    "field_shape",
+    "fit_level_field",
+    "reference_grid",
+    "ring_speed_bins",
+    "target_floor",
+]
 
 LEVEL_QUANTUM_M = 1.0 / 16.0
 
@@ -152,6 +159,88 @@ def target_floor(values: np.ndarray, grid: Grid, points: np.ndarray, ring_m: flo
     return floor
 
 
+def reference_grid(grid: Grid, psi_factor: int, pxy_factor: int = 1) -> Grid:
+    """The calibration reference's grid: ``grid`` with psi refined ``psi_factor`` times
+    and px, py ``pxy_factor`` times (every bank node is a reference node; the speed axes
+    and the extent are the bank's)."""
+    shape = list(grid.shape)
+    shape[0] = (shape[0] - 1) * pxy_factor + 1
+    shape[1] = (shape[1] - 1) * pxy_factor + 1
+    shape[2] *= psi_factor
+    return Grid(grid.lo, grid.hi, tuple(shape), grid.periodic)
+
+
+def _pxy_factor(reference: Grid, grid: Grid) -> int:
+    """The integer factor by which ``reference`` refines px and py of ``grid``; ValueError
+    if it is not a refinement :func:`fit_level_field` can read."""
+    same = (
+        reference.shape[3:] == grid.shape[3:]
+        and np.allclose(reference.lo[:2], grid.lo[:2])
+        and np.allclose(reference.hi[:2], grid.hi[:2])
+        and np.allclose(reference.lo[3:], grid.lo[3:])
+        and np.allclose(reference.hi[3:], grid.hi[3:])
+    )
+    factors = {(reference.shape[i] - 1) / (grid.shape[i] - 1) for i in (0, 1)}
+    factor = factors.pop() if len(factors) == 1 else 0.0
+    if not same or factor < 1 or factor != int(factor):
+        raise ValueError(
+            f"reference grid {reference.shape} does not refine {grid.shape} by one integer "
+            "factor in (px, py) on the same extent and speed axes"
+        )
+    return int(factor)
+
+
+def _reference_bins(reference: Grid, grid: Grid, node_bins: np.ndarray):
+    """Pairs of a reference node and the bin of each bank (px, py) node its level is
+    interpolated from (weight > 0): (nodes (P,), bins (P,), the per-axis weights
+    [(n_ref_px, n_px), (n_ref_py, n_py)]); (None, None, None) when the reference has the
+    bank's (px, py) nodes (one bin per node)."""
+    f = _pxy_factor(reference, grid)
+    if f == 1:
+        return None, None, None
+    weights = []
+    for i in (0, 1):
+        j = np.arange(reference.shape[i])
+        k0 = np.minimum(j // f, grid.shape[i] - 2)
+        frac = (j - k0 * f) / f
+        w = np.zeros((reference.shape[i], grid.shape[i]))
+        w[j, k0] = 1.0 - frac
+        w[j, k0 + 1] += frac
+        weights.append(w)
+    ref_x, ref_y, bank_x, bank_y = np.nonzero(np.einsum("ik,jl->ijkl", *weights) > 0)
+    n_vr, n_vh = reference.shape[3:]
+    rest = np.arange(int(np.prod(reference.shape[2:])))  # psi, vR, vH in C order
+    vr, vh = (rest // n_vh) % n_vr, rest % n_vh
+    plane_node = ref_x * reference.shape[1] + ref_y
+    nodes = (plane_node[:, None] * rest.size + rest[None, :]).ravel()
+    bins = node_bins[bank_x[:, None], bank_y[:, None], vr[None, :], vh[None, :]].ravel()
+    return nodes, bins, weights
+
+
+def _refined_report(field, weights, reference, coarse, inside, tables, rows, idx) -> list[dict]:
+    """Per sample: coverage and over-approximation at the field as read at the reference's
+    nodes (bilinear in px, py; psi does not enter), and the smallest coverage over bins of
+    the nodes counted in them."""
+    level_plane = np.einsum("ik,jl,klab->ijab", *weights, field.astype(np.float64))
+    level = np.broadcast_to(level_plane[:, :, None], reference.shape).ravel()
+    out = []
+    for c, i, t in zip(coarse, inside, tables, strict=True):
+        n = max(int(i.sum()), 1)
+        below = c <= level + 1e-9
+        hit, n_in = t[0][rows, idx], t[2]
+        counted = n_in > 0
+        out.append(
+            {
+                "coverage": float(below[i].sum() / n),
+                "worst_bin_coverage": float((hit[counted] / n_in[counted]).min())
+                if counted.any()
+                else 1.0,
+                "over_approximation": float(below.sum() / n - 1),
+            }
+        )
+    return out
+
+
 def _level_tables(coarse, inside, bins, n_bins, levels_m):
     """Per bin and candidate level j: nodes of the reference BRT with coarse <= levels_m[j]
     (covered) and nodes outside it with coarse <= levels_m[j] (false), both (n_bins, L)."""
@@ -179,7 +268,12 @@ def fit_level_field(
 
     ``coarse_at_reference[e]`` (N,) is sample e's bank V at the reference's nodes (m) and
     ``reference_inside[e]`` (N,) bool its reference BRT, both in the reference grid's C
-    order. The reference grid must share the bank's px, py, vR, vH axes (it refines psi).
+    order. The reference grid shares the bank's vR, vH axes and extent, refines psi, and
+    may refine px, py by an integer factor (:func:`reference_grid`). A reference node
+    between the bank's (px, py) nodes reads the field interpolated from up to four bins:
+    it counts in each of them, so a level that covers it in every one covers it in their
+    convex combination; the coverage and over-approximation reported are then measured at
+    the interpolated field itself.
     Every bin also holds at least ``bin_coverage`` of each sample's reference BRT nodes in
     it: the overall share alone would let the allocation leave a whole region with few
     nodes uncovered. Returns the field and, per sample, its coverage, its smallest
@@ -187,11 +281,15 @@ def fit_level_field(
     reference BRT's, minus 1) at the field. ``floor_m`` (n_bins,), if given, is a least
     level per bin (:func:`target_floor`), rounded up to the quantum.
     """
-    ref_shape = reference_grid.shape
-    if field_shape(reference_grid) != field_shape(grid):
-        raise ValueError(f"reference grid {ref_shape} does not refine only psi of {grid.shape}")
     node_bins, n_bins = ring_speed_bins(grid, ring_m)
-    bins = np.broadcast_to(node_bins[:, :, None], ref_shape).ravel()
+    nodes, bins, plane_weights = _reference_bins(reference_grid, grid, node_bins)
+    if nodes is None:  # one bin per reference node
+        bins = np.broadcast_to(node_bins[:, :, None], reference_grid.shape).ravel()
+    else:  # a node between the bank's (px, py) nodes counts in each of its bins
+        coarse_full = [np.asarray(c) for c in coarse_at_reference]
+        coarse_at_reference = [c[nodes] for c in coarse_full]
+        full_inside = [np.asarray(i) for i in reference_inside]
+        reference_inside = [i[nodes] for i in full_inside]
     top = max(
         (float(c[i].max()) for c, i in zip(coarse_at_reference, reference_inside, strict=True)
          if i.any()),
@@ -221,11 +319,26 @@ def fit_level_field(
         return np.argmin(false + lam * missed, axis=1)
 
     def covers(idx: np.ndarray) -> bool:
+        if nodes is not None:  # the field as read at the reference's nodes
+            field = levels_m[idx][node_bins]
+            return all(
+                rep["coverage"] >= coverage
+                for rep in _refined_report(
+                    field,
+                    plane_weights,
+                    reference_grid,
+                    coarse_full,
+                    full_inside,
+                    tables,
+                    rows,
+                    idx,
+                )
+            )
         return all(
             t[0][rows, idx].sum() >= coverage * n for t, n in zip(tables, n_ref, strict=True)
         )
 
-    lo, hi = 1e-6, 1e9  # at hi every bin covers all its reference nodes
+    lo, hi = 1e-6, 1e9  # at hi every bin covers all its reference nodes (so does the field)
     for _ in range(80):
         mid = np.sqrt(lo * hi)
         if covers(pick(mid)):
@@ -234,6 +347,10 @@ def fit_level_field(
             lo = mid
     idx = pick(hi)
     field = levels_m[idx][node_bins].astype(np.float32)
+    if nodes is not None:  # read the field where the reference's nodes are: exact figures
+        return field, _refined_report(
+            field, plane_weights, reference_grid, coarse_full, full_inside, tables, rows, idx
+        )
     report = [
         {
             "coverage": float(t[0][rows, idx].sum() / n),

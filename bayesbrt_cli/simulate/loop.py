@@ -10,7 +10,9 @@ Every 0.1 s step ``i`` (the human model's step; state x_i of both cars):
    marginal, pruning and box (as in :mod:`bayesbrt_cli.monitors`, online);
 2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state;
    the safety filter replaces the planner's control by the optimal safe control while
-   V <= level + band (the bank's calibrated level at the state, or 0);
+   V <= level + band (the bank's calibrated level at the state, or 0), or (look-ahead,
+   ``simulation.filter_lookahead``) while one step of the planned control against a
+   corner of the monitor's box would lead there;
 3. the modeled / noisy human's Boltzmann draw (:func:`~bayesbrt_cli.simulate.humans.
    human_choice`), against the robot's plan or, where the filter acts, its safe control;
 4. both cars move one step (forward Euler, the rollouts' equations: bicycle for the robot,
@@ -67,6 +69,7 @@ __all__ = [
     "bicycle_step",
     "executed_reward",
     "footprints_overlap",
+    "one_step_ahead",
     "relative_state",
     "run_interaction",
     "scene_model",
@@ -158,6 +161,21 @@ def bicycle_step(state, control, dt: float, v_max: float, lr: float, lf: float) 
             min(max(v + dt * control[0], 0.0), v_max),
         ]
     )
+
+
+def one_step_ahead(robot, human, robot_control, human_box, dt: float, v_max: float,
+                   lr: float, lf: float) -> np.ndarray:  # fmt: skip
+    """(4, 5) the relative states one step later (the loop's own Euler steps) with the
+    robot applying ``robot_control`` and the human each corner (a, w) of ``human_box``
+    (a_lo, a_hi, w_lo, w_hi): the safety filter's look-ahead. Speeds are clipped to the
+    bank's range as the loop's relative states are."""
+    robot_next = bicycle_step(robot, robot_control, dt, v_max, lr, lf)
+    out = np.empty((4, 5))
+    corners = [(a, w) for a in human_box[:2] for w in human_box[2:]]
+    for k, corner in enumerate(corners):
+        out[k] = relative_state(robot_next, unicycle_step(human, corner, dt, v_max))
+    out[:, 3:] = np.clip(out[:, 3:], 0.0, v_max)
+    return out
 
 
 def footprints_overlap(robot, human, length_r, width_r, length_h, width_h) -> bool:
@@ -383,9 +401,14 @@ def run_interaction(
         rel[i] = relative_state(xr, xh)
         rel[i, 3:] = np.clip(rel[i, 3:], 0.0, v_max)
         level_here = float(level.at(grid, rel[i][None])[0])
+        ahead = ahead_levels = None
+        if sim.filter_lookahead:
+            ahead = one_step_ahead(xr, xh, robot_plan[0], box, dt, v_max, lr, lf)
+            ahead_levels = level.at(grid, ahead)
         u_r, active, values[i] = safety_filter(
-            bank.values(entry), grid, dyn, rel[i], level_here, sim.safety_band_m, robot_plan[0]
-        )
+            bank.values(entry), grid, dyn, rel[i], level_here, sim.safety_band_m, robot_plan[0],
+            ahead, ahead_levels,
+        )  # fmt: skip
         if constant is None and i % sim.human_replan_steps == 0:
             # the human responds to what the robot will do: its plan, or the safe control
             seen = np.tile(u_r, (horizon, 1)) if active else robot_plan

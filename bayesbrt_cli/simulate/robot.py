@@ -19,7 +19,10 @@ control is replaced by the bank's optimal safe control (:func:`bayesbrt_cli.reac
 safe_control`) whenever V(x) <= level + band: on the BRT's boundary layer and inside it.
 The band (``simulation.safety_band_m``, default 0.5 m of value) makes the discrete-time
 switch act one step early: at 0.1 s steps the state moves by up to a few decimetres of
-value between two checks.
+value between two checks. With ``simulation.filter_lookahead`` (the default) the planned
+control also stands only if one step of it, against each corner of the monitor's human
+box, leads outside the boundary layer: at the worst closing speeds one held step of the
+planner's control crosses the band (scripts/filter_corner_check.py measures it).
 """
 
 from __future__ import annotations
@@ -64,22 +67,40 @@ def plan(frame: Frame, model: Model, beta, n_steps: int, n_circles: int, stride:
     return best, ur[best], expected
 
 
-def safety_filter(values, grid, dyn, state, level: float, band: float, planned):
+def safety_filter(
+    values,
+    grid,
+    dyn,
+    state,
+    level: float,
+    band: float,
+    planned,
+    predicted=None,
+    predicted_levels=None,
+):
     """The least-restrictive switch at one relative state.
 
     Args:
       values: the monitor's BRT value array (the bank entry of its human box).
       grid, dyn: the bank's grid and relative dynamics.
       state: (5,) px, py, psi_rel, vR, vH.
-      level: the BRT is {V <= level}.
+      level: the BRT is {V <= level} (at the state).
       band: width of the boundary layer (m of value) where the filter already acts.
       planned: (2,) the planner's acceleration (m/s^2) and steering (rad).
+      predicted: optional (K, 5) relative states one decision later under ``planned``
+        (the one-step look-ahead: one per corner of the human's box), with
+        ``predicted_levels`` (K,) the level at each; the planned control stands only if
+        every one of them is outside the boundary layer as well.
     Returns:
       ((2,) the applied control, whether the safety controller is active, V at the state).
     """
     from bayesbrt_cli.reach.query import interpolate, safe_control
 
     value = float(interpolate(values, grid, np.asarray(state, dtype=np.float64)[None])[0])
-    if value <= level + band:
+    act = value <= level + band
+    if not act and predicted is not None and len(predicted):
+        ahead = interpolate(values, grid, np.asarray(predicted, dtype=np.float64))
+        act = bool(np.any(ahead <= np.asarray(predicted_levels, dtype=np.float64) + band))
+    if act:
         return np.array(safe_control(values, grid, state, dyn)), True, value
     return np.asarray(planned, dtype=np.float64), False, value
