@@ -64,8 +64,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from bayesbrt_cli import __version__
-from bayesbrt_cli.config import Config, ReachConfig
-from bayesbrt_cli.errors import BayesbrtError, ConfigError, UsageError
+from bayesbrt_cli.config import Config, ReachConfig, VehicleConfig, config_differences
+from bayesbrt_cli.errors import BankError, ConfigError, UsageError
 from bayesbrt_cli.files import folder_lock, remove_leftovers, sha256_file, write_atomic
 from bayesbrt_cli.processes import check_workers, in_worker, owned_workers
 from bayesbrt_cli.reach.storage import (
@@ -121,10 +121,6 @@ INDEX_SCHEMA = pa.schema(
         ("mirror_of", pa.int64()),
     ]
 )
-
-
-class BankError(BayesbrtError):
-    """A bank that cannot be used: missing, from another config, or corrupted."""
 
 
 def reach_problem(cfg: Config):
@@ -598,6 +594,16 @@ def _stored(entries: Path, k: int, sources: np.ndarray) -> np.ndarray:
     return stored[mirror_psi_index(stored.shape[0])][..., ::-1]
 
 
+def _in_precision(dtype, fn, /, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with JAX's 64-bit types on for a float64 bank
+    (``reach.dtype``) and off otherwise, in this thread only: the process's own setting is
+    left as it was. Call it where the solve runs (a helper thread does not inherit it)."""
+    import jax
+
+    with jax.enable_x64(dtype == np.float64):
+        return fn(*args, **kwargs)
+
+
 def _solve_batch(
     cfg: Config,
     boxes: np.ndarray,
@@ -612,16 +618,14 @@ def _solve_batch(
     A batch shorter than ``size`` is padded with its last box (same shapes: no recompile).
     With ``interrupt`` (in the building process), the solve runs in chunks on a helper
     thread and Ctrl-C stops it after the current chunk."""
-    import jax
-
     from bayesbrt_cli.reach.brt import solve_relative_brts
 
     grid, dyn, feet, settings, dtype = reach_problem(cfg)
-    if dtype == np.float64:
-        jax.config.update("jax_enable_x64", True)
     t0 = time.perf_counter()
     padded = list(ids) + [ids[-1]] * max(0, (size or len(ids)) - len(ids))
     solve = functools.partial(
+        _in_precision,
+        dtype,
         solve_relative_brts,
         grid, dyn, boxes[padded], cfg.reach.full_box, cfg.reach.horizon_s, feet, settings,
         dtype=dtype,
@@ -790,6 +794,8 @@ def _calibrate(
         reference = _reference_ok(path, ref_grid.shape, identity, legacy)
         if reference is None:
             solve = functools.partial(
+                _in_precision,
+                dtype,
                 solve_relative_brts,
                 ref_grid, dyn, boxes[[k]], r.full_box, r.horizon_s, feet,
                 SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl), dtype=dtype,
@@ -931,18 +937,12 @@ def _refuse_other_config(out: Path, cfg: Config, entries_decide: bool = False) -
         if owner is not None and owner[1] == config_hash and owner[0] != old.get("bank_id"):
             return
     new = {"vehicle": dataclasses.asdict(cfg.vehicle), "reach": dataclasses.asdict(cfg.reach)}
-    defaults = {"vehicle": {}, "reach": dataclasses.asdict(ReachConfig())}
-    diffs = [
-        f"{section}.{key}: {old.get('config', {}).get(section, {}).get(key)!r} -> {value!r}"
-        for section, values in new.items()
-        for key, value in values.items()
-        if json.dumps(old.get("config", {}).get(section, {}).get(key)) != json.dumps(value)
-        # a field the old bank predates, at its default, is no difference
-        and not (
-            key not in old.get("config", {}).get(section, {})
-            and defaults[section].get(key, object()) == value
-        )
-    ]
+    defaults = {
+        "vehicle": dataclasses.asdict(VehicleConfig()),
+        "reach": dataclasses.asdict(ReachConfig()),
+    }
+    stored = old.get("config") or {}
+    diffs = config_differences({k: stored.get(k, {}) for k in new}, new, defaults)
     raise UsageError(
         f"{out}: holds a bank built under another config ({', '.join(diffs[:8]) or 'unknown fields'}); "
         "choose another --out or remove it"
@@ -1539,6 +1539,21 @@ class Bank:
             "entries_verified": len(stored),
             "level_field": self.level.is_field,
         }
+
+
+def bank_config(folder: str | Path) -> Config:
+    """The config a bank was built under, from its manifest (the vehicle and reach sections;
+    the others at their defaults). The bank's own BankError where it is broken; ConfigError
+    where its manifest stores no config (a bank written before manifests did)."""
+    from bayesbrt_cli.config import config_from_dict
+
+    folder = Path(folder)
+    manifest, _ = _read_manifest(folder / "manifest.json")
+    stored = manifest.get("config") if isinstance(manifest, dict) else None
+    if not isinstance(stored, dict):
+        load_bank(folder)  # raises the bank's own message where the bank is broken
+        raise ConfigError(f"{folder}: the bank's manifest stores no config; pass --config")
+    return config_from_dict(stored, source=f"{folder / 'manifest.json'}")
 
 
 def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:

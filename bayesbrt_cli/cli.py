@@ -248,21 +248,10 @@ def bank_info(
 
 def _replay_config(config: Path | None, bank: Path):
     """The method config: --config, or the bank's own vehicle and reach sections."""
-    from bayesbrt_cli.config import config_from_dict, load_config
+    from bayesbrt_cli.bank import bank_config
+    from bayesbrt_cli.config import load_config
 
-    if config is not None:
-        return load_config(config)
-    import json as _json
-
-    try:
-        stored = _json.loads((bank / "manifest.json").read_text())["config"]
-    except (OSError, ValueError, KeyError):
-        from bayesbrt_cli.bank import load_bank
-        from bayesbrt_cli.errors import ConfigError
-
-        load_bank(bank)  # raises the bank's own message where the bank is broken
-        raise ConfigError(f"{bank}: the bank's manifest stores no config; pass --config") from None
-    return config_from_dict(stored, source=f"{bank / 'manifest.json'}")
+    return load_config(config) if config is not None else bank_config(bank)
 
 
 def _names(values: list[str] | None) -> tuple[str, ...] | None:

@@ -745,6 +745,28 @@ def _hash(payload: dict[str, Any]) -> str:
 _SECTIONS = {f.name: f for f in dataclasses.fields(Config)}
 
 
+def config_differences(
+    stored: dict[str, Any], current: dict[str, Any], defaults: dict[str, Any] | None = None
+) -> list[str]:
+    """``section.key (X there, Y here)`` for every setting that differs between a config
+    stored with an output (``stored``, as JSON gave it back) and the current one (both
+    nested dicts, e.g. :meth:`Config.to_dict`), in sorted order: what every "made under
+    another config" refusal names. A key the stored config predates is no difference when
+    the current value is its default in ``defaults`` (same nesting)."""
+    out = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key), current.get(key)
+        default = (defaults or {}).get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            sub = default if isinstance(default, dict) else None
+            out += [f"{key}.{d}" for d in config_differences(a, b, sub)]
+        elif key not in stored and defaults is not None and key in defaults and default == b:
+            continue  # added after the output was written, at its default
+        elif json.dumps(a, sort_keys=True) != json.dumps(b, sort_keys=True, default=list):
+            out.append(f"{key} ({a!r} there, {b!r} here)")
+    return out
+
+
 def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
     """Build a validated :class:`Config`; unknown sections or keys are errors, not ignored."""
     kwargs: dict[str, Any] = {}

@@ -65,6 +65,15 @@ class NothingUsableError(BayesbrtError):
     exit_code = EXIT_NOTHING_USABLE
 
 
+class BankError(BayesbrtError):
+    """A bank that cannot be used: missing, from another config, or corrupted."""
+
+
+class ReplayError(BayesbrtError):
+    """A replay input (interactions, bank, earlier replay output) that cannot be used:
+    made under another config or schema."""
+
+
 class OutputError(BayesbrtError):
     """An output file could not be written (a full disk, no permission): names the file;
     the previous complete output is left as it was."""

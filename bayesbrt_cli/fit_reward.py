@@ -105,8 +105,8 @@ def _skip_reason(frames: dict, horizon_steps: int) -> str | None:
 def _windows(data, cfg: Config, n_steps: int, stride: int):
     """The Frame fields (numpy, leading axis the windows) of one interaction's windows, or
     None if it has none with only valid frames."""
+    from bayesbrt_cli.ingest_format import pair_trajectory
     from bayesbrt_cli.monitors import frames_of
-    from bayesbrt_cli.replay import pair_trajectory
 
     traj = pair_trajectory(data, cfg.ingest.frame_period_s)
     frames, window_ok = frames_of(traj, cfg, n_steps)
@@ -212,8 +212,12 @@ def fit_reward(
     """
     from tqdm.auto import tqdm
 
+    from bayesbrt_cli.ingest_format import (
+        ingest_generation,
+        load_interactions,
+        read_interaction_data,
+    )
     from bayesbrt_cli.monitors import cached_model, horizon_steps
-    from bayesbrt_cli.replay import ingest_generation, load_interactions, read_interaction_data
 
     t0 = time.perf_counter()
     if not (isinstance(holdout_fraction, float | int) and 0.0 < holdout_fraction < 1.0):

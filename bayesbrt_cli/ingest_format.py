@@ -10,20 +10,45 @@ An ingest folder holds (see docs/ingest.md, "Outputs")::
                              matched to: ROUTES_SCHEMA (empty without maps)
 
 Every table carries ``schema_version``, the config hash and the config in its metadata.
+
+The reader (:func:`ingest_generation`, :func:`load_interactions`,
+:func:`read_interaction_data`) lives here too, so that every stage that reads an ingest
+folder (replay, fit-reward) reads it one way and refuses one made under another ingest
+config with one message.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
 import pyarrow as pa
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+
+from bayesbrt_cli.config import Config, config_differences
+from bayesbrt_cli.errors import InputError, ReplayError, UsageError
+from bayesbrt_cli.files import current_generation
 
 __all__ = [
     "CAR_COLUMNS",
     "FRAMES_SCHEMA",
+    "FRAME_COLUMNS",
     "INTERACTIONS_SCHEMA",
     "PATHS_SCHEMA",
     "ROUTES_SCHEMA",
     "SCHEMA_VERSION",
     "UNITS",
+    "InteractionData",
+    "ingest_config_hash",
+    "ingest_generation",
+    "load_interactions",
+    "pair_trajectory",
+    "read_interaction_data",
 ]
 
 # 2: causal (one-sided) estimates of acceleration and yaw rate beside the centred ones;
@@ -132,3 +157,208 @@ UNITS = {
     "psi_rel_rad": "rad in [-pi, pi), human heading minus robot heading",
     "arc_length_m, lateral_offset_m": "m along / left of the car's reference path",
 }
+
+
+# ---------------------------------------------------------------------------------------
+# the reader
+# ---------------------------------------------------------------------------------------
+
+# the frame columns a replay reads
+FRAME_COLUMNS = [
+    "interaction_id",
+    "frame_id",
+    "time_s",
+    *(
+        f"{car}_{q}"
+        for car in ("robot", "human")
+        for q in ("x_m", "y_m", "psi_rad", "speed_mps", "accel_mps2", "yaw_rate_radps")
+    ),
+    "human_accel_causal_mps2",
+    "human_yaw_rate_causal_radps",
+    "human_lanelet_id",
+    "robot_steer_rad",
+    "px_m",
+    "py_m",
+    "psi_rel_rad",
+    "v_r_mps",
+    "v_h_mps",
+]
+
+
+def ingest_config_hash(cfg: Config) -> str:
+    return cfg.section_hash("vehicle", "ingest")
+
+
+@dataclass(frozen=True)
+class InteractionData:
+    """What one interaction's replay needs: its frames (columns of FRAME_COLUMNS as
+    arrays, sorted by frame) and both cars' reference paths ((M, 2) m)."""
+
+    interaction_id: str
+    scenario: str
+    frames: dict[str, np.ndarray]
+    robot_path_xy_m: np.ndarray
+    human_path_xy_m: np.ndarray
+    robot_size_m: tuple[float, float]  # length, width
+    human_size_m: tuple[float, float]
+    # lanelet id -> the map's route hypotheses from it ((M, 2) m each, in order); empty
+    # without a map
+    human_routes: dict[int, list[np.ndarray]] = dataclasses.field(default_factory=dict)
+
+
+def pair_trajectory(data: InteractionData, frame_period_s: float):
+    """The interaction as the monitors read it (:class:`~bayesbrt_cli.monitors.PairTrajectory`)."""
+    from bayesbrt_cli.monitors import PairTrajectory
+
+    # the trajectory's per-frame fields are named as the frames' columns
+    per_frame = {
+        f.name: data.frames[f.name]
+        for f in dataclasses.fields(PairTrajectory)
+        if f.name in data.frames
+    }
+    return PairTrajectory(
+        frame_period_s=frame_period_s,
+        **per_frame,
+        robot_path_xy_m=data.robot_path_xy_m,
+        human_path_xy_m=data.human_path_xy_m,
+        robot_length_m=data.robot_size_m[0],
+        robot_width_m=data.robot_size_m[1],
+        human_length_m=data.human_size_m[0],
+        human_width_m=data.human_size_m[1],
+    )
+
+
+def _table_config(path: Path, table: pa.Table) -> tuple[str | None, dict]:
+    meta = table.schema.metadata or {}
+    config_hash = meta.get(b"config_hash", b"").decode() or None
+    try:
+        stored = json.loads(meta.get(b"config", b"{}"))
+    except ValueError:
+        stored = {}
+    return config_hash, stored
+
+
+def ingest_generation(folder: str | Path) -> Path:
+    """The folder to read an ingest output from: its current generation, resolved once so
+    that every table comes from the same complete set even while another ingest publishes
+    a new one (see :mod:`bayesbrt_cli.files`); the folder itself in the older layout."""
+    return current_generation(Path(folder)) or Path(folder)
+
+
+def load_interactions(folder: Path, cfg: Config) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The ingest outputs' interactions and reference paths; refuse another ingest config."""
+    path = folder / "interactions.parquet"
+    try:
+        table = pq.read_table(path)
+    except FileNotFoundError:
+        raise UsageError(
+            f"{folder}: no interactions.parquet here; pass the output folder of `bayesbrt ingest`"
+        ) from None
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(path, "file", f"unreadable Parquet ({err})") from None
+    config_hash, stored = _table_config(path, table)
+    version = (table.schema.metadata or {}).get(b"schema_version", b"?").decode()
+    if version != SCHEMA_VERSION:
+        raise ReplayError(
+            f"{path}: written by an ingest of schema {version}, this replay reads schema "
+            f"{SCHEMA_VERSION} (causal control estimates); rerun `bayesbrt ingest`"
+        )
+    if config_hash != ingest_config_hash(cfg):
+        here = {"vehicle": cfg.to_dict()["vehicle"], "ingest": cfg.to_dict()["ingest"]}
+        diff = config_differences(stored, here) or ["(no config stored)"]
+        raise ReplayError(
+            f"{path}: made under another ingest config; differing: {', '.join(diff[:8])}. "
+            f"Rerun ingest with this config or replay with the config it was made with"
+        )
+    try:
+        paths = pq.read_table(folder / "reference_paths.parquet").to_pandas()
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(
+            folder / "reference_paths.parquet", "file", f"unreadable ({err})"
+        ) from None
+    return table.to_pandas(), paths
+
+
+def read_interaction_data(
+    folder: Path, rows: pd.DataFrame, paths: pd.DataFrame
+) -> list[InteractionData]:
+    """Each interaction of ``rows`` (from :func:`load_interactions`) with its frames and
+    both cars' reference paths, read from the ingest folder, in the order of ``rows``."""
+    frames = _read_frames(folder, rows["interaction_id"].tolist())
+    return _interaction_data(rows, frames, _path_lookup(paths), _route_lookup(folder, rows))
+
+
+def _route_lookup(folder: Path, rows: pd.DataFrame) -> dict[tuple, dict[int, list[np.ndarray]]]:
+    """(scenario, source_file) -> lanelet id -> its route hypotheses' polylines, in order."""
+    path = folder / "route_hypotheses.parquet"
+    if not path.exists():
+        return {}
+    try:
+        table = pq.read_table(path).to_pandas()
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(path, "file", f"unreadable ({err})") from None
+    wanted = set(zip(rows["scenario"], rows["source_file"], strict=True))
+    out: dict[tuple, dict[int, list[np.ndarray]]] = {}
+    table = table.sort_values(["scenario", "source_file", "lanelet_id", "hypothesis"])
+    for r in table.itertuples(index=False):
+        key = (r.scenario, r.source_file)
+        if key in wanted:
+            line = np.column_stack([np.asarray(r.x_m), np.asarray(r.y_m)])
+            out.setdefault(key, {}).setdefault(int(r.lanelet_id), []).append(line)
+    return out
+
+
+def _read_frames(folder: Path, ids: list[str]) -> pd.DataFrame:
+    path = folder / "frames.parquet"
+    try:
+        dataset = pads.dataset(path, format="parquet")
+        table = dataset.to_table(
+            columns=FRAME_COLUMNS, filter=pads.field("interaction_id").isin(ids)
+        )
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(path, "dataset", f"unreadable frames ({err})") from None
+    return table.to_pandas().sort_values(["interaction_id", "frame_id"], kind="stable")
+
+
+def _path_lookup(paths: pd.DataFrame) -> dict[tuple, np.ndarray]:
+    out = {}
+    for row in paths.itertuples(index=False):
+        key = (row.scenario, row.source_file, int(row.case_id), int(row.track_id))
+        out[key] = np.column_stack([np.asarray(row.x_m), np.asarray(row.y_m)])
+    return out
+
+
+def _reference_path(paths: dict, row, track: int, arrays: dict, car: str) -> np.ndarray:
+    """The track's reference path from ingest, or its recorded positions if none."""
+    found = paths.get((row.scenario, row.source_file, int(row.case_id), int(track)))
+    if found is not None and len(found) >= 2:
+        return found
+    return np.column_stack([arrays[f"{car}_x_m"], arrays[f"{car}_y_m"]])
+
+
+def _interaction_data(
+    rows: pd.DataFrame, frames: pd.DataFrame, paths: dict[tuple, np.ndarray], routes: dict
+) -> list[InteractionData]:
+    groups = {k: g for k, g in frames.groupby("interaction_id", sort=False)}
+    out = []
+    for r in rows.itertuples(index=False):
+        g = groups.get(r.interaction_id)
+        arrays = (
+            {c: g[c].to_numpy() for c in FRAME_COLUMNS[1:]}
+            if g is not None
+            else {c: np.empty(0) for c in FRAME_COLUMNS[1:]}
+        )
+
+        out.append(
+            InteractionData(
+                interaction_id=r.interaction_id,
+                scenario=r.scenario,
+                frames=arrays,
+                robot_path_xy_m=_reference_path(paths, r, r.robot_track_id, arrays, "robot"),
+                human_path_xy_m=_reference_path(paths, r, r.human_track_id, arrays, "human"),
+                robot_size_m=(float(r.robot_length_m), float(r.robot_width_m)),
+                human_size_m=(float(r.human_length_m), float(r.human_width_m)),
+                human_routes=routes.get((r.scenario, r.source_file), {}),
+            )
+        )
+    return out

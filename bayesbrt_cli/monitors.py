@@ -50,6 +50,7 @@ from bayesbrt_cli.human.game import (
     game,
     model_from_config,
 )
+from bayesbrt_cli.human.game import horizon_steps as game_horizon_steps
 from bayesbrt_cli.human.paths import local_paths
 
 __all__ = [
@@ -122,8 +123,9 @@ class MonitorTrace:
 
 
 def horizon_steps(cfg: Config, frame_period_s: float) -> int:
-    """H = round(T / frame period), at least 1."""
-    return max(1, int(round(cfg.human.horizon_s / frame_period_s)))
+    """H = round(T / frame period), at least 1 (:func:`~bayesbrt_cli.human.game.horizon_steps`
+    of ``human.horizon_s``)."""
+    return game_horizon_steps(cfg.human.horizon_s, frame_period_s)
 
 
 def replay_frames(n_frames: int, horizon_steps: int) -> np.ndarray:

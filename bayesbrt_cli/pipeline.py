@@ -43,8 +43,9 @@ from pathlib import Path
 from typing import Any
 
 from bayesbrt_cli.config import Config, config_from_dict, load_config, read_toml
-from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.errors import BankError, ConfigError
 from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.stats import format_interval
 
 STAGES = ("ingest", "bank", "replay", "report")
 _KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
@@ -145,7 +146,7 @@ def _bank_readable(folder: Path) -> bool:
     """Whether the bank opens (its pieces share one identity, its files are whole): a
     stamped bank that does not (damaged, or written before identities) is built again,
     which reuses every entry that verifies."""
-    from bayesbrt_cli.bank import BankError, load_bank
+    from bayesbrt_cli.bank import load_bank
 
     try:
         load_bank(folder)
@@ -634,8 +635,7 @@ def _write_sweep(sweep: Sweep, replays: dict[str, list[Path]], echo) -> dict:
 
 def _sweep_markdown(sweep: Sweep, table, chosen: str | None, reason: str) -> str:
     def ci(row, name: str) -> str:
-        v, lo, hi = row[name], row[f"{name}_ci_lo"], row[f"{name}_ci_hi"]
-        return "n/a" if v != v else f"{v:.1f} [{lo:.1f}, {hi:.1f}]"
+        return format_interval(row[name], row[f"{name}_ci_lo"], row[f"{name}_ci_hi"])
 
     lines = [
         "# Sweep: human-model variants on the same interactions",

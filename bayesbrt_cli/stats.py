@@ -4,7 +4,9 @@
   resampled positions passed in so that paired statistics share them;
 - :func:`percentile_interval`: the percentile interval of bootstrap replicates;
 - :func:`wilson_interval`: the Wilson score interval of a binomial proportion (a collision
-  rate of 0 of 50 still has an upper bound: 7.1 % at 95 %).
+  rate of 0 of 50 still has an upper bound: 7.1 % at 95 %);
+- :func:`format_number`, :func:`format_interval`: how every table writes an estimate and
+  its interval ("n/a" where one is missing).
 """
 
 from __future__ import annotations
@@ -13,7 +15,14 @@ import math
 
 import numpy as np
 
-__all__ = ["bootstrap_means", "bootstrap_ratios", "percentile_interval", "wilson_interval"]
+__all__ = [
+    "bootstrap_means",
+    "bootstrap_ratios",
+    "format_interval",
+    "format_number",
+    "percentile_interval",
+    "wilson_interval",
+]
 
 _CHUNK_ELEMENTS = 1 << 22  # resample matrix elements held at once (32 MiB of float64)
 
@@ -106,3 +115,18 @@ def _normal_quantile(q: float) -> float:
         else:
             hi = mid
     return (lo + hi) / 2
+
+
+def format_number(value, digits: int = 1) -> str:
+    """``value`` with ``digits`` decimals; "n/a" for a missing or non-finite one."""
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return f"{value:.{digits}f}"
+
+
+def format_interval(value, lo, hi, digits: int = 1) -> str:
+    """``value [lo, hi]``: an estimate with its 95 % interval, ``digits`` decimals; "n/a"
+    alone when the estimate is missing, and "n/a" for a missing bound."""
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return f"{value:.{digits}f} [{format_number(lo, digits)}, {format_number(hi, digits)}]"

@@ -15,18 +15,22 @@ PURE = [
     PACKAGE / "interaction" / "geometry.py",
     *sorted((PACKAGE / "reach").glob("*.py")),
     *sorted((PACKAGE / "human").glob("*.py")),
+    PACKAGE / "figure_style.py",
+    PACKAGE / "stats.py",
 ]
 FORBIDDEN = {"pandas", "pyarrow", "matplotlib", "typer", "tqdm", "joblib"}
 
 
-def _imports(path: Path) -> set[str]:
+def _imports(path: Path, full: bool = False) -> set[str]:
+    """Top-level packages a module imports (anywhere in it, functions included), or with
+    ``full`` the whole dotted module names."""
     tree = ast.parse(path.read_text())
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names.update(a.name.split(".")[0] for a in node.names)
+            names.update(a.name if full else a.name.split(".")[0] for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module.split(".")[0])
+            names.add(node.module if full else node.module.split(".")[0])
     return names
 
 
@@ -85,3 +89,40 @@ def test_the_private_name_check_sees_both_forms(tmp_path: Path) -> None:
         "monitors._trace\n"
     )
     assert len(_private_imports(probe)) == 2
+
+
+# stage -> stage arrows that were removed (issue 17) and must not come back: a stage reads
+# another stage's outputs through their format module (ingest_format, replay_format), the
+# figures share figure_style, errors live in errors.py
+NO_ARROWS = [
+    ("fit_reward.py", "bayesbrt_cli.replay"),
+    ("report/stage.py", "bayesbrt_cli.bank", "BankError"),
+    ("pipeline.py", "bayesbrt_cli.bank", "BankError"),
+    ("simulate/figures.py", "bayesbrt_cli.report"),
+    ("simulate/stage.py", "bayesbrt_cli.report"),
+    ("report/figures.py", "bayesbrt_cli.simulate"),
+]
+
+
+@pytest.mark.parametrize("arrow", NO_ARROWS, ids=lambda a: f"{a[0]}->{a[1]}")
+def test_removed_arrows_between_stages_stay_removed(arrow) -> None:
+    path, target, *names = arrow
+    tree = ast.parse((PACKAGE / path).read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            assert not any(a.name.startswith(target) for a in node.names), (path, target)
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith(target):
+            imported = {a.name for a in node.names}
+            assert names and not imported & set(names), (path, node.module, imported)
+
+
+def test_the_cli_reads_no_file_itself() -> None:
+    """The CLI parses options, calls a stage and prints its summary; a bank's manifest or a
+    stage's outputs are read by their own module (bank.bank_config, ...)."""
+    tree = ast.parse((PACKAGE / "cli.py").read_text())
+    calls = {
+        node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call)
+    }
+    assert not calls & {"read_text", "read_bytes", "open", "load", "loads"}, calls

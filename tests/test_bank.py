@@ -14,10 +14,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from bayesbrt_cli.bank import BankError, build_bank, load_bank
+from bayesbrt_cli.bank import build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
-from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.errors import BankError, UsageError
 from bayesbrt_cli.files import sha256_file
 from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.query import interpolate, lattice_boxes, outward_box, slice_area
@@ -148,7 +148,7 @@ def test_a_bank_built_under_another_config_is_refused_naming_the_fields(
     cfg_path.write_text(
         (REPO / "configs" / "tiny.toml").read_text().replace("horizon_s = 1.0", "horizon_s = 1.5")
     )
-    with pytest.raises(UsageError, match=r"reach\.horizon_s: 1\.0 -> 1\.5"):
+    with pytest.raises(UsageError, match=r"reach\.horizon_s \(1\.0 there, 1\.5 here\)"):
         build_bank(load_config(cfg_path), tiny_bank, progress=False)
     with pytest.raises(UsageError, match="horizon_s"):
         load_bank(tiny_bank, load_config(cfg_path))

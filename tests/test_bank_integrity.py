@@ -22,7 +22,6 @@ from typer.testing import CliRunner
 from bayesbrt_cli import bank as bank_module
 from bayesbrt_cli.bank import (
     BYTES_PER_POINT,
-    BankError,
     bank_config_hash,
     build_bank,
     build_estimate,
@@ -31,7 +30,7 @@ from bayesbrt_cli.bank import (
 )
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
-from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.errors import BankError, ConfigError
 from bayesbrt_cli.files import sha256_file
 
 REPO = Path(__file__).resolve().parents[1]

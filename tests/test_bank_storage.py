@@ -12,8 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bayesbrt_cli.bank import BankError, bank_config_hash, build_bank, load_bank, mirror_sources
+from bayesbrt_cli.bank import bank_config_hash, build_bank, load_bank, mirror_sources
 from bayesbrt_cli.config import ConfigError, config_from_dict, load_config
+from bayesbrt_cli.errors import BankError
 from bayesbrt_cli.reach.query import interpolate, lattice_boxes, slice_plane
 from bayesbrt_cli.reach.storage import (
     UINT8_OFFSET_M,

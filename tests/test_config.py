@@ -98,3 +98,22 @@ def test_a_reference_refined_in_px_py_is_part_of_a_banks_identity_only_when_set(
     assert bank_config_hash(config_from_dict({"reach": {"reference_pxy_factor": 2}})) != (
         bank_config_hash(base)
     )
+
+
+def test_every_refusal_names_the_differing_settings_one_way() -> None:
+    from bayesbrt_cli.config import config_differences
+
+    stored = {"reach": {"n_px": 25, "a_h_levels_mps2": [-4.0, 3.0]}, "vehicle": {"width_m": 1.8}}
+    current = {
+        "reach": {"n_px": 41, "a_h_levels_mps2": (-4.0, 3.0), "storage": "float16"},
+        "vehicle": {"width_m": 1.8},
+    }
+    # a tuple and the list JSON gave back are equal; a key the output predates is listed
+    assert config_differences(stored, current) == [
+        "reach.n_px (25 there, 41 here)",
+        "reach.storage (None there, 'float16' here)",
+    ]
+    # ... unless it is at its default
+    defaults = {"reach": {"storage": "float16"}}
+    assert config_differences(stored, current, defaults) == ["reach.n_px (25 there, 41 here)"]
+    assert config_differences(current, current) == []

@@ -169,7 +169,7 @@ def test_a_kill_9_at_any_point_leaves_a_complete_set_and_the_next_run_tidies(
 def test_a_reader_sees_the_old_or_the_new_complete_set_never_a_mix(tmp_path: Path) -> None:
     """A reader that resolves `current` once reads one consistent generation, while
     another ingest publishes new ones back to back."""
-    from bayesbrt_cli.replay import ingest_generation
+    from bayesbrt_cli.ingest_format import ingest_generation
 
     out = tmp_path / "out"
     _ingest(out, [SAMPLE / "recorded_trackfiles"])

@@ -19,9 +19,9 @@ from typer.testing import CliRunner
 from bayesbrt_cli.bank import build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
-from bayesbrt_cli.errors import BayesbrtError, NothingUsableError
+from bayesbrt_cli.errors import BayesbrtError, NothingUsableError, ReplayError
 from bayesbrt_cli.interaction.ingest import ingest
-from bayesbrt_cli.replay import ReplayError, overconservatism_pct, replay
+from bayesbrt_cli.replay import overconservatism_pct, replay
 from bayesbrt_cli.replay_format import MONITORS, RESULTS_SCHEMA, STEPS_SCHEMA
 from tests.conftest import real_data_path
 

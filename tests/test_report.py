@@ -438,7 +438,9 @@ def test_plot_functions_return_figures(replay_dir, bank, cfg, reported) -> None:
 
 
 def test_car_outline_is_an_oriented_rectangle() -> None:
-    outline = figures.car_outline(2.0, -1.0, math.pi / 2, 4.6, 1.8)
+    from bayesbrt_cli.figure_style import car_outline
+
+    outline = car_outline(2.0, -1.0, math.pi / 2, 4.6, 1.8)
     np.testing.assert_allclose(outline[0], [2.0 - 0.9, -1.0 + 2.3], atol=1e-12)
     np.testing.assert_allclose(outline[0], outline[-1])
     assert np.ptp(outline[:, 1]) == pytest.approx(4.6)

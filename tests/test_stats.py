@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from bayesbrt_cli.stats import bootstrap_means, percentile_interval, wilson_interval
+from bayesbrt_cli.stats import (
+    bootstrap_means,
+    format_interval,
+    format_number,
+    percentile_interval,
+    wilson_interval,
+)
 
 
 def test_the_wilson_interval_matches_its_closed_form_at_the_ends() -> None:
@@ -50,3 +56,14 @@ def test_the_bootstrap_interval_of_a_mean_covers_at_its_nominal_rate() -> None:
         lo, hi = percentile_interval(bootstrap_means(x, rng, 2000), 0.95)
         covered += lo <= 2.0 <= hi
     assert 0.917 <= covered / 400 <= 0.983
+
+
+def test_every_table_writes_an_estimate_and_its_interval_one_way() -> None:
+    assert format_interval(12.345, 1.25, 30.0) == "12.3 [1.2, 30.0]"  # round half to even
+    assert format_interval(0.0, 0.0, 7.1, 0) == "0 [0, 7]"
+    assert format_interval(-36.7412, -92.1, 4.99, 2) == "-36.74 [-92.10, 4.99]"
+    for missing in (math.nan, None, math.inf):
+        assert format_interval(missing, 1.0, 2.0) == "n/a"  # no estimate: nothing else
+        assert format_number(missing) == "n/a"
+    assert format_interval(3.0, math.nan, 4.0) == "3.0 [n/a, 4.0]"  # one bound missing
+    assert format_number(np.float32(2.5), 2) == "2.50"

@@ -39,10 +39,16 @@ __all__ = [
     "Game",
     "Model",
     "game",
+    "horizon_steps",
     "model_from_config",
 ]
 
 LEADER, FOLLOWER, ISOLATED = 0, 1, 2  # rows of Game.rewards
+
+
+def horizon_steps(horizon_s: float, dt_s: float) -> int:
+    """H, the planning horizon in steps: round(T / dt), at least 1."""
+    return max(1, int(round(horizon_s / dt_s)))
 
 
 class Model(NamedTuple):

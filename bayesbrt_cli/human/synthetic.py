@@ -23,6 +23,7 @@ from bayesbrt_cli.human.game import (
     LEADER,
     Frame,
     game,
+    horizon_steps,
     human_candidates,
     model_from_config,
     robot_candidates,
@@ -97,7 +98,7 @@ def simulate_crossing(
       beta: the simulated human's rationality.
     """
     h = cfg.human
-    n_steps = max(1, int(round(h.horizon_s / dt)))
+    n_steps = horizon_steps(h.horizon_s, dt)
     model = model_from_config(cfg, dt)
     rng = np.random.default_rng(seed)
     robot_path, human_path = crossing_paths(start_m)

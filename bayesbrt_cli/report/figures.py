@@ -9,12 +9,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from bayesbrt_cli.figure_style import car_outline, monitor_style  # noqa: E402
+
 __all__ = [
-    "MONITOR_STYLE",
     "bank_slice_figure",
     "belief_figure",
     "box_trace_figure",
-    "car_outline",
     "entry_histogram_figure",
     "evaluation_figure",
     "slice_figure",
@@ -65,20 +65,6 @@ def bank_slice_figure(bank, entries: list[int], psi_rad: float, v_r: float, v_h:
     return fig
 
 
-# Colours and labels shared by the report's figures (one per monitor).
-MONITOR_STYLE = {
-    "full": ("tab:red", "full"),
-    "bayes": ("tab:blue", "Bayesian"),
-    "lambda_only": ("tab:purple", "lambda-only"),
-    "beta_no_game": ("tab:orange", "beta, no game"),
-    "least_conservative": ("tab:green", "least-conservative"),
-}
-
-
-def _style(monitor: str) -> tuple[str, str]:
-    return MONITOR_STYLE.get(monitor, ("0.4", monitor))
-
-
 def _bars(ax, summary, value: str, monitors: list[str], scenarios: list[str]) -> None:
     width = 0.8 / max(len(monitors), 1)
     x = np.arange(len(scenarios))
@@ -88,7 +74,7 @@ def _bars(ax, summary, value: str, monitors: list[str], scenarios: list[str]) ->
         lo = rows[f"{value}_ci_lo"].to_numpy(dtype=float)
         hi = rows[f"{value}_ci_hi"].to_numpy(dtype=float)
         err = np.stack([np.clip(mid - lo, 0, None), np.clip(hi - mid, 0, None)])
-        color, label = _style(monitor)
+        color, label = monitor_style(monitor)
         ax.bar(
             x + (k - (len(monitors) - 1) / 2) * width,
             np.nan_to_num(mid),
@@ -137,15 +123,6 @@ def evaluation_figure(summary, confidence: float = 0.95):
     return fig
 
 
-def car_outline(
-    x: float, y: float, heading_rad: float, length_m: float, width_m: float
-) -> np.ndarray:
-    """(5, 2) closed outline of a car's oriented rectangle centred at (x, y)."""
-    half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1], [1, 1]]) * [length_m / 2, width_m / 2]
-    c, s = np.cos(heading_rad), np.sin(heading_rad)
-    return half @ np.array([[c, s], [-s, c]]) + [x, y]
-
-
 def slice_figure(
     bank,
     steps,
@@ -188,7 +165,7 @@ def slice_figure(
                 continue
             plane = slice_plane(bank.values(int(row["entry"].iloc[0])), g, psi, v_r, v_h)
             plane = plane - level.plane(g, v_r, v_h)
-            color, _ = _style(monitor)
+            color, _ = monitor_style(monitor)
             if plane.min() <= 0.0 < plane.max():
                 ax.contour(xx, yy, plane, levels=[0.0], colors=[color], linewidths=1.6)
             if monitor not in drawn:
@@ -207,7 +184,7 @@ def slice_figure(
         ax.set_xlabel("px (m, robot frame)")
         ax.set_title(f"t = {float(first['time_s']):.1f} s (step {step})", fontsize=9)
     axes[0, 0].set_ylabel("py (m)")
-    handles = [Line2D([], [], color=_style(m)[0], label=_style(m)[1]) for m in drawn]
+    handles = [Line2D([], [], color=monitor_style(m)[0], label=monitor_style(m)[1]) for m in drawn]
     handles += [
         Line2D([], [], color="0.3", lw=6, alpha=0.6, label="robot"),
         Line2D([], [], color="tab:brown", lw=6, alpha=0.6, label="human"),
@@ -254,7 +231,7 @@ def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "b
     # wide lines first, so that monitors asking for the same widths stay visible
     for k, monitor_name in enumerate(monitor_order(steps["monitor"].unique())):
         rows = steps[steps["monitor"] == monitor_name].sort_values("step")
-        color, label = _style(monitor_name)
+        color, label = monitor_style(monitor_name)
         t = rows["time_s"].to_numpy()
         for ax, (lo, hi) in zip(
             axes[2:], (("a_lo_mps2", "a_hi_mps2"), ("w_lo_radps", "w_hi_radps")), strict=True
@@ -383,7 +360,7 @@ def entry_histogram_figure(counts, boxes, top: int = 12):
     for k, m in enumerate(monitors):
         mine = counts[counts["monitor"] == m].set_index("entry")["n_steps"]
         share = mine.reindex(entries).fillna(0).to_numpy() / max(mine.sum(), 1) * 100
-        color, label = _style(m)
+        color, label = monitor_style(m)
         ax.bar(np.arange(len(entries)) + k * width, share, width, color=color, label=label)
     labels = []
     for e in entries:

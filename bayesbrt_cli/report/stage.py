@@ -24,8 +24,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from bayesbrt_cli.config import Config, config_from_dict
-from bayesbrt_cli.errors import BayesbrtError, InputError, NothingUsableError, UsageError
+from bayesbrt_cli.config import Config, config_differences, config_from_dict
+from bayesbrt_cli.errors import (
+    BankError,
+    BayesbrtError,
+    InputError,
+    NothingUsableError,
+    UsageError,
+)
 from bayesbrt_cli.files import (
     current_generation,
     folder_lock,
@@ -48,6 +54,7 @@ from bayesbrt_cli.report.aggregate import (
     paper_findings,
     summarize,
 )
+from bayesbrt_cli.stats import format_interval, format_number
 
 __all__ = [
     "SUMMARY_SCHEMA",
@@ -108,7 +115,6 @@ def _level_text(manifest: dict) -> str:
 def _replayed_level(bank, manifest: dict):
     """The :class:`~bayesbrt_cli.reach.levels.Level` the replay used, for the slice figures:
     its constant, or the bank's field when it is still the one replayed (BankError if not)."""
-    from bayesbrt_cli.bank import BankError
     from bayesbrt_cli.reach.levels import Level
 
     if manifest.get("level_kind", "constant") != "field":
@@ -157,15 +163,10 @@ def _check_config(cfg: Config, manifest: dict, path: Path) -> None:
     """A given config must equal the replay's outside the report section."""
     given = {k: v for k, v in json.loads(json.dumps(cfg.to_dict())).items() if k != "report"}
     stored = {k: v for k, v in manifest["config"].items() if k != "report"}
-    diffs = [
-        f"{section}.{key}"
-        for section in sorted(set(given) | set(stored))
-        for key in sorted(set(given.get(section, {})) | set(stored.get(section, {})))
-        if given.get(section, {}).get(key) != stored.get(section, {}).get(key)
-    ]
+    diffs = config_differences(stored, given)
     if diffs:
         raise UsageError(
-            f"{path}: replayed under another config ({', '.join(diffs[:8])} differ); "
+            f"{path}: replayed under another config; differing: {', '.join(diffs[:8])}; "
             "omit --config to use the replay's own"
         )
 
@@ -287,12 +288,8 @@ def _save(fig, base: Path, formats: tuple[str, ...] = ("png",)) -> list[Path]:
     return paths
 
 
-def _fmt(value: float, digits: int = 1) -> str:
-    return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
-
-
 def _ci(row, name: str) -> str:
-    return f"{_fmt(row[name])} [{_fmt(row[f'{name}_ci_lo'])}, {_fmt(row[f'{name}_ci_hi'])}]"
+    return format_interval(row[name], row[f"{name}_ci_lo"], row[f"{name}_ci_hi"])
 
 
 def findings_markdown(findings) -> list[str]:
@@ -342,7 +339,7 @@ def summary_markdown(
             f"| {_ci(row, 'mean_overconservatism_pct')} | {_ci(row, 'overconservatism_vs_full_pct')} "
             f"| {_ci(row, 'paired_overconservatism_vs_full_pct')} | {_ci(row, 'box_miss_pct')} "
             f"| {row['n_interactions_unscored']} | {row['n_steps']} | {row['n_steps_lc_zero']} "
-            f"| {_fmt(row['override_pct'])} |"
+            f"| {format_number(row['override_pct'])} |"
         )
     if (summary["monitor"] == "bayes").any() and (summary["monitor"] == "full").any():
         lines += ["", "## The paper's four findings for the bayes monitor", ""]
@@ -548,7 +545,7 @@ def _write_report(
     chosen = [k for k in choose_interactions(results, cfg.report.slice_interactions) if k in where]
     bank = None
     if chosen:
-        from bayesbrt_cli.bank import BankError, load_bank
+        from bayesbrt_cli.bank import load_bank
 
         try:
             bank = load_bank(manifest.get("bank", ""))

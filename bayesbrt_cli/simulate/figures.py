@@ -10,13 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bayesbrt_cli.report.figures import MONITOR_STYLE, car_outline  # noqa: E402
+from bayesbrt_cli.figure_style import MONITOR_STYLE, car_outline, monitor_style  # noqa: E402
 
 __all__ = ["belief_figure", "trajectory_figure"]
-
-
-def _style(monitor: str) -> tuple[str, str]:
-    return MONITOR_STYLE.get(monitor, ("0.4", monitor))
 
 
 def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
@@ -41,7 +37,7 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
     ax.plot(scene.human_path[:, 0], scene.human_path[:, 1], color="0.9", lw=3, zorder=0)
     for m in monitors:
         s = steps[steps["monitor"] == m].sort_values("step")
-        color, label = _style(m)
+        color, label = monitor_style(m)
         ax.plot(s["robot_x_m"], s["robot_y_m"], color=color, lw=1.5, label=f"robot ({label})")
         ax.plot(
             s["human_x_m"], s["human_y_m"], color=color, lw=1.0, ls=":", label=f"human ({label})"
@@ -63,7 +59,7 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
             if row.empty:
                 continue
             r = row.iloc[0]
-            color, _ = _style(m)
+            color, _ = monitor_style(m)
             plane = slice_plane(
                 bank.values(int(r["entry"])), g, r["psi_rel_rad"], r["v_r_mps"], r["v_h_mps"]
             ) - level.plane(g, r["v_r_mps"], r["v_h_mps"])
@@ -85,7 +81,9 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
                 ax.plot(r["robot_x_m"], r["robot_y_m"], marker="x", color=color, ms=8)
         ax.set_aspect("equal")
         ax.set_title(f"t = {t * 0.1:.1f} s: BRT slices (x: safety controller on)", fontsize=8)
-    handles = [Line2D([], [], color=_style(m)[0], label=_style(m)[1]) for m in monitors]
+    handles = [
+        Line2D([], [], color=monitor_style(m)[0], label=monitor_style(m)[1]) for m in monitors
+    ]
     axes[0, -1].legend(handles=handles, fontsize=7, loc="upper right")
     return fig
 

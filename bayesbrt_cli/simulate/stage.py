@@ -33,6 +33,7 @@ from bayesbrt_cli.config import Config, load_config, read_toml
 from bayesbrt_cli.errors import ConfigError, UsageError
 from bayesbrt_cli.files import write_atomic
 from bayesbrt_cli.processes import check_workers, run_in_workers
+from bayesbrt_cli.stats import format_interval, format_number
 
 __all__ = [
     "PAPER_TABLE_I_II",
@@ -358,25 +359,14 @@ def summarize(results) -> list[dict]:
     return rows
 
 
-def _f(x, digits: int = 1) -> str:
-    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
-
-
-def _ci(value, lo, hi, digits: int = 1) -> str:
-    """``value [lo, hi]``: an estimate with its 95 % interval."""
-    if value is None or not np.isfinite(value):
-        return "n/a"
-    return f"{value:.{digits}f} [{_f(lo, digits)}, {_f(hi, digits)}]"
+def _interval(r: dict, name: str, digits: int = 1) -> str:
+    """A summary row's ``name`` estimate with its interval (``name``_pct, _lo_pct, _hi_pct)."""
+    return format_interval(r[f"{name}_pct"], r[f"{name}_lo_pct"], r[f"{name}_hi_pct"], digits)
 
 
 def _rip_cell(r: dict, prefix: str = "rip") -> str:
-    mean = r[f"{prefix}_mean_pct"]
-    if not np.isfinite(mean):
-        return "n/a"
-    return (
-        f"{mean:.2f} [{_f(r[f'{prefix}_lo_pct'], 2)}, {_f(r[f'{prefix}_hi_pct'], 2)}] "
-        f"sd {_f(r[f'{prefix}_std_pct'], 2)}"
-    )
+    cell = format_interval(r[f"{prefix}_mean_pct"], r[f"{prefix}_lo_pct"], r[f"{prefix}_hi_pct"], 2)
+    return cell if cell == "n/a" else f"{cell} sd {format_number(r[f'{prefix}_std_pct'], 2)}"
 
 
 def _lookup(summary: list[dict], scene, human, monitor) -> dict | None:
@@ -465,14 +455,8 @@ def _md_i_ii(rows: list[dict], title: str) -> str:
     for r in rows:
         cells = []
         for m in ("full", "bayes"):
-            cells.append(
-                f"{_ci(r[f'{m}_cr_pct'], r[f'{m}_cr_lo_pct'], r[f'{m}_cr_hi_pct'], 0)} "
-                f"({r[f'paper_{m}_cr_pct']:g})"
-            )
-            cells.append(
-                f"{_ci(r[f'{m}_sor_pct'], r[f'{m}_sor_lo_pct'], r[f'{m}_sor_hi_pct'])} "
-                f"({r[f'paper_{m}_sor_pct']:g})"
-            )
+            cells.append(f"{_interval(r, f'{m}_cr', 0)} ({r[f'paper_{m}_cr_pct']:g})")
+            cells.append(f"{_interval(r, f'{m}_sor')} ({r[f'paper_{m}_sor_pct']:g})")
         lines.append(
             f"| {r['human']} | {r['interactions']} | " + " | ".join(cells) + " | "
             f"{_rip_cell(r, 'rip_full')} "
@@ -494,8 +478,8 @@ def _md_iii(rows: list[dict]) -> str:
     for r in rows:
         lines.append(
             f"| {MONITOR_LABEL[r['monitor']]} | {r['human']} | {r['interactions']} "
-            f"| {_ci(r['cr_pct'], r['cr_lo_pct'], r['cr_hi_pct'], 0)} ({r['paper_cr_pct']:g}) "
-            f"| {_ci(r['sor_pct'], r['sor_lo_pct'], r['sor_hi_pct'])} ({r['paper_sor_pct']:g}) "
+            f"| {_interval(r, 'cr', 0)} ({r['paper_cr_pct']:g}) "
+            f"| {_interval(r, 'sor')} ({r['paper_sor_pct']:g}) "
             f"| {_rip_cell(r)} ({r['paper_rip_mean_pct']:g} +- {r['paper_rip_std_pct']:g}) |"
         )
     return "\n".join(lines) + "\n"
@@ -509,9 +493,8 @@ def _md_summary(rows: list[dict]) -> str:
     for r in rows:
         lines.append(
             f"| {r['scene']} | {r['human']} | {r['monitor']} | {r['interactions']} "
-            f"| {_ci(r['cr_pct'], r['cr_lo_pct'], r['cr_hi_pct'], 0)} "
-            f"| {_ci(r['sor_pct'], r['sor_lo_pct'], r['sor_hi_pct'])} "
-            f"| {r['overridden_interactions']} | {_f(r['reward_mean'], 2)} | {_rip_cell(r)} |"
+            f"| {_interval(r, 'cr', 0)} | {_interval(r, 'sor')} | {r['overridden_interactions']} "
+            f"| {format_number(r['reward_mean'], 2)} | {_rip_cell(r)} |"
         )
     return "\n".join(lines) + "\n"
 
