@@ -1025,7 +1025,7 @@ def _children(boxes: np.ndarray, a_levels, w_levels) -> list[list[int]]:
     return out
 
 
-def _monotone_closure(
+def monotone_closure(
     entries: Path,
     boxes: np.ndarray,
     a_levels,
@@ -1114,7 +1114,7 @@ def _monotone_closure(
     }, records
 
 
-def _monotonicity(
+def check_monotonicity(
     entries: Path,
     boxes: np.ndarray,
     tolerance: float,
@@ -1238,7 +1238,7 @@ def _build(
                 done[rec["entry"]] = rec
             bar.update(len(recs))
     build_seconds = time.perf_counter() - t0
-    closure, records = _monotone_closure(
+    closure, records = monotone_closure(
         entries,
         boxes,
         cfg.reach.a_h_levels_mps2,
@@ -1334,7 +1334,7 @@ def _build(
             "devices": [str(d) for d in jax.devices()],
         },
         "monotone_closure": closure,
-        "monotonicity": _monotonicity(
+        "monotonicity": check_monotonicity(
             entries,
             boxes,
             0.1,

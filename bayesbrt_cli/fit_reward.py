@@ -40,7 +40,13 @@ from bayesbrt_cli.files import write_atomic
 from bayesbrt_cli.human import irl
 from bayesbrt_cli.human.reward import FEATURES
 
-__all__ = ["FIT_FORMAT", "fit_reward", "report_path", "split_pairs"]
+__all__ = [
+    "FIT_FORMAT",
+    "fit_reward",
+    "pair_key",
+    "report_path",
+    "split_pairs",
+]
 
 FIT_FORMAT = "bayesbrt-fit-reward-1"
 WINDOW_STRIDE = 5  # frames between windows (0.5 s at 10 Hz): neighbours share 3/4 of T
@@ -55,7 +61,7 @@ def report_path(out_toml: Path) -> Path:
     return out_toml.with_name(f"{out_toml.stem}_report.json")
 
 
-def _pair_key(row) -> str:
+def pair_key(row) -> str:
     """The unordered pair of cars; the recording by file name, not path, so that the
     split does not depend on where the data lie."""
     a, b = sorted((int(row.robot_track_id), int(row.human_track_id)))
@@ -66,7 +72,7 @@ def split_pairs(rows: pd.DataFrame, holdout_fraction: float, seed: int) -> pd.Se
     """(n,) bool, True for the held-out interactions of ``rows`` (INTERACTIONS_SCHEMA):
     whole pairs, ordered by sha256(seed, pair), the first round(fraction x pairs) held
     out, at least one, at most all but one."""
-    keys = rows.apply(_pair_key, axis=1)
+    keys = rows.apply(pair_key, axis=1)
     pairs = sorted(set(keys), key=lambda k: hashlib.sha256(f"{seed}/{k}".encode()).hexdigest())
     if len(pairs) < 2:
         raise NothingUsableError(
@@ -83,7 +89,7 @@ def _select(rows: pd.DataFrame, limit: int | None) -> pd.DataFrame:
     rows = rows.sort_values("interaction_id", kind="stable").reset_index(drop=True)
     if limit is None:
         return rows
-    keys = rows.apply(_pair_key, axis=1)
+    keys = rows.apply(pair_key, axis=1)
     keep = []
     for _, group in rows.groupby("scenario", sort=True):
         first = list(dict.fromkeys(keys[group.index]))[:limit]
@@ -333,8 +339,8 @@ def fit_reward(
         "n_interactions": len(rows),
         "n_train_interactions": int((~held).sum()),
         "n_holdout_interactions": int(held.sum()),
-        "n_train_pairs": int(train_rows.apply(_pair_key, axis=1).nunique()),
-        "n_holdout_pairs": int(held_rows.apply(_pair_key, axis=1).nunique()),
+        "n_train_pairs": int(train_rows.apply(pair_key, axis=1).nunique()),
+        "n_holdout_pairs": int(held_rows.apply(pair_key, axis=1).nunique()),
         "n_train_windows": n_train,
         "n_holdout_windows": n_hold,
         "n_skipped": len(skipped),

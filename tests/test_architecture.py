@@ -81,6 +81,14 @@ def test_the_package_uses_none_of_its_private_names_across_modules() -> None:
     assert not found, found
 
 
+def test_tests_benchmarks_and_scripts_use_only_public_names() -> None:
+    """What a test needs is part of the module's interface: it is public and documented."""
+    root = PACKAGE.parent
+    paths = [p for d in ("tests", "benchmarks", "scripts") for p in sorted((root / d).glob("*.py"))]
+    found = [hit for path in paths for hit in _private_imports(path)]
+    assert not found, found
+
+
 def test_the_private_name_check_sees_both_forms(tmp_path: Path) -> None:
     probe = tmp_path / "probe.py"
     probe.write_text(

@@ -338,7 +338,7 @@ def test_float64_is_selectable_and_agrees_with_float32() -> None:
 def test_the_monotone_closure_lowers_a_wider_box_to_its_narrower_ones_and_is_idempotent(
     tmp_path: Path,
 ) -> None:
-    from bayesbrt_cli.bank import _monotone_closure, _monotonicity, _save_npy
+    from bayesbrt_cli.bank import check_monotonicity, monotone_closure
 
     a_levels, w_levels = (-1.0, 0.0, 1.0), (-0.5, 0.5)
     boxes = lattice_boxes(a_levels, w_levels)  # full [-1, 1] first, then [-1, 0], [0, 1]
@@ -351,20 +351,20 @@ def test_the_monotone_closure_lowers_a_wider_box_to_its_narrower_ones_and_is_ide
         if k == 0:
             values = values.copy()
             values[1, 2, 0, 1, 1] = np.float16(3.0)  # the wide box "forgot" a point
-        _save_npy(entries / f"{k:04d}.npy", values)
+        np.save(entries / f"{k:04d}.npy", values, allow_pickle=False)
         (entries / f"{k:04d}.json").write_text(
             json.dumps({"entry": k, "sha256": sha256_file(entries / f"{k:04d}.npy")})
         )
-    before = _monotonicity(entries, boxes, tolerance=0.0)
+    before = check_monotonicity(entries, boxes, tolerance=0.0)
     assert before["nesting_violations"] >= 0 and not before["ok"]
-    stats, records = _monotone_closure(entries, boxes, a_levels, w_levels)
+    stats, records = monotone_closure(entries, boxes, a_levels, w_levels)
     assert stats["entries_lowered"] == 1 and stats["points_lowered"] == 1
-    after = _monotonicity(entries, boxes, tolerance=0.0)
+    after = check_monotonicity(entries, boxes, tolerance=0.0)
     assert after["ok"] and after["nesting_violations"] == 0
     full = np.load(entries / "0000.npy")
     assert full[1, 2, 0, 1, 1] == narrow[1, 2, 0, 1, 1]  # the min of its narrower boxes
     assert records[0]["sha256"] == sha256_file(entries / "0000.npy")
-    again, _ = _monotone_closure(entries, boxes, a_levels, w_levels)
+    again, _ = monotone_closure(entries, boxes, a_levels, w_levels)
     assert again["entries_rewritten_this_run"] == 0 and again["points_lowered"] == 1
 
 

@@ -158,9 +158,9 @@ def test_a_very_long_line_is_rejected_alone_and_the_run_goes_on(
     if block_bytes is not None:
         monkeypatch.setattr(reader, "BLOCK_BYTES", block_bytes)
         slow = []
-        real_slow = reader._slow_parse
+        real_slow = reader.slow_parse
         monkeypatch.setattr(
-            reader, "_slow_parse", lambda *a, **k: slow.append(1) or real_slow(*a, **k)
+            reader, "slow_parse", lambda *a, **k: slow.append(1) or real_slow(*a, **k)
         )
     rows = synthetic_rows()
     rows[200] = _with_field(rows[200], 4, value)

@@ -187,12 +187,12 @@ def test_a_worker_without_threads_writes_the_same_frame_files(
     tables = {}
     for threads in (True, False):
         out = tmp_path / str(threads)
-        part_dir, report = stage._run_one(csv, Config(), None, out, out / "part", threads)
+        part_dir, report = stage.run_one_file(csv, Config(), None, out, out / "part", threads)
         assert len(report["_frames_files"]) == 2
         # a part's frame files lie in its own folder (each published generation links them)
         tables[threads] = [pq.read_table(part_dir / name) for name in report["_frames_files"]]
         assert pq.ParquetFile(part_dir / report["_frames_files"][0]).num_row_groups > 1
-        assert stage._read_arrow(out / "part" / "interactions.arrow").num_rows > 0
+        assert stage.read_arrow(out / "part" / "interactions.arrow").num_rows > 0
     for a, b in zip(tables[True], tables[False], strict=True):
         assert a.equals(b, check_metadata=True)
 
@@ -227,28 +227,28 @@ def test_worker_count_follows_n_jobs_and_the_number_of_files() -> None:
     import os
 
     from bayesbrt_cli.errors import UsageError
-    from bayesbrt_cli.interaction.ingest import _worker_count
+    from bayesbrt_cli.interaction.ingest import worker_count
 
-    assert _worker_count(1, 10) == 1
-    assert _worker_count(2, 10) == 2
-    assert _worker_count(4, 1) == 1
-    assert _worker_count(-1, 1000) == (os.cpu_count() or 1)
+    assert worker_count(1, 10) == 1
+    assert worker_count(2, 10) == 2
+    assert worker_count(4, 1) == 1
+    assert worker_count(-1, 1000) == (os.cpu_count() or 1)
     with pytest.raises(UsageError):
-        _worker_count(0, 3)
+        worker_count(0, 3)
 
 
 def test_workers_are_spawned_not_forked_once_jax_is_loaded(monkeypatch) -> None:
     import sys
     import types
 
-    from bayesbrt_cli.interaction.ingest import _worker_pool
+    from bayesbrt_cli.interaction.ingest import worker_pool
 
     monkeypatch.delitem(sys.modules, "jax", raising=False)
-    pool = _worker_pool(1)
+    pool = worker_pool(1)
     expected = "fork" if sys.platform.startswith("linux") else "spawn"
     assert pool._mp_context.get_start_method() == expected
     pool.shutdown()
     monkeypatch.setitem(sys.modules, "jax", types.ModuleType("jax"))
-    pool = _worker_pool(1)
+    pool = worker_pool(1)
     assert pool._mp_context.get_start_method() == "spawn"  # JAX's threads: no fork
     pool.shutdown()

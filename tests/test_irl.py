@@ -21,11 +21,11 @@ from typer.testing import CliRunner
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config, HumanConfig, config_from_dict, load_config
 from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
-from bayesbrt_cli.fit_reward import _pair_key, fit_reward, report_path
+from bayesbrt_cli.fit_reward import fit_reward, pair_key, report_path
 from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human import irl
 from bayesbrt_cli.human.game import FOLLOWER
-from bayesbrt_cli.human.synthetic import _one_game, simulate_crossing
+from bayesbrt_cli.human.synthetic import one_game, simulate_crossing
 from bayesbrt_cli.interaction.ingest import ingest
 from bayesbrt_cli.monitors import PairTrajectory, cached_model, frames_of, horizon_steps
 from tests.conftest import real_data_path
@@ -87,7 +87,7 @@ def test_the_features_times_any_weights_are_the_games_follower_rewards() -> None
         m = model._replace(
             human_reward=model.human_reward._replace(weights=jnp.asarray(weights, jnp.float32))
         )
-        g, _, _ = _one_game(frame, m, n_steps, 3, 2)  # the simulation's compiled game
+        g, _, _ = one_game(frame, m, n_steps, 3, 2)  # the simulation's compiled game
         np.testing.assert_allclose(phi[:-1] @ weights, g.rewards[FOLLOWER], rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(phi[-1] @ weights, g.observed[FOLLOWER], rtol=1e-5, atol=1e-5)
 
@@ -247,7 +247,7 @@ def test_the_report_compares_fitted_default_and_uniform_on_held_out_pairs(
     rows = pq.read_table(sample / "interactions.parquet").to_pandas()
     held_ids = set(report["holdout_interactions"])
     sides = rows.assign(h=rows["interaction_id"].isin(held_ids)).groupby(
-        rows.apply(_pair_key, axis=1)
+        rows.apply(pair_key, axis=1)
     )["h"]
     assert (sides.nunique() == 1).all() and 0 < len(held_ids) < len(rows)
     assert report["n_train_interactions"] + report["n_holdout_interactions"] == len(rows)

@@ -526,10 +526,10 @@ def test_projection_onto_many_route_centrelines_equals_one_at_a_time() -> None:
 
 
 def _raster_and_brute_force(lmap: LaneletMap, pts: np.ndarray, heading: np.ndarray):
-    from bayesbrt_cli.interaction.lanelet_map import _match, _match_brute_force
+    from bayesbrt_cli.interaction.lanelet_map import match_brute_force, match_with_heading
 
-    assert lmap.raster is not None  # built now: _match uses it, even on its first call
-    return _match(lmap, pts, heading), _match_brute_force(lmap, pts, heading)
+    assert lmap.raster is not None  # built now: match_with_heading uses it, even on its first call
+    return match_with_heading(lmap, pts, heading), match_brute_force(lmap, pts, heading)
 
 
 def _probe_points(lmap: LaneletMap, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -589,7 +589,7 @@ def test_the_raster_passes_on_two_threads_match_the_same(
     heading = rng.uniform(-4, 4, len(pts))
     (want_idx, want_diff), _ = _raster_and_brute_force(lmap, pts, heading)
     monkeypatch.setattr(lanelet_map, "_MATCH_POINTS_PER_PASS", 1_000)  # many passes
-    idx, diff = lanelet_map._match(lmap, pts, heading, n_threads=2)
+    idx, diff = lanelet_map.match_with_heading(lmap, pts, heading, n_threads=2)
     np.testing.assert_array_equal(idx, want_idx)
     np.testing.assert_array_equal(diff, want_diff)
 

@@ -136,11 +136,11 @@ def _reference_derivatives(values: np.ndarray, grid: Grid, scheme: str) -> list:
             left = at(-1) + 0.5 * h * smaller(at(-1, dd), at(0, dd))
             right = at(0) - 0.5 * h * smaller(at(0, dd), at(1, dd))
         else:  # weno5: five backward differences d[i + m - 1], m = -2..2 (mirrored right)
-            from bayesbrt_cli.reach.schemes import _weno5
+            from bayesbrt_cli.reach.schemes import weno5_reconstruction
 
             b = {m: at(m - 1) for m in range(-2, 4)}
-            left = np.asarray(_weno5(b[-2], b[-1], b[0], b[1], b[2]))
-            right = np.asarray(_weno5(b[3], b[2], b[1], b[0], b[-1]))
+            left = np.asarray(weno5_reconstruction(b[-2], b[-1], b[0], b[1], b[2]))
+            right = np.asarray(weno5_reconstruction(b[3], b[2], b[1], b[0], b[-1]))
         out.append((np.moveaxis(left, -1, lead + k), np.moveaxis(right, -1, lead + k)))
     return out
 

@@ -9,7 +9,7 @@ import pyarrow.csv as pacsv
 import pytest
 
 from bayesbrt_cli.interaction import reader
-from bayesbrt_cli.interaction.reader import _fast_parse, read_track_file
+from bayesbrt_cli.interaction.reader import fast_parse, read_track_file
 
 from .conftest import HEADER, synthetic_rows, write_csv
 
@@ -51,14 +51,16 @@ def test_streamed_blocks_grow_the_columns_and_keep_every_row(
 
     def parse(block_size: int) -> dict:
         options = pacsv.ReadOptions(column_names=names, skip_rows=1, block_size=block_size)
-        columns = _fast_parse(path, options, names)
+        columns = fast_parse(path, options, names)
         assert columns is not None
         return columns
 
     whole = parse(1 << 22)
     grown = []
-    real_grown = reader._grown
-    monkeypatch.setattr(reader, "_grown", lambda a, n, c: grown.append(n) or real_grown(a, n, c))
+    real_grown = reader.grown_buffer
+    monkeypatch.setattr(
+        reader, "grown_buffer", lambda a, n, c: grown.append(n) or real_grown(a, n, c)
+    )
     blocks = parse(2048)
     assert any(n > 0 for n in grown)  # grown past the first estimate, keeping what was read
     assert len(blocks["x"]) == len(rows) == len(whole["x"])

@@ -535,12 +535,12 @@ def test_a_config_other_than_the_replays_is_refused(replay_dir, cfg, tmp_path) -
 
 
 def test_belief_axes_come_from_the_labels_or_the_configs_betas() -> None:
-    from bayesbrt_cli.report.stage import _belief_axes
+    from bayesbrt_cli.report.stage import belief_axes
 
     labels = json.dumps(LABELS).encode()
-    assert _belief_axes(labels, 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
-    assert _belief_axes(None, 4, (1.0, 5.0)) == (["leader", "follower"], [1.0, 5.0])
-    assert _belief_axes(b"{not json", 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
+    assert belief_axes(labels, 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
+    assert belief_axes(None, 4, (1.0, 5.0)) == (["leader", "follower"], [1.0, 5.0])
+    assert belief_axes(b"{not json", 6) == (["leader", "follower"], [0.1, 1.0, 20.0])
 
 
 def test_the_papers_findings_are_judged_by_their_intervals() -> None:

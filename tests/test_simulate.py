@@ -386,7 +386,7 @@ def test_a_bank_of_an_older_solver_revision_is_solved_again_before_the_study(
     import shutil
 
     from bayesbrt_cli.bank import SOLVER_REVISION
-    from bayesbrt_cli.simulate.stage import _open_bank
+    from bayesbrt_cli.simulate.stage import open_study_bank
 
     cfg, bank = tiny
     folder = tmp_path / "bank"
@@ -400,7 +400,7 @@ def test_a_bank_of_an_older_solver_revision_is_solved_again_before_the_study(
     sidecar.write_text(json.dumps(info))
     stale_mtime = (folder / "entries" / "0000.npy").stat().st_mtime_ns
 
-    reopened = _open_bank(folder, tmp_path, cfg, progress=False)
+    reopened = open_study_bank(folder, tmp_path, cfg, progress=False)
     assert reopened.manifest["solver"]["revision"] == SOLVER_REVISION
     assert json.loads(sidecar.read_text())["solver_revision"] == SOLVER_REVISION
     assert (folder / "entries" / "0000.npy").stat().st_mtime_ns != stale_mtime  # re-solved

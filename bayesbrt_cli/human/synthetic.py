@@ -30,7 +30,11 @@ from bayesbrt_cli.human.game import (
 )
 from bayesbrt_cli.human.paths import local_paths
 
-__all__ = ["crossing_paths", "simulate_crossing"]
+__all__ = [
+    "crossing_paths",
+    "one_game",
+    "simulate_crossing",
+]
 
 
 def crossing_paths(start_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -70,7 +74,9 @@ def _bicycle_step(s, u, dt, v_max, lr, lf):
 
 
 @partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride"))
-def _one_game(frame, model, n_steps, n_circles, stride):
+def one_game(frame, model, n_steps, n_circles, stride):
+    """The game at one frame with both choice sets: (Game, the human's (K, H, 2) and the
+    robot's (Kr, H, 2) candidate controls); compiled once per shape."""
     g = game(frame, model, n_steps, n_circles, stride)
     return g, human_candidates(frame, model, n_steps), robot_candidates(frame, model, n_steps)
 
@@ -148,7 +154,7 @@ def simulate_crossing(
                 observed_controls=jnp.zeros((n_steps, 2), jnp.float32),
             )
             g, uh, ur = jax.device_get(
-                _one_game(frame, model, n_steps, h.n_circles, h.safety_stride)
+                one_game(frame, model, n_steps, h.n_circles, h.safety_stride)
             )
             row = LEADER if kind == "leader" else FOLLOWER
             z = beta * np.asarray(g.rewards[row], np.float64)

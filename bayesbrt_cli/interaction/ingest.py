@@ -91,6 +91,10 @@ __all__ = [
     "discover_inputs",
     "ingest",
     "process_file",
+    "read_arrow",
+    "run_one_file",
+    "worker_count",
+    "worker_pool",
 ]
 
 # how a part is kept under _parts/: 2 = its frame files inside the part's own folder
@@ -1021,7 +1025,8 @@ def _write_arrow_atomic(table: pa.Table, path: Path) -> None:
     write_atomic(path, write)
 
 
-def _read_arrow(path: Path) -> pa.Table:
+def read_arrow(path: Path) -> pa.Table:
+    """A part's Arrow IPC file (memory-mapped), as one table."""
     with pa.memory_map(str(path)) as source:
         return pa.ipc.open_file(source).read_all()
 
@@ -1033,7 +1038,7 @@ def _load_part(part_dir: Path) -> dict | None:
         for name in report.get("_frames_files", []):
             pq.read_metadata(part_dir / name)
         for name in report.get("_tables", []):
-            _read_arrow(part_dir / f"{name}.arrow")
+            read_arrow(part_dir / f"{name}.arrow")
     except (OSError, ValueError, pa.ArrowException):
         return None
     return report
@@ -1156,7 +1161,7 @@ def _executor(threads: bool, max_workers: int) -> ThreadPoolExecutor | _InlineEx
     return ThreadPoolExecutor(max_workers=max_workers) if threads else _InlineExecutor()
 
 
-def _run_one(
+def run_one_file(
     path: Path,
     cfg: Config,
     map_path: Path | None,
@@ -1206,7 +1211,7 @@ def ingest(
     is then left as it was, and this run's report is ``OUT/ingest_report.failed.json``.
     """
     t0 = time.perf_counter()
-    _worker_count(n_jobs, 1)  # a bad --n-jobs is refused before any work
+    worker_count(n_jobs, 1)  # a bad --n-jobs is refused before any work
     files = discover_inputs(paths)
     maps = Path(maps_dir) if maps_dir is not None else None
     if maps is not None and not maps.is_dir():
@@ -1250,15 +1255,15 @@ def _ingest_locked(
             else:
                 jobs.append((i, f, map_path, parts / key))
     n_reused = len(reports)
-    workers = _worker_count(n_jobs, len(jobs))
+    workers = worker_count(n_jobs, len(jobs))
     pool = None
     if workers == 1:
         results: Iterator[tuple[int, tuple[Path, dict]]] = (
-            (i, _run_one(f, cfg, m, out, d)) for i, f, m, d in jobs
+            (i, run_one_file(f, cfg, m, out, d)) for i, f, m, d in jobs
         )
-    else:  # the workers start here, before the progress bar's thread (see _worker_pool)
+    else:  # the workers start here, before the progress bar's thread (see worker_pool)
         with owned_workers():  # forked at the submits: they exit if this process dies
-            pool = _worker_pool(workers)
+            pool = worker_pool(workers)
             futures = [pool.submit(_indexed, i, f, cfg, m, out, d, False) for i, f, m, d in jobs]
         results = (future.result() for future in as_completed(futures))
     try:
@@ -1297,10 +1302,10 @@ def _ingest_locked(
 
 
 def _indexed(i: int, *args) -> tuple[int, tuple[Path, dict]]:
-    return i, _run_one(*args)
+    return i, run_one_file(*args)
 
 
-def _worker_count(n_jobs: int, n_tasks: int) -> int:
+def worker_count(n_jobs: int, n_tasks: int) -> int:
     """Worker processes for ``n_tasks`` files: ``n_jobs``, or as joblib counts a negative
     one (-1: every core); never more than the files; 1: none (this process)."""
     cores = os.cpu_count() or 1
@@ -1317,7 +1322,7 @@ def _worker_count(n_jobs: int, n_tasks: int) -> int:
     return max(1, min(n_jobs, n_tasks))
 
 
-def _worker_pool(workers: int) -> ProcessPoolExecutor:
+def worker_pool(workers: int) -> ProcessPoolExecutor:
     """Processes for a parallel ingest. On Linux they are forked, so they start with the
     stage's modules already imported: a spawned worker (joblib's loky) took 0.5-1 s to
     start and import numpy, pyarrow and the stage before its first file. They fork at the
@@ -1386,7 +1391,7 @@ def _combine(
         ("routes", ROUTES_SCHEMA),
     ):
         parts = [
-            _read_arrow(d / f"{name}.arrow")
+            read_arrow(d / f"{name}.arrow")
             for r, d in zip(reports, part_dirs, strict=True)
             if name in r.get("_tables", [])
         ]

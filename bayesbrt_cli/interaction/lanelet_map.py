@@ -50,8 +50,10 @@ __all__ = [
     "LaneletRaster",
     "load_lanelet_map",
     "local_to_latlon",
+    "match_brute_force",
     "match_points",
     "match_points_to_lanelets",
+    "match_with_heading",
     "project_latlon_to_local",
     "reference_path_xy",
     "route_of_track",
@@ -903,7 +905,7 @@ def match_points_to_lanelets(
     Returns:
         ``(N,)`` indices into ``lmap.lanelets``; -1 where no lanelet contains the point.
     """
-    return _match(lmap, points_xy, heading_rad)[0]
+    return match_with_heading(lmap, points_xy, heading_rad)[0]
 
 
 def match_points(
@@ -913,7 +915,7 @@ def match_points(
     difference to its lanelet: ``(N,)`` indices into ``lmap.lanelets`` (-1: none) and
     ``(N,)`` radians in ``[0, pi]`` (NaN where unmatched or the heading is NaN). Each point
     is matched alone: a subset of points gets the same answers."""
-    return _match(lmap, points_xy, heading_rad, n_threads)
+    return match_with_heading(lmap, points_xy, heading_rad, n_threads)
 
 
 _MATCHED_ONCE: weakref.WeakSet = weakref.WeakSet()
@@ -922,14 +924,14 @@ _MATCHED_ONCE: weakref.WeakSet = weakref.WeakSet()
 _RASTER_AFTER_POINTS = 50_000
 
 
-def _match(
+def match_with_heading(
     lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike, n_threads: int = 1
 ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """:func:`match_points_to_lanelets` plus the ``(N,)`` heading difference in radians
     (absolute, in ``[0, pi]``; NaN where unmatched or the heading is NaN).
 
     Candidates come from the map's :class:`LaneletRaster`; the result is the same as the
-    brute force over every lanelet (:func:`_match_brute_force`), bit for bit. A first call
+    brute force over every lanelet (:func:`match_brute_force`), bit for bit. A first call
     on a map with few points is the brute force (the raster costs a few such calls to
     build: it pays off when the map is matched again, as for every recording of a
     scenario, or on many points). The raster's passes run on ``n_threads`` threads."""
@@ -944,7 +946,7 @@ def _match(
     if "raster" not in lmap.__dict__ and lmap not in _MATCHED_ONCE:
         _MATCHED_ONCE.add(lmap)
         if len(pts) < _RASTER_AFTER_POINTS:
-            return _match_brute_force(lmap, pts, heading)
+            return match_brute_force(lmap, pts, heading)
     raster = lmap.raster  # built here, before any thread reads it
 
     def match_pass(sl: slice) -> None:  # each pass writes its own points
@@ -964,7 +966,7 @@ _MATCH_POINTS_PER_PASS = 1 << 16
 def _match_raster(
     raster: LaneletRaster, pts: NDArray[np.float64], heading: NDArray[np.float64]
 ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
-    """:func:`_match` of ``(N, 2)`` points over the raster's candidates."""
+    """:func:`match_with_heading` of ``(N, 2)`` points over the raster's candidates."""
     best = np.full(len(pts), -1, dtype=np.intp)
     best_diff = np.full(len(pts), np.nan)
     point, entry = raster.containing(pts)
@@ -988,10 +990,10 @@ def _match_raster(
     return best, best_diff
 
 
-def _match_brute_force(
+def match_brute_force(
     lmap: LaneletMap, points_xy: ArrayLike, heading_rad: ArrayLike
 ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
-    """:func:`_match` by one bounding-box and point-in-polygon test per lanelet over all
+    """:func:`match_with_heading` by one bounding-box and point-in-polygon test per lanelet over all
     points (the reference the raster index is tested against)."""
     pts = np.asarray(points_xy, dtype=np.float64)
     heading = np.broadcast_to(np.asarray(heading_rad, dtype=np.float64), (len(pts),))
@@ -1100,7 +1102,7 @@ def routes_of_tracks(
     idx = np.full(len(pts), -1, dtype=np.intp)
     diff = np.full(len(pts), np.nan)
     if mask.any():
-        idx[mask], diff[mask] = _match(lmap, pts[mask], heading[mask], n_threads)
+        idx[mask], diff[mask] = match_with_heading(lmap, pts[mask], heading[mask], n_threads)
     return routes_from_matches(
         lmap, idx, diff, mask, starts, lengths, min_run_points, repair, max_heading_diff_rad
     )

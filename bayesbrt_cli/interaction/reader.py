@@ -231,7 +231,7 @@ def _header_layout(path: str, header: list[str]) -> tuple[str, list[str]]:
     return ("cases" if "case_id" in present else "recorded"), notes
 
 
-def _fast_parse(
+def fast_parse(
     path: Path, read_options: pacsv.ReadOptions, names: list[str], int_ids: bool = True
 ) -> dict[str, np.ndarray] | None:
     """Strict pyarrow parse; ``None`` when the file needs the line-by-line path.
@@ -255,7 +255,7 @@ def _fast_parse(
     try:
         return _stream_columns(path, read_options, convert)
     except (pa.ArrowInvalid, pa.ArrowTypeError):
-        return _fast_parse(path, read_options, names, int_ids=False) if int_ids else None
+        return fast_parse(path, read_options, names, int_ids=False) if int_ids else None
 
 
 def _stream_columns(
@@ -284,8 +284,8 @@ def _stream_columns(
                 else int(1.5 * kind_codes.shape[0])
             )
             capacity = max(capacity, n_rows + m)
-            out = {n: _grown(a, n_rows, capacity) for n, a in out.items()}
-            kind_codes = _grown(kind_codes, n_rows, capacity)
+            out = {n: grown_buffer(a, n_rows, capacity) for n, a in out.items()}
+            kind_codes = grown_buffer(kind_codes, n_rows, capacity)
         for name in numeric:
             column = batch.column(name)
             if column.null_count:
@@ -300,7 +300,7 @@ def _stream_columns(
     return columns
 
 
-def _grown(array: np.ndarray, n_used: int, capacity: int) -> np.ndarray:
+def grown_buffer(array: np.ndarray, n_used: int, capacity: int) -> np.ndarray:
     """A ``capacity``-long array starting with ``array[:n_used]`` (the rest unwritten: pages
     that are never written are never resident)."""
     grown = np.empty(capacity, array.dtype)
@@ -308,7 +308,7 @@ def _grown(array: np.ndarray, n_used: int, capacity: int) -> np.ndarray:
     return grown
 
 
-def _slow_parse(
+def slow_parse(
     result: FileReadResult, text: str, names: list[str], first_line: int
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Line-by-line parse naming every bad line; returns parseable rows and their lines.
@@ -651,7 +651,7 @@ def read_track_file(path: str | Path, ic: IngestConfig | None = None) -> FileRea
     columns = (
         None
         if _file_contains(path, b'"')
-        else _fast_parse(path, read_options, names, _ids_look_integer(head[newline + 1 :], names))
+        else fast_parse(path, read_options, names, _ids_look_integer(head[newline + 1 :], names))
     )
     pa.default_memory_pool().release_unused()  # parse buffers back to the OS, not kept pooled
     if columns is not None:
@@ -672,9 +672,9 @@ def read_track_file(path: str | Path, ic: IngestConfig | None = None) -> FileRea
         result.rejected_row_counts.clear()
     data = path.read_bytes()[3 if bom else 0 :]
     start = data.find(b"\n") + 1
-    text = data[start:].decode("utf-8", errors="surrogateescape")  # bad lines: _slow_parse
+    text = data[start:].decode("utf-8", errors="surrogateescape")  # bad lines: slow_parse
     del data
-    columns, lines = _slow_parse(result, text, names, first_line=2)
+    columns, lines = slow_parse(result, text, names, first_line=2)
     result.rows_read = len(lines) + result.rejected_row_count
     if len(lines):
         result.table = _validate_rows(result, columns, lines, layout, ic)

@@ -25,7 +25,14 @@ from jax import lax
 
 from bayesbrt_cli.reach.grid import Grid
 
-__all__ = ["SCHEMES", "natural_groups", "storage_groups", "storage_shape", "upwind_derivatives"]
+__all__ = [
+    "SCHEMES",
+    "natural_groups",
+    "storage_groups",
+    "storage_shape",
+    "upwind_derivatives",
+    "weno5_reconstruction",
+]
 
 SCHEMES = ("first_order", "eno2", "weno5")
 
@@ -120,7 +127,7 @@ class _Neighbours:
         return self._cache[(k, o)]
 
 
-def _weno5(v1, v2, v3, v4, v5):
+def weno5_reconstruction(v1, v2, v3, v4, v5):
     """Fifth-order WENO reconstruction of a derivative from five one-sided differences
     (Jiang and Peng 2000; Osher and Fedkiw, Level Set Methods, sec. 3.4)."""
     phi1 = v1 / 3.0 - 7.0 * v2 / 6.0 + 11.0 * v3 / 6.0
@@ -168,8 +175,8 @@ def _axis_derivatives(nb: _Neighbours, k: int, scheme: str):
                 d[m] = jnp.where(i + m - 1 > n - 2, d[m - 1], back(m))
             for m in range(0, -3, -1):
                 d[m] = jnp.where(i + m - 1 < 0, d[m + 1], back(m))
-        left = _weno5(d[-2], d[-1], d[0], d[1], d[2])
-        right = _weno5(d[3], d[2], d[1], d[0], d[-1])
+        left = weno5_reconstruction(d[-2], d[-1], d[0], d[1], d[2])
+        right = weno5_reconstruction(d[3], d[2], d[1], d[0], d[-1])
         return left, right
 
     up, down = nb.at(k, 1), nb.at(k, -1)

@@ -58,6 +58,7 @@ from bayesbrt_cli.stats import format_interval, format_number
 
 __all__ = [
     "SUMMARY_SCHEMA",
+    "belief_axes",
     "choose_interactions",
     "findings_markdown",
     "read_replay",
@@ -200,7 +201,7 @@ def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, lis
     return manifest, results.to_pandas(), skipped, shards
 
 
-def _belief_axes(
+def belief_axes(
     labels: bytes | None, n: int, betas: tuple[float, ...] = DEFAULT_BETAS
 ) -> tuple[list[str], list[float]]:
     """Roles and betas of a flattened role-major belief from the shard's ``belief_labels``
@@ -582,7 +583,7 @@ def _write_report(
             beliefs = rows["belief"].dropna()
             n = len(beliefs.iloc[0]) if len(beliefs) else 6
             human = getattr(cfg, "human", None)
-            roles, betas = _belief_axes(labels, n, tuple(getattr(human, "betas", DEFAULT_BETAS)))
+            roles, betas = belief_axes(labels, n, tuple(getattr(human, "betas", DEFAULT_BETAS)))
         paths += _save(figures.belief_figure(rows, roles, betas), fig_dir / f"belief_{name}")
         paths += _save(figures.box_trace_figure(rows), fig_dir / f"boxes_{name}")
     if entry_counts is not None and not entry_counts.empty:

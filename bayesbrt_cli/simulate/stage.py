@@ -36,11 +36,12 @@ from bayesbrt_cli.processes import check_workers, run_in_workers
 from bayesbrt_cli.stats import format_interval, format_number
 
 __all__ = [
-    "PAPER_TABLE_I_II",
     "PAPER_TABLE_III",
+    "PAPER_TABLE_I_II",
     "RESULTS_SCHEMA",
     "STEPS_SCHEMA",
     "load_recipe",
+    "open_study_bank",
     "run_study",
     "simulate",
     "summarize",
@@ -588,7 +589,7 @@ def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
     return monitors
 
 
-def _open_bank(bank_dir: Path | None, out: Path, cfg: Config, progress: bool):
+def open_study_bank(bank_dir: Path | None, out: Path, cfg: Config, progress: bool):
     """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent,
     solved by an older solver revision (``build_bank`` then re-solves its entries) or
     calibrated by an older calibration revision (then only recalibrated)."""
@@ -629,7 +630,7 @@ def simulate(
         raise UsageError(f"--n must be an integer >= 1, got {n!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    bank = _open_bank(Path(bank_dir) if bank_dir else None, out, cfg, progress)
+    bank = open_study_bank(Path(bank_dir) if bank_dir else None, out, cfg, progress)
     tables = [run_row(scene, human, m, bank, cfg, out, n, progress, workers) for m in monitors]
     summary = summarize(pa.concat_tables(tables))
     _write_table(summary, out / "summary", _md_summary(summary), cfg)
@@ -682,7 +683,7 @@ def run_study(
     out = Path(out) if out is not None else recipe["out"]
     out.mkdir(parents=True, exist_ok=True)
     n = recipe["interactions"] or cfg.simulation.interactions
-    bank = _open_bank(Path(recipe["bank"]) if recipe["bank"] else None, out, cfg, progress)
+    bank = open_study_bank(Path(recipe["bank"]) if recipe["bank"] else None, out, cfg, progress)
     tables = []
     for row in recipe["rows"]:
         monitors = _check_names(row["scene"], row["human"], row.get("monitors"))
