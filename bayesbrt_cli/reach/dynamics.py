@@ -79,6 +79,11 @@ class RelativeDynamics:
         """delta_f = atan((lr + lf) / lr * tan(beta))."""
         return jnp.arctan((self.lr_m + self.lf_m) / self.lr_m * jnp.tan(beta_rad))
 
+    def slip_from_steering(self, delta_rad):
+        """beta = atan(lr / (lr + lf) * tan(delta_f)), its inverse (numpy: host-side
+        loops such as the filter checks, not traced)."""
+        return np.arctan(self.lr_m / (self.lr_m + self.lf_m) * np.tan(delta_rad))
+
 
 def _saturated(lo, hi, speed, dyn: RelativeDynamics):
     """Bounds of the speed's rate of change: at the top speed v' = min(a, 0), at the bottom

@@ -217,12 +217,18 @@ def _reference_bins(reference: Grid, grid: Grid, node_bins: np.ndarray):
     return nodes, bins, weights
 
 
+def _level_at_reference(field, weights, reference: Grid) -> np.ndarray:
+    """(N,) the field (n_px, n_py, n_vR, n_vH) read at every reference node, C order:
+    bilinear in px, py (``weights`` of :func:`_reference_bins`); psi does not enter."""
+    level_plane = np.einsum("ik,jl,klab->ijab", *weights, np.asarray(field, np.float64))
+    return np.broadcast_to(level_plane[:, :, None], reference.shape).ravel()
+
+
 def _refined_report(field, weights, reference, coarse, inside, tables, rows, idx) -> list[dict]:
     """Per sample: coverage and over-approximation at the field as read at the reference's
-    nodes (bilinear in px, py; psi does not enter), and the smallest coverage over bins of
-    the nodes counted in them."""
-    level_plane = np.einsum("ik,jl,klab->ijab", *weights, field.astype(np.float64))
-    level = np.broadcast_to(level_plane[:, :, None], reference.shape).ravel()
+    nodes (:func:`_level_at_reference`), and the smallest coverage over bins of the nodes
+    counted in them."""
+    level = _level_at_reference(field, weights, reference)
     out = []
     for c, i, t in zip(coarse, inside, tables, strict=True):
         n = max(int(i.sum()), 1)
@@ -320,19 +326,10 @@ def fit_level_field(
 
     def covers(idx: np.ndarray) -> bool:
         if nodes is not None:  # the field as read at the reference's nodes
-            field = levels_m[idx][node_bins]
+            level = _level_at_reference(levels_m[idx][node_bins], plane_weights, reference_grid)
             return all(
-                rep["coverage"] >= coverage
-                for rep in _refined_report(
-                    field,
-                    plane_weights,
-                    reference_grid,
-                    coarse_full,
-                    full_inside,
-                    tables,
-                    rows,
-                    idx,
-                )
+                (c[i] <= level[i] + 1e-9).sum() >= coverage * max(int(i.sum()), 1)
+                for c, i in zip(coarse_full, full_inside, strict=True)
             )
         return all(
             t[0][rows, idx].sum() >= coverage * n for t, n in zip(tables, n_ref, strict=True)

@@ -25,7 +25,8 @@ from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.reach.query import interpolate, value_gradient
 from bayesbrt_cli.reach.target import box_signed_distance
-from bayesbrt_cli.simulate.robot import safety_filter
+from bayesbrt_cli.simulate.loop import wrap_angle
+from bayesbrt_cli.simulate.robot import box_corners, safety_filter
 
 __all__ = ["EscapeTrials", "corner_starts", "escape_trials"]
 
@@ -118,15 +119,15 @@ def escape_trials(
     box = np.asarray(human_box, dtype=np.float64)
     substeps = max(1, round(decision_s / substep_s))
     decisions = max(1, round(duration_s / (substep_s * substeps)))
-    slip_ratio = dyn.lr_m / (dyn.lr_m + dyn.lf_m)
     steer_max = float(dyn.steering_from_slip(dyn.beta_max_rad))
+    corners = box_corners(box)
 
     def advance(x, a_r, steer, a_h, w_h, stop_at_contact):
-        slip = math.atan(slip_ratio * math.tan(steer))
+        slip = float(dyn.slip_from_steering(steer))
         closest = math.inf
         for _ in range(substeps):
             x = x + substep_s * np.asarray(derivative(tuple(x), a_r, slip, a_h, w_h))
-            x[2] = (x[2] + math.pi) % (2 * math.pi) - math.pi
+            x[2] = wrap_angle(x[2])
             x[3:] = np.clip(x[3:], dyn.v_min_mps, dyn.v_max_mps)
             if stop_at_contact:
                 closest = min(closest, float(distance(x[0], x[1], x[2])))
@@ -142,7 +143,6 @@ def escape_trials(
             planned = (dyn.a_r_hi, float(np.clip(math.atan2(x[1], x[0]), -steer_max, steer_max)))
             ahead = ahead_levels = None
             if lookahead:
-                corners = [(a, w) for a in box[:2] for w in box[2:]]
                 ahead = np.array([advance(x, *planned, a, w, False)[0] for a, w in corners])
                 ahead_levels = level.at(grid, ahead)
             lev = float(level.at(grid, x[None])[0])

@@ -60,7 +60,7 @@ from bayesbrt_cli.monitors import (
 )
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
-from bayesbrt_cli.simulate.robot import plan, safety_filter
+from bayesbrt_cli.simulate.robot import box_corners, plan, safety_filter
 from bayesbrt_cli.simulate.scenes import Scene, local_path
 
 __all__ = [
@@ -171,8 +171,7 @@ def one_step_ahead(robot, human, robot_control, human_box, dt: float, v_max: flo
     bank's range as the loop's relative states are."""
     robot_next = bicycle_step(robot, robot_control, dt, v_max, lr, lf)
     out = np.empty((4, 5))
-    corners = [(a, w) for a in human_box[:2] for w in human_box[2:]]
-    for k, corner in enumerate(corners):
+    for k, corner in enumerate(box_corners(human_box)):
         out[k] = relative_state(robot_next, unicycle_step(human, corner, dt, v_max))
     out[:, 3:] = np.clip(out[:, 3:], 0.0, v_max)
     return out

@@ -36,7 +36,7 @@ from bayesbrt_cli.human.game import Frame, Model, robot_candidates
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_distances, soft_barrier
 from bayesbrt_cli.simulate.humans import human_candidate_rewards
 
-__all__ = ["plan", "safety_filter"]
+__all__ = ["box_corners", "plan", "safety_filter"]
 
 
 def plan(frame: Frame, model: Model, beta, n_steps: int, n_circles: int, stride: int):
@@ -65,6 +65,12 @@ def plan(frame: Frame, model: Model, beta, n_steps: int, n_circles: int, stride:
     expected = own_r - rp.weights[SAFETY] * jnp.sum(follower * pen_r, axis=0)
     best = jnp.argmax(expected)
     return best, ur[best], expected
+
+
+def box_corners(human_box) -> list[tuple[float, float]]:
+    """The four corners (a, w) of a human box (a_lo, a_hi, w_lo, w_hi): the controls the
+    filter's look-ahead holds for one decision."""
+    return [(float(a), float(w)) for a in human_box[:2] for w in human_box[2:]]
 
 
 def safety_filter(
