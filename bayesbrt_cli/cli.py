@@ -85,7 +85,7 @@ def ingest(
 ) -> None:
     """Turn recordings into pairwise robot/human interactions (Parquet)."""
     from bayesbrt_cli.config import load_config
-    from bayesbrt_cli.interaction.ingest import ingest as run_ingest
+    from bayesbrt_cli.stages.ingest import ingest as run_ingest
 
     cfg = _run(lambda: load_config(config))
     if one_per_pair:
@@ -128,9 +128,10 @@ def build_bank(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Precompute the bank of 5-D BRTs, one per box of human control bounds."""
-    from bayesbrt_cli.bank import SOLVER_THREAD, level_summary
-    from bayesbrt_cli.bank import build_bank as run_build
     from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.formats.bank import level_summary
+    from bayesbrt_cli.stages.build_bank import SOLVER_THREAD
+    from bayesbrt_cli.stages.build_bank import build_bank as run_build
 
     cfg = _run(lambda: load_config(config))
     try:
@@ -222,7 +223,7 @@ def bank_info(
     a chosen entry). A damaged bank exits 1 with the file and what is wrong."""
     import json as _json
 
-    from bayesbrt_cli.bank import load_bank
+    from bayesbrt_cli.formats.bank import load_bank
 
     b = _run(lambda: load_bank(bank))
     checked = _run(b.verify) if verify else None
@@ -248,8 +249,8 @@ def bank_info(
 
 def _replay_config(config: Path | None, bank: Path):
     """The method config: --config, or the bank's own vehicle and reach sections."""
-    from bayesbrt_cli.bank import bank_config
     from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.formats.bank import bank_config
 
     return load_config(config) if config is not None else bank_config(bank)
 
@@ -297,7 +298,7 @@ def replay(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Replay interactions through every monitor: per-step records and per-interaction results."""
-    from bayesbrt_cli.replay import replay as run_replay
+    from bayesbrt_cli.stages.replay import replay as run_replay
 
     cfg = _run(lambda: _replay_config(config, bank))
     s = _run(
@@ -337,7 +338,7 @@ def report(
 ) -> None:
     """Aggregate replay results: summary.parquet, summary.md and figures."""
     from bayesbrt_cli.config import load_config
-    from bayesbrt_cli.report.stage import report as run_report
+    from bayesbrt_cli.stages.report import report as run_report
 
     cfg = _run(lambda: load_config(config)) if config is not None else None
     result = _run(lambda: run_report(replay_dir, out, cfg, progress=not quiet))
@@ -359,7 +360,7 @@ def run(
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
 ) -> None:
     """Run a pipeline recipe: ingest, build-bank, replay, report; current stages are skipped."""
-    from bayesbrt_cli.pipeline import load_recipe, run_pipeline
+    from bayesbrt_cli.stages.pipeline import load_recipe, run_pipeline
 
     recipe = _run(lambda: load_recipe(pipeline, data=data, out=out))
     _run(lambda: run_pipeline(recipe, progress=not quiet, echo=typer.echo))
@@ -379,7 +380,7 @@ def sweep(
     """Replay the same interactions through a list of human-model variants (shared ingest
     and banks, each step resumable); write one table, the trade-off figure and the default
     chosen by the rule stated in the table."""
-    from bayesbrt_cli.pipeline import load_sweep, run_sweep
+    from bayesbrt_cli.stages.sweep import load_sweep, run_sweep
 
     plan = _run(lambda: load_sweep(recipe, data=data, out=out))
     _run(lambda: run_sweep(plan, progress=not quiet, echo=typer.echo))
@@ -427,8 +428,8 @@ def simulate(
 ) -> None:
     """Closed-loop simulated study: a planning robot, a simulated human, a monitor's safety filter."""
     from bayesbrt_cli.errors import UsageError
-    from bayesbrt_cli.simulate.stage import run_study
-    from bayesbrt_cli.simulate.stage import simulate as run_simulate
+    from bayesbrt_cli.stages.simulate import run_study
+    from bayesbrt_cli.stages.simulate import simulate as run_simulate
 
     if recipe is not None:
         result = _run(lambda: run_study(recipe, out=out, progress=not quiet, workers=workers))
@@ -493,8 +494,8 @@ def fit_reward(
 ) -> None:
     """Learn the human's reward weights (max-entropy IRL); held-out log-likelihoods."""
     from bayesbrt_cli.config import load_config
-    from bayesbrt_cli.fit_reward import fit_reward as run_fit
-    from bayesbrt_cli.fit_reward import report_path
+    from bayesbrt_cli.stages.fit_reward import fit_reward as run_fit
+    from bayesbrt_cli.stages.fit_reward import report_path
 
     def one():
         cfg = load_config(config)

@@ -17,8 +17,20 @@ from pathlib import Path
 from typing import Any
 
 from bayesbrt_cli.errors import ConfigError
-
-PAIR_RULES = ("both", "lower_id_robot")
+from bayesbrt_cli.vocab import (
+    CONTROL_ESTIMATES,
+    DTYPES,
+    FEATURES,
+    INTEGRATORS,
+    MIXINGS,
+    MONITORS,
+    PAIR_RULES,
+    PRUNE_RULES,
+    ROLES,
+    ROUTE_SOURCES,
+    SCHEMES,
+    STORAGES,
+)
 
 
 def _require(condition: bool, message: str) -> None:
@@ -135,12 +147,6 @@ class IngestConfig:
         """Odd number of frames in the smoothing window."""
         n = int(round(self.smoothing_window_s / self.frame_period_s))
         return n + 1 if n % 2 == 0 else n
-
-
-SCHEMES = ("first_order", "eno2", "weno5")
-INTEGRATORS = ("euler", "rk2", "rk3")
-DTYPES = ("float32", "float64")
-STORAGES = ("float16", "uint8")
 
 
 @dataclass(frozen=True)
@@ -336,7 +342,6 @@ class ReplayConfig:
     interactions_per_shard: int = 16  # one steps/ shard (and one resumable unit) each
 
     def __post_init__(self) -> None:
-        from bayesbrt_cli.replay_format import MONITORS
 
         _require(
             len(self.monitors) >= 1
@@ -375,13 +380,6 @@ class ReportConfig:
             isinstance(self.confidence, float) and 0.5 <= self.confidence < 1.0,
             f"report.confidence must be in [0.5, 1), got {self.confidence!r}",
         )
-
-
-HUMAN_FEATURES = ("speed", "accel", "yaw_rate", "jerk", "deviation", "progress", "safety")
-PRUNE_RULES = ("threshold", "cumulative")
-MIXINGS = ("prior", "previous", "none")
-CONTROL_ESTIMATES = ("causal", "centred")
-ROUTE_SOURCES = ("recorded", "map")
 
 
 @dataclass(frozen=True)
@@ -430,7 +428,7 @@ class HumanConfig:
     deviation_scale_m: float = 1.0
     safety_margin_m: float = 1.5  # soft barrier: half penalty at this footprint distance
     safety_scale_m: float = 0.5  # and its width
-    features: tuple[str, ...] = HUMAN_FEATURES
+    features: tuple[str, ...] = FEATURES
     weights: tuple[float, ...] = (0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0)
     robot_weights: tuple[float, ...] = (0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0)
     path_points: int = 25  # local reference path per frame, resampled to this many points
@@ -526,10 +524,10 @@ class HumanConfig:
             isinstance(self.safety_margin_m, float) and math.isfinite(self.safety_margin_m),
             f"human.safety_margin_m must be a finite number, got {self.safety_margin_m!r}",
         )
-        unknown = [f for f in self.features if f not in HUMAN_FEATURES]
+        unknown = [f for f in self.features if f not in FEATURES]
         _require(
             not unknown,
-            f"human.features: unknown feature name(s) {unknown!r} (known: {', '.join(HUMAN_FEATURES)})",
+            f"human.features: unknown feature name(s) {unknown!r} (known: {', '.join(FEATURES)})",
         )
         _require(
             len(set(self.features)) == len(self.features),
@@ -565,14 +563,9 @@ class HumanConfig:
         return self.n_robot_accel_profiles * self.n_robot_steer_profiles
 
     def weight_vector(self, robot: bool = False) -> tuple[float, ...]:
-        """Weights in the order of ``HUMAN_FEATURES`` (0 for a feature not listed)."""
+        """Weights in the order of ``FEATURES`` (0 for a feature not listed)."""
         given = dict(zip(self.features, self.robot_weights if robot else self.weights, strict=True))
-        return tuple(float(given.get(name, 0.0)) for name in HUMAN_FEATURES)
-
-
-SIM_SCENES = ("roundabout", "highway")
-SIM_HUMANS = ("modeled", "noisy", "unmodeled")
-SIM_ROLES = ("leader", "follower")
+        return tuple(float(given.get(name, 0.0)) for name in FEATURES)
 
 
 @dataclass(frozen=True)
@@ -646,8 +639,8 @@ class SimulationConfig:
             f"simulation.duration_s must be at most 120 s, got {self.duration_s!r}",
         )
         _require(
-            self.human_role in SIM_ROLES,
-            f"simulation.human_role must be one of {SIM_ROLES}, got {self.human_role!r}",
+            self.human_role in ROLES,
+            f"simulation.human_role must be one of {ROLES}, got {self.human_role!r}",
         )
         for name in (
             "unmodeled_accel_lo_mps2",
@@ -839,3 +832,46 @@ def load_config(path: str | Path | None) -> Config:
     if path is None:
         return Config()
     return config_from_dict(read_toml(path, "config file"), source=str(path))
+
+
+def overlay(base: dict[str, Any], preset: dict[str, Any]) -> dict[str, Any]:
+    """``base`` (a config's dict) with each of ``preset``'s sections' keys replacing it."""
+    out = {k: dict(v) for k, v in base.items()}
+    for section, values in preset.items():
+        if not isinstance(values, dict):
+            out[section] = values  # config_from_dict names the bad section
+            continue
+        out.setdefault(section, {}).update(values)
+    return out
+
+
+def check_table(path: Path, where: str, values: Any, keys: dict, label: str | None = None) -> None:
+    """One table of a recipe: a table (``label`` names it, else ``where``), only ``keys``,
+    each of its type; one ConfigError naming the file and the key otherwise."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{path}: {label or where} must be a table")
+    for key, value in values.items():
+        if key not in keys:
+            raise ConfigError(
+                f"{path}: unknown key {where}.{key} (known: {', '.join(keys) or 'none'})"
+            )
+        want = keys[key]
+        if not isinstance(value, want) or (want is int and isinstance(value, bool)):
+            name = getattr(want, "__name__", "number")
+            raise ConfigError(f"{path}: {where}.{key} must be {name}, got {value!r}")
+
+
+def with_presets(
+    cfg: Config, presets: list, path: Path, where: str, what: str = "preset"
+) -> Config:
+    """``cfg`` with each preset file's sections overlaid in order (:func:`overlay`); a
+    preset that is not a file name, missing, unreadable or invalid is one ConfigError
+    naming the recipe, ``where`` it is listed and the preset's own problem."""
+    for preset in presets:
+        if not isinstance(preset, str):
+            raise ConfigError(f"{path}: {where} must be a file or a list of files, got {preset!r}")
+        try:
+            cfg = config_from_dict(overlay(cfg.to_dict(), read_toml(preset, what)), source=preset)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {where}: {err}") from None
+    return cfg

@@ -59,6 +59,18 @@ class UsageError(BayesbrtError):
     exit_code = EXIT_USAGE
 
 
+class OtherConfigError(UsageError):
+    """An input made under another config than the one given (a bank folder, an ingest
+    output, a replay): one wording for every such refusal, naming the input, the settings
+    that differ (``section.key (X there, Y here)``, from ``config.config_differences``)
+    and what to do. Exit 2, like every usage error."""
+
+    def __init__(self, path: str | Path, made: str, differences: list[str], remedy: str) -> None:
+        self.path, self.differences = str(path), list(differences)
+        listed = ", ".join(self.differences[:8]) or "unknown fields"
+        super().__init__(f"{path}: {made} under another config; differing: {listed}; {remedy}")
+
+
 class NothingUsableError(BayesbrtError):
     """Every input was rejected; the report says why."""
 
@@ -71,7 +83,7 @@ class BankError(BayesbrtError):
 
 class ReplayError(BayesbrtError):
     """A replay input (interactions, bank, earlier replay output) that cannot be used:
-    made under another config or schema."""
+    written in another schema (another config: :class:`OtherConfigError`)."""
 
 
 class OutputError(BayesbrtError):

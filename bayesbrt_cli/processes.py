@@ -18,6 +18,8 @@ import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
+from bayesbrt_cli.errors import UsageError
+
 __all__ = [
     "OWNER_ENV",
     "check_workers",
@@ -94,7 +96,6 @@ def in_worker(fn, *args, **kwargs):
 
 def check_workers(workers, option: str = "--workers") -> int:
     """``workers`` if it is a whole number >= 1, else the UsageError every stage gives."""
-    from bayesbrt_cli.errors import UsageError
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise UsageError(f"{option} must be a whole number >= 1, got {workers!r}")

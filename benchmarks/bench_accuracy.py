@@ -26,8 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrt_cli.bank import SOLVER_REVISION, reach_problem
+from bayesbrt_cli.adapters import reach_problem
 from bayesbrt_cli.config import load_config
+from bayesbrt_cli.formats.bank import SOLVER_REVISION
 from bayesbrt_cli.reach.brt import solve_relative_brts
 from bayesbrt_cli.reach.calibrate import accuracy_against_reference
 from bayesbrt_cli.reach.grid import Grid

@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bayesbrt_cli.bank import SOLVER_REVISION, load_bank
 from bayesbrt_cli.errors import BankError
+from bayesbrt_cli.formats.bank import SOLVER_REVISION, load_bank
 from bayesbrt_cli.reach.calibrate import values_at_reference_nodes
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.levels import fit_level_field

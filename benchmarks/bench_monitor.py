@@ -23,17 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bayesbrt_cli.adapters import cached_human_model, configured_monitor_trace, monitor_settings
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human.game import FOLLOWER, LEADER, game
-from bayesbrt_cli.monitors import (
-    MONITORS,
-    PairTrajectory,
-    belief_settings,
-    cached_model,
-    frames_of,
-    monitor_trace,
-)
+from bayesbrt_cli.human.monitors import PairTrajectory, belief_settings, frames_of
+from bayesbrt_cli.vocab import MONITORS
 
 
 def synthetic_pair(n_frames: int, rng: np.random.Generator) -> PairTrajectory:
@@ -74,8 +69,8 @@ def bench_step(cfg: Config) -> float:
     h = cfg.human
     n_steps = round(h.horizon_s / 0.1)
     traj = synthetic_pair(80, np.random.default_rng(0))
-    frames, _ = frames_of(traj, cfg, n_steps)
-    model, settings = cached_model(cfg, 0.1), belief_settings(cfg)
+    frames, _ = frames_of(traj, monitor_settings(cfg), n_steps)
+    model, settings = cached_human_model(cfg, 0.1), belief_settings(monitor_settings(cfg))
     rows = jnp.asarray((LEADER, FOLLOWER))
     past_game = jax.jit(lambda f: game(f, model, n_steps, h.n_circles, h.safety_stride))(
         jax.tree.map(lambda a: jnp.asarray(a[0]), frames)
@@ -113,10 +108,10 @@ def bench_trace(cfg: Config, n_interactions: int = 24) -> tuple[float, float, in
     pairs = [synthetic_pair(int(rng.integers(80, 161)), rng) for _ in range(n_interactions)]
     t0 = time.perf_counter()
     for n in (80, 100, 130, 160):  # one per shape bucket: compile outside the timing
-        monitor_trace(synthetic_pair(n, rng), cfg, MONITORS)
+        configured_monitor_trace(synthetic_pair(n, rng), cfg, MONITORS)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    steps = sum(len(monitor_trace(p, cfg, MONITORS).frames) for p in pairs)
+    steps = sum(len(configured_monitor_trace(p, cfg, MONITORS).frames) for p in pairs)
     return steps / (time.perf_counter() - t0), compile_s, steps
 
 

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from bayesbrt_cli.bank import load_bank
+from bayesbrt_cli.formats.bank import load_bank
 
 
 def main() -> None:

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from bayesbrt_cli.bank import build_bank
 from bayesbrt_cli.config import load_config
-from bayesbrt_cli.interaction.ingest import ingest
-from bayesbrt_cli.replay import replay
+from bayesbrt_cli.stages.build_bank import build_bank
+from bayesbrt_cli.stages.ingest import ingest
+from bayesbrt_cli.stages.replay import replay
 
 REPO = Path(__file__).resolve().parents[1]
 WORK = REPO / "benchmarks" / "_work"

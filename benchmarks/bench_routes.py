@@ -18,8 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from bayesbrt_cli import replay as rp
 from bayesbrt_cli.config import load_config
+from bayesbrt_cli.stages import replay as rp
 
 MONITORS = ("full", "least_conservative", "bayes", "lambda_only", "beta_no_game")
 

@@ -19,9 +19,10 @@ import shutil
 import time
 from pathlib import Path
 
-from bayesbrt_cli.bank import build_bank, load_bank
 from bayesbrt_cli.config import load_config
+from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.simulate import human_type, make_scene, run_interaction
+from bayesbrt_cli.stages.build_bank import build_bank
 
 REPO = Path(__file__).resolve().parents[1]
 WORK = REPO / "benchmarks" / "_work"
@@ -58,7 +59,7 @@ def main() -> None:
         f"({1000 * warm / (len(MONITORS) * steps):.1f} ms per closed-loop step)"
     )
     if args.tables:
-        from bayesbrt_cli.simulate.stage import run_study
+        from bayesbrt_cli.stages.simulate import run_study
 
         out = WORK / "simulation_tables"
         shutil.rmtree(out, ignore_errors=True)

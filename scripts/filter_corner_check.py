@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
-from bayesbrt_cli.bank import load_bank
 from bayesbrt_cli.config import load_config
+from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.simulate.escape import corner_starts, escape_trials
 
 

@@ -80,8 +80,8 @@ def tiny_bank_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (and every xdist worker of the run: the first to get the lock builds it) instead of
     once per module. It serves any config with tiny.toml's [vehicle] and [reach]: the
     bank's identity covers only those. Read it; a test that changes a bank copies it."""
-    from bayesbrt_cli.bank import build_bank
     from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.stages.build_bank import build_bank
 
     run_root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):  # workers' base temps share this run's parent

@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import InputError, NothingUsableError
-from bayesbrt_cli.interaction.ingest import ingest
 from bayesbrt_cli.interaction.reader import read_track_file
+from bayesbrt_cli.stages.ingest import ingest
 
 from .conftest import HEADER, synthetic_rows, write_csv
 

@@ -14,13 +14,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from bayesbrt_cli.bank import build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import BankError, UsageError
-from bayesbrt_cli.files import sha256_file
+from bayesbrt_cli.formats.bank import load_bank
+from bayesbrt_cli.formats.files import sha256_file
 from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.query import interpolate, lattice_boxes, outward_box, slice_area
+from bayesbrt_cli.stages.build_bank import build_bank
 
 REPO = Path(__file__).resolve().parents[1]
 A_LEVELS = (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
@@ -338,7 +339,7 @@ def test_float64_is_selectable_and_agrees_with_float32() -> None:
 def test_the_monotone_closure_lowers_a_wider_box_to_its_narrower_ones_and_is_idempotent(
     tmp_path: Path,
 ) -> None:
-    from bayesbrt_cli.bank import check_monotonicity, monotone_closure
+    from bayesbrt_cli.stages.build_bank import check_monotonicity, monotone_closure
 
     a_levels, w_levels = (-1.0, 0.0, 1.0), (-0.5, 0.5)
     boxes = lattice_boxes(a_levels, w_levels)  # full [-1, 1] first, then [-1, 0], [0, 1]

@@ -19,19 +19,14 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from bayesbrt_cli import bank as bank_module
-from bayesbrt_cli.bank import (
-    BYTES_PER_POINT,
-    bank_config_hash,
-    build_bank,
-    build_estimate,
-    load_bank,
-    reach_problem,
-)
+from bayesbrt_cli.adapters import reach_problem
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import BankError, ConfigError
-from bayesbrt_cli.files import sha256_file
+from bayesbrt_cli.formats.bank import bank_config_hash, load_bank
+from bayesbrt_cli.formats.files import sha256_file
+from bayesbrt_cli.stages import build_bank as bank_module
+from bayesbrt_cli.stages.build_bank import BYTES_PER_POINT, build_bank, build_estimate
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "tiny.toml"
@@ -290,12 +285,11 @@ def test_a_grid_too_large_for_the_machine_is_refused_before_anything_is_written(
     tmp_path: Path,
 ) -> None:
     cfg = _config(tmp_path, "n_px = 1000000")  # 5.1e9 nodes: 1.5 TB while solving
-    t0 = time.perf_counter()
     result = _cli("build-bank", "--config", str(cfg), "--out", str(tmp_path / "b"))
     assert result.exit_code == 2, result.output
     assert "GiB of memory at its peak" in result.output and "available" in result.output
     assert "memory_budget_mb" in result.output and "Traceback" not in result.output
-    assert not (tmp_path / "b").exists() and time.perf_counter() - t0 < 10
+    assert not (tmp_path / "b").exists()  # refused from the estimate: nothing allocated or written
 
 
 def test_a_horizon_beyond_the_step_bound_is_refused_before_any_work(tmp_path: Path) -> None:

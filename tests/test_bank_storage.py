@@ -12,9 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bayesbrt_cli.bank import bank_config_hash, build_bank, load_bank, mirror_sources
 from bayesbrt_cli.config import ConfigError, config_from_dict, load_config
 from bayesbrt_cli.errors import BankError
+from bayesbrt_cli.formats.bank import bank_config_hash, load_bank
+from bayesbrt_cli.reach.lattice import mirror_sources
 from bayesbrt_cli.reach.query import interpolate, lattice_boxes, slice_plane
 from bayesbrt_cli.reach.storage import (
     UINT8_OFFSET_M,
@@ -25,6 +26,7 @@ from bayesbrt_cli.reach.storage import (
     encode,
     mirror_psi_index,
 )
+from bayesbrt_cli.stages.build_bank import build_bank
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -8,11 +8,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from bayesbrt_cli.adapters import configured_monitor_trace
 from bayesbrt_cli.config import Config, HumanConfig
-from bayesbrt_cli.human.synthetic import simulate_crossing
+from bayesbrt_cli.human.monitors import PairTrajectory
 from bayesbrt_cli.interaction.kinematics import causal_savgol_per_track, savgol_per_track
-from bayesbrt_cli.monitors import PairTrajectory, monitor_trace
-from bayesbrt_cli.replay import box_misses
+from bayesbrt_cli.stages.replay import box_misses
+from tests.synthetic_humans import simulate_crossing
 
 MODEL_MONITORS = ("bayes", "lambda_only", "beta_no_game")
 
@@ -80,8 +81,8 @@ def test_no_monitor_box_at_step_i_depends_on_the_human_after_frame_i(estimate: s
         changed[f"human_{axis}_m"] = d[f"human_{axis}_m"].copy()
         changed[f"human_{axis}_m"][after] += 0.3 * np.arange(1, 64 - cut)
     changed = _with_causal_estimates(changed, dt)
-    before = monitor_trace(PairTrajectory(**recorded), cfg, MODEL_MONITORS)
-    later = monitor_trace(PairTrajectory(**changed), cfg, MODEL_MONITORS)
+    before = configured_monitor_trace(PairTrajectory(**recorded), cfg, MODEL_MONITORS)
+    later = configured_monitor_trace(PairTrajectory(**changed), cfg, MODEL_MONITORS)
     seen = before.frames <= cut
     assert seen.sum() >= 10 and (~seen).sum() >= 5
     # float32 model: a leak of the future moves boxes and beliefs far beyond 1e-6
@@ -120,7 +121,7 @@ def test_on_the_eight_dev_locations_the_causal_estimates_track_the_centred_ones(
 ) -> None:
     import pyarrow.dataset as pads
 
-    from bayesbrt_cli.interaction.ingest import ingest
+    from bayesbrt_cli.stages.ingest import ingest
     from tests.conftest import dev_data_path
 
     data = dev_data_path()

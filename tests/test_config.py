@@ -67,8 +67,7 @@ def test_the_smoothing_window_is_an_odd_number_of_frames() -> None:
 def test_the_config_knows_the_same_schemes_and_integrators_as_the_solver() -> None:
     # kept as literals in config.py so that loading a config does not import JAX
     from bayesbrt_cli import config
-    from bayesbrt_cli.reach.schemes import SCHEMES
-    from bayesbrt_cli.reach.solver import INTEGRATORS
+    from bayesbrt_cli.vocab import INTEGRATORS, SCHEMES
 
     assert config.SCHEMES == SCHEMES and config.INTEGRATORS == INTEGRATORS
 
@@ -89,7 +88,7 @@ def test_the_paper_preset_has_the_shape_the_method_asks_for() -> None:
 
 
 def test_a_reference_refined_in_px_py_is_part_of_a_banks_identity_only_when_set() -> None:
-    from bayesbrt_cli.bank import bank_config_hash
+    from bayesbrt_cli.formats.bank import bank_config_hash
 
     base = config_from_dict({})
     assert bank_config_hash(config_from_dict({"reach": {"reference_pxy_factor": 1}})) == (
@@ -117,3 +116,32 @@ def test_every_refusal_names_the_differing_settings_one_way() -> None:
     defaults = {"reach": {"storage": "float16"}}
     assert config_differences(stored, current, defaults) == ["reach.n_px (25 there, 41 here)"]
     assert config_differences(current, current) == []
+
+
+def test_every_made_under_another_config_refusal_is_one_error_with_one_wording() -> None:
+    """The bank folder, the ingest output and the report's --config refuse an input made
+    under another config with OtherConfigError (exit 2) and the same sentence."""
+    import ast
+
+    from bayesbrt_cli.errors import EXIT_USAGE, OtherConfigError
+
+    err = OtherConfigError(
+        "out/bank", "holds a bank built", ["reach.n_px (25 there, 41 here)"], "remove it"
+    )
+    assert str(err) == (
+        "out/bank: holds a bank built under another config; differing: "
+        "reach.n_px (25 there, 41 here); remove it"
+    )
+    assert err.exit_code == EXIT_USAGE and err.differences == ["reach.n_px (25 there, 41 here)"]
+    # every function that lists differing settings raises this error with them
+    package = Path(__file__).resolve().parents[1] / "bayesbrt_cli"
+    callers = []
+    for path in package.rglob("*.py"):
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(fn, ast.FunctionDef) or fn.name == "config_differences":
+                continue
+            names = {n.id for n in ast.walk(fn) if isinstance(n, ast.Name)}
+            if "config_differences" in names:
+                callers.append(fn.name)
+                assert "OtherConfigError" in names, (path, fn.name)
+    assert len(callers) == 3, callers

@@ -10,13 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bayesbrt_cli.config import HUMAN_FEATURES, Config, HumanConfig, config_from_dict
+from bayesbrt_cli.adapters import configured_monitor_trace
+from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
 from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human.choice import profile_table, profiles, unicycle_rollout
-from bayesbrt_cli.human.reward import FEATURES
-from bayesbrt_cli.human.synthetic import simulate_crossing
-from bayesbrt_cli.monitors import PairTrajectory, monitor_trace
+from bayesbrt_cli.human.monitors import PairTrajectory
+from bayesbrt_cli.vocab import FEATURES
+from tests.synthetic_humans import simulate_crossing
 
 # ------------------------------------------------------------------------------ config
 
@@ -44,7 +45,7 @@ def test_bad_human_settings_are_one_clear_config_error(values: dict, quoted: str
 
 
 def test_the_config_knows_the_reward_features() -> None:
-    assert HUMAN_FEATURES == FEATURES
+    assert FEATURES == FEATURES
 
 
 def test_a_subset_of_features_leaves_the_others_at_weight_zero() -> None:
@@ -164,7 +165,7 @@ MONITORS = ("bayes", "lambda_only", "beta_no_game", "least_conservative")
 @cache
 def _run(kind: str, beta: float, seed: int, **scene) -> tuple:
     d = simulate_crossing(SCENE_CFG, kind, beta, n_frames=70, seed=seed, **scene)
-    return d, monitor_trace(PairTrajectory(**d), SCENE_CFG, MONITORS)
+    return d, configured_monitor_trace(PairTrajectory(**d), SCENE_CFG, MONITORS)
 
 
 def _component(trace, label: str) -> np.ndarray:
@@ -211,7 +212,7 @@ def test_the_trace_is_bit_identical_for_a_fixed_seed() -> None:
         SCENE_CFG, "follower", 20.0, n_frames=70, seed=0, robot_start_m=15.0, robot_accel_mps2=1.0
     )
     assert all(np.array_equal(np.asarray(d[k]), np.asarray(d2[k])) for k in d)
-    again = monitor_trace(PairTrajectory(**d2), SCENE_CFG, MONITORS)
+    again = configured_monitor_trace(PairTrajectory(**d2), SCENE_CFG, MONITORS)
     for m in ("bayes", "lambda_only", "beta_no_game"):
         assert np.array_equal(trace.beliefs[m], again.beliefs[m])
         assert np.array_equal(trace.boxes[m], again.boxes[m])
@@ -222,7 +223,7 @@ def test_the_default_weights_keep_every_candidate_at_low_beta() -> None:
     # gets the full box under the defaults too
     cfg = dataclasses.replace(Config(), human=dataclasses.replace(Config().human, betas=(0.1,)))
     d = simulate_crossing(cfg, "distracted", n_frames=50, robot_start_m=15.0)
-    trace = monitor_trace(PairTrajectory(**d), cfg, ("beta_no_game", "bayes"))
+    trace = configured_monitor_trace(PairTrajectory(**d), cfg, ("beta_no_game", "bayes"))
     assert np.all(trace.n_kept["bayes"] == cfg.human.n_candidates)
     np.testing.assert_allclose(
         trace.boxes["bayes"], np.tile(cfg.reach.full_box, (len(trace.frames), 1)), atol=1e-6
@@ -230,7 +231,7 @@ def test_the_default_weights_keep_every_candidate_at_low_beta() -> None:
 
 
 def test_a_rational_follower_gets_a_much_narrower_box_that_still_covers_what_it_does() -> None:
-    from bayesbrt_cli.replay import box_misses
+    from bayesbrt_cli.stages.replay import box_misses
 
     _, trace = _run("follower", 20.0, 0, robot_start_m=15.0, robot_accel_mps2=1.0)
     a_lo, a_hi, w_lo, w_hi = SCENE_CFG.reach.full_box

@@ -11,8 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.ingest_format import FRAMES_SCHEMA, INTERACTIONS_SCHEMA, PATHS_SCHEMA
-from bayesbrt_cli.interaction.ingest import ingest
+from bayesbrt_cli.formats.ingest import FRAMES_SCHEMA, INTERACTIONS_SCHEMA, PATHS_SCHEMA
+from bayesbrt_cli.stages.ingest import ingest
 
 from .conftest import real_data_path
 

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.interaction.ingest import ingest
+from bayesbrt_cli.stages.ingest import ingest
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample"
@@ -179,10 +179,11 @@ def test_a_single_file_frames_table_in_the_output_folder_is_replaced(
 def test_a_worker_without_threads_writes_the_same_frame_files(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from bayesbrt_cli.interaction import ingest as stage
+    from bayesbrt_cli.interaction import transform
+    from bayesbrt_cli.stages import ingest as stage
 
     # small row groups: several chunks dealt round-robin to the two files of a part
-    monkeypatch.setattr(stage, "FRAME_ROWS_PER_GROUP", 100)
+    monkeypatch.setattr(transform, "FRAME_ROWS_PER_GROUP", 100)
     csv = SAMPLE / "recorded_trackfiles" / "SAMPLE_Merge" / "vehicle_tracks_000.csv"
     tables = {}
     for threads in (True, False):
@@ -202,13 +203,12 @@ def test_small_passes_and_threads_give_the_same_tables(
 ) -> None:
     """The map projection's passes (on two threads) and the domain scan's chunks (likewise)
     change nothing: each file alone in this process, as a single large recording runs."""
-    from bayesbrt_cli.interaction import ingest as stage
-    from bayesbrt_cli.interaction import pairs
+    from bayesbrt_cli.interaction import pairs, transform
 
     files = sorted((SAMPLE / "recorded_trackfiles").rglob("*.csv"))
     for k, csv in enumerate(files):
         _ingest(tmp_path / f"whole{k}", paths=[csv])
-    monkeypatch.setattr(stage, "_PROJECTED_ROWS_PER_PASS", 97)
+    monkeypatch.setattr(transform, "PROJECTED_ROWS_PER_PASS", 97)
     real_find = pairs.find_interactions
     chunked = []
 
@@ -216,7 +216,7 @@ def test_small_passes_and_threads_give_the_same_tables(
         chunked.append(kwargs.get("n_threads"))
         return real_find(*args, **{**kwargs, "max_rows_per_chunk": 300})
 
-    monkeypatch.setattr(stage, "find_interactions", find_in_small_chunks)
+    monkeypatch.setattr(transform, "find_interactions", find_in_small_chunks)
     for k, csv in enumerate(files):
         _ingest(tmp_path / f"passes{k}", paths=[csv])
         _assert_same(_tables(tmp_path / f"passes{k}"), _tables(tmp_path / f"whole{k}"))
@@ -227,7 +227,7 @@ def test_worker_count_follows_n_jobs_and_the_number_of_files() -> None:
     import os
 
     from bayesbrt_cli.errors import UsageError
-    from bayesbrt_cli.interaction.ingest import worker_count
+    from bayesbrt_cli.stages.ingest import worker_count
 
     assert worker_count(1, 10) == 1
     assert worker_count(2, 10) == 2
@@ -241,7 +241,7 @@ def test_workers_are_spawned_not_forked_once_jax_is_loaded(monkeypatch) -> None:
     import sys
     import types
 
-    from bayesbrt_cli.interaction.ingest import worker_pool
+    from bayesbrt_cli.stages.ingest import worker_pool
 
     monkeypatch.delitem(sys.modules, "jax", raising=False)
     pool = worker_pool(1)

@@ -18,17 +18,19 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
+from bayesbrt_cli.adapters import cached_human_model as cached_model
+from bayesbrt_cli.adapters import horizon_steps, monitor_settings
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config, HumanConfig, config_from_dict, load_config
 from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
-from bayesbrt_cli.fit_reward import fit_reward, pair_key, report_path
 from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human import irl
 from bayesbrt_cli.human.game import FOLLOWER
-from bayesbrt_cli.human.synthetic import one_game, simulate_crossing
-from bayesbrt_cli.interaction.ingest import ingest
-from bayesbrt_cli.monitors import PairTrajectory, cached_model, frames_of, horizon_steps
+from bayesbrt_cli.human.monitors import PairTrajectory, frames_of
+from bayesbrt_cli.stages.fit_reward import fit_reward, pair_key, report_path
+from bayesbrt_cli.stages.ingest import ingest
 from tests.conftest import real_data_path
+from tests.synthetic_humans import one_game, simulate_crossing
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample"
@@ -48,7 +50,7 @@ STAGE_CFG = dataclasses.replace(
 
 def _features(cfg: Config, traj: PairTrajectory) -> np.ndarray:
     n_steps = horizon_steps(cfg, traj.frame_period_s)
-    frames, ok = frames_of(traj, cfg, n_steps)
+    frames, ok = frames_of(traj, monitor_settings(cfg), n_steps)
     phi = irl.batch_features(
         frames, cached_model(cfg, traj.frame_period_s), n_steps, cfg.human.n_circles, 2
     )
@@ -77,7 +79,7 @@ def _crossing(seed: int) -> np.ndarray:
 def test_the_features_times_any_weights_are_the_games_follower_rewards() -> None:
     traj = _simulated(0)
     n_steps = horizon_steps(SCENE_CFG, 0.1)
-    frames, _ = frames_of(traj, SCENE_CFG, n_steps)
+    frames, _ = frames_of(traj, monitor_settings(SCENE_CFG), n_steps)
     model = cached_model(SCENE_CFG, 0.1)
     frame = jax.tree.map(lambda a: a[4], frames)
     phi = np.asarray(irl.batch_features(frames, model, n_steps, 3, 2))[4]

@@ -12,6 +12,48 @@ from hypothesis import strategies as st
 from bayesbrt_cli.interaction import kinematics as kin
 
 
+def simulate_bicycle(
+    state0: np.ndarray,
+    accel_mps2: np.ndarray,
+    steer_rad: np.ndarray,
+    lr_m: float,
+    lf_m: float,
+    dt_s: float,
+    substeps: int = 10,
+) -> np.ndarray:
+    """The forward model the estimators invert (tests only): roll out the kinematic bicycle model (centre of mass), controls held per step.
+
+    Args:
+      state0: (4,) [x_m, y_m, psi_rad, v_mps].
+      accel_mps2, steer_rad: (T,) controls.
+    Returns:
+      (T + 1, 4) states, RK4 with ``substeps`` per step; speed kept >= 0.
+    """
+
+    def deriv(s: np.ndarray, a: float, beta: float) -> np.ndarray:
+        x, y, psi, v = s
+        return np.array(
+            [v * math.cos(psi + beta), v * math.sin(psi + beta), v / lr_m * math.sin(beta), a]
+        )
+
+    states = np.empty((accel_mps2.shape[0] + 1, 4))
+    states[0] = state0
+    h = dt_s / substeps
+    s = np.asarray(state0, dtype=np.float64).copy()
+    for t in range(accel_mps2.shape[0]):
+        a = float(accel_mps2[t])
+        beta = float(kin.slip_angle_from_steering(np.asarray(steer_rad[t]), lr_m, lf_m))
+        for _ in range(substeps):
+            k1 = deriv(s, a, beta)
+            k2 = deriv(s + 0.5 * h * k1, a, beta)
+            k3 = deriv(s + 0.5 * h * k2, a, beta)
+            k4 = deriv(s + h * k3, a, beta)
+            s = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            s[3] = max(s[3], 0.0)
+        states[t + 1] = s
+    return states
+
+
 def _polyfit_reference(segment: np.ndarray, window: int, order: int, deriv: int) -> np.ndarray:
     """Brute-force Savitzky-Golay: a least-squares polynomial per point (np.polyfit)."""
     n = segment.shape[0]
@@ -96,7 +138,7 @@ def _bicycle_track(rng: np.random.Generator, n: int = 120, dt: float = 0.1):
     steer = np.clip(
         0.25 * np.sin(np.arange(n) * 0.05) + np.cumsum(rng.normal(0, 0.005, n)), -0.4, 0.4
     )
-    states = kin.simulate_bicycle(np.array([0.0, 0.0, 0.3, 6.0]), accel, steer, 1.738, 1.058, dt)
+    states = simulate_bicycle(np.array([0.0, 0.0, 0.3, 6.0]), accel, steer, 1.738, 1.058, dt)
     return states, accel, steer
 
 
@@ -118,16 +160,16 @@ def test_bicycle_inversion_then_forward_simulation_recovers_the_track(
     steer_est, _ = kin.bicycle_steering_from_yaw_rate(states[:, 3], psi_rate, lr, lf, 0.6, 0.5)
     # sample-and-hold controls evaluated at mid-step replay the recording closely
     mid = lambda v: 0.5 * (v[:-1] + v[1:])  # noqa: E731
-    replay = kin.simulate_bicycle(states[0], mid(acc_est), mid(steer_est), lr, lf, dt)
+    replay = simulate_bicycle(states[0], mid(acc_est), mid(steer_est), lr, lf, dt)
     drift = np.hypot(*(replay[:, :2] - states[:, :2]).T)
     travelled = np.hypot(*np.diff(states[:, :2], axis=0).T).sum()
     assert drift.max() < 0.015 * travelled, (drift.max(), travelled)  # open loop, 12 s
     assert np.abs(replay[:, 2] - states[:, 2]).max() < 0.05
     # one step ahead from every recorded state: centimetres
     one_step = [
-        kin.simulate_bicycle(
-            states[t], mid(acc_est)[t : t + 1], mid(steer_est)[t : t + 1], lr, lf, dt
-        )[1]
+        simulate_bicycle(states[t], mid(acc_est)[t : t + 1], mid(steer_est)[t : t + 1], lr, lf, dt)[
+            1
+        ]
         for t in range(states.shape[0] - 1)
     ]
     step_err = np.hypot(*(np.array(one_step)[:, :2] - states[1:, :2]).T)

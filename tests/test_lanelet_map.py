@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -304,13 +303,12 @@ def test_an_entity_expansion_bomb_is_refused_at_once(tmp_path: Path) -> None:
         "</osm>\n"
     )
     path = _write(tmp_path, text)
-    # CPU time, not wall time: expanding lol9 (3 GB of text) burns CPU, a busy CI host does not
-    start = time.process_time()
+    # refused at the first declaration (line 3), before any entity is expanded (lol9 would
+    # be 3 GB of text): the place proves it without timing the refusal
     with pytest.raises(MapError) as info:
         load_lanelet_map(path)
-    assert time.process_time() - start < 1.0
     assert "entity" in str(info.value)
-    assert info.value.place == "line 3"  # the first declaration
+    assert info.value.place == "line 3"
     assert info.value.path == str(path)
 
 

@@ -8,9 +8,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from bayesbrt_cli.adapters import configured_monitor_trace
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.errors import ConfigError
-from bayesbrt_cli.monitors import MONITORS, PairTrajectory, monitor_trace, replay_frames
+from bayesbrt_cli.human.monitors import PairTrajectory, replay_frames
+from bayesbrt_cli.vocab import MONITORS
 
 CFG = Config()
 
@@ -66,7 +67,7 @@ def test_replay_frames_run_from_t_of_history_to_t_of_future() -> None:
 
 def test_every_monitor_gives_a_box_inside_the_full_box_at_every_step() -> None:
     traj = _straight_pair()
-    trace = monitor_trace(traj, CFG, MONITORS)
+    trace = configured_monitor_trace(traj, CFG, MONITORS)
     assert trace.frames.tolist() == list(range(20, 50))
     for m in MONITORS:
         assert trace.boxes[m].shape == (30, 4) and _inside_full_box(trace.boxes[m]), m
@@ -83,7 +84,7 @@ def test_every_monitor_gives_a_box_inside_the_full_box_at_every_step() -> None:
 
 def test_least_conservative_is_the_clipped_min_max_of_the_true_future_controls() -> None:
     traj = _straight_pair()
-    trace = monitor_trace(traj, CFG, ("least_conservative",))
+    trace = configured_monitor_trace(traj, CFG, ("least_conservative",))
     a_lo, a_hi, w_lo, w_hi = CFG.reach.full_box
     for s, i in enumerate(trace.frames):
         a = traj.human_accel_mps2[i : i + 21]
@@ -107,14 +108,14 @@ def test_a_stationary_human_and_missing_frames_give_finite_results() -> None:
         human_yaw_rate_causal_radps=np.zeros(70),
         human_path_xy_m=np.array([[1000.0, 850.0], [1000.0, 850.0]]),  # degenerate path
     )
-    trace = monitor_trace(traj, CFG, MONITORS)
+    trace = configured_monitor_trace(traj, CFG, MONITORS)
     for m in MONITORS:
         assert np.all(np.isfinite(trace.boxes[m])), m
     gappy = _straight_pair()
     x = gappy.human_x_m.copy()
     x[25:28] = np.nan
     gappy = dataclasses.replace(gappy, human_x_m=x)
-    trace = monitor_trace(gappy, CFG, MONITORS)
+    trace = configured_monitor_trace(gappy, CFG, MONITORS)
     for m in ("bayes", "lambda_only", "beta_no_game"):
         assert np.all(np.isfinite(trace.boxes[m])) and np.all(np.isfinite(trace.beliefs[m]))
         # windows holding a missing frame skip their update: the belief carries over
@@ -122,7 +123,7 @@ def test_a_stationary_human_and_missing_frames_give_finite_results() -> None:
 
 
 def test_a_short_interaction_has_no_steps_and_an_unknown_monitor_is_an_error() -> None:
-    trace = monitor_trace(_straight_pair(n_frames=35), CFG, MONITORS)
+    trace = configured_monitor_trace(_straight_pair(n_frames=35), CFG, MONITORS)
     assert trace.frames.size == 0 and all(trace.boxes[m].shape == (0, 4) for m in MONITORS)
-    with pytest.raises(ConfigError, match="'oracle'"):
-        monitor_trace(_straight_pair(), CFG, ("oracle",))
+    with pytest.raises(ValueError, match="'oracle'"):
+        configured_monitor_trace(_straight_pair(), CFG, ("oracle",))

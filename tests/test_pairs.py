@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bayesbrt_cli.interaction.pairs import candidate_pairs, classify_paths, find_interactions
+from bayesbrt_cli.interaction.pairs import candidate_pairs, find_interactions
+from tests.reference_pairs import classify_paths, resample_tracks
 
 DT = 0.1
 
@@ -201,12 +202,8 @@ def _scene_tracks():
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_batched_path_relations_equal_the_one_pair_version(seed: int) -> None:
-    from bayesbrt_cli.interaction.pairs import (
-        PATH_CLASSES,
-        classify_path_pairs,
-        resample_tracks,
-        resample_tracks_flat,
-    )
+    from bayesbrt_cli.interaction.pairs import classify_path_pairs, resample_tracks_flat
+    from bayesbrt_cli.vocab import PATH_CLASSES
 
     rng = np.random.default_rng(seed)
     tracks = [(xy + rng.normal(0, 0.3, xy.shape), t) for xy, t in _scene_tracks()]

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.errors import ConfigError
-from bayesbrt_cli.pipeline import load_recipe, run_pipeline
+from bayesbrt_cli.stages.pipeline import load_recipe, run_pipeline
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample"
@@ -114,7 +114,7 @@ def test_bad_recipes_get_one_message_naming_the_problem(
 def test_the_shipped_recipes_are_valid(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(REPO)  # recipes' relative paths are relative to the current folder
     from bayesbrt_cli.config import load_config
-    from bayesbrt_cli.pipeline import load_sweep
+    from bayesbrt_cli.stages.sweep import load_sweep
 
     for name in ("demo", "real", "paper", "dev", "results_dev"):
         recipe = load_recipe(REPO / "pipelines" / f"{name}.toml", data=tmp_path)
@@ -141,11 +141,15 @@ def test_the_shipped_recipes_are_valid(tmp_path: Path, monkeypatch: pytest.Monke
 def test_a_new_bank_format_reruns_the_bank_stage(
     recipe_file: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import bayesbrt_cli.bank as bank_module
+    import bayesbrt_cli.formats.bank as bank_format
+    import bayesbrt_cli.stages.build_bank as bank_stage
+    import bayesbrt_cli.stages.pipeline as pipeline_stage
 
     recipe = load_recipe(recipe_file, data=SAMPLE)
     run_pipeline(recipe, progress=False, echo=lambda line: None)  # everything current
-    monkeypatch.setattr(bank_module, "BANK_FORMAT", "bayesbrt-bank/test")
+    # a new version of the code: every module that names the format sees the new one
+    for module in (bank_format, bank_stage, pipeline_stage):
+        monkeypatch.setattr(module, "BANK_FORMAT", "bayesbrt-bank/test")
     said: list[str] = []
     run_pipeline(recipe, progress=False, echo=said.append)
     assert any("ingest is current" in line for line in said), said

@@ -16,14 +16,10 @@ from bayesbrt_cli.reach.dynamics import (
     optimal_robot_control,
 )
 from bayesbrt_cli.reach.grid import Grid, relative_grid
-from bayesbrt_cli.reach.schemes import (
-    SCHEMES,
-    storage_groups,
-    storage_shape,
-    upwind_derivatives,
-)
+from bayesbrt_cli.reach.schemes import storage_groups, storage_shape, upwind_derivatives
 from bayesbrt_cli.reach.solver import SolverSettings, TraceCounter, solve_tube
 from bayesbrt_cli.reach.target import box_signed_distance
+from bayesbrt_cli.vocab import SCHEMES
 
 # --------------------------------------------------------------------------- analytic
 

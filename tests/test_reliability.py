@@ -21,11 +21,11 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from bayesbrt_cli import files
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import NothingUsableError, OutputError, UsageError
-from bayesbrt_cli.interaction.ingest import ingest
+from bayesbrt_cli.formats import files
+from bayesbrt_cli.stages.ingest import ingest
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample"
@@ -91,7 +91,7 @@ def test_a_rerun_with_nothing_usable_leaves_the_previous_output_as_it_was(tmp_pa
 def test_a_crash_while_combining_leaves_the_old_set_and_no_duplicated_frames(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from bayesbrt_cli.interaction import ingest as stage
+    from bayesbrt_cli.stages import ingest as stage
 
     out = tmp_path / "out"
     _ingest(out, [SAMPLE / "recorded_trackfiles"])
@@ -115,9 +115,9 @@ _KILL_AT = textwrap.dedent(
     """
     import os, signal, sys
     from pathlib import Path
-    from bayesbrt_cli import files
+    from bayesbrt_cli.formats import files
     from bayesbrt_cli.config import Config
-    from bayesbrt_cli.interaction import ingest as stage
+    from bayesbrt_cli.stages import ingest as stage
 
     where, out, inputs, maps = sys.argv[1], Path(sys.argv[2]), sys.argv[3], sys.argv[4]
     publish = files.publish_generation
@@ -169,7 +169,7 @@ def test_a_kill_9_at_any_point_leaves_a_complete_set_and_the_next_run_tidies(
 def test_a_reader_sees_the_old_or_the_new_complete_set_never_a_mix(tmp_path: Path) -> None:
     """A reader that resolves `current` once reads one consistent generation, while
     another ingest publishes new ones back to back."""
-    from bayesbrt_cli.ingest_format import ingest_generation
+    from bayesbrt_cli.formats.ingest import ingest_generation
 
     out = tmp_path / "out"
     _ingest(out, [SAMPLE / "recorded_trackfiles"])
@@ -387,7 +387,7 @@ def replay_inputs(tmp_path_factory: pytest.TempPathFactory, tiny_bank_dir: Path)
 def test_replay_into_the_ingest_or_the_bank_folder_is_refused_and_changes_nothing(
     replay_inputs,
 ) -> None:
-    from bayesbrt_cli.replay import replay
+    from bayesbrt_cli.stages.replay import replay
 
     i = replay_inputs
     for folder in (i["ingest"], i["bank"]):
@@ -398,7 +398,7 @@ def test_replay_into_the_ingest_or_the_bank_folder_is_refused_and_changes_nothin
 
 
 def test_replay_never_deletes_what_it_did_not_write(tmp_path: Path, replay_inputs) -> None:
-    from bayesbrt_cli.replay import replay
+    from bayesbrt_cli.stages.replay import replay
 
     i = replay_inputs
     out = tmp_path / "replay"
@@ -509,9 +509,9 @@ def _alive(pid: int) -> bool:
 def test_a_failed_report_rerun_leaves_the_previous_report(
     tmp_path: Path, replay_inputs, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from bayesbrt_cli.replay import replay
     from bayesbrt_cli.report import figures
-    from bayesbrt_cli.report.stage import report
+    from bayesbrt_cli.stages.replay import replay
+    from bayesbrt_cli.stages.report import report
 
     i = replay_inputs
     replayed, out = tmp_path / "replay", tmp_path / "report"

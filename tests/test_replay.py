@@ -16,13 +16,15 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from bayesbrt_cli.bank import build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
-from bayesbrt_cli.errors import BayesbrtError, NothingUsableError, ReplayError
-from bayesbrt_cli.interaction.ingest import ingest
-from bayesbrt_cli.replay import overconservatism_pct, replay
-from bayesbrt_cli.replay_format import MONITORS, RESULTS_SCHEMA, STEPS_SCHEMA
+from bayesbrt_cli.errors import BayesbrtError, NothingUsableError, OtherConfigError
+from bayesbrt_cli.formats.bank import load_bank
+from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, STEPS_SCHEMA
+from bayesbrt_cli.stages.build_bank import build_bank
+from bayesbrt_cli.stages.ingest import ingest
+from bayesbrt_cli.stages.replay import overconservatism_pct, replay
+from bayesbrt_cli.vocab import MONITORS
 from tests.conftest import real_data_path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -282,7 +284,7 @@ def test_a_bank_from_another_config_is_refused_naming_the_fields(tmp_path: Path,
 
 def test_interactions_from_another_ingest_config_are_refused(tmp_path: Path, inputs, cfg) -> None:
     other = dataclasses.replace(cfg, ingest=dataclasses.replace(cfg.ingest, min_overlap_s=5.0))
-    with pytest.raises(ReplayError, match="min_overlap_s"):
+    with pytest.raises(OtherConfigError, match="min_overlap_s"):
         replay(inputs["ingest"], inputs["bank"], tmp_path / "r", other, progress=False)
 
 

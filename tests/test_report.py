@@ -1,6 +1,6 @@
 """The report stage: aggregation against hand computation, the bootstrap, the figures, the
 slice plane, and bad replay folders. The replay folder is synthetic (written here to the
-replay_format schemas) over a real tiny bank."""
+formats.replay schemas) over a real tiny bank."""
 
 from __future__ import annotations
 
@@ -16,14 +16,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from bayesbrt_cli.bank import load_bank
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
+from bayesbrt_cli.formats.bank import load_bank
+from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
+from bayesbrt_cli.formats.report import SUMMARY_SCHEMA
 from bayesbrt_cli.reach.query import interpolate, slice_area, slice_plane
-from bayesbrt_cli.replay_format import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
 from bayesbrt_cli.report import figures
 from bayesbrt_cli.report.aggregate import override_shares, summarize
-from bayesbrt_cli.report.stage import SUMMARY_SCHEMA, choose_interactions, report
+from bayesbrt_cli.stages.report import choose_interactions, report
 from bayesbrt_cli.stats import bootstrap_means, percentile_interval
 
 REPO = Path(__file__).resolve().parents[1]
@@ -229,7 +230,7 @@ def _entry(bank, box) -> int:
 
 
 def write_replay(folder: Path, cfg, bank, n_per_scenario: int = 3) -> Path:
-    """A replay folder in the replay_format schemas: two scenarios, every monitor; bayes
+    """A replay folder in the formats.replay schemas: two scenarios, every monitor; bayes
     is violated by the last interaction of scenario B; one skipped interaction."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "steps").mkdir(exist_ok=True)
@@ -535,7 +536,7 @@ def test_a_config_other_than_the_replays_is_refused(replay_dir, cfg, tmp_path) -
 
 
 def test_belief_axes_come_from_the_labels_or_the_configs_betas() -> None:
-    from bayesbrt_cli.report.stage import belief_axes
+    from bayesbrt_cli.stages.report import belief_axes
 
     labels = json.dumps(LABELS).encode()
     assert belief_axes(labels, 6) == (["leader", "follower"], [0.1, 1.0, 20.0])

@@ -12,15 +12,15 @@ import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 import pytest
 
+from bayesbrt_cli.adapters import configured_monitor_trace
 from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
 from bayesbrt_cli.errors import ConfigError
-from bayesbrt_cli.interaction.ingest import ingest
 from bayesbrt_cli.interaction.lanelet_map import (
     load_lanelet_map,
     match_points_to_lanelets,
     successor_chains,
 )
-from bayesbrt_cli.monitors import monitor_trace
+from bayesbrt_cli.stages.ingest import ingest
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample"
@@ -90,7 +90,7 @@ def test_every_stored_hypothesis_follows_the_maps_successors(sample_ingest: Path
 def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union(
     sample_ingest: Path,
 ) -> None:
-    from bayesbrt_cli import replay as rp
+    from bayesbrt_cli.stages import replay as rp
 
     cfg = Config(human=HumanConfig(route_source="map"))
     rows, paths = rp.load_interactions(sample_ingest, cfg)
@@ -116,7 +116,7 @@ def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union
     trace = rp.interaction_trace(d, cfg, ("bayes",), 0.1)
     alone = np.stack(
         [
-            monitor_trace(
+            configured_monitor_trace(
                 dataclasses.replace(rp.pair_trajectory(d, 0.1), human_local_paths=paths_k),
                 cfg,
                 ("bayes",),

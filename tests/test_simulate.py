@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from bayesbrt_cli.bank import build_bank, load_bank
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import config_from_dict, load_config
+from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.reach.target import box_signed_distance
 from bayesbrt_cli.simulate import human_type, make_scene, run_interaction
 from bayesbrt_cli.simulate.loop import footprints_overlap, relative_state
 from bayesbrt_cli.simulate.robot import safety_filter
+from bayesbrt_cli.stages.build_bank import build_bank
 
 REPO = Path(__file__).resolve().parents[1]
 SIZES = (4.6, 1.8, 4.6, 1.8)  # the footprints: length_r, width_r, length_h, width_h (m)
@@ -189,7 +190,7 @@ def test_the_filter_engages_for_a_planner_that_drives_straight_at_the_human(tiny
 
 
 def test_the_run_key_changes_when_the_planners_settings_change(tiny, tmp_path: Path) -> None:
-    from bayesbrt_cli.simulate.stage import run_row
+    from bayesbrt_cli.stages.simulate import run_row
 
     cfg, bank = tiny
     cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=0.3))
@@ -251,7 +252,7 @@ def test_runs_are_deterministic_for_a_seed(tiny) -> None:
 
 
 def test_the_stage_writes_the_rows_and_a_rerun_reuses_them(tiny, tmp_path: Path) -> None:
-    from bayesbrt_cli.simulate.stage import simulate
+    from bayesbrt_cli.stages.simulate import simulate
 
     cfg, bank = tiny
     cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, duration_s=2.0))
@@ -274,7 +275,7 @@ def test_the_stage_writes_the_rows_and_a_rerun_reuses_them(tiny, tmp_path: Path)
 def test_rows_made_with_another_bank_are_recomputed(tiny, tmp_path: Path) -> None:
     """The same config against a bank with other values (a rebuilt or replaced folder) must
     not reuse the rows: their run key names the bank's entry checksums and level."""
-    from bayesbrt_cli.simulate.stage import run_row
+    from bayesbrt_cli.stages.simulate import run_row
 
     cfg, bank = tiny
     sim = dataclasses.replace(cfg.simulation, duration_s=0.3, figure_interactions=1)
@@ -385,8 +386,8 @@ def test_a_bank_of_an_older_solver_revision_is_solved_again_before_the_study(
     import json
     import shutil
 
-    from bayesbrt_cli.bank import SOLVER_REVISION
-    from bayesbrt_cli.simulate.stage import open_study_bank
+    from bayesbrt_cli.formats.bank import SOLVER_REVISION
+    from bayesbrt_cli.stages.simulate import open_study_bank
 
     cfg, bank = tiny
     folder = tmp_path / "bank"

@@ -9,9 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from bayesbrt_cli.config import overlay
 from bayesbrt_cli.errors import ConfigError
-from bayesbrt_cli.pipeline import load_sweep, overlay, run_sweep
 from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, choose_default
+from bayesbrt_cli.stages.sweep import load_sweep, run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -145,7 +146,7 @@ fit = "leave_one_scenario_out"
 
 
 def test_a_run_recipe_applies_its_presets_in_order(tmp_path: Path) -> None:
-    from bayesbrt_cli.pipeline import load_recipe
+    from bayesbrt_cli.stages.pipeline import load_recipe
 
     presets = REPO / "configs" / "presets"
     path = tmp_path / "run.toml"

@@ -18,9 +18,10 @@ from bayesbrt_cli.human.game import (
     Game,
     Model,
     game,
-    model_from_config,
+    robot_steer_limit,
 )
-from bayesbrt_cli.human.reward import FEATURES, RewardParams
+from bayesbrt_cli.human.reward import RewardParams
+from bayesbrt_cli.vocab import FEATURES
 
 __all__ = [
     "FEATURES",
@@ -36,7 +37,7 @@ __all__ = [
     "game",
     "log_likelihoods",
     "log_marginal",
-    "model_from_config",
+    "robot_steer_limit",
     "prune",
     "update",
 ]

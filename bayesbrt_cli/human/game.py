@@ -25,7 +25,6 @@ from bayesbrt_cli.human.choice import (
     bicycle_rollout,
     circle_cover,
     product_controls,
-    profile_table,
     profiles,
     unicycle_rollout,
 )
@@ -40,7 +39,7 @@ __all__ = [
     "Model",
     "game",
     "horizon_steps",
-    "model_from_config",
+    "robot_steer_limit",
 ]
 
 LEADER, FOLLOWER, ISOLATED = 0, 1, 2  # rows of Game.rewards
@@ -94,56 +93,10 @@ class Game(NamedTuple):
     best_response: jnp.ndarray  # (K,) int, the robot candidate best-responding to each
 
 
-def _reward_params(cfg_h, robot: bool) -> RewardParams:
-    return RewardParams(
-        weights=jnp.asarray(cfg_h.weight_vector(robot=robot), jnp.float32),
-        speed_limit=jnp.float32(cfg_h.speed_limit_mps),
-        speed_scale=jnp.float32(cfg_h.speed_scale_mps),
-        accel_scale=jnp.float32(cfg_h.accel_scale_mps2),
-        yaw_rate_scale=jnp.float32(cfg_h.yaw_rate_scale_radps),
-        jerk_scale=jnp.float32(cfg_h.jerk_scale_mps3),
-        deviation_scale=jnp.float32(cfg_h.deviation_scale_m),
-        safety_margin=jnp.float32(cfg_h.safety_margin_m),
-        safety_scale=jnp.float32(cfg_h.safety_scale_m),
-    )
-
-
-def robot_steer_limit(cfg) -> float:
-    """|delta_f| reachable within the reach bank's slip-angle bound:
+def robot_steer_limit(lr_m: float, lf_m: float, beta_max_rad: float) -> float:
+    """|delta_f| (rad) reachable within the reach bank's slip-angle bound ``beta_max_rad``:
     atan((lr + lf) / lr tan(beta_max))."""
-    lr, lf = cfg.vehicle.lr_m, cfg.vehicle.lf_m
-    return float(np.arctan((lr + lf) / lr * np.tan(cfg.reach.beta_max_rad)))
-
-
-def model_from_config(cfg, dt: float) -> Model:
-    """The model's arrays from a :class:`~bayesbrt_cli.config.Config` (``cfg.human`` for the
-    choice sets and rewards, ``cfg.reach`` for the boxes and v_max, ``cfg.vehicle`` for the
-    robot's lr, lf). Deterministic for ``cfg.human.seed``."""
-    h = cfg.human
-    rng = np.random.default_rng(h.seed)
-    tables = [
-        profile_table(h.n_accel_profiles, h.accel_c1_max_mps3, h.accel_c2_max_mps4, rng),
-        profile_table(
-            h.n_yaw_rate_profiles, h.yaw_rate_c1_max_radps2, h.yaw_rate_c2_max_radps3, rng
-        ),
-        profile_table(h.n_robot_accel_profiles, h.accel_c1_max_mps3, h.accel_c2_max_mps4, rng),
-        profile_table(h.n_robot_steer_profiles, h.steer_c1_max_radps, h.steer_c2_max_radps2, rng),
-    ]
-    tables = [ProfileTable(*(jnp.asarray(a, jnp.float32) for a in t)) for t in tables]
-    steer = robot_steer_limit(cfg)
-    return Model(
-        *tables,
-        human_reward=_reward_params(h, robot=False),
-        robot_reward=_reward_params(h, robot=True),
-        human_box=jnp.asarray(cfg.reach.full_box, jnp.float32),
-        robot_box=jnp.asarray(
-            (cfg.reach.a_r_lo_mps2, cfg.reach.a_r_hi_mps2, -steer, steer), jnp.float32
-        ),
-        dt=jnp.float32(dt),
-        v_max=jnp.float32(cfg.reach.v_max_mps),
-        lr=jnp.float32(cfg.vehicle.lr_m),
-        lf=jnp.float32(cfg.vehicle.lf_m),
-    )
+    return float(np.arctan((lr_m + lf_m) / lr_m * np.tan(beta_max_rad)))
 
 
 def human_candidates(frame: Frame, model: Model, n_steps: int):

@@ -40,7 +40,8 @@ import numpy as np
 
 from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover, unicycle_rollout
 from bayesbrt_cli.human.game import Frame, Model, human_candidates
-from bayesbrt_cli.human.reward import FEATURES, SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.vocab import FEATURES
 
 __all__ = [
     "FEATURES",

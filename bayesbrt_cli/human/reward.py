@@ -25,6 +25,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from bayesbrt_cli.vocab import FEATURES
+
 __all__ = [
     "FEATURES",
     "RewardParams",
@@ -35,7 +37,6 @@ __all__ = [
     "soft_barrier",
 ]
 
-FEATURES = ("speed", "accel", "yaw_rate", "jerk", "deviation", "progress", "safety")
 SAFETY = FEATURES.index("safety")
 
 

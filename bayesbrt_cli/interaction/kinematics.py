@@ -35,7 +35,6 @@ __all__ = [
     "forward_fill_per_track",
     "savgol_per_track",
     "savgol_weights",
-    "simulate_bicycle",
     "slip_angle_from_steering",
     "unwrap_per_track",
     "wrap_angle",
@@ -327,45 +326,3 @@ def bicycle_steering_from_yaw_rate(
     beta = np.arcsin(np.clip(sin_beta, -math.sin(max_beta), math.sin(max_beta)))
     steer = np.arctan((lr_m + lf_m) / lr_m * np.tan(beta))
     return steer, valid
-
-
-def simulate_bicycle(
-    state0: np.ndarray,
-    accel_mps2: np.ndarray,
-    steer_rad: np.ndarray,
-    lr_m: float,
-    lf_m: float,
-    dt_s: float,
-    substeps: int = 10,
-) -> np.ndarray:
-    """Roll out the kinematic bicycle model (centre of mass), controls held per step.
-
-    Args:
-      state0: (4,) [x_m, y_m, psi_rad, v_mps].
-      accel_mps2, steer_rad: (T,) controls.
-    Returns:
-      (T + 1, 4) states, RK4 with ``substeps`` per step; speed kept >= 0.
-    """
-
-    def deriv(s: np.ndarray, a: float, beta: float) -> np.ndarray:
-        x, y, psi, v = s
-        return np.array(
-            [v * math.cos(psi + beta), v * math.sin(psi + beta), v / lr_m * math.sin(beta), a]
-        )
-
-    states = np.empty((accel_mps2.shape[0] + 1, 4))
-    states[0] = state0
-    h = dt_s / substeps
-    s = np.asarray(state0, dtype=np.float64).copy()
-    for t in range(accel_mps2.shape[0]):
-        a = float(accel_mps2[t])
-        beta = float(slip_angle_from_steering(np.asarray(steer_rad[t]), lr_m, lf_m))
-        for _ in range(substeps):
-            k1 = deriv(s, a, beta)
-            k2 = deriv(s + 0.5 * h * k1, a, beta)
-            k3 = deriv(s + 0.5 * h * k2, a, beta)
-            k4 = deriv(s + h * k3, a, beta)
-            s = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-            s[3] = max(s[3], 0.0)
-        states[t + 1] = s
-    return states

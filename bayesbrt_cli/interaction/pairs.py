@@ -25,22 +25,16 @@ import numpy as np
 
 from bayesbrt_cli.interaction.geometry import map_on_threads
 from bayesbrt_cli.interaction.kinematics import concat_ranges, wrap_angle
+from bayesbrt_cli.vocab import PATH_CLASSES
 
 __all__ = [
     "PairWindows",
-    "PathRelation",
-    "ResampledPath",
     "ResampledTracks",
     "candidate_pairs",
     "classify_path_pairs",
-    "classify_paths",
     "find_interactions",
-    "resample_path",
-    "resample_tracks",
     "resample_tracks_flat",
 ]
-
-PATH_CLASSES = ("following", "crossing", "merging", "none")
 
 
 @dataclass(frozen=True)
@@ -294,36 +288,8 @@ def _empty_windows() -> PairWindows:
     return PairWindows(e, e, e, e, e, e, np.zeros(0), e)
 
 
-@dataclass(frozen=True)
-class PathRelation:
-    """How two recorded paths relate. ``pet_s`` is NaN where the paths never meet."""
-
-    path_class: str  # one of PATH_CLASSES
-    pet_s: float  # post-encroachment time at the conflict point, s
-    conflict_xy: tuple[float, float]  # (nan, nan) for "none"
-
-
-@dataclass(frozen=True)
-class ResampledPath:
-    """A recorded path resampled about every ``spacing`` metres of travel.
-
-    ``xy`` (M, 2) m; ``heading_rad`` (M,) direction of travel; ``arc_m`` (M,) arc length;
-    ``row`` (M,) the recorded row (within the track) each point was taken from; ``cell``
-    (M,) id of the square grid cell (side ``cell_m``) holding each point; ``cells_sorted``
-    the same ids sorted (for binary search). A place within ``cell_m`` of the path lies in
-    a cell next to (or on) one of the path's cells.
-    """
-
-    xy: np.ndarray
-    heading_rad: np.ndarray
-    arc_m: np.ndarray
-    row: np.ndarray
-    cell: np.ndarray
-    cells_sorted: np.ndarray
-
-
-_CELL_BITS = 22
-_CELL_OFFSET = 1 << (_CELL_BITS - 1)
+CELL_BITS = 22
+_CELL_OFFSET = 1 << (CELL_BITS - 1)
 
 
 def _cell_ids(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -338,7 +304,7 @@ class ResampledTracks:
 
     ``xy`` (M, 2) m; ``heading_rad`` (M,) direction of travel; ``arc_m`` (M,) arc length
     along its own path, m; ``row`` (M,) the recorded row (within its track) each point was
-    taken from; ``cell`` (M,) grid cell id (side ``cell_m``, as in :class:`ResampledPath`);
+    taken from; ``cell`` (M,) grid cell id (side ``cell_m``);
     ``first``, ``count`` (K,) int64.
     """
 
@@ -350,13 +316,6 @@ class ResampledTracks:
     first: np.ndarray
     count: np.ndarray
     cell_m: float
-
-    def path(self, j: int) -> ResampledPath:
-        sl = slice(int(self.first[j]), int(self.first[j] + self.count[j]))
-        cell = self.cell[sl]
-        return ResampledPath(
-            self.xy[sl], self.heading_rad[sl], self.arc_m[sl], self.row[sl], cell, np.sort(cell)
-        )
 
 
 def resample_tracks_flat(
@@ -409,7 +368,7 @@ def resample_tracks_flat(
     d = xy[nxt] - xy[prev]
     heading = np.arctan2(d[:, 1], d[:, 0])
     cx, cy = _cell_ids(xy, cell_m)
-    cell = (cx << _CELL_BITS) | cy
+    cell = (cx << CELL_BITS) | cy
     return ResampledTracks(
         xy,
         heading,
@@ -422,159 +381,14 @@ def resample_tracks_flat(
     )
 
 
-def resample_tracks(
-    x_m: np.ndarray,
-    y_m: np.ndarray,
-    starts: np.ndarray,
-    lengths: np.ndarray,
-    spacing_m: float,
-    cell_m: float,
-) -> list[ResampledPath]:
-    """:func:`resample_tracks_flat`, one :class:`ResampledPath` per track."""
-    flat = resample_tracks_flat(x_m, y_m, starts, lengths, spacing_m, cell_m)
-    return [flat.path(j) for j in range(starts.shape[0])]
-
-
-# the 3 x 3 neighbourhood of a cell id (cx << BITS | cy): the id plus these offsets
-_NEIGHBOURS = np.array(
-    [(dx << _CELL_BITS) + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64
-)
-
-
-def _next_to(path: ResampledPath, other: ResampledPath) -> np.ndarray:
-    """(M,) bool: points of ``path`` in a cell next to a cell of ``other``."""
-    around = (path.cell[:, None] + _NEIGHBOURS[None, :]).ravel()
-    return _in_sorted(around, other.cells_sorted).reshape(-1, _NEIGHBOURS.shape[0]).any(1)
-
-
-def resample_path(xy: np.ndarray, spacing_m: float = 1.0, cell_m: float = 1.5) -> ResampledPath:
-    """:func:`resample_tracks` for one (N, 2) path."""
-    n = np.array([xy.shape[0]])
-    return resample_tracks(xy[:, 0], xy[:, 1], np.zeros(1, np.int64), n, spacing_m, cell_m)[0]
-
-
-def classify_paths(
-    xy_a: np.ndarray,
-    t_a: np.ndarray,
-    xy_b: np.ndarray,
-    t_b: np.ndarray,
-    conflict_m: float,
-    parallel_rad: float,
-    shared_m: float,
-    spacing_m: float = 1.0,
-    resampled: tuple[ResampledPath, ResampledPath] | None = None,
-) -> PathRelation:
-    """Classify the spatial relation of two recorded paths and its post-encroachment time.
-
-    Both paths are resampled every ``spacing_m`` of travel. Points of A within ``conflict_m``
-    of B's path *meet* B; a meeting point is *parallel* where the two directions differ by
-    less than ``parallel_rad``.
-
-    * none: the paths never meet;
-    * following: a parallel shared stretch of at least ``shared_m`` that one of the paths
-      starts on (they travel the same road one behind the other);
-    * merging: such a stretch that both paths join from elsewhere;
-    * crossing: they meet, but not along a shared parallel stretch that long.
-
-    The conflict point is the start of the shared stretch (following, merging) or the
-    closest meeting point (crossing). PET = time the second car enters a ``conflict_m``
-    disc around it minus the time the first car left it (s; negative if both were inside
-    at once), from the full-rate recording.
-
-    Args:
-      xy_a, xy_b: (N, 2) positions in m; t_a, t_b: (N,) times in s.
-      resampled: both paths from :func:`resample_tracks` with ``cell_m = conflict_m``.
-    """
-    if resampled is None:
-        resampled = (
-            resample_path(xy_a, spacing_m, conflict_m),
-            resample_path(xy_b, spacing_m, conflict_m),
-        )
-    pa, pb = resampled
-    nan = float("nan")
-    none = PathRelation("none", nan, (nan, nan))
-    if pa.xy.shape[0] < 2 or pb.xy.shape[0] < 2:
-        return none
-    # grid cells: only points in cells next to the other path's cells can meet it
-    ia = np.flatnonzero(_next_to(pa, pb))
-    if ia.size == 0:
-        return none
-    ib = np.flatnonzero(_next_to(pb, pa))
-    d2 = ((pa.xy[ia, None, :] - pb.xy[None, ib, :]) ** 2).sum(-1)
-    pick = d2.argmin(1)
-    nearest_b = ib[pick]
-    d_ab = np.sqrt(d2[np.arange(ia.size), pick])
-    meet = d_ab <= conflict_m
-    if not meet.any():
-        return none
-    ang = np.abs(wrap_angle(pa.heading_rad[ia] - pb.heading_rad[nearest_b]))
-    shared = meet & (ang < parallel_rad)
-    if shared.sum() * spacing_m >= shared_m:
-        k = int(np.flatnonzero(shared)[0])
-        # the stretch starts where a path starts: one follows the other along one road
-        starts_on = pa.arc_m[ia[k]] <= 2 * conflict_m or pb.arc_m[nearest_b[k]] <= 2 * conflict_m
-        path_class = "following" if starts_on else "merging"
-    else:
-        k = int(np.argmin(np.where(meet, d_ab, np.inf)))
-        path_class = "crossing"
-    conflict = pa.xy[ia[k]]
-    pet = _post_encroachment_time(xy_a, t_a, pa, xy_b, t_b, pb, conflict, conflict_m, spacing_m)
-    return PathRelation(path_class, pet, (float(conflict[0]), float(conflict[1])))
-
-
-def _in_sorted(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
-    """``np.isin`` for a sorted reference array (a binary search, no sorting)."""
-    pos = np.searchsorted(sorted_set, values).clip(max=sorted_set.shape[0] - 1)
-    return sorted_set[pos] == values
-
-
-def _time_in_disc(
-    xy: np.ndarray,
-    t: np.ndarray,
-    path: ResampledPath,
-    point: np.ndarray,
-    radius_m: float,
-    spacing_m: float,
-) -> tuple[float, float] | None:
-    """(enter, leave) time of a car in a disc, from the recorded rows near it only."""
-    close = np.flatnonzero(np.hypot(*(path.xy - point).T) <= radius_m + spacing_m)
-    if close.size == 0:
-        return None
-    lo = max(int(path.row[close[0]]) - 1, 0)
-    hi = int(path.row[close[-1] + 1]) + 1 if close[-1] + 1 < path.row.shape[0] else xy.shape[0]
-    inside = np.flatnonzero(np.hypot(*(xy[lo:hi] - point).T) <= radius_m)
-    if inside.size == 0:
-        return None
-    return float(t[lo + inside[0]]), float(t[lo + inside[-1]])
-
-
-def _post_encroachment_time(
-    xy_a: np.ndarray,
-    t_a: np.ndarray,
-    pa: ResampledPath,
-    xy_b: np.ndarray,
-    t_b: np.ndarray,
-    pb: ResampledPath,
-    point: np.ndarray,
-    radius_m: float,
-    spacing_m: float,
-) -> float:
-    a = _time_in_disc(xy_a, t_a, pa, point, radius_m, spacing_m)
-    b = _time_in_disc(xy_b, t_b, pb, point, radius_m, spacing_m)
-    if a is None or b is None:
-        return float("nan")
-    (enter_a, leave_a), (enter_b, leave_b) = a, b
-    return enter_b - leave_a if enter_a <= enter_b else enter_a - leave_b
-
-
 # ---------------------------------------------------------------------------------------
 # path relations of many pairs at once
 # ---------------------------------------------------------------------------------------
 
-_PAIR_SHIFT = 2 * _CELL_BITS  # key = local pair << _PAIR_SHIFT | cell id
-_CELL_MASK = (1 << _CELL_BITS) - 1
+_PAIR_SHIFT = 2 * CELL_BITS  # key = local pair << _PAIR_SHIFT | cell id
+_CELL_MASK = (1 << CELL_BITS) - 1
 # cells (cx + dx, cy - 1 .. cy + 1) are consecutive ids: one key range per column dx
-_COLUMNS = np.array([dx << _CELL_BITS for dx in (-1, 0, 1)], dtype=np.int64)
+_COLUMNS = np.array([dx << CELL_BITS for dx in (-1, 0, 1)], dtype=np.int64)
 _BIG = np.iinfo(np.int64).max
 _POINTS_PER_CHUNK = 1 << 19
 _CLASS_CODE = {name: np.int8(i) for i, name in enumerate(PATH_CLASSES)}
@@ -634,7 +448,7 @@ def classify_path_pairs(
     if p == 0:
         return classes, pet, conflict
     # each path's cell bounding box: points of A outside B's (grown by a cell) meet nothing
-    cx, cy = paths.cell >> _CELL_BITS, paths.cell & _CELL_MASK
+    cx, cy = paths.cell >> CELL_BITS, paths.cell & _CELL_MASK
     nonempty = paths.count > 0
     box = np.zeros((paths.count.shape[0], 4), dtype=np.int64)
     if nonempty.any():
@@ -677,7 +491,7 @@ def _nearest_in_other(
     ga = concat_ranges(paths.first[a], n_a)
     pair = np.repeat(np.arange(p, dtype=np.int64), n_a)
     cell = paths.cell[ga]
-    cx, cy = cell >> _CELL_BITS, cell & _CELL_MASK
+    cx, cy = cell >> CELL_BITS, cell & _CELL_MASK
     bb = box[b][pair]
     near = (cx >= bb[:, 0] - 1) & (cx <= bb[:, 1] + 1) & (cy >= bb[:, 2] - 1) & (cy <= bb[:, 3] + 1)
     q = np.flatnonzero(near)
@@ -750,7 +564,7 @@ def _classify_chunk(
 def _times_in_disc(
     inputs: _PairInputs, track: np.ndarray, point: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_time_in_disc` for Q (path, point (Q, 2) m) at once, the disc of radius
+    """The time in a disc for Q (path, point (Q, 2) m) at once, the disc of radius
     ``conflict_m``: (enter, leave) times (Q,) in s, NaN where the car never enters the
     disc. Only recorded rows near it are tested."""
     paths, x_m, y_m, t_s = inputs.paths, inputs.x_m, inputs.y_m, inputs.t_s

@@ -28,7 +28,7 @@ from functools import cached_property
 import numpy as np
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.query import multilinear_stencil
+from bayesbrt_cli.reach.query import interpolate, multilinear_stencil
 
 __all__ = [
     "Level",
@@ -144,7 +144,6 @@ def target_floor(values: np.ndarray, grid: Grid, points: np.ndarray, ring_m: flo
     interpolated from the bins of its stencil's (px, py, vR, vH) nodes, so every one of
     them takes the point's V: then any convex combination of them does too. 0 where no
     point asks for more."""
-    from bayesbrt_cli.reach.query import interpolate
 
     node_bins, n_bins = ring_speed_bins(grid, ring_m)
     floor = np.zeros(n_bins)

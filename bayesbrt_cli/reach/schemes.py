@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.vocab import SCHEMES
 
 __all__ = [
     "SCHEMES",
@@ -34,7 +35,6 @@ __all__ = [
     "weno5_reconstruction",
 ]
 
-SCHEMES = ("first_order", "eno2", "weno5")
 
 # nodes reached on each side of a node: first_order i +- 1, eno2 i +- 2, weno5 i +- 3
 _REACH = {"first_order": 1, "eno2": 2, "weno5": 3}

@@ -46,7 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.schemes import SCHEMES, storage_groups, storage_shape, upwind_derivatives
+from bayesbrt_cli.reach.schemes import storage_groups, storage_shape, upwind_derivatives
+from bayesbrt_cli.vocab import INTEGRATORS, SCHEMES
 
 __all__ = [
     "INTEGRATORS",
@@ -56,8 +57,6 @@ __all__ = [
     "solve_tube",
     "time_step",
 ]
-
-INTEGRATORS = ("euler", "rk2", "rk3")
 
 
 @dataclass(frozen=True)

@@ -37,13 +37,14 @@ import zlib
 import numpy as np
 import pandas as pd
 
-from bayesbrt_cli.replay_format import MONITORS, REFERENCE_MONITOR
+from bayesbrt_cli.formats.report import SUMMARY_COLUMNS
 from bayesbrt_cli.stats import bootstrap_means, bootstrap_ratios, percentile_interval
+from bayesbrt_cli.vocab import MONITORS, REFERENCE_MONITOR
 
 __all__ = [
     "ALL_SCENARIOS",
-    "SUMMARY_COLUMNS",
     "choose_default",
+    "findings_markdown",
     "monitor_order",
     "override_shares",
     "paper_findings",
@@ -52,40 +53,6 @@ __all__ = [
 ]
 
 ALL_SCENARIOS = "all"
-
-SUMMARY_COLUMNS = [
-    "scenario",
-    "monitor",
-    "n_interactions",
-    "n_interactions_violated",
-    "violation_pct",
-    "violation_pct_ci_lo",
-    "violation_pct_ci_hi",
-    "n_interactions_scored",
-    "n_interactions_unscored",
-    "mean_overconservatism_pct",
-    "mean_overconservatism_pct_ci_lo",
-    "mean_overconservatism_pct_ci_hi",
-    "overconservatism_vs_full_pct",
-    "overconservatism_vs_full_pct_ci_lo",
-    "overconservatism_vs_full_pct_ci_hi",
-    "violation_vs_full_pct",
-    "violation_vs_full_pct_ci_lo",
-    "violation_vs_full_pct_ci_hi",
-    "paired_overconservatism_vs_full_pct",
-    "paired_overconservatism_vs_full_pct_ci_lo",
-    "paired_overconservatism_vs_full_pct_ci_hi",
-    "n_steps_paired",
-    "box_miss_pct",
-    "box_miss_pct_ci_lo",
-    "box_miss_pct_ci_hi",
-    "n_steps_box_miss",
-    "n_steps",
-    "n_steps_scored",
-    "n_steps_lc_zero",
-    "mean_area_m2",
-    "override_pct",
-]
 
 
 def _seed_for(seed: int, scenario: str) -> np.random.Generator:
@@ -368,3 +335,26 @@ def paper_findings(table: pd.DataFrame, monitor: str = SWEEP_MONITOR) -> pd.Data
             }
         )
     return pd.DataFrame(rows, columns=["scenario", "finding", "verdict", "evidence"])
+
+
+def findings_markdown(findings) -> list[str]:
+    """Markdown lines: one row per scenario, one column per finding, each cell the verdict
+    (holds / not shown / reversed) and its evidence (estimate [95 % interval])."""
+    names = list(dict.fromkeys(findings["finding"]))
+    lines = [
+        "| scenario | "
+        + " | ".join(f"({i}) {n}" for i, n in zip("i ii iii iv".split(), names, strict=False))
+        + " |",
+        "| --- |" + " --- |" * len(names),
+    ]
+    for scenario, rows in findings.groupby("scenario", sort=False):
+        cells = {r.finding: f"{r.verdict}: {r.evidence}" for r in rows.itertuples(index=False)}
+        lines.append(f"| {scenario} | " + " | ".join(cells.get(n, "-") for n in names) + " |")
+    lines += [
+        "",
+        "holds: the 95 % interval lies on the paper's side of 0 (for (iv): at least one "
+        "violated interaction); not shown: the interval contains 0; reversed: it lies on the "
+        "other side. (i) paired over-conservatism difference (points), (ii) paired violation "
+        "difference (points), (iii) over-conservatism against the oracle (%).",
+    ]
+    return lines

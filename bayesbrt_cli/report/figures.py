@@ -8,8 +8,10 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D
 
 from bayesbrt_cli.figure_style import car_outline, monitor_style  # noqa: E402
+from bayesbrt_cli.vocab import ORACLE_MONITOR
 
 __all__ = [
     "bank_slice_figure",
@@ -93,7 +95,6 @@ def evaluation_figure(summary, confidence: float = 0.95):
     over-conservatism % per scenario for every monitor but the oracle; right, violation %
     per scenario for every monitor. Bars are point estimates, whiskers the bootstrap
     intervals. ``summary``: the table of :func:`bayesbrt_cli.report.aggregate.summarize`."""
-    from bayesbrt_cli.replay_format import ORACLE_MONITOR
     from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, monitor_order
 
     names = list(dict.fromkeys(summary["scenario"]))
@@ -141,7 +142,6 @@ def slice_figure(
     ``steps``: that interaction's STEPS_SCHEMA rows. A monitor past its breach has no row
     at a step and is not drawn there.
     """
-    from matplotlib.lines import Line2D
 
     from bayesbrt_cli.reach.query import slice_plane
 

@@ -1,13 +1,14 @@
 """The closed-loop simulated study (Tian et al. 2022, Sec. VI; docs/simulate.md):
 scenes, simulated humans, the robot's planner and safety filter, the loop. The numerical
-modules (scenes, humans, robot, loop) are pure numpy/JAX; ``stage`` reads and writes files."""
+modules (scenes, humans, robot, loop) are pure numpy/JAX; ``stages.simulate`` reads and writes files."""
 
-from bayesbrt_cli.simulate.humans import HUMANS, HumanType, human_type
-from bayesbrt_cli.simulate.loop import SIM_MONITORS, Interaction, run_interaction
-from bayesbrt_cli.simulate.scenes import SCENES, Scene, make_scene
+from bayesbrt_cli.simulate.humans import HumanType, human_type
+from bayesbrt_cli.simulate.loop import Interaction, run_interaction
+from bayesbrt_cli.simulate.scenes import Scene, make_scene
+from bayesbrt_cli.vocab import HUMAN_KINDS, SCENES, SIM_MONITORS
 
 __all__ = [
-    "HUMANS",
+    "HUMAN_KINDS",
     "SCENES",
     "SIM_MONITORS",
     "HumanType",

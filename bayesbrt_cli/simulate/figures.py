@@ -9,8 +9,10 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D
 
 from bayesbrt_cli.figure_style import MONITOR_STYLE, car_outline, monitor_style  # noqa: E402
+from bayesbrt_cli.reach.query import slice_plane
 
 __all__ = ["belief_figure", "trajectory_figure"]
 
@@ -22,9 +24,6 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
     :class:`~bayesbrt_cli.reach.levels.Level`) in the (px, py)
     plane at that time's (psi_rel, vR, vH), drawn around its robot in the world frame, and
     both cars' footprints."""
-    from matplotlib.lines import Line2D
-
-    from bayesbrt_cli.reach.query import slice_plane
 
     monitors = [m for m in MONITOR_STYLE if m in set(steps["monitor"])]
     n_steps = int(steps["step"].max()) + 1

@@ -27,9 +27,10 @@ from bayesbrt_cli.errors import UsageError
 from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover, unicycle_rollout
 from bayesbrt_cli.human.game import FOLLOWER, LEADER, Frame, Model, human_candidates
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.vocab import HUMAN_KINDS
 
 __all__ = [
-    "HUMANS",
+    "HUMAN_KINDS",
     "HumanType",
     "boltzmann_choice",
     "follower_rewards",
@@ -37,8 +38,6 @@ __all__ = [
     "human_type",
     "unmodeled_controls",
 ]
-
-HUMANS = ("modeled", "noisy", "unmodeled")
 
 
 @dataclass(frozen=True)
@@ -53,8 +52,8 @@ class HumanType:
 
 def human_type(name: str, sim) -> HumanType:
     """The :class:`HumanType` called ``name`` under the simulation config ``sim``."""
-    if name not in HUMANS:
-        raise UsageError(f"unknown human type {name!r} (known: {', '.join(HUMANS)})")
+    if name not in HUMAN_KINDS:
+        raise UsageError(f"unknown human type {name!r} (known: {', '.join(HUMAN_KINDS)})")
     row = LEADER if sim.human_role == "leader" else FOLLOWER
     if name == "modeled":
         return HumanType(name, row, float(sim.modeled_beta))

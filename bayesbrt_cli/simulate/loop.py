@@ -7,7 +7,7 @@ Every 0.1 s step ``i`` (the human model's step; state x_i of both cars):
    robot.plan`); the game at x_i with that plan (every model monitor's prediction); the
    game at x_{i-H} with what both cars then did over [i - H, i] (the belief update on
    the observed window, skipped while i < H); the three model monitors' belief,
-   marginal, pruning and box (as in :mod:`bayesbrt_cli.monitors`, online);
+   marginal, pruning and box (as in :mod:`bayesbrt_cli.human.monitors`, online);
 2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state;
    the safety filter replaces the planner's control by the optimal safe control while
    V <= level + band (the bank's calibrated level at the state, or 0), or (look-ahead,
@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bayesbrt_cli.adapters import cached_human_model, horizon_steps, monitor_settings
 from bayesbrt_cli.errors import UsageError
 from bayesbrt_cli.human.choice import circle_cover
 from bayesbrt_cli.human.game import (
@@ -50,18 +51,14 @@ from bayesbrt_cli.human.game import (
     Model,
     game,
 )
+from bayesbrt_cli.human.monitors import belief_labels as monitor_belief_labels
+from bayesbrt_cli.human.monitors import belief_settings, model_specs, monitor_step
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
-from bayesbrt_cli.monitors import (
-    belief_settings,
-    cached_model,
-    horizon_steps,
-    model_specs,
-    monitor_step,
-)
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import box_corners, plan, safety_filter
 from bayesbrt_cli.simulate.scenes import Scene, local_path
+from bayesbrt_cli.vocab import SIM_MONITORS
 
 __all__ = [
     "SIM_MONITORS",
@@ -75,10 +72,6 @@ __all__ = [
     "scene_model",
     "unicycle_step",
 ]
-
-SIM_MONITORS = ("full", "bayes", "lambda_only", "beta_no_game")
-MODEL_MONITORS = ("bayes", "lambda_only", "beta_no_game")
-ROLES = ("leader", "follower")
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,7 +198,7 @@ def footprints_overlap(robot, human, length_r, width_r, length_h, width_h) -> bo
 def scene_model(cfg, scene: Scene) -> Model:
     """The human model's arrays with the scene's speed limit in both rewards (traced, so
     scenes share one compiled program)."""
-    model = cached_model(cfg, cfg.ingest.frame_period_s)
+    model = cached_human_model(cfg, cfg.ingest.frame_period_s)
     limit = jnp.float32(scene.speed_limit_mps)
     return model._replace(
         human_reward=model.human_reward._replace(speed_limit=limit),
@@ -219,7 +212,7 @@ def scene_model(cfg, scene: Scene) -> Model:
 def _settings(cfg, human: HumanType) -> dict:
     """The monitors' belief settings plus the planner's and the simulated human's."""
     return {
-        **belief_settings(cfg),
+        **belief_settings(monitor_settings(cfg)),
         "planner_beta": jnp.float32(cfg.simulation.planner_beta),
         "human_row": jnp.int32(FOLLOWER if human.row is None else human.row),
         "human_beta": jnp.float32(human.beta),
@@ -289,14 +282,8 @@ def _frame(cfg, scene, robot, robot_ctrl, human, human_ctrl, plan_, obs_states, 
 
 
 def belief_labels(cfg, monitor: str) -> tuple[str, ...]:
-    betas = cfg.human.betas
-    if monitor == "bayes":
-        return tuple(f"{r}/beta={b:g}" for r in ROLES for b in betas)
-    if monitor == "lambda_only":
-        return tuple(f"{r}/beta={cfg.human.lambda_only_beta:g}" for r in ROLES)
-    if monitor == "beta_no_game":
-        return tuple(f"isolated/beta={b:g}" for b in betas)
-    return ()
+    """Labels of ``monitor``'s belief components (none for ``full``), as replay's."""
+    return tuple(monitor_belief_labels(monitor_settings(cfg)).get(monitor, ()))
 
 
 def run_interaction(
@@ -310,7 +297,7 @@ def run_interaction(
         make_scene`).
       human: the simulated human (:func:`~bayesbrt_cli.simulate.humans.human_type`).
       monitor: one of :data:`SIM_MONITORS`.
-      bank: a loaded :class:`~bayesbrt_cli.bank.Bank` built under ``cfg``.
+      bank: a loaded :class:`~bayesbrt_cli.formats.bank.Bank` built under ``cfg``.
       cfg: the :class:`~bayesbrt_cli.config.Config`.
       seed: integers seeding the noisy draws and the unmodeled human's controls (the same
         for every monitor of an initial condition: common random numbers).

@@ -34,6 +34,7 @@ import numpy as np
 from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover
 from bayesbrt_cli.human.game import Frame, Model, robot_candidates
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_distances, soft_barrier
+from bayesbrt_cli.reach.query import interpolate, safe_control
 from bayesbrt_cli.simulate.humans import human_candidate_rewards
 
 __all__ = ["box_corners", "plan", "safety_filter"]
@@ -100,7 +101,6 @@ def safety_filter(
     Returns:
       ((2,) the applied control, whether the safety controller is active, V at the state).
     """
-    from bayesbrt_cli.reach.query import interpolate, safe_control
 
     value = float(interpolate(values, grid, np.asarray(state, dtype=np.float64)[None])[0])
     act = value <= level + band

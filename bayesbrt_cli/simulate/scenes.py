@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.vocab import SCENES
 
 __all__ = ["SCENES", "Scene", "arc_lengths", "local_path", "make_scene", "point_at"]
 
-SCENES = ("roundabout", "highway")
 SPACING_M = 1.0  # polyline vertex spacing
 
 

@@ -1,6 +1,6 @@
 """The ``report`` stage: a replay folder in, the evaluation table and figures out.
 
-Reads (bayesbrt_cli/replay_format.py)::
+Reads (bayesbrt_cli/formats/replay.py)::
 
     REPLAY_DIR/manifest.json, results.parquet, skipped.parquet, steps/NNNNN.parquet
 
@@ -29,84 +29,43 @@ from bayesbrt_cli.errors import (
     BankError,
     BayesbrtError,
     InputError,
-    NothingUsableError,
-    UsageError,
+    OtherConfigError,
 )
-from bayesbrt_cli.files import (
-    current_generation,
+from bayesbrt_cli.formats.bank import load_bank
+from bayesbrt_cli.formats.files import (
     folder_lock,
     publish_generation,
     remove_leftovers,
     stage_generation,
     write_atomic,
+    write_parquet,
 )
-from bayesbrt_cli.replay_format import (
-    ORACLE_MONITOR,
-    REFERENCE_MONITOR,
-    RESULTS_SCHEMA,
-    SKIPPED_SCHEMA,
+from bayesbrt_cli.formats.replay import (
     STEPS_SCHEMA,
+    read_replay,
+    read_table,
 )
+from bayesbrt_cli.formats.report import SUMMARY_SCHEMA
 from bayesbrt_cli.report.aggregate import (
     ALL_SCENARIOS,
-    SUMMARY_COLUMNS,
+    findings_markdown,
     override_shares,
     paper_findings,
     summarize,
 )
 from bayesbrt_cli.stats import format_interval, format_number
+from bayesbrt_cli.vocab import ORACLE_MONITOR, REFERENCE_MONITOR, ROLES
 
 __all__ = [
-    "SUMMARY_SCHEMA",
     "belief_axes",
     "choose_interactions",
-    "findings_markdown",
-    "read_replay",
     "report",
 ]
 
-SUMMARY_SCHEMA = pa.schema(
-    [
-        pa.field(
-            name,
-            pa.string()
-            if name in ("scenario", "monitor")
-            else pa.int64()
-            if name.startswith("n_")
-            else pa.float64(),
-            nullable=name not in ("scenario", "monitor") and not name.startswith("n_"),
-        )
-        for name in SUMMARY_COLUMNS
-    ]
-)
-DEFAULT_ROLES = ("leader", "follower")
+DEFAULT_ROLES = ROLES
 DEFAULT_BETAS = (0.1, 1.0, 20.0)
 SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
 _OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value", "level_m", "entry"]
-
-
-def _read_manifest(replay_dir: Path) -> dict:
-    path = replay_dir / "manifest.json"
-    if not replay_dir.is_dir():
-        raise InputError(
-            str(replay_dir), "", "not a folder; give the --out folder of bayesbrt replay"
-        )
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(
-            str(path), "", "missing: not a replay folder (or the replay did not finish)"
-        ) from None
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise InputError(str(path), "", f"not readable JSON ({err})") from None
-    if not isinstance(manifest, dict):
-        raise InputError(str(path), "", "not a JSON object")
-    for key in ("config_hash", "config", "level"):
-        if key not in manifest:
-            raise InputError(str(path), key, "missing key")
-    if not isinstance(manifest["level"], int | float) or not np.isfinite(manifest["level"]):
-        raise InputError(str(path), "level", f"must be a finite number, got {manifest['level']!r}")
-    return manifest
 
 
 def _level_text(manifest: dict) -> str:
@@ -128,77 +87,13 @@ def _replayed_level(bank, manifest: dict):
     return level
 
 
-def _read_table(path: Path, schema: pa.Schema, config_hash: str, columns=None) -> pa.Table:
-    """A replay Parquet file, refused when unreadable, missing columns, or made under
-    another config hash."""
-    wanted = columns if columns is not None else schema.names
-    try:
-        present = pq.read_schema(path).names  # before reading: a missing column names itself
-        missing = [c for c in wanted if c not in present]
-        table = None if missing else pq.read_table(path, columns=columns)
-    except FileNotFoundError:
-        raise InputError(str(path), "", "missing; rerun bayesbrt replay") from None
-    except (OSError, pa.ArrowException) as err:
-        raise InputError(
-            str(path), "", f"not a readable Parquet file ({err}); rerun bayesbrt replay"
-        ) from None
-    if missing:
-        raise InputError(
-            str(path),
-            "columns",
-            f"missing {', '.join(missing)}; rerun bayesbrt replay (an older format?)",
-        )
-    meta = table.schema.metadata or {}
-    found = meta.get(b"config_hash", b"").decode()
-    if found != config_hash:
-        raise InputError(
-            str(path),
-            "metadata config_hash",
-            f"{found or 'none'!r} differs from the replay manifest's {config_hash!r}; "
-            "the folder mixes outputs of different runs: rerun bayesbrt replay",
-        )
-    return table
-
-
 def _check_config(cfg: Config, manifest: dict, path: Path) -> None:
     """A given config must equal the replay's outside the report section."""
     given = {k: v for k, v in json.loads(json.dumps(cfg.to_dict())).items() if k != "report"}
     stored = {k: v for k, v in manifest["config"].items() if k != "report"}
     diffs = config_differences(stored, given)
     if diffs:
-        raise UsageError(
-            f"{path}: replayed under another config; differing: {', '.join(diffs[:8])}; "
-            "omit --config to use the replay's own"
-        )
-
-
-def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, list[Path]]:
-    """(manifest, results, skipped, step shard paths) of a replay folder, validated.
-
-    Raises InputError for a missing or corrupted manifest, results or skipped file, and
-    NothingUsableError when results has no row. A replay folder's current generation is
-    resolved once, so that every file comes from the same complete set."""
-    replay_dir = Path(replay_dir)
-    if replay_dir.is_dir() and not (replay_dir / "manifest.json").exists():
-        _read_manifest(replay_dir)  # its message names the folder given, not a generation
-    replay_dir = current_generation(replay_dir) or replay_dir
-    manifest = _read_manifest(replay_dir)
-    config_hash = str(manifest["config_hash"])
-    results = _read_table(replay_dir / "results.parquet", RESULTS_SCHEMA, config_hash)
-    skipped_path = replay_dir / "skipped.parquet"
-    skipped = (
-        _read_table(skipped_path, SKIPPED_SCHEMA, config_hash).to_pandas()
-        if skipped_path.exists()
-        else pd.DataFrame({n: pd.Series(dtype=str) for n in SKIPPED_SCHEMA.names})
-    )
-    if results.num_rows == 0:
-        reasons = skipped["reason"].value_counts().to_dict()
-        detail = ", ".join(f"{n} {r}" for r, n in reasons.items()) or "none skipped either"
-        raise NothingUsableError(
-            f"{replay_dir / 'results.parquet'}: no interaction was replayed ({detail})"
-        )
-    shards = sorted((replay_dir / "steps").glob("*.parquet"))
-    return manifest, results.to_pandas(), skipped, shards
+        raise OtherConfigError(path, "replayed", diffs, "omit --config to use the replay's own")
 
 
 def belief_axes(
@@ -291,29 +186,6 @@ def _save(fig, base: Path, formats: tuple[str, ...] = ("png",)) -> list[Path]:
 
 def _ci(row, name: str) -> str:
     return format_interval(row[name], row[f"{name}_ci_lo"], row[f"{name}_ci_hi"])
-
-
-def findings_markdown(findings) -> list[str]:
-    """Markdown lines: one row per scenario, one column per finding, each cell the verdict
-    (holds / not shown / reversed) and its evidence (estimate [95 % interval])."""
-    names = list(dict.fromkeys(findings["finding"]))
-    lines = [
-        "| scenario | "
-        + " | ".join(f"({i}) {n}" for i, n in zip("i ii iii iv".split(), names, strict=False))
-        + " |",
-        "| --- |" + " --- |" * len(names),
-    ]
-    for scenario, rows in findings.groupby("scenario", sort=False):
-        cells = {r.finding: f"{r.verdict}: {r.evidence}" for r in rows.itertuples(index=False)}
-        lines.append(f"| {scenario} | " + " | ".join(cells.get(n, "-") for n in names) + " |")
-    lines += [
-        "",
-        "holds: the 95 % interval lies on the paper's side of 0 (for (iv): at least one "
-        "violated interaction); not shown: the interval contains 0; reversed: it lies on the "
-        "other side. (i) paired over-conservatism difference (points), (ii) paired violation "
-        "difference (points), (iii) over-conservatism against the oracle (%).",
-    ]
-    return lines
 
 
 def summary_markdown(
@@ -421,7 +293,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
     # pass 1: the value column of every shard (override shares) and where each interaction is
     parts, where, labels = [], {}, None
     for shard in tqdm(shards, desc="report: steps", unit="shard", disable=not progress):
-        table = _read_table(shard, STEPS_SCHEMA, config_hash, columns=_OVERRIDE_COLUMNS)
+        table = read_table(shard, STEPS_SCHEMA, config_hash, columns=_OVERRIDE_COLUMNS)
         labels = labels or (table.schema.metadata or {}).get(b"belief_labels")
         frame = table.to_pandas()
         parts.append(frame)
@@ -478,7 +350,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
     return written
 
 
-# the published set (a generation of OUT: see bayesbrt_cli.files)
+# the published set (a generation of OUT: see bayesbrt_cli.formats.files)
 PUBLISHED_NAMES = ("summary.parquet", "summary.md", "figures")
 
 
@@ -531,9 +403,8 @@ def _write_report(
         b"units": b"*_pct: percent (0-100); *_vs_full_pct: percentage points; *_m2: m^2",
     }
     table = pa.Table.from_pandas(summary, schema=SUMMARY_SCHEMA, preserve_index=False)
-    table = table.replace_schema_metadata(metadata)
     summary_parquet = out / "summary.parquet"
-    write_atomic(summary_parquet, lambda p: pq.write_table(table, p, compression="zstd"))
+    write_parquet(summary_parquet, table, metadata)
     summary_md = out / "summary.md"
     text = summary_markdown(summary, skipped, manifest, cfg, band)
     write_atomic(summary_md, lambda p: p.write_text(text, encoding="utf-8"))
@@ -546,8 +417,6 @@ def _write_report(
     chosen = [k for k in choose_interactions(results, cfg.report.slice_interactions) if k in where]
     bank = None
     if chosen:
-        from bayesbrt_cli.bank import load_bank
-
         try:
             bank = load_bank(manifest.get("bank", ""))
             slice_level = _replayed_level(bank, manifest)

@@ -1,69 +1,36 @@
-"""The ``ingest`` stage: INTERACTION recordings -> pairwise interactions (Parquet).
-
-Per file: read and validate rows (:mod:`.reader`), clean tracks (frame gaps, heading flips),
-estimate controls (:mod:`.kinematics`), find robot/human pairs (:mod:`.pairs`), give every
-paired car a reference path (its lanelet route's centreline when a map is given, else its
-own smoothed recorded path), and tabulate. Every file's results are cached under
-``OUT/_parts/`` keyed by the file's content, the map and the config hash, so an interrupted
-or repeated ingest redoes only what changed. The tables are published as one generation
-(:mod:`bayesbrt_cli.files`): a reader of ``OUT`` sees the previous complete set or the new
-complete set, never a mix, and a run that fails or finds nothing usable leaves the previous
-set as it was.
+"""The per-file transform of ``ingest``: one INTERACTION recording (and its map) ->
+validated rows (:mod:`.reader`), cleaned tracks (frame gaps, heading flips), controls
+(:mod:`.kinematics`), robot/human pairs (:mod:`.pairs`), every paired car's reference
+path (its lanelet route's centreline with a map, else its own smoothed recorded path)
+and the human's route hypotheses, tabulated as Arrow tables (schemas:
+:mod:`bayesbrt_cli.formats.ingest`). No file is written here: the stage
+(:mod:`bayesbrt_cli.stages.ingest`) caches, combines and publishes.
 """
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import hashlib
-import json
 import math
-import multiprocessing
-import os
-import sys
-import time
 import weakref
 from collections import Counter
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.ipc  # noqa: F401  (pa.ipc)
-import pyarrow.parquet as pq
 
-from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.errors import InputError, MapError, NothingUsableError, OutputError, UsageError
-from bayesbrt_cli.files import (
-    current_generation,
-    describe_os_error,
-    folder_lock,
-    link_or_copy,
-    publish_generation,
-    remove_leftovers,
-    sha256_file,
-    stage_generation,
-    temporary_name,
-    write_atomic,
-)
-from bayesbrt_cli.ingest_format import (
+from bayesbrt_cli.errors import InputError, MapError
+from bayesbrt_cli.formats.ingest import (
     FRAMES_SCHEMA,
     INTERACTIONS_SCHEMA,
     PATHS_SCHEMA,
     ROUTES_SCHEMA,
-    SCHEMA_VERSION,
-    UNITS,
 )
 from bayesbrt_cli.interaction import kinematics as kin
-from bayesbrt_cli.interaction.geometry import (
-    PolylineGrid,
-    map_on_threads,
-    project_onto_polylines,
-)
+from bayesbrt_cli.interaction.geometry import PolylineGrid, map_on_threads, project_onto_polylines
 from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
@@ -73,38 +40,27 @@ from bayesbrt_cli.interaction.lanelet_map import (
     successor_chains,
 )
 from bayesbrt_cli.interaction.pairs import (
-    PATH_CLASSES,
     classify_path_pairs,
     find_interactions,
     resample_tracks_flat,
 )
-from bayesbrt_cli.interaction.reader import (
-    FileReadResult,
-    TrackTable,
-    read_track_file,
-    scenario_name,
-)
-from bayesbrt_cli.processes import exit_with_owner, owned_workers
+from bayesbrt_cli.interaction.reader import FileReadResult, TrackTable, read_track_file
+from bayesbrt_cli.vocab import PATH_CLASSES
 
-__all__ = [
-    "IngestSummary",
-    "discover_inputs",
-    "ingest",
-    "process_file",
-    "read_arrow",
-    "run_one_file",
-    "worker_count",
-    "worker_pool",
-]
+__all__ = ["FileOutcome", "cached_map", "process_file", "thread_pool"]
 
-# how a part is kept under _parts/: 2 = its frame files inside the part's own folder
-# (they were written into the published frames.parquet/ folder before generations)
-PART_LAYOUT = "2"
+
 PATH_SPACING_M = 1.0  # resampling of recorded paths for the path relation
+
+
 # route hypotheses: successor chains covering this far beyond the human's lanelet (the
 # human model's 40 m of path ahead plus 2 s at 14 m/s), at most this many per lanelet
 ROUTE_AHEAD_M = 70.0
+
+
 MAX_ROUTE_HYPOTHESES = 4
+
+
 MIN_TRACK_FRAMES = 3
 
 
@@ -119,63 +75,6 @@ class FileOutcome:
     paths: pa.Table | None = None
     n_interactions: int = 0
     routes: pa.Table | None = None
-
-
-@dataclass
-class IngestSummary:
-    """What :func:`ingest` did; ``report`` is what ``ingest_report.json`` holds."""
-
-    out_dir: Path
-    report: dict
-    messages: list[str] = field(default_factory=list)
-
-    @property
-    def n_interactions(self) -> int:
-        return int(self.report["totals"]["interactions"])
-
-
-# ---------------------------------------------------------------------------------------
-# discovery
-# ---------------------------------------------------------------------------------------
-
-
-def discover_inputs(paths: list[str | Path]) -> list[Path]:
-    """Expand files and folders (recursively) into CSV files, sorted, duplicates removed."""
-    found: list[Path] = []
-    for raw in paths:
-        p = Path(raw)
-        if p.is_dir():
-            found.extend(q for q in sorted(p.rglob("*.csv")) if q.is_file())
-        elif p.is_file():
-            found.append(p)
-        else:
-            raise UsageError(f"{p}: no such file or folder")
-    unique = sorted({q.resolve(): q for q in found}.values(), key=lambda q: str(q))
-    if not unique:
-        raise UsageError(f"no .csv files found in {', '.join(map(str, paths))}")
-    return unique
-
-
-def _map_for(scenario: str, maps_dir: Path | None) -> Path | None:
-    """``maps_dir/<scenario>.osm``, ``None`` where there is none (recorded paths then).
-
-    Raises :class:`MapError` where that name exists but is not a file (a folder, a device):
-    silently using no map there would change every reference path."""
-    if maps_dir is None:
-        return None
-    candidate = maps_dir / f"{scenario}.osm"
-    if candidate.is_file():
-        return candidate
-    if candidate.is_dir():
-        raise MapError(str(candidate), "", "is a folder, not a file (a lanelet2 .osm map)")
-    if candidate.exists():
-        raise MapError(str(candidate), "", "is not a regular file (a lanelet2 .osm map)")
-    return None
-
-
-# ---------------------------------------------------------------------------------------
-# per file
-# ---------------------------------------------------------------------------------------
 
 
 def _file_report(result: FileReadResult) -> dict:
@@ -204,7 +103,7 @@ def process_file(
 ) -> FileOutcome:
     """Read, clean, pair and tabulate one recording file (no writing). With ``threads``
     the path relations and the interactions table are computed in a thread meanwhile;
-    without, in the calling thread (see :func:`_executor`)."""
+    without, in the calling thread (see :func:`thread_pool`)."""
     try:
         result = read_track_file(path, cfg.ingest)
     except InputError as err:
@@ -244,7 +143,7 @@ def process_file(
     lmap = None
     if map_path is not None:
         try:
-            lmap = _cached_map(str(map_path), map_path.stat().st_mtime_ns)
+            lmap = cached_map(str(map_path), map_path.stat().st_mtime_ns)
             report["map"] = {
                 "path": str(map_path),
                 "lanelets": len(lmap.lanelets),
@@ -260,7 +159,7 @@ def process_file(
 
 
 @lru_cache(maxsize=16)
-def _cached_map(path: str, mtime_ns: int) -> LaneletMap:
+def cached_map(path: str, mtime_ns: int) -> LaneletMap:
     """A map parsed once per process (each worker handles many recordings of a scenario)."""
     del mtime_ns  # part of the cache key only
     return load_lanelet_map(path)
@@ -437,7 +336,7 @@ def _route_line(lmap: LaneletMap, route: tuple[int, ...], n_tracks: int = 1) -> 
 
 
 #: Rows projected onto route centrelines per pass (:func:`_reference_paths`).
-_PROJECTED_ROWS_PER_PASS = 500_000
+PROJECTED_ROWS_PER_PASS = 500_000
 
 
 def _reference_paths(
@@ -520,9 +419,9 @@ def _reference_paths(
                 np.stack([x[at], y[at]], axis=1), line_of[part], route_lines, route_grids
             )
 
-        passes = range(0, target.shape[0], _PROJECTED_ROWS_PER_PASS)
+        passes = range(0, target.shape[0], PROJECTED_ROWS_PER_PASS)
         map_on_threads(  # each pass writes rows of its own
-            lambda a: project(slice(a, a + _PROJECTED_ROWS_PER_PASS)), passes, 2 if threads else 1
+            lambda a: project(slice(a, a + PROJECTED_ROWS_PER_PASS)), passes, 2 if threads else 1
         )
     fallback = np.array([line is None for line in lines], dtype=bool)
     fb = np.flatnonzero(fallback)
@@ -702,7 +601,7 @@ def _pair_and_tabulate(
     table.timestamp_ms = None  # time_s from here on
     # path relations in a thread from here on (with threads): numpy releases the GIL in
     # their big steps, so they overlap the reference paths and the frames
-    pool = _executor(threads, 1)
+    pool = thread_pool(threads, 1)
     relations = pool.submit(
         _path_relations, table, time_s, starts, lengths, windows.robot, windows.human, ic
     )
@@ -940,202 +839,6 @@ def _frames_table(
     return pa.Table.from_pydict(cols, schema=FRAMES_SCHEMA)
 
 
-# ---------------------------------------------------------------------------------------
-# the stage
-# ---------------------------------------------------------------------------------------
-
-
-def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
-    """The cache key of one file's part (its map hashed once per process)."""
-    h = hashlib.sha256()
-    h.update(sha256_file(path).encode())
-    h.update(path.name.encode())
-    if map_path is not None:
-        h.update(_file_digest(map_path, map_path.stat().st_mtime_ns).encode())
-    h.update(config_hash.encode())
-    h.update(SCHEMA_VERSION.encode())
-    h.update(PART_LAYOUT.encode())
-    return h.hexdigest()[:24]
-
-
-def _part_keys(files: list[Path], map_paths: list[Path | None], config_hash: str) -> list[str]:
-    """:func:`_part_key` of every file, each map hashed once (before the threads), the files
-    hashed by two threads (hashlib releases the GIL on large blocks: the hashing is ahead
-    of all work)."""
-    for m in set(map_paths) - {None}:
-        _file_digest(m, m.stat().st_mtime_ns)
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return list(pool.map(lambda f, m: _part_key(f, m, config_hash), files, map_paths))
-
-
-def _metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
-    config_hash, config_json = _config_metadata(cfg)
-    meta = {
-        "bayesbrt_version": __version__,
-        "schema_version": SCHEMA_VERSION,
-        "table": kind,
-        "config_hash": config_hash,
-        "config": config_json,
-        "units": json.dumps(UNITS),
-    }
-    return {k.encode(): v.encode() for k, v in meta.items()}
-
-
-@lru_cache(maxsize=8)
-def _config_metadata(cfg: Config) -> tuple[str, str]:
-    """The hash and JSON of the config sections the ingest depends on, once per config
-    (every file's frames carry them: the whole config's ``to_dict`` was ~0.4 ms a file)."""
-    sections = {
-        "vehicle": dataclasses.asdict(cfg.vehicle),
-        "ingest": dataclasses.asdict(cfg.ingest),
-    }
-    return cfg.section_hash("vehicle", "ingest"), json.dumps(sections)
-
-
-def _parquet_options(schema: pa.Schema) -> dict:
-    """zstd, dictionary encoding only for string columns (ids, classes): dictionary-encoding
-    the float columns too made frames 1.6x smaller on disk but writing 2x slower."""
-    return {
-        "compression": "zstd",
-        "use_dictionary": [f.name for f in schema if pa.types.is_string(f.type)],
-    }
-
-
-def write_parquet_atomic(
-    table: pa.Table, path: Path, metadata: dict[bytes, bytes] | None = None
-) -> None:
-    """Write with zstd to a temporary name in the same folder, then rename into place."""
-    if metadata:
-        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **metadata})
-    write_atomic(path, lambda tmp: pq.write_table(table, tmp, **_parquet_options(table.schema)))
-
-
-def write_json_atomic(data: dict, path: Path) -> None:
-    text = json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n"
-    write_atomic(path, lambda tmp: tmp.write_text(text))
-
-
-def _write_arrow_atomic(table: pa.Table, path: Path) -> None:
-    """Arrow IPC for the small per-file caches: an order of magnitude cheaper than Parquet."""
-
-    def write(tmp: Path) -> None:
-        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
-            writer.write_table(table)
-
-    write_atomic(path, write)
-
-
-def read_arrow(path: Path) -> pa.Table:
-    """A part's Arrow IPC file (memory-mapped), as one table."""
-    with pa.memory_map(str(path)) as source:
-        return pa.ipc.open_file(source).read_all()
-
-
-def _load_part(part_dir: Path) -> dict | None:
-    """The report of a finished part, or ``None`` (missing or damaged: redo it)."""
-    try:
-        report = json.loads((part_dir / "report.json").read_text())
-        for name in report.get("_frames_files", []):
-            pq.read_metadata(part_dir / name)
-        for name in report.get("_tables", []):
-            read_arrow(part_dir / f"{name}.arrow")
-    except (OSError, ValueError, pa.ArrowException):
-        return None
-    return report
-
-
-def _save_part(part_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool = True) -> dict:
-    """Write one file's tables into its part folder, then its report last: the report marks
-    the part finished. Its frames are streamed by row group into Parquet files that are
-    never rewritten (each generation's ``frames.parquet/`` holds hard links to them);
-    interactions and paths are small, cached as Arrow IPC and combined into Parquet at the
-    end."""
-    part_dir.mkdir(parents=True, exist_ok=True)
-    frames_files = []
-    if outcome.frames is not None:
-        frames_files = write_parquet_parts(
-            outcome.frames,
-            FRAMES_SCHEMA,
-            part_dir,
-            f"part-{part_dir.name}",
-            _metadata(cfg, "frames"),
-            threads=threads,
-        )
-    if isinstance(outcome.interactions, Future):  # computed in a thread meanwhile
-        outcome.interactions = outcome.interactions.result()
-    written = []
-    for name in ("interactions", "paths", "routes"):
-        table = getattr(outcome, name)
-        if table is not None:
-            _write_arrow_atomic(table, part_dir / f"{name}.arrow")
-            written.append(name)
-    report = {**outcome.report, "_tables": written, "_frames_files": frames_files}
-    write_json_atomic(report, part_dir / "report.json")
-    return report
-
-
-def write_parquet_parts(
-    tables: Iterator[pa.Table | Callable[[], pa.Table]],
-    schema: pa.Schema,
-    folder: Path,
-    stem: str,
-    metadata: dict[bytes, bytes] | None = None,
-    max_files: int = 2,
-    threads: bool = True,
-) -> list[str]:
-    """Write tables as row groups of up to ``max_files`` Parquet files ``stem-K.parquet``,
-    chunks dealt round-robin and encoded by one thread per file (Parquet encoding releases
-    the GIL, so a large recording's frames are written on both cores). A chunk may be a
-    function that builds the table: it is then built in the encoding thread too (numpy's
-    gathers release the GIL as well). Each file is written to a temporary name and renamed
-    into place. Without ``threads`` the same files are written in the calling thread.
-    Returns the file names. A failed write (a full disk) removes the temporary files and
-    raises :class:`OutputError` naming the file."""
-    if metadata:
-        schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
-    writers: list[tuple[Path, Path, pq.ParquetWriter]] = []
-    pending: list[Future | None] = [None] * max_files
-    done = False
-    try:
-        with _executor(threads, max_files) as pool:
-            for i, table in enumerate(tables):
-                k = i % max_files
-                if k == len(writers):
-                    final = folder / f"{stem}-{k}.parquet"
-                    tmp = temporary_name(final)
-                    writers.append(
-                        (tmp, final, pq.ParquetWriter(tmp, schema, **_parquet_options(schema)))
-                    )
-                if pending[k] is not None:
-                    pending[k].result()  # keep each file's row groups in order
-                pending[k] = pool.submit(_build_and_write, writers[k][2], table, schema)
-            for future in pending:
-                if future is not None:
-                    future.result()
-        for _, _, writer in writers:
-            writer.close()
-        for tmp, final, _ in writers:
-            os.replace(tmp, final)
-        done = True
-    except OSError as err:  # pyarrow's IO errors are OSErrors too
-        failed = writers[-1][1] if writers else folder / f"{stem}-0.parquet"
-        raise OutputError(failed, describe_os_error(err)) from None
-    finally:
-        if not done:
-            for tmp, _, writer in writers:
-                with contextlib.suppress(Exception):
-                    writer.close()
-                with contextlib.suppress(OSError):
-                    tmp.unlink()
-    return [final.name for _, final, _ in writers]
-
-
-def _build_and_write(
-    writer: pq.ParquetWriter, table: pa.Table | Callable[[], pa.Table], schema: pa.Schema
-) -> None:
-    writer.write_table((table() if callable(table) else table).cast(schema))
-
-
 class _InlineExecutor:
     """The part of :class:`ThreadPoolExecutor` used here, running each call at submit."""
 
@@ -1154,323 +857,8 @@ class _InlineExecutor:
         pass
 
 
-def _executor(threads: bool, max_workers: int) -> ThreadPoolExecutor | _InlineExecutor:
+def thread_pool(threads: bool, max_workers: int) -> ThreadPoolExecutor | _InlineExecutor:
     """Threads for a process that has the machine to itself; inline calls in a worker of a
     parallel ingest, whose sibling workers already occupy the other cores (there the
     threads only added thread starts and GIL hand-offs: ~10 % of the time)."""
     return ThreadPoolExecutor(max_workers=max_workers) if threads else _InlineExecutor()
-
-
-def run_one_file(
-    path: Path,
-    cfg: Config,
-    map_path: Path | None,
-    out: Path,
-    part_dir: Path | None = None,
-    threads: bool = True,
-) -> tuple[Path, dict]:
-    """Process and save one file into the output folder ``out``; returns its part folder
-    and report. Without ``part_dir`` (nothing to reuse: see :func:`ingest`) the part's key
-    is computed here, with ``threads`` in a thread while the file is processed (hashing a
-    5 M-row file takes ~0.4 s)."""
-    key = None
-    if part_dir is None:
-        pool = _executor(threads, 1)
-        key = pool.submit(_part_key, path, map_path, cfg.section_hash("vehicle", "ingest"))
-        pool.shutdown(wait=False)
-    outcome = process_file(path, cfg, map_path, threads)
-    if key is not None:
-        part_dir = out / PARTS_FOLDER / key.result()
-    return part_dir, _save_part(part_dir, outcome, cfg, threads)
-
-
-@lru_cache(maxsize=16)
-def _file_digest(path: Path, mtime_ns: int) -> str:
-    """A map's SHA-256, once per run and process (a worker keys many recordings of a
-    scenario; :func:`ingest` empties the cache at its start)."""
-    del mtime_ns  # part of the cache key only
-    return sha256_file(path)
-
-
-def ingest(
-    paths: list[str | Path],
-    out_dir: str | Path,
-    cfg: Config,
-    maps_dir: str | Path | None = None,
-    n_jobs: int = 1,
-    progress: bool = True,
-) -> IngestSummary:
-    """Run the ingest stage; returns the summary (also written as ``ingest_report.json``).
-
-    Files run in parallel in ``n_jobs`` worker processes, each without threads of its own;
-    a single process (``n_jobs=1`` or one file) uses threads within a file instead. Each
-    file's results are kept under ``OUT/_parts/`` so that a rerun only processes what is
-    new or changed. The tables are published as one new generation of ``OUT`` when the
-    whole set is written (see :mod:`bayesbrt_cli.files`).
-    Raises :class:`NothingUsableError` when no file had a usable row: the previous output
-    is then left as it was, and this run's report is ``OUT/ingest_report.failed.json``.
-    """
-    t0 = time.perf_counter()
-    worker_count(n_jobs, 1)  # a bad --n-jobs is refused before any work
-    files = discover_inputs(paths)
-    maps = Path(maps_dir) if maps_dir is not None else None
-    if maps is not None and not maps.is_dir():
-        raise UsageError(f"{maps}: --maps must be a folder of <scenario>.osm files")
-    out = Path(out_dir)
-    with folder_lock(out, "ingest"):
-        remove_leftovers(out, (PARTS_FOLDER,))
-        return _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0)
-
-
-def _ingest_locked(
-    files: list[Path],
-    out: Path,
-    cfg: Config,
-    maps: Path | None,
-    n_jobs: int,
-    progress: bool,
-    t0: float,
-) -> IngestSummary:
-    """:func:`ingest` while it holds the output folder's lock."""
-    from tqdm.auto import tqdm
-
-    _file_digest.cache_clear()  # maps are hashed once per run, not trusted from a run before
-    config_hash = cfg.section_hash("vehicle", "ingest")
-    part_dirs: list[Path | None] = [None] * len(files)
-    reports: dict[int, dict] = {}
-    jobs = []
-    map_paths = [_map_for(scenario_name(f), maps) for f in files]
-    parts = out / PARTS_FOLDER
-    # an output folder without parts has nothing to reuse: each job keys its own file then
-    # (its hashing overlaps the work instead of delaying all of it)
-    if not parts.is_dir() or next(parts.iterdir(), None) is None:
-        jobs = [(i, f, m, None) for i, (f, m) in enumerate(zip(files, map_paths, strict=True))]
-    else:
-        keys = _part_keys(files, map_paths, config_hash)
-        for i, (f, map_path, key) in enumerate(zip(files, map_paths, keys, strict=True)):
-            part_dirs[i] = parts / key
-            cached = _load_part(parts / key)
-            if cached is not None:
-                reports[i] = cached
-            else:
-                jobs.append((i, f, map_path, parts / key))
-    n_reused = len(reports)
-    workers = worker_count(n_jobs, len(jobs))
-    pool = None
-    if workers == 1:
-        results: Iterator[tuple[int, tuple[Path, dict]]] = (
-            (i, run_one_file(f, cfg, m, out, d)) for i, f, m, d in jobs
-        )
-    else:  # the workers start here, before the progress bar's thread (see worker_pool)
-        with owned_workers():  # forked at the submits: they exit if this process dies
-            pool = worker_pool(workers)
-            futures = [pool.submit(_indexed, i, f, cfg, m, out, d, False) for i, f, m, d in jobs]
-        results = (future.result() for future in as_completed(futures))
-    try:
-        with tqdm(
-            total=len(files), initial=n_reused, desc="ingest", unit="file", disable=not progress
-        ) as bar:
-            for i, (part_dir, report) in results:
-                part_dirs[i], reports[i] = part_dir, report
-                bar.update(1)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
-    ordered = [reports[i] for i in range(len(files))]
-    usable = any(r.get("rows_kept", 0) for r in ordered)
-    had_output = current_generation(out) is not None or (out / "interactions.parquet").exists()
-    with stage_generation(out) as staged:
-        report, messages = _combine(
-            ordered, part_dirs, staged, cfg, time.perf_counter() - t0, n_reused
-        )
-        summary = IngestSummary(out, report, messages)
-        failed_report = out / FAILED_REPORT
-        if usable or not had_output:
-            publish_generation(out, staged, PUBLISHED_NAMES, _owned)
-            with contextlib.suppress(FileNotFoundError):
-                failed_report.unlink()  # a failed run's report from before: superseded
-        else:  # the previous output stays as it was; this run's report beside it
-            os.replace(staged / "ingest_report.json", failed_report)
-    if not usable:
-        where = out / ("ingest_report.json" if not had_output else FAILED_REPORT)
-        kept = "" if not had_output else "; the previous output is kept"
-        raise NothingUsableError(
-            f"nothing usable in {len(files)} file(s){kept}; see {where}"
-            + "".join(f"\n  {m}" for m in summary.messages[:10])
-        )
-    return summary
-
-
-def _indexed(i: int, *args) -> tuple[int, tuple[Path, dict]]:
-    return i, run_one_file(*args)
-
-
-def worker_count(n_jobs: int, n_tasks: int) -> int:
-    """Worker processes for ``n_tasks`` files: ``n_jobs``, or as joblib counts a negative
-    one (-1: every core); never more than the files; 1: none (this process)."""
-    cores = os.cpu_count() or 1
-    if isinstance(n_jobs, bool) or not isinstance(n_jobs, int):
-        raise UsageError(f"--n-jobs must be a whole number, got {n_jobs!r}")
-    if n_jobs == 0 or (n_jobs < 0 and cores + 1 + n_jobs < 1):
-        raise UsageError(
-            f"--n-jobs {n_jobs} leaves no worker on this machine's {cores} core(s) "
-            f"(1: no worker processes; -1: one per core; -k: all but k - 1; "
-            f"at least -{cores} here)"
-        )
-    if n_jobs < 0:
-        n_jobs = cores + 1 + n_jobs
-    return max(1, min(n_jobs, n_tasks))
-
-
-def worker_pool(workers: int) -> ProcessPoolExecutor:
-    """Processes for a parallel ingest. On Linux they are forked, so they start with the
-    stage's modules already imported: a spawned worker (joblib's loky) took 0.5-1 s to
-    start and import numpy, pyarrow and the stage before its first file. They fork at the
-    first submit, while this process has no other thread (the progress bar starts one);
-    elsewhere they are spawned (fork is unsafe on macOS and missing on Windows)."""
-    # not after JAX is loaded (a test run, a caller that solved something): its threads
-    # make a fork unsafe, so such a process spawns its workers
-    method = "fork" if sys.platform.startswith("linux") and "jax" not in sys.modules else "spawn"
-    return ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context(method),
-        initializer=exit_with_owner,  # no worker outlives a killed ingest
-    )
-
-
-FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
-PARTS_FOLDER = "_parts"  # the per-file cache
-
-
-FAILED_REPORT = "ingest_report.failed.json"  # a nothing-usable run's report
-# the names a generation publishes (OUT/<name> -> current/<name>)
-PUBLISHED_NAMES = (
-    "interactions.parquet",
-    FRAMES_DATASET,
-    "reference_paths.parquet",
-    "route_hypotheses.parquet",
-    "ingest_report.json",
-)
-
-
-def _owned(name: str) -> bool:
-    """Whether an entry of a published ingest set is the stage's own (see
-    :func:`~bayesbrt_cli.files.publish_generation`): a table, or a frames part file."""
-    return name in PUBLISHED_NAMES or (name.startswith("part-") and name.endswith(".parquet"))
-
-
-def _link_frames(folder: Path, reports: list[dict], part_dirs: list[Path], cfg: Config) -> None:
-    """The generation's frames dataset: a hard link to every part's frame files (no copy),
-    or one empty part where no file had frames."""
-    folder.mkdir(parents=True, exist_ok=True)
-    names = 0
-    for report, part_dir in zip(reports, part_dirs, strict=True):
-        for name in report.get("_frames_files", []):
-            link_or_copy(part_dir / name, folder / name)
-            names += 1
-    if not names:
-        write_parquet_atomic(
-            FRAMES_SCHEMA.empty_table(), folder / "part-empty.parquet", _metadata(cfg, "frames")
-        )
-
-
-def _combine(
-    reports: list[dict],
-    part_dirs: list[Path],
-    out: Path,
-    cfg: Config,
-    seconds: float,
-    n_reused: int,
-) -> tuple[dict, list[str]]:
-    """Write the final tables (the parts' small tables concatenated, their frames linked)
-    and the report into the folder ``out`` (a staged generation)."""
-    small = {}
-    for name, schema in (
-        ("interactions", INTERACTIONS_SCHEMA),
-        ("paths", PATHS_SCHEMA),
-        ("routes", ROUTES_SCHEMA),
-    ):
-        parts = [
-            read_arrow(d / f"{name}.arrow")
-            for r, d in zip(reports, part_dirs, strict=True)
-            if name in r.get("_tables", [])
-        ]
-        small[name] = (
-            pa.concat_tables([p.cast(schema) for p in parts]) if parts else schema.empty_table()
-        )
-    write_parquet_atomic(
-        small["interactions"], out / "interactions.parquet", _metadata(cfg, "interactions")
-    )
-    write_parquet_atomic(
-        small["paths"], out / "reference_paths.parquet", _metadata(cfg, "reference_paths")
-    )
-    write_parquet_atomic(
-        small["routes"], out / "route_hypotheses.parquet", _metadata(cfg, "route_hypotheses")
-    )
-    _link_frames(out / FRAMES_DATASET, reports, part_dirs, cfg)
-    totals: Counter = Counter()
-    rows_rejected: Counter = Counter()
-    tracks_rejected: Counter = Counter()
-    tracks_corrected: Counter = Counter()
-    messages = []
-    clean_reports = [{k: v for k, v in rep.items() if not k.startswith("_")} for rep in reports]
-    for rep in clean_reports:
-        totals["files"] += 1
-        totals[f"files_{rep['status']}"] += 1
-        for k in (
-            "rows_read",
-            "rows_kept",
-            "tracks_read",
-            "tracks_kept",
-            "pedestrian_tracks",
-            "interactions",
-        ):
-            totals[k] += int(rep.get(k, 0))
-        rows_rejected.update(rep.get("rows_rejected", {}))
-        tracks_rejected.update(rep.get("tracks_rejected", {}))
-        tracks_corrected.update(rep.get("tracks_corrected", {}))
-        messages.extend(_messages_for(rep))
-    totals["rows_rejected"] = sum(rows_rejected.values())
-    classes = Counter(small["interactions"].column("path_class").to_pylist())
-    report = {
-        "bayesbrt_version": __version__,
-        "config_hash": cfg.section_hash("vehicle", "ingest"),
-        "seconds": round(seconds, 3),
-        "files_reused_from_cache": n_reused,
-        "totals": dict(totals),
-        "rows_rejected_by_reason": dict(rows_rejected),
-        "tracks_rejected_by_reason": dict(tracks_rejected),
-        "tracks_corrected_by_reason": dict(tracks_corrected),
-        "path_classes": dict(classes),
-        "files": clean_reports,
-    }
-    write_json_atomic(report, out / "ingest_report.json")
-    return report, messages
-
-
-def _messages_for(rep: dict) -> list[str]:
-    """One message per file problem: file, place, what is wrong (and how many more)."""
-    path = rep["path"]
-    if rep["status"] == "rejected":
-        if "error" in rep:
-            return [rep["error"]]
-    msgs = []
-    rejections = rep.get("rejections", [])
-    counts = rep.get("rows_rejected", {})
-    by_reason: dict[str, dict] = {}
-    for r in rejections:
-        by_reason.setdefault(r["reason"], r)
-    for reason, count in counts.items():
-        first = by_reason.get(reason)
-        place = f"{first['place']}: {first['message']}" if first else reason
-        more = f" ({count} rows with this problem)" if count > 1 else ""
-        msgs.append(f"{path}: {place}{more}")
-    for reason, count in rep.get("tracks_corrected", {}).items():
-        what = "heading of " if reason.endswith("flip") else ""
-        msgs.append(f"{path}: corrected {what}{count} track(s) ({reason})")
-    for note in rep.get("notes", []):
-        msgs.append(f"{path}: note: {note}")
-    if rep.get("map") and rep["map"].get("warnings"):
-        for w in rep["map"]["warnings"][:5]:
-            msgs.append(f"map warning: {w}")
-    return msgs

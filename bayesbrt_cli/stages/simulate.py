@@ -22,24 +22,40 @@ standard deviation over the initial conditions both monitors ran.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import time
+import zlib
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from bayesbrt_cli.config import Config, load_config, read_toml
+from bayesbrt_cli.config import Config, check_table, load_config, read_toml
 from bayesbrt_cli.errors import ConfigError, UsageError
-from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.formats.bank import CALIBRATION_REVISION, SOLVER_REVISION, load_bank, revisions
+from bayesbrt_cli.formats.files import write_atomic, write_parquet
+from bayesbrt_cli.formats.study import RESULTS_SCHEMA, STATE_COLUMNS, STEPS_SCHEMA
 from bayesbrt_cli.processes import check_workers, run_in_workers
-from bayesbrt_cli.stats import format_interval, format_number
+from bayesbrt_cli.reach.levels import Level
+from bayesbrt_cli.simulate.humans import human_type
+from bayesbrt_cli.simulate.loop import run_interaction
+from bayesbrt_cli.simulate.scenes import make_scene
+from bayesbrt_cli.stages.build_bank import build_bank
+from bayesbrt_cli.stats import (
+    bootstrap_means,
+    format_interval,
+    format_number,
+    percentile_interval,
+    wilson_interval,
+)
+from bayesbrt_cli.vocab import HUMAN_KINDS, SCENES, SIM_MONITORS
 
 __all__ = [
     "PAPER_TABLE_III",
     "PAPER_TABLE_I_II",
-    "RESULTS_SCHEMA",
-    "STEPS_SCHEMA",
     "load_recipe",
     "open_study_bank",
     "run_study",
@@ -47,53 +63,6 @@ __all__ = [
     "summarize",
 ]
 
-RESULTS_SCHEMA = pa.schema(
-    [
-        ("scene", pa.string()),
-        ("human", pa.string()),
-        ("monitor", pa.string()),
-        ("interaction", pa.int64()),
-        ("collided", pa.bool_()),
-        ("collision_step", pa.int64()),
-        ("override_rate", pa.float64()),  # share of steps, 0..1
-        ("reward", pa.float64()),  # R_R of the executed trajectory (dimensionless)
-        ("n_steps", pa.int64()),
-        ("min_value_m", pa.float64()),
-        ("level_m", pa.float64()),  # the level (a level field's maximum)
-        ("seconds", pa.float64()),
-    ]
-)
-_STATE = ["x_m", "y_m", "psi_rad", "v_mps"]
-STEPS_SCHEMA = pa.schema(
-    [
-        ("scene", pa.string()),
-        ("human", pa.string()),
-        ("monitor", pa.string()),
-        ("interaction", pa.int64()),
-        ("step", pa.int64()),
-        ("time_s", pa.float64()),
-        *[(f"robot_{c}", pa.float64()) for c in _STATE],
-        *[(f"human_{c}", pa.float64()) for c in _STATE],
-        ("robot_accel_mps2", pa.float64()),
-        ("robot_steer_rad", pa.float64()),
-        ("human_accel_mps2", pa.float64()),
-        ("human_yaw_rate_radps", pa.float64()),
-        ("px_m", pa.float64()),
-        ("py_m", pa.float64()),
-        ("psi_rel_rad", pa.float64()),
-        ("v_r_mps", pa.float64()),
-        ("v_h_mps", pa.float64()),
-        ("value_m", pa.float64()),
-        ("override", pa.bool_()),
-        ("a_lo_mps2", pa.float64()),
-        ("a_hi_mps2", pa.float64()),
-        ("w_lo_radps", pa.float64()),
-        ("w_hi_radps", pa.float64()),
-        ("entry", pa.int64()),
-        ("n_kept", pa.int64()),
-        ("belief", pa.list_(pa.float64())),
-    ]
-)
 
 # the paper's Tables I-III (Tian et al. 2022): CR %, SOR %, RIP mean and std %
 PAPER_TABLE_I_II = {
@@ -127,8 +96,6 @@ def _run_key(cfg: Config, bank, n: int) -> str:
     """What a row's files depend on: the config, the number of interactions, and the bank
     itself (its config hash, every entry's checksum, the level used), so that a bank
     rebuilt or replaced under the same config is never read through stale rows."""
-    import hashlib
-    import json
 
     payload = {
         "config_hash": cfg.hash,
@@ -159,7 +126,7 @@ def _steps_rows(scene, human, monitor, k, r, dt) -> dict[str, list]:
         "time_s": list(np.arange(n) * dt),
     }
     for car, states in (("robot", r.robot_states[:-1]), ("human", r.human_states[:-1])):
-        for j, c in enumerate(_STATE):
+        for j, c in enumerate(STATE_COLUMNS):
             cols[f"{car}_{c}"] = states[:, j].tolist()
     cols["robot_accel_mps2"] = r.robot_controls[:, 0].tolist()
     cols["robot_steer_rad"] = r.robot_controls[:, 1].tolist()
@@ -182,15 +149,8 @@ _BANKS: dict = {}  # a worker's open banks, by (folder, config hash): opened onc
 
 def _interactions(scene, human, monitor, bank, cfg: Config, ks) -> list[tuple[dict, dict]]:
     """The results row and the step columns of interactions ``ks`` of one row."""
-    import time
-
-    from bayesbrt_cli.simulate.humans import HUMANS, human_type
-    from bayesbrt_cli.simulate.loop import run_interaction
-    from bayesbrt_cli.simulate.scenes import SCENES, make_scene
 
     if not hasattr(bank, "grid"):  # a folder, in a worker process
-        from bayesbrt_cli.bank import load_bank
-
         key = (str(bank), cfg.hash)
         if key not in _BANKS:
             _BANKS[key] = load_bank(bank, cfg)
@@ -207,7 +167,7 @@ def _interactions(scene, human, monitor, bank, cfg: Config, ks) -> list[tuple[di
             monitor,
             bank,
             cfg,
-            (cfg.simulation.seed, SCENES.index(scene), HUMANS.index(human), k),
+            (cfg.simulation.seed, SCENES.index(scene), HUMAN_KINDS.index(human), k),
         )
         row = {
             "scene": scene,
@@ -272,12 +232,12 @@ def run_row(
         b"run_key": run_key.encode(),
         b"units": b"m, rad, m/s, m/s^2, rad/s; override_rate a share; reward dimensionless",
     }
-    table = pa.Table.from_pydict(results, schema=RESULTS_SCHEMA).replace_schema_metadata(meta)
-    step_table = pa.Table.from_pydict(steps, schema=STEPS_SCHEMA).replace_schema_metadata(meta)
+    table = pa.Table.from_pydict(results, schema=RESULTS_SCHEMA)
+    step_table = pa.Table.from_pydict(steps, schema=STEPS_SCHEMA)
     for path, t in ((steps_path, step_table), (res_path, table)):
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(path, lambda p, t=t: pq.write_table(t, p, compression="zstd"))
-    return table
+        write_parquet(path, t, meta)
+    return table.replace_schema_metadata(meta)
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -290,7 +250,6 @@ CONFIDENCE = 0.95
 def _rng(*names: str) -> np.random.Generator:
     """The bootstrap's generator, seeded by the row's names only (reruns give the same
     intervals)."""
-    import zlib
 
     return np.random.default_rng([zlib.crc32("|".join(names).encode())])
 
@@ -298,7 +257,6 @@ def _rng(*names: str) -> np.random.Generator:
 def _mean_interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
     """95 % percentile-bootstrap interval of the mean of ``values`` (resampling the initial
     conditions); (NaN, NaN) for none, (v, v) for one."""
-    from bayesbrt_cli.stats import bootstrap_means, percentile_interval
 
     values = np.asarray(values, dtype=np.float64)
     if values.size == 0:
@@ -320,7 +278,6 @@ def summarize(results) -> list[dict]:
     (mean over interactions of the share of steps overridden) with a 95 % bootstrap
     interval; the mean reward; and RIP of the Bayesian monitor over this one (%: mean,
     sample std and a 95 % bootstrap interval over the initial conditions both ran: paired)."""
-    from bayesbrt_cli.stats import wilson_interval
 
     df = results.to_pandas() if hasattr(results, "to_pandas") else results
     rows = []
@@ -501,11 +458,14 @@ def _md_summary(rows: list[dict]) -> str:
 
 
 def _write_table(rows: list[dict], base: Path, markdown: str, cfg: Config) -> list[Path]:
-    table = pa.Table.from_pylist(rows).replace_schema_metadata(
-        {b"config_hash": cfg.hash.encode(), b"units": b"percent"}
-    )
     parquet, md = base.with_suffix(".parquet"), base.with_suffix(".md")
-    write_atomic(parquet, lambda p: pq.write_table(table, p))
+    # snappy, pyarrow's default: these small tables were always written so
+    write_parquet(
+        parquet,
+        pa.Table.from_pylist(rows),
+        {"config_hash": cfg.hash, "units": "percent"},
+        compression="snappy",
+    )
     write_atomic(md, lambda p: p.write_text(markdown))
     return [parquet, md]
 
@@ -532,7 +492,6 @@ def _figures(out: Path, scene: str, human: str, monitors, bank, cfg: Config) -> 
     import pandas as pd
 
     from bayesbrt_cli.simulate import figures
-    from bayesbrt_cli.simulate.scenes import make_scene
 
     frames = []
     for m in monitors:
@@ -563,7 +522,6 @@ def _figures(out: Path, scene: str, human: str, monitors, bank, cfg: Config) -> 
 def _level(bank, cfg: Config):
     """The :class:`~bayesbrt_cli.reach.levels.Level` of the study: the bank's calibrated
     one, or the raw set's 0."""
-    from bayesbrt_cli.reach.levels import Level
 
     return bank.level if cfg.simulation.calibrated_level else Level.constant(0.0)
 
@@ -572,14 +530,11 @@ def _level(bank, cfg: Config):
 
 
 def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
-    from bayesbrt_cli.simulate.humans import HUMANS
-    from bayesbrt_cli.simulate.loop import SIM_MONITORS
-    from bayesbrt_cli.simulate.scenes import SCENES
 
     if scene not in SCENES:
         raise UsageError(f"unknown scene {scene!r} (known: {', '.join(SCENES)})")
-    if human not in HUMANS:
-        raise UsageError(f"unknown human type {human!r} (known: {', '.join(HUMANS)})")
+    if human not in HUMAN_KINDS:
+        raise UsageError(f"unknown human type {human!r} (known: {', '.join(HUMAN_KINDS)})")
     monitors = tuple(monitors) if monitors else ("full", "bayes")
     bad = [m for m in monitors if m not in SIM_MONITORS]
     if bad or len(set(monitors)) != len(monitors):
@@ -593,18 +548,10 @@ def open_study_bank(bank_dir: Path | None, out: Path, cfg: Config, progress: boo
     """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent,
     solved by an older solver revision (``build_bank`` then re-solves its entries) or
     calibrated by an older calibration revision (then only recalibrated)."""
-    import json
-
-    from bayesbrt_cli.bank import CALIBRATION_REVISION, SOLVER_REVISION, build_bank, load_bank
 
     folder = Path(bank_dir) if bank_dir is not None else out / "bank"
-    manifest = folder / "manifest.json"
-    try:
-        found = json.loads(manifest.read_text())
-        revision = (found["solver"].get("revision", 1), found["calibration"].get("revision", 1))
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        revision = None  # absent or unreadable: build (a foreign folder is refused there)
-    if revision != (SOLVER_REVISION, CALIBRATION_REVISION):
+    # absent or unreadable: build (a foreign folder is refused there)
+    if revisions(folder) != (SOLVER_REVISION, CALIBRATION_REVISION):
         build_bank(cfg, folder, progress=progress)
     return load_bank(folder, cfg)
 
@@ -638,6 +585,10 @@ def simulate(
     return summary
 
 
+STUDY_KEYS = {"out": str, "config": str, "bank": str, "interactions": int}
+ROW_KEYS = {"scene": str, "human": str, "monitors": list}
+
+
 def load_recipe(path: str | Path) -> dict:
     """A simulation recipe (pipelines/simulation.toml): ``[simulation]`` out, config, bank,
     optional interactions; ``[[rows]]`` scene, human, monitors."""
@@ -647,19 +598,14 @@ def load_recipe(path: str | Path) -> dict:
     rows = data.get("rows")
     if not isinstance(head, dict) or not isinstance(rows, list) or not rows:
         raise ConfigError(f"{path}: needs a [simulation] table and at least one [[rows]] entry")
-    unknown = set(head) - {"out", "config", "bank", "interactions"}
-    if unknown:
-        raise ConfigError(f"{path}: unknown key(s) in [simulation]: {sorted(unknown)!r}")
+    check_table(path, "simulation", head, STUDY_KEYS, label="[simulation]")
     for i, row in enumerate(rows):
-        if (
-            not isinstance(row, dict)
-            or set(row) - {"scene", "human", "monitors"}
-            or "scene" not in row
-        ):
+        check_table(path, f"rows[{i}]", row, ROW_KEYS)
+        if "scene" not in row:
             raise ConfigError(f"{path}: rows[{i}] needs scene, human, monitors; got {row!r}")
         _check_names(row["scene"], row.get("human", ""), row.get("monitors"))
     n = head.get("interactions")
-    if n is not None and (not isinstance(n, int) or n < 1):
+    if n is not None and n < 1:
         raise ConfigError(f"{path}: [simulation] interactions must be an integer >= 1, got {n!r}")
     return {
         "out": Path(head.get("out", "out/simulation")),

@@ -1,11 +1,11 @@
 """The monitors: for every replay step of one interaction, the human control box each
 monitor guards against (docs/method.md).
 
-- ``full``: the full human box ``cfg.reach.full_box`` at every step.
+- ``full``: the full human box (``reach.full_box``) at every step.
 - ``bayes``: the confidence-aware game-theoretic model: belief over role {leader,
   follower} x beta, updated on the observed window [i - H, i], marginal over the choice
   set from frame i, candidates with P <= epsilon pruned, min/max of the survivors.
-- ``lambda_only``: the same with beta fixed (``cfg.human.lambda_only_beta``, 20).
+- ``lambda_only``: the same with beta fixed (``human.lambda_only_beta``, 20).
 - ``beta_no_game``: the human in isolation (no robot terms in the reward), beta inferred.
 - ``least_conservative``: an ORACLE, not a monitor: min/max of the human's true recorded
   acceleration and yaw rate over frames [i, i + H], clipped to the full box.
@@ -27,6 +27,9 @@ controls (accel, steer) over [i, i + H]; the observed window [i - H, i] is score
 robot's recorded controls over that window (rolled out from its state at i - H).
 Frames with a NaN anywhere are filled by holding the nearest valid frame; a step whose
 observed window contains such a frame skips its belief update (the belief carries over).
+
+The functions take a built :class:`~bayesbrt_cli.human.game.Model` and
+:class:`MonitorSettings`, never a config (``bayesbrt_cli.adapters`` builds both from one).
 """
 
 from __future__ import annotations
@@ -38,8 +41,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bayesbrt_cli.config import Config
-from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human.game import (
     FOLLOWER,
@@ -48,10 +49,10 @@ from bayesbrt_cli.human.game import (
     Frame,
     Model,
     game,
-    model_from_config,
+    horizon_steps,
 )
-from bayesbrt_cli.human.game import horizon_steps as game_horizon_steps
 from bayesbrt_cli.human.paths import local_paths
+from bayesbrt_cli.vocab import MODEL_MONITORS, MONITORS, ROLES
 
 __all__ = [
     "MODEL_MONITORS",
@@ -59,19 +60,42 @@ __all__ = [
     "MonitorTrace",
     "PairTrajectory",
     "belief_settings",
-    "cached_model",
+    "MonitorSettings",
+    "belief_labels",
     "frames_of",
-    "horizon_steps",
     "model_specs",
     "monitor_step",
     "monitor_trace",
     "replay_frames",
 ]
 
-MONITORS = ("full", "bayes", "lambda_only", "beta_no_game", "least_conservative")
-MODEL_MONITORS = ("bayes", "lambda_only", "beta_no_game")
-ROLES = ("leader", "follower")
 GAME_BATCH = 4  # games evaluated together inside lax.map (bounds memory)
+
+
+@dataclass(frozen=True)
+class MonitorSettings:
+    """What the monitors need besides the model (``adapters.monitor_settings`` reads them
+    from ``human`` and ``reach``): the horizon (s), the belief's betas and pruning, the
+    paths' resampling (points, m), the safety feature's circles, the full box (m/s^2,
+    rad/s)."""
+
+    horizon_s: float
+    betas: tuple[float, ...]
+    lambda_only_beta: float
+    causal_controls: (
+        bool  # one-sided control estimates (a monitor); False: centred (an upper bound)
+    )
+    path_points: int
+    path_back_m: float
+    path_ahead_m: float
+    n_circles: int
+    safety_stride: int
+    epsilon: float
+    prune_cumulative: bool
+    cumulative_mass: float
+    mixing_weight: float  # 0: no mixing
+    mix_previous: bool
+    full_box: tuple[float, float, float, float]
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,21 +146,15 @@ class MonitorTrace:
     belief_labels: dict[str, list[str]]  # monitor -> labels of its K belief components
 
 
-def horizon_steps(cfg: Config, frame_period_s: float) -> int:
-    """H = round(T / frame period), at least 1 (:func:`~bayesbrt_cli.human.game.horizon_steps`
-    of ``human.horizon_s``)."""
-    return game_horizon_steps(cfg.human.horizon_s, frame_period_s)
-
-
 def replay_frames(n_frames: int, horizon_steps: int) -> np.ndarray:
     """Frame indices of the replay steps: from the first with T of history (index H) to the
     last with T of future (F - 1 - H); empty if none."""
     return np.arange(horizon_steps, n_frames - horizon_steps, dtype=np.int64)
 
 
-def belief_labels(cfg: Config) -> dict[str, list[str]]:
+def belief_labels(settings: MonitorSettings) -> dict[str, list[str]]:
     """Labels of each model monitor's belief components, role-major."""
-    h = cfg.human
+    h = settings
     return {
         "bayes": [f"{r}/beta={b:g}" for r in ROLES for b in h.betas],
         "lambda_only": [f"{r}/beta={h.lambda_only_beta:g}" for r in ROLES],
@@ -175,11 +193,11 @@ def _frame_major(paths: np.ndarray) -> np.ndarray:
     return np.moveaxis(paths, 0, 1) if paths.ndim == 4 else paths
 
 
-def frames_of(traj: PairTrajectory, cfg: Config, n_steps: int):
+def frames_of(traj: PairTrajectory, settings: MonitorSettings, n_steps: int):
     """The batched :class:`Frame` of every game (padded to a bucket) and which observed
     windows hold only valid frames."""
-    h = cfg.human
-    causal = h.control_estimate == "causal"
+    h = settings
+    causal = settings.causal_controls
     human, valid_h = _filled(
         [
             traj.human_x_m,
@@ -315,29 +333,18 @@ def model_specs(settings) -> dict:
     }
 
 
-def belief_settings(cfg: Config) -> dict:
+def belief_settings(settings: MonitorSettings) -> dict:
     """The belief's and the pruning's settings as JAX scalars and arrays (traced values)."""
-    h = cfg.human
     return {
-        "betas": jnp.asarray(h.betas, jnp.float32),
-        "lambda_beta": jnp.asarray([h.lambda_only_beta], jnp.float32),
-        "epsilon": jnp.float32(h.epsilon),
-        "cumulative": jnp.bool_(h.prune_rule == "cumulative"),
-        "mass": jnp.float32(h.cumulative_mass),
-        "mixing_weight": jnp.float32(0.0 if h.mixing == "none" else h.mixing_weight),
-        "mix_previous": jnp.bool_(h.mixing == "previous"),
-        "full_box": jnp.asarray(cfg.reach.full_box, jnp.float32),
+        "betas": jnp.asarray(settings.betas, jnp.float32),
+        "lambda_beta": jnp.asarray([settings.lambda_only_beta], jnp.float32),
+        "epsilon": jnp.float32(settings.epsilon),
+        "cumulative": jnp.bool_(settings.prune_cumulative),
+        "mass": jnp.float32(settings.cumulative_mass),
+        "mixing_weight": jnp.float32(settings.mixing_weight),
+        "mix_previous": jnp.bool_(settings.mix_previous),
+        "full_box": jnp.asarray(settings.full_box, jnp.float32),
     }
-
-
-_MODELS: dict[tuple[str, float], Model] = {}
-
-
-def cached_model(cfg: Config, dt: float) -> Model:
-    key = (cfg.hash, float(dt))
-    if key not in _MODELS:
-        _MODELS[key] = model_from_config(cfg, dt)
-    return _MODELS[key]
 
 
 # ------------------------------------------------------------------------------ the trace
@@ -364,27 +371,31 @@ def _clip_to(boxes: np.ndarray, full_box: np.ndarray) -> np.ndarray:
     return np.clip(boxes, lo, hi)
 
 
-def monitor_trace(traj: PairTrajectory, cfg: Config, monitors: tuple[str, ...]) -> MonitorTrace:
+def monitor_trace(
+    traj: PairTrajectory, model: Model, settings: MonitorSettings, monitors: tuple[str, ...]
+) -> MonitorTrace:
     """Every requested monitor's human box at every replay step of one interaction.
 
     Args:
       traj: the interaction's frames (F of them) at ``traj.frame_period_s``.
-      cfg: the configuration (``human``, ``reach``, ``vehicle`` sections).
+      model: the game's model built for ``traj.frame_period_s``
+        (``adapters.cached_human_model``).
+      settings: the monitors' settings (``adapters.monitor_settings``).
       monitors: names from :data:`MONITORS`.
     Returns:
       A :class:`MonitorTrace` over the S = max(0, F - 2H) steps of
-      :func:`replay_frames`, H = round(cfg.human.horizon_s / frame_period_s). Beliefs are
+      :func:`replay_frames`, H = round(settings.horizon_s / frame_period_s). Beliefs are
       the posterior after each step's update, role-major over roles x betas (None for
       ``full`` and ``least_conservative``, which also have ``n_kept`` None).
     """
     unknown = [m for m in monitors if m not in MONITORS]
     if unknown:
-        raise ConfigError(f"unknown monitor(s) {unknown!r} (known: {', '.join(MONITORS)})")
-    n_steps = horizon_steps(cfg, traj.frame_period_s)
+        raise ValueError(f"unknown monitor(s) {unknown!r} (known: {', '.join(MONITORS)})")
+    n_steps = horizon_steps(settings.horizon_s, traj.frame_period_s)
     frames = replay_frames(traj.n_frames, n_steps)
     n = len(frames)
-    full_box = np.asarray(cfg.reach.full_box, dtype=np.float64)
-    labels = belief_labels(cfg)
+    full_box = np.asarray(settings.full_box, dtype=np.float64)
+    labels = belief_labels(settings)
     boxes: dict[str, np.ndarray] = {}
     beliefs: dict[str, np.ndarray | None] = {}
     kept: dict[str, np.ndarray | None] = {}
@@ -392,15 +403,15 @@ def monitor_trace(traj: PairTrajectory, cfg: Config, monitors: tuple[str, ...]) 
     wanted_models = [m for m in monitors if m in MODEL_MONITORS]
     results = None
     if wanted_models and n > 0:
-        frame, window_ok = frames_of(traj, cfg, n_steps)
+        frame, window_ok = frames_of(traj, settings, n_steps)
         results = _trace(
             frame,
             window_ok,
-            cached_model(cfg, traj.frame_period_s),
-            belief_settings(cfg),
+            model,
+            belief_settings(settings),
             n_steps=n_steps,
-            n_circles=cfg.human.n_circles,
-            stride=cfg.human.safety_stride,
+            n_circles=settings.n_circles,
+            stride=settings.safety_stride,
         )
         results = jax.device_get(results)
     for m in monitors:

@@ -29,6 +29,8 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import pyarrow.parquet as pq
+
 from bayesbrt_cli.errors import OutputError, UsageError
 
 __all__ = [
@@ -43,6 +45,7 @@ __all__ = [
     "stage_generation",
     "temporary_name",
     "write_atomic",
+    "write_parquet",
 ]
 
 GENERATIONS_FOLDER = "_generations"
@@ -90,6 +93,30 @@ def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def write_parquet(
+    path: Path,
+    table,
+    metadata: dict[str, str] | dict[bytes, bytes],
+    **write_options,
+) -> None:
+    """Write the pyarrow ``table`` to ``path`` atomically with ``metadata`` as its schema's
+    metadata (text keys and values, replacing any the table carries, such as pandas'
+    index notes; it must hold the ``config_hash`` of what made the table, which every
+    reader checks, and should say its ``units``). ``write_options`` go
+    to ``pyarrow.parquet.write_table`` (default: zstd). The one Parquet writer of every
+    stage."""
+
+    meta = {
+        (k.encode() if isinstance(k, str) else k): (v.encode() if isinstance(v, str) else v)
+        for k, v in metadata.items()
+    }
+    if b"config_hash" not in meta:
+        raise ValueError(f"{path}: a table is written with the config_hash of what made it")
+    table = table.replace_schema_metadata(meta)
+    options = {"compression": "zstd", **write_options}
+    write_atomic(path, lambda p: pq.write_table(table, p, **options))
 
 
 def describe_os_error(err: OSError) -> str:

@@ -34,11 +34,20 @@ import numpy as np
 import pandas as pd
 
 from bayesbrt_cli import __version__
+from bayesbrt_cli.adapters import cached_human_model, horizon_steps, monitor_settings
 from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
 from bayesbrt_cli.errors import ConfigError, InputError, NothingUsableError, UsageError
-from bayesbrt_cli.files import write_atomic
+from bayesbrt_cli.formats.files import write_atomic
+from bayesbrt_cli.formats.ingest import (
+    ingest_generation,
+    load_interactions,
+    pair_trajectory,
+    read_interaction_data,
+)
 from bayesbrt_cli.human import irl
-from bayesbrt_cli.human.reward import FEATURES
+from bayesbrt_cli.human.game import Frame
+from bayesbrt_cli.human.monitors import frames_of
+from bayesbrt_cli.vocab import FEATURES
 
 __all__ = [
     "FIT_FORMAT",
@@ -111,11 +120,9 @@ def _skip_reason(frames: dict, horizon_steps: int) -> str | None:
 def _windows(data, cfg: Config, n_steps: int, stride: int):
     """The Frame fields (numpy, leading axis the windows) of one interaction's windows, or
     None if it has none with only valid frames."""
-    from bayesbrt_cli.ingest_format import pair_trajectory
-    from bayesbrt_cli.monitors import frames_of
 
     traj = pair_trajectory(data, cfg.ingest.frame_period_s)
-    frames, window_ok = frames_of(traj, cfg, n_steps)
+    frames, window_ok = frames_of(traj, monitor_settings(cfg), n_steps)
     n_games = traj.n_frames - n_steps
     starts = np.arange(0, n_games, stride)
     starts = starts[window_ok[starts]]
@@ -128,8 +135,6 @@ def _features(windows: list[list[np.ndarray]], model, cfg: Config, n_steps: int,
     """(N, K + 1, F) float32 features of all windows, in fixed chunks of CHUNK frames (the
     last padded by repeating its final window): one compilation for the whole run."""
     from tqdm.auto import tqdm
-
-    from bayesbrt_cli.human.game import Frame
 
     fields = [np.concatenate([w[j] for w in windows]) for j in range(len(Frame._fields))]
     n = fields[0].shape[0]
@@ -218,13 +223,6 @@ def fit_reward(
     """
     from tqdm.auto import tqdm
 
-    from bayesbrt_cli.ingest_format import (
-        ingest_generation,
-        load_interactions,
-        read_interaction_data,
-    )
-    from bayesbrt_cli.monitors import cached_model, horizon_steps
-
     t0 = time.perf_counter()
     if not (isinstance(holdout_fraction, float | int) and 0.0 < holdout_fraction < 1.0):
         raise UsageError(f"--holdout must be in (0, 1), got {holdout_fraction!r}")
@@ -276,7 +274,7 @@ def fit_reward(
             f"{len(skipped)} without a window"
         )
 
-    model = cached_model(cfg, period)
+    model = cached_human_model(cfg, period)
     phi = {h: _features(windows[h], model, cfg, n_steps, progress) for h in (False, True)}
     for h in (False, True):
         bad = ~np.all(np.isfinite(phi[h]), axis=(1, 2))

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bayesbrt_cli.adapters import human_model
 from bayesbrt_cli.human.game import (
     FOLLOWER,
     LEADER,
@@ -25,7 +26,6 @@ from bayesbrt_cli.human.game import (
     game,
     horizon_steps,
     human_candidates,
-    model_from_config,
     robot_candidates,
 )
 from bayesbrt_cli.human.paths import local_paths
@@ -95,7 +95,7 @@ def simulate_crossing(
     distracted_controls: tuple[float, float] = (0.0, 0.3),
     dt: float = 0.1,
 ) -> dict:
-    """One synthetic interaction: the fields of ``monitors.PairTrajectory`` as a dict.
+    """One synthetic interaction: the fields of ``human.monitors.PairTrajectory`` as a dict.
 
     Args:
       kind: "follower" (robot drives its fixed plan: ``robot_accel_mps2``, straight),
@@ -105,7 +105,7 @@ def simulate_crossing(
     """
     h = cfg.human
     n_steps = horizon_steps(h.horizon_s, dt)
-    model = model_from_config(cfg, dt)
+    model = human_model(cfg, dt)
     rng = np.random.default_rng(seed)
     robot_path, human_path = crossing_paths(start_m)
     rs = -(start_m if robot_start_m is None else robot_start_m)

@@ -31,8 +31,8 @@ import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
 from bayesbrt_cli.config import Config, config_differences
-from bayesbrt_cli.errors import InputError, ReplayError, UsageError
-from bayesbrt_cli.files import current_generation
+from bayesbrt_cli.errors import InputError, OtherConfigError, ReplayError, UsageError
+from bayesbrt_cli.formats.files import current_generation
 
 __all__ = [
     "CAR_COLUMNS",
@@ -207,8 +207,8 @@ class InteractionData:
 
 
 def pair_trajectory(data: InteractionData, frame_period_s: float):
-    """The interaction as the monitors read it (:class:`~bayesbrt_cli.monitors.PairTrajectory`)."""
-    from bayesbrt_cli.monitors import PairTrajectory
+    """The interaction as the monitors read it (:class:`~bayesbrt_cli.human.monitors.PairTrajectory`)."""
+    from bayesbrt_cli.human.monitors import PairTrajectory
 
     # the trajectory's per-frame fields are named as the frames' columns
     per_frame = {
@@ -241,7 +241,7 @@ def _table_config(path: Path, table: pa.Table) -> tuple[str | None, dict]:
 def ingest_generation(folder: str | Path) -> Path:
     """The folder to read an ingest output from: its current generation, resolved once so
     that every table comes from the same complete set even while another ingest publishes
-    a new one (see :mod:`bayesbrt_cli.files`); the folder itself in the older layout."""
+    a new one (see :mod:`bayesbrt_cli.formats.files`); the folder itself in the older layout."""
     return current_generation(Path(folder)) or Path(folder)
 
 
@@ -265,10 +265,11 @@ def load_interactions(folder: Path, cfg: Config) -> tuple[pd.DataFrame, pd.DataF
         )
     if config_hash != ingest_config_hash(cfg):
         here = {"vehicle": cfg.to_dict()["vehicle"], "ingest": cfg.to_dict()["ingest"]}
-        diff = config_differences(stored, here) or ["(no config stored)"]
-        raise ReplayError(
-            f"{path}: made under another ingest config; differing: {', '.join(diff[:8])}. "
-            f"Rerun ingest with this config or replay with the config it was made with"
+        raise OtherConfigError(
+            path,
+            "made",
+            config_differences(stored, here) or ["(no config stored)"],
+            "rerun ingest with this config or replay with the config it was made with",
         )
     try:
         paths = pq.read_table(folder / "reference_paths.parquet").to_pandas()

@@ -1,7 +1,7 @@
 """The replay stage: every recorded interaction through every monitor, in parallel.
 
 One interaction is replayed by :func:`replay_interaction` (pure given its arrays and the
-bank): the monitors' human boxes come from :func:`bayesbrt_cli.monitors.monitor_trace`,
+bank): the monitors' human boxes come from :func:`bayesbrt_cli.human.monitors.monitor_trace`,
 each box is rounded outward to a bank entry, and V and the (px, py) slice area are read at
 the recorded relative state. A monitor whose BRT contains the state (V <= level, the
 level being the bank's calibrated field at the state, or a given constant) is
@@ -36,13 +36,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from bayesbrt_cli import __version__
-from bayesbrt_cli.bank import Bank, load_bank
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import (
     NothingUsableError,
     UsageError,
 )
-from bayesbrt_cli.files import (
+from bayesbrt_cli.formats.bank import Bank, load_bank
+from bayesbrt_cli.formats.files import (
     current_generation,
     folder_lock,
     link_or_copy,
@@ -50,30 +50,24 @@ from bayesbrt_cli.files import (
     remove_leftovers,
     stage_generation,
     write_atomic,
+    write_parquet,
 )
-from bayesbrt_cli.ingest_format import (
+from bayesbrt_cli.formats.ingest import (
     InteractionData,
     ingest_generation,
     load_interactions,
     pair_trajectory,
     read_interaction_data,
 )
+from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
 from bayesbrt_cli.processes import owned_workers, run_in_workers
-from bayesbrt_cli.replay_format import (
-    MONITORS,
-    ORACLE_MONITOR,
-    REFERENCE_MONITOR,
-    RESULTS_SCHEMA,
-    SKIPPED_SCHEMA,
-    STEPS_SCHEMA,
-)
+from bayesbrt_cli.vocab import BACKENDS, MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
 
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
     from bayesbrt_cli.reach.levels import Level
 
 # 2: the level_m column (a level field); 3: box misses, the paired difference against full
 REPLAY_FORMAT = "bayesbrt-replay-3"
-BACKENDS = ("loky", "dask")
 STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
 UNITS = {
     "px_m, py_m": "m, human centre in the robot's frame",
@@ -184,16 +178,20 @@ def interaction_trace(
     worst case over the routes the map allows); beliefs and kept counts are those of slot
     0. The slots share one game per frame: only the human's own rewards depend on the
     route (:func:`bayesbrt_cli.human.game.game`)."""
-    from bayesbrt_cli.monitors import monitor_trace
+    from bayesbrt_cli.adapters import cached_human_model, monitor_settings
+    from bayesbrt_cli.human.monitors import monitor_trace
 
     traj = pair_trajectory(data, period_s)
+    model, settings = cached_human_model(cfg, period_s), monitor_settings(cfg)
     if cfg.human.route_source != "map" or not data.human_routes:
-        return monitor_trace(traj, cfg, monitors)
+        return monitor_trace(traj, model, settings, monitors)
     slots = route_hypothesis_paths(data, cfg)
     # 1, 2 or 4 slots (the last one repeated: the union is the same): few shapes compile
     slots += slots[-1:] * ((len(slots) if len(slots) <= 2 else 4) - len(slots))
     paths = slots[0] if len(slots) == 1 else np.stack(slots)
-    return monitor_trace(dataclasses.replace(traj, human_local_paths=paths), cfg, monitors)
+    return monitor_trace(
+        dataclasses.replace(traj, human_local_paths=paths), model, settings, monitors
+    )
 
 
 def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -216,7 +214,7 @@ def replay_interaction(
     Returns (step rows, result rows, None), or (None, None, reason) when it cannot be
     replayed."""
 
-    from bayesbrt_cli.monitors import horizon_steps as steps_of_horizon
+    from bayesbrt_cli.adapters import horizon_steps as steps_of_horizon
 
     period_s = cfg.ingest.frame_period_s
     horizon_steps = steps_of_horizon(cfg, period_s)  # the monitors' H, one rule
@@ -346,26 +344,25 @@ def replay_interaction(
 
 
 def _metadata(run_key: str, cfg: Config, bank_hash: str) -> dict[bytes, bytes]:
-    from bayesbrt_cli.monitors import belief_labels
+    from bayesbrt_cli.adapters import monitor_settings
+    from bayesbrt_cli.human.monitors import belief_labels
 
     meta = {
         "bayesbrt_version": __version__,
         "config_hash": replay_config_hash(cfg),
         "bank_config_hash": bank_hash,
         "run_key": run_key,
-        "belief_labels": json.dumps(belief_labels(cfg)),
+        "belief_labels": json.dumps(belief_labels(monitor_settings(cfg))),
         "units": json.dumps(UNITS),
     }
     return {k.encode(): v.encode() for k, v in meta.items()}
 
 
 def _write_parquet(path: Path, frame: pd.DataFrame, schema: pa.Schema, meta: dict) -> None:
-    table = pa.Table.from_pandas(frame, schema=schema, preserve_index=False)
-    table = table.replace_schema_metadata({**(schema.metadata or {}), **meta})
-    write_atomic(path, lambda p: pq.write_table(table, p, compression="zstd"))
+    write_parquet(path, pa.Table.from_pandas(frame, schema=schema, preserve_index=False), meta)
 
 
-# the published set (a generation of OUT: see bayesbrt_cli.files); steps/ holds a hard link
+# the published set (a generation of OUT: see bayesbrt_cli.formats.files); steps/ holds a hard link
 # to every shard's steps file
 PUBLISHED_NAMES = ("manifest.json", "results.parquet", "skipped.parquet", "steps")
 _SHARD_FILE = re.compile(r"^\d{5}\.(steps|results|skipped)\.parquet$")  # under shards/

@@ -16,11 +16,16 @@ the schema metadata, ``belief_labels``); monitors without a belief store null.
 
 from __future__ import annotations
 
-import pyarrow as pa
+import json
+from pathlib import Path
 
-MONITORS = ("full", "bayes", "lambda_only", "beta_no_game", "least_conservative")
-ORACLE_MONITOR = "least_conservative"  # uses the human's true future: an oracle, not a monitor
-REFERENCE_MONITOR = "full"
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bayesbrt_cli.errors import InputError, NothingUsableError
+from bayesbrt_cli.formats.files import current_generation
 
 STEPS_SCHEMA = pa.schema(
     [
@@ -91,3 +96,88 @@ SKIPPED_SCHEMA = pa.schema(
         pa.field("reason", pa.string(), nullable=False),
     ]
 )
+
+
+def read_manifest(replay_dir: Path) -> dict:
+    path = replay_dir / "manifest.json"
+    if not replay_dir.is_dir():
+        raise InputError(
+            str(replay_dir), "", "not a folder; give the --out folder of bayesbrt replay"
+        )
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(
+            str(path), "", "missing: not a replay folder (or the replay did not finish)"
+        ) from None
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise InputError(str(path), "", f"not readable JSON ({err})") from None
+    if not isinstance(manifest, dict):
+        raise InputError(str(path), "", "not a JSON object")
+    for key in ("config_hash", "config", "level"):
+        if key not in manifest:
+            raise InputError(str(path), key, "missing key")
+    if not isinstance(manifest["level"], int | float) or not np.isfinite(manifest["level"]):
+        raise InputError(str(path), "level", f"must be a finite number, got {manifest['level']!r}")
+    return manifest
+
+
+def read_table(path: Path, schema: pa.Schema, config_hash: str, columns=None) -> pa.Table:
+    """A replay Parquet file, refused when unreadable, missing columns, or made under
+    another config hash."""
+    wanted = columns if columns is not None else schema.names
+    try:
+        present = pq.read_schema(path).names  # before reading: a missing column names itself
+        missing = [c for c in wanted if c not in present]
+        table = None if missing else pq.read_table(path, columns=columns)
+    except FileNotFoundError:
+        raise InputError(str(path), "", "missing; rerun bayesbrt replay") from None
+    except (OSError, pa.ArrowException) as err:
+        raise InputError(
+            str(path), "", f"not a readable Parquet file ({err}); rerun bayesbrt replay"
+        ) from None
+    if missing:
+        raise InputError(
+            str(path),
+            "columns",
+            f"missing {', '.join(missing)}; rerun bayesbrt replay (an older format?)",
+        )
+    meta = table.schema.metadata or {}
+    found = meta.get(b"config_hash", b"").decode()
+    if found != config_hash:
+        raise InputError(
+            str(path),
+            "metadata config_hash",
+            f"{found or 'none'!r} differs from the replay manifest's {config_hash!r}; "
+            "the folder mixes outputs of different runs: rerun bayesbrt replay",
+        )
+    return table
+
+
+def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, list[Path]]:
+    """(manifest, results, skipped, step shard paths) of a replay folder, validated.
+
+    Raises InputError for a missing or corrupted manifest, results or skipped file, and
+    NothingUsableError when results has no row. A replay folder's current generation is
+    resolved once, so that every file comes from the same complete set."""
+    replay_dir = Path(replay_dir)
+    if replay_dir.is_dir() and not (replay_dir / "manifest.json").exists():
+        read_manifest(replay_dir)  # its message names the folder given, not a generation
+    replay_dir = current_generation(replay_dir) or replay_dir
+    manifest = read_manifest(replay_dir)
+    config_hash = str(manifest["config_hash"])
+    results = read_table(replay_dir / "results.parquet", RESULTS_SCHEMA, config_hash)
+    skipped_path = replay_dir / "skipped.parquet"
+    skipped = (
+        read_table(skipped_path, SKIPPED_SCHEMA, config_hash).to_pandas()
+        if skipped_path.exists()
+        else pd.DataFrame({n: pd.Series(dtype=str) for n in SKIPPED_SCHEMA.names})
+    )
+    if results.num_rows == 0:
+        reasons = skipped["reason"].value_counts().to_dict()
+        detail = ", ".join(f"{n} {r}" for r, n in reasons.items()) or "none skipped either"
+        raise NothingUsableError(
+            f"{replay_dir / 'results.parquet'}: no interaction was replayed ({detail})"
+        )
+    shards = sorted((replay_dir / "steps").glob("*.parquet"))
+    return manifest, results.to_pandas(), skipped, shards

@@ -1,0 +1,132 @@
+"""Config -> the numerical core's arguments. The core takes arrays, scalars and its own
+small dataclasses, never a :class:`~bayesbrt_cli.config.Config`: these functions are the
+one place that reads config sections for it."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from bayesbrt_cli.config import Config, HumanConfig
+from bayesbrt_cli.human.choice import ProfileTable, profile_table
+from bayesbrt_cli.human.game import Model, robot_steer_limit
+from bayesbrt_cli.human.game import horizon_steps as game_horizon_steps
+from bayesbrt_cli.human.monitors import MonitorSettings, monitor_trace
+from bayesbrt_cli.human.reward import RewardParams
+from bayesbrt_cli.reach.brt import Footprints
+from bayesbrt_cli.reach.dynamics import RelativeDynamics
+from bayesbrt_cli.reach.grid import relative_grid
+from bayesbrt_cli.reach.solver import SolverSettings
+
+
+def reach_problem(cfg: Config):
+    """(grid, dynamics, footprints, solver settings, numpy dtype) from the config."""
+
+    r, v = cfg.reach, cfg.vehicle
+    grid = relative_grid(
+        r.px_half_extent_m, r.py_half_extent_m, r.v_max_mps, (r.n_px, r.n_py, r.n_psi, r.n_v, r.n_v)
+    )
+    dyn = RelativeDynamics(
+        lr_m=v.lr_m,
+        lf_m=v.lf_m,
+        beta_max_rad=r.beta_max_rad,
+        a_r_lo=r.a_r_lo_mps2,
+        a_r_hi=r.a_r_hi_mps2,
+        v_min_mps=0.0,
+        v_max_mps=r.v_max_mps,
+    )
+    feet = Footprints(v.length_m, v.width_m, v.length_m, v.width_m)
+    settings = SolverSettings(scheme=r.scheme, integrator=r.integrator, cfl=r.cfl)
+    return grid, dyn, feet, settings, np.dtype(r.dtype)
+
+
+def reward_params(cfg_h: HumanConfig, robot: bool) -> RewardParams:
+    """The human's (or with ``robot`` the robot's) reward weights and scales."""
+    return RewardParams(
+        weights=jnp.asarray(cfg_h.weight_vector(robot=robot), jnp.float32),
+        speed_limit=jnp.float32(cfg_h.speed_limit_mps),
+        speed_scale=jnp.float32(cfg_h.speed_scale_mps),
+        accel_scale=jnp.float32(cfg_h.accel_scale_mps2),
+        yaw_rate_scale=jnp.float32(cfg_h.yaw_rate_scale_radps),
+        jerk_scale=jnp.float32(cfg_h.jerk_scale_mps3),
+        deviation_scale=jnp.float32(cfg_h.deviation_scale_m),
+        safety_margin=jnp.float32(cfg_h.safety_margin_m),
+        safety_scale=jnp.float32(cfg_h.safety_scale_m),
+    )
+
+
+def human_model(cfg: Config, dt: float) -> Model:
+    """The model's arrays from a :class:`~bayesbrt_cli.config.Config` (``cfg.human`` for the
+    choice sets and rewards, ``cfg.reach`` for the boxes and v_max, ``cfg.vehicle`` for the
+    robot's lr, lf). Deterministic for ``cfg.human.seed``."""
+    h = cfg.human
+    rng = np.random.default_rng(h.seed)
+    tables = [
+        profile_table(h.n_accel_profiles, h.accel_c1_max_mps3, h.accel_c2_max_mps4, rng),
+        profile_table(
+            h.n_yaw_rate_profiles, h.yaw_rate_c1_max_radps2, h.yaw_rate_c2_max_radps3, rng
+        ),
+        profile_table(h.n_robot_accel_profiles, h.accel_c1_max_mps3, h.accel_c2_max_mps4, rng),
+        profile_table(h.n_robot_steer_profiles, h.steer_c1_max_radps, h.steer_c2_max_radps2, rng),
+    ]
+    tables = [ProfileTable(*(jnp.asarray(a, jnp.float32) for a in t)) for t in tables]
+    steer = robot_steer_limit(cfg.vehicle.lr_m, cfg.vehicle.lf_m, cfg.reach.beta_max_rad)
+    return Model(
+        *tables,
+        human_reward=reward_params(h, robot=False),
+        robot_reward=reward_params(h, robot=True),
+        human_box=jnp.asarray(cfg.reach.full_box, jnp.float32),
+        robot_box=jnp.asarray(
+            (cfg.reach.a_r_lo_mps2, cfg.reach.a_r_hi_mps2, -steer, steer), jnp.float32
+        ),
+        dt=jnp.float32(dt),
+        v_max=jnp.float32(cfg.reach.v_max_mps),
+        lr=jnp.float32(cfg.vehicle.lr_m),
+        lf=jnp.float32(cfg.vehicle.lf_m),
+    )
+
+
+_MODELS: dict[tuple[str, float], Model] = {}
+
+
+def cached_human_model(cfg: Config, dt: float) -> Model:
+    """:func:`human_model`, built once per process for each (config hash, dt)."""
+    key = (cfg.hash, float(dt))
+    if key not in _MODELS:
+        _MODELS[key] = human_model(cfg, dt)
+    return _MODELS[key]
+
+
+def monitor_settings(cfg: Config) -> MonitorSettings:
+    """What the monitors read of ``cfg.human`` and ``cfg.reach`` (the full box)."""
+    h = cfg.human
+    return MonitorSettings(
+        horizon_s=h.horizon_s,
+        betas=tuple(h.betas),
+        lambda_only_beta=h.lambda_only_beta,
+        causal_controls=h.control_estimate == "causal",
+        path_points=h.path_points,
+        path_back_m=h.path_back_m,
+        path_ahead_m=h.path_ahead_m,
+        n_circles=h.n_circles,
+        safety_stride=h.safety_stride,
+        epsilon=h.epsilon,
+        prune_cumulative=h.prune_rule == "cumulative",
+        cumulative_mass=h.cumulative_mass,
+        mixing_weight=0.0 if h.mixing == "none" else h.mixing_weight,
+        mix_previous=h.mixing == "previous",
+        full_box=tuple(cfg.reach.full_box),
+    )
+
+
+def horizon_steps(cfg: Config, frame_period_s: float) -> int:
+    """H = round(human.horizon_s / frame period), at least 1."""
+    return game_horizon_steps(cfg.human.horizon_s, frame_period_s)
+
+
+def configured_monitor_trace(traj, cfg: Config, monitors: tuple[str, ...]):
+    """:func:`~bayesbrt_cli.human.monitors.monitor_trace` of ``traj`` with the model and
+    settings of ``cfg`` (the model built once per config and frame period)."""
+
+    model = cached_human_model(cfg, traj.frame_period_s)
+    return monitor_trace(traj, model, monitor_settings(cfg), monitors)

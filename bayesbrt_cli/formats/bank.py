@@ -1,0 +1,620 @@
+"""The bank on disk (written by :mod:`bayesbrt_cli.stages.build_bank`): its layout, identity,
+checks and reader.
+
+Layout of a bank folder::
+
+    manifest.json        format, bank id, config hash and config, grid, dynamics, solver,
+                         time step, timings, machine, the monotonicity check, the storage
+                         error bound, the resource estimate, messages of the last build
+    index.parquet        entry, a_lo, a_hi, w_lo, w_hi (m/s^2, rad/s), file, sha256,
+                         v_min, v_max, brt_fraction, mirror_of (-1: stored; else the
+                         stored entry whose mirror image this one is); the bank id and
+                         config hash in its schema metadata
+    entries/NNNN.npy     V at the horizon, float16 or uint8 codes (``reach.storage``),
+                         stored as (psi, vR, vH, px, py) so that (px, py) slices are
+                         contiguous (memory-mapped, no pickle)
+    entries/NNNN.json    that entry's bank id, config hash, checksum, shape and range,
+                         written after it (resume marker)
+    reference/NNNN_revR.npy  the calibration references (WENO5 + TVD-RK3, psi refined),
+                         each with its sidecar NNNN_revR.json (bank id, checksum)
+    level_field.npy      the calibrated level per (px, py, vR, vH) node, float32 m
+                         (``reach.level_field_ring_m`` > 0; checksum in the manifest), and
+                         its sidecar level_field.json
+
+Identity: a bank id (random, drawn once when a folder's first entry is solved) and the
+config hash are written into every sidecar, the index's metadata and the manifest, and a
+reader checks them against the manifest's before it uses a piece (:func:`load_bank`: every
+entry's sidecar and .npy header; :meth:`Bank.values` and :attr:`Bank.level` on first use:
+checksum, shape, dtype and finite values), so that pieces of two banks are never read
+together. ``build-bank`` reuses what it can verify and solves the rest again: the bank id
+is the one most of the entries carry (the manifest's on a tie). Banks written before
+identities (no bank id) are refused by readers.
+
+Storage (:mod:`bayesbrt_cli.reach.storage`): float16 keeps the sign of every value and errs
+by at most 2^-11 |V|; uint8 rounds down to 1/16 m (stored <= solved: the safe side) at half
+the size. With ``reach.mirror_entries`` only boxes with w_lo + w_hi >= 0 are solved and
+stored; the others are read as their mirror images.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bayesbrt_cli.config import (
+    Config,
+    ReachConfig,
+    VehicleConfig,
+    config_differences,
+    config_from_dict,
+)
+from bayesbrt_cli.errors import BankError, ConfigError, OtherConfigError
+from bayesbrt_cli.formats.files import sha256_file, write_atomic
+from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.storage import STORED_DTYPES, EntryView, mirror_psi_index, stored_problem
+
+BANK_FORMAT = "bayesbrt-bank/3"
+
+
+# format 2 (float16, every entry stored, no mirror_of column) is read as well
+OLDER_FORMATS_READ = ("bayesbrt-bank/2",)
+
+
+def readable_format(fmt) -> bool:
+    return fmt == BANK_FORMAT or fmt in OLDER_FORMATS_READ
+
+
+# entries are stored with the (px, py) plane innermost, so that a slice (the BRT's area at
+# a (psi, vR, vH), read at every replay step) is 8 contiguous blocks instead of a stride
+# through the whole file; Bank.values returns the logical (px, py, psi, vR, vH) view
+DISK_ORDER = (2, 3, 4, 0, 1)  # logical axes in the order they are stored
+
+
+LOGICAL_ORDER = tuple(int(i) for i in np.argsort(DISK_ORDER))  # stored -> logical
+
+
+# the numerics' revision: entries solved by another revision are solved again on resume,
+# and `bayesbrt run` rebuilds the bank (2: the tight px dissipation bound)
+SOLVER_REVISION = 2
+
+
+# the calibration's revision: a bank calibrated by another one is recalibrated by `run` and
+# `simulate` (its entries are kept; 2: the level field)
+CALIBRATION_REVISION = 2
+
+
+LEVEL_FIELD_FILE = "level_field.npy"
+
+
+LEVEL_FIELD_META = "level_field.json"  # its sidecar: the bank's identity and its checksum
+
+
+INDEX_SCHEMA = pa.schema(
+    [
+        ("entry", pa.int64()),
+        ("a_lo_mps2", pa.float64()),
+        ("a_hi_mps2", pa.float64()),
+        ("w_lo_radps", pa.float64()),
+        ("w_hi_radps", pa.float64()),
+        ("file", pa.string()),
+        ("sha256", pa.string()),
+        ("v_min", pa.float64()),
+        ("v_max", pa.float64()),
+        ("brt_fraction", pa.float64()),
+        ("mirror_of", pa.int64()),
+    ]
+)
+
+
+def bank_config_hash(cfg: Config) -> str:
+    # max_time_steps bounds the work, it never changes a BRT: not part of a bank's identity
+    reach = dataclasses.replace(cfg.reach, max_time_steps=ReachConfig.max_time_steps)
+    return dataclasses.replace(cfg, reach=reach).section_hash("vehicle", "reach")
+
+
+def save_npy(path: Path, values: np.ndarray) -> None:
+    with path.open("wb") as f:
+        np.save(f, values, allow_pickle=False)
+
+
+def write_json(path: Path, record: dict) -> None:
+    write_atomic(path, lambda p: p.write_text(json.dumps(record)))
+
+
+def read_json(path: Path) -> tuple[dict | None, str | None]:
+    """(the JSON object in ``path``, None), or (None, what is wrong: missing, not JSON...)."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None, "missing"
+    except OSError as err:
+        return None, f"unreadable ({err.strerror or err})"
+    except ValueError as err:
+        return None, f"not valid JSON ({err})"
+    if not isinstance(data, dict):
+        return None, f"not a JSON object ({type(data).__name__})"
+    return data, None
+
+
+@dataclass(frozen=True)
+class Identity:
+    """Which bank a piece belongs to: the bank id (random, drawn once per bank folder) and
+    the config hash of its ``[vehicle]`` and ``[reach]``."""
+
+    bank_id: str
+    config_hash: str
+
+    def fields(self) -> dict:
+        return {"bank_id": self.bank_id, "config_hash": self.config_hash}
+
+    def problem(self, info: dict) -> str | None:
+        """What makes the sidecar or metadata ``info`` another bank's, or None."""
+        if "bank_id" not in info:
+            return "written before bank identities (no bank id)"
+        if info.get("config_hash") != self.config_hash:
+            return f"of another config (config hash {info.get('config_hash')!r}, this bank's {self.config_hash!r})"
+        if info.get("bank_id") != self.bank_id:
+            return (
+                f"of another bank (bank id {info.get('bank_id')!r}, this bank's {self.bank_id!r})"
+            )
+        return None
+
+
+def disk_shape(grid_shape) -> tuple[int, ...]:
+    """The shape an entry is stored in, (n_psi, n_vR, n_vH, n_px, n_py), from the grid's."""
+    return tuple(int(grid_shape[i]) for i in DISK_ORDER)
+
+
+def npy_header(path: Path) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """(shape, fortran_order, dtype) of a .npy file from its header, without reading or
+    mapping the data (an object dtype is reported, never loaded)."""
+    with path.open("rb") as f:
+        version = np.lib.format.read_magic(f)
+        read = (
+            np.lib.format.read_array_header_1_0
+            if version == (1, 0)
+            else np.lib.format.read_array_header_2_0
+        )
+        return read(f)
+
+
+def header_problem(path: Path, shape: tuple[int, ...], dtype: np.dtype) -> str | None:
+    """What is wrong with the .npy file's header against the expected shape and dtype."""
+    try:
+        found, fortran, found_dtype = npy_header(path)
+    except FileNotFoundError:
+        return "missing"
+    except OSError as err:
+        return f"unreadable ({err.strerror or err})"
+    except ValueError as err:
+        return f"not a .npy file ({err})"
+    if found_dtype != dtype:
+        return f"dtype {found_dtype}, expected {dtype}"
+    if tuple(found) != tuple(shape):
+        return f"shape {tuple(found)}, expected {tuple(shape)}"
+    if fortran and len(shape) > 1:
+        return "Fortran order, expected C order"
+    return None
+
+
+def stored_file_problem(
+    path: Path, shape: tuple[int, ...], storage: str
+) -> tuple[np.ndarray | None, str | None]:
+    """(the stored entry memory-mapped, None) once its header, shape, dtype and values are
+    checked (:func:`~bayesbrt_cli.reach.storage.stored_problem`), or (None, what is wrong)."""
+    problem = header_problem(path, shape, STORED_DTYPES[storage])
+    if problem is not None:
+        return None, problem
+    try:
+        stored = np.load(path, mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError) as err:
+        return None, f"unreadable ({err})"
+    problem = stored_problem(stored, shape, storage)
+    return (stored, None) if problem is None else (None, problem)
+
+
+def _map_checked(path: Path, shape: tuple[int, ...], storage: str) -> np.ndarray:
+    """The checked stored entry (:func:`stored_file_problem`); BankError naming the file
+    and what is wrong otherwise."""
+    stored, problem = stored_file_problem(path, shape, storage)
+    if problem is not None:
+        raise BankError(f"{path}: bank entry {problem}; rerun build-bank to rebuild it")
+    return stored
+
+
+def entry_state(
+    entries: Path,
+    k: int,
+    identity: Identity,
+    shape: tuple[int, ...],
+    storage: str,
+    legacy_sha: dict[int, str],
+) -> tuple[dict | None, str | None]:
+    """(the sidecar of a finished entry that can be reused, None), or (None, why it cannot:
+    None where nothing of it is on disk). Reusable: this bank's identity (or, for a bank
+    written before identities, the checksum its own index lists), this solver revision, a
+    file that matches its checksum, the bank's shape and dtype, finite values. A legacy
+    entry that passes gets this bank's identity in its sidecar."""
+    meta, data = entries / f"{k:04d}.json", entries / f"{k:04d}.npy"
+    info, problem = read_json(meta)
+    if info is None:
+        if problem == "missing":
+            return None, None if not data.exists() else "no sidecar (unfinished)"
+        return None, f"sidecar {problem}"
+    if not readable_format(info.get("format")):
+        return None, f"bank format {info.get('format')!r}"
+    if info.get("solver_revision", 1) != SOLVER_REVISION:
+        return None, f"solved by solver revision {info.get('solver_revision', 1)}"
+    legacy = "bank_id" not in info
+    if legacy and legacy_sha.get(k) != info.get("sha256"):
+        return None, "written before bank identities and not listed by this bank's index"
+    if not legacy and (problem := identity.problem(info)) is not None:
+        return None, problem
+    try:
+        if sha256_file(data) != info.get("sha256"):
+            return None, "checksum mismatch"
+    except OSError as err:
+        return None, f"unreadable ({err.strerror or err})"
+    _, problem = stored_file_problem(data, shape, storage)
+    if problem is not None:
+        return None, problem
+    if legacy:  # adopted: from now on it carries the identity like every other piece
+        info = {**info, **identity.fields(), "format": BANK_FORMAT, "shape": list(shape)}
+        write_json(meta, info)
+    return info, None
+
+
+def stored_entry(entries: Path, k: int, sources: np.ndarray) -> np.ndarray:
+    """Entry ``k`` as stored (disk order (psi, vR, vH, px, py), values or codes),
+    memory-mapped; a mirror image is read from its source with py and psi mirrored."""
+    source = int(sources[k])
+    if source < 0:
+        return np.load(entries / f"{k:04d}.npy", mmap_mode="r", allow_pickle=False)
+    stored = np.load(entries / f"{source:04d}.npy", mmap_mode="r", allow_pickle=False)
+    return stored[mirror_psi_index(stored.shape[0])][..., ::-1]
+
+
+def level_summary(manifest: dict) -> str:
+    """One line on a bank's calibrated level, from its manifest: the field's range (or the
+    scalar delta) and the worst over-approximation of the sampled references."""
+    cal = manifest.get("calibration", {})
+    field = cal.get("level_field")
+    worst = cal.get("worst_over_approximation", cal.get("worst_over_approximation_at_delta"))
+    text = (
+        f"level field {field['min_m']:.3g}-{field['max_m']:.3g} m (rings of "
+        f"{field['ring_m']:g} m x (vR, vH) nodes); scalar delta {manifest['level_delta']:.3g}"
+        if field
+        else f"level delta {manifest['level_delta']:.3g}"
+    )
+    if worst is not None:
+        text += f"; worst over-approximation {worst:+.1%}"
+    if not cal.get("bound_met", True):
+        text += " (the 20 % over-approximation bound is NOT met: refine the grid)"
+    return text
+
+
+_MANIFEST_KEYS = ("format", "config_hash", "grid", "entries")
+
+
+def read_manifest(path: Path) -> tuple[dict | None, str | None]:
+    """(the manifest, None), or (None, what is wrong with it: missing, not JSON, keys)."""
+    manifest, problem = read_json(path)
+    if manifest is not None:
+        missing = [k for k in _MANIFEST_KEYS if k not in manifest]
+        if missing:
+            return None, f"no {', '.join(missing)}"
+    return manifest, problem
+
+
+def entries_owner(entries: Path) -> tuple[str, str] | None:
+    """(bank id, config hash) that most sidecars in ``entries`` carry, or None."""
+    owners: Counter = Counter()
+    for meta in entries.glob("[0-9]*.json"):
+        info, _ = read_json(meta)
+        if info is not None and info.get("bank_id"):
+            owners[(info["bank_id"], info.get("config_hash"))] += 1
+    return max(owners, key=owners.get) if owners else None
+
+
+def refuse_other_config(out: Path, cfg: Config, entries_decide: bool = False) -> None:
+    """OtherConfigError where ``out`` holds a readable manifest of another config (naming the
+    fields that differ); a missing or damaged manifest passes (build-bank rebuilds it).
+    With ``entries_decide`` (build-bank), so does a manifest of another bank laid over
+    entries of this config: the folder is this config's bank with a foreign piece."""
+    old, _ = read_manifest(out / "manifest.json")
+    config_hash = bank_config_hash(cfg)
+    if old is None or old.get("config_hash") == config_hash:
+        return
+    if entries_decide:
+        owner = entries_owner(out / "entries")
+        if owner is not None and owner[1] == config_hash and owner[0] != old.get("bank_id"):
+            return
+    new = {"vehicle": dataclasses.asdict(cfg.vehicle), "reach": dataclasses.asdict(cfg.reach)}
+    defaults = {
+        "vehicle": dataclasses.asdict(VehicleConfig()),
+        "reach": dataclasses.asdict(ReachConfig()),
+    }
+    stored = old.get("config") or {}
+    diffs = config_differences({k: stored.get(k, {}) for k in new}, new, defaults)
+    raise OtherConfigError(out, "holds a bank built", diffs, "choose another --out or remove it")
+
+
+def index_metadata(path: Path) -> dict:
+    """The index's schema metadata as text (empty where it cannot be read)."""
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (OSError, ValueError, pa.ArrowException):
+        return {}
+    return {k.decode(errors="replace"): v.decode(errors="replace") for k, v in meta.items()}
+
+
+@dataclass
+class Bank:
+    """A loaded bank: lookups and queries. :func:`load_bank` has checked every piece's
+    identity and every entry's header; entries are memory-mapped and checksummed (and
+    their values checked) on first use, the level field too."""
+
+    folder: Path
+    manifest: dict
+    boxes: np.ndarray  # (E, 4)
+    sha256: list[str]
+    _cache: dict
+    mirror_of: np.ndarray | None = None  # (E,) the stored source of a mirror image, or -1
+
+    @property
+    def storage(self) -> str:
+        return self.manifest.get("storage", {}).get("dtype", "float16")
+
+    @property
+    def identity(self) -> Identity:
+        return Identity(self.manifest["bank_id"], self.manifest["config_hash"])
+
+    @property
+    def grid(self):
+
+        g = self.manifest["grid"]
+        return Grid(tuple(g["lo"]), tuple(g["hi"]), tuple(g["shape"]), tuple(g["periodic"]))
+
+    @property
+    def dynamics(self):
+        from bayesbrt_cli.reach.dynamics import RelativeDynamics
+
+        return RelativeDynamics(**self.manifest["dynamics"])
+
+    def lookup(self, box) -> int:
+        """Entry of the smallest lattice box containing ``box`` (outward rounding)."""
+        from bayesbrt_cli.reach.query import outward_box
+
+        r = self.manifest["config"]["reach"]
+        target = np.array(outward_box(box, r["a_h_levels_mps2"], r["w_h_levels_radps"]))
+        return int(np.flatnonzero(np.all(np.isclose(self.boxes, target), axis=1))[0])
+
+    def _source(self, entry: int) -> int:
+        """The stored entry that holds ``entry`` (itself, or the source of its mirror)."""
+        source = -1 if self.mirror_of is None else int(self.mirror_of[entry])
+        return entry if source < 0 else source
+
+    def stored_entries(self) -> list[int]:
+        return sorted({self._source(k) for k in range(len(self.boxes))})
+
+    def _check_sidecar(self, stored: int) -> None:
+        """The sidecar of stored entry ``stored``: this bank's identity and the checksum the
+        index lists; BankError naming the file otherwise."""
+        meta = self.folder / "entries" / f"{stored:04d}.json"
+        info, problem = read_json(meta)
+        if info is None:
+            raise BankError(f"{meta}: bank entry sidecar {problem}; rerun build-bank")
+        if (problem := self.identity.problem(info)) is not None:
+            raise BankError(
+                f"{meta}: {problem}: this folder mixes pieces of two banks; rerun build-bank "
+                "(it keeps this bank's verified entries and solves the others again)"
+            )
+        if info.get("sha256") != self.sha256[stored]:
+            raise BankError(
+                f"{meta}: its checksum is not the one index.parquet lists for entry {stored}; "
+                "rerun build-bank"
+            )
+
+    def check_pieces(self) -> None:
+        """Cheap checks of every stored entry (no data read): its sidecar's identity and
+        checksum against the index, its .npy header's shape and dtype against the grid
+        and storage. BankError naming the first file that fails."""
+        shape, dtype = disk_shape(self.manifest["grid"]["shape"]), STORED_DTYPES[self.storage]
+        for k in self.stored_entries():
+            self._check_sidecar(k)
+            path = self.folder / "entries" / f"{k:04d}.npy"
+            if (problem := header_problem(path, shape, dtype)) is not None:
+                raise BankError(f"{path}: bank entry {problem}; rerun build-bank to rebuild it")
+
+    def values(self, entry: int) -> np.ndarray | EntryView:
+        """Entry ``entry`` in the logical order (px, py, psi, vR, vH), metres: the
+        memory-mapped float16 array itself, or an :class:`EntryView` that decodes uint8
+        codes and reads mirror images as they are indexed. On first use: its sidecar's
+        identity, its checksum, shape, dtype and finite values are checked (BankError)."""
+        if entry not in self._cache:
+            source = self._source(entry)
+            path = self.folder / "entries" / f"{source:04d}.npy"
+            self._check_sidecar(source)
+            try:
+                ok = sha256_file(path) == self.sha256[entry]
+            except OSError as err:
+                raise BankError(f"{path}: cannot read bank entry ({err})") from None
+            if not ok:
+                raise BankError(
+                    f"{path}: checksum mismatch, the entry is corrupted; rerun build-bank to rebuild it"
+                )
+            stored = _map_checked(path, disk_shape(self.manifest["grid"]["shape"]), self.storage)
+            logical = stored.transpose(LOGICAL_ORDER)
+            if self.storage == "float16" and source == entry:
+                self._cache[entry] = logical
+            else:
+                self._cache[entry] = EntryView(logical, self.storage, mirror=source != entry)
+        return self._cache[entry]
+
+    def value_at(self, entry: int, states) -> np.ndarray:
+        from bayesbrt_cli.reach.query import interpolate
+
+        return interpolate(self.values(entry), self.grid, states)
+
+    def area(self, entry: int, psi_rad: float, v_r: float, v_h: float, level=None) -> float:
+        """m^2 of {V <= level} in the (px, py) slice. ``level``: ``None`` for the calibrated
+        one, a :class:`~bayesbrt_cli.reach.levels.Level`, a number, or the level already
+        on the slice's (n_px, n_py) nodes (``Level.plane`` at these speeds: replay computes
+        it once per step for all its monitors)."""
+        from bayesbrt_cli.reach.levels import Level
+        from bayesbrt_cli.reach.query import slice_area
+
+        if level is None:
+            level = self.level
+        if isinstance(level, Level):
+            level = level.plane(self.grid, v_r, v_h)
+        return slice_area(self.values(entry), self.grid, psi_rad, v_r, v_h, level)
+
+    @property
+    def level(self):
+        """The calibrated :class:`~bayesbrt_cli.reach.levels.Level`: the level field when
+        the calibration fitted one (its sidecar's identity, checksum, shape, dtype and
+        finite values checked on first use), else the scalar delta."""
+        from bayesbrt_cli.reach.levels import Level, field_shape
+
+        if "level" not in self._cache:
+            info = self.manifest.get("calibration", {}).get("level_field")
+            if info is None:
+                self._cache["level"] = Level.constant(self.manifest.get("level_delta", 0.0))
+            else:
+                path = self.folder / info["file"]
+                meta = path.with_suffix(".json")
+                side, problem = read_json(meta)
+                if side is not None:
+                    problem = self.identity.problem(side)
+                    if problem is None and side.get("sha256") != info["sha256"]:
+                        problem = "its checksum is not the manifest's"
+                if problem is not None:
+                    raise BankError(
+                        f"{meta}: level field sidecar {problem}; rerun build-bank to recalibrate"
+                    )
+                try:
+                    ok = sha256_file(path) == info["sha256"]
+                except OSError as err:
+                    raise BankError(f"{path}: cannot read the level field ({err})") from None
+                if not ok:
+                    raise BankError(
+                        f"{path}: checksum mismatch, the level field is corrupted; "
+                        "rerun build-bank to recalibrate"
+                    )
+                shape = field_shape(self.grid)
+                problem = header_problem(path, shape, np.dtype(np.float32))
+                nodes = np.load(path, allow_pickle=False) if problem is None else None
+                if nodes is not None and not np.isfinite(nodes).all():
+                    problem = "non-finite values (NaN or infinity)"
+                if problem is not None:
+                    raise BankError(
+                        f"{path}: level field {problem} for grid {self.grid.shape}; "
+                        "rerun build-bank to recalibrate"
+                    )
+                self._cache["level"] = Level(nodes_m=nodes)
+        return self._cache["level"]
+
+    def verify(self) -> dict:
+        """Read and check every stored entry (checksum, shape, dtype, finite values: what
+        :meth:`values` checks on first use) and the level field; BankError at the first
+        that fails. Returns what was checked."""
+        stored = self.stored_entries()
+        for k in stored:
+            self.values(k)
+        self._cache.clear()  # only the checks were wanted, not the mappings
+        return {
+            "entries_verified": len(stored),
+            "level_field": self.level.is_field,
+        }
+
+
+def revisions(folder: str | Path) -> tuple[int, int] | None:
+    """(solver revision, calibration revision) a bank's manifest records, or None where it
+    has no readable manifest with both."""
+    manifest, _ = read_json(Path(folder) / "manifest.json")
+    try:
+        return (manifest["solver"].get("revision", 1), manifest["calibration"].get("revision", 1))
+    except (KeyError, TypeError, AttributeError):
+        return None
+
+
+def bank_config(folder: str | Path) -> Config:
+    """The config a bank was built under, from its manifest (the vehicle and reach sections;
+    the others at their defaults). The bank's own BankError where it is broken; ConfigError
+    where its manifest stores no config (a bank written before manifests did)."""
+
+    folder = Path(folder)
+    manifest, _ = read_manifest(folder / "manifest.json")
+    stored = manifest.get("config") if isinstance(manifest, dict) else None
+    if not isinstance(stored, dict):
+        load_bank(folder)  # raises the bank's own message where the bank is broken
+        raise ConfigError(f"{folder}: the bank's manifest stores no config; pass --config")
+    return config_from_dict(stored, source=f"{folder / 'manifest.json'}")
+
+
+def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
+    """Open a bank; with ``cfg``, refuse one built under another config.
+
+    Checks, before returning, what needs no data read: the manifest (readable, a format
+    this version reads, a bank id), the index (this bank's id and config hash in its
+    metadata, one row per entry), and every stored entry's sidecar (identity, checksum as
+    in the index) and .npy header (shape, dtype). BankError naming the file otherwise."""
+    folder = Path(folder)
+    path = folder / "manifest.json"
+    manifest, problem = read_manifest(path)
+    if problem == "missing":
+        raise BankError(f"{folder}: not a complete bank (no manifest.json); run build-bank")
+    if manifest is None:
+        raise BankError(
+            f"{path}: damaged ({problem}); rerun build-bank, which rebuilds it from the "
+            "entries that verify"
+        )
+    if not readable_format(manifest.get("format")):
+        raise BankError(
+            f"{folder}: bank format {manifest.get('format')!r}, this version reads "
+            f"{' and '.join(map(repr, (BANK_FORMAT, *OLDER_FORMATS_READ)))}; "
+            "rerun build-bank on it (its entries are rebuilt in the current format)"
+        )
+    if not manifest.get("bank_id"):
+        raise BankError(
+            f"{path}: a bank written before bank identities; rerun build-bank on it (it "
+            "keeps the entries its index lists and gives every piece the bank's identity)"
+        )
+    if cfg is not None and manifest["config_hash"] != bank_config_hash(cfg):
+        refuse_other_config(folder, cfg)
+    index_path = folder / "index.parquet"
+    try:
+        table = pq.read_table(index_path)
+    except (OSError, ValueError, pa.ArrowException) as err:
+        raise BankError(
+            f"{folder}: not a complete bank ({index_path.name}: {err}); run build-bank"
+        ) from None
+    meta = {
+        k.decode(errors="replace"): v.decode(errors="replace")
+        for k, v in (table.schema.metadata or {}).items()
+    }
+    identity = Identity(manifest["bank_id"], manifest["config_hash"])
+    if (problem := identity.problem(meta)) is not None:
+        raise BankError(
+            f"{index_path}: {problem}, the bank of manifest.json: this folder mixes pieces "
+            "of two banks; rerun build-bank"
+        )
+    index = table.to_pydict()
+    if len(index.get("entry", [])) != manifest["entries"]:
+        raise BankError(
+            f"{index_path}: {len(index.get('entry', []))} entries, manifest.json lists "
+            f"{manifest['entries']}; rerun build-bank"
+        )
+    boxes = np.stack([index[c] for c in ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")], 1)
+    mirror_of = np.asarray(index.get("mirror_of", [-1] * len(boxes)), dtype=np.int64)
+    bank = Bank(folder, manifest, boxes, list(index["sha256"]), {}, mirror_of)
+    bank.check_pieces()
+    return bank

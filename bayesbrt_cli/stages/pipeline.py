@@ -1,0 +1,281 @@
+"""``bayesbrt run PIPELINE.toml``: ingest, build-bank, replay and report, chained.
+
+A recipe names the data, the method config and the outputs; every relative path in it is
+relative to the current folder (run from the repository root). ``{data}`` in a path is
+replaced by ``--data``. Each stage writes a stamp (``<out>/<stage>/.stage.json``) holding
+the key of what it was run from: its inputs' fingerprints, the config sections it reads
+and its options; a stage whose stamp matches and whose outputs exist is skipped. The
+stages themselves also resume (ingest per file, the bank per entry, replay per shard), so
+an interrupted run continues where it stopped.
+
+Recipe layout::
+
+    [pipeline]
+    out = "out/demo"                 # stage outputs go to out/ingest, out/bank, ...
+    config = "configs/demo.toml"     # the method config (optional: built-in defaults)
+    presets = []                     # optional: overlays on it, in order (configs/presets/)
+
+    [ingest]
+    paths = ["data/sample/recorded_trackfiles"]
+    maps = "data/sample/maps"        # optional
+    n_jobs = 1
+
+    [bank]
+    workers = 1
+
+    [replay]
+    n_jobs = 2
+    limit = 200                      # interactions per scenario (optional)
+    scenarios = []                   # optional
+    backend = "loky"
+
+    [report]                         # no options yet
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bayesbrt_cli.config import Config, check_table, load_config, read_toml, with_presets
+from bayesbrt_cli.errors import BankError, ConfigError
+from bayesbrt_cli.formats.bank import (
+    BANK_FORMAT,
+    CALIBRATION_REVISION,
+    SOLVER_REVISION,
+    bank_config_hash,
+    level_summary,
+    load_bank,
+)
+from bayesbrt_cli.formats.files import write_atomic
+
+STAGES = ("ingest", "bank", "replay", "report")
+RECIPE_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
+    "pipeline": {"out": str, "config": str, "presets": list},
+    "ingest": {"paths": list, "maps": str, "n_jobs": int, "one_per_pair": bool},
+    "bank": {"workers": int},
+    "replay": {
+        "n_jobs": int,
+        "limit": int,
+        "scenarios": list,
+        "backend": str,
+        "scheduler": str,
+        "monitors": list,
+    },
+    "report": {},
+}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    source: Path
+    out: Path
+    config_path: Path | None
+    cfg: Config
+    ingest_paths: tuple[Path, ...]
+    maps: Path | None
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def fill_path(value: str, data: Path | None, source: Path, key: str) -> Path:
+    if "{data}" in value:
+        if data is None:
+            raise ConfigError(f"{source}: {key} = {value!r} uses {{data}}; pass --data DIR")
+        value = value.replace("{data}", str(data))
+    return Path(value)
+
+
+def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Path | None = None):
+    """Read and validate a recipe; unknown sections or keys are errors."""
+    path = Path(path)
+    raw = read_toml(path, "pipeline recipe")
+    for section, values in raw.items():
+        if section not in RECIPE_KEYS:
+            raise ConfigError(
+                f"{path}: unknown section [{section}] (known: {', '.join(RECIPE_KEYS)})"
+            )
+        check_table(path, section, values, RECIPE_KEYS[section], label=f"[{section}]")
+    data = Path(data) if data is not None else None
+    pipe = raw.get("pipeline", {})
+    if out is None and "out" not in pipe:
+        raise ConfigError(f"{path}: [pipeline] out is missing (or pass --out)")
+    out_dir = Path(out) if out is not None else fill_path(pipe["out"], data, path, "pipeline.out")
+    config_path = (
+        fill_path(pipe["config"], data, path, "pipeline.config") if "config" in pipe else None
+    )
+    cfg = with_presets(load_config(config_path), pipe.get("presets", []), path, "pipeline.presets")
+    ing = raw.get("ingest", {})
+    if not ing.get("paths"):
+        raise ConfigError(f"{path}: ingest.paths must name at least one file or folder")
+    paths = tuple(fill_path(str(p), data, path, "ingest.paths") for p in ing["paths"])
+    maps = fill_path(ing["maps"], data, path, "ingest.maps") if "maps" in ing else None
+    return Recipe(
+        source=path,
+        out=out_dir,
+        config_path=config_path,
+        cfg=cfg,
+        ingest_paths=paths,
+        maps=maps,
+        options={s: dict(raw.get(s, {})) for s in STAGES},
+    )
+
+
+def _fingerprint(paths: tuple[Path, ...], suffixes: tuple[str, ...]) -> list:
+    """(path, size, mtime) of every input file under the paths: cheap change detection."""
+    out = []
+    for p in paths:
+        files = sorted(f for f in p.rglob("*") if f.suffix in suffixes) if p.is_dir() else [p]
+        for f in files:
+            try:
+                st = f.stat()
+            except OSError:
+                out.append([str(f), None, None])
+                continue
+            out.append([str(f), st.st_size, st.st_mtime_ns])
+    return out
+
+
+def stage_key(*parts: Any) -> str:
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def stamp_ok(folder: Path, key: str, outputs: tuple[str, ...]) -> bool:
+    try:
+        stamp = json.loads((folder / ".stage.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return stamp.get("key") == key and all((folder / o).exists() for o in outputs)
+
+
+def _bank_readable(folder: Path) -> bool:
+    """Whether the bank opens (its pieces share one identity, its files are whole): a
+    stamped bank that does not (damaged, or written before identities) is built again,
+    which reuses every entry that verifies."""
+
+    try:
+        load_bank(folder)
+    except BankError:
+        return False
+    return True
+
+
+def write_stamp(folder: Path, key: str) -> None:
+    write_atomic(folder / ".stage.json", lambda p: p.write_text(json.dumps({"key": key}) + "\n"))
+
+
+def run_pipeline(
+    recipe: Recipe, progress: bool = True, echo: Callable[[str], None] = print
+) -> dict:
+    """Run the stages in order, skipping current ones. Returns the output folders."""
+    from bayesbrt_cli.stages.report import report
+
+    cfg, opts, out = recipe.cfg, recipe.options, recipe.out
+    dirs = {s: out / s for s in STAGES}
+    ingest_key = ingest_step(recipe, dirs["ingest"], progress, echo)
+    bank_key = bank_step(cfg, dirs["bank"], opts["bank"], progress, echo)
+    replay_key = replay_step(
+        cfg, dirs, opts["replay"], (ingest_key, bank_key), progress, echo, dirs["replay"]
+    )
+    report_key = stage_key("report", replay_key, cfg.section_hash("report"))
+    if stamp_ok(dirs["report"], report_key, ("summary.parquet", "summary.md")):
+        echo(f"run: report is current ({dirs['report']})")
+    else:
+        report(dirs["replay"], dirs["report"], cfg, progress=progress)
+        write_stamp(dirs["report"], report_key)
+    echo(f"run: summary {dirs['report'] / 'summary.md'}, figures in {dirs['report'] / 'figures'}")
+    return dirs
+
+
+def ingest_step(recipe: Recipe, folder: Path, progress: bool, echo) -> str:
+    """Ingest the recipe's recordings into ``folder`` unless its stamp is current; the key."""
+    from bayesbrt_cli.formats.ingest import SCHEMA_VERSION
+    from bayesbrt_cli.stages.ingest import ingest
+
+    cfg, opts = recipe.cfg, recipe.options["ingest"]
+    # each key holds the stage's output format too: a new format makes the stage rerun
+    key = stage_key(
+        "ingest",
+        SCHEMA_VERSION,
+        _fingerprint(recipe.ingest_paths, (".csv",)),
+        _fingerprint((recipe.maps,), (".osm",)) if recipe.maps else None,
+        cfg.section_hash("vehicle", "ingest"),
+        opts.get("one_per_pair", False),
+    )
+    if stamp_ok(folder, key, ("interactions.parquet", "frames.parquet")):
+        echo(f"run: ingest is current ({folder})")
+        return key
+    icfg = cfg
+    if opts.get("one_per_pair"):
+        icfg = dataclasses.replace(
+            cfg, ingest=dataclasses.replace(cfg.ingest, pair_rule="lower_id_robot")
+        )
+    summary = ingest(
+        list(recipe.ingest_paths),
+        folder,
+        icfg,
+        maps_dir=recipe.maps,
+        n_jobs=opts.get("n_jobs", 1),
+        progress=progress,
+    )
+    echo(f"run: ingest wrote {summary.report['totals']['interactions']} interactions")
+    write_stamp(folder, key)
+    return key
+
+
+def bank_step(cfg: Config, folder: Path, opts: dict, progress: bool, echo) -> str:
+    """Build the bank of ``cfg`` into ``folder`` unless its stamp is current; the key."""
+    from bayesbrt_cli.stages.build_bank import build_bank
+
+    key = stage_key(
+        "bank", BANK_FORMAT, SOLVER_REVISION, CALIBRATION_REVISION, bank_config_hash(cfg)
+    )
+    if stamp_ok(folder, key, ("manifest.json", "index.parquet")) and _bank_readable(folder):
+        echo(f"run: bank is current ({folder})")
+        return key
+    manifest = build_bank(cfg, folder, workers=opts.get("workers", 1), progress=progress)
+    echo(f"run: bank built, {manifest['entries']} BRTs, {level_summary(manifest)}")
+    write_stamp(folder, key)
+    return key
+
+
+def replay_step(
+    cfg: Config, dirs: dict, r: dict, keys: tuple, progress: bool, echo, folder: Path
+) -> str:
+    """Replay ``dirs["ingest"]`` on ``dirs["bank"]`` into ``folder`` with the replay
+    options ``r`` unless its stamp is current; the key (``keys``: the inputs' keys)."""
+    from bayesbrt_cli.stages.replay import REPLAY_FORMAT, replay, replay_config_hash
+
+    key = stage_key("replay", REPLAY_FORMAT, *keys, replay_config_hash(cfg), r)
+    if stamp_ok(folder, key, ("results.parquet", "manifest.json")):
+        echo(f"run: replay is current ({folder})")
+        return key
+    s = replay(
+        dirs["ingest"],
+        dirs["bank"],
+        folder,
+        cfg,
+        monitors=tuple(r["monitors"]) if "monitors" in r else None,
+        n_jobs=r.get("n_jobs", 1),
+        backend=r.get("backend", "loky"),
+        scheduler=r.get("scheduler"),
+        limit=r.get("limit"),
+        scenarios=tuple(r["scenarios"]) if r.get("scenarios") else None,
+        progress=progress,
+    )
+    echo(
+        f"run: replayed {s.n_replayed} of {s.n_interactions} interactions "
+        f"({s.n_skipped} skipped) in {s.seconds:.0f} s"
+    )
+    write_stamp(folder, key)
+    return key
+
+
+# ---------------------------------------------------------------------------------------
+# bayesbrt sweep: the dev set through a list of human-model variants (issue 15)
+# ---------------------------------------------------------------------------------------
