@@ -123,8 +123,22 @@ def build_bank(
     ],
     out: Annotated[Path, typer.Option("--out", help="Bank folder (created; a rerun resumes).")],
     workers: Annotated[
-        int, typer.Option("--workers", help="Processes solving batches in parallel.")
+        int,
+        typer.Option(
+            "--workers", help="Processes solving batches in parallel (a local Dask cluster's size)."
+        ),
     ] = 1,
+    backend: Annotated[
+        str, typer.Option("--backend", help="loky (this machine) or dask (a cluster).")
+    ] = "loky",
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="Dask scheduler address (tcp://host:8786); the batches are solved there and "
+            "written here. Without it, --backend dask starts a local cluster.",
+        ),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
     """Precompute the bank of 5-D BRTs, one per box of human control bounds."""
@@ -135,13 +149,23 @@ def build_bank(
 
     cfg = _run(lambda: load_config(config))
     try:
-        manifest = _run(lambda: run_build(cfg, out, workers=workers, progress=not quiet))
+        manifest = _run(
+            lambda: run_build(
+                cfg,
+                out,
+                workers=workers,
+                progress=not quiet,
+                backend=backend,
+                scheduler=scheduler,
+            )
+        )
     except typer.Exit as stop:
         import threading
 
         if (
             stop.exit_code == 130
             and workers == 1  # (worker processes need the normal exit's clean-up)
+            and backend == "loky"
             and any(t.name == SOLVER_THREAD and t.is_alive() for t in threading.enumerate())
         ):  # Ctrl-C while XLA compiles on the solver thread: a normal exit would wait for
             # it (seconds); every finished entry is on disk already (atomic writes)

@@ -768,23 +768,15 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
             raise ConfigError(
                 f"{source}: unknown section [{section}] (known: {', '.join(_SECTIONS)})"
             )
-        if not isinstance(values, dict):
-            raise ConfigError(f"{source}: [{section}] must be a table, got {values!r}")
         cls = _SECTIONS[section].default_factory  # type: ignore[misc]
-        known = {f.name: f for f in dataclasses.fields(cls)}
+        defaults = cls()
+        keys = {f.name: _toml_types(getattr(defaults, f.name)) for f in dataclasses.fields(cls)}
+        check_table(source, section, values, keys, label=f"[{section}]")
         for key, value in values.items():
-            if key not in known:
-                raise ConfigError(
-                    f"{source}: unknown key {section}.{key} (known: {', '.join(known)})"
-                )
-            default = getattr(cls(), key)
-            if (
-                isinstance(default, float)
-                and isinstance(value, int)
-                and not isinstance(value, bool)
-            ):
+            default = getattr(defaults, key)
+            if isinstance(default, float):
                 values = {**values, key: float(value)}
-            elif isinstance(default, tuple) and isinstance(value, list):
+            elif isinstance(default, tuple):
                 if default and isinstance(default[0], str):
                     if not all(isinstance(v, str) for v in value):
                         raise ConfigError(
@@ -797,10 +789,6 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
                     )
                 else:
                     values = {**values, key: tuple(float(v) for v in value)}
-            elif type(default) is not type(value):
-                raise ConfigError(
-                    f"{source}: {section}.{key} must be {type(default).__name__}, got {value!r}"
-                )
         try:
             kwargs[section] = cls(**values)
         except ConfigError as err:
@@ -845,19 +833,35 @@ def overlay(base: dict[str, Any], preset: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def check_table(path: Path, where: str, values: Any, keys: dict, label: str | None = None) -> None:
-    """One table of a recipe: a table (``label`` names it, else ``where``), only ``keys``,
-    each of its type; one ConfigError naming the file and the key otherwise."""
+def _toml_types(default: Any) -> type | tuple[type, ...]:
+    """The TOML value types a config field with this default accepts: a number for a
+    float (an integer is read as one), a list for a tuple (or a tuple: a config's own
+    ``to_dict``, overlaid by presets), else the default's own type."""
+    if isinstance(default, float):
+        return (int, float)
+    if isinstance(default, tuple):
+        return (list, tuple)
+    return type(default)
+
+
+def check_table(
+    path: Path | str, where: str, values: Any, keys: dict, label: str | None = None
+) -> None:
+    """The one validator of a TOML table (a config section, a recipe's table, a sweep's
+    variant, a study's row): a table (``label`` names it, else ``where``), only ``keys``,
+    each value of its type (a type or a tuple of types; a bool is never a number); one
+    ConfigError naming the file and the key otherwise."""
     if not isinstance(values, dict):
-        raise ConfigError(f"{path}: {label or where} must be a table")
+        raise ConfigError(f"{path}: {label or where} must be a table, got {values!r}")
     for key, value in values.items():
         if key not in keys:
             raise ConfigError(
                 f"{path}: unknown key {where}.{key} (known: {', '.join(keys) or 'none'})"
             )
-        want = keys[key]
-        if not isinstance(value, want) or (want is int and isinstance(value, bool)):
-            name = getattr(want, "__name__", "number")
+        want = keys[key] if isinstance(keys[key], tuple) else (keys[key],)
+        if not isinstance(value, want) or (isinstance(value, bool) and bool not in want):
+            name = want[0].__name__ if len(want) == 1 or want[0] is list else "a number"
+            name = {"list": "a list", "dict": "a table"}.get(name, name)
             raise ConfigError(f"{path}: {where}.{key} must be {name}, got {value!r}")
 
 

@@ -88,12 +88,6 @@ def exit_with_owner(poll_s: float = POLL_S) -> None:
     threading.Thread(target=watch, name="bayesbrt-exit-with-owner", daemon=True).start()
 
 
-def in_worker(fn, *args, **kwargs):
-    """``fn(*args, **kwargs)`` in a pool worker, watching its owner (see the module)."""
-    exit_with_owner()
-    return fn(*args, **kwargs)
-
-
 def check_workers(workers, option: str = "--workers") -> int:
     """``workers`` if it is a whole number >= 1, else the UsageError every stage gives."""
 
@@ -102,22 +96,111 @@ def check_workers(workers, option: str = "--workers") -> int:
     return workers
 
 
-def run_in_workers(calls: Iterable[tuple[Callable, tuple]], n_jobs: int) -> Iterator:
-    """``fn(*args)`` for each (fn, args) of ``calls`` in ``n_jobs`` loky worker processes,
-    results in the order they finish. Each worker runs one BLAS/XLA thread and watches this
-    process from its start (:func:`exit_with_owner`); all exit if it dies."""
+# what loky's leak check allows a worker to grow by before it restarts it (its default is
+# 300 MB): a worker holds compiled JAX programs and memory-mapped bank entries by design,
+# and each restart costs a recompile
+WORKER_MEMORY_GROWTH_BYTES = 4 * 2**30
+# one XLA thread per worker: the processes are the parallelism
+WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
+
+
+def _tolerate_memory_growth() -> None:
+    """In a loky worker: raise loky's leak-restart threshold to WORKER_MEMORY_GROWTH_BYTES.
+    loky offers no public setting; its check reads this module global after every task,
+    so setting it in the worker (never in the stage's own process) is enough."""
+    try:
+        from joblib.externals.loky import process_executor
+    except ImportError:
+        return
+    if isinstance(getattr(process_executor, "_MAX_MEMORY_LEAK_SIZE", None), int):
+        process_executor._MAX_MEMORY_LEAK_SIZE = max(
+            process_executor._MAX_MEMORY_LEAK_SIZE, WORKER_MEMORY_GROWTH_BYTES
+        )
+
+
+def in_worker(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` in a pool worker, watching its owner (see the module)."""
+    exit_with_owner()
+    _tolerate_memory_growth()
+    return fn(*args, **kwargs)
+
+
+@contextlib.contextmanager
+def _worker_environment() -> Iterator[None]:
+    """Workers started inside this inherit OWNER_ENV and, unless the user set XLA_FLAGS,
+    one XLA thread each; this process's environment is restored afterwards."""
+    before = os.environ.get("XLA_FLAGS")
+    if before is None:
+        os.environ["XLA_FLAGS"] = WORKER_XLA_FLAGS
+    try:
+        with owned_workers():
+            yield
+    finally:
+        if before is None:
+            os.environ.pop("XLA_FLAGS", None)
+
+
+def run_in_workers(
+    calls: Iterable[tuple[Callable, tuple]],
+    n_jobs: int,
+    backend: str = "loky",
+    scheduler: str | None = None,
+) -> Iterator:
+    """``fn(*args)`` for each (fn, args) of ``calls`` in worker processes, results in the
+    order they finish: ``n_jobs`` loky workers on this machine, or with ``backend="dask"``
+    the workers of the Dask scheduler at ``scheduler`` (a local cluster of ``n_jobs``
+    processes without one). Every stage's pool is this one. Each worker runs one BLAS/XLA
+    thread and, on this machine, watches this process from its start
+    (:func:`exit_with_owner`); all exit if it dies. UsageError where dask is asked for and
+    not installed, or its scheduler cannot be reached."""
     from joblib import Parallel, delayed, parallel_config
 
-    in_workers = [delayed(in_worker)(fn, *args) for fn, args in calls]
+    tasks = [delayed(in_worker)(fn, *args) for fn, args in calls]
+    if backend == "dask":
+        yield from _on_dask(tasks, n_jobs, scheduler)
+        return
     with (
-        owned_workers(),
+        _worker_environment(),
         parallel_config(
             backend="loky",
             inner_max_num_threads=1,
             initializer=exit_with_owner,  # from each worker's start, before any task
         ),
     ):
-        yield from Parallel(n_jobs=n_jobs, return_as="generator_unordered")(in_workers)
+        yield from Parallel(n_jobs=n_jobs, return_as="generator_unordered")(tasks)
+
+
+def _on_dask(tasks: list, n_jobs: int, scheduler: str | None) -> Iterator:
+    from joblib import Parallel, parallel_config
+
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError(
+            "--backend dask needs dask.distributed: pip install 'bayesbrt[dask]'"
+        ) from None
+    cluster = None
+    with _worker_environment():  # a local cluster's processes exit if this one dies
+        try:
+            if scheduler:
+                client = Client(scheduler)  # distributed.comm.timeouts.connect (30 s)
+            else:
+                cluster = LocalCluster(
+                    n_workers=max(1, n_jobs),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                )
+                client = Client(cluster)
+        except OSError as err:  # includes TimeoutError: no scheduler there
+            raise UsageError(f"--scheduler {scheduler}: cannot reach it ({err})") from None
+    try:
+        with parallel_config(backend="dask"):
+            yield from Parallel(n_jobs=-1, return_as="generator_unordered")(tasks)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 exit_with_owner()  # a worker starts watching as soon as it imports the package

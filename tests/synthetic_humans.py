@@ -29,6 +29,7 @@ from bayesbrt_cli.human.game import (
     robot_candidates,
 )
 from bayesbrt_cli.human.paths import local_paths
+from bayesbrt_cli.simulate.loop import bicycle_step, unicycle_step
 
 __all__ = [
     "crossing_paths",
@@ -43,33 +44,6 @@ def crossing_paths(start_m: float) -> tuple[np.ndarray, np.ndarray]:
     return (
         np.array([[-far, 0.0], [far, 0.0]]),
         np.array([[0.0, -far], [0.0, far]]),
-    )
-
-
-def _unicycle_step(s, u, dt, v_max):
-    """One Euler step of ``choice.unicycle_rollout`` in float64 numpy."""
-    x, y, psi, v = s
-    return np.array(
-        [
-            x + dt * v * np.cos(psi),
-            y + dt * v * np.sin(psi),
-            psi + dt * u[1],
-            np.clip(v + dt * u[0], 0, v_max),
-        ]
-    )
-
-
-def _bicycle_step(s, u, dt, v_max, lr, lf):
-    """One Euler step of ``choice.bicycle_rollout`` in float64 numpy."""
-    x, y, psi, v = s
-    beta = np.arctan(lr / (lr + lf) * np.tan(u[1]))
-    return np.array(
-        [
-            x + dt * v * np.cos(psi + beta),
-            y + dt * v * np.sin(psi + beta),
-            psi + dt * v / lr * np.sin(beta),
-            np.clip(v + dt * u[0], 0, v_max),
-        ]
     )
 
 
@@ -171,8 +145,8 @@ def simulate_crossing(
         rec["rc"].append(np.array(r_ctrl))
         rec["h"].append(human.copy())
         rec["hc"].append(np.array(h_ctrl))
-        human = _unicycle_step(human, h_ctrl, dt, cfg.reach.v_max_mps)
-        robot = _bicycle_step(
+        human = unicycle_step(human, h_ctrl, dt, cfg.reach.v_max_mps)
+        robot = bicycle_step(
             robot, r_ctrl, dt, cfg.reach.v_max_mps, cfg.vehicle.lr_m, cfg.vehicle.lf_m
         )
     r, rc = np.array(rec["r"]), np.array(rec["rc"])

@@ -336,14 +336,16 @@ def test_builds_beyond_the_available_memory_or_disk_are_refused(
     assert not (tmp_path / "b").exists()
 
 
-def _interrupted(cfg: Path, out: Path, ready: Callable[[], bool]) -> tuple[int, float, str]:
+def _interrupted(
+    cfg: Path, out: Path, ready: Callable[[], bool], extra: tuple[str, ...] = ()
+) -> tuple[int, float, str]:
     """Start ``bayesbrt build-bank``, send SIGINT once ``ready()``; (exit code, seconds
     from the signal to the exit, "exit code; stderr; stdout" for the messages)."""
     proc = subprocess.Popen(
         # -X faulthandler: a crash of the interpreter (not a user error) says where it was
         [sys.executable, "-X", "faulthandler", "-m", "bayesbrt_cli", "build-bank"]
         + ["--config", str(cfg)]
-        + ["--out", str(out), "--quiet"],
+        + ["--out", str(out), "--quiet", *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -391,4 +393,24 @@ def test_ctrl_c_always_stops_a_build_with_130_and_a_rerun_resumes(tmp_path: Path
     assert len(kept) == 9  # the calibration runs after every entry
     manifest = build_bank(load_config(cfg), out, progress=False)
     assert manifest["timings"]["entries_reused"] == 9 and manifest["timings"]["entries_solved"] == 0
+    assert load_bank(out).verify()["entries_verified"] == 9
+
+
+def test_ctrl_c_stops_a_build_on_worker_processes_and_a_rerun_resumes(tmp_path: Path) -> None:
+    """With --workers 2 the batches are solved in loky workers and written here: Ctrl-C
+    between entries exits 130, the workers go with the build, and a rerun reuses what was
+    written."""
+    cfg = _config(tmp_path, "horizon_s = 3.0\nmemory_budget_mb = 20.0")
+    out = tmp_path / "bank"
+    entries = out / "entries"
+    code, seconds, err = _interrupted(
+        cfg, out, lambda: len(list(entries.glob("*.json"))) >= 1, ("--workers", "2")
+    )
+    assert code == 130, err
+    assert seconds < 10, f"{seconds:.2f} s to stop"
+    assert "interrupted" in err and "Traceback" not in err, err
+    kept = {p.name: json.loads(p.read_text())["sha256"] for p in entries.glob("*.json")}
+    assert 1 <= len(kept) < 9
+    manifest = build_bank(load_config(cfg), out, workers=2, progress=False)
+    assert manifest["timings"]["entries_reused"] == len(kept)
     assert load_bank(out).verify()["entries_verified"] == 9

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import pytest
@@ -145,3 +146,38 @@ def test_every_made_under_another_config_refusal_is_one_error_with_one_wording()
                 callers.append(fn.name)
                 assert "OtherConfigError" in names, (path, fn.name)
     assert len(callers) == 3, callers
+
+
+def test_configs_and_recipes_are_checked_by_one_validator_with_one_wording(tmp_path: Path) -> None:
+    """config.check_table: an unknown key, a wrong type, a bool where a number goes and a
+    non-table get the same sentence in a config section and in a recipe's table."""
+    from bayesbrt_cli.config import check_table, config_from_dict
+    from bayesbrt_cli.stages.pipeline import load_recipe
+
+    cases = [
+        ({"reach": {"cfl": True}}, "reach.cfl must be a number, got True"),
+        ({"reach": {"n_px": 2.5}}, "reach.n_px must be int, got 2.5"),
+        ({"reach": {"a_h_levels_mps2": 3.0}}, "reach.a_h_levels_mps2 must be a list, got 3.0"),
+        ({"reach": {"nx": 3}}, "unknown key reach.nx (known: "),
+        ({"reach": 3}, "[reach] must be a table, got 3"),
+    ]
+    for data, message in cases:
+        with pytest.raises(ConfigError) as info:
+            config_from_dict(data, source="c.toml")
+        assert str(info.value).startswith("c.toml: ") and message in str(info.value)
+    recipe = tmp_path / "r.toml"
+    for text, message in (
+        (
+            '[pipeline]\nout = "o"\n[ingest]\npaths = ["x"]\nn_jobs = true\n',
+            "ingest.n_jobs must be int, got True",
+        ),
+        ('[pipeline]\nout = "o"\n[ingest]\npaths = "x"\n', "ingest.paths must be a list, got 'x'"),
+        ('[pipeline]\nout = "o"\n[bank]\nthreads = 2\n', "unknown key bank.threads (known: "),
+    ):
+        recipe.write_text(text)
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            load_recipe(recipe)
+    with pytest.raises(
+        ConfigError, match=re.escape("x.toml: rows[0].n must be a number, got True")
+    ):
+        check_table("x.toml", "rows[0]", {"n": True}, {"n": (int, float)})

@@ -335,3 +335,22 @@ def test_a_polyline_grid_keeps_only_its_corridor() -> None:
     assert grid.keys.size and np.all(np.abs(cy + 0.5) <= 2.0 + 1e-9)
     assert np.all(np.diff(grid.keys) > 0)
     assert np.all((grid.seg_lo >= 0) & (grid.seg_lo + grid.seg_n <= 2))
+
+
+def test_world_to_relative_puts_the_human_in_the_robot_frame() -> None:
+    """Analytic cases: ahead, to the left, behind; the relative heading wraps; arrays and
+    scalars give the same numbers (ingest's frames and the closed loop read this one)."""
+    from bayesbrt_cli.interaction.geometry import world_to_relative
+
+    # robot at (1, 2) facing +y; human 5 m ahead of it, 3 m to its left, heading -x
+    px, py, psi, v_r, v_h = world_to_relative(1.0, 2.0, math.pi / 2, 6.0, -2.0, 7.0, math.pi, 4.0)
+    assert px == pytest.approx(5.0, abs=1e-12) and py == pytest.approx(3.0, abs=1e-12)
+    assert psi == pytest.approx(math.pi / 2) and (v_r, v_h) == (6.0, 4.0)
+    # a heading difference past pi wraps into [-pi, pi)
+    assert world_to_relative(0, 0, -3.0, 0, 1, 0, 3.0, 0)[2] == pytest.approx(6.0 - 2 * math.pi)
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-10, 10, (8, 50))
+    many = world_to_relative(*states)
+    for k in range(50):
+        one = world_to_relative(*states[:, k])
+        np.testing.assert_array_equal([m[k] for m in many], one)

@@ -408,3 +408,27 @@ def test_a_bank_of_an_older_solver_revision_is_solved_again_before_the_study(
     np.testing.assert_array_equal(
         np.asarray(reopened.values(0), np.float32), np.asarray(bank.values(0), np.float32)
     )
+
+
+def test_the_loops_vehicle_steps_are_the_choice_sets_rollouts() -> None:
+    """The closed loop moves the cars with one float64 Euler step at a time
+    (loop.unicycle_step, loop.bicycle_step); the human model predicts them with the
+    compiled float32 rollouts (choice.unicycle_rollout, bicycle_rollout). They are one
+    model: the same states to float32 precision over a 2 s horizon."""
+    from bayesbrt_cli.human.choice import bicycle_rollout, unicycle_rollout
+    from bayesbrt_cli.simulate.loop import bicycle_step, unicycle_step
+
+    rng = np.random.default_rng(3)
+    dt, v_max, lr, lf = 0.1, 14.0, 1.7, 1.1
+    for _ in range(5):
+        state = np.array(
+            [*rng.uniform(-20, 20, 2), rng.uniform(-math.pi, math.pi), rng.uniform(0, 12)]
+        )
+        controls = np.stack([rng.uniform(-4, 3, 20), rng.uniform(-0.5, 0.5, 20)], axis=1)
+        predicted = np.asarray(unicycle_rollout(state, controls, dt, v_max))
+        predicted_r, _ = bicycle_rollout(state, controls, dt, v_max, lr, lf)
+        x_h = x_r = state
+        for j, u in enumerate(controls):
+            x_h, x_r = unicycle_step(x_h, u, dt, v_max), bicycle_step(x_r, u, dt, v_max, lr, lf)
+            np.testing.assert_allclose(x_h, predicted[j], atol=2e-4)
+            np.testing.assert_allclose(x_r, np.asarray(predicted_r)[j], atol=2e-4)

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "world_to_relative",
     "concat_ranges",
     "map_on_threads",
     "first_min_per_run",
@@ -268,6 +269,26 @@ def polygon_signed_area(polygon_xy: ArrayLike) -> float:
     x = poly[:, 0] - poly[:, 0].mean()
     y = poly[:, 1] - poly[:, 1].mean()
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def world_to_relative(
+    robot_x_m,
+    robot_y_m,
+    robot_psi_rad,
+    robot_v_mps,
+    human_x_m,
+    human_y_m,
+    human_psi_rad,
+    human_v_mps,
+) -> tuple[NDArray[np.float64], ...]:
+    """The reach bank's relative state from the cars' world states (arrays of one shape, or
+    scalars): (px, py) the human's centre in the robot's frame, m; psi_rel = psi_h - psi_r
+    wrapped to [-pi, pi), rad; vR, vH, m/s (DESIGN.md section 4). Ingest's frames and the
+    closed loop both read it here."""
+    dx, dy = np.subtract(human_x_m, robot_x_m), np.subtract(human_y_m, robot_y_m)
+    c, s = np.cos(robot_psi_rad), np.sin(robot_psi_rad)
+    psi_rel = wrap_angle(np.subtract(human_psi_rad, robot_psi_rad))
+    return c * dx + s * dy, -s * dx + c * dy, psi_rel, robot_v_mps, human_v_mps
 
 
 def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64] | float:

@@ -30,7 +30,12 @@ from bayesbrt_cli.formats.ingest import (
     ROUTES_SCHEMA,
 )
 from bayesbrt_cli.interaction import kinematics as kin
-from bayesbrt_cli.interaction.geometry import PolylineGrid, map_on_threads, project_onto_polylines
+from bayesbrt_cli.interaction.geometry import (
+    PolylineGrid,
+    map_on_threads,
+    project_onto_polylines,
+    world_to_relative,
+)
 from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
@@ -825,16 +830,14 @@ def _frames_table(
     for role, rows in (("robot", rows_r), ("human", rows_h)):
         for name, values in car.items():
             cols[f"{role}_{name}"] = values[rows]
-    dx = car["x_m"][rows_h] - car["x_m"][rows_r]
-    dy = car["y_m"][rows_h] - car["y_m"][rows_r]
-    psi_r = car["psi_rad"][rows_r]
-    c, s = np.cos(psi_r), np.sin(psi_r)
-    cols["px_m"] = c * dx + s * dy
-    cols["py_m"] = -s * dx + c * dy
-    cols["psi_rel_rad"] = kin.wrap_angle(car["psi_rad"][rows_h] - psi_r)
-    cols["v_r_mps"] = car["speed_mps"][rows_r]
-    cols["v_h_mps"] = car["speed_mps"][rows_h]
-    cols["distance_m"] = np.hypot(dx, dy)
+    robot = [car[c][rows_r] for c in ("x_m", "y_m", "psi_rad", "speed_mps")]
+    human = [car[c][rows_h] for c in ("x_m", "y_m", "psi_rad", "speed_mps")]
+    relative = world_to_relative(*robot, *human)
+    for name, values in zip(
+        ("px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"), relative, strict=True
+    ):
+        cols[name] = values
+    cols["distance_m"] = np.hypot(human[0] - robot[0], human[1] - robot[1])
     cols["human_lanelet_id"] = human_lanelet
     return pa.Table.from_pydict(cols, schema=FRAMES_SCHEMA)
 

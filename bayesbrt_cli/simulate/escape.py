@@ -20,12 +20,12 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
+from bayesbrt_cli.interaction.geometry import wrap_angle
 from bayesbrt_cli.reach.dynamics import RelativeDynamics, state_derivative
 from bayesbrt_cli.reach.grid import Grid
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.reach.query import interpolate, value_gradient
 from bayesbrt_cli.reach.target import box_signed_distance
-from bayesbrt_cli.simulate.loop import wrap_angle
 from bayesbrt_cli.simulate.robot import box_corners, safety_filter
 
 __all__ = ["EscapeTrials", "corner_starts", "escape_trials"]

@@ -54,6 +54,7 @@ from bayesbrt_cli.human.game import (
 from bayesbrt_cli.human.monitors import belief_labels as monitor_belief_labels
 from bayesbrt_cli.human.monitors import belief_settings, model_specs, monitor_step
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
+from bayesbrt_cli.interaction.geometry import world_to_relative
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import box_corners, plan, safety_filter
@@ -108,25 +109,10 @@ class Interaction:
 # ----------------------------------------------------------------------------- kinematics
 
 
-def wrap_angle(angle):
-    """Angle(s) in [-pi, pi)."""
-    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
-
-
 def relative_state(robot, human) -> np.ndarray:
     """(5,) px, py (the human's centre in the robot's frame), psi_rel, vR, vH from the cars'
-    world states (4,) each: the reach bank's state (DESIGN.md section 4)."""
-    dx, dy = human[0] - robot[0], human[1] - robot[1]
-    c, s = math.cos(robot[2]), math.sin(robot[2])
-    return np.array(
-        [
-            c * dx + s * dy,
-            -s * dx + c * dy,
-            float(wrap_angle(human[2] - robot[2])),
-            robot[3],
-            human[3],
-        ]
-    )
+    world states (4,) each: the reach bank's state (geometry.world_to_relative)."""
+    return np.array(world_to_relative(*robot, *human), dtype=np.float64)
 
 
 def unicycle_step(state, control, dt: float, v_max: float) -> np.ndarray:

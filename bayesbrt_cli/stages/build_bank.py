@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.adapters import reach_problem
 from bayesbrt_cli.config import Config, ReachConfig
-from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.errors import ConfigError, UsageError
 from bayesbrt_cli.formats.bank import (
     BANK_FORMAT,
     CALIBRATION_REVISION,
@@ -66,7 +66,7 @@ from bayesbrt_cli.formats.files import (
     write_atomic,
     write_parquet,
 )
-from bayesbrt_cli.processes import check_workers, in_worker, owned_workers
+from bayesbrt_cli.processes import check_workers, run_in_workers
 from bayesbrt_cli.reach.brt import relative_time_step, solve_relative_brts
 from bayesbrt_cli.reach.calibrate import accuracy_at_reference_nodes, values_at_reference_nodes
 from bayesbrt_cli.reach.lattice import (
@@ -87,6 +87,7 @@ from bayesbrt_cli.reach.storage import (
     mirror_psi_index,
 )
 from bayesbrt_cli.reach.target import target_boundary_points
+from bayesbrt_cli.vocab import BACKENDS
 
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
 # what a build may use at most of the memory available when it starts: the rest is for
@@ -242,7 +243,9 @@ def _stored_count(r: ReachConfig) -> tuple[int, int]:
     return n_boxes, math.comb(n_a, 2) * w_pairs
 
 
-def build_estimate(cfg: Config, workers: int = 1, available: int | None = None) -> dict:
+def build_estimate(
+    cfg: Config, workers: int = 1, available: int | None = None, solved_here: bool = True
+) -> dict:
     """What a build of ``cfg`` needs, from the config alone (nothing is allocated):
 
     * memory, bytes, per phase; N nodes (grid.size), N_ref the reference's nodes (N x
@@ -260,7 +263,10 @@ def build_estimate(cfg: Config, workers: int = 1, available: int | None = None) 
       (:func:`~bayesbrt_cli.reach.brt.relative_time_step`).
 
     The batch B is as the build sizes it: at most MAX_BATCH members and the stored entries,
-    within ``reach.memory_budget_mb`` and ``available`` bytes (at least one member).
+    within ``reach.memory_budget_mb`` and ``available`` bytes (at least one member). Without
+    ``solved_here`` (a remote Dask cluster solves), this machine's solve phase is one
+    returned batch as stored (B x N x 1 or 2 B) + 6 N, and ``available`` does not bound B;
+    the calibration still runs here.
     """
 
     r = cfg.reach
@@ -271,12 +277,16 @@ def build_estimate(cfg: Config, workers: int = 1, available: int | None = None) 
     n_boxes, n_stored = _stored_count(r)
     per_member = n * (BYTES_PER_POINT + 4) * wide
     fit = min(MAX_BATCH, n_stored, int(r.memory_budget_mb * 2**20 // per_member))
-    if available is not None:
+    if available is not None and solved_here:
         fit = min(fit, int(available * MEMORY_HEADROOM // (per_member * max(workers, 1))))
     batch = max(1, fit)
     n_cal = min(r.calibration_entries, n_stored)
     phases = {
-        "solve": max(workers, 1) * batch * per_member + 6 * n,
+        "solve": (
+            max(workers, 1) * batch * per_member + 6 * n
+            if solved_here
+            else batch * n * STORED_DTYPES[r.storage].itemsize + 6 * n
+        ),
         "calibration": (n_ref * (BYTES_PER_POINT * wide + 5 * n_cal + 12) if n_cal else 0),
         "closure_and_checks": 24 * n,
     }
@@ -312,14 +322,14 @@ def _gib(n_bytes: float) -> str:
     return f"{n_bytes / 2**20:.3g} MiB" if n_bytes >= 2**20 else f"{int(n_bytes)} B"
 
 
-def _refuse_impossible(cfg: Config, out: Path, workers: int) -> dict:
+def _refuse_impossible(cfg: Config, out: Path, workers: int, solved_here: bool = True) -> dict:
     """The build's estimate (:func:`build_estimate`), after refusing (ConfigError, before
     anything is allocated or written) a build whose peak memory exceeds what the machine
     has available, whose bank would not fit on the disk, or whose solver would take more
     than ``reach.max_time_steps`` steps."""
     r = cfg.reach
     available, source = _available_memory()
-    est = build_estimate(cfg, workers, available)
+    est = build_estimate(cfg, workers, available, solved_here)
     shape = f"{r.n_px}x{r.n_py}x{r.n_psi}x{r.n_v}x{r.n_v}"
     if available is not None and est["peak_memory_bytes"] > available * MEMORY_HEADROOM:
         raise ConfigError(
@@ -372,17 +382,16 @@ def _solve_batch(
     cfg: Config,
     boxes: np.ndarray,
     ids: list[int],
-    entries: Path,
     size: int | None = None,
-    identity: Identity | None = None,
     interrupt: _Interrupt | None = None,
-) -> list[dict]:
-    """Solve a batch of boxes in one compiled program and store each entry atomically,
-    its sidecar (the bank's identity, checksum, shape, range) after it.
-    A batch shorter than ``size`` is padded with its last box (same shapes: no recompile).
-    With ``interrupt`` (in the building process), the solve runs in chunks on a helper
-    thread and Ctrl-C stops it after the current chunk."""
-
+) -> list[tuple[np.ndarray, dict]]:
+    """Solve a batch of boxes in one compiled program; for each entry, (its values as
+    stored: encoded, in disk order, and its record: shape, range, seconds, time steps).
+    Nothing is written here: the building process stores what a worker (or a Dask
+    cluster's machine) returns (:func:`_store_entries`). A batch shorter than ``size`` is
+    padded with its last box (same shapes: no recompile). With ``interrupt`` (in the
+    building process), the solve runs in chunks on a helper thread and Ctrl-C stops it
+    after the current chunk."""
     grid, dyn, feet, settings, dtype = reach_problem(cfg)
     t0 = time.perf_counter()
     padded = list(ids) + [ids[-1]] * max(0, (size or len(ids)) - len(ids))
@@ -400,12 +409,8 @@ def _solve_batch(
     out = []
     for j, k in enumerate(ids):
         v = np.ascontiguousarray(encode(values[j], cfg.reach.storage).transpose(DISK_ORDER))
-        data = entries / f"{k:04d}.npy"
         rec = {
             "entry": k,
-            "format": BANK_FORMAT,
-            **(identity.fields() if identity is not None else {}),
-            "solver_revision": SOLVER_REVISION,
             "shape": list(v.shape),
             "v_min": float(values[j].min()),
             "v_max": float(values[j].max()),
@@ -414,8 +419,32 @@ def _solve_batch(
             "dt_s": info["dt_s"],
             "n_steps": info["n_steps"],
         }
-        with interrupt.deferred() if interrupt is not None else contextlib.nullcontext():
-            write_atomic(data, lambda p, v=v: save_npy(p, v))
+        out.append((v, rec))
+    return out
+
+
+def _store_entries(
+    entries: Path,
+    solved: list[tuple[np.ndarray, dict]],
+    identity: Identity,
+    interrupt: _Interrupt,
+) -> list[dict]:
+    """Write each solved entry atomically and its sidecar (the bank's identity, solver
+    revision, checksum, shape, range) after it, the pair never split by Ctrl-C; returns
+    the sidecars."""
+    out = []
+    for values, solved_rec in solved:
+        k = solved_rec["entry"]
+        rec = {
+            "entry": k,
+            "format": BANK_FORMAT,
+            **identity.fields(),
+            "solver_revision": SOLVER_REVISION,
+            **{key: v for key, v in solved_rec.items() if key != "entry"},
+        }
+        data = entries / f"{k:04d}.npy"
+        with interrupt.deferred():
+            write_atomic(data, lambda p, v=values: save_npy(p, v))
             rec["sha256"] = sha256_file(data)
             write_json(entries / f"{k:04d}.json", rec)
         out.append(rec)
@@ -808,8 +837,21 @@ def check_monotonicity(
     }
 
 
-def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = True) -> dict:
+def build_bank(
+    cfg: Config,
+    out: str | Path,
+    workers: int = 1,
+    progress: bool = True,
+    backend: str = "loky",
+    scheduler: str | None = None,
+) -> dict:
     """Build (or finish building) the bank; returns the manifest.
+
+    The batches are solved here (``workers`` = 1), in ``workers`` loky processes, or with
+    ``backend="dask"`` on the Dask cluster at ``scheduler`` (a local cluster of
+    ``workers`` processes without one): the same pool as replay's
+    (:func:`~bayesbrt_cli.processes.run_in_workers`). Whoever solves, this process writes
+    and checksums every entry, so the bank is the same file for file.
 
     Before any work, refuses a folder holding a bank of another config (UsageError) and a
     build that cannot finish on this machine (ConfigError: memory, disk, time steps;
@@ -819,18 +861,28 @@ def build_bank(cfg: Config, out: str | Path, workers: int = 1, progress: bool = 
     raises KeyboardInterrupt within about a second (finished entries kept; a rerun
     resumes)."""
     check_workers(workers)
+    if backend not in BACKENDS:
+        raise UsageError(f"--backend must be one of {BACKENDS}, got {backend!r}")
+    if scheduler is not None and backend != "dask":
+        raise UsageError("--scheduler needs --backend dask")
     out = Path(out)
     refuse_other_config(out, cfg, entries_decide=True)
-    estimate = _refuse_impossible(cfg, out, workers)
+    estimate = _refuse_impossible(cfg, out, workers, solved_here=scheduler is None)
     with folder_lock(out, "build-bank"), _Interrupt() as interrupt:
         remove_leftovers(out, ("entries", "reference"))  # of an interrupted build
-        return _build(cfg, out, workers, progress, estimate, interrupt)
+        return _build(cfg, out, workers, progress, estimate, interrupt, backend, scheduler)
 
 
 def _build(
-    cfg: Config, out: Path, workers: int, progress: bool, estimate: dict, interrupt: _Interrupt
+    cfg: Config,
+    out: Path,
+    workers: int,
+    progress: bool,
+    estimate: dict,
+    interrupt: _Interrupt,
+    backend: str,
+    scheduler: str | None,
 ) -> dict:
-    from joblib import Parallel, delayed
     from tqdm.auto import tqdm
 
     entries = out / "entries"
@@ -861,31 +913,20 @@ def _build(
         batch = math.ceil(len(todo) / math.ceil(len(todo) / batch))
     batches = [todo[i : i + batch] for i in range(0, len(todo), batch)]
     t0 = time.perf_counter()
-    with (
-        owned_workers(),  # the workers exit if this process dies
-        tqdm(
-            total=len(stored),
-            initial=len(done),
-            desc="build-bank",
-            unit="BRT",
-            disable=not progress,
-        ) as bar,
-    ):
-        if workers > 1 and len(batches) > 1:
-            results = Parallel(n_jobs=workers, return_as="generator_unordered")(
-                delayed(in_worker)(_solve_batch, cfg, boxes, ids, entries, batch, identity)
-                for ids in batches
-            )
+    with tqdm(
+        total=len(stored), initial=len(done), desc="build-bank", unit="BRT", disable=not progress
+    ) as bar:
+        if backend == "dask" or (workers > 1 and len(batches) > 1):
+            # the workers solve (each exits if this process dies); this process writes
+            calls = [(_solve_batch, (cfg, boxes, ids, batch)) for ids in batches]
+            results = run_in_workers(calls, workers, backend, scheduler)
         else:
-            results = (
-                _solve_batch(cfg, boxes, ids, entries, batch, identity, interrupt)
-                for ids in batches
-            )
-        for recs in results:
+            results = (_solve_batch(cfg, boxes, ids, batch, interrupt) for ids in batches)
+        for solved in results:
             interrupt.check()  # a KeyboardInterrupt dropped in a gc callback is raised here
-            for rec in recs:
+            for rec in _store_entries(entries, solved, identity, interrupt):
                 done[rec["entry"]] = rec
-            bar.update(len(recs))
+            bar.update(len(solved))
     build_seconds = time.perf_counter() - t0
     closure, records = monotone_closure(
         entries,

@@ -22,6 +22,7 @@ Recipe layout::
 
     [bank]
     workers = 1
+    backend = "loky"                 # or "dask" (scheduler = "tcp://host:8786", optional)
 
     [replay]
     n_jobs = 2
@@ -58,7 +59,7 @@ STAGES = ("ingest", "bank", "replay", "report")
 RECIPE_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
     "pipeline": {"out": str, "config": str, "presets": list},
     "ingest": {"paths": list, "maps": str, "n_jobs": int, "one_per_pair": bool},
-    "bank": {"workers": int},
+    "bank": {"workers": int, "backend": str, "scheduler": str},
     "replay": {
         "n_jobs": int,
         "limit": int,
@@ -238,7 +239,14 @@ def bank_step(cfg: Config, folder: Path, opts: dict, progress: bool, echo) -> st
     if stamp_ok(folder, key, ("manifest.json", "index.parquet")) and _bank_readable(folder):
         echo(f"run: bank is current ({folder})")
         return key
-    manifest = build_bank(cfg, folder, workers=opts.get("workers", 1), progress=progress)
+    manifest = build_bank(
+        cfg,
+        folder,
+        workers=opts.get("workers", 1),
+        progress=progress,
+        backend=opts.get("backend", "loky"),
+        scheduler=opts.get("scheduler"),
+    )
     echo(f"run: bank built, {manifest['entries']} BRTs, {level_summary(manifest)}")
     write_stamp(folder, key)
     return key

@@ -60,7 +60,7 @@ from bayesbrt_cli.formats.ingest import (
     read_interaction_data,
 )
 from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
-from bayesbrt_cli.processes import owned_workers, run_in_workers
+from bayesbrt_cli.processes import run_in_workers
 from bayesbrt_cli.vocab import BACKENDS, MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
 
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
@@ -397,20 +397,6 @@ def _shard_done(out: Path, k: int, run_key: str) -> bool | None:
     return keys == {run_key}
 
 
-def _tolerate_worker_memory() -> None:
-    """Inside a loky worker: loky restarts a worker whose memory grew by 300 MB (its
-    "memory leak" check); a replay worker holds compiled JAX programs and memory-mapped
-    bank entries by design, and each restart costs a recompile. Allow 4 GB."""
-    try:
-        from joblib.externals.loky import process_executor
-    except ImportError:
-        return
-    if isinstance(getattr(process_executor, "_MAX_MEMORY_LEAK_SIZE", None), int):
-        process_executor._MAX_MEMORY_LEAK_SIZE = max(
-            process_executor._MAX_MEMORY_LEAK_SIZE, 4 * 2**30
-        )
-
-
 _BANKS: dict[str, Bank] = {}  # per worker process: each bank opened once
 
 
@@ -432,7 +418,6 @@ def _run_shard(
 ) -> dict:
     """Replay one shard and write its three files atomically (results last); ``level_m``
     a constant level, or ``None`` for the bank's calibrated one."""
-    _tolerate_worker_memory()
     enable_compilation_cache()
     bank = _worker_bank(bank_folder)
     level = bank.level if level_m is None else _constant_level(level_m)
@@ -505,50 +490,21 @@ def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) ->
 
 
 def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progress: bool):
-    """Run the shard tasks; yields their summaries as they finish."""
-    from joblib import Parallel, delayed, parallel_config
+    """Run the shard tasks (here, or in :func:`~bayesbrt_cli.processes.run_in_workers`'s
+    pool); yields their summaries as they finish."""
     from tqdm import tqdm
 
-    calls = [delayed(_run_shard)(*t) for t in tasks]
-    bar = tqdm(total=len(calls), desc="replay", unit="shard", disable=not progress)
+    bar = tqdm(total=len(tasks), desc="replay", unit="shard", disable=not progress)
     try:
-        if backend == "dask":
-            try:
-                from dask.distributed import Client, LocalCluster
-            except ImportError:
-                raise UsageError(
-                    "--backend dask needs dask.distributed: pip install 'bayesbrt[dask]'"
-                ) from None
-            if scheduler:
-                client = Client(scheduler)
-                cluster = None
-            else:
-                with owned_workers():  # a local cluster's processes exit if this one dies
-                    cluster = LocalCluster(
-                        n_workers=max(1, n_jobs),
-                        threads_per_worker=1,
-                        processes=True,
-                        dashboard_address=None,
-                    )
-                client = Client(cluster)
-            try:
-                with parallel_config(backend="dask"):
-                    for summary in Parallel(n_jobs=-1, return_as="generator_unordered")(calls):
-                        bar.update()
-                        yield summary
-            finally:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
-        elif n_jobs == 1:
-            for call in calls:
-                fn, args, kwargs = call
-                yield fn(*args, **kwargs)
-                bar.update()
+        if n_jobs == 1 and backend != "dask":
+            done = (_run_shard(*task) for task in tasks)
         else:
-            for summary in run_in_workers([(fn, args) for fn, args, _ in calls], n_jobs):
-                bar.update()
-                yield summary
+            done = run_in_workers(
+                [(_run_shard, task) for task in tasks], n_jobs, backend, scheduler
+            )
+        for summary in done:
+            bar.update()
+            yield summary
     finally:
         bar.close()
 
@@ -677,9 +633,6 @@ def _replay_locked(
             )
             for k in todo
         ]
-        if n_jobs > 1 or backend == "dask":
-            # one XLA thread per worker process: the processes are the parallelism
-            os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
         for _ in _parallel_map(tasks, n_jobs, backend, scheduler, progress):
             pass
 
