@@ -316,32 +316,29 @@ def test_two_workers_build_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_path
     assert a.sha256 == b.sha256  # identical float16 entries
 
 
-def test_a_local_dask_cluster_builds_the_same_bank_byte_for_byte(
-    tiny_bank: Path, tmp_path: Path
-) -> None:
-    """--backend dask: the batches are solved on the cluster's workers (here a local cluster
-    of two processes) and written and checksummed by the client, the same files as a
-    build on one core."""
+def test_a_dask_cluster_builds_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_path: Path) -> None:
+    """--backend dask --scheduler ADDR: the batches are solved on the cluster's workers
+    (here a local cluster of two processes, reached by its address as a user's cluster
+    is) and written and checksummed by the client, the same files as a build on one core.
+    (--backend dask without --scheduler starts such a cluster itself: the pool replay's
+    dask test runs.)"""
     pytest.importorskip("dask.distributed")
     cfg = load_config(REPO / "configs" / "tiny.toml")
     small = dataclasses.replace(
         cfg, reach=dataclasses.replace(cfg.reach, memory_budget_mb=20.0, calibration_entries=0)
     )
-    manifest = build_bank(small, tmp_path / "dask", workers=2, progress=False, backend="dask")
-    assert manifest["timings"]["entries_solved"] == 9 and manifest["timings"]["batch_size"] < 9
-    assert load_bank(tiny_bank).sha256 == load_bank(tmp_path / "dask").sha256
-    # a cluster reached by its scheduler's address, as a user with many machines runs it
     import dask
     from dask.distributed import LocalCluster
 
     with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
-        build_bank(
+        manifest = build_bank(
             small,
             tmp_path / "remote",
             progress=False,
             backend="dask",
             scheduler=cluster.scheduler_address,
         )
+    assert manifest["timings"]["entries_solved"] == 9 and manifest["timings"]["batch_size"] < 9
     assert load_bank(tiny_bank).sha256 == load_bank(tmp_path / "remote").sha256
     # no scheduler at the address: one message, nothing built
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):

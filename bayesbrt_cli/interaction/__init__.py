@@ -1,1 +1,2 @@
-"""INTERACTION-format readers, control estimation and pair extraction (the ingest stage)."""
+"""INTERACTION-format recordings and maps: the reader, control estimation, pair
+extraction, map matching and the per-file transform that ``stages.ingest`` runs."""

@@ -1,2 +1,3 @@
-"""HJ reachability: grids, upwind schemes, the relative dynamics, the collision target and
-the BRT solver. Pure numerics (JAX and numpy), no I/O."""
+"""HJ reachability: grids, upwind schemes, the relative dynamics, the collision target,
+the BRT solver, the box lattice, storage codecs and the calibrated level. Pure numerics
+(JAX and numpy), no I/O, no config."""
