@@ -44,6 +44,7 @@ __all__ = [
     "sha256_file",
     "stage_generation",
     "temporary_name",
+    "save_figure",
     "write_atomic",
     "write_parquet",
 ]
@@ -117,6 +118,23 @@ def write_parquet(
     table = table.replace_schema_metadata(meta)
     options = {"compression": "zstd", **write_options}
     write_atomic(path, lambda p: pq.write_table(table, p, **options))
+
+
+def save_figure(fig, base: Path, formats: tuple[str, ...] = ("png",), dpi: int = 150) -> list[Path]:
+    """Write the matplotlib ``fig`` as ``base.<fmt>`` for each of ``formats``, each
+    atomically (its folder made if absent), and close it, written or not; the paths."""
+    import matplotlib.pyplot as plt
+
+    paths = []
+    try:
+        base.parent.mkdir(parents=True, exist_ok=True)
+        for fmt in formats:
+            path = base.with_suffix(f".{fmt}")
+            write_atomic(path, lambda p, fmt=fmt: fig.savefig(p, format=fmt, dpi=dpi))
+            paths.append(path)
+    finally:
+        plt.close(fig)
+    return paths
 
 
 def describe_os_error(err: OSError) -> str:

@@ -36,6 +36,7 @@ from bayesbrt_cli.formats.files import (
     folder_lock,
     publish_generation,
     remove_leftovers,
+    save_figure,
     stage_generation,
     write_atomic,
     write_parquet,
@@ -168,20 +169,10 @@ def _safe_name(interaction: str) -> str:
 
 
 def _save(fig, base: Path, formats: tuple[str, ...] = ("png",)) -> list[Path]:
-    """Write ``fig`` as ``base.<fmt>`` for each format (atomically) and close it. The
-    summary figures also go to PDF; the per-interaction ones are PNG only (their PDFs
-    took as long again to write, for figures nobody prints)."""
-    import matplotlib.pyplot as plt
-
-    paths = []
-    try:
-        for fmt in formats:
-            path = base.with_suffix(f".{fmt}")
-            write_atomic(path, lambda p, fmt=fmt: fig.savefig(p, format=fmt, dpi=150))
-            paths.append(path)
-    finally:
-        plt.close(fig)
-    return paths
+    """The report's figures at 150 dpi. The summary figures also go to PDF; the
+    per-interaction ones are PNG only (their PDFs took as long again to write, for
+    figures nobody prints)."""
+    return save_figure(fig, base, formats, dpi=150)
 
 
 def _ci(row, name: str) -> str:

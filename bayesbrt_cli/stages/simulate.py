@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli.config import Config, check_table, load_config, read_toml
 from bayesbrt_cli.errors import ConfigError, UsageError
 from bayesbrt_cli.formats.bank import CALIBRATION_REVISION, SOLVER_REVISION, load_bank, revisions
-from bayesbrt_cli.formats.files import write_atomic, write_parquet
+from bayesbrt_cli.formats.files import save_figure, write_atomic, write_parquet
 from bayesbrt_cli.formats.study import RESULTS_SCHEMA, STATE_COLUMNS, STEPS_SCHEMA
 from bayesbrt_cli.processes import check_workers, run_in_workers
 from bayesbrt_cli.reach.levels import Level
@@ -474,18 +474,8 @@ def _write_table(rows: list[dict], base: Path, markdown: str, cfg: Config) -> li
 
 
 def _save(fig, base: Path) -> list[Path]:
-    import matplotlib.pyplot as plt
-
-    paths = []
-    try:
-        base.parent.mkdir(parents=True, exist_ok=True)
-        for fmt in ("png", "pdf"):
-            path = base.with_suffix(f".{fmt}")
-            write_atomic(path, lambda p, fmt=fmt: fig.savefig(p, format=fmt, dpi=130))
-            paths.append(path)
-    finally:
-        plt.close(fig)
-    return paths
+    """The study's figures: PNG and PDF at 130 dpi."""
+    return save_figure(fig, base, ("png", "pdf"), dpi=130)
 
 
 def _figures(out: Path, scene: str, human: str, monitors, bank, cfg: Config) -> list[Path]:
