@@ -414,3 +414,37 @@ def test_ctrl_c_stops_a_build_on_worker_processes_and_a_rerun_resumes(tmp_path: 
     manifest = build_bank(load_config(cfg), out, workers=2, progress=False)
     assert manifest["timings"]["entries_reused"] == len(kept)
     assert load_bank(out).verify()["entries_verified"] == 9
+
+
+def test_a_ctrl_c_that_lands_in_a_gc_callback_is_raised_at_the_next_check(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """JAX runs a gc callback; a KeyboardInterrupt raised inside one goes to
+    sys.unraisablehook ("Exception ignored", printed) and is dropped. The build's handler
+    records the request there without raising, and the next check raises it."""
+    import gc
+    import os
+    import signal
+
+    from bayesbrt_cli.stages.build_bank import BuildInterrupt
+
+    dropped: list = []
+    monkeypatch.setattr(sys, "unraisablehook", dropped.append)
+    with BuildInterrupt() as interrupt:
+        assert interrupt.installed
+
+        def callback(phase: str, info: dict) -> None:
+            if phase == "start" and not interrupt.requested:
+                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(10_000):  # bytecodes: the handler runs in here
+                    pass
+
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+        finally:
+            gc.callbacks.remove(callback)
+        assert interrupt.requested
+        assert not dropped, [d.exc_type for d in dropped]
+        with pytest.raises(KeyboardInterrupt):
+            interrupt.check()

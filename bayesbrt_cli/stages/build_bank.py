@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import gc
 import json
 import math
 import os
@@ -97,10 +98,23 @@ MAX_BATCH = 8  # members per compiled batch: batching gains little beyond (FACTS
 # smaller batches let the progress bar move and a killed build lose less
 
 
-SOLVER_THREAD = "bayesbrt-solve"  # the helper thread of _Interrupt.run
+SOLVER_THREAD = "bayesbrt-solve"  # the helper thread of BuildInterrupt.run
 
 
-class _Interrupt:
+def _in_dropping_context(frame) -> bool:
+    """Whether the interrupted ``frame`` runs inside a garbage-collection callback (JAX's
+    ``_xla_gc_callback``) or a ``__del__``: Python prints an exception raised there
+    ("Exception ignored in") and drops it, so the handler leaves it to the build's next
+    :meth:`BuildInterrupt.check` (at most 0.05 s later while a solve runs)."""
+    callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    while frame is not None:
+        if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
+class BuildInterrupt:
     """Ctrl-C during a build, handled so that it always stops the build within about a
     second and never half-writes an entry.
 
@@ -108,9 +122,10 @@ class _Interrupt:
     JAX call (XLA compiling for seconds, a solve for minutes) holds it, and the
     KeyboardInterrupt of the default handler can land in a garbage-collection callback
     (JAX's ``_xla_gc_callback``), where it is printed and dropped. So, while the build
-    runs: the handler records the request and raises; :meth:`check` raises again wherever
-    the build polls it (between solver chunks, entries, references), in case the first
-    one was dropped; :meth:`run` runs a long JAX call on a helper thread (which polls
+    runs: the handler records the request and raises, except inside a gc callback or a
+    ``__del__`` (where the exception would be printed and dropped); :meth:`check` raises
+    wherever the build polls it (between solver chunks, entries, references, and every
+    0.05 s while a solve runs); :meth:`run` runs a long JAX call on a helper thread (which polls
     :meth:`check` between chunks of steps) while this one waits in short, interruptible
     waits; :meth:`deferred` holds the interrupt while an entry and its sidecar are written.
     The previous handler is restored at the end. Not installed off the main thread, or
@@ -122,7 +137,7 @@ class _Interrupt:
         self._previous = None
         self._holding = 0
 
-    def __enter__(self) -> _Interrupt:
+    def __enter__(self) -> BuildInterrupt:
         if threading.current_thread() is threading.main_thread():
             previous = signal.getsignal(signal.SIGINT)
             if previous is not signal.SIG_IGN:
@@ -139,7 +154,7 @@ class _Interrupt:
 
     def _handle(self, signum, frame) -> None:
         self.requested = True
-        if not self._holding:
+        if not self._holding and not _in_dropping_context(frame):
             raise KeyboardInterrupt
 
     def check(self) -> None:
@@ -383,7 +398,7 @@ def _solve_batch(
     boxes: np.ndarray,
     ids: list[int],
     size: int | None = None,
-    interrupt: _Interrupt | None = None,
+    interrupt: BuildInterrupt | None = None,
 ) -> list[tuple[np.ndarray, dict]]:
     """Solve a batch of boxes in one compiled program; for each entry, (its values as
     stored: encoded, in disk order, and its record: shape, range, seconds, time steps).
@@ -427,7 +442,7 @@ def _store_entries(
     entries: Path,
     solved: list[tuple[np.ndarray, dict]],
     identity: Identity,
-    interrupt: _Interrupt,
+    interrupt: BuildInterrupt,
 ) -> list[dict]:
     """Write each solved entry atomically and its sidecar (the bank's identity, solver
     revision, checksum, shape, range) after it, the pair never split by Ctrl-C; returns
@@ -536,7 +551,7 @@ def _calibrate(
     boxes: np.ndarray,
     progress: bool,
     identity: Identity | None = None,
-    interrupt: _Interrupt | None = None,
+    interrupt: BuildInterrupt | None = None,
     legacy: bool = False,
 ) -> dict:
     """Compare sampled entries with a WENO5 + TVD-RK3 reference on a grid with psi refined
@@ -549,7 +564,7 @@ def _calibrate(
 
     r = cfg.reach
     identity = identity or Identity("", bank_config_hash(cfg))
-    interrupt = interrupt or _Interrupt()
+    interrupt = interrupt or BuildInterrupt()
     sources = mirror_sources(boxes, r.mirror_entries)
     # a mirror image has the accuracy of its source: calibrate on stored entries
     sample = sorted(
@@ -719,7 +734,7 @@ def monotone_closure(
     w_levels,
     storage: str = "float16",
     sources: np.ndarray | None = None,
-    interrupt: _Interrupt | None = None,
+    interrupt: BuildInterrupt | None = None,
 ) -> dict:
     """Make the stored tubes nested: V_B <- min(V_B, V_b) for every box b inside B.
 
@@ -743,7 +758,7 @@ def monotone_closure(
     # lower of V and its mirror image: the scheme is symmetric only up to rounding, and a
     # mirrored wider box is compared with it, not with its mirror image
     self_mirror = self_mirrored(boxes, sources)
-    interrupt = interrupt or _Interrupt()
+    interrupt = interrupt or BuildInterrupt()
     for k in narrow_to_wide(boxes, a_levels, w_levels):
         interrupt.check()
         if (not kids[k] and not self_mirror[k]) or sources[k] >= 0:
@@ -803,7 +818,7 @@ def check_monotonicity(
     w_levels=None,
     storage: str = "float16",
     sources: np.ndarray | None = None,
-    interrupt: _Interrupt | None = None,
+    interrupt: BuildInterrupt | None = None,
 ) -> dict:
     """Nesting of the zero sets and values for every box and each box one level narrower
     on one side (nesting is transitive, so these pairs cover the whole lattice)."""
@@ -868,7 +883,7 @@ def build_bank(
     out = Path(out)
     refuse_other_config(out, cfg, entries_decide=True)
     estimate = _refuse_impossible(cfg, out, workers, solved_here=scheduler is None)
-    with folder_lock(out, "build-bank"), _Interrupt() as interrupt:
+    with folder_lock(out, "build-bank"), BuildInterrupt() as interrupt:
         remove_leftovers(out, ("entries", "reference"))  # of an interrupted build
         return _build(cfg, out, workers, progress, estimate, interrupt, backend, scheduler)
 
@@ -879,7 +894,7 @@ def _build(
     workers: int,
     progress: bool,
     estimate: dict,
-    interrupt: _Interrupt,
+    interrupt: BuildInterrupt,
     backend: str,
     scheduler: str | None,
 ) -> dict:
