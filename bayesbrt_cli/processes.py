@@ -193,7 +193,12 @@ def _on_dask(tasks: list, n_jobs: int, scheduler: str | None) -> Iterator:
                 )
                 client = Client(cluster)
         except OSError as err:  # includes TimeoutError: no scheduler there
-            raise UsageError(f"--scheduler {scheduler}: cannot reach it ({err})") from None
+            where = (
+                f"--scheduler {scheduler}: cannot reach it"
+                if scheduler
+                else ("--backend dask: cannot start a local cluster")
+            )
+            raise UsageError(f"{where} ({err})") from None
     try:
         with parallel_config(backend="dask"):
             yield from Parallel(n_jobs=-1, return_as="generator_unordered")(tasks)
