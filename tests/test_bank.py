@@ -20,7 +20,15 @@ from bayesbrt_cli.errors import BankError, UsageError
 from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.formats.files import sha256_file
 from bayesbrt_cli.reach.grid import Grid, relative_grid
-from bayesbrt_cli.reach.query import interpolate, lattice_boxes, outward_box, slice_area
+from bayesbrt_cli.reach.levels import Level
+from bayesbrt_cli.reach.query import (
+    interpolate,
+    lattice_boxes,
+    outward_box,
+    slice_area,
+    slice_areas,
+    slice_planes,
+)
 from bayesbrt_cli.stages.build_bank import build_bank
 
 REPO = Path(__file__).resolve().parents[1]
@@ -99,6 +107,46 @@ def test_slice_area_of_a_known_box() -> None:
     assert area == pytest.approx(3 * 3 * 4.0)  # 3 x 3 nodes inside, each a 2 m x 2 m cell
 
 
+def test_many_slices_at_once_equal_the_interpolated_value_on_their_nodes(
+    rng: np.random.Generator,
+) -> None:
+    """slice_planes against interpolate() at the (px, py) nodes (an independent path: one
+    5-D stencil per state); slice_areas against counting those nodes under a level."""
+    values = rng.normal(0.0, 3.0, GRID.shape)
+    rows = np.stack([rng.uniform(-7, 7, 30), rng.uniform(-1, 11, 30), rng.uniform(0, 10, 30)], 1)
+    planes = slice_planes(values, GRID, rows)
+    px, py = np.meshgrid(GRID.axis(0), GRID.axis(1), indexing="ij")
+    level = rng.normal(0.0, 1.0, (*GRID.shape[:2], len(rows)))
+    cell = GRID.spacing[0] * GRID.spacing[1]
+    for s, (psi, v_r, v_h) in enumerate(rows):
+        nodes = np.stack([px.ravel(), py.ravel(), *np.full((3, px.size), [[psi], [v_r], [v_h]])], 1)
+        want = interpolate(values, GRID, nodes).reshape(px.shape)
+        np.testing.assert_allclose(planes[:, :, s], want, rtol=1e-12, atol=1e-12)
+        assert slice_area(values, GRID, psi, v_r, v_h, level[:, :, s]) == (
+            (planes[:, :, s] <= level[:, :, s]).sum() * cell
+        )
+    np.testing.assert_array_equal(
+        slice_areas(values, GRID, rows, level),
+        [slice_area(values, GRID, *r, level[:, :, s]) for s, r in enumerate(rows)],
+    )
+
+
+def test_a_level_fields_planes_equal_the_level_at_their_nodes(rng: np.random.Generator) -> None:
+    nodes = rng.uniform(0.0, 2.0, (GRID.shape[0], GRID.shape[1], GRID.shape[3], GRID.shape[4]))
+    level = Level(nodes_m=nodes)
+    speeds = rng.uniform(-1, 11, (20, 2))
+    planes = level.planes(GRID, speeds[:, 0], speeds[:, 1])
+    px, py = np.meshgrid(GRID.axis(0), GRID.axis(1), indexing="ij")
+    for s, (v_r, v_h) in enumerate(speeds):
+        states = np.stack(
+            [px.ravel(), py.ravel(), 0 * px.ravel(), 0 * px.ravel() + v_r, 0 * px.ravel() + v_h], 1
+        )
+        np.testing.assert_allclose(
+            planes[:, :, s], level.at(GRID, states).reshape(px.shape), rtol=1e-12
+        )
+        np.testing.assert_array_equal(planes[:, :, s], level.plane(GRID, v_r, v_h))
+
+
 @pytest.fixture(scope="module")
 def tiny_bank(tiny_bank_dir: Path) -> Path:
     return tiny_bank_dir  # conftest: built once per run
@@ -121,6 +169,26 @@ def test_a_tiny_bank_builds_with_a_manifest_checksums_and_a_monotone_lattice(
     v = bank.value_at(0, np.array([[0.0, 0.0, 0.0, 5.0, 5.0], [11.9, 7.9, 0.0, 0.0, 0.0]]))
     assert v[0] < 0 < v[1]
     assert bank.area(0, 0.0, 5.0, 5.0) >= bank.area(e, 0.0, 5.0, 5.0) > 0
+
+
+def test_many_lookups_at_once_equal_a_search_of_every_entry(
+    tiny_bank: Path, rng: np.random.Generator
+) -> None:
+    """lookup_many against the first entry whose box np.isclose-matches the outward box,
+    for requests inside, across and beyond the lattice, and on one level."""
+    bank = load_bank(tiny_bank)
+    r = bank.manifest["config"]["reach"]
+    a, w = r["a_h_levels_mps2"], r["w_h_levels_radps"]
+    lo = np.stack([rng.uniform(a[0] - 1, a[-1], 300), rng.uniform(w[0] - 0.2, w[-1], 300)], 1)
+    hi = lo + rng.uniform(0.0, 3.0, (300, 2)) * [1.0, 0.3]
+    boxes = np.stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]], 1)
+    boxes[:20, 1] = boxes[:20, 0] = a[1]  # degenerate, on a level
+    want = [
+        int(np.flatnonzero(np.all(np.isclose(bank.boxes, outward_box(b, a, w)), axis=1))[0])
+        for b in boxes
+    ]
+    np.testing.assert_array_equal(bank.lookup_many(boxes), want)
+    assert [bank.lookup(b) for b in boxes[:10]] == want[:10]
 
 
 def test_a_rerun_rebuilds_only_missing_or_corrupted_entries(

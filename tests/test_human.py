@@ -16,6 +16,7 @@ from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human.choice import profile_table, profiles, unicycle_rollout
 from bayesbrt_cli.human.monitors import PairTrajectory
+from bayesbrt_cli.human.reward import RewardParams, pairwise_penalties, path_projections
 from bayesbrt_cli.vocab import FEATURES
 from tests.synthetic_humans import simulate_crossing
 
@@ -91,6 +92,82 @@ def _brute_force_update(log_b, rewards, observed, betas, alpha):
     post = np.array(post) * b
     post /= post.sum()
     return (1 - alpha) * post + alpha / len(post)
+
+
+# ----------------------------------------------------------------------- reward geometry
+
+
+def _projection_reference(points: np.ndarray, path: np.ndarray):
+    """float64, point by point and segment by segment: the closest point of the polyline,
+    its distance and arc length (of equally close segments, the last)."""
+    dist, arc = [], []
+    seg_start = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    for p in points:
+        best = (np.inf, 0.0)
+        for i in range(len(path) - 1):
+            a, b = path[i], path[i + 1]
+            t = np.clip(np.dot(p - a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0.0, 1.0)
+            d = np.linalg.norm(p - (a + t * (b - a)))
+            if d <= best[0]:
+                best = (d, seg_start[i] + t * np.linalg.norm(b - a))
+        dist.append(best[0])
+        arc.append(best[1])
+    return np.array(dist), np.array(arc)
+
+
+def test_path_projections_agree_with_a_point_by_point_reference(rng) -> None:
+    path = np.cumsum(rng.normal(0.0, 3.0, (12, 2)), axis=0)
+    points = rng.uniform(path.min(0) - 5, path.max(0) + 5, (200, 2))
+    dist, arc = path_projections(jnp.asarray(points, jnp.float32), jnp.asarray(path, jnp.float32))
+    want_dist, want_arc = _projection_reference(points, path)
+    np.testing.assert_allclose(np.asarray(dist), want_dist, atol=2e-4)
+    # the arc can jump where two segments are nearly as close: compare where they are not
+    np.testing.assert_allclose(np.asarray(arc), want_arc, atol=2e-3 * want_arc.max())
+    # a point equally close to two segments (the corner of an L) takes the later one
+    corner = jnp.asarray([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]], jnp.float32)
+    d, s = path_projections(jnp.asarray([[12.0, -2.0]], jnp.float32), corner)
+    assert float(d[0]) == pytest.approx(np.hypot(2, 2), rel=1e-6)
+    assert float(s[0]) == pytest.approx(10.0, rel=1e-6)
+
+
+def test_pairwise_penalties_agree_with_every_circle_pair_in_float64(rng) -> None:
+    """Two params at once (one distance pass), against all steps x circle pairs."""
+    n_a, n_b, n_steps, stride = 7, 5, 6, 2
+    xa = rng.normal(0.0, 4.0, (n_a, n_steps, 4))
+    xb = rng.normal(0.0, 4.0, (n_b, n_steps, 4))
+    offsets, radius = np.array([-1.5, 0.0, 1.5]), 1.2
+
+    def params(margin: float, scale: float) -> RewardParams:
+        one = jnp.float32(1.0)
+        return RewardParams(jnp.ones(7), one, one, one, one, one, one, margin, scale)
+
+    dt, plist = 0.1, (params(0.5, 0.3), params(1.5, 0.6))
+    got = pairwise_penalties(
+        jnp.asarray(xa, jnp.float32),
+        (jnp.asarray(offsets, jnp.float32), jnp.float32(radius)),
+        jnp.asarray(xb, jnp.float32),
+        (jnp.asarray(offsets, jnp.float32), jnp.float32(radius)),
+        plist,
+        dt,
+        stride,
+    )
+    for p, pen in zip(plist, got, strict=True):
+        want = np.zeros((n_a, n_b))
+        for i in range(n_a):
+            for k in range(n_b):
+                for j in range(stride - 1, n_steps, stride):
+                    ca = xa[i, j, :2] + offsets[:, None] * [
+                        np.cos(xa[i, j, 2]),
+                        np.sin(xa[i, j, 2]),
+                    ]
+                    cb = xb[k, j, :2] + offsets[:, None] * [
+                        np.cos(xb[k, j, 2]),
+                        np.sin(xb[k, j, 2]),
+                    ]
+                    d = np.linalg.norm(ca[:, None] - cb[None], axis=-1).min() - 2 * radius
+                    margin, scale = float(p.safety_margin), float(p.safety_scale)
+                    want[i, k] += stride * dt / (1 + np.exp(-(margin - d) / scale))
+        np.testing.assert_allclose(np.asarray(pen), want, rtol=1e-4, atol=1e-6)
 
 
 def test_the_update_agrees_with_a_float64_brute_force_reference(rng) -> None:

@@ -390,11 +390,37 @@ class Bank:
 
     def lookup(self, box) -> int:
         """Entry of the smallest lattice box containing ``box`` (outward rounding)."""
-        from bayesbrt_cli.reach.query import outward_box
+        return int(self.lookup_many(np.asarray(box, dtype=np.float64)[None])[0])
+
+    def lookup_many(self, boxes) -> np.ndarray:
+        """(N,) int32 entries of the smallest lattice boxes containing ``boxes`` (N, 4)."""
+        from bayesbrt_cli.reach.query import outward_boxes
 
         r = self.manifest["config"]["reach"]
-        target = np.array(outward_box(box, r["a_h_levels_mps2"], r["w_h_levels_radps"]))
-        return int(np.flatnonzero(np.all(np.isclose(self.boxes, target), axis=1))[0])
+        a, w = np.asarray(r["a_h_levels_mps2"]), np.asarray(r["w_h_levels_radps"])
+        i = outward_boxes(boxes, a, w)
+        entries = self._entry_table(a, w)[i[:, 0], i[:, 1], i[:, 2], i[:, 3]]
+        if (entries < 0).any():  # every lattice box is an entry: a bank missing one is broken
+            box = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)[int(np.argmax(entries < 0))]
+            raise BankError(f"{self.folder}: no entry holds the lattice box around {box.tolist()}")
+        return entries
+
+    def _entry_table(self, a_levels: np.ndarray, w_levels: np.ndarray) -> np.ndarray:
+        """(n_a, n_a, n_w, n_w) int32: the entry of every lattice box by its level indices
+        (the first entry whose box matches, as np.isclose judges; -1 for none)."""
+        if "entry_table" not in self._cache:
+            n_a, n_w = len(a_levels), len(w_levels)
+            table = np.full((n_a, n_a, n_w, n_w), -1, dtype=np.int32)
+            close_a = np.isclose(self.boxes[:, :2, None], a_levels[None, None, :])
+            close_w = np.isclose(self.boxes[:, 2:, None], w_levels[None, None, :])
+            for e in range(len(self.boxes) - 1, -1, -1):  # the first match wins
+                a_pairs = np.argwhere(close_a[e, 0][:, None] & close_a[e, 1][None])
+                w_pairs = np.argwhere(close_w[e, 0][:, None] & close_w[e, 1][None])
+                for i0, i1 in a_pairs:
+                    for j0, j1 in w_pairs:
+                        table[i0, i1, j0, j1] = e
+            self._cache["entry_table"] = table
+        return self._cache["entry_table"]
 
     def _source(self, entry: int) -> int:
         """The stored entry that holds ``entry`` (itself, or the source of its mirror)."""
@@ -466,16 +492,24 @@ class Bank:
     def area(self, entry: int, psi_rad: float, v_r: float, v_h: float, level=None) -> float:
         """m^2 of {V <= level} in the (px, py) slice. ``level``: ``None`` for the calibrated
         one, a :class:`~bayesbrt_cli.reach.levels.Level`, a number, or the level already
-        on the slice's (n_px, n_py) nodes (``Level.plane`` at these speeds: replay computes
-        it once per step for all its monitors)."""
+        on the slice's (n_px, n_py) nodes (``Level.plane`` at these speeds)."""
         from bayesbrt_cli.reach.levels import Level
-        from bayesbrt_cli.reach.query import slice_area
 
         if level is None:
             level = self.level
         if isinstance(level, Level):
             level = level.plane(self.grid, v_r, v_h)
-        return slice_area(self.values(entry), self.grid, psi_rad, v_r, v_h, level)
+        level = np.asarray(level, dtype=np.float64)
+        planes = level[:, :, None] if level.ndim == 2 else level
+        return float(self.areas(entry, np.array([[psi_rad, v_r, v_h]]), planes)[0])
+
+    def areas(self, entry: int, psi_v_r_v_h, level_planes) -> np.ndarray:
+        """(N,) m^2 of {V <= level} in the (px, py) slices at N (psi, vR, vH) rows
+        (N, 3); ``level_planes``: a number, or (n_px, n_py, N) (``Level.planes`` at these
+        speeds: replay computes them once per interaction for all its monitors)."""
+        from bayesbrt_cli.reach.query import slice_areas
+
+        return slice_areas(self.values(entry), self.grid, psi_v_r_v_h, level_planes)
 
     @property
     def level(self):

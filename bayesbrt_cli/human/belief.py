@@ -16,6 +16,7 @@ it tends to 1 / (K + 1) for any observation.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
@@ -86,14 +87,21 @@ def log_marginal(log_belief, rewards, betas):
 
 def prune(log_probs, epsilon, cumulative: bool, mass):
     """(K,) bool, the candidates kept: P > epsilon; or (``cumulative``) the most likely
-    ones, in order, until their mass reaches ``mass`` (the one that crosses it included)."""
-    probs = jnp.exp(log_probs)
-    order = jnp.argsort(-probs)
-    sorted_p = probs[order]
-    before = jnp.cumsum(sorted_p) - sorted_p
-    keep_sorted = before < mass
-    kept_cumulative = jnp.zeros_like(keep_sorted).at[order].set(keep_sorted)
-    return jnp.where(cumulative, kept_cumulative, log_probs > jnp.log(epsilon))
+    ones, in order, until their mass reaches ``mass`` (the one that crosses it included).
+    A ``lax.cond``: the sort runs only for the cumulative rule."""
+
+    def by_mass(log_p):
+        probs = jnp.exp(log_p)
+        order = jnp.argsort(-probs)
+        sorted_p = probs[order]
+        before = jnp.cumsum(sorted_p) - sorted_p
+        keep_sorted = before < mass
+        return jnp.zeros_like(keep_sorted).at[order].set(keep_sorted)
+
+    def by_threshold(log_p):
+        return log_p > jnp.log(epsilon)
+
+    return jax.lax.cond(cumulative, by_mass, by_threshold, log_probs)
 
 
 def bounds_of(candidate_bounds, kept, full_box):

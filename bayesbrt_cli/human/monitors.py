@@ -64,7 +64,9 @@ __all__ = [
     "belief_labels",
     "frames_of",
     "model_specs",
+    "belief_step",
     "monitor_step",
+    "prediction",
     "monitor_trace",
     "replay_frames",
 ]
@@ -270,57 +272,85 @@ def frames_of(traj: PairTrajectory, settings: MonitorSettings, n_steps: int):
 # ------------------------------------------------------------------------------- JAX side
 
 
-def monitor_step(log_b, past, now, settings, rows, betas):
-    """Update on the past game's observed window, predict from the present game."""
+def belief_step(log_b, past, settings, rows, betas):
+    """(C,) the belief after the update on the past game's observed window (``past`` =
+    its rewards, the observed window's rewards, whether the window is valid)."""
     past_rewards, past_obs, valid = past
-    now_rewards, now_bounds = now
     log_lik = bl.log_likelihoods(past_rewards[rows], past_obs[rows], betas)
     log_prior = jnp.full_like(log_b, -jnp.log(log_b.shape[0]))
-    log_b = bl.update(
+    return bl.update(
         log_b, log_lik, log_prior, settings["mixing_weight"], settings["mix_previous"], valid
     )
+
+
+def prediction(log_b, now, settings, rows, betas):
+    """The box from a belief and the present game (``now`` = its rewards and candidate
+    bounds): marginal, pruning, bounds. Returns (box (4,), belief (C,), number kept)."""
+    now_rewards, now_bounds = now
     log_p = bl.log_marginal(log_b, now_rewards[rows], betas)
     kept = bl.prune(log_p, settings["epsilon"], settings["cumulative"], settings["mass"])
     box = bl.bounds_of(now_bounds, kept, settings["full_box"])
-    return log_b, (box, jnp.exp(log_b), jnp.sum(kept))
+    return box, jnp.exp(log_b), jnp.sum(kept)
+
+
+def monitor_step(log_b, past, now, settings, rows, betas):
+    """One online step: :func:`belief_step` on the past game, then :func:`prediction`
+    from the present one. Returns (belief, (box, belief, number kept))."""
+    log_b = belief_step(log_b, past, settings, rows, betas)
+    return log_b, prediction(log_b, now, settings, rows, betas)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride"))
 def _trace(
     frames: Frame, window_ok, model: Model, settings, n_steps: int, n_circles: int, stride: int
 ):
-    """Games at every (padded) frame, then the three model monitors' scans. With S route
-    hypotheses (``frames.human_path`` (G, S, P, 2)) each hypothesis has its own belief
-    and box, and a step's box is their union (beliefs and kept counts: hypothesis 0)."""
+    """Games at every (padded) frame, then the three model monitors' beliefs and boxes.
+    With S route hypotheses (``frames.human_path`` (G, S, P, 2)) each hypothesis has its
+    own belief and box, and a step's box is their union (beliefs and kept counts:
+    hypothesis 0). Only the belief is sequential (a ``lax.scan`` of :func:`belief_step`);
+    the predictions, which need nothing from the next step, run for all steps at once."""
     games = jax.lax.map(
         lambda f: game(f, model, n_steps, n_circles, stride), frames, batch_size=GAME_BATCH
     )
     hypotheses = games.rewards.ndim == 4  # (G, S, 3, K)
     n_games = games.rewards.shape[0]
     n_scan = n_games - n_steps
-    past = (games.rewards[:n_scan], games.observed[:n_scan], window_ok[:n_scan])
-    now = (games.rewards[n_steps:], games.bounds[n_steps:])
+    past_r, past_o, ok = games.rewards[:n_scan], games.observed[:n_scan], window_ok[:n_scan]
+    now_r, now_b = games.rewards[n_steps:], games.bounds[n_steps:]
     out = {}
     for name, (rows, betas) in model_specs(settings).items():
         n_comp = rows.shape[0] * betas.shape[0]
         init = jnp.full((n_comp,), -jnp.log(float(n_comp)))
 
-        def body(log_b, xs, rows=rows, betas=betas):
-            p, n = xs
-            if not hypotheses:
-                return monitor_step(log_b, p, n, settings, rows, betas)
-            (past_r, past_o, ok), (now_r, now_b) = p, n
-            log_b, (box, b, k) = jax.vmap(
-                lambda lb, pr, po, nr: monitor_step(
-                    lb, (pr, po, ok), (nr, now_b), settings, rows, betas
-                )
-            )(log_b, past_r, past_o, now_r)
-            union = jnp.stack([box[:, 0].min(), box[:, 1].max(), box[:, 2].min(), box[:, 3].max()])
-            return log_b, (union, b[0], k[0])
+        def update(log_b, past, rows=rows, betas=betas):
+            log_b = belief_step(log_b, past, settings, rows, betas)
+            return log_b, log_b
 
-        if hypotheses:
-            init = jnp.broadcast_to(init, (games.rewards.shape[1], n_comp))
-        _, out[name] = jax.lax.scan(body, init, (past, now))
+        def predict(log_b, rewards, bounds, rows=rows, betas=betas):
+            return prediction(log_b, (rewards, bounds), settings, rows, betas)
+
+        if not hypotheses:
+            _, log_bs = jax.lax.scan(update, init, (past_r, past_o, ok))
+            out[name] = jax.vmap(predict)(log_bs, now_r, now_b)
+            continue
+        n_hyp = games.rewards.shape[1]
+        # (steps, S, C): one belief per hypothesis, all updated on the same windows
+        _, log_bs = jax.lax.scan(
+            lambda lb, xs: jax.vmap(update, in_axes=(0, (0, 0, None)))(lb, xs),
+            jnp.broadcast_to(init, (n_hyp, n_comp)),
+            (past_r, past_o, ok),
+        )
+        box, b, k = jax.vmap(jax.vmap(predict, in_axes=(0, 0, None)))(log_bs, now_r, now_b)
+        union = jnp.stack(
+            [
+                box[:, :, 0].min(axis=1),
+                box[:, :, 1].max(axis=1),
+                box[:, :, 2].min(axis=1),
+                box[:, :, 3].max(axis=1),
+            ],
+            axis=1,
+        )
+        out[name] = (union, b[:, 0], k[:, 0])
     return out
 
 

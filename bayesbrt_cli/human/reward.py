@@ -31,10 +31,9 @@ __all__ = [
     "FEATURES",
     "RewardParams",
     "own_rewards",
-    "pairwise_distances",
+    "pairwise_penalties",
     "pairwise_safety",
     "path_projections",
-    "soft_barrier",
 ]
 
 SAFETY = FEATURES.index("safety")
@@ -61,20 +60,31 @@ def _rho(x):
 
 def path_projections(points, path):
     """Distances (m) from ``points`` (N, 2) to the polyline ``path`` (P, 2) and the arc
-    lengths (m, from path[0]) of the closest points, both (N,). Broadcast over points x
-    segments (no gather: the arc length is taken where the distance is smallest)."""
+    lengths (m, from path[0]) of the closest points, both (N,); of segments equally
+    close, the last one's (the largest arc length). One pass over the segments keeps
+    each point's closest so far: every point's work stays in one fused loop, where a
+    (N, P - 1) block of candidates would be stored and read again."""
     a = path[:-1]
     seg = path[1:] - a
     length2 = jnp.sum(seg * seg, axis=-1)
-    rx = points[:, 0, None] - a[None, :, 0]
-    ry = points[:, 1, None] - a[None, :, 1]
-    t = jnp.clip((rx * seg[:, 0] + ry * seg[:, 1]) / jnp.maximum(length2, 1e-12), 0.0, 1.0)
-    dx, dy = rx - t * seg[:, 0], ry - t * seg[:, 1]
-    dist2 = dx * dx + dy * dy
-    nearest = jnp.min(dist2, axis=1, keepdims=True)
+    length2_safe = jnp.maximum(length2, 1e-12)
     seg_len = jnp.sqrt(length2)
-    arc = jnp.concatenate([jnp.zeros(1, seg_len.dtype), jnp.cumsum(seg_len)])[:-1] + t * seg_len
-    return jnp.sqrt(nearest[:, 0]), jnp.max(jnp.where(dist2 <= nearest, arc, -jnp.inf), axis=1)
+    start = jnp.concatenate([jnp.zeros(1, seg_len.dtype), jnp.cumsum(seg_len)])[:-1]
+    px, py = points[:, 0], points[:, 1]
+
+    def closer(carry, i):
+        best, arc = carry
+        rx, ry = px - a[i, 0], py - a[i, 1]
+        t = jnp.clip((rx * seg[i, 0] + ry * seg[i, 1]) / length2_safe[i], 0.0, 1.0)
+        dx, dy = rx - t * seg[i, 0], ry - t * seg[i, 1]
+        dist2 = dx * dx + dy * dy
+        take = dist2 <= best
+        return (jnp.where(take, dist2, best), jnp.where(take, start[i] + t * seg_len[i], arc)), None
+
+    # a loop, not unrolled: as fast, and it compiles in seconds less
+    init = (jnp.full(px.shape, jnp.inf, px.dtype), jnp.zeros(px.shape, px.dtype))
+    (best, arc), _ = jax.lax.scan(closer, init, jnp.arange(seg.shape[0]))
+    return jnp.sqrt(best), arc
 
 
 def own_rewards(start_xy, states, accels, yaw_rates, accel_prev, path, params: RewardParams, dt):
@@ -111,46 +121,68 @@ def own_rewards(start_xy, states, accels, yaw_rates, accel_prev, path, params: R
 
 
 def _circles(states, offsets):
-    """x, y (H, n, K) of the covering circles' centres of ``states`` (K, H, 4)."""
-    c, s = jnp.cos(states[..., 2]), jnp.sin(states[..., 2])
-    x = states[..., 0, None] + offsets * c[..., None]
-    y = states[..., 1, None] + offsets * s[..., None]
-    return jnp.transpose(x, (1, 2, 0)), jnp.transpose(y, (1, 2, 0))
+    """x, y (n, K) of the covering circles' centres of ``states`` (K, 4) at one step.
+
+    Written as a contraction ([x, cos psi] . [1, offset]): XLA computes a dot on its own,
+    so the centres are stored once; as elementwise arithmetic they would be fused into
+    every circle pair's distance and each heading's cos and sin recomputed there, for
+    every pair of candidates (2-3 times the cost of the pairwise distances)."""
+    psi = states[:, 2]
+    basis = jnp.stack([jnp.ones_like(offsets), offsets], axis=-1)  # (n, 2)
+    x = jnp.einsum("kc,nc->nk", jnp.stack([states[:, 0], jnp.cos(psi)], -1), basis)
+    y = jnp.einsum("kc,nc->nk", jnp.stack([states[:, 1], jnp.sin(psi)], -1), basis)
+    return x, y
 
 
-def pairwise_distances(states_a, cover_a, states_b, cover_b, stride: int):
-    """(H', Ka, Kb) footprint distances D_j between every trajectory of ``states_a``
-    (Ka, H, 4) and every one of ``states_b`` (Kb, H, 4) at steps j = stride - 1,
-    2 stride - 1, ...: the smallest centre distance over circle pairs minus both radii
-    (negative when the covers overlap); ``cover_*`` = (offsets (n,), radius). ``stride``
-    (static) samples the steps: the pair distances are the costliest part of the leader
-    model."""
-    ax, ay = _circles(states_a[:, stride - 1 :: stride], cover_a[0])
-    bx, by = _circles(states_b[:, stride - 1 :: stride], cover_b[0])
+def _step_distances(ax, ay, bx, by, radii):
+    """(Kb, Ka) footprint distances at one step from the circle centres ``ax``, ``ay``
+    (n, Ka) and ``bx``, ``by`` (m, Kb): the smallest centre distance over circle pairs
+    minus both ``radii``. ``Ka`` is the minor axis: the larger choice set there keeps the
+    vector lanes full."""
     dist2 = None
-    for i in range(ax.shape[1]):
-        for j in range(bx.shape[1]):
-            dx = ax[:, i, :, None] - bx[:, j, None, :]
-            dy = ay[:, i, :, None] - by[:, j, None, :]
+    for i in range(ax.shape[0]):
+        for j in range(bx.shape[0]):
+            dx = ax[i, None, :] - bx[j, :, None]
+            dy = ay[i, None, :] - by[j, :, None]
             d2 = dx * dx + dy * dy
             dist2 = d2 if dist2 is None else jnp.minimum(dist2, d2)
-    return jnp.sqrt(dist2) - cover_a[1] - cover_b[1]
+    return jnp.sqrt(dist2) - radii[0] - radii[1]
 
 
-def soft_barrier(dist, params: RewardParams, dt, stride: int):
-    """(Ka, Kb) stride dt sum_j sigmoid((m - D_j) / s_m) of :func:`pairwise_distances`'
-    (H', Ka, Kb) ``dist``, with the margin m and scale s_m of ``params``."""
-    barrier = jax.nn.sigmoid((params.safety_margin - dist) / params.safety_scale)
-    return stride * dt * jnp.sum(barrier, axis=0)
-
-
-def pairwise_safety(states_a, cover_a, states_b, cover_b, params: RewardParams, dt, stride: int):
-    """(Ka, Kb) soft-barrier penalties between every trajectory of ``states_a`` (Ka, H, 4)
-    and every one of ``states_b`` (Kb, H, 4):
+def pairwise_penalties(states_a, cover_a, states_b, cover_b, params_seq, dt, stride: int):
+    """One (Ka, Kb) soft-barrier penalty matrix per ``RewardParams`` of ``params_seq``,
+    between every trajectory of ``states_a`` (Ka, H, 4) and every one of ``states_b``
+    (Kb, H, 4):
 
         stride dt sum_j sigmoid((m - D_j) / s_m),  j = stride - 1, 2 stride - 1, ...
 
-    (:func:`soft_barrier` of :func:`pairwise_distances`).
+    with D_j the footprint distance at step j (the smallest centre distance over circle
+    pairs minus both radii, negative when the covers overlap; ``cover_*`` = (offsets (n,),
+    radius)) and m, s_m each params' margin and scale. ``stride`` (static) samples the
+    steps: the pair distances are the costliest part of the leader model. A loop over the
+    sampled steps adds each step's barriers to the sums, so that a step's distances,
+    barriers and sums fuse into one pass (the whole (H', Ka, Kb) block and a reduction
+    over its leading axis cost twice as much on a CPU, and an unrolled loop three times
+    the compile time); the distances are computed once for every params.
     """
-    dist = pairwise_distances(states_a, cover_a, states_b, cover_b, stride)
-    return soft_barrier(dist, params, dt, stride)
+    radii = cover_a[1], cover_b[1]
+    steps_a = jnp.moveaxis(states_a[:, stride - 1 :: stride], 1, 0)  # (H', Ka, 4)
+    steps_b = jnp.moveaxis(states_b[:, stride - 1 :: stride], 1, 0)
+
+    def add_step(totals, step):
+        ax, ay = _circles(step[0], cover_a[0])
+        bx, by = _circles(step[1], cover_b[0])
+        dist = _step_distances(ax, ay, bx, by, radii)
+        return tuple(
+            total + jax.nn.sigmoid((p.safety_margin - dist) / p.safety_scale)
+            for total, p in zip(totals, params_seq, strict=True)
+        ), None
+
+    zeros = jnp.zeros((states_b.shape[0], states_a.shape[0]), states_a.dtype)
+    totals, _ = jax.lax.scan(add_step, (zeros,) * len(params_seq), (steps_a, steps_b))
+    return tuple((stride * dt * total).T for total in totals)
+
+
+def pairwise_safety(states_a, cover_a, states_b, cover_b, params: RewardParams, dt, stride: int):
+    """(Ka, Kb) soft-barrier penalties of one ``params``: :func:`pairwise_penalties`."""
+    return pairwise_penalties(states_a, cover_a, states_b, cover_b, (params,), dt, stride)[0]

@@ -83,16 +83,26 @@ class Level:
         out[outside] = 0.0
         return out
 
-    def plane(self, grid: Grid, v_r: float, v_h: float) -> np.ndarray | float:
-        """The level on the (px, py) nodes at (vR, vH): (n_px, n_py), or the constant."""
+    def planes(self, grid: Grid, v_r, v_h) -> np.ndarray | float:
+        """The level on the (px, py) nodes at each of N speed pairs ``v_r``, ``v_h`` (N,)
+        m/s: (n_px, n_py, N), or the constant."""
         if not self.is_field:
             return self.constant_m
         self._check(grid)
-        idx, wts, _ = multilinear_stencil(grid, np.array([[grid.lo[0], grid.lo[1], 0.0, v_r, v_h]]))
-        plane = np.zeros(grid.shape[:2])
+        v_r, v_h = np.atleast_1d(np.asarray(v_r, np.float64)), np.atleast_1d(np.asarray(v_h))
+        states = np.zeros((v_r.shape[0], grid.ndim))
+        states[:, 0], states[:, 1], states[:, 3], states[:, 4] = grid.lo[0], grid.lo[1], v_r, v_h
+        idx, wts, _ = multilinear_stencil(grid, states)
+        planes = np.zeros((*grid.shape[:2], v_r.shape[0]))
         for a, b in itertools.product((0, 1), repeat=2):
-            plane += wts[0, 3, a] * wts[0, 4, b] * self.nodes_m[:, :, idx[0, 3, a], idx[0, 4, b]]
-        return plane
+            w = wts[:, 3, a] * wts[:, 4, b]
+            planes += w * self.nodes_m[:, :, idx[:, 3, a], idx[:, 4, b]]
+        return planes
+
+    def plane(self, grid: Grid, v_r: float, v_h: float) -> np.ndarray | float:
+        """The level on the (px, py) nodes at (vR, vH): (n_px, n_py), or the constant."""
+        planes = self.planes(grid, v_r, v_h)
+        return planes if not self.is_field else planes[:, :, 0]
 
     @property
     def max_m(self) -> float:

@@ -17,9 +17,13 @@ __all__ = [
     "lattice_boxes",
     "multilinear_stencil",
     "outward_box",
+    "outward_boxes",
+    "outward_indices",
     "safe_control",
     "slice_area",
+    "slice_areas",
     "slice_plane",
+    "slice_planes",
     "value_gradient",
 ]
 
@@ -35,27 +39,38 @@ def lattice_boxes(a_levels, w_levels) -> np.ndarray:
     return np.array([full, *boxes], dtype=np.float64)
 
 
-def _outward(lo: float, hi: float, levels: np.ndarray) -> tuple[float, float]:
-    # exact comparisons: a bound a hair beyond a level rounds out to the next one (safe side)
-    lo_i = int(np.searchsorted(levels, lo, side="right")) - 1  # largest level <= lo
-    hi_i = int(np.searchsorted(levels, hi, side="left"))  # smallest level >= hi
-    lo_i, hi_i = max(lo_i, 0), min(hi_i, levels.shape[0] - 1)
-    if hi_i <= lo_i:  # a degenerate request on a level: widen to a real interval
-        if hi_i < levels.shape[0] - 1:
-            hi_i = lo_i + 1
-        else:
-            lo_i = hi_i - 1
-    return float(levels[lo_i]), float(levels[hi_i])
+def outward_indices(lo, hi, levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) level indices of the smallest interval [levels[i], levels[j]] containing each
+    [lo, hi] (arrays (N,)), cut to the outer levels; a degenerate request (on one level)
+    widens to a real interval. Exact comparisons: a bound a hair beyond a level rounds out
+    to the next one (the safe side)."""
+    levels = np.asarray(levels, dtype=np.float64)
+    last = levels.shape[0] - 1
+    lo_i = np.maximum(np.searchsorted(levels, lo, side="right") - 1, 0)  # largest <= lo
+    hi_i = np.minimum(np.searchsorted(levels, hi, side="left"), last)  # smallest >= hi
+    flat = hi_i <= lo_i
+    lo_i = np.where(flat & (hi_i == last), hi_i - 1, lo_i)
+    hi_i = np.where(flat & (hi_i < last), lo_i + 1, hi_i)
+    return lo_i, hi_i
+
+
+def outward_boxes(boxes, a_levels, w_levels) -> np.ndarray:
+    """(N, 4) level indices (a_lo, a_hi, w_lo, w_hi) of the smallest lattice box containing
+    each box of ``boxes`` (N, 4) (a_lo, a_hi, w_lo, w_hi): :func:`outward_indices` per
+    axis; parts beyond the full box are cut to it (the most any monitor guards against)."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    a_lo, a_hi = outward_indices(boxes[:, 0], boxes[:, 1], a_levels)
+    w_lo, w_hi = outward_indices(boxes[:, 2], boxes[:, 3], w_levels)
+    return np.stack([a_lo, a_hi, w_lo, w_hi], axis=1)
 
 
 def outward_box(box, a_levels, w_levels) -> tuple[float, float, float, float]:
-    """The smallest lattice box containing ``box`` (a_lo, a_hi, w_lo, w_hi); parts beyond
-    the full box are cut to it (the full box is the most any monitor guards against)."""
+    """The smallest lattice box containing ``box`` (a_lo, a_hi, w_lo, w_hi), in its units
+    (:func:`outward_boxes` of one box)."""
     a = np.asarray(a_levels, dtype=np.float64)
     w = np.asarray(w_levels, dtype=np.float64)
-    a_lo, a_hi = _outward(float(box[0]), float(box[1]), a)
-    w_lo, w_hi = _outward(float(box[2]), float(box[3]), w)
-    return a_lo, a_hi, w_lo, w_hi
+    i = outward_boxes(box, a, w)[0]
+    return float(a[i[0]]), float(a[i[1]]), float(w[i[2]]), float(w[i[3]])
 
 
 def multilinear_stencil(grid: Grid, states: np.ndarray):
@@ -107,19 +122,40 @@ def interpolate(values: np.ndarray, grid: Grid, states: np.ndarray) -> np.ndarra
     return out
 
 
+def slice_planes(values: np.ndarray, grid: Grid, psi_v_r_v_h: np.ndarray) -> np.ndarray:
+    """(n_px, n_py, N) float64: V on the (px, py) nodes at each of N (psi rad, vR m/s,
+    vH m/s) rows of ``psi_v_r_v_h`` (N, 3), interpolated multilinearly in (psi, vR, vH)
+    (periodic in psi, speeds clamped to the grid). The 8 corner planes of all N slices are
+    read in one gather per corner."""
+    rows = np.asarray(psi_v_r_v_h, dtype=np.float64).reshape(-1, 3)
+    states = np.empty((rows.shape[0], grid.ndim))
+    states[:, 0], states[:, 1], states[:, 2:] = grid.lo[0], grid.lo[1], rows
+    idx, wts, _ = multilinear_stencil(grid, states)
+    planes = np.zeros((*grid.shape[:2], rows.shape[0]))
+    for c in itertools.product((0, 1), repeat=3):
+        w = wts[:, 2, c[0]] * wts[:, 3, c[1]] * wts[:, 4, c[2]]
+        corner = values[:, :, idx[:, 2, c[0]], idx[:, 3, c[1]], idx[:, 4, c[2]]]
+        planes += w * np.asarray(corner, dtype=np.float64)
+    return planes
+
+
 def slice_plane(
     values: np.ndarray, grid: Grid, psi_rad: float, v_r: float, v_h: float
 ) -> np.ndarray:
-    """(n_px, n_py) float64: V on the (px, py) nodes at (psi, vR, vH), interpolated
-    multilinearly in (psi, vR, vH) (periodic in psi, speeds clamped to the grid)."""
-    state = np.array([[grid.lo[0], grid.lo[1], psi_rad, v_r, v_h]])
-    idx, wts, _ = multilinear_stencil(grid, state)
-    plane = np.zeros(grid.shape[:2])
-    for corner in itertools.product((0, 1), repeat=3):
-        k = [idx[0, 2 + j, corner[j]] for j in range(3)]
-        w = np.prod([wts[0, 2 + j, corner[j]] for j in range(3)])
-        plane += w * np.asarray(values[:, :, k[0], k[1], k[2]], dtype=np.float64)
-    return plane
+    """(n_px, n_py) float64: V on the (px, py) nodes at (psi, vR, vH) (:func:`slice_planes`
+    of one slice)."""
+    return slice_planes(values, grid, np.array([[psi_rad, v_r, v_h]]))[:, :, 0]
+
+
+def slice_areas(
+    values: np.ndarray, grid: Grid, psi_v_r_v_h: np.ndarray, level: float | np.ndarray = 0.0
+) -> np.ndarray:
+    """(N,) m^2: the area of {V <= level} in each (px, py) slice of :func:`slice_planes`,
+    each node counting one cell. ``level``: a number, or (n_px, n_py, N) per node and
+    slice (a level field's planes)."""
+    planes = slice_planes(values, grid, psi_v_r_v_h)
+    cells = (planes <= level).sum(axis=(0, 1))
+    return cells * grid.spacing[0] * grid.spacing[1]
 
 
 def slice_area(
@@ -130,11 +166,11 @@ def slice_area(
     v_h: float,
     level: float | np.ndarray = 0.0,
 ) -> float:
-    """Area (m^2) of {V <= level} in the (px, py) plane at (psi, vR, vH): the slice is
-    interpolated multilinearly in (psi, vR, vH) (:func:`slice_plane`) and each node counts
-    one cell. ``level``: a number, or (n_px, n_py) per node (a level field's plane)."""
-    plane = slice_plane(values, grid, psi_rad, v_r, v_h)
-    return float((plane <= level).sum() * grid.spacing[0] * grid.spacing[1])
+    """Area (m^2) of {V <= level} in the (px, py) plane at (psi, vR, vH) (:func:`slice_areas`
+    of one slice). ``level``: a number, or (n_px, n_py) per node (a level field's plane)."""
+    level = np.asarray(level, dtype=np.float64)
+    level = level[:, :, None] if level.ndim == 2 else level
+    return float(slice_areas(values, grid, np.array([[psi_rad, v_r, v_h]]), level)[0])
 
 
 def value_gradient(values: np.ndarray, grid: Grid, state) -> np.ndarray:

@@ -33,7 +33,7 @@ import numpy as np
 
 from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover
 from bayesbrt_cli.human.game import Frame, Model, robot_candidates
-from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_distances, soft_barrier
+from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_penalties
 from bayesbrt_cli.reach.query import interpolate, safe_control
 from bayesbrt_cli.simulate.humans import human_candidate_rewards
 
@@ -59,10 +59,9 @@ def plan(frame: Frame, model: Model, beta, n_steps: int, n_circles: int, stride:
         frame.robot_state[:2], xr, ur[..., 0], wr, frame.robot_control[0], frame.robot_path, rp, dt
     )
     _, xh, own_h = human_candidate_rewards(frame, model, n_steps)
-    dist = pairwise_distances(xh, h_cover, xr, r_cover, stride)  # once, for both barriers
-    pen_h = soft_barrier(dist, hp, dt, stride)  # (K, Kr): the human's, for its response
+    # (K, Kr) each, from one distance pass: the human's (for its response), the robot's own
+    pen_h, pen_r = pairwise_penalties(xh, h_cover, xr, r_cover, (hp, rp), dt, stride)
     follower = jax.nn.softmax(beta * (own_h[:, None] - hp.weights[SAFETY] * pen_h), axis=0)
-    pen_r = soft_barrier(dist, rp, dt, stride)  # the robot's own (its margin)
     expected = own_r - rp.weights[SAFETY] * jnp.sum(follower * pen_r, axis=0)
     best = jnp.argmax(expected)
     return best, ur[best], expected

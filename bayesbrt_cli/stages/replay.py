@@ -232,29 +232,34 @@ def replay_interaction(
     states = np.stack([f[c][frames] for c in STATE_COLUMNS], axis=1)  # (S, 5)
     level_at_states = level.at(bank.grid, states)  # (S,) m
 
-    area_cache: dict[tuple[int, int], float] = {}
-    plane_cache: dict[int, np.ndarray | float] = {}  # a step's level plane, for every monitor
+    entries = {m: bank.lookup_many(trace.boxes[m]) for m in wanted}
+    # every (entry, step) slice any monitor needs, its area computed once; the level's
+    # planes once per step for all monitors
+    level_planes = level.planes(bank.grid, states[:, 3], states[:, 4])
+    pairs = np.unique(
+        np.concatenate(
+            [e.astype(np.int64) * n_steps + np.arange(n_steps) for e in entries.values()]
+        )
+    )
+    pair_area = np.empty(pairs.shape[0])
+    for e in np.unique(pairs // n_steps):
+        at = np.flatnonzero(pairs // n_steps == e)
+        steps = pairs[at] % n_steps
+        planes = level_planes if np.ndim(level_planes) == 0 else level_planes[:, :, steps]
+        pair_area[at] = bank.areas(int(e), states[steps, 2:], planes)
 
-    def level_plane(s: int) -> np.ndarray | float:
-        if s not in plane_cache:
-            plane_cache[s] = level.plane(bank.grid, *states[s, 3:])
-        return plane_cache[s]
-
-    def evaluate(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        entries = np.array([bank.lookup(tuple(b)) for b in boxes], dtype=np.int32)
+    def evaluate(m: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        e_m = entries[m]
         values = np.empty(n_steps)
-        for e in np.unique(entries):
-            rows = np.flatnonzero(entries == e)
+        for e in np.unique(e_m):
+            rows = np.flatnonzero(e_m == e)
             values[rows] = bank.value_at(int(e), states[rows])
-        areas = np.empty(n_steps)
-        for s, e in enumerate(entries):
-            key = (int(e), s)
-            if key not in area_cache:
-                area_cache[key] = bank.area(int(e), *states[s, 2:], level=level_plane(s))
-            areas[s] = area_cache[key]
-        return entries, values, areas
+        areas = pair_area[
+            np.searchsorted(pairs, e_m.astype(np.int64) * n_steps + np.arange(n_steps))
+        ]
+        return e_m, values, areas
 
-    evaluated = {m: evaluate(trace.boxes[m]) for m in wanted}
+    evaluated = {m: evaluate(m) for m in wanted}
     lc_areas = evaluated[ORACLE_MONITOR][2]
     oracle_box = trace.boxes[ORACLE_MONITOR]
 
