@@ -16,11 +16,13 @@ step i use nothing recorded after frame i (``human.control_estimate = "centred"`
 the centred estimates instead: a non-causal upper bound, labelled so). The robot's
 recorded future controls are its own plan, which the robot knows.
 
-Every box lies inside the full box. All steps of an interaction go through one compiled
-program: the game at every frame (both choice sets, the robot's best responses, the
-rewards) batched with ``lax.map``, the belief update a ``lax.scan``; the number of games is
-padded to a power of two and the reference paths are resampled to a fixed number of
-points, so an interaction of a new length reuses the compiled program of its bucket.
+Every box lies inside the full box. Two compiled programs serve every interaction: the
+games (both choice sets, the robot's best responses, the rewards) of a chunk of
+``GAME_CHUNK`` frames, batched with ``lax.map`` (one program per route-hypothesis count,
+whatever the interaction's length), and the beliefs: the update a ``lax.scan``, the
+predictions for all steps at once. The beliefs' number of steps is padded to a few
+lengths (a bucket: at most a third more) and the reference paths are resampled to a fixed
+number of points, so an interaction of a new length reuses the compiled programs.
 
 Replay convention: the follower model's robot plan at frame i is the robot's recorded
 controls (accel, steer) over [i, i + H]; the observed window [i - H, i] is scored with the
@@ -72,6 +74,7 @@ __all__ = [
 ]
 
 GAME_BATCH = 4  # games evaluated together inside lax.map (bounds memory)
+GAME_CHUNK = 8  # games per compiled call: one program per route-hypothesis count
 
 
 @dataclass(frozen=True)
@@ -301,17 +304,46 @@ def monitor_step(log_b, past, now, settings, rows, betas):
 
 
 @partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride"))
-def _trace(
-    frames: Frame, window_ok, model: Model, settings, n_steps: int, n_circles: int, stride: int
-):
-    """Games at every (padded) frame, then the three model monitors' beliefs and boxes.
+def _games(frames: Frame, model: Model, n_steps: int, n_circles: int, stride: int):
+    """The games of a chunk of :data:`GAME_CHUNK` frames (``lax.map``, batched)."""
+    return jax.lax.map(
+        lambda f: game(f, model, n_steps, n_circles, stride), frames, batch_size=GAME_BATCH
+    )
+
+
+def _all_games(frames: Frame, n_games: int, model: Model, n_steps, n_circles, stride):
+    """The games of the first ``n_games`` frames of ``frames`` (G padded frames), in chunks
+    of :data:`GAME_CHUNK`: the chunks share one compiled program whatever the
+    interaction's length. The G - n_games padding games repeat the last one computed: only
+    steps the trace drops read them (a step reads games up to its own frame + H)."""
+    n_padded = frames.human_state.shape[0]
+    chunks = [
+        _games(
+            jax.tree.map(lambda a, i=i: a[i : i + GAME_CHUNK], frames),
+            model,
+            n_steps=n_steps,
+            n_circles=n_circles,
+            stride=stride,
+        )
+        for i in range(0, min(n_games, n_padded), GAME_CHUNK)
+    ]
+    # joined and padded on the host: eager JAX ops would compile for every new length
+    games = jax.tree.map(lambda *parts: np.concatenate(parts), *jax.device_get(chunks))
+    n_done = games.rewards.shape[0]
+    if n_done >= n_padded:
+        return jax.tree.map(lambda a: a[:n_padded], games)
+    return jax.tree.map(
+        lambda a: np.concatenate([a, np.repeat(a[-1:], n_padded - n_done, axis=0)]), games
+    )
+
+
+@partial(jax.jit, static_argnames=("n_steps",))
+def _beliefs(games, window_ok, settings, n_steps: int):
+    """The three model monitors' beliefs and boxes from the games at every (padded) frame.
     With S route hypotheses (``frames.human_path`` (G, S, P, 2)) each hypothesis has its
     own belief and box, and a step's box is their union (beliefs and kept counts:
     hypothesis 0). Only the belief is sequential (a ``lax.scan`` of :func:`belief_step`);
     the predictions, which need nothing from the next step, run for all steps at once."""
-    games = jax.lax.map(
-        lambda f: game(f, model, n_steps, n_circles, stride), frames, batch_size=GAME_BATCH
-    )
     hypotheses = games.rewards.ndim == 4  # (G, S, 3, K)
     n_games = games.rewards.shape[0]
     n_scan = n_games - n_steps
@@ -434,15 +466,16 @@ def monitor_trace(
     results = None
     if wanted_models and n > 0:
         frame, window_ok = frames_of(traj, settings, n_steps)
-        results = _trace(
+        # frames are padded to few lengths (the scans' shapes); only the real games run
+        games = _all_games(
             frame,
-            window_ok,
+            traj.n_frames - n_steps,
             model,
-            belief_settings(settings),
-            n_steps=n_steps,
-            n_circles=settings.n_circles,
-            stride=settings.safety_stride,
+            n_steps,
+            settings.n_circles,
+            settings.safety_stride,
         )
+        results = _beliefs(games, window_ok, belief_settings(settings), n_steps=n_steps)
         results = jax.device_get(results)
     for m in monitors:
         if m == "full":
