@@ -25,9 +25,14 @@ import numpy as np
 
 from bayesbrt_cli.adapters import cached_human_model, configured_monitor_trace, monitor_settings
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.human import belief as bl
-from bayesbrt_cli.human.game import FOLLOWER, LEADER, game
-from bayesbrt_cli.human.monitors import PairTrajectory, belief_settings, frames_of
+from bayesbrt_cli.human.game import game
+from bayesbrt_cli.human.monitors import (
+    PairTrajectory,
+    belief_settings,
+    frames_of,
+    model_specs,
+    monitor_step,
+)
 from bayesbrt_cli.vocab import MONITORS
 
 
@@ -71,29 +76,28 @@ def bench_step(cfg: Config) -> float:
     traj = synthetic_pair(80, np.random.default_rng(0))
     frames, _ = frames_of(traj, monitor_settings(cfg), n_steps)
     model, settings = cached_human_model(cfg, 0.1), belief_settings(monitor_settings(cfg))
-    rows = jnp.asarray((LEADER, FOLLOWER))
     past_game = jax.jit(lambda f: game(f, model, n_steps, h.n_circles, h.safety_stride))(
         jax.tree.map(lambda a: jnp.asarray(a[0]), frames)
     )
 
+    rows, betas = model_specs(settings)["bayes"]
+
     @jax.jit
     def step(frame, past, log_b):
         now = game(frame, model, n_steps, h.n_circles, h.safety_stride)
-        lik = bl.log_likelihoods(past.rewards[rows], past.observed[rows], settings["betas"])
-        log_b = bl.update(
+        log_b, (box, _, _) = monitor_step(
             log_b,
-            lik,
-            jnp.full_like(log_b, -jnp.log(6.0)),
-            settings["mixing_weight"],
-            settings["mix_previous"],
-            jnp.bool_(True),
+            (past.rewards, past.observed, jnp.bool_(True)),
+            (now.rewards, now.bounds),
+            settings,
+            rows,
+            betas,
         )
-        log_p = bl.log_marginal(log_b, now.rewards[rows], settings["betas"])
-        kept = bl.prune(log_p, settings["epsilon"], settings["cumulative"], settings["mass"])
-        return log_b, bl.bounds_of(now.bounds, kept, settings["full_box"]), now
+        return log_b, box, now
 
     frame = jax.tree.map(lambda a: jnp.asarray(a[n_steps]), frames)
-    log_b = jnp.full(6, -jnp.log(6.0))
+    n_comp = rows.shape[0] * betas.shape[0]
+    log_b = jnp.full(n_comp, -jnp.log(float(n_comp)))
     jax.block_until_ready(step(frame, past_game, log_b))
     times = []
     for _ in range(200):

@@ -494,14 +494,13 @@ class Bank:
         one, a :class:`~bayesbrt_cli.reach.levels.Level`, a number, or the level already
         on the slice's (n_px, n_py) nodes (``Level.plane`` at these speeds)."""
         from bayesbrt_cli.reach.levels import Level
+        from bayesbrt_cli.reach.query import slice_area
 
         if level is None:
             level = self.level
         if isinstance(level, Level):
             level = level.plane(self.grid, v_r, v_h)
-        level = np.asarray(level, dtype=np.float64)
-        planes = level[:, :, None] if level.ndim == 2 else level
-        return float(self.areas(entry, np.array([[psi_rad, v_r, v_h]]), planes)[0])
+        return slice_area(self.values(entry), self.grid, psi_rad, v_r, v_h, level)
 
     def areas(self, entry: int, psi_v_r_v_h, level_planes) -> np.ndarray:
         """(N,) m^2 of {V <= level} in the (px, py) slices at N (psi, vR, vH) rows

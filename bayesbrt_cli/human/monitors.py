@@ -329,12 +329,8 @@ def _all_games(frames: Frame, n_games: int, model: Model, n_steps, n_circles, st
     ]
     # joined and padded on the host: eager JAX ops would compile for every new length
     games = jax.tree.map(lambda *parts: np.concatenate(parts), *jax.device_get(chunks))
-    n_done = games.rewards.shape[0]
-    if n_done >= n_padded:
-        return jax.tree.map(lambda a: a[:n_padded], games)
-    return jax.tree.map(
-        lambda a: np.concatenate([a, np.repeat(a[-1:], n_padded - n_done, axis=0)]), games
-    )
+    n_pad = n_padded - games.rewards.shape[0]
+    return jax.tree.map(lambda a: np.concatenate([a, np.repeat(a[-1:], n_pad, axis=0)]), games)
 
 
 @partial(jax.jit, static_argnames=("n_steps",))

@@ -89,7 +89,7 @@ class Level:
         if not self.is_field:
             return self.constant_m
         self._check(grid)
-        v_r, v_h = np.atleast_1d(np.asarray(v_r, np.float64)), np.atleast_1d(np.asarray(v_h))
+        v_r, v_h = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (v_r, v_h))
         states = np.zeros((v_r.shape[0], grid.ndim))
         states[:, 0], states[:, 1], states[:, 3], states[:, 4] = grid.lo[0], grid.lo[1], v_r, v_h
         idx, wts, _ = multilinear_stencil(grid, states)
