@@ -1,19 +1,22 @@
 """Replay throughput: interaction-steps per second through all five monitors.
 
     python benchmarks/bench_replay.py [--data DIR] [--bank DIR] [--config FILE]
-        [--limit N] [--n-jobs N]
+        [--limit N] [--n-jobs N] [--warm-passes N]
 
 Ingests DIR (default: the shared real recordings if present, else the embedded sample),
 builds or reuses the bank of FILE (default configs/demo.toml) under benchmarks/_work/, and
-replays up to N interactions per scenario twice: cold (fresh processes, JAX compiling)
-and warm (rerun into a fresh folder). Prints interaction-steps per second, seconds per 200
-interactions and the peak resident memory of all processes together and of the largest
-(sampled every 0.2 s with psutil, which the dask extra installs).
+replays up to N interactions per scenario: cold (fresh processes, JAX compiling), then
+``--warm-passes`` times warm (rerun into a fresh folder, the same workers), each timed
+alone; then once more to measure the peak resident memory of all processes together and
+of the largest (sampled every 0.2 s with psutil, which the dask extra installs; the
+sampler's own cost is why that pass is not timed). Prints interaction-steps per second
+and seconds per 200 interactions of each pass and the warm passes' median.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import shutil
@@ -82,6 +85,7 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "demo.toml")
     ap.add_argument("--limit", type=int, default=100)
     ap.add_argument("--n-jobs", type=int, default=2)
+    ap.add_argument("--warm-passes", type=int, default=2, help="timed passes after the cold one")
     args = ap.parse_args()
     cfg = load_config(args.config)
     if args.data is None:
@@ -106,29 +110,44 @@ def main() -> None:
     if args.bank is None:
         build_bank(cfg, bank, progress=True)
 
-    timings = {}
-    for label in ("cold", "warm"):
+    def run(label: str, sample_memory: bool) -> dict:
         out = WORK / f"replay_{label}"
         shutil.rmtree(out, ignore_errors=True)
+        peak = PeakMemory() if sample_memory else contextlib.nullcontext()
         t0 = time.perf_counter()
-        with PeakMemory() as peak:
+        with peak:
             s = replay(ing, bank, out, cfg, n_jobs=args.n_jobs, limit=args.limit, progress=False)
         seconds = time.perf_counter() - t0
         results = pd.read_parquet(out / "results.parquet")
-        per = results.drop_duplicates("interaction_id")
-        steps = int(per["n_steps_available"].sum())
-        timings[label] = {
+        steps = int(results.drop_duplicates("interaction_id")["n_steps_available"].sum())
+        row = {
             "seconds": round(seconds, 2),
             "interactions": s.n_replayed,
             "skipped": s.n_skipped,
             "interaction_steps": steps,
             "interaction_steps_per_s": round(steps / seconds, 1),
             "seconds_per_200_interactions": round(seconds / max(s.n_replayed, 1) * 200, 1),
-            "peak_rss_all_processes_gib": round(peak.total, 2),
-            "peak_rss_largest_process_gib": round(peak.largest, 2),
-            "peak_pss_all_processes_gib": round(peak.pss, 2),
-            "peak_uss_all_processes_gib": round(peak.anonymous, 2),
         }
+        if sample_memory:
+            row |= {
+                "peak_rss_all_processes_gib": round(peak.total, 2),
+                "peak_rss_largest_process_gib": round(peak.largest, 2),
+                "peak_pss_all_processes_gib": round(peak.pss, 2),
+                "peak_uss_all_processes_gib": round(peak.anonymous, 2),
+            }
+        return row
+
+    # the timed passes run without the memory sampler: reading every process's smaps five
+    # times a second took CPU from the workers (a warm pass 1.4x slower); the memory is
+    # measured in a pass of its own after them
+    timings = {"cold": run("cold", False)}
+    for k in range(args.warm_passes):
+        timings[f"warm_{k + 1}"] = run(f"warm_{k + 1}", False)
+    warm = sorted(
+        timings[f"warm_{k + 1}"]["interaction_steps_per_s"] for k in range(args.warm_passes)
+    )
+    timings["warm_median_interaction_steps_per_s"] = warm[len(warm) // 2]
+    timings["memory_pass"] = run("memory", True)
     print(
         json.dumps(
             {

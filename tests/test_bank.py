@@ -384,6 +384,29 @@ def test_two_workers_build_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_path
     assert a.sha256 == b.sha256  # identical float16 entries
 
 
+def test_two_workers_solve_the_calibration_references_as_one_process_does(
+    tmp_path: Path,
+) -> None:
+    """With --workers 2 the missing references are solved in the workers, two at a time,
+    and written here: each is the reference the building process solves itself, bit for
+    bit, and the calibration reads them as it reads its own."""
+    from bayesbrt_cli.stages.build_bank import solve_reference
+
+    cfg = load_config(REPO / "configs" / "tiny.toml")
+    two = dataclasses.replace(cfg, reach=dataclasses.replace(cfg.reach, calibration_entries=2))
+    manifest = build_bank(two, tmp_path / "w2", workers=2, progress=False)
+    assert manifest["resources"]["reference_workers"] == 2
+    boxes = load_bank(tmp_path / "w2").boxes
+    files = sorted((tmp_path / "w2" / "reference").glob("*.npy"))
+    assert [e["entry"] for e in manifest["calibration"]["entries"]] == [
+        int(f.name[:4]) for f in files
+    ]
+    assert len(files) == 2
+    for f in files:
+        _, here = solve_reference(two, boxes, int(f.name[:4]))
+        assert np.array_equal(np.load(f), here)
+
+
 def test_a_dask_cluster_builds_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_path: Path) -> None:
     """--backend dask --scheduler ADDR: the batches are solved on the cluster's workers
     (here a local cluster of two processes, reached by its address as a user's cluster

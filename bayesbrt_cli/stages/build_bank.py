@@ -265,11 +265,12 @@ def build_estimate(
 
     * memory, bytes, per phase; N nodes (grid.size), N_ref the reference's nodes (N x
       reference_psi_factor x about reference_pxy_factor^2),
-      f = 2 for float64 (else 1), B the batch:
+      f = 2 for float64 (else 1), B the batch, W_ref the references solved at once (one
+      per worker, at most calibration_entries, as many as ``available`` holds):
       solve = workers x B x N x (BYTES_PER_POINT + 4) x f + 6 N (the solver's working
       arrays per member, 300 B per node measured, its float result on the host, then
-      one member encoded and transposed); calibration = N_ref x BYTES_PER_POINT x f (one
-      reference) + calibration_entries x N_ref x 5 (each sample's V at the reference
+      one member encoded and transposed); calibration = W_ref x N_ref x BYTES_PER_POINT x
+      f (the references being solved) + calibration_entries x N_ref x 5 (each sample's V at the reference
       nodes, float32, and its reference BRT, bool, kept for the level field's fit) + 12
       N_ref (the fit's bins and one decoded entry); closure and checks = 24 N (two
       entries, their decoded copies and masks); peak = the largest;
@@ -296,13 +297,23 @@ def build_estimate(
         fit = min(fit, int(available * MEMORY_HEADROOM // (per_member * max(workers, 1))))
     batch = max(1, fit)
     n_cal = min(r.calibration_entries, n_stored)
+    per_reference = n_ref * BYTES_PER_POINT * wide
+    # references solved at once: one per worker (a remote cluster's memory is its own),
+    # as many as this machine holds
+    ref_workers = max(1, min(max(workers, 1), n_cal)) if n_cal else 1
+    if available is not None and solved_here:
+        ref_workers = max(1, min(ref_workers, int(available * MEMORY_HEADROOM // per_reference)))
     phases = {
         "solve": (
             max(workers, 1) * batch * per_member + 6 * n
             if solved_here
             else batch * n * STORED_DTYPES[r.storage].itemsize + 6 * n
         ),
-        "calibration": (n_ref * (BYTES_PER_POINT * wide + 5 * n_cal + 12) if n_cal else 0),
+        "calibration": (
+            (ref_workers if solved_here else 0) * per_reference + n_ref * (5 * n_cal + 12)
+            if n_cal
+            else 0
+        ),
         "closure_and_checks": 24 * n,
     }
     phase = max(phases, key=phases.get)
@@ -312,6 +323,7 @@ def build_estimate(
         "entries": n_boxes,
         "entries_stored": n_stored,
         "batch_size": batch,
+        "reference_workers": ref_workers,
         "memory_bytes": phases,
         "peak_memory_bytes": phases[phase],
         "peak_phase": phase,
@@ -545,6 +557,27 @@ def _write_reference_sidecar(path: Path, identity: Identity) -> None:
     )
 
 
+def solve_reference(
+    cfg: Config, boxes: np.ndarray, k: int, interrupt: BuildInterrupt | None = None
+) -> tuple[int, np.ndarray]:
+    """(k, entry k's WENO5 + TVD-RK3 reference on the reference grid, float32). Nothing
+    is written here: a worker returns it and the building process stores it. With
+    ``interrupt`` (in the building process) Ctrl-C stops it after the current chunk."""
+    r = cfg.reach
+    grid, dyn, feet, _, dtype = reach_problem(cfg)
+    ref_grid = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor)
+    solve = functools.partial(
+        _in_precision,
+        dtype,
+        solve_relative_brts,
+        ref_grid, dyn, boxes[[k]], r.full_box, r.horizon_s, feet,
+        SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl), dtype=dtype,
+        between_chunks=interrupt.check if interrupt is not None and interrupt.installed else None,
+    )  # fmt: skip
+    values, _ = solve() if interrupt is None else interrupt.run(solve)
+    return k, np.asarray(values)[0].astype(np.float32)
+
+
 def _calibrate(
     cfg: Config,
     out: Path,
@@ -553,13 +586,19 @@ def _calibrate(
     identity: Identity | None = None,
     interrupt: BuildInterrupt | None = None,
     legacy: bool = False,
+    workers: int = 1,
+    backend: str = "loky",
+    scheduler: str | None = None,
 ) -> dict:
     """Compare sampled entries with a WENO5 + TVD-RK3 reference on a grid with psi refined
     ``reference_psi_factor`` times; the scalar delta is the largest delta over them, and
     with ``reach.level_field_ring_m`` > 0 a level field is fitted to them as well
     (:func:`~bayesbrt_cli.reach.levels.fit_level_field`), written to ``LEVEL_FIELD_FILE``
     with its sidecar. References are kept under ``reference/`` with their sidecars (a
-    rerun reuses those of this bank)."""
+    rerun reuses those of this bank). With ``workers`` > 1 (or the dask backend) the
+    missing references are solved in the build's workers, ``workers`` at a time (fewer
+    where this machine's memory holds fewer: ``build_estimate``), and written here as
+    they arrive; the comparison is the same."""
     from tqdm.auto import tqdm
 
     r = cfg.reach
@@ -588,24 +627,37 @@ def _calibrate(
     ref_dir.mkdir(exist_ok=True)
     results, coarse_all, inside_all = [], [], []
     t0 = time.perf_counter()
+    paths = {k: ref_dir / f"{k:04d}_rev{SOLVER_REVISION}.npy" for k in sample}  # per revision
+    kept = {k: _reference_ok(paths[k], ref_grid.shape, identity, legacy) for k in sample}
+
+    def store(k: int, reference: np.ndarray) -> None:
+        with interrupt.deferred():
+            write_atomic(paths[k], lambda p, v=reference: save_npy(p, v))
+            _write_reference_sidecar(paths[k], identity)
+
+    missing = [k for k in sample if kept[k] is None]
+    at_once = build_estimate(cfg, workers, _available_memory()[0], scheduler is None)[
+        "reference_workers"
+    ]
+    if len(missing) > 1 and (backend == "dask" or min(workers, at_once) > 1):
+        calls = [(solve_reference, (cfg, boxes, k)) for k in missing]
+        n_jobs = workers if backend == "dask" else min(workers, at_once)
+        for k, reference in tqdm(
+            run_in_workers(calls, n_jobs, backend, scheduler),
+            total=len(missing),
+            desc="references",
+            unit="reference",
+            disable=not progress,
+        ):
+            interrupt.check()
+            store(k, reference)
+            kept[k] = reference
     for k in tqdm(sample, desc="calibrate", unit="reference", disable=not progress):
         interrupt.check()
-        path = ref_dir / f"{k:04d}_rev{SOLVER_REVISION}.npy"  # another revision: solved again
-        reference = _reference_ok(path, ref_grid.shape, identity, legacy)
+        reference = kept[k]
         if reference is None:
-            solve = functools.partial(
-                _in_precision,
-                dtype,
-                solve_relative_brts,
-                ref_grid, dyn, boxes[[k]], r.full_box, r.horizon_s, feet,
-                SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl), dtype=dtype,
-                between_chunks=interrupt.check if interrupt.installed else None,
-            )  # fmt: skip
-            values, _ = interrupt.run(solve)
-            reference = np.asarray(values)[0].astype(np.float32)
-            with interrupt.deferred():
-                write_atomic(path, lambda p, v=reference: save_npy(p, v))
-                _write_reference_sidecar(path, identity)
+            _, reference = solve_reference(cfg, boxes, k, interrupt)
+            store(k, reference)
         bank_values = (
             decode(stored_entry(out / "entries", k, sources), r.storage)
             .transpose(LOGICAL_ORDER)
@@ -1047,7 +1099,18 @@ def _build(
             interrupt,
         ),
     }
-    calibration = _calibrate(cfg, out, boxes, progress, identity, interrupt, bool(legacy_sha))
+    calibration = _calibrate(
+        cfg,
+        out,
+        boxes,
+        progress,
+        identity,
+        interrupt,
+        bool(legacy_sha),
+        workers=workers,
+        backend=backend,
+        scheduler=scheduler,
+    )
     manifest["calibration"] = calibration
     manifest["level_delta"] = calibration["delta"]
     manifest["level_delta_note"] = (

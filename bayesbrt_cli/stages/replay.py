@@ -156,18 +156,21 @@ def route_hypothesis_paths(data: InteractionData, cfg: Config) -> list[np.ndarra
         if int(i) in data.human_routes
     }
     n_slots = max((len(v) for v in known.values()), default=1)
-    recorded = local_paths(
-        data.human_path_xy_m, xy, psi, h.path_points, h.path_back_m, h.path_ahead_m
-    )
-    slots = [recorded.copy() for _ in range(n_slots)]
+    slots = np.empty((n_slots, len(lanelets), h.path_points, 2))
+
+    def local(line, rows):
+        return local_paths(line, xy[rows], psi[rows], h.path_points, h.path_back_m, h.path_ahead_m)
+
+    # each row's path is computed on its own: only the rows and lines that are used
+    unknown = ~np.isin(lanelets, np.fromiter(known, np.int64, len(known)))
+    if unknown.any():
+        slots[:, unknown] = local(data.human_path_xy_m, unknown)
     for lanelet_id, lines in known.items():
-        rows = np.flatnonzero(lanelets == lanelet_id)
-        for k in range(n_slots):
-            line = lines[min(k, len(lines) - 1)]
-            slots[k][rows] = local_paths(
-                line, xy[rows], psi[rows], h.path_points, h.path_back_m, h.path_ahead_m
-            )
-    return slots
+        rows = lanelets == lanelet_id
+        for k, line in enumerate(lines[:n_slots]):
+            slots[k, rows] = local(line, rows)
+        slots[len(lines) :, rows] = slots[len(lines) - 1, rows]  # fewer: the last repeated
+    return list(slots)
 
 
 def interaction_trace(
@@ -207,12 +210,52 @@ def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> n
     )
 
 
+BOX_COLUMNS = ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
+
+
+def _steps_table(parts: list[dict]) -> pa.Table:
+    """The step records (STEPS_SCHEMA) of one interaction from each monitor's columns:
+    numpy arrays, except ``belief`` ((n, C) float, or the row count n where the monitor
+    has none: null rows) and ``n_candidates_kept`` ((n,) int, or n likewise). Built in
+    Arrow directly: a pandas frame per monitor, and its list column of per-step arrays,
+    cost more than the rest of the interaction's records."""
+    columns = {}
+    for field in STEPS_SCHEMA:
+        name = field.name
+        if name == "belief":
+            chunks = []
+            for part in parts:
+                b = part[name]
+                if isinstance(b, int):
+                    chunks.append(pa.nulls(b, field.type))
+                else:
+                    b = np.asarray(b, dtype=np.float64)
+                    offsets = np.arange(b.shape[0] + 1, dtype=np.int32) * b.shape[1]
+                    chunks.append(pa.ListArray.from_arrays(offsets, b.ravel(), type=field.type))
+            columns[name] = pa.chunked_array(chunks, field.type)
+        elif name == "n_candidates_kept":
+            columns[name] = pa.chunked_array(
+                [
+                    pa.nulls(part[name], field.type)
+                    if isinstance(part[name], int)
+                    else pa.array(np.asarray(part[name]), field.type)
+                    for part in parts
+                ],
+                field.type,
+            )
+        else:
+            columns[name] = pa.chunked_array(
+                [pa.array(part[name], field.type) for part in parts], field.type
+            )
+    return pa.Table.from_pydict(columns, schema=STEPS_SCHEMA)
+
+
 def replay_interaction(
     data: InteractionData, bank: Bank, cfg: Config, monitors: tuple[str, ...], level: Level
-) -> tuple[pd.DataFrame | None, pd.DataFrame | None, str | None]:
+) -> tuple[pa.Table | None, pd.DataFrame | None, str | None]:
     """Replay one interaction at ``level`` (the bank's calibrated one, or a constant).
-    Returns (step rows, result rows, None), or (None, None, reason) when it cannot be
-    replayed."""
+    Returns (step records (an Arrow table of STEPS_SCHEMA), result rows, None), or (None,
+    None, reason) when it cannot be replayed."""
 
     from bayesbrt_cli.adapters import horizon_steps as steps_of_horizon
 
@@ -283,36 +326,27 @@ def replay_interaction(
         sl = slice(0, n_kept_steps)
         belief = trace.beliefs.get(m)
         kept = trace.n_kept.get(m)
+        boxes_m, entry_boxes = trace.boxes[m][sl], bank.boxes[entries[sl]]
         step_parts.append(
-            pd.DataFrame(
-                {
-                    "interaction_id": data.interaction_id,
-                    "scenario": data.scenario,
-                    "step": np.arange(n_kept_steps, dtype=np.int32),
-                    "frame_id": f["frame_id"][frames][sl],
-                    "time_s": f["time_s"][frames][sl],
-                    "monitor": m,
-                    **{c: states[sl, j] for j, c in enumerate(STATE_COLUMNS)},
-                    "a_lo_mps2": trace.boxes[m][sl, 0],
-                    "a_hi_mps2": trace.boxes[m][sl, 1],
-                    "w_lo_radps": trace.boxes[m][sl, 2],
-                    "w_hi_radps": trace.boxes[m][sl, 3],
-                    "entry": entries[sl],
-                    **{
-                        f"entry_{c}": bank.boxes[entries[sl], j]
-                        for j, c in enumerate(
-                            ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
-                        )
-                    },
-                    "value": values[sl],
-                    "level_m": level_at_states[sl],
-                    "area_m2": areas[sl],
-                    "inside": inside[sl],
-                    "box_miss": missed[sl],
-                    "belief": list(belief[sl]) if belief is not None else None,
-                    "n_candidates_kept": kept[sl] if kept is not None else None,
-                }
-            )
+            {
+                "interaction_id": np.full(n_kept_steps, data.interaction_id, dtype=object),
+                "scenario": np.full(n_kept_steps, data.scenario, dtype=object),
+                "step": np.arange(n_kept_steps, dtype=np.int32),
+                "frame_id": f["frame_id"][frames][sl],
+                "time_s": f["time_s"][frames][sl],
+                "monitor": np.full(n_kept_steps, m, dtype=object),
+                **{c: states[sl, j] for j, c in enumerate(STATE_COLUMNS)},
+                **{c: boxes_m[:, j] for j, c in enumerate(BOX_COLUMNS)},
+                "entry": entries[sl],
+                **{f"entry_{c}": entry_boxes[:, j] for j, c in enumerate(BOX_COLUMNS)},
+                "value": values[sl],
+                "level_m": level_at_states[sl],
+                "area_m2": areas[sl],
+                "inside": inside[sl],
+                "box_miss": missed[sl],
+                "belief": belief[sl] if belief is not None else n_kept_steps,
+                "n_candidates_kept": kept[sl] if kept is not None else n_kept_steps,
+            }
         )
         result_rows.append(
             {
@@ -335,7 +369,7 @@ def replay_interaction(
                 "n_steps_paired": int(paired.size),
             }
         )
-    return pd.concat(step_parts, ignore_index=True), pd.DataFrame(result_rows), None
+    return _steps_table(step_parts), pd.DataFrame(result_rows), None
 
 
 # ---------------------------------------------------------------------------------------
@@ -438,13 +472,8 @@ def _run_shard(
             results.append(r)
     paths = _shard_paths(Path(out), k)
     meta = _metadata(run_key, cfg, bank.manifest["config_hash"])
-    empty_steps = STEPS_SCHEMA.empty_table().to_pandas()
-    _write_parquet(
-        paths["steps"],
-        pd.concat(steps, ignore_index=True) if steps else empty_steps,
-        STEPS_SCHEMA,
-        meta,
-    )
+    steps_table = pa.concat_tables(steps).combine_chunks() if steps else STEPS_SCHEMA.empty_table()
+    write_parquet(paths["steps"], steps_table, meta)
     _write_parquet(
         paths["skipped"], pd.DataFrame(skipped, columns=SKIPPED_SCHEMA.names), SKIPPED_SCHEMA, meta
     )
