@@ -137,9 +137,9 @@ def main() -> None:
             }
         return row
 
-    # the timed passes run without the memory sampler: reading every process's smaps five
-    # times a second took CPU from the workers (a warm pass 1.4x slower); the memory is
-    # measured in a pass of its own after them
+    # the timed passes run without the memory sampler (it reads every process's smaps five
+    # times a second, CPU taken from the workers); the memory is measured in a pass of its
+    # own after them
     timings = {"cold": run("cold", False)}
     for k in range(args.warm_passes):
         timings[f"warm_{k + 1}"] = run(f"warm_{k + 1}", False)
