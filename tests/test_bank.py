@@ -415,9 +415,7 @@ def test_a_dask_cluster_builds_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_
     dask test runs.)"""
     pytest.importorskip("dask.distributed")
     cfg = load_config(REPO / "configs" / "tiny.toml")
-    small = dataclasses.replace(
-        cfg, reach=dataclasses.replace(cfg.reach, memory_budget_mb=20.0, calibration_entries=0)
-    )
+    small = dataclasses.replace(cfg, reach=dataclasses.replace(cfg.reach, memory_budget_mb=20.0))
     import dask
     from dask.distributed import LocalCluster
 
@@ -431,6 +429,13 @@ def test_a_dask_cluster_builds_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_
         )
     assert manifest["timings"]["entries_solved"] == 9 and manifest["timings"]["batch_size"] < 9
     assert load_bank(tiny_bank).sha256 == load_bank(tmp_path / "remote").sha256
+    # the calibration's reference was solved on the cluster too: the same file
+    (reference,) = sorted((tmp_path / "remote" / "reference").glob("*.npy"))
+    assert reference.read_bytes() == (tiny_bank / "reference" / reference.name).read_bytes()
+    assert (
+        manifest["calibration"]["entries"]
+        == json.loads((tiny_bank / "manifest.json").read_text())["calibration"]["entries"]
+    )
     # no scheduler at the address: one message, nothing built
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
         with pytest.raises(UsageError, match="cannot reach it"):

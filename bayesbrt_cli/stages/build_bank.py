@@ -270,7 +270,8 @@ def build_estimate(
       solve = workers x B x N x (BYTES_PER_POINT + 4) x f + 6 N (the solver's working
       arrays per member, 300 B per node measured, its float result on the host, then
       one member encoded and transposed); calibration = W_ref x N_ref x BYTES_PER_POINT x
-      f (the references being solved) + calibration_entries x N_ref x 5 (each sample's V at the reference
+      f (the references being solved; none here where a remote cluster solves them) +
+      calibration_entries x N_ref x 5 (each sample's V at the reference
       nodes, float32, and its reference BRT, bool, kept for the level field's fit) + 12
       N_ref (the fit's bins and one decoded entry); closure and checks = 24 N (two
       entries, their decoded copies and masks); peak = the largest;
@@ -282,7 +283,7 @@ def build_estimate(
     within ``reach.memory_budget_mb`` and ``available`` bytes (at least one member). Without
     ``solved_here`` (a remote Dask cluster solves), this machine's solve phase is one
     returned batch as stored (B x N x 1 or 2 B) + 6 N, and ``available`` does not bound B;
-    the calibration still runs here.
+    the calibration's comparison still runs here (its references on the cluster).
     """
 
     r = cfg.reach
@@ -639,7 +640,8 @@ def _calibrate(
     at_once = build_estimate(cfg, workers, _available_memory()[0], scheduler is None)[
         "reference_workers"
     ]
-    if len(missing) > 1 and (backend == "dask" or min(workers, at_once) > 1):
+    # on a cluster even one reference is solved there: this machine's estimate excludes it
+    if missing and (backend == "dask" or (len(missing) > 1 and min(workers, at_once) > 1)):
         calls = [(solve_reference, (cfg, boxes, k)) for k in missing]
         n_jobs = workers if backend == "dask" else min(workers, at_once)
         for k, reference in tqdm(
