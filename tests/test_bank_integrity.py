@@ -425,26 +425,34 @@ def test_a_ctrl_c_that_lands_in_a_gc_callback_is_raised_at_the_next_check(
     import gc
     import os
     import signal
+    import threading
 
     from bayesbrt_cli.stages.build_bank import BuildInterrupt
 
     dropped: list = []
     monkeypatch.setattr(sys, "unraisablehook", dropped.append)
-    with BuildInterrupt() as interrupt:
-        assert interrupt.installed
+    # from Python's own SIGINT handler, whatever an earlier test in this worker process
+    # left (one full run found the build's handler not installed here), restored after
+    before = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with BuildInterrupt() as interrupt:
+            assert interrupt.installed, (threading.current_thread().name, before)
 
-        def callback(phase: str, info: dict) -> None:
-            if phase == "start" and not interrupt.requested:
-                os.kill(os.getpid(), signal.SIGINT)
-                for _ in range(10_000):  # bytecodes: the handler runs in here
-                    pass
+            def callback(phase: str, info: dict) -> None:
+                if phase == "start" and not interrupt.requested:
+                    os.kill(os.getpid(), signal.SIGINT)
+                    for _ in range(10_000):  # bytecodes: the handler runs in here
+                        pass
 
-        gc.callbacks.append(callback)
-        try:
-            gc.collect()
-        finally:
-            gc.callbacks.remove(callback)
-        assert interrupt.requested
-        assert not dropped, [d.exc_type for d in dropped]
-        with pytest.raises(KeyboardInterrupt):
-            interrupt.check()
+            gc.callbacks.append(callback)
+            try:
+                gc.collect()
+            finally:
+                gc.callbacks.remove(callback)
+            assert interrupt.requested
+            assert not dropped, [d.exc_type for d in dropped]
+            with pytest.raises(KeyboardInterrupt):
+                interrupt.check()
+    finally:
+        signal.signal(signal.SIGINT, before if before is not None else signal.SIG_DFL)
