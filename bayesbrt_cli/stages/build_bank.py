@@ -588,6 +588,7 @@ def _calibrate(
     interrupt: BuildInterrupt | None = None,
     legacy: bool = False,
     workers: int = 1,
+    reference_workers: int = 1,
     backend: str = "loky",
     scheduler: str | None = None,
 ) -> dict:
@@ -596,10 +597,10 @@ def _calibrate(
     with ``reach.level_field_ring_m`` > 0 a level field is fitted to them as well
     (:func:`~bayesbrt_cli.reach.levels.fit_level_field`), written to ``LEVEL_FIELD_FILE``
     with its sidecar. References are kept under ``reference/`` with their sidecars (a
-    rerun reuses those of this bank). With ``workers`` > 1 (or the dask backend) the
-    missing references are solved in the build's workers, ``workers`` at a time (fewer
-    where this machine's memory holds fewer: ``build_estimate``), and written here as
-    they arrive; the comparison is the same."""
+    rerun reuses those of this bank). With ``reference_workers`` > 1 (the estimate's: at
+    most ``workers``, as many as this machine's memory holds) the missing references are
+    solved in that many of the build's workers, with the dask backend on its cluster,
+    and written here as they arrive; the comparison is the same."""
     from tqdm.auto import tqdm
 
     r = cfg.reach
@@ -637,13 +638,10 @@ def _calibrate(
             _write_reference_sidecar(paths[k], identity)
 
     missing = [k for k in sample if kept[k] is None]
-    at_once = build_estimate(cfg, workers, _available_memory()[0], scheduler is None)[
-        "reference_workers"
-    ]
     # on a cluster even one reference is solved there: this machine's estimate excludes it
-    if missing and (backend == "dask" or (len(missing) > 1 and min(workers, at_once) > 1)):
+    if missing and (backend == "dask" or (len(missing) > 1 and reference_workers > 1)):
         calls = [(solve_reference, (cfg, boxes, k)) for k in missing]
-        n_jobs = workers if backend == "dask" else min(workers, at_once)
+        n_jobs = workers if backend == "dask" else reference_workers
         for k, reference in tqdm(
             run_in_workers(calls, n_jobs, backend, scheduler),
             total=len(missing),
@@ -1110,6 +1108,7 @@ def _build(
         interrupt,
         bool(legacy_sha),
         workers=workers,
+        reference_workers=estimate["reference_workers"],
         backend=backend,
         scheduler=scheduler,
     )

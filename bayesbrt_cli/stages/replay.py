@@ -215,38 +215,24 @@ BOX_COLUMNS = ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
 
 def _steps_table(parts: list[dict]) -> pa.Table:
     """The step records (STEPS_SCHEMA) of one interaction from each monitor's columns:
-    numpy arrays, except ``belief`` ((n, C) float, or the row count n where the monitor
-    has none: null rows) and ``n_candidates_kept`` ((n,) int, or n likewise). Built in
-    Arrow directly: a pandas frame per monitor, and its list column of per-step arrays,
-    cost more than the rest of the interaction's records."""
-    columns = {}
-    for field in STEPS_SCHEMA:
-        name = field.name
-        if name == "belief":
-            chunks = []
-            for part in parts:
-                b = part[name]
-                if isinstance(b, int):
-                    chunks.append(pa.nulls(b, field.type))
-                else:
-                    b = np.asarray(b, dtype=np.float64)
-                    offsets = np.arange(b.shape[0] + 1, dtype=np.int32) * b.shape[1]
-                    chunks.append(pa.ListArray.from_arrays(offsets, b.ravel(), type=field.type))
-            columns[name] = pa.chunked_array(chunks, field.type)
-        elif name == "n_candidates_kept":
-            columns[name] = pa.chunked_array(
-                [
-                    pa.nulls(part[name], field.type)
-                    if isinstance(part[name], int)
-                    else pa.array(np.asarray(part[name]), field.type)
-                    for part in parts
-                ],
-                field.type,
-            )
-        else:
-            columns[name] = pa.chunked_array(
-                [pa.array(part[name], field.type) for part in parts], field.type
-            )
+    numpy arrays (``belief`` (n, C)), or the row count n for a column the monitor does
+    not have (``belief`` and ``n_candidates_kept`` of full and least_conservative: null
+    rows). Built in Arrow directly: a pandas frame per monitor, and its list column of
+    per-step arrays, cost more than the rest of the interaction's records."""
+
+    def column(values, type_) -> pa.Array:
+        if isinstance(values, int):
+            return pa.nulls(values, type_)
+        if pa.types.is_list(type_):  # (n, C) rows: one list of C per step
+            values = np.asarray(values, dtype=np.float64)
+            offsets = np.arange(values.shape[0] + 1, dtype=np.int32) * values.shape[1]
+            return pa.ListArray.from_arrays(offsets, values.ravel(), type=type_)
+        return pa.array(values, type_)
+
+    columns = {
+        f.name: pa.chunked_array([column(part[f.name], f.type) for part in parts], f.type)
+        for f in STEPS_SCHEMA
+    }
     return pa.Table.from_pydict(columns, schema=STEPS_SCHEMA)
 
 
