@@ -387,15 +387,26 @@ def test_two_workers_build_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_path
 def test_two_workers_solve_the_calibration_references_as_one_process_does(
     tmp_path: Path,
 ) -> None:
-    """With --workers 2 the missing references are solved in the workers, two at a time,
-    and written here: each is the reference the building process solves itself, bit for
-    bit, and the calibration reads them as it reads its own."""
+    """With --workers 2 the missing references are solved in the workers and written
+    here: in a fresh build in the same queue as the entries' batches, ahead of them; in a
+    rerun with every entry kept, two at a time in the calibration. Each is the reference
+    the building process solves itself, bit for bit, and the calibration reads them as it
+    reads its own."""
     from bayesbrt_cli.stages.build_bank import solve_reference
 
     cfg = load_config(REPO / "configs" / "tiny.toml")
     two = dataclasses.replace(cfg, reach=dataclasses.replace(cfg.reach, calibration_entries=2))
     manifest = build_bank(two, tmp_path / "w2", workers=2, progress=False)
     assert manifest["resources"]["reference_workers"] == 2
+    assert manifest["resources"]["references_with_entries"]
+    assert manifest["timings"]["batch_size"] < manifest["storage"]["entries_stored"]
+    assert manifest["timings"]["references_solved_with_entries"] == 2
+    first = {f.name: np.load(f) for f in (tmp_path / "w2" / "reference").glob("*.npy")}
+    shutil.rmtree(tmp_path / "w2" / "reference")
+    again = build_bank(two, tmp_path / "w2", workers=2, progress=False)
+    assert again["timings"]["entries_solved"] == 0
+    assert again["timings"]["references_solved_with_entries"] == 0
+    assert again["calibration"]["entries"] == manifest["calibration"]["entries"]
     boxes = load_bank(tmp_path / "w2").boxes
     files = sorted((tmp_path / "w2" / "reference").glob("*.npy"))
     assert [e["entry"] for e in manifest["calibration"]["entries"]] == [
@@ -405,6 +416,7 @@ def test_two_workers_solve_the_calibration_references_as_one_process_does(
     for f in files:
         _, here = solve_reference(two, boxes, int(f.name[:4]))
         assert np.array_equal(np.load(f), here)
+        assert np.array_equal(first[f.name], here)
 
 
 def test_a_dask_cluster_builds_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_path: Path) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 import signal
 import subprocess
@@ -26,7 +27,12 @@ from bayesbrt_cli.errors import BankError, ConfigError
 from bayesbrt_cli.formats.bank import bank_config_hash, load_bank
 from bayesbrt_cli.formats.files import sha256_file
 from bayesbrt_cli.stages import build_bank as bank_module
-from bayesbrt_cli.stages.build_bank import BYTES_PER_POINT, build_bank, build_estimate
+from bayesbrt_cli.stages.build_bank import (
+    BYTES_PER_POINT,
+    MEMORY_HEADROOM,
+    build_bank,
+    build_estimate,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "tiny.toml"
@@ -321,6 +327,18 @@ def test_the_estimate_counts_the_solvers_steps_and_its_stated_memory(base: Path)
     assert est["disk_bytes"] == 9 * n * 2 + 2 * n * 4
     # less memory available: smaller batches, then a refusal
     assert build_estimate(_tiny(), available=120 * 2**20)["batch_size"] == 4
+    # two workers: the reference in the entries' queue, each worker holding either
+    assert not est["references_with_entries"]
+    two = build_estimate(_tiny(), workers=2)
+    per_member, per_reference = n * (BYTES_PER_POINT + 4), 2 * n * BYTES_PER_POINT
+    assert two["references_with_entries"] and two["reference_workers"] == 1
+    assert two["memory_bytes"]["solve"] == 2 * max(8 * per_member, per_reference) + 6 * n
+    # memory for the reference, not for it beside the other worker's batch: it is solved
+    # after the entries
+    available = math.ceil(1.5 * per_reference / MEMORY_HEADROOM)
+    tight = build_estimate(_tiny(), workers=2, available=available)
+    assert tight["batch_size"] == 1 and not tight["references_with_entries"]
+    assert tight["peak_memory_bytes"] <= available * MEMORY_HEADROOM
 
 
 def test_builds_beyond_the_available_memory_or_disk_are_refused(

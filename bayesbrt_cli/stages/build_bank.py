@@ -274,7 +274,11 @@ def build_estimate(
       calibration_entries x N_ref x 5 (each sample's V at the reference
       nodes, float32, and its reference BRT, bool, kept for the level field's fit) + 12
       N_ref (the fit's bins and one decoded entry); closure and checks = 24 N (two
-      entries, their decoded copies and masks); peak = the largest;
+      entries, their decoded copies and masks); peak = the largest. With
+      ``references_with_entries`` (more than one worker, each able to hold a reference,
+      or a remote cluster) the missing references are solved in the workers' queue
+      ahead of the entries, and the solve phase is workers x max(B x N x
+      (BYTES_PER_POINT + 4), N_ref x BYTES_PER_POINT) x f + 6 N;
     * disk: every stored entry (N x 1 or 2 B) and reference (N_ref x 4 B);
     * time steps: the CFL rule's count of the bank's solver and of the reference
       (:func:`~bayesbrt_cli.reach.brt.relative_time_step`).
@@ -304,9 +308,21 @@ def build_estimate(
     ref_workers = max(1, min(max(workers, 1), n_cal)) if n_cal else 1
     if available is not None and solved_here:
         ref_workers = max(1, min(ref_workers, int(available * MEMORY_HEADROOM // per_reference)))
+    # the missing references go into the workers' queue with the entries (no core idles
+    # while the last reference is solved alone) where every worker can hold one: each
+    # worker then holds a batch or a reference; a remote cluster's memory is its own
+    together = max(workers, 1) * max(batch * per_member, per_reference) + 6 * n
+    with_entries = n_cal > 0 and (
+        not solved_here
+        or (
+            workers > 1
+            and ref_workers >= min(workers, n_cal)
+            and (available is None or together <= available * MEMORY_HEADROOM)
+        )
+    )
     phases = {
         "solve": (
-            max(workers, 1) * batch * per_member + 6 * n
+            (together if with_entries else max(workers, 1) * batch * per_member + 6 * n)
             if solved_here
             else batch * n * STORED_DTYPES[r.storage].itemsize + 6 * n
         ),
@@ -325,6 +341,7 @@ def build_estimate(
         "entries_stored": n_stored,
         "batch_size": batch,
         "reference_workers": ref_workers,
+        "references_with_entries": with_entries,
         "memory_bytes": phases,
         "peak_memory_bytes": phases[phase],
         "peak_phase": phase,
@@ -558,6 +575,39 @@ def _write_reference_sidecar(path: Path, identity: Identity) -> None:
     )
 
 
+def _kept_references(
+    cfg: Config, out: Path, boxes: np.ndarray, identity: Identity, legacy: bool
+) -> tuple[dict[int, Path], dict[int, np.ndarray | None]]:
+    """For each entry of the calibration sample (stored entries only: a mirror image has
+    the accuracy of its source), its reference's path under ``out/reference`` (one per
+    solver revision) and the reference kept there if it can be reused (else None)."""
+    r = cfg.reach
+    sources = mirror_sources(boxes, r.mirror_entries)
+    sample = sorted(
+        {
+            k if sources[k] < 0 else int(sources[k])
+            for k in _calibration_sample(len(boxes), r.calibration_entries)
+        }
+    )
+    if not sample:
+        return {}, {}
+    ref_dir = out / "reference"
+    ref_dir.mkdir(exist_ok=True)
+    grid = reach_problem(cfg)[0]
+    shape = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor).shape
+    paths = {k: ref_dir / f"{k:04d}_rev{SOLVER_REVISION}.npy" for k in sample}
+    return paths, {k: _reference_ok(paths[k], shape, identity, legacy) for k in sample}
+
+
+def _store_reference(
+    path: Path, reference: np.ndarray, identity: Identity, interrupt: BuildInterrupt
+) -> None:
+    """Write a calibration reference and its sidecar (both or, after Ctrl-C, neither)."""
+    with interrupt.deferred():
+        write_atomic(path, lambda p: save_npy(p, reference))
+        _write_reference_sidecar(path, identity)
+
+
 def solve_reference(
     cfg: Config, boxes: np.ndarray, k: int, interrupt: BuildInterrupt | None = None
 ) -> tuple[int, np.ndarray]:
@@ -600,22 +650,19 @@ def _calibrate(
     rerun reuses those of this bank). With ``reference_workers`` > 1 (the estimate's: at
     most ``workers``, as many as this machine's memory holds) the missing references are
     solved in that many of the build's workers, with the dask backend on its cluster,
-    and written here as they arrive; the comparison is the same."""
+    and written here as they arrive; the comparison is the same. References that the
+    build solved in its queue with the entries (``references_with_entries``) are found
+    here as kept ones."""
     from tqdm.auto import tqdm
 
     r = cfg.reach
     identity = identity or Identity("", bank_config_hash(cfg))
     interrupt = interrupt or BuildInterrupt()
-    sources = mirror_sources(boxes, r.mirror_entries)
-    # a mirror image has the accuracy of its source: calibrate on stored entries
-    sample = sorted(
-        {
-            k if sources[k] < 0 else int(sources[k])
-            for k in _calibration_sample(len(boxes), r.calibration_entries)
-        }
-    )
     for stale in (LEVEL_FIELD_FILE, LEVEL_FIELD_META):  # never left from another calibration
         (out / stale).unlink(missing_ok=True)
+    sources = mirror_sources(boxes, r.mirror_entries)
+    paths, kept = _kept_references(cfg, out, boxes, identity, legacy)
+    sample = sorted(paths)
     if not sample:
         return {
             "delta": 0.0,
@@ -623,19 +670,13 @@ def _calibrate(
             "note": "no calibration (reach.calibration_entries = 0)",
             "revision": CALIBRATION_REVISION,
         }
-    grid, dyn, feet, _, dtype = reach_problem(cfg)
+    grid = reach_problem(cfg)[0]
     ref_grid = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor)
-    ref_dir = out / "reference"
-    ref_dir.mkdir(exist_ok=True)
     results, coarse_all, inside_all = [], [], []
     t0 = time.perf_counter()
-    paths = {k: ref_dir / f"{k:04d}_rev{SOLVER_REVISION}.npy" for k in sample}  # per revision
-    kept = {k: _reference_ok(paths[k], ref_grid.shape, identity, legacy) for k in sample}
 
     def store(k: int, reference: np.ndarray) -> None:
-        with interrupt.deferred():
-            write_atomic(paths[k], lambda p, v=reference: save_npy(p, v))
-            _write_reference_sidecar(paths[k], identity)
+        _store_reference(paths[k], reference, identity, interrupt)
 
     missing = [k for k in sample if kept[k] is None]
     # on a cluster even one reference is solved there: this machine's estimate excludes it
@@ -980,17 +1021,28 @@ def _build(
         batch = math.ceil(len(todo) / math.ceil(len(todo) / batch))
     batches = [todo[i : i + batch] for i in range(0, len(todo), batch)]
     t0 = time.perf_counter()
+    pooled = backend == "dask" or (workers > 1 and len(batches) > 1)
+    references: dict[int, Path] = {}
+    if pooled and estimate.get("references_with_entries"):
+        # the calibration's missing references first in the same queue (the longest tasks
+        # first: no core idles at the end); _calibrate then finds them kept
+        paths, kept = _kept_references(cfg, out, boxes, identity, bool(legacy_sha))
+        references = {k: path for k, path in paths.items() if kept[k] is None}
     with tqdm(
         total=len(stored), initial=len(done), desc="build-bank", unit="BRT", disable=not progress
     ) as bar:
-        if backend == "dask" or (workers > 1 and len(batches) > 1):
+        if pooled:
             # the workers solve (each exits if this process dies); this process writes
-            calls = [(_solve_batch, (cfg, boxes, ids, batch)) for ids in batches]
+            calls = [(solve_reference, (cfg, boxes, k)) for k in references]
+            calls += [(_solve_batch, (cfg, boxes, ids, batch)) for ids in batches]
             results = run_in_workers(calls, workers, backend, scheduler)
         else:
             results = (_solve_batch(cfg, boxes, ids, batch, interrupt) for ids in batches)
         for solved in results:
             interrupt.check()  # a KeyboardInterrupt dropped in a gc callback is raised here
+            if isinstance(solved, tuple):  # a reference: (entry, values); a batch: a list
+                _store_reference(references[solved[0]], solved[1], identity, interrupt)
+                continue
             for rec in _store_entries(entries, solved, identity, interrupt):
                 done[rec["entry"]] = rec
             bar.update(len(solved))
@@ -1073,6 +1125,7 @@ def _build(
             "entries_rebuilt": rebuilt,
             "entries_solved": len(todo),
             "batch_size": batch,
+            "references_solved_with_entries": len(references),
         },
         "resources": {
             **estimate,
