@@ -451,3 +451,26 @@ def test_the_dissipation_bounds_every_control_and_is_reached_by_one() -> None:
         f = np.abs(np.asarray(state_derivative(still, 0.0, beta, 0.0, 0.0, dyn)))
         reached = np.maximum(reached, f[:2])
     np.testing.assert_allclose(reached, np.stack(alphas[:2]), rtol=1e-3, atol=1e-6)
+
+
+@pytest.mark.parametrize(("scheme", "integrator"), [("eno2", "rk2"), ("weno5", "rk3")])
+def test_a_cfl_of_one_agrees_with_smaller_time_steps(scheme: str, integrator: str) -> None:
+    """The paper preset solves at CFL 1, the Lax-Friedrichs limit: there the tube must
+    stay stable (finite, under the target, no lower than with a quarter of the step) and
+    agree with the same solve at CFL 0.375 far below the scheme's spatial error (metres
+    at the zero level on this grid), the time error shrinking with the step. On this
+    coarse grid ENO2's largest difference at CFL 1 is 0.07 m, at a few nodes."""
+    target = np.asarray(relative_target(TINY, Footprints()))
+    values = {}
+    for cfl in (1.0, 0.75, 0.375):
+        settings = SolverSettings(scheme=scheme, integrator=integrator, cfl=cfl)
+        v, _ = solve_relative_brts(TINY, TINY_DYN, np.array([FULL]), FULL, 1.0, settings=settings)
+        values[cfl] = np.asarray(v)[0]
+        assert np.isfinite(values[cfl]).all()
+        assert (values[cfl] <= target + 1e-5).all()
+    fine = values[0.375]
+    assert values[1.0].min() >= fine.min() - 1e-3
+    err = {cfl: np.abs(values[cfl] - fine) for cfl in (1.0, 0.75)}
+    assert err[1.0].max() < 0.1 and np.quantile(err[1.0], 0.999) < 0.02
+    assert err[0.75].max() <= err[1.0].max()
+    assert ((values[1.0] <= 0) == (fine <= 0)).mean() > 0.999
