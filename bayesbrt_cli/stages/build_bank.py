@@ -1023,14 +1023,18 @@ def _build(
     t0 = time.perf_counter()
     pooled = backend == "dask" or (workers > 1 and len(batches) > 1)
     references: dict[int, Path] = {}
+    arrived = 0
     if pooled and estimate.get("references_with_entries"):
         # the calibration's missing references first in the same queue (the longest tasks
         # first: no core idles at the end); _calibrate then finds them kept
         paths, kept = _kept_references(cfg, out, boxes, identity, bool(legacy_sha))
         references = {k: path for k, path in paths.items() if kept[k] is None}
+        del kept  # the kept references are read again by the calibration
     with tqdm(
         total=len(stored), initial=len(done), desc="build-bank", unit="BRT", disable=not progress
     ) as bar:
+        if references:  # the bar stands still while the workers start on them
+            bar.set_postfix_str(f"references 0/{len(references)} (solved first)")
         if pooled:
             # the workers solve (each exits if this process dies); this process writes
             calls = [(solve_reference, (cfg, boxes, k)) for k in references]
@@ -1042,6 +1046,8 @@ def _build(
             interrupt.check()  # a KeyboardInterrupt dropped in a gc callback is raised here
             if isinstance(solved, tuple):  # a reference: (entry, values); a batch: a list
                 _store_reference(references[solved[0]], solved[1], identity, interrupt)
+                arrived += 1
+                bar.set_postfix_str(f"references {arrived}/{len(references)}")
                 continue
             for rec in _store_entries(entries, solved, identity, interrupt):
                 done[rec["entry"]] = rec
