@@ -20,6 +20,7 @@ import contextlib
 import json
 import platform
 import shutil
+import statistics
 import threading
 import time
 from pathlib import Path
@@ -87,6 +88,8 @@ def main() -> None:
     ap.add_argument("--n-jobs", type=int, default=2)
     ap.add_argument("--warm-passes", type=int, default=2, help="timed passes after the cold one")
     args = ap.parse_args()
+    if args.warm_passes < 1:
+        ap.error(f"--warm-passes must be at least 1, got {args.warm_passes}")
     cfg = load_config(args.config)
     if args.data is None:
         real = REAL / "recorded_trackfiles"
@@ -143,10 +146,8 @@ def main() -> None:
     timings = {"cold": run("cold", False)}
     for k in range(args.warm_passes):
         timings[f"warm_{k + 1}"] = run(f"warm_{k + 1}", False)
-    warm = sorted(
-        timings[f"warm_{k + 1}"]["interaction_steps_per_s"] for k in range(args.warm_passes)
-    )
-    timings["warm_median_interaction_steps_per_s"] = warm[len(warm) // 2]
+    warm = [timings[f"warm_{k + 1}"]["interaction_steps_per_s"] for k in range(args.warm_passes)]
+    timings["warm_median_interaction_steps_per_s"] = round(statistics.median(warm), 1)
     timings["memory_pass"] = run("memory", True)
     print(
         json.dumps(
