@@ -434,6 +434,63 @@ def test_ctrl_c_stops_a_build_on_worker_processes_and_a_rerun_resumes(tmp_path: 
     assert load_bank(out).verify()["entries_verified"] == 9
 
 
+def test_a_ctrl_c_dropped_where_the_handler_cannot_tell_is_not_printed_and_still_raised(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A KeyboardInterrupt that lands in a weakref callback (importlib's module-lock
+    callback in one CI run: "Exception ignored in ... cb") is dropped by Python. During a
+    build, after a request, the build's unraisable hook prints nothing and the next
+    check raises it; any other dropped exception still reaches the previous hook, which
+    is restored at the end. The import system's own frames are left alone by the
+    handler (an exception there could leave the import lock held)."""
+    import signal
+    import weakref
+
+    from bayesbrt_cli.stages.build_bank import BuildInterrupt
+
+    dropped: list = []
+    monkeypatch.setattr(sys, "unraisablehook", dropped.append)
+    before = signal.getsignal(signal.SIGINT)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    class Owner:
+        pass
+
+    def drop(error: type[BaseException]) -> None:
+        def callback(ref) -> None:
+            raise error
+
+        owner = Owner()
+        ref = weakref.ref(owner, callback)
+        del owner  # the callback runs here; Python drops what it raises
+        assert ref() is None
+
+    try:
+        with BuildInterrupt() as interrupt:
+            assert interrupt.installed
+            interrupt.requested = True  # what the SIGINT handler records first
+            drop(KeyboardInterrupt)
+            assert not dropped
+            drop(ValueError)
+            assert [d.exc_type for d in dropped] == [ValueError]
+            with pytest.raises(KeyboardInterrupt):
+                interrupt.check()
+        assert sys.unraisablehook == dropped.append
+        frames: dict = {}
+        code = compile(
+            "import sys; frame = sys._getframe()", "<frozen importlib._bootstrap>", "exec"
+        )
+        exec(code, frames)
+        with BuildInterrupt() as interrupt:
+            handler = signal.getsignal(signal.SIGINT)
+            handler(signal.SIGINT, frames["frame"])  # in the import system: recorded only
+            assert interrupt.requested
+            with pytest.raises(KeyboardInterrupt):
+                handler(signal.SIGINT, sys._getframe())  # anywhere else: raised
+    finally:
+        signal.signal(signal.SIGINT, before if before is not None else signal.SIG_DFL)
+
+
 def test_a_ctrl_c_that_lands_in_a_gc_callback_is_raised_at_the_next_check(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

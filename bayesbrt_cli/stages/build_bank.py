@@ -23,6 +23,7 @@ import platform
 import secrets
 import shutil
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -103,9 +104,13 @@ SOLVER_THREAD = "bayesbrt-solve"  # the helper thread of BuildInterrupt.run
 
 def _in_dropping_context(frame) -> bool:
     """Whether the interrupted ``frame`` runs inside a garbage-collection callback (JAX's
-    ``_xla_gc_callback``) or a ``__del__``: Python prints an exception raised there
-    ("Exception ignored in") and drops it, so the handler leaves it to the build's next
-    :meth:`BuildInterrupt.check` (at most 0.05 s later while a solve runs)."""
+    ``_xla_gc_callback``) or a ``__del__``, where Python prints an exception raised there
+    ("Exception ignored in") and drops it, or is the import system's own code (such as
+    the weakref callback that drops a module lock: an exception between its lock's
+    acquire and release would leave the import lock held). The handler leaves these to the
+    build's next :meth:`BuildInterrupt.check` (at most 0.05 s later while a solve runs)."""
+    if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
+        return True
     callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks}
     while frame is not None:
         if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
@@ -123,7 +128,9 @@ class BuildInterrupt:
     KeyboardInterrupt of the default handler can land in a garbage-collection callback
     (JAX's ``_xla_gc_callback``), where it is printed and dropped. So, while the build
     runs: the handler records the request and raises, except inside a gc callback or a
-    ``__del__`` (where the exception would be printed and dropped); :meth:`check` raises
+    ``__del__`` (where the exception would be printed and dropped) or the import system's
+    own code; one dropped where it cannot tell (a weakref callback) is not printed
+    (``sys.unraisablehook``, restored at the end) and stands; :meth:`check` raises
     wherever the build polls it (between solver chunks, entries, references, and every
     0.05 s while a solve runs); :meth:`run` runs a long JAX call on a helper thread (which polls
     :meth:`check` between chunks of steps) while this one waits in short, interruptible
@@ -135,6 +142,7 @@ class BuildInterrupt:
         self.requested = False
         self.installed = False
         self._previous = None
+        self._previous_hook = None
         self._holding = 0
 
     def __enter__(self) -> BuildInterrupt:
@@ -143,6 +151,8 @@ class BuildInterrupt:
             if previous is not signal.SIG_IGN:
                 self._previous = previous
                 signal.signal(signal.SIGINT, self._handle)
+                self._previous_hook = sys.unraisablehook
+                sys.unraisablehook = self._unraisable
                 self.installed = True
         return self
 
@@ -150,7 +160,15 @@ class BuildInterrupt:
         if self.installed:
             previous = self._previous if self._previous is not None else signal.SIG_DFL
             signal.signal(signal.SIGINT, previous)
+            sys.unraisablehook = self._previous_hook
             self.installed = False
+
+    def _unraisable(self, unraisable) -> None:
+        """Where the interrupt still landed in a context that drops exceptions (a weakref
+        callback that :func:`_in_dropping_context` cannot tell), nothing is printed: the
+        request stands and the build's next :meth:`check` raises it."""
+        if not (self.requested and unraisable.exc_type is KeyboardInterrupt):
+            self._previous_hook(unraisable)
 
     def _handle(self, signum, frame) -> None:
         self.requested = True
