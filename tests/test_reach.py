@@ -474,3 +474,58 @@ def test_a_cfl_of_one_agrees_with_smaller_time_steps(scheme: str, integrator: st
     assert err[1.0].max() < 0.1 and np.quantile(err[1.0], 0.999) < 0.02
     assert err[0.75].max() <= err[1.0].max()
     assert ((values[1.0] <= 0) == (fine <= 0)).mean() > 0.999
+
+
+def _advection_hamiltonian(coords, grads, speed):
+    """A spatially varying advection plus a disturbance term: H = c(x) . p - s |p|."""
+    x, y, z = coords
+    p1, p2, p3 = grads
+    return (1.0 + 0.3 * jnp.sin(z)) * p1 - 0.5 * y * p3 - speed * jnp.sqrt(p1 * p1 + p2 * p2)
+
+
+_SHU_OSHER = {"rk2": ((0.0, 0.5), (1.0, 0.5)), "rk3": ((0.0, 0.75, 1 / 3), (1.0, 0.25, 2 / 3))}
+_COMPOSED_GRIDS = {
+    # trailing axes stored merged (9 x 16), the last periodic
+    "3d": Grid((-3.0, -2.0, 0.0), (3.0, 2.0, 2 * math.pi), (13, 9, 16), (False, False, True)),
+    # every axis in one stored axis
+    "2d": Grid((-3.0, -2.0), (3.0, 2.0), (15, 11), (False, False)),
+}
+
+
+@pytest.mark.parametrize("integrator", ["rk2", "rk3"])
+@pytest.mark.parametrize("scheme", SCHEMES)
+@pytest.mark.parametrize("tube", [True, False])
+@pytest.mark.parametrize("grid_name", sorted(_COMPOSED_GRIDS))
+def test_a_runge_kutta_solve_is_its_euler_stages_composed(
+    grid_name: str, scheme: str, integrator: str, tube: bool
+) -> None:
+    """The solver's Runge-Kutta loops (one carries padded buffers, one pads every stage:
+    solver._CARRIED_PADDING) against the Shu-Osher stages composed by hand from single
+    forward-Euler stages, V_1 = post(V + dt H(V)), V_{k+1} = post(a_k V + b_k (V_k + dt
+    H(V_k))), for a batch of two parameters."""
+    from bayesbrt_cli.reach.solver import euler_stage
+
+    grid = _COMPOSED_GRIDS[grid_name]
+    coords = grid.axes_broadcast(np.float32)
+    ham = _advection_hamiltonian if grid.ndim == 3 else _disk_hamiltonian
+    r = np.sqrt(np.asarray(coords[0], np.float64) ** 2 + np.asarray(coords[1], np.float64) ** 2)
+    target = jnp.asarray(np.broadcast_to(r - 1.0, grid.shape), jnp.float32)
+    speed = jnp.asarray([0.2, 0.7], jnp.float32).reshape((2,) + (1,) * grid.ndim)
+    alphas = tuple(jnp.full((1,) * grid.ndim, 2.0, jnp.float32) for _ in range(grid.ndim))
+    settings = SolverSettings(scheme=scheme, integrator=integrator, tube=tube)
+    got, info = solve_tube(ham, target, grid, coords, speed, alphas, 0.3, settings, (2,))
+    assert info["n_steps"] >= 3
+
+    free = SolverSettings(scheme=scheme, integrator="euler", tube=False)
+    dt = jnp.asarray(info["dt_s"], jnp.float32)
+    post = (lambda v: jnp.minimum(v, target)) if tube else (lambda v: v)
+    want = jnp.broadcast_to(target, (2, *grid.shape))
+    a, b = _SHU_OSHER[integrator]
+    for _ in range(info["n_steps"]):
+        start = want
+        for k in range(len(a)):
+            euler = euler_stage(
+                want, target, coords, speed, alphas, dt, hamiltonian=ham, grid=grid, settings=free
+            )
+            want = post(euler if k == 0 else a[k] * start + b[k] * euler)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-6)

@@ -28,6 +28,7 @@ from bayesbrt_cli.vocab import SCHEMES
 
 __all__ = [
     "SCHEMES",
+    "flat_pad_width",
     "natural_groups",
     "storage_groups",
     "storage_shape",
@@ -66,6 +67,21 @@ def natural_groups(grid: Grid) -> tuple[tuple[int, ...], ...]:
     return tuple((k,) for k in range(grid.ndim))
 
 
+def flat_pad_width(grid: Grid, scheme: str) -> int:
+    """Zeros on each side of the flat padded buffer :func:`upwind_derivatives` reads: at
+    least the largest flat offset it reads (``reach`` nodes times an axis's stride on an
+    open axis, up to ``n - 1`` nodes, the wrap, on a periodic one), rounded up to whole
+    rows of grid axis 0, so that the buffer is also the values padded along axis 0 alone
+    (the solver's loop carries it in that shape)."""
+    reach = _REACH[scheme]
+    strides = tuple(math.prod(grid.shape[k + 1 :]) for k in range(grid.ndim))
+    widest = max(
+        (max(n - 1, reach) if p else reach) * s
+        for n, s, p in zip(grid.shape, strides, grid.periodic, strict=True)
+    )
+    return -(-widest // strides[0]) * strides[0]
+
+
 class _Neighbours:
     """Shifted views of ``values`` along the grid axes, from one flat padded copy.
 
@@ -76,21 +92,18 @@ class _Neighbours:
     unspecified finite value, which the caller must replace (see ``index``).
     """
 
-    def __init__(self, values: jnp.ndarray, grid: Grid, reach: int, groups):
+    def __init__(self, values: jnp.ndarray, grid: Grid, scheme: str, groups, padded=None):
         self.values = values
         self.grid = grid
         self.groups = groups
         self.lead = values.ndim - len(groups)
         self.strides = tuple(math.prod(grid.shape[k + 1 :]) for k in range(grid.ndim))
-        # the largest flat offset read: reach nodes on an open axis, also up to n - 1
-        # nodes (the wrap) on a periodic one
-        self.pad = max(
-            (max(n - 1, reach) if p else reach) * s
-            for n, s, p in zip(grid.shape, self.strides, grid.periodic, strict=True)
-        )
-        flat = values.reshape(values.shape[: self.lead] + (grid.size,))
-        config = [(0, 0, 0)] * self.lead + [(self.pad, self.pad, 0)]
-        self.padded = lax.pad(flat, jnp.zeros((), values.dtype), config)
+        self.pad = flat_pad_width(grid, scheme)
+        if padded is None:
+            flat = values.reshape(values.shape[: self.lead] + (grid.size,))
+            config = [(0, 0, 0)] * self.lead + [(self.pad, self.pad, 0)]
+            padded = lax.pad(flat, jnp.zeros((), values.dtype), config)
+        self.padded = padded
         self._cache: dict[tuple[int, int], jnp.ndarray] = {}
 
     def _flat_shift(self, offset: int) -> jnp.ndarray:
@@ -204,7 +217,7 @@ def _axis_derivatives(nb: _Neighbours, k: int, scheme: str):
 
 
 def upwind_derivatives(
-    values: jnp.ndarray, grid: Grid, scheme: str, groups=None
+    values: jnp.ndarray, grid: Grid, scheme: str, groups=None, padded=None
 ) -> tuple[tuple[jnp.ndarray, jnp.ndarray], ...]:
     """Left and right one-sided derivatives along every grid axis.
 
@@ -216,6 +229,9 @@ def upwind_derivatives(
         accuracy reference).
       groups: the storage layout of ``values`` (:func:`storage_groups`); default every
         grid axis its own array axis, ``values`` of shape (..., *grid.shape).
+      padded: ``values`` already in the flat padded buffer, (..., grid.size + 2 *
+        flat_pad_width(grid, scheme)) with zeros in the pads (a solver's loop carries it,
+        saving a copy per call); default: made here.
     Returns:
       One (left, right) pair per grid axis, each of the shape of ``values``, in units of
       values per unit of that axis.
@@ -225,5 +241,5 @@ def upwind_derivatives(
     """
     if scheme not in SCHEMES:
         raise ValueError(f"unknown scheme {scheme!r}; known: {SCHEMES}")
-    nb = _Neighbours(values, grid, _REACH[scheme], groups or natural_groups(grid))
+    nb = _Neighbours(values, grid, scheme, groups or natural_groups(grid), padded)
     return tuple(_axis_derivatives(nb, k, scheme) for k in range(grid.ndim))

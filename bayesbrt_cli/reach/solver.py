@@ -44,9 +44,15 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.schemes import storage_groups, storage_shape, upwind_derivatives
+from bayesbrt_cli.reach.schemes import (
+    flat_pad_width,
+    storage_groups,
+    storage_shape,
+    upwind_derivatives,
+)
 from bayesbrt_cli.vocab import INTEGRATORS, SCHEMES
 
 __all__ = [
@@ -109,8 +115,10 @@ def _to_storage(x, grid: Grid, groups, n_lead: int):
     return x.reshape(tuple(full[:n_lead]) + merged)
 
 
-def _numerical_hamiltonian(values, hamiltonian, coords, params, alphas, grid, scheme, groups):
-    derivs = upwind_derivatives(values, grid, scheme, groups)
+def _numerical_hamiltonian(
+    values, hamiltonian, coords, params, alphas, grid, scheme, groups, padded=None
+):
+    derivs = upwind_derivatives(values, grid, scheme, groups, padded)
     mid = tuple(0.5 * (left + right) for left, right in derivs)
     h = hamiltonian(coords, mid, params)
     for (left, right), alpha in zip(derivs, alphas, strict=True):
@@ -160,10 +168,24 @@ def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, 
     values, rhs, post = _stored_problem(
         values, target, coords, params, alphas, hamiltonian, grid, settings
     )
-    # Shu-Osher form: stage k computes a_k v_step_start + b_k (v + dt H(v)). One stage per
-    # loop iteration, so XLA fuses one right-hand side per iteration (two stages in one
-    # body made XLA recompute the first one per neighbour: FACTS.md).
     a, b = _STAGES[settings.integrator]
+    n_stages = len(a)
+    if n_stages == 1:  # forward Euler: one buffer, padded afresh by every stage
+        out = jax.lax.fori_loop(0, n_steps, lambda i, v: post(v + dt * rhs(v)), values)
+    elif settings.scheme in _CARRIED_PADDING:
+        out = _runge_kutta_carrying_padding(
+            values, rhs, post, dt, n_steps, a, b, grid, settings.scheme
+        )
+    else:
+        out = _runge_kutta(values, rhs, post, dt, n_steps, a, b)
+    return out.reshape(shape)
+
+
+def _runge_kutta(values, rhs, post, dt, n_steps, a, b):
+    """TVD Runge-Kutta in Shu-Osher form, one stage per loop iteration: stage k computes
+    a_k V_start + b_k (v + dt H(v)), V_start selected at each step's first stage. One
+    stage per iteration, so XLA fuses one right-hand side per iteration (two stages in one
+    plain body made XLA recompute the first one per neighbour: FACTS.md)."""
     n_stages = len(a)
     a = jnp.asarray(a, values.dtype)
     b = jnp.asarray(b, values.dtype)
@@ -175,11 +197,56 @@ def _solve(values, target, coords, params, alphas, dt, n_steps, *, hamiltonian, 
         v = post(a[k] * start + b[k] * (v + dt * rhs(v)))
         return start, v
 
-    if n_stages == 1:  # Euler needs no step start: no select (a pass over V) per step
-        out = jax.lax.fori_loop(0, n_steps, lambda i, v: post(v + dt * rhs(v)), values)
-    else:
-        out = jax.lax.fori_loop(0, n_steps * n_stages, stage, (values, values))[1]
-    return out.reshape(shape)
+    return jax.lax.fori_loop(0, n_steps * n_stages, stage, (values, values))[1]
+
+
+# Schemes whose Runge-Kutta loop carries the padded buffers (ENO2: 1.2-1.3x faster per
+# stage on the paper grid, the same bits). With WENO5 and first order the same loop was
+# 1.5-1.6x slower: XLA moved the flat view's reshape into the stage's kernel, where every
+# neighbour's address became a division (benchmarks/RESULTS.md).
+_CARRIED_PADDING = frozenset({"eno2"})
+
+
+def _runge_kutta_carrying_padding(values, rhs, post, dt, n_steps, a, b, grid, scheme):
+    """:func:`_runge_kutta`'s result, bit for bit, without a padding copy or a select per
+    stage.
+
+    The loop carries one zero-padded buffer per stage: the values with whole zero rows of
+    grid axis 0 on both sides (the flat buffer the stencil reads, reshaped:
+    schemes.flat_pad_width). Each stage writes its result into the next buffer's
+    interior, so no stage pads a copy or selects the step start, and since a stage's
+    result is written out, the next one does not recompute it per neighbour. Stage k reads
+    buffer k's neighbours and writes buffer k + 1; the last reads buffer 0 (the step
+    start) only at the node it writes, and writes buffer 0. The buffers keep the stored
+    layout's axes: carried flat, every node's grid indices became a division (2x slower).
+    """
+    n_stages = len(a)
+    n_lead = values.ndim - len(storage_groups(grid))
+    lead = values.shape[:n_lead]
+    # the zero rows of grid axis 0 as elements of the first stored axis (which holds
+    # grid axis 0 and, if merged with it, the axes after it)
+    n_first = values.shape[n_lead]
+    rows = flat_pad_width(grid, scheme) // math.prod(grid.shape[1:]) * (n_first // grid.shape[0])
+
+    def interior(buf):
+        return lax.slice_in_dim(buf, rows, rows + n_first, axis=n_lead)
+
+    def step(_, bufs):
+        bufs = list(bufs)
+        start = interior(bufs[0])
+        for k in range(n_stages):
+            v = interior(bufs[k])
+            new = v + dt * rhs(v, padded=bufs[k].reshape(lead + (-1,)))
+            if k:
+                new = a[k] * start + b[k] * new
+            out = (k + 1) % n_stages
+            bufs[out] = lax.dynamic_update_slice_in_dim(bufs[out], post(new), rows, axis=n_lead)
+        return tuple(bufs)
+
+    config = [(0, 0, 0)] * values.ndim
+    config[n_lead] = (rows, rows, 0)
+    first = lax.pad(values, jnp.zeros((), values.dtype), config)
+    return interior(jax.lax.fori_loop(0, n_steps, step, (first,) * n_stages)[0])
 
 
 _STAGES = {
