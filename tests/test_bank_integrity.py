@@ -322,7 +322,7 @@ def test_the_estimate_counts_the_solvers_steps_and_its_stated_memory(base: Path)
         est["batch_size"] == 8
         and est["memory_bytes"]["solve"] == 8 * n * (BYTES_PER_POINT + 4) + 6 * n
     )
-    assert est["memory_bytes"]["calibration"] == 2 * n * (BYTES_PER_POINT + 5 + 12)
+    assert est["memory_bytes"]["calibration"] == 2 * n * (BYTES_PER_POINT + 5 + 24)
     assert est["peak_memory_bytes"] == max(est["memory_bytes"].values())
     assert est["disk_bytes"] == 9 * n * 2 + 2 * n * 4
     # less memory available: smaller batches, then a refusal

@@ -529,3 +529,31 @@ def test_a_runge_kutta_solve_is_its_euler_stages_composed(
             )
             want = post(euler if k == 0 else a[k] * start + b[k] * euler)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-6)
+
+
+def test_values_at_reference_nodes_equal_the_multilinear_interpolation(
+    rng: np.random.Generator,
+) -> None:
+    """The calibration's axis-by-axis interpolation onto the reference's nodes against
+    query.interpolate (a gather of 2^5 corners per node) at the same nodes: psi refined
+    and its nodes shifted (periodic wrap), px and py refined and reaching beyond the
+    bank's extent (+inf there), speeds beyond the grid's (clamped)."""
+    from bayesbrt_cli.reach.calibrate import values_at_reference_nodes
+    from bayesbrt_cli.reach.query import interpolate
+
+    grid = relative_grid(6.0, 4.0, 10.0, (7, 5, 8, 4, 3))
+    values = rng.normal(size=grid.shape).astype(np.float32)
+    reference = Grid(
+        (-7.0, -4.0, 0.1, 0.0, -1.0),
+        (7.0, 5.0, 0.1 + 2 * np.pi, 10.0, 11.0),
+        (15, 10, 16, 7, 5),
+        (False, False, True, False, False),
+    )
+    got = values_at_reference_nodes(values, grid, reference)
+    axes = np.meshgrid(*[reference.axis(i) for i in range(5)], indexing="ij")
+    want = interpolate(values, grid, np.stack([a.ravel() for a in axes], 1))
+    assert got.shape == want.shape == (reference.size,)
+    assert np.isinf(want).any() and np.isfinite(want).any()
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    finite = np.isfinite(want)
+    np.testing.assert_allclose(got[finite], want[finite], rtol=1e-12, atol=1e-12)

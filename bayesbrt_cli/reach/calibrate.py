@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.reach.query import interpolate
+from bayesbrt_cli.reach.query import multilinear_stencil
 
 __all__ = [
     "accuracy_against_reference",
@@ -28,23 +28,37 @@ __all__ = [
 ]
 
 
-def _nodes(grid: Grid) -> np.ndarray:
-    axes = np.meshgrid(*[grid.axis(i) for i in range(grid.ndim)], indexing="ij")
-    return np.stack([a.ravel() for a in axes], 1)
-
-
 def values_at_reference_nodes(values: np.ndarray, grid: Grid, reference_grid: Grid) -> np.ndarray:
     """``values`` (on ``grid``, m) interpolated at every node of ``reference_grid``: a flat
-    ``(N,)`` array in the reference's C order (reshape to its shape for the axes)."""
-    nodes = _nodes(reference_grid)
-    return np.concatenate(
-        [
-            interpolate(values, grid, chunk)
-            for chunk in np.array_split(
-                nodes, max(1, nodes.shape[0] // 50_000)
-            )  # one gather of 32 corners each
-        ]
-    )
+    ``(N,)`` float64 array in the reference's C order (reshape to its shape for the axes).
+
+    The same multilinear interpolation as :func:`~bayesbrt_cli.reach.query.interpolate`
+    (the same per-axis indices and weights: periodic in psi, speeds clamped, +inf beyond
+    the px, py extent), computed axis by axis: the reference's nodes form a tensor grid
+    and the weights are a product over axes, so each axis is one pass of two slabs
+    instead of a gather of 2^5 corners per node (14.5 s per paper-grid entry before; the
+    sums differ only in their float64 rounding order).
+    """
+    out = np.asarray(values, dtype=np.float64)
+    outside = np.zeros(reference_grid.shape[:2], dtype=bool)
+    for i in range(grid.ndim):
+        states = np.tile(np.asarray(grid.lo, dtype=np.float64), (reference_grid.shape[i], 1))
+        states[:, i] = reference_grid.axis(i)
+        idx, wts, beyond = multilinear_stencil(grid, states)
+        shape = [1] * grid.ndim
+        shape[i] = -1
+        # in place: the previous pass and two slabs, at most 3 float64 arrays of N nodes
+        low = np.take(out, idx[:, i, 0], axis=i)
+        low *= wts[:, i, 0].reshape(shape)
+        high = np.take(out, idx[:, i, 1], axis=i)
+        high *= wts[:, i, 1].reshape(shape)
+        low += high
+        out = low
+        del high
+        if i < 2:
+            outside |= beyond.reshape((-1, 1) if i == 0 else (1, -1))
+    out[outside] = np.inf
+    return out.ravel()
 
 
 def accuracy_against_reference(

@@ -290,8 +290,9 @@ def build_estimate(
       one member encoded and transposed); calibration = W_ref x N_ref x BYTES_PER_POINT x
       f (the references being solved; none here where a remote cluster solves them) +
       calibration_entries x N_ref x 5 (each sample's V at the reference
-      nodes, float32, and its reference BRT, bool, kept for the level field's fit) + 12
-      N_ref (the fit's bins and one decoded entry); closure and checks = 24 N (two
+      nodes, float32, and its reference BRT, bool, kept for the level field's fit) + 24
+      N_ref (the interpolation onto the reference's nodes: three float64 arrays; the
+      fit's bins and one decoded entry need less); closure and checks = 24 N (two
       entries, their decoded copies and masks); peak = the largest. With
       ``references_with_entries`` (more than one worker, each able to hold a reference,
       or a remote cluster) the missing references are solved in the workers' queue
@@ -345,7 +346,7 @@ def build_estimate(
             else batch * n * STORED_DTYPES[r.storage].itemsize + 6 * n
         ),
         "calibration": (
-            (ref_workers if solved_here else 0) * per_reference + n_ref * (5 * n_cal + 12)
+            (ref_workers if solved_here else 0) * per_reference + n_ref * (5 * n_cal + 24)
             if n_cal
             else 0
         ),
