@@ -5,9 +5,10 @@
 
 The game (``human.game.game``) at ``--batch`` frames of one synthetic crossing
 (``bench_monitor.synthetic_pair``), vmapped as replay batches them inside ``lax.map``
-(``--batch 1``: one game alone and not vmapped, as one monitor step computes it). Parts: the candidates'
-control profiles, the human's and the robot's rollouts, the leader's safety matrix
-(human x robot candidates), the human's own rewards along one route, and the whole game.
+(``--batch 1``: one game alone and not vmapped, as one monitor step computes it).
+Parts: the candidates' control profiles, the human's and the robot's rollouts, the
+leader's safety matrix (human x robot candidates), the human's own rewards along one
+route, and the whole game.
 Each part is compiled on its own, so the parts need not add up to the whole (XLA fuses
 across them there). Medians and minima of ``--repeat`` calls, in ms per game.
 """
@@ -24,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from bench_monitor import synthetic_pair
 
-from bayesbrt_cli.adapters import cached_human_model, monitor_settings
+from bayesbrt_cli.adapters import cached_human_model, horizon_steps, monitor_settings
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover, unicycle_rollout
 from bayesbrt_cli.human.game import game, human_candidates, robot_candidates
@@ -39,8 +40,7 @@ def main() -> None:
     args = parser.parse_args()
 
     cfg = Config()
-    h = cfg.human
-    n_steps = round(h.horizon_s / 0.1)
+    n_steps = horizon_steps(cfg, 0.1)
     model, settings = cached_human_model(cfg, 0.1), monitor_settings(cfg)
     frames, _ = frames_of(synthetic_pair(80, np.random.default_rng(0)), settings, n_steps)
     batch = jax.tree.map(lambda a: jnp.asarray(a[n_steps : n_steps + args.batch]), frames)

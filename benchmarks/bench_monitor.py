@@ -23,7 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bayesbrt_cli.adapters import cached_human_model, configured_monitor_trace, monitor_settings
+from bayesbrt_cli.adapters import (
+    cached_human_model,
+    configured_monitor_trace,
+    horizon_steps,
+    monitor_settings,
+)
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.human.game import game
 from bayesbrt_cli.human.monitors import (
@@ -72,7 +77,7 @@ def synthetic_pair(n_frames: int, rng: np.random.Generator) -> PairTrajectory:
 
 def bench_step(cfg: Config) -> float:
     h = cfg.human
-    n_steps = round(h.horizon_s / 0.1)
+    n_steps = horizon_steps(cfg, 0.1)
     traj = synthetic_pair(80, np.random.default_rng(0))
     frames, _ = frames_of(traj, monitor_settings(cfg), n_steps)
     model, settings = cached_human_model(cfg, 0.1), belief_settings(monitor_settings(cfg))
@@ -128,7 +133,7 @@ def main() -> None:
     )
     print(
         f"choice sets: {h.n_candidates} human x {h.n_robot_candidates} robot candidates, "
-        f"H = {round(h.horizon_s / 0.1)} steps"
+        f"H = {horizon_steps(cfg, 0.1)} steps"
     )
     print(
         f"one bayes step (game + update + prediction + pruning + bounds): {bench_step(cfg) * 1e3:.2f} ms median"
