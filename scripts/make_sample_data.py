@@ -23,18 +23,27 @@ beta (zero on straight roads, up to about 0.09 rad on the roundabout's circle).
 The output is deterministic: a seeded numpy Generator draws the car sizes and speed
 jitter, the simulation uses Python floats and ``math`` only, and every number is written
 with fixed formatting (3 decimals in the CSVs, trailing zeros dropped like the real
-files; 13 decimals of a degree in the maps). The same bytes come out on every platform:
+files; 13 decimals of a degree in the maps). On one machine a rerun gives the same bytes.
+Across machines the numbers agree to far below their printed precision, but not always
+to the last printed digit:
 
 * the maps' latitudes and longitudes are a cubic polynomial of the local metres whose
   coefficients are written below as exact decimal doubles (``--fit-projection`` refits
-  them to pyproj's inverse UTM and prints them), evaluated with ``+`` and ``*`` only,
-  which IEEE 754 rounds identically everywhere: no PROJ version or libm enters;
+  them to pyproj's inverse UTM and prints them), so no PROJ version enters; the local
+  metres themselves come from ``math.sin`` and ``math.cos`` on the lanes' arcs, whose last
+  bit depends on the platform's libm, and 13 decimals of a degree (about 1e-8 m) can
+  show it;
 * every printed CSV value is checked to lie at least ``ROUNDING_MARGIN`` of its last
   decimal away from a rounding boundary, so that a platform whose ``math`` functions
   differ in the last bits (about 1e-13 m here) prints the same digits; the script stops
   with a message where a value comes closer.
 
-Run ``python scripts/make_sample_data.py [--out data/sample]``.
+The tests therefore compare a regenerated sample with the committed one number by number
+with a tolerance and everything else exactly; ``--check`` compares byte for byte, a tool
+for whoever regenerates the sample on the machine that wrote it.
+
+Run ``python scripts/make_sample_data.py [--out data/sample]``, or ``--check`` to compare a
+fresh run with ``--out``'s files byte for byte (exit 1 naming the first differing file).
 """
 
 from __future__ import annotations
@@ -42,6 +51,8 @@ from __future__ import annotations
 import argparse
 import bisect
 import math
+import os
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -1059,6 +1070,26 @@ def build(out: Path) -> None:
     (out / "README.md").write_text(readme(done), newline="\n")
 
 
+def check(committed: Path) -> int:
+    """Regenerate the sample into a temporary folder and compare it with `committed` byte
+    for byte. Returns 0 when every file matches, else 1 after naming the first mismatch."""
+    with tempfile.TemporaryDirectory() as tmp:
+        fresh = Path(tmp)
+        build(fresh)
+        names = sorted(str(p.relative_to(fresh)) for p in fresh.rglob("*") if p.is_file())
+        for name in names:
+            new, old = (fresh / name).read_bytes(), (committed / name)
+            if not old.is_file():
+                print(f"{old}: missing (a fresh run writes it)")
+                return 1
+            if new != old.read_bytes():
+                at = len(os.path.commonprefix([new, old.read_bytes()]))
+                print(f"{old}: differs from a fresh run at byte {at}")
+                return 1
+    print(f"{committed}: {len(names)} files, byte-identical to a fresh run")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=REPO / "data" / "sample")
@@ -1067,10 +1098,18 @@ def main(argv: Sequence[str] | None = None) -> None:
         action="store_true",
         help="Print LONLAT_POLYNOMIAL refitted to pyproj's inverse UTM, and exit.",
     )
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="Regenerate into a temporary folder and compare with --out byte for byte; exit 1 "
+        "naming the first file that differs (the platform's libm may move a map's last digit).",
+    )
     args = parser.parse_args(argv)
     if args.fit_projection:
         print(fit_projection())
         return
+    if args.check:
+        raise SystemExit(check(args.out))
     build(args.out)
     print(f"wrote sample data under {args.out}")
 

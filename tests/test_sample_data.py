@@ -1,6 +1,6 @@
-"""The synthetic sample data in data/sample: the script regenerates it byte for byte, the
-recordings keep the INTERACTION format's invariants and a kinematic bicycle's kinematics,
-each scene holds close interactions, and the cars drive on the map's lanelets.
+"""The synthetic sample data in data/sample: the script regenerates it (to the last printed
+digit, on any platform), the recordings keep the INTERACTION format's invariants and a
+kinematic bicycle's kinematics, each scene holds close interactions, and the cars drive on the map's lanelets.
 
 Everything here reads the committed files with pandas, xml.etree and pyproj only, not
 with the package's own readers, so that it checks the data rather than the readers."""
@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
+from decimal import Decimal
 from pathlib import Path
 
 import numpy as np
@@ -153,9 +156,52 @@ def length(polyline: np.ndarray) -> float:
 # ---------------------------------------------------------------------------- tests
 
 
-def test_regenerating_the_sample_gives_the_committed_bytes(tmp_path: Path) -> None:
-    # pyproj is blocked: the bytes must not depend on a PROJ version (the maps' lat/lon come
-    # from the script's own polynomial, evaluated with IEEE + and * only)
+# a number as printed: sign, digits, an optional fraction, an optional exponent
+NUMBER = re.compile(r"[-+]?\d+(?:\.(\d+))?(?:[eE][-+]?\d+)?")
+
+
+def printed_differences(fresh: str, committed: str, limit: int = 5) -> list[str]:
+    """Where two printed texts differ beyond the platform's last bit: the text between the
+    numbers must match exactly, an integer exactly, and a decimal number within one unit of
+    its last printed decimal (libm's last bit can move the last digit of a rounded print,
+    never two). Returns up to `limit` descriptions, empty when the texts agree."""
+    a_numbers, b_numbers = list(NUMBER.finditer(fresh)), list(NUMBER.finditer(committed))
+    a_text, b_text = NUMBER.sub("#", fresh), NUMBER.sub("#", committed)
+    if a_text != b_text:
+        at = len(os.path.commonprefix([a_text, b_text]))
+        return [f"the text between the numbers differs near {b_text[max(0, at - 30) : at + 30]!r}"]
+    found = []
+    for a, b in zip(a_numbers, b_numbers, strict=True):
+        if a.group(1) is None and b.group(1) is None:
+            close = a.group(0) == b.group(0)
+        else:
+            decimals = max(len(a.group(1) or ""), len(b.group(1) or ""))
+            # exact decimal arithmetic: a float difference would blur the one-unit bound
+            close = abs(Decimal(a.group(0)) - Decimal(b.group(0))) <= Decimal(1).scaleb(-decimals)
+        if not close:
+            line = committed.count("\n", 0, b.start()) + 1
+            found.append(f"line {line}: {a.group(0)} (fresh) against {b.group(0)} (committed)")
+            if len(found) >= limit:
+                break
+    return found
+
+
+def test_the_printed_comparison_tolerates_the_last_digit_and_nothing_more() -> None:
+    line = '<node id="1000" lat="0.0090511609704" lon="0.0080769065016" />'
+    assert printed_differences(line, line.replace("09704", "09705")) == []
+    assert printed_differences(line, line.replace("09704", "09706"))
+    assert printed_differences(line, line.replace('id="1000"', 'id="1001"'))
+    assert printed_differences(line, line.replace("lon=", "lan="))
+    assert printed_differences("1,2,8.163\n", "1,2,8.164\n") == []
+    assert printed_differences("1,2,8.163\n", "1,2,8.165\n")
+    assert printed_differences("a 1 b", "a 1 b 2")
+
+
+def test_regenerating_the_sample_gives_the_committed_data(tmp_path: Path) -> None:
+    # pyproj is blocked: the maps' lat/lon come from the script's own polynomial. Numbers
+    # are compared to the last printed digit, not byte for byte: the local metres come from
+    # math.sin/cos, whose last bit differs between libms and CPUs (`make_sample_data.py
+    # --check` compares bytes, for whoever regenerates the sample)
     block_pyproj = (
         "import runpy, sys; sys.modules['pyproj'] = None; "
         f"sys.argv = [{str(SCRIPT)!r}, '--out', {str(tmp_path)!r}]; "
@@ -173,9 +219,8 @@ def test_regenerating_the_sample_gives_the_committed_bytes(tmp_path: Path) -> No
     for rel in written:
         committed = SAMPLE / rel
         assert committed.exists(), f"{rel} is not in data/sample"
-        assert (tmp_path / rel).read_bytes() == committed.read_bytes(), (
-            f"{rel} differs from a fresh run of {SCRIPT.name}: rerun it"
-        )
+        differences = printed_differences((tmp_path / rel).read_text(), committed.read_text())
+        assert not differences, f"{rel} differs from a fresh run of {SCRIPT.name}: {differences}"
 
 
 @pytest.mark.parametrize("scene", SCENES)
