@@ -19,6 +19,14 @@ exactly at T. One compiled program per (grid, scheme, integrator, Hamiltonian): 
 problem parameters (e.g. a batch of human control boxes), the time step and the step
 count are traced values.
 
+Piecewise-constant parameters in s (a human box per sub-horizon of the look-ahead):
+:func:`continue_tube` takes the values at s0 and returns them at s1, one interval with
+one parameter set, and :func:`solve_tube_segments` chains intervals. Each interval has
+its own dt, the same CFL limit shortened so that a whole number of steps ends exactly at
+the interval's end; the tube's min with the target goes on across the boundaries (it
+holds after every stage). Every interval runs the same compiled program. A single
+interval [0, T] is :func:`solve_tube`, bit for bit.
+
 With ``between_chunks``, the steps run as a sequence of calls of about ``chunk_s`` seconds
 each (whole steps, so the result is the same program's, bit for bit), and the callback
 runs between them: a long solve then never holds the calling thread for more than a
@@ -37,7 +45,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 
@@ -59,9 +67,12 @@ __all__ = [
     "INTEGRATORS",
     "SolverSettings",
     "TraceCounter",
+    "continue_tube",
     "euler_stage",
     "solve_tube",
+    "solve_tube_segments",
     "time_step",
+    "time_steps",
 ]
 
 
@@ -89,14 +100,36 @@ class TraceCounter:
     count = 0
 
 
-def time_step(alphas, grid: Grid, horizon_s: float, cfl: float) -> tuple[float, int]:
-    """(dt, n_steps) with n_steps * dt == horizon_s and dt <= the CFL limit."""
+def _cfl_limit(alphas, grid: Grid, cfl: float) -> float:
+    """The largest stable dt (s): cfl / max_x sum_i alpha_i(x) / dx_i."""
     rate = sum(
         np.asarray(a, dtype=np.float64) / h for a, h in zip(alphas, grid.spacing, strict=True)
     )
-    limit = cfl / max(float(np.max(rate)), 1e-12)
-    n_steps = max(1, math.ceil(horizon_s / limit - 1e-9))
-    return horizon_s / n_steps, n_steps
+    return cfl / max(float(np.max(rate)), 1e-12)
+
+
+def _steps_over(duration_s: float, limit: float) -> tuple[float, int]:
+    n_steps = max(1, math.ceil(duration_s / limit - 1e-9))
+    return duration_s / n_steps, n_steps
+
+
+def time_step(alphas, grid: Grid, horizon_s: float, cfl: float) -> tuple[float, int]:
+    """(dt, n_steps) with n_steps * dt == horizon_s and dt <= the CFL limit."""
+    return _steps_over(horizon_s, _cfl_limit(alphas, grid, cfl))
+
+
+def time_steps(alphas, grid: Grid, intervals_s, cfl: float) -> list[tuple[float, int]]:
+    """(dt, n_steps) of each backward-time interval (s0, s1) (s): the one CFL limit of
+    :func:`time_step`, shortened per interval so that n_steps * dt == s1 - s0 (a whole
+    number of steps ends exactly at every boundary)."""
+    limit = _cfl_limit(alphas, grid, cfl)
+    return [_steps_over(_duration(s0, s1), limit) for s0, s1 in intervals_s]
+
+
+def _duration(s0: float, s1: float) -> float:
+    if not (math.isfinite(s0) and math.isfinite(s1) and s1 > s0 >= 0):
+        raise ValueError(f"a backward-time interval needs 0 <= s0 < s1, got ({s0!r}, {s1!r})")
+    return s1 - s0
 
 
 def _to_storage(x, grid: Grid, groups, n_lead: int):
@@ -284,8 +317,54 @@ def solve_tube(
     Returns:
       (values (*batch_shape, *grid.shape) at s = horizon_s, info with dt and n_steps).
     """
-    dt, n_steps = time_step(alphas, grid, horizon_s, settings.cfl)
-    values = jnp.broadcast_to(target, (*batch_shape, *grid.shape))
+    return continue_tube(
+        hamiltonian,
+        jnp.broadcast_to(target, (*batch_shape, *grid.shape)),
+        target,
+        grid,
+        coords,
+        params,
+        alphas,
+        (0.0, horizon_s),
+        settings,
+        batch_shape,
+        between_chunks,
+        chunk_s,
+    )
+
+
+def continue_tube(
+    hamiltonian: Callable,
+    values: jnp.ndarray,
+    target: jnp.ndarray,
+    grid: Grid,
+    coords: tuple,
+    params,
+    alphas: tuple,
+    interval_s: tuple[float, float],
+    settings: SolverSettings = SolverSettings(),
+    batch_shape: tuple[int, ...] = (),
+    between_chunks: Callable[[], None] | None = None,
+    chunk_s: float = 1.0,
+    step: tuple[float, int] | None = None,
+) -> tuple[jnp.ndarray, dict]:
+    """Continue a solve over the backward-time interval [s0, s1] with one parameter set.
+
+    Args:
+      values: V at s = s0, broadcastable to (*batch_shape, *grid.shape) (one set of
+        values continued for every member of the batch, e.g. a shared far solve); cast
+        to the target's dtype.
+      interval_s: (s0, s1) in s, 0 <= s0 < s1. The Hamiltonian does not depend on s
+        itself, so only s1 - s0 enters: n_steps * dt == s1 - s0 with dt at most the
+        CFL limit (:func:`time_steps`).
+      step: (dt, n_steps) when the caller has them (:func:`time_steps`), else computed.
+      The rest as in :func:`solve_tube` (the same compiled program).
+    Returns:
+      (values (*batch_shape, *grid.shape) at s = s1, info with dt_s and n_steps).
+    """
+    s0, s1 = interval_s
+    dt, n_steps = step or time_steps(alphas, grid, [(s0, s1)], settings.cfl)[0]
+    values = jnp.broadcast_to(jnp.asarray(values, target.dtype), (*batch_shape, *grid.shape))
     run = partial(
         _solve,
         target=target,
@@ -312,3 +391,50 @@ def solve_tube(
         # machine must not make one chunk long
         chunk = max(1, min(4 * chunk, int(chunk * chunk_s / max(seconds, 1e-6))))
     return values, {"dt_s": dt, "n_steps": n_steps}
+
+
+def solve_tube_segments(
+    hamiltonian: Callable,
+    target: jnp.ndarray,
+    grid: Grid,
+    coords: tuple,
+    segment_params: Sequence,
+    alphas: tuple,
+    intervals_s: Sequence[tuple[float, float]],
+    settings: SolverSettings = SolverSettings(),
+    batch_shape: tuple[int, ...] = (),
+    values: jnp.ndarray | None = None,
+    between_chunks: Callable[[], None] | None = None,
+    chunk_s: float = 1.0,
+) -> tuple[jnp.ndarray, dict]:
+    """A tube with piecewise-constant parameters in s: :func:`continue_tube` over each
+    interval in turn.
+
+    Args:
+      segment_params: one parameter pytree per interval (each as ``params`` of
+        :func:`solve_tube`, all of one structure and shape: one compiled program).
+      intervals_s: consecutive (s0, s1) intervals in solve order (increasing s, each
+        starting where the previous ended).
+      values: V at the first interval's s0, broadcastable to the batch; ``None``: the
+        target (then the first interval must start at s = 0).
+      The rest as in :func:`solve_tube`.
+    Returns:
+      (values at the last interval's s1, info: dt_s and n_steps per interval, as tuples).
+    """
+    intervals_s = [(float(a), float(b)) for a, b in intervals_s]
+    if len(segment_params) != len(intervals_s) or not intervals_s:
+        raise ValueError(f"{len(segment_params)} parameter sets for {len(intervals_s)} intervals")
+    for (_, end), (start, _) in zip(intervals_s, intervals_s[1:], strict=False):
+        if start != end:
+            raise ValueError(f"intervals must be consecutive, got {intervals_s!r}")
+    if values is None:
+        if intervals_s[0][0] != 0.0:
+            raise ValueError("a solve from the target starts at s = 0")
+        values = target
+    steps = time_steps(alphas, grid, intervals_s, settings.cfl)
+    for params, interval, step in zip(segment_params, intervals_s, steps, strict=True):
+        values, _ = continue_tube(
+            hamiltonian, values, target, grid, coords, params, alphas, interval, settings,
+            batch_shape, between_chunks, chunk_s, step,
+        )  # fmt: skip
+    return values, {"dt_s": tuple(d for d, _ in steps), "n_steps": tuple(n for _, n in steps)}
