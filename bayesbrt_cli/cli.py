@@ -2,47 +2,163 @@
 
 Each command parses options, builds the frozen config once, calls one stage function and
 maps typed errors (:mod:`bayesbrt_cli.errors`) to one message and a documented exit code:
-0 success, 1 nothing usable, 2 usage or config error, 130 interrupted.
+0 success, 1 nothing usable, 2 usage or config error, 3 an output (or the summary on
+standard output) could not be written, 130 interrupted (Ctrl-C or SIGTERM).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import errno
+import math
+import os
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, TypeVar
 
 import typer
 
 from bayesbrt_cli import __version__
-from bayesbrt_cli.errors import EXIT_USAGE, BayesbrtError
+from bayesbrt_cli.errors import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_OUTPUT,
+    EXIT_USAGE,
+    BayesbrtError,
+    UsageError,
+)
+from bayesbrt_cli.processes import check_backend, discard_stdout, in_dropping_context
 
-app = typer.Typer(
-    name="bayesbrt",
-    help=(
-        "Evaluate confidence-aware game-theoretic HJ safety monitors on INTERACTION recordings.\n\n"
-        "Exit codes: 0 success; 1 nothing usable; 2 usage or config error; 130 interrupted."
-    ),
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
+EXIT_CODES = (
+    "Exit codes: 0 success; 1 nothing usable; 2 usage or config error; "
+    "3 an output could not be written; 130 interrupted (Ctrl-C or SIGTERM; a rerun resumes)."
 )
 
 T = TypeVar("T")
 MAX_MESSAGES = 20
 
 
-def _run(fn: Callable[[], T]) -> T:
-    """Call a stage; typed errors become one message on stderr and their exit code."""
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+REDELIVER_S = 0.05  # a signal that lands where it would be dropped comes again this later
+
+
+def _interrupt(signum: int, frame) -> None:
+    """Ctrl-C and SIGTERM: KeyboardInterrupt, except inside a garbage-collection callback,
+    a ``__del__`` or the import system (where it would be printed and dropped, and the
+    stage would go on to exit 0): there the signal is sent again a moment later."""
+    if in_dropping_context(frame):
+        _redeliver(signum)
+        return
+    raise KeyboardInterrupt
+
+
+def _redeliver(signum: int) -> None:
+    timer = threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum))
+    timer.daemon = True
+    timer.start()
+
+
+@contextlib.contextmanager
+def _interrupts() -> Iterator[None]:
+    """While a stage runs, SIGTERM (``kill``, a batch scheduler's or a container's stop)
+    stops it as Ctrl-C does (:func:`_interrupt`): finished parts kept, a rerun resumes,
+    exit 130. An interrupt Python still drops (a weakref callback) is not printed and is
+    delivered again. Not off the main thread, nor for a signal that is ignored (a
+    background job's SIGINT); the previous handlers are restored after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in INTERRUPTS}
+    for signum, handler in previous.items():
+        if handler is not signal.SIG_IGN:
+            signal.signal(signum, _interrupt)
+    hook = sys.unraisablehook
+
+    def unraisable(info) -> None:
+        if info.exc_type is KeyboardInterrupt:
+            _redeliver(signal.SIGINT)
+        else:
+            hook(info)
+
+    sys.unraisablehook = unraisable
     try:
-        return fn()
+        yield
+    finally:
+        sys.unraisablehook = hook
+        for signum, handler in previous.items():
+            if handler is not signal.SIG_IGN:
+                signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+
+
+def _run(fn: Callable[[], T]) -> T:
+    """Call a stage; typed errors become one message on stderr and their exit code;
+    Ctrl-C and SIGTERM exit 130."""
+    try:
+        with _interrupts():
+            return fn()
     except BayesbrtError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(err.exit_code) from None
     except KeyboardInterrupt:
         typer.echo("interrupted; finished parts are kept and a rerun resumes", err=True)
-        raise typer.Exit(130) from None
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+
+
+_stdout_failed: list[OSError] = []  # the first failed write of this command's summary
+
+
+def _echo(text: str) -> None:
+    """One line of a command's summary on standard output. A standard output that cannot
+    take it (a full disk, a closed pipe) does not stop the command (its outputs are
+    files); later lines are dropped and the command ends as :func:`_summary_written`
+    says."""
+    if _stdout_failed:
+        return
+    try:
+        typer.echo(text)
+    except OSError as err:
+        _stdout_failed.append(err)
+        discard_stdout()  # the exit's flush must not fail again
+
+
+def _summary_written(*_results, **_params) -> None:
+    """After a command that succeeded: where its summary could not be written, one message
+    on stderr and exit 3 (the files it wrote are complete); exit 0 where the reader left
+    early (``| head``)."""
+    if not _stdout_failed:
+        return
+    err = _stdout_failed[0]
+    if isinstance(err, BrokenPipeError):
+        raise typer.Exit(EXIT_OK)
+    typer.echo(
+        f"error: standard output: cannot write the summary ({_os_problem(err)}); "
+        "the files written are complete",
+        err=True,
+    )
+    raise typer.Exit(EXIT_OUTPUT)
+
+
+def _os_problem(err: OSError) -> str:
+    from bayesbrt_cli.formats.files import describe_os_error
+
+    return describe_os_error(err)
+
+
+app = typer.Typer(
+    name="bayesbrt",
+    help=(
+        "Evaluate confidence-aware game-theoretic HJ safety monitors on INTERACTION recordings.\n\n"
+        f"{EXIT_CODES}"
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    result_callback=_summary_written,
+)
 
 
 def _version(value: bool) -> None:
@@ -61,6 +177,7 @@ def _main(
     ] = False,
 ) -> None:
     """bayesbrt command line."""
+    _stdout_failed.clear()
 
 
 @app.command()
@@ -103,13 +220,21 @@ def ingest(
         )
     t = summary.report["totals"]
     classes = ", ".join(f"{k} {v}" for k, v in sorted(summary.report["path_classes"].items()))
-    typer.echo(
+    _echo(
         f"ingest: {t['files']} file(s) ({t.get('files_rejected', 0)} rejected, "
         f"{t.get('files_not_paired', 0)} not paired), {t['rows_read']} rows read, "
         f"{t['rows_kept']} kept, {t['rows_rejected']} rejected; {t['tracks_kept']} tracks; "
-        f"{t['interactions']} interactions" + (f" ({classes})" if classes else "")
+        f"{t['interactions']} interactions"
+        + (f" ({classes})" if classes else "")
+        + (
+            f"; maps: {t['map_rows_on_lanelet']} of {t['map_rows_tested']} moving rows "
+            f"tested on a lanelet ({t['files_with_map']} file(s) with a map)"
+            if t.get("files_with_map")
+            else ""
+        )
+        + (f"; {t['warnings']} warning(s)" if t.get("warnings") else "")
     )
-    typer.echo(
+    _echo(
         f"wrote {out / 'interactions.parquet'}, frames.parquet, reference_paths.parquet, route_hypotheses.parquet, ingest_report.json"
     )
     if t["interactions"] == 0:
@@ -147,6 +272,7 @@ def build_bank(
     from bayesbrt_cli.stages.build_bank import SOLVER_THREAD
     from bayesbrt_cli.stages.build_bank import build_bank as run_build
 
+    _run(lambda: check_backend(backend, scheduler))  # before the config and any work
     cfg = _run(lambda: load_config(config))
     try:
         manifest = _run(
@@ -182,7 +308,7 @@ def build_bank(
             f"  ... {len(manifest['messages']) - MAX_MESSAGES} more in manifest.json", err=True
         )
     mono = manifest["monotonicity"]
-    typer.echo(
+    _echo(
         f"build-bank: {manifest['entries']} BRTs on a {'x'.join(map(str, manifest['grid']['shape']))} grid "
         f"({manifest['timings']['entries_reused']} reused, {manifest['timings'].get('entries_rebuilt', 0)} "
         f"rebuilt), {manifest['timings']['seconds_per_entry_mean']:.2f} s "
@@ -190,7 +316,7 @@ def build_bank(
         f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g})"
     )
     storage = manifest["storage"]
-    typer.echo(
+    _echo(
         f"  storage: {storage['dtype']}, {storage['entries_stored']} entries on disk"
         + (
             f" ({storage['entries_mirrored']} more read as mirror images)"
@@ -201,7 +327,7 @@ def build_bank(
     )
     closure = manifest.get("monotone_closure", {})
     if closure.get("points_lowered"):
-        typer.echo(
+        _echo(
             f"  monotone closure: {closure['entries_lowered']} wider entries lowered to their "
             f"narrower ones at {closure['points_lowered']} points ({closure['nesting_violations_fixed']} "
             f"nesting violations of the scheme fixed, largest lowering {closure['max_lowering']:.3g})"
@@ -209,7 +335,7 @@ def build_bank(
     cal = manifest["calibration"]
     for acc in cal["entries"]:
         field = acc.get("level_field")
-        typer.echo(
+        _echo(
             f"  entry {acc['entry']} vs reference: sign agreement {acc['sign_agreement']:.4f}, volume error "
             f"{acc['volume_error']:+.1%}, false-safe share {acc['false_safe_share']:.1%}; delta {acc['delta']:.3g} "
             f"over-approximates by {acc['over_approximation']:+.1%}"
@@ -220,19 +346,64 @@ def build_bank(
                 else ""
             )
         )
-    typer.echo(f"{level_summary(manifest)}; wrote {out / 'manifest.json'}")
+    _echo(f"{level_summary(manifest)}; wrote {out / 'manifest.json'}")
+
+
+def _plot_format(plot: Path) -> str:
+    """The figure format ``--plot`` names by its suffix (png, pdf, svg...: matplotlib's);
+    UsageError for a folder, no suffix or an unknown one (matplotlib would add .png to
+    the name, or fail after the work)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    formats = sorted(FigureCanvasBase.get_supported_filetypes())
+    if plot.is_dir():
+        raise UsageError(f"--plot {plot} is a folder: give a file, e.g. {plot / 'slice.png'}")
+    fmt = plot.suffix.lower().lstrip(".")
+    if fmt not in formats:
+        raise UsageError(
+            f"--plot {plot}: "
+            + (f"unknown figure format .{fmt}" if fmt else "no file suffix")
+            + f"; use one of {', '.join('.' + f for f in formats)}"
+        )
+    return fmt
+
+
+def _slice_value(option: str, value: float | None, default: float, lo: float, hi: float) -> float:
+    """A slice speed for ``--plot``: finite and on the bank's grid, [lo, hi] m/s (UsageError
+    otherwise); unset, ``default`` brought onto the grid."""
+    if value is None:
+        return min(max(default, lo), hi)
+    if not math.isfinite(value) or not lo <= value <= hi:
+        raise UsageError(
+            f"{option} must be a speed on the bank's grid, {lo:g}-{hi:g} m/s; got {value}"
+        )
+    return value
 
 
 @app.command("bank-info")
 def bank_info(
     bank: Annotated[Path, typer.Argument(help="Bank folder.")],
     plot: Annotated[
-        Path | None, typer.Option("--plot", help="Draw a (px, py) slice to this PNG/PDF.")
+        Path | None,
+        typer.Option(
+            "--plot",
+            help="Draw a (px, py) slice to this file (.png, .pdf, .svg...; a missing parent "
+            "folder is created).",
+        ),
     ] = None,
-    entry: Annotated[int, typer.Option("--entry", help="Entry drawn beside the full box.")] = -1,
-    psi: Annotated[float, typer.Option("--psi", help="Slice: relative heading, rad.")] = 0.0,
-    v_r: Annotated[float, typer.Option("--v-r", help="Slice: robot speed, m/s.")] = 6.0,
-    v_h: Annotated[float, typer.Option("--v-h", help="Slice: human speed, m/s.")] = 6.0,
+    entry: Annotated[
+        int | None,
+        typer.Option("--entry", help="Entry drawn beside the full box (default: the last)."),
+    ] = None,
+    psi: Annotated[
+        float | None, typer.Option("--psi", help="Slice: relative heading, rad (default 0).")
+    ] = None,
+    v_r: Annotated[
+        float | None, typer.Option("--v-r", help="Slice: robot speed, m/s (default 6).")
+    ] = None,
+    v_h: Annotated[
+        float | None, typer.Option("--v-h", help="Slice: human speed, m/s (default 6).")
+    ] = None,
     verify: Annotated[
         bool,
         typer.Option(
@@ -244,16 +415,49 @@ def bank_info(
     ] = True,
 ) -> None:
     """Print a bank's manifest once the bank verifies; optionally draw a slice (full box vs
-    a chosen entry). A damaged bank exits 1 with the file and what is wrong."""
+    a chosen entry). A damaged bank exits 1 with the file and what is wrong; a bad slice
+    option exits 2 before the bank is read; a figure that cannot be written exits 3."""
     import json as _json
 
     from bayesbrt_cli.formats.bank import load_bank
 
+    def check_options() -> str | None:
+        given = [
+            n
+            for n, v in (("--entry", entry), ("--psi", psi), ("--v-r", v_r), ("--v-h", v_h))
+            if v is not None
+        ]
+        if plot is None:
+            if given:
+                raise UsageError(
+                    f"{', '.join(given)} without --plot: they choose the slice it draws"
+                )
+            return None
+        if psi is not None and not math.isfinite(psi):
+            raise UsageError(f"--psi must be a finite angle in rad, got {psi}")
+        return _plot_format(plot)
+
+    fmt = _run(check_options)
     b = _run(lambda: load_bank(bank))
+    if plot is not None:  # the slice is checked against the bank before the long verify
+
+        def choose():
+            n = len(b.boxes)
+            if entry is not None and not 0 <= entry < n:
+                raise UsageError(f"--entry {entry}: {bank} has {n} entries, 0-{n - 1}")
+            g = b.grid
+            return (
+                n - 1 if entry is None else entry,
+                math.remainder(psi or 0.0, 2 * math.pi),  # the heading axis is periodic
+                _slice_value("--v-r", v_r, 6.0, g.lo[3], g.hi[3]),
+                _slice_value("--v-h", v_h, 6.0, g.lo[4], g.hi[4]),
+            )
+
+        chosen, psi_rad, v_r_mps, v_h_mps = _run(choose)
     checked = _run(b.verify) if verify else None
     m = dict(b.manifest)
     m.pop("config", None)
-    typer.echo(_json.dumps(m, indent=2))
+    _echo(_json.dumps(m, indent=2))
     typer.echo(
         f"verified: {checked['entries_verified']} stored entries (checksums, shapes, dtypes, "
         f"finite values){' and the level field' if checked['level_field'] else ''}"
@@ -263,11 +467,21 @@ def bank_info(
         err=True,
     )
     if plot is not None:
+        from bayesbrt_cli.errors import OutputError
+        from bayesbrt_cli.formats.files import write_atomic
         from bayesbrt_cli.report.figures import bank_slice_figure
 
-        chosen = entry if entry >= 0 else len(b.boxes) - 1
-        fig = _run(lambda: bank_slice_figure(b, [0, chosen], psi, v_r, v_h))
-        fig.savefig(plot, dpi=120)
+        def draw() -> None:
+            fig = bank_slice_figure(b, [0, chosen], psi_rad, v_r_mps, v_h_mps)
+            try:
+                plot.parent.mkdir(parents=True, exist_ok=True)
+            except (FileExistsError, NotADirectoryError):  # a file where a folder must be
+                raise OutputError(plot.parent, "a file is in the way of the folder") from None
+            except OSError as err:
+                raise OutputError(plot.parent, _os_problem(err)) from None
+            write_atomic(plot, lambda tmp: fig.savefig(tmp, format=fmt, dpi=120))
+
+        _run(draw)
         typer.echo(f"wrote {plot}", err=True)
 
 
@@ -324,6 +538,7 @@ def replay(
     """Replay interactions through every monitor: per-step records and per-interaction results."""
     from bayesbrt_cli.stages.replay import replay as run_replay
 
+    _run(lambda: check_backend(backend, scheduler))  # before the config and any work
     cfg = _run(lambda: _replay_config(config, bank))
     s = _run(
         lambda: run_replay(
@@ -342,12 +557,12 @@ def replay(
         )
     )
     viol = ", ".join(f"{m} {v}" for m, v in s.violations.items())
-    typer.echo(
+    _echo(
         f"replay: {s.n_replayed} of {s.n_interactions} interactions replayed, {s.n_skipped} skipped "
         f"(reasons in skipped.parquet); {s.n_shards} shard(s), {s.n_shards_reused} reused; "
         f"violated: {viol}; {s.seconds:.1f} s"
     )
-    typer.echo(f"wrote {out / 'results.parquet'}, steps/, manifest.json")
+    _echo(f"wrote {out / 'results.parquet'}, steps/, manifest.json")
 
 
 @app.command()
@@ -366,10 +581,10 @@ def report(
 
     cfg = _run(lambda: load_config(config)) if config is not None else None
     result = _run(lambda: run_report(replay_dir, out, cfg, progress=not quiet))
-    typer.echo(f"report: wrote {out / 'summary.md'}, summary.parquet, figures in {out / 'figures'}")
+    _echo(f"report: wrote {out / 'summary.md'}, summary.parquet, figures in {out / 'figures'}")
     headline = result.get("headline") if isinstance(result, dict) else None
     if headline:
-        typer.echo(str(headline))
+        _echo(str(headline))
 
 
 @app.command()
@@ -387,7 +602,7 @@ def run(
     from bayesbrt_cli.stages.pipeline import load_recipe, run_pipeline
 
     recipe = _run(lambda: load_recipe(pipeline, data=data, out=out))
-    _run(lambda: run_pipeline(recipe, progress=not quiet, echo=typer.echo))
+    _run(lambda: run_pipeline(recipe, progress=not quiet, echo=_echo))
 
 
 @app.command()
@@ -407,7 +622,7 @@ def sweep(
     from bayesbrt_cli.stages.sweep import load_sweep, run_sweep
 
     plan = _run(lambda: load_sweep(recipe, data=data, out=out))
-    _run(lambda: run_sweep(plan, progress=not quiet, echo=typer.echo))
+    _run(lambda: run_sweep(plan, progress=not quiet, echo=_echo))
 
 
 @app.command()
@@ -431,7 +646,7 @@ def simulate(
         Path | None,
         typer.Option(
             "--bank",
-            help="Bank folder built under the config (default: OUT/bank, built if absent).",
+            help="Bank folder built under the config (default: OUT/bank; built if absent, only under --config).",
         ),
     ] = None,
     n: Annotated[
@@ -458,7 +673,7 @@ def simulate(
     if recipe is not None:
         result = _run(lambda: run_study(recipe, out=out, progress=not quiet, workers=workers))
         for text in result["tables"]:
-            typer.echo(text)
+            _echo(text)
         return
 
     def one():
@@ -482,6 +697,7 @@ def simulate(
             n=n,
             progress=not quiet,
             workers=workers,
+            config_given=config is not None,
         )
 
     summary = _run(one)
@@ -492,12 +708,12 @@ def simulate(
             else f", RIP({r['monitor']}) {r['rip_mean_pct']:.2f} % "
             f"[{r['rip_lo_pct']:.2f}, {r['rip_hi_pct']:.2f}]"
         )
-        typer.echo(
+        _echo(
             f"simulate {r['scene']}/{r['human']}/{r['monitor']}: {r['interactions']} interactions, "
             f"CR {r['cr_pct']:.0f} % [{r['cr_lo_pct']:.0f}, {r['cr_hi_pct']:.0f}], "
             f"SOR {r['sor_pct']:.1f} % [{r['sor_lo_pct']:.1f}, {r['sor_hi_pct']:.1f}]{rip}"
         )
-    typer.echo(f"wrote {out / 'summary.md'}, summary.parquet, rows/, steps/, figures/")
+    _echo(f"wrote {out / 'summary.md'}, summary.parquet, rows/, steps/, figures/")
 
 
 @app.command("fit-reward")
@@ -535,7 +751,7 @@ def fit_reward(
 
     r = _run(one)
     held, beta = r["heldout_mean_log_likelihood"], r["default_best_beta"]["beta"]
-    typer.echo(
+    _echo(
         f"fit-reward: {r['n_train_windows']} training / {r['n_holdout_windows']} held-out windows "
         f"({r['n_train_interactions']} / {r['n_holdout_interactions']} interactions); "
         f"held-out mean log-likelihood per window: fitted {held['fitted']:.4f}, "
@@ -545,8 +761,8 @@ def fit_reward(
     weights = ", ".join(
         f"{f} {w:.4g}" for f, w in zip(r["features"], r["fitted_weights"], strict=True)
     )
-    typer.echo(f"fitted weights: {weights}")
-    typer.echo(f"wrote {out} and {report_path(out)}")
+    _echo(f"fitted weights: {weights}")
+    _echo(f"wrote {out} and {report_path(out)}")
 
 
 def main() -> None:
@@ -554,10 +770,14 @@ def main() -> None:
     try:
         app()
     except BrokenPipeError:  # `bayesbrt ... | head`
-        sys.exit(0)
-    except OSError as err:  # e.g. an unwritable --out folder
+        sys.exit(EXIT_OK)
+    except OSError as err:  # one no stage named (e.g. --help into a full disk)
         typer.echo(f"error: {err}", err=True)
-        sys.exit(EXIT_USAGE)
+        sys.exit(EXIT_OUTPUT if err.errno in _WRITE_ERRNOS else EXIT_USAGE)
+
+
+# errors only a write gives: an output (exit 3), never a bad option
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS}
 
 
 if __name__ == "__main__":

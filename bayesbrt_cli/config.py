@@ -1,8 +1,12 @@
 """Run configuration: frozen dataclasses loaded from TOML, validated, hashed.
 
 Built once at the CLI boundary; the numerical core receives arrays and scalars, never this
-tree. Every section validates itself in ``__post_init__`` and quotes the bad value. The
-hash of the canonical JSON form of the whole config goes into every output's metadata.
+tree. Every numeric field declares its allowed range (:class:`Bounds`, in the field's
+metadata: finite, an interval with its unit, whole or not, and for a list each element and
+its order); :func:`check_bounds` checks them all in one loop as each section is built, and
+``__post_init__`` then checks only what ties fields together. A bad value is one
+ConfigError quoting the file, ``section.key``, the value and the allowed range. The hash
+of the canonical JSON form of the whole config goes into every output's metadata.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.vocab import (
@@ -38,93 +42,215 @@ def _require(condition: bool, message: str) -> None:
         raise ConfigError(message)
 
 
-def _positive(name: str, value: float) -> None:
-    _require(
-        isinstance(value, int | float) and math.isfinite(value) and value > 0,
-        f"{name} must be a positive number, got {value!r}",
-    )
+def _show(value: Any) -> str:
+    """``repr`` of a value, with a huge integer shortened to its first digits and length."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**15:
+        try:
+            text = str(value)
+        except ValueError:  # beyond Python's digit limit for int -> str
+            return "an integer of more than 4300 digits"
+        return f"{text[:8]}... (an integer of {len(text.lstrip('-'))} digits)"
+    if isinstance(value, tuple | list):
+        return f"[{', '.join(_show(v) for v in value)}]"
+    return repr(value)
+
+
+def _fmt(x: float) -> str:
+    if x == math.pi:
+        return "pi"
+    if x == math.pi / 2:
+        return "pi/2"
+    if isinstance(x, int) or float(x).is_integer():
+        return f"{int(x):,}" if abs(x) >= 10_000 else str(int(x))
+    return f"{x:g}"
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """The values a numeric setting (or each element of a list setting) may take: a finite
+    number in the interval from ``lo`` to ``hi`` (each end closed unless ``lo_open`` /
+    ``hi_open``), in ``unit``; an ``integer`` setting takes whole numbers only, never a
+    bool. A list (``many``) holds at least ``min_len`` values, strictly ``increasing``
+    ones or ``distinct`` ones where asked."""
+
+    lo: float
+    hi: float
+    unit: str = ""
+    lo_open: bool = False
+    hi_open: bool = False
+    integer: bool = False
+    many: bool = False
+    min_len: int = 0
+    increasing: bool = False
+    distinct: bool = False
+
+    def interval(self) -> str:
+        text = (
+            f"{'(' if self.lo_open else '['}{_fmt(self.lo)}, "
+            f"{_fmt(self.hi)}{')' if self.hi_open else ']'}"
+        )
+        return f"{text} {self.unit}" if self.unit else text
+
+    def _kind(self) -> str:
+        return "an integer" if self.integer else "a number"
+
+    def scalar_problem(self, value: Any) -> str | None:
+        """Why ``value`` is not allowed (``must be ..., got ...``), or None."""
+        allowed = f" (allowed: {self.interval()})"
+        # a count's unit is a noun: stated with the interval only
+        unit = f" {self.unit}" if self.unit and not self.integer else ""
+        if isinstance(value, bool) or not isinstance(value, int if self.integer else int | float):
+            return f"must be {self._kind()}, got {_show(value)}{allowed}"
+        # an int compares exactly with the float ends: no overflow for a huge one
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"must be a finite number, got {_show(value)}{allowed}"
+        if value < self.lo or (self.lo_open and value == self.lo):
+            side = f"{'>' if self.lo_open else '>='} {_fmt(self.lo)}{unit}"
+            return f"must be {self._kind()} {side}, got {_show(value)}{allowed}"
+        if value > self.hi or (self.hi_open and value == self.hi):
+            side = f"{'<' if self.hi_open else '<='} {_fmt(self.hi)}{unit}"
+            return f"must be {self._kind()} {side}, got {_show(value)}{allowed}"
+        return None
+
+    def problem(self, name: str, value: Any) -> str | None:
+        """``name ...``: the sentence saying why ``value`` is not allowed, or None."""
+        if not self.many:
+            problem = self.scalar_problem(value)
+            return None if problem is None else f"{name} {problem}"
+        if not isinstance(value, tuple | list):
+            return f"{name} must be a list, got {_show(value)}"
+        for i, item in enumerate(value):
+            problem = self.scalar_problem(item)
+            if problem is not None:
+                return f"{name}[{i}] {problem}; the list: {_show(value)}"
+        if len(value) < self.min_len:
+            return f"{name} must hold at least {self.min_len} values, got {_show(value)}"
+        if self.increasing and any(b <= a for a, b in zip(value, value[1:], strict=False)):
+            return f"{name} must be strictly increasing, got {_show(value)}"
+        if self.distinct and len(set(value)) != len(value):
+            return f"{name} must not repeat a value, got {_show(value)}"
+        return None
+
+
+def _num(default: float, lo: float, hi: float, unit: str = "", **kw: Any) -> Any:
+    """A numeric setting with its default and :class:`Bounds`."""
+    return field(default=default, metadata={"bounds": Bounds(lo, hi, unit, **kw)})
+
+
+def _int(default: int, lo: int, hi: int, unit: str = "", **kw: Any) -> Any:
+    """A whole-number setting with its default and :class:`Bounds`."""
+    return _num(default, lo, hi, unit, integer=True, **kw)
+
+
+def _nums(default: tuple[float, ...], lo: float, hi: float, unit: str = "", **kw: Any) -> Any:
+    """A list setting whose every element has these :class:`Bounds`."""
+    return _num(default, lo, hi, unit, many=True, **kw)
+
+
+def check_bounds(section: Any) -> None:
+    """Every field of a config section that declares :class:`Bounds` within them, in one
+    loop (the section's ``SECTION`` names it): the first problem is one ConfigError."""
+    for f in dataclasses.fields(section):
+        bounds = f.metadata.get("bounds")
+        if bounds is not None:
+            problem = bounds.problem(f"{section.SECTION}.{f.name}", getattr(section, f.name))
+            _require(problem is None, problem or "")
+
+
+def bounds_of(section: type, name: str) -> Bounds:
+    """The :class:`Bounds` the config section's field ``name`` declares (for a recipe's
+    key that overrides that setting)."""
+    return next(f for f in dataclasses.fields(section) if f.name == name).metadata["bounds"]
+
+
+# seeds: what numpy's generators take and a Parquet int64 column holds
+_SEED_MAX = 2**63 - 1
+# speeds and accelerations of road vehicles, with room
+_SPEED_MAX_MPS = 100.0  # 360 km/h
+_ACCEL_MAX_MPS2 = 20.0  # about 2 g
+# rationality coefficients: Boltzmann choices exp(beta * reward) of rewards ~ 1-100
+_BETA_MAX = 1.0e6
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
     """Car geometry shared by ingest (bicycle inversion) and reachability (footprints)."""
 
-    lr_m: float = 1.738  # centre of mass to rear axle (Li et al.; FACTS.md)
-    lf_m: float = 1.058  # centre of mass to front axle
-    length_m: float = 4.6  # footprint used by the collision target
-    width_m: float = 1.8
-    max_steer_rad: float = 0.6  # |delta_f| cap of the bicycle inversion
+    SECTION: ClassVar[str] = "vehicle"
+    lr_m: float = _num(1.738, 0, 10, "m", lo_open=True)  # centre of mass to rear axle
+    lf_m: float = _num(1.058, 0, 10, "m", lo_open=True)  # to front axle (Li et al.; FACTS.md)
+    length_m: float = _num(4.6, 0, 30, "m", lo_open=True)  # footprint of the collision target
+    width_m: float = _num(1.8, 0, 5, "m", lo_open=True)
+    # |delta_f| cap of the bicycle inversion
+    max_steer_rad: float = _num(0.6, 0, math.pi / 2, "rad", lo_open=True, hi_open=True)
 
     def __post_init__(self) -> None:
-        for name in ("lr_m", "lf_m", "length_m", "width_m", "max_steer_rad"):
-            _positive(f"vehicle.{name}", getattr(self, name))
-        _require(
-            self.max_steer_rad < math.pi / 2,
-            f"vehicle.max_steer_rad must be < pi/2, got {self.max_steer_rad!r}",
-        )
+        check_bounds(self)
 
 
 @dataclass(frozen=True)
 class IngestConfig:
     """Thresholds of track cleaning, control estimation and pair extraction (units in names)."""
 
-    frame_period_s: float = 0.1  # the dataset's 10 Hz
-    smoothing_window_s: float = 1.0  # Savitzky-Golay window (11 frames at 10 Hz)
-    smoothing_polyorder: int = 2
-    moving_speed_mps: float = 1.0  # below: heading-vs-velocity checks are skipped
-    flip_min_speed_mps: float = 2.0  # heading flip detection only above this speed
-    flip_track_fraction: float = 0.9  # flipped on >= this share of moving frames: whole-track flip
-    flip_jump_rad: float = 2.5  # a psi jump this big bounds an annotation flip segment
-    min_steer_speed_mps: float = 1.0  # below: steering angle is held (undefined at standstill)
-    min_overlap_s: float = 4.0  # both cars present together
-    domain_half_extent_x_m: float = 20.0  # reachability domain |px| <= this (robot frame)
-    domain_half_extent_y_m: float = 20.0  # |py| <= this
-    min_in_domain_s: float = 4.0  # unbroken run inside the domain
-    max_closest_distance_m: float = 10.0  # closest centre distance during the run
-    frames_context_s: float = 2.0  # frames kept before and after the window (replay history)
+    SECTION: ClassVar[str] = "ingest"
+    frame_period_s: float = _num(0.1, 0.001, 10, "s")  # the dataset's 10 Hz
+    # Savitzky-Golay window (11 frames at 10 Hz)
+    smoothing_window_s: float = _num(1.0, 0, 10, "s", lo_open=True)
+    smoothing_polyorder: int = _int(2, 1, 4)
+    # below: heading-vs-velocity checks are skipped
+    moving_speed_mps: float = _num(1.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
+    # heading flip detection only above this speed
+    flip_min_speed_mps: float = _num(2.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
+    # flipped on >= this share of moving frames: whole-track flip
+    flip_track_fraction: float = _num(0.9, 0.5, 1)
+    # a psi jump this big bounds an annotation flip segment
+    flip_jump_rad: float = _num(2.5, 0, 2 * math.pi, "rad", lo_open=True)
+    # below: steering angle is held (undefined at standstill)
+    min_steer_speed_mps: float = _num(1.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
+    min_overlap_s: float = _num(4.0, 0, 3600, "s", lo_open=True)  # both cars present together
+    # reachability domain |px|, |py| <= these (robot frame)
+    domain_half_extent_x_m: float = _num(20.0, 0, 1000, "m", lo_open=True)
+    domain_half_extent_y_m: float = _num(20.0, 0, 1000, "m", lo_open=True)
+    min_in_domain_s: float = _num(4.0, 0, 3600, "s", lo_open=True)  # unbroken run inside it
+    # closest centre distance during the run
+    max_closest_distance_m: float = _num(10.0, 0, 1000, "m", lo_open=True)
+    # frames kept before and after the window (replay history)
+    frames_context_s: float = _num(2.0, 0, 60, "s")
     pair_rule: str = "both"  # "both" role assignments, or "lower_id_robot" (one per pair)
-    path_conflict_distance_m: float = 1.5  # two paths "meet" where centres pass within this
-    path_parallel_angle_rad: float = math.radians(30.0)  # same direction if within this
-    path_shared_length_m: float = 8.0  # following/merging need a shared stretch this long
+    # two paths "meet" where centres pass within this
+    path_conflict_distance_m: float = _num(1.5, 0, 100, "m", lo_open=True)
+    # same direction if within this
+    path_parallel_angle_rad: float = _num(math.radians(30.0), 0, math.pi / 2, "rad", lo_open=True)
+    # following/merging need a shared stretch this long
+    path_shared_length_m: float = _num(8.0, 0, 1000, "m", lo_open=True)
     # Physical bounds of a row (reader): rows outside are rejected and counted. Generous
     # against the real recordings (FACTS.md; 11 files of interaction/ and interaction_dev/):
     # |x|, |y| <= 1100 m, within 91 m of the file's median position, speeds <= 19.3 m/s,
     # length 3.3-12.2 m, width 1.48-2.6 m, psi in [-pi, pi], steps <= 1.93 m per frame.
-    max_abs_position_m: float = 1.0e7  # |x|, |y| in any metric map frame (UTM northing < 1e7)
-    max_offset_from_median_m: float = 10_000.0  # |x - median x|, |y - median y|: one site
-    max_speed_mps: float = 100.0  # hypot(vx, vy): 360 km/h, beyond any road vehicle
-    min_length_m: float = 1.0
-    max_length_m: float = 30.0  # articulated buses and trucks are below 25 m
-    min_width_m: float = 0.5
-    max_width_m: float = 5.0  # road vehicles are at most 2.6 m wide (wide loads < 5 m)
-    max_abs_heading_rad: float = 4 * math.pi  # wrapped [-pi, pi] or [0, 2 pi), one unwrapped lap
+    # |x|, |y| in any metric map frame (UTM northing < 1e7)
+    max_abs_position_m: float = _num(1.0e7, 0, 1.0e8, "m", lo_open=True)
+    # |x - median x|, |y - median y|: one site
+    max_offset_from_median_m: float = _num(10_000.0, 0, 1.0e6, "m", lo_open=True)
+    # hypot(vx, vy): 360 km/h, beyond any road vehicle
+    max_speed_mps: float = _num(100.0, 0, 1000, "m/s", lo_open=True)
+    min_length_m: float = _num(1.0, 0, 100, "m", lo_open=True)
+    # articulated buses and trucks are below 25 m
+    max_length_m: float = _num(30.0, 0, 100, "m", lo_open=True)
+    min_width_m: float = _num(0.5, 0, 20, "m", lo_open=True)
+    # road vehicles are at most 2.6 m wide (wide loads < 5 m)
+    max_width_m: float = _num(5.0, 0, 20, "m", lo_open=True)
+    # wrapped [-pi, pi] or [0, 2 pi), one unwrapped lap; recordings write psi wrapped to
+    # [-pi, pi]: a smaller bound rejects them
+    max_abs_heading_rad: float = _num(4 * math.pi, math.pi, 100, "rad")
     # a track is cut where it moves farther between consecutive frames than
     # max_speed_mps * frame_period_s + this (annotation noise): 12 m at the defaults
-    position_jump_slack_m: float = 2.0
+    position_jump_slack_m: float = _num(2.0, 0, 1000, "m", lo_open=True)
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if f.name == "pair_rule":
-                _require(
-                    value in PAIR_RULES,
-                    f"ingest.pair_rule must be one of {PAIR_RULES}, got {value!r}",
-                )
-            elif f.name == "frames_context_s":
-                _require(
-                    isinstance(value, float) and 0 <= value <= 60,
-                    f"ingest.frames_context_s must be in [0, 60] s, got {value!r}",
-                )
-            elif f.name == "smoothing_polyorder":
-                _require(
-                    isinstance(value, int) and 1 <= value <= 4,
-                    f"ingest.smoothing_polyorder must be an integer in [1, 4], got {value!r}",
-                )
-            else:
-                _positive(f"ingest.{f.name}", value)
+        check_bounds(self)
         _require(
-            0.5 <= self.flip_track_fraction <= 1.0,
-            f"ingest.flip_track_fraction must be in [0.5, 1], got {self.flip_track_fraction!r}",
+            self.pair_rule in PAIR_RULES,
+            f"ingest.pair_rule must be one of {PAIR_RULES}, got {self.pair_rule!r}",
         )
         _require(
             self.smoothing_window_frames > self.smoothing_polyorder,
@@ -137,10 +263,6 @@ class IngestConfig:
                 f"ingest.{low}={getattr(self, low)!r} must be below ingest.{high}="
                 f"{getattr(self, high)!r}",
             )
-        _require(  # recordings write psi wrapped to [-pi, pi]: a smaller bound rejects them
-            self.max_abs_heading_rad >= math.pi,
-            f"ingest.max_abs_heading_rad must be >= pi, got {self.max_abs_heading_rad!r}",
-        )
 
     @property
     def smoothing_window_frames(self) -> int:
@@ -157,34 +279,49 @@ class ReachConfig:
     [-5, 3] m/s^2, slip angle |beta_r| <= 0.325 rad. The full human box spans the real
     data's smoothed controls (p0.1 / p99.9 about -3.0 / 3.1 m/s^2 and -0.53 / 0.55 rad/s,
     FACTS.md) with margin: a in [-4, 3], w in [-0.6, 0.6]. Defaults are the ``paper``
-    preset (configs/paper.toml).
+    preset (configs/paper.toml). The grid's node counts and the horizon are bounded
+    loosely here: build-bank's estimate of memory and time steps is the finer bound.
     """
 
-    px_half_extent_m: float = 20.0  # px in [-20, 20] m
-    py_half_extent_m: float = 20.0
-    n_px: int = 41
-    n_py: int = 41
-    n_psi: int = 24  # periodic: spacing 2 pi / n_psi
-    v_max_mps: float = 14.0  # both speeds in [0, v_max]
-    n_v: int = 12
-    horizon_s: float = 2.0
+    SECTION: ClassVar[str] = "reach"
+    px_half_extent_m: float = _num(20.0, 0, 1000, "m", lo_open=True)  # px in [-20, 20] m
+    py_half_extent_m: float = _num(20.0, 0, 1000, "m", lo_open=True)
+    n_px: int = _int(41, 3, 1_000_000, "nodes")
+    n_py: int = _int(41, 3, 1_000_000, "nodes")
+    n_psi: int = _int(24, 3, 1_000_000, "nodes")  # periodic: spacing 2 pi / n_psi
+    # both speeds in [0, v_max]
+    v_max_mps: float = _num(14.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
+    n_v: int = _int(12, 3, 1_000_000, "nodes")
+    horizon_s: float = _num(2.0, 0, 1.0e6, "s", lo_open=True)
     scheme: str = "eno2"
     integrator: str = "rk2"
-    cfl: float = 0.75
+    cfl: float = _num(0.75, 0, 1, lo_open=True)
     dtype: str = "float32"
-    a_r_lo_mps2: float = -5.0
-    a_r_hi_mps2: float = 3.0
-    beta_max_rad: float = 0.325
-    a_h_levels_mps2: tuple[float, ...] = (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
-    w_h_levels_radps: tuple[float, ...] = (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6)
-    memory_budget_mb: float = 6000.0  # per batch of bank entries solved together
-    calibration_entries: int = 3  # entries compared with a finer reference (0: none)
-    reference_psi_factor: int = 2  # the reference refines psi this many times
+    a_r_lo_mps2: float = _num(-5.0, -_ACCEL_MAX_MPS2, _ACCEL_MAX_MPS2, "m/s^2")
+    a_r_hi_mps2: float = _num(3.0, 0, _ACCEL_MAX_MPS2, "m/s^2", lo_open=True)
+    beta_max_rad: float = _num(0.325, 0, math.pi / 2, "rad", lo_open=True, hi_open=True)
+    a_h_levels_mps2: tuple[float, ...] = _nums(
+        (-4.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0),
+        -_ACCEL_MAX_MPS2,
+        _ACCEL_MAX_MPS2,
+        "m/s^2",
+        min_len=2,
+        increasing=True,
+    )
+    w_h_levels_radps: tuple[float, ...] = _nums(
+        (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6), -5, 5, "rad/s", min_len=2, increasing=True
+    )
+    # per batch of bank entries solved together
+    memory_budget_mb: float = _num(6000.0, 0, 1.0e7, "MB", lo_open=True)
+    # entries compared with a finer reference (0: none)
+    calibration_entries: int = _int(3, 0, 1_000_000, "entries")
+    reference_psi_factor: int = _int(2, 2, 16)  # the reference refines psi this many times
     # and px, py this many times (1: the bank's px, py nodes); 2 resolves the footprints'
     # corners that a coarse (px, py) spacing interpolates away (issue 16), at ~8x the
     # reference's time
-    reference_pxy_factor: int = 1
-    calibration_coverage: float = 0.995  # {V <= delta} must hold this share of the reference BRT
+    reference_pxy_factor: int = _int(1, 1, 4)
+    # {V <= delta} must hold this share of the reference BRT
+    calibration_coverage: float = _num(0.995, 0.5, 1, hi_open=True)
     # storage of the entries: "float16" (exact sign, 2^-11 relative error) or "uint8"
     # (1/16 m steps rounded down, so stored <= solved: half the size, error on the safe side)
     storage: str = "float16"
@@ -194,63 +331,27 @@ class ReachConfig:
     # the calibrated level varies per ring of max(|px|, |py|) this wide (m) and per (vR, vH)
     # node pair (reach/levels.py): +17 % of volume instead of +112 % on the paper grid;
     # 0: one scalar delta for the whole bank
-    level_field_ring_m: float = 2.5
+    level_field_ring_m: float = _num(2.5, 0, 1000, "m")
     # and in every one of those bins {V <= level} holds at least this share of the
     # reference BRT (no region left uncovered for the sake of the overall share)
-    level_field_bin_coverage: float = 0.98
+    level_field_bin_coverage: float = _num(0.98, 0, 1)
     # > 0: the level field also holds the target itself inside {V <= level} for every
     # entry, sampled every 0.1 m in (px, py) where the footprints' signed distance is in
     # (-this, 0] m (the grid's interpolation lifts V above 0 there near the corners, which
     # the psi-refined reference cannot see); 0: off (issue 16)
-    level_target_floor_m: float = 0.0
+    level_target_floor_m: float = _num(0.0, 0, 5, "m")
     # build-bank refuses a config whose solve takes more time steps than this (the CFL
     # rule's count, bank or calibration reference), before any work: the presets take
     # 83 (tiny) to 458 (paper reference); 10 000 is a 47 s horizon on the paper grid
-    max_time_steps: int = 10_000
+    max_time_steps: int = _int(10_000, 1, 100_000_000, "steps")
 
     def __post_init__(self) -> None:
-        for name in (
-            "px_half_extent_m",
-            "py_half_extent_m",
-            "v_max_mps",
-            "horizon_s",
-            "cfl",
-            "a_r_hi_mps2",
-            "beta_max_rad",
-            "memory_budget_mb",
-        ):
-            _positive(f"reach.{name}", getattr(self, name))
+        check_bounds(self)
         _require(
-            isinstance(self.calibration_entries, int) and self.calibration_entries >= 0,
-            f"reach.calibration_entries must be an integer >= 0, got {self.calibration_entries!r}",
+            self.a_r_lo_mps2 < self.a_r_hi_mps2,
+            f"reach.a_r_lo_mps2 ({self.a_r_lo_mps2!r}) must be below reach.a_r_hi_mps2 "
+            f"({self.a_r_hi_mps2!r})",
         )
-        _require(
-            isinstance(self.max_time_steps, int)
-            and not isinstance(self.max_time_steps, bool)
-            and self.max_time_steps >= 1,
-            f"reach.max_time_steps must be an integer >= 1, got {self.max_time_steps!r}",
-        )
-        _require(
-            isinstance(self.reference_psi_factor, int) and self.reference_psi_factor >= 2,
-            f"reach.reference_psi_factor must be an integer >= 2, got {self.reference_psi_factor!r}",
-        )
-        _require(
-            isinstance(self.reference_pxy_factor, int)
-            and not isinstance(self.reference_pxy_factor, bool)
-            and 1 <= self.reference_pxy_factor <= 4,
-            f"reach.reference_pxy_factor must be an integer in [1, 4], "
-            f"got {self.reference_pxy_factor!r}",
-        )
-        _require(
-            0.5 <= self.calibration_coverage < 1.0,
-            f"reach.calibration_coverage must be in [0.5, 1), got {self.calibration_coverage!r}",
-        )
-        for name in ("n_px", "n_py", "n_psi", "n_v"):
-            value = getattr(self, name)
-            _require(
-                isinstance(value, int) and value >= 3,
-                f"reach.{name} must be an integer >= 3, got {value!r}",
-            )
         _require(
             self.scheme in SCHEMES, f"reach.scheme must be one of {SCHEMES}, got {self.scheme!r}"
         )
@@ -268,45 +369,14 @@ class ReachConfig:
             f"reach.mirror_entries must be true or false, got {self.mirror_entries!r}",
         )
         _require(
-            isinstance(self.level_field_ring_m, int | float)
-            and not isinstance(self.level_field_ring_m, bool)
-            and math.isfinite(self.level_field_ring_m)
-            and self.level_field_ring_m >= 0,
-            f"reach.level_field_ring_m must be a width in m >= 0 (0: one scalar delta), "
-            f"got {self.level_field_ring_m!r}",
-        )
-        _require(
-            isinstance(self.level_target_floor_m, int | float)
-            and not isinstance(self.level_target_floor_m, bool)
-            and math.isfinite(self.level_target_floor_m)
-            and 0 <= self.level_target_floor_m <= 5,
-            f"reach.level_target_floor_m must be a depth in m in [0, 5] (0: off), "
-            f"got {self.level_target_floor_m!r}",
-        )
-        _require(
             self.level_target_floor_m == 0 or self.level_field_ring_m > 0,
             "reach.level_target_floor_m needs the level field (reach.level_field_ring_m > 0)",
         )
         _require(
-            0.0 <= self.level_field_bin_coverage <= self.calibration_coverage,
+            self.level_field_bin_coverage <= self.calibration_coverage,
             f"reach.level_field_bin_coverage must be in [0, calibration_coverage "
             f"{self.calibration_coverage!r}], got {self.level_field_bin_coverage!r}",
         )
-        _require(self.cfl <= 1.0, f"reach.cfl must be <= 1, got {self.cfl!r}")
-        _require(
-            self.a_r_lo_mps2 < 0,
-            f"reach.a_r_lo_mps2 must be negative (braking), got {self.a_r_lo_mps2!r}",
-        )
-        _require(
-            self.beta_max_rad < math.pi / 2,
-            f"reach.beta_max_rad must be < pi/2, got {self.beta_max_rad!r}",
-        )
-        for name in ("a_h_levels_mps2", "w_h_levels_radps"):
-            levels = getattr(self, name)
-            _require(
-                len(levels) >= 2 and all(b > a for a, b in zip(levels, levels[1:], strict=False)),
-                f"reach.{name} must be at least two strictly increasing levels (lo < hi), got {list(levels)!r}",
-            )
         w = self.w_h_levels_radps
         _require(
             not self.mirror_entries
@@ -332,6 +402,7 @@ class ReachConfig:
 class ReplayConfig:
     """How recorded interactions are replayed through the monitors."""
 
+    SECTION: ClassVar[str] = "replay"
     monitors: tuple[str, ...] = (
         "full",
         "bayes",
@@ -339,19 +410,16 @@ class ReplayConfig:
         "beta_no_game",
         "least_conservative",
     )
-    interactions_per_shard: int = 16  # one steps/ shard (and one resumable unit) each
+    # one steps/ shard (and one resumable unit) each
+    interactions_per_shard: int = _int(16, 1, 100_000, "interactions")
 
     def __post_init__(self) -> None:
-
+        check_bounds(self)
         _require(
             len(self.monitors) >= 1
             and all(m in MONITORS for m in self.monitors)
             and len(set(self.monitors)) == len(self.monitors),
             f"replay.monitors must be distinct names from {MONITORS}, got {list(self.monitors)!r}",
-        )
-        _require(
-            isinstance(self.interactions_per_shard, int) and self.interactions_per_shard >= 1,
-            f"replay.interactions_per_shard must be an integer >= 1, got {self.interactions_per_shard!r}",
         )
 
 
@@ -359,27 +427,16 @@ class ReplayConfig:
 class ReportConfig:
     """Aggregation and figures of ``bayesbrt report``."""
 
-    bootstrap_samples: int = 2000  # resamples of interactions for the confidence intervals
-    bootstrap_seed: int = 0
-    confidence: float = 0.95
-    slice_interactions: int = 3  # interactions drawn as BRT slices (figure b)
-    slice_times: int = 4  # times per drawn interaction
+    SECTION: ClassVar[str] = "report"
+    # resamples of interactions for the confidence intervals
+    bootstrap_samples: int = _int(2000, 1, 1_000_000, "resamples")
+    bootstrap_seed: int = _int(0, 0, _SEED_MAX)
+    confidence: float = _num(0.95, 0.5, 1, hi_open=True)
+    slice_interactions: int = _int(3, 1, 1000, "interactions")  # drawn as BRT slices (fig. b)
+    slice_times: int = _int(4, 1, 100, "times")  # times per drawn interaction
 
     def __post_init__(self) -> None:
-        for name in ("bootstrap_samples", "slice_interactions", "slice_times"):
-            value = getattr(self, name)
-            _require(
-                isinstance(value, int) and value >= 1,
-                f"report.{name} must be an integer >= 1, got {value!r}",
-            )
-        _require(
-            isinstance(self.bootstrap_seed, int) and self.bootstrap_seed >= 0,
-            f"report.bootstrap_seed must be an integer >= 0, got {self.bootstrap_seed!r}",
-        )
-        _require(
-            isinstance(self.confidence, float) and 0.5 <= self.confidence < 1.0,
-            f"report.confidence must be in [0.5, 1), got {self.confidence!r}",
-        )
+        check_bounds(self)
 
 
 @dataclass(frozen=True)
@@ -393,14 +450,20 @@ class HumanConfig:
     hold fewer than 1 / epsilon candidates so that a flat distribution keeps them all.
     """
 
-    horizon_s: float = 2.0  # T: observed window and prediction (20 frames at 0.1 s)
-    betas: tuple[float, ...] = (0.1, 1.0, 20.0)  # rationality levels of the belief
-    lambda_only_beta: float = 20.0  # the lambda_only ablation's fixed beta
-    epsilon: float = 0.001  # prune candidates with marginal P <= epsilon
+    SECTION: ClassVar[str] = "human"
+    # T: observed window and prediction (20 frames at 0.1 s)
+    horizon_s: float = _num(2.0, 0, 60, "s", lo_open=True)
+    # rationality levels of the belief
+    betas: tuple[float, ...] = _nums(
+        (0.1, 1.0, 20.0), 0, _BETA_MAX, lo_open=True, min_len=1, distinct=True
+    )
+    lambda_only_beta: float = _num(20.0, 0, _BETA_MAX, lo_open=True)  # the ablation's beta
+    epsilon: float = _num(0.001, 0, 1, lo_open=True, hi_open=True)  # prune marginal P <= this
     prune_rule: str = "threshold"  # or "cumulative": most likely first up to cumulative_mass
-    cumulative_mass: float = 0.85  # the authors' released code's rule (FACTS.md)
+    cumulative_mass: float = _num(0.85, 0, 1, lo_open=True)  # the authors' code's (FACTS.md)
     mixing: str = "prior"  # after each update mix with the prior ("previous", "none")
-    mixing_weight: float = 0.05  # weight of the prior (or previous belief) in the mix
+    # weight of the prior (or previous belief) in the mix
+    mixing_weight: float = _num(0.05, 0, 1, hi_open=True)
     # the human controls the monitors read: "causal" (one-sided filter, frames <= i: a
     # monitor online) or "centred" (also frames i+1..i+5: a non-causal upper bound)
     control_estimate: str = "causal"
@@ -409,54 +472,48 @@ class HumanConfig:
     # online can know) or "recorded" (its map-matched recorded route, which holds where it
     # will go: an upper bound)
     route_source: str = "map"
-    seed: int = 0  # draws of the polynomial coefficients
-    n_accel_profiles: int = 18  # human choice set: 18 x 17 = 306 candidates
-    n_yaw_rate_profiles: int = 17
-    n_robot_accel_profiles: int = 10  # robot choice set: 10 x 5 = 50 candidates
-    n_robot_steer_profiles: int = 5
-    accel_c1_max_mps3: float = 3.0  # |c1|, |c2| of a(t) = a0 + c1 t + c2 t^2
-    accel_c2_max_mps4: float = 1.5
-    yaw_rate_c1_max_radps2: float = 0.5
-    yaw_rate_c2_max_radps3: float = 0.25
-    steer_c1_max_radps: float = 0.4
-    steer_c2_max_radps2: float = 0.2
-    speed_limit_mps: float = 10.0  # 36 km/h: urban roundabouts and intersections
-    speed_scale_mps: float = 5.0  # each feature's residual is divided by its scale
-    accel_scale_mps2: float = 2.0
-    yaw_rate_scale_radps: float = 0.3
-    jerk_scale_mps3: float = 2.0
-    deviation_scale_m: float = 1.0
-    safety_margin_m: float = 1.5  # soft barrier: half penalty at this footprint distance
-    safety_scale_m: float = 0.5  # and its width
+    seed: int = _int(0, 0, _SEED_MAX)  # draws of the polynomial coefficients
+    # human choice set: 18 x 17 = 306 candidates; each >= 3 (low, high, hold)
+    n_accel_profiles: int = _int(18, 3, 1000, "profiles")
+    n_yaw_rate_profiles: int = _int(17, 3, 1000, "profiles")
+    # robot choice set: 10 x 5 = 50 candidates
+    n_robot_accel_profiles: int = _int(10, 3, 1000, "profiles")
+    n_robot_steer_profiles: int = _int(5, 3, 1000, "profiles")
+    # |c1|, |c2| of a(t) = a0 + c1 t + c2 t^2
+    accel_c1_max_mps3: float = _num(3.0, 0, 100, "m/s^3")
+    accel_c2_max_mps4: float = _num(1.5, 0, 100, "m/s^4")
+    yaw_rate_c1_max_radps2: float = _num(0.5, 0, 100, "rad/s^2")
+    yaw_rate_c2_max_radps3: float = _num(0.25, 0, 100, "rad/s^3")
+    steer_c1_max_radps: float = _num(0.4, 0, 100, "rad/s")
+    steer_c2_max_radps2: float = _num(0.2, 0, 100, "rad/s^2")
+    # 36 km/h: urban roundabouts and intersections
+    speed_limit_mps: float = _num(10.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
+    # each feature's residual is divided by its scale
+    speed_scale_mps: float = _num(5.0, 0, 1000, "m/s", lo_open=True)
+    accel_scale_mps2: float = _num(2.0, 0, 1000, "m/s^2", lo_open=True)
+    yaw_rate_scale_radps: float = _num(0.3, 0, 1000, "rad/s", lo_open=True)
+    jerk_scale_mps3: float = _num(2.0, 0, 1000, "m/s^3", lo_open=True)
+    deviation_scale_m: float = _num(1.0, 0, 1000, "m", lo_open=True)
+    # soft barrier: half penalty at this footprint distance (< 0: inside the footprint)
+    safety_margin_m: float = _num(1.5, -10, 100, "m")
+    safety_scale_m: float = _num(0.5, 0, 100, "m", lo_open=True)  # and its width
     features: tuple[str, ...] = FEATURES
-    weights: tuple[float, ...] = (0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0)
-    robot_weights: tuple[float, ...] = (0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0)
-    path_points: int = 25  # local reference path per frame, resampled to this many points
-    path_back_m: float = 10.0  # from this far behind the car
-    path_ahead_m: float = 40.0  # to this far ahead (>= v_max T = 28 m)
-    n_circles: int = 3  # circles covering each footprint (safety distance)
-    safety_stride: int = 2  # safety sampled every 2nd step (0.2 s): the leader's cost
+    weights: tuple[float, ...] = _nums((0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0), 0, 1.0e6)
+    robot_weights: tuple[float, ...] = _nums((0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0), 0, 1.0e6)
+    # local reference path per frame, resampled to this many points
+    path_points: int = _int(25, 2, 10_000, "points")
+    path_back_m: float = _num(10.0, 0, 1000, "m", lo_open=True)  # from this far behind the car
+    # to this far ahead (>= v_max T = 28 m)
+    path_ahead_m: float = _num(40.0, 0, 10_000, "m", lo_open=True)
+    n_circles: int = _int(3, 1, 8, "circles")  # circles covering each footprint (safety)
+    # safety sampled every 2nd step (0.2 s): the leader's cost
+    safety_stride: int = _int(2, 1, 1000, "steps")
 
     def __post_init__(self) -> None:
-        _require(
-            isinstance(self.betas, tuple)
-            and len(self.betas) >= 1
-            and all(isinstance(b, int | float) and math.isfinite(b) and b > 0 for b in self.betas)
-            and len(set(self.betas)) == len(self.betas),
-            f"human.betas must be a non-empty list of distinct positive numbers, got {list(self.betas)!r}",
-        )
-        _positive("human.lambda_only_beta", self.lambda_only_beta)
-        _require(
-            isinstance(self.epsilon, float) and 0.0 < self.epsilon < 1.0,
-            f"human.epsilon must be in (0, 1), got {self.epsilon!r}",
-        )
+        check_bounds(self)
         _require(
             self.prune_rule in PRUNE_RULES,
             f"human.prune_rule must be one of {PRUNE_RULES}, got {self.prune_rule!r}",
-        )
-        _require(
-            isinstance(self.cumulative_mass, float) and 0.0 < self.cumulative_mass <= 1.0,
-            f"human.cumulative_mass must be in (0, 1], got {self.cumulative_mass!r}",
         )
         _require(
             self.mixing in MIXINGS, f"human.mixing must be one of {MIXINGS}, got {self.mixing!r}"
@@ -470,59 +527,10 @@ class HumanConfig:
             f"human.control_estimate must be one of {CONTROL_ESTIMATES}, got {self.control_estimate!r}",
         )
         _require(
-            isinstance(self.mixing_weight, float) and 0.0 <= self.mixing_weight < 1.0,
-            f"human.mixing_weight must be in [0, 1), got {self.mixing_weight!r}",
-        )
-        _require(
-            isinstance(self.seed, int) and self.seed >= 0,
-            f"human.seed must be an integer >= 0, got {self.seed!r}",
-        )
-        for name in (
-            "n_accel_profiles",
-            "n_yaw_rate_profiles",
-            "n_robot_accel_profiles",
-            "n_robot_steer_profiles",
-        ):
-            value = getattr(self, name)
-            _require(
-                isinstance(value, int) and value >= 3,
-                f"human.{name} must be an integer >= 3 (low, high, hold), got {value!r}",
-            )
-        _require(
             self.n_candidates < 1.0 / self.epsilon,
             f"human choice set too large for epsilon: n_accel_profiles x n_yaw_rate_profiles = "
             f"{self.n_candidates} must be < 1 / epsilon = {1.0 / self.epsilon:.6g} "
             f"(a flat distribution must keep every candidate)",
-        )
-        for name in (
-            "horizon_s",
-            "speed_limit_mps",
-            "speed_scale_mps",
-            "accel_scale_mps2",
-            "yaw_rate_scale_radps",
-            "jerk_scale_mps3",
-            "deviation_scale_m",
-            "safety_scale_m",
-            "path_back_m",
-            "path_ahead_m",
-        ):
-            _positive(f"human.{name}", getattr(self, name))
-        for name in (
-            "accel_c1_max_mps3",
-            "accel_c2_max_mps4",
-            "yaw_rate_c1_max_radps2",
-            "yaw_rate_c2_max_radps3",
-            "steer_c1_max_radps",
-            "steer_c2_max_radps2",
-        ):
-            value = getattr(self, name)
-            _require(
-                isinstance(value, int | float) and math.isfinite(value) and value >= 0,
-                f"human.{name} must be a number >= 0, got {value!r}",
-            )
-        _require(
-            isinstance(self.safety_margin_m, float) and math.isfinite(self.safety_margin_m),
-            f"human.safety_margin_m must be a finite number, got {self.safety_margin_m!r}",
         )
         unknown = [f for f in self.features if f not in FEATURES]
         _require(
@@ -536,22 +544,9 @@ class HumanConfig:
         for name in ("weights", "robot_weights"):
             value = getattr(self, name)
             _require(
-                len(value) == len(self.features)
-                and all(isinstance(w, int | float) and math.isfinite(w) and w >= 0 for w in value),
+                len(value) == len(self.features),
                 f"human.{name} must be {len(self.features)} numbers >= 0 (one per feature), got {list(value)!r}",
             )
-        _require(
-            isinstance(self.path_points, int) and self.path_points >= 2,
-            f"human.path_points must be an integer >= 2, got {self.path_points!r}",
-        )
-        _require(
-            isinstance(self.n_circles, int) and 1 <= self.n_circles <= 8,
-            f"human.n_circles must be an integer in [1, 8], got {self.n_circles!r}",
-        )
-        _require(
-            isinstance(self.safety_stride, int) and self.safety_stride >= 1,
-            f"human.safety_stride must be an integer >= 1, got {self.safety_stride!r}",
-        )
 
     @property
     def n_candidates(self) -> int:
@@ -577,100 +572,59 @@ class SimulationConfig:
     is in the monitor's BRT or its boundary layer, V(x) <= level + ``safety_band_m``.
     """
 
-    interactions: int = 20  # per row (scene x human x monitor), the paper's 20
-    seed: int = 0  # initial conditions and the noisy human's draws
-    duration_s: float = 8.0  # each interaction, in steps of ingest.frame_period_s (0.1 s)
-    planner_beta: float = 20.0  # the robot's MPC: predictions of a follower human at this beta
+    SECTION: ClassVar[str] = "simulation"
+    # per row (scene x human x monitor), the paper's 20
+    interactions: int = _int(20, 1, 100_000, "interactions")
+    seed: int = _int(0, 0, _SEED_MAX)  # initial conditions and the noisy human's draws
+    # each interaction, in steps of ingest.frame_period_s (0.1 s)
+    duration_s: float = _num(8.0, 0, 120, "s", lo_open=True)
+    # the robot's MPC: predictions of a follower human at this beta
+    planner_beta: float = _num(20.0, 0, _BETA_MAX, lo_open=True)
     # the robot's collision-avoidance feature: half penalty at this footprint distance (m;
     # the human model's is human.safety_margin_m). 0: a cost of contact only, the paper's
     # "collision-avoidance objective"; staying away from the BRT is the filter's job
-    planner_safety_margin_m: float = 0.0
-    modeled_beta: float = 20.0  # the modeled human samples its Boltzmann choice at this beta
-    noisy_beta: float = 1.0  # the noisy human's (suboptimal) rationality
+    planner_safety_margin_m: float = _num(0.0, -10, 100, "m")
+    # the modeled human samples its Boltzmann choice at this beta
+    modeled_beta: float = _num(20.0, 0, _BETA_MAX, lo_open=True)
+    noisy_beta: float = _num(1.0, 0, _BETA_MAX, lo_open=True)  # the noisy human's rationality
     human_role: str = "follower"  # the modeled and noisy humans' Stackelberg role
-    human_replan_steps: int = 5  # they draw a new profile every 5 steps (0.5 s) and follow it
-    unmodeled_accel_lo_mps2: float = (
-        0.5  # the distracted driver's constant acceleration ~ U(lo, hi)
-    )
-    unmodeled_accel_hi_mps2: float = 1.5
-    unmodeled_yaw_rate_offset_radps: float = 0.05  # its yaw rate: the path's +- U(0.5, 1) x this
-    safety_band_m: float = 0.5  # boundary layer of the BRT where the safety controller acts
+    # they draw a new profile every 5 steps (0.5 s) and follow it
+    human_replan_steps: int = _int(5, 1, 10_000, "steps")
+    # the distracted driver's constant acceleration ~ U(lo, hi)
+    unmodeled_accel_lo_mps2: float = _num(0.5, -_ACCEL_MAX_MPS2, _ACCEL_MAX_MPS2, "m/s^2")
+    unmodeled_accel_hi_mps2: float = _num(1.5, -_ACCEL_MAX_MPS2, _ACCEL_MAX_MPS2, "m/s^2")
+    # its yaw rate: the path's +- U(0.5, 1) x this
+    unmodeled_yaw_rate_offset_radps: float = _num(0.05, 0, 5, "rad/s")
+    # boundary layer of the BRT where the safety controller acts
+    safety_band_m: float = _num(0.5, 0, 100, "m")
     calibrated_level: bool = True  # BRT = {V <= the bank's calibrated level}; False: {V <= 0}
     # the planner's control also stands only if one step of it, against each corner of the
     # monitor's human box, stays out of the boundary layer: the discrete-time switch, which
     # a 0.1 s held control otherwise crosses at the worst closing speeds (issue 16)
     filter_lookahead: bool = True
-    roundabout_radius_m: float = 20.0
-    roundabout_speed_limit_mps: float = 8.0
-    highway_lane_width_m: float = 3.5
-    highway_speed_limit_mps: float = 11.0
-    figure_interactions: int = 1  # interactions drawn per row (trajectories, belief traces)
-    slice_times: int = 3  # BRT slices per drawn trajectory
+    roundabout_radius_m: float = _num(20.0, 8, 1000, "m")
+    roundabout_speed_limit_mps: float = _num(8.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
+    highway_lane_width_m: float = _num(3.5, 0, 20, "m", lo_open=True)
+    highway_speed_limit_mps: float = _num(11.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
+    # interactions drawn per row (trajectories, belief traces)
+    figure_interactions: int = _int(1, 1, 1000, "interactions")
+    slice_times: int = _int(3, 1, 100, "times")  # BRT slices per drawn trajectory
 
     def __post_init__(self) -> None:
-        for name in ("interactions", "figure_interactions", "slice_times", "human_replan_steps"):
-            value = getattr(self, name)
-            _require(
-                isinstance(value, int) and not isinstance(value, bool) and value >= 1,
-                f"simulation.{name} must be an integer >= 1, got {value!r}",
-            )
-        _require(
-            isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
-            f"simulation.seed must be an integer >= 0, got {self.seed!r}",
-        )
+        check_bounds(self)
         for name in ("calibrated_level", "filter_lookahead"):
             _require(
                 isinstance(getattr(self, name), bool),
                 f"simulation.{name} must be true or false, got {getattr(self, name)!r}",
             )
-        for name in (
-            "duration_s",
-            "planner_beta",
-            "modeled_beta",
-            "noisy_beta",
-            "roundabout_radius_m",
-            "roundabout_speed_limit_mps",
-            "highway_lane_width_m",
-            "highway_speed_limit_mps",
-        ):
-            _positive(f"simulation.{name}", getattr(self, name))
-        _require(
-            self.duration_s <= 120.0,
-            f"simulation.duration_s must be at most 120 s, got {self.duration_s!r}",
-        )
         _require(
             self.human_role in ROLES,
             f"simulation.human_role must be one of {ROLES}, got {self.human_role!r}",
         )
-        for name in (
-            "unmodeled_accel_lo_mps2",
-            "unmodeled_accel_hi_mps2",
-            "unmodeled_yaw_rate_offset_radps",
-            "safety_band_m",
-            "planner_safety_margin_m",
-        ):
-            value = getattr(self, name)
-            _require(
-                isinstance(value, float) and math.isfinite(value),
-                f"simulation.{name} must be a finite number, got {value!r}",
-            )
         _require(
             self.unmodeled_accel_lo_mps2 <= self.unmodeled_accel_hi_mps2,
             f"simulation.unmodeled_accel_lo_mps2 ({self.unmodeled_accel_lo_mps2!r}) must not exceed "
             f"unmodeled_accel_hi_mps2 ({self.unmodeled_accel_hi_mps2!r})",
-        )
-        _require(
-            self.safety_band_m >= 0.0,
-            f"simulation.safety_band_m must be >= 0, got {self.safety_band_m!r}",
-        )
-        _require(
-            self.unmodeled_yaw_rate_offset_radps >= 0.0,
-            f"simulation.unmodeled_yaw_rate_offset_radps must be >= 0, got "
-            f"{self.unmodeled_yaw_rate_offset_radps!r}",
-        )
-        _require(
-            self.roundabout_radius_m >= 8.0,
-            f"simulation.roundabout_radius_m must be at least 8 m, got {self.roundabout_radius_m!r}",
         )
 
 
@@ -760,6 +714,15 @@ def config_differences(
     return out
 
 
+def _as_float(value: int | float) -> int | float:
+    """A TOML number as a float; an integer too large for one stays an int, which the
+    field's :class:`Bounds` then refuses, quoting it."""
+    try:
+        return float(value)
+    except OverflowError:
+        return value
+
+
 def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
     """Build a validated :class:`Config`; unknown sections or keys are errors, not ignored."""
     kwargs: dict[str, Any] = {}
@@ -775,7 +738,7 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
         for key, value in values.items():
             default = getattr(defaults, key)
             if isinstance(default, float):
-                values = {**values, key: float(value)}
+                values = {**values, key: _as_float(value)}
             elif isinstance(default, tuple):
                 if default and isinstance(default[0], str):
                     if not all(isinstance(v, str) for v in value):
@@ -788,7 +751,7 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
                         f"{source}: {section}.{key} must be a list of numbers, got {value!r}"
                     )
                 else:
-                    values = {**values, key: tuple(float(v) for v in value)}
+                    values = {**values, key: tuple(_as_float(v) for v in value)}
         try:
             kwargs[section] = cls(**values)
         except ConfigError as err:
@@ -811,7 +774,7 @@ def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot read the {what} ({err})") from None
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
+    except ValueError as err:  # TOMLDecodeError, or an integer beyond 4300 digits
         raise ConfigError(f"{path}: invalid TOML in the {what} ({err})") from None
 
 
@@ -849,8 +812,9 @@ def check_table(
 ) -> None:
     """The one validator of a TOML table (a config section, a recipe's table, a sweep's
     variant, a study's row): a table (``label`` names it, else ``where``), only ``keys``,
-    each value of its type (a type or a tuple of types; a bool is never a number); one
-    ConfigError naming the file and the key otherwise."""
+    each value of its type (a type or a tuple of types; a bool is never a number) or, for
+    a number, within its :class:`Bounds`; one ConfigError naming the file and the key
+    otherwise."""
     if not isinstance(values, dict):
         raise ConfigError(f"{path}: {label or where} must be a table, got {values!r}")
     for key, value in values.items():
@@ -858,11 +822,18 @@ def check_table(
             raise ConfigError(
                 f"{path}: unknown key {where}.{key} (known: {', '.join(keys) or 'none'})"
             )
-        want = keys[key] if isinstance(keys[key], tuple) else (keys[key],)
+        spec = keys[key]
+        bounds = spec if isinstance(spec, Bounds) else None
+        if bounds is not None:
+            spec = list if bounds.many else int if bounds.integer else (int, float)
+        want = spec if isinstance(spec, tuple) else (spec,)
         if not isinstance(value, want) or (isinstance(value, bool) and bool not in want):
             name = want[0].__name__ if len(want) == 1 or want[0] is list else "a number"
             name = {"list": "a list", "dict": "a table"}.get(name, name)
-            raise ConfigError(f"{path}: {where}.{key} must be {name}, got {value!r}")
+            raise ConfigError(f"{path}: {where}.{key} must be {name}, got {_show(value)}")
+        problem = bounds.problem(f"{where}.{key}", value) if bounds is not None else None
+        if problem is not None:
+            raise ConfigError(f"{path}: {problem}")
 
 
 def with_presets(

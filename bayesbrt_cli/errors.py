@@ -6,8 +6,9 @@ Exit codes (documented in the README and docs/ingest.md):
 * 1 - nothing usable: every input was rejected, or a stage found no work it could do
 * 2 - usage error: bad option, missing path, invalid config file
 * 3 - an output could not be written (a full disk, no permission); what was complete
-  before is kept
-* 130 - interrupted (finished parts are kept; a rerun resumes)
+  before is kept. Also where only a command's summary on standard output could not be
+  written (its files are complete)
+* 130 - interrupted by Ctrl-C or SIGTERM (finished parts are kept; a rerun resumes)
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ EXIT_OK = 0
 EXIT_NOTHING_USABLE = 1
 EXIT_USAGE = 2
 EXIT_OUTPUT = 3
+EXIT_INTERRUPTED = 130
 
 
 class BayesbrtError(Exception):

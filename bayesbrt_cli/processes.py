@@ -13,17 +13,28 @@ is a zombie, or (for a direct child) the worker was re-parented.
 from __future__ import annotations
 
 import contextlib
+import gc
+import importlib.util
 import os
+import re
+import signal
+import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.vocab import BACKENDS
 
 __all__ = [
     "OWNER_ENV",
+    "available_cores",
+    "cap_workers",
+    "check_backend",
     "check_workers",
+    "discard_stdout",
     "exit_with_owner",
+    "in_dropping_context",
     "in_worker",
     "owned_workers",
     "run_in_workers",
@@ -76,6 +87,11 @@ def exit_with_owner(poll_s: float = POLL_S) -> None:
         return
     owner, parent_at_start = int(text), os.getppid()
     _watching[:] = [pid]
+    if threading.current_thread() is threading.main_thread() and callable(
+        signal.getsignal(signal.SIGTERM)
+    ):  # the owner's handler (SIGTERM as Ctrl-C), inherited through a fork: a worker
+        # stops at SIGTERM (a pool's terminate()) instead of raising in its task
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if _owner_gone(owner, parent_at_start):
         os._exit(1)
 
@@ -88,12 +104,111 @@ def exit_with_owner(poll_s: float = POLL_S) -> None:
     threading.Thread(target=watch, name="bayesbrt-exit-with-owner", daemon=True).start()
 
 
+def in_dropping_context(frame) -> bool:
+    """Whether the interrupted ``frame`` runs inside a garbage-collection callback (JAX's
+    ``_xla_gc_callback``) or a ``__del__``, where Python prints an exception raised there
+    ("Exception ignored in") and drops it, or is the import system's own code (such as
+    the weakref callback that drops a module lock: an exception between its lock's
+    acquire and release would leave the import lock held). A signal handler raises
+    KeyboardInterrupt only outside these (build-bank's ``BuildInterrupt`` raises it at its
+    next check, the CLI's handler delivers the signal again shortly after)."""
+    if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
+        return True
+    callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks}
+    while frame is not None:
+        if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
+def discard_stdout() -> None:
+    """From here on, this process's standard output (file descriptor 1) goes to the null
+    device: what is still buffered for a stdout that failed (a full disk, a closed pipe)
+    is flushed there at exit instead of failing again. A no-op where stdout has no file
+    descriptor (a test's captured stream)."""
+    with contextlib.suppress(OSError, ValueError):
+        fd = sys.stdout.fileno()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, fd)
+        finally:
+            os.close(devnull)
+
+
 def check_workers(workers, option: str = "--workers") -> int:
     """``workers`` if it is a whole number >= 1, else the UsageError every stage gives."""
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise UsageError(f"{option} must be a whole number >= 1, got {workers!r}")
     return workers
+
+
+def available_cores() -> int:
+    """The CPU cores this process may use: its affinity mask and a container's CPU quota
+    counted (joblib's count), at least 1."""
+    from joblib import cpu_count
+
+    return max(1, int(cpu_count()))
+
+
+def cap_workers(
+    requested: int,
+    work: int,
+    option: str,
+    unit: tuple[str, str],
+    cores: int | None = None,
+    say: Callable[[str], object] | None = None,
+) -> int:
+    """The worker processes to start: ``requested``, but no more than the ``work`` (the
+    tasks: shards, entries, files, interactions) and this machine's cores (a process per
+    core is the parallelism; more only cost memory and start-up). Where it lowers an
+    explicit count it says so in one line (on stderr unless ``say``), e.g.
+    ``--n-jobs 100000 capped to 2 (2 cores, 5 shards)``. ``unit`` is the task's name,
+    singular and plural. At least 1 (this process)."""
+    cores = available_cores() if cores is None else max(1, cores)
+    count = max(1, min(requested, work, cores))
+    if count < requested and work > 0:  # (no work: no worker starts, nothing to say)
+        tasks = f"{work} {unit[0] if work == 1 else unit[1]}"
+        line = (
+            f"{option} {requested} capped to {count} "
+            f"({cores} core{'' if cores == 1 else 's'}, {tasks})"
+        )
+        if say is None:
+            print(line, file=sys.stderr, flush=True)
+        else:
+            say(line)
+    return count
+
+
+# [scheme://]host:port, the form a Dask scheduler's address takes (tcp://10.0.0.5:8786)
+_LABEL = r"[A-Za-z0-9_](?:[A-Za-z0-9_-]*[A-Za-z0-9_])?"
+_SCHEDULER = re.compile(
+    rf"(?:(?P<scheme>tcp|tls|ws|wss|ucx)://)?"
+    rf"(?P<host>{_LABEL}(?:\.{_LABEL})*|\[[0-9A-Fa-f:.]+\]):(?P<port>[0-9]{{1,5}})"
+)
+
+
+def check_backend(backend: str, scheduler: str | None) -> None:
+    """Refuse, before any work (UsageError, exit 2), a ``--backend`` other than loky or
+    dask, a ``--scheduler`` without ``--backend dask``, a scheduler address that is not
+    ``[tcp|tls|ws|wss|ucx://]HOST:PORT`` (port 1-65535), and ``--backend dask`` where
+    dask.distributed is not installed. Whether the scheduler answers is known only when
+    the stage connects (then UsageError too)."""
+    if backend not in BACKENDS:
+        raise UsageError(f"--backend must be one of {BACKENDS}, got {backend!r}")
+    if scheduler is not None and backend != "dask":
+        raise UsageError("--scheduler needs --backend dask")
+    if scheduler is not None:
+        match = _SCHEDULER.fullmatch(scheduler)
+        if match is None or not 1 <= int(match["port"]) <= 65535:
+            raise UsageError(
+                f"--scheduler {scheduler!r} is not a Dask scheduler address: expected "
+                "[tcp://]HOST:PORT, e.g. tcp://10.0.0.5:8786"
+            )
+    if backend == "dask":
+        if importlib.util.find_spec("distributed") is None:
+            raise UsageError("--backend dask needs dask.distributed: pip install 'bayesbrt[dask]'")
 
 
 # what loky's leak check allows a worker to grow by before it restarts it (its default is
@@ -156,6 +271,7 @@ def run_in_workers(
     from joblib import Parallel, delayed, parallel_config
 
     tasks = [delayed(in_worker)(fn, *args) for fn, args in calls]
+    n_jobs = max(1, min(n_jobs, len(tasks)))  # loky starts every worker asked for at once
     if backend == "dask":
         yield from _on_dask(tasks, n_jobs, scheduler)
         return
@@ -192,7 +308,8 @@ def _on_dask(tasks: list, n_jobs: int, scheduler: str | None) -> Iterator:
                     dashboard_address=None,
                 )
                 client = Client(cluster)
-        except OSError as err:  # includes TimeoutError: no scheduler there
+        except (OSError, ValueError) as err:  # TimeoutError: no scheduler there; a
+            # ValueError: an address dask cannot use (check_backend refuses most before)
             where = (
                 f"--scheduler {scheduler}: cannot reach it"
                 if scheduler

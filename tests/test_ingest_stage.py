@@ -230,7 +230,7 @@ def test_worker_count_follows_n_jobs_and_the_number_of_files() -> None:
     from bayesbrt_cli.stages.ingest import worker_count
 
     assert worker_count(1, 10) == 1
-    assert worker_count(2, 10) == 2
+    assert worker_count(2, 10) == min(2, os.cpu_count() or 1)  # capped by the cores
     assert worker_count(4, 1) == 1
     assert worker_count(-1, 1000) == (os.cpu_count() or 1)
     with pytest.raises(UsageError):

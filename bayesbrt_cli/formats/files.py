@@ -13,7 +13,14 @@ so that a reader of ``OUT`` sees either the old complete set or the new complete
 every moment: an interrupted, failed or killed run leaves the old set as it was. A
 reader that opens several tables resolves ``current`` once (:func:`current_generation`)
 and reads them all from that generation. The previous generation is kept beside the
-current one, so that a reader which resolved it just before a switch can finish.
+current one, so that a reader which resolved it just before a switch can finish. Each
+generation is sealed with the SHA-256 of its files (:data:`SEAL_FILE`), which readers
+check (:func:`verify_generation`): a file copied over one of them from another run is
+refused, not read as this run's.
+
+Every stage claims its output through one rule, :func:`refuse_foreign_output` (called by
+:func:`folder_lock`, and by the stages whose output is a file): no stage writes into
+another stage's output folder, or into a folder inside one.
 """
 
 from __future__ import annotations
@@ -21,30 +28,35 @@ from __future__ import annotations
 import contextlib
 import errno
 import hashlib
+import json
 import os
 import re
 import secrets
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from bayesbrt_cli.errors import OutputError, UsageError
+from bayesbrt_cli.errors import InputError, OutputError, UsageError
 
 __all__ = [
     "CURRENT_LINK",
     "GENERATIONS_FOLDER",
+    "SEAL_FILE",
     "current_generation",
     "folder_lock",
+    "folder_owner",
     "link_or_copy",
     "publish_generation",
+    "refuse_foreign_output",
     "remove_leftovers",
     "sha256_file",
     "stage_generation",
     "temporary_name",
     "save_figure",
+    "verify_generation",
     "write_atomic",
     "write_parquet",
 ]
@@ -53,6 +65,9 @@ GENERATIONS_FOLDER = "_generations"
 CURRENT_LINK = "current"
 STAGING_PREFIX = ".staging-"
 LOCK_FILE = ".lock"
+# a generation's record of the SHA-256 of the files it was published with
+SEAL_FILE = "checksums.json"
+SEAL_FORMAT = "bayesbrt-checksums-1"
 # temporary names this package writes (see temporary_name): ".<name>.tmp-<pid>"
 _TEMPORARY = re.compile(r"^\..+\.tmp-\d+$")
 
@@ -170,27 +185,132 @@ def link_or_copy(source: Path, target: Path) -> None:
 # ---------------------------------------------------------------------------------------
 
 
-# what marks a folder as the output of each stage (the stage's own resumable cache)
-STAGE_MARKERS = {"ingest": "_parts", "replay": "shards", "build-bank": "entries"}
+# the stages that own an output folder (named in its .lock) and what else marks a folder as
+# one's output where it has no .lock (the stage's own resumable cache)
+STAGES = ("ingest", "build-bank", "replay", "report", "simulate")
+STAGE_MARKERS = {
+    "ingest": "_parts",
+    "replay": "shards",
+    "build-bank": "entries",
+    "simulate": "rows",
+}
+# a stage's folder may hold the folders of these stages (simulate's default bank OUT/bank)
+NESTED_STAGES = {"simulate": ("build-bank",)}
+# the lock cannot be taken because another process holds it (the other errnos: the folder
+# cannot be locked at all)
+_BUSY = (errno.EAGAIN, errno.EWOULDBLOCK, errno.EACCES)
+
+
+def _lock_owner(folder: Path) -> str | None:
+    """The stage named in ``folder/.lock`` (its first line), or None (absent, unreadable)."""
+    try:
+        with (folder / LOCK_FILE).open(encoding="utf-8", errors="replace") as handle:
+            owner = handle.readline().strip()
+    except OSError:
+        return None
+    return owner or None
+
+
+def _has_marker(folder: Path, stage: str) -> bool:
+    marker = folder / STAGE_MARKERS[stage]
+    if stage == "simulate":  # "rows" is a common name: only with a study row's file in it
+        try:
+            return marker.is_dir() and any(marker.glob("*__*__*.parquet"))
+        except OSError:
+            return False
+    return marker.exists()
+
+
+def folder_owner(folder: Path) -> str | None:
+    """The stage whose output ``folder`` is: the one its ``.lock`` names, else the one whose
+    cache (STAGE_MARKERS) it holds; None for a folder of no stage (or absent)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    owner = _lock_owner(folder)
+    if owner:
+        return owner
+    return next((s for s in STAGE_MARKERS if _has_marker(folder, s)), None)
+
+
+def _ancestors(path: Path) -> list[Path]:
+    """The folders above ``path``, as given and with links resolved (``OUT/steps`` is a
+    link into ``OUT/_generations/``), nearest first, each once."""
+    seen: dict[str, Path] = {}
+    candidates = [Path(os.path.abspath(path))]
+    try:
+        candidates.append(Path(path).resolve())
+    except (OSError, RuntimeError):  # a link loop: the path as given is enough
+        pass
+    for p in candidates:
+        for parent in p.parents:
+            seen.setdefault(str(parent), parent)
+    return list(seen.values())
+
+
+def refuse_foreign_output(
+    path: Path,
+    stage: str,
+    *,
+    file: bool = False,
+    ours: Callable[[Path], bool] | None = None,
+) -> None:
+    """The one rule for every stage's output, checked before anything is written: raise
+    :class:`UsageError` (exit 2) where writing ``path`` for ``stage`` would shadow or
+    replace what another stage wrote.
+
+    A folder output (``file=False``) is refused when it is a file, when it is another
+    stage's output folder (:func:`folder_owner`), or when it lies inside one (a folder
+    above it, or above what its links resolve to, has a ``.lock`` naming a stage; only
+    NESTED_STAGES may nest, such as a study's bank). A file output (``file=True``) is
+    refused when it is a folder, when the folder it is in (or one above) is any stage's
+    output, and when it exists and ``ours(path)`` says this stage did not write it."""
+    path = Path(path)
+    if file:
+        if path.is_dir():
+            raise UsageError(f"{path}: the output must be a file, and this is a folder")
+        parent_owner = folder_owner(path.parent)
+        if parent_owner:
+            raise UsageError(
+                f"{path}: this is in the output folder of `bayesbrt {parent_owner}` "
+                f"({path.parent}), whose files {stage} would replace; give {stage} a path "
+                "outside it"
+            )
+    else:
+        if path.exists() and not path.is_dir():
+            raise UsageError(f"{path}: the output must be a folder, and this is a file")
+        owner = folder_owner(path)
+        if owner and owner != stage:
+            raise UsageError(
+                f"{path}: this is the output folder of `bayesbrt {owner}`; "
+                f"give {stage} a folder of its own"
+            )
+    for above in _ancestors(path):
+        owner = _lock_owner(above) if above.is_dir() else None
+        if owner in STAGES and stage not in NESTED_STAGES.get(owner, ()):
+            raise UsageError(
+                f"{path}: this is inside the output folder of `bayesbrt {owner}` ({above}); "
+                f"give {stage} a {'path' if file else 'folder'} outside it"
+            )
+    if file and ours is not None and (path.exists() or path.is_symlink()) and not ours(path):
+        raise UsageError(
+            f"{path}: exists and was not written by {stage}, which does not replace it; "
+            "remove it or choose another path"
+        )
 
 
 @contextlib.contextmanager
 def folder_lock(folder: Path, stage: str) -> Iterator[None]:
-    """Hold an exclusive lock on ``folder`` (its ``.lock`` file) while ``stage`` writes into
-    it. Refused with :class:`UsageError`, before anything is written: a second writer
-    (instead of interleaving its files), and a folder that is another stage's output (its
-    ``.lock`` names that stage, or it holds another stage's marker of STAGE_MARKERS), whose
-    files this stage would otherwise shadow or replace. Where the platform has no
-    ``fcntl`` the folder is not locked, but still checked."""
+    """Hold an exclusive lock on ``folder`` (its ``.lock`` file, which names ``stage``) while
+    ``stage`` writes into it. Refused with :class:`UsageError` (exit 2), before anything is
+    written: a folder another stage's output would be shadowed or replaced in
+    (:func:`refuse_foreign_output`), and a second writer (instead of interleaving its
+    files). A folder that cannot be made or locked for an OS reason (read-only, a file
+    system without locks, a ``.lock`` that is not a file) raises :class:`OutputError`
+    (exit 3) naming the folder. Where the platform has no ``fcntl`` the folder is not
+    locked, but still checked."""
     folder = Path(folder)
-    others = [s for s, marker in STAGE_MARKERS.items() if s != stage and (folder / marker).exists()]
-    if others:
-        raise UsageError(
-            f"{folder}: this is the output folder of `bayesbrt {others[0]}`; "
-            f"give {stage} a folder of its own"
-        )
-    if folder.exists() and not folder.is_dir():
-        raise UsageError(f"{folder}: the output must be a folder, and this is a file")
+    refuse_foreign_output(folder, stage)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -200,27 +320,43 @@ def folder_lock(folder: Path, stage: str) -> Iterator[None]:
     except ImportError:  # pragma: no cover - Windows
         yield
         return
-    with (folder / LOCK_FILE).open("a+") as handle:
+    try:
+        handle = (folder / LOCK_FILE).open("a+", encoding="utf-8")
+    except OSError as err:
+        raise OutputError(
+            folder, f"its lock file {LOCK_FILE} cannot be opened: {describe_os_error(err)}"
+        ) from None
+    with handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise UsageError(
-                f"{folder}: another {stage} is writing into this folder; wait for it to finish"
+        except OSError as err:
+            if err.errno in _BUSY:
+                raise UsageError(
+                    f"{folder}: another {stage} is writing into this folder; wait for it to finish"
+                ) from None
+            raise OutputError(
+                folder, f"its lock file {LOCK_FILE} cannot be locked: {describe_os_error(err)}"
             ) from None
         try:
-            handle.seek(0)
-            owner = handle.read().strip()
+            try:
+                handle.seek(0)
+                owner = handle.readline().strip()
+                if not owner:
+                    handle.write(stage + "\n")
+                    handle.flush()
+            except OSError as err:
+                raise OutputError(
+                    folder / LOCK_FILE, f"naming the folder's stage: {describe_os_error(err)}"
+                ) from None
             if owner and owner != stage:
                 raise UsageError(
                     f"{folder}: this is the output folder of `bayesbrt {owner}`; "
                     f"give {stage} a folder of its own"
                 )
-            if not owner:
-                handle.write(stage + "\n")
-                handle.flush()
             yield
         finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+            with contextlib.suppress(OSError):
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def current_generation(folder: Path) -> Path | None:
@@ -255,6 +391,7 @@ def publish_generation(
     names: tuple[str, ...],
     owned: Callable[[str], bool],
     keep: int = 2,
+    checksums: dict[str, str] | None = None,
 ) -> Path:
     """Make the complete set in ``staged`` the current generation of ``folder``.
 
@@ -265,15 +402,22 @@ def publish_generation(
     ``frames.parquet/``) are the stage's own; any other entry found there (a user's notes)
     is carried into the new generation as a hard link before the switch, and an old
     generation keeps whatever it holds that was not carried. An older layout's real file
-    or folder under one of ``names`` is replaced the same way. Returns the published
-    generation's folder."""
+    or folder under one of ``names`` is replaced the same way.
+
+    The generation is sealed: its :data:`SEAL_FILE` holds the SHA-256 of every file of
+    ``names`` at its top, and ``checksums`` (relative path -> SHA-256) of files further
+    down that the stage has checksummed already (replay's ``steps/NNNNN.parquet``), so
+    that a reader can tell the files published together from one copied over them
+    (:func:`verify_generation`). Returns the published generation's folder."""
     folder = Path(folder)
     root = folder / GENERATIONS_FOLDER
     gen_id = f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}-{secrets.token_hex(3)}"
     published = root / gen_id
+    owned_or_seal = _with_seal(owned)
     try:
         for name in names:
             _carry_foreign(folder / name, staged / name, owned)
+        _seal(staged, names, checksums or {}, _lock_owner(folder))
         os.replace(staged, published)
         link = folder / CURRENT_LINK
         tmp_link = temporary_name(link)
@@ -286,7 +430,7 @@ def publish_generation(
             os.replace(link, aside)
         os.replace(tmp_link, link)  # the switch
         if aside is not None:
-            _remove_owned(aside, published, owned)
+            _remove_owned(aside, published, owned_or_seal)
         for name in names:
             _fixed_link(folder / name, Path(CURRENT_LINK) / name, published / name, owned)
     except OSError as err:
@@ -297,8 +441,72 @@ def publish_generation(
     )
     older = [p for p in generations if p.name != gen_id]
     for old in older[: max(0, len(generations) - keep)]:
-        _remove_owned(old, published, owned)
+        _remove_owned(old, published, owned_or_seal)
     return published
+
+
+def _with_seal(owned: Callable[[str], bool]) -> Callable[[str], bool]:
+    """``owned``, and the seal of a generation (which this package wrote too)."""
+    return lambda name: name == SEAL_FILE or owned(name)
+
+
+def _seal(staged: Path, names: tuple[str, ...], checksums: dict[str, str], stage) -> None:
+    """Write the seal of the staged generation (see :func:`publish_generation`)."""
+    sha = {
+        name: sha256_file(staged / name)
+        for name in names
+        if (staged / name).is_file() and not (staged / name).is_symlink()
+    }
+    sha.update({k: v for k, v in checksums.items() if (staged / k).is_file()})
+    text = json.dumps(
+        {"format": SEAL_FORMAT, "stage": stage, "sha256": dict(sorted(sha.items()))}, indent=1
+    )
+    write_atomic(staged / SEAL_FILE, lambda p: p.write_text(text + "\n", encoding="utf-8"))
+
+
+def verify_generation(generation: Path, names: Iterable[str], shown: Path | None = None) -> bool:
+    """Check the files of a published generation that a reader is about to read against
+    the generation's seal (:func:`publish_generation`): each of ``names`` (a file, or a
+    folder: every sealed file in it) that exists must have the SHA-256 it was published
+    with. A file copied over it from another run, or edited since, raises
+    :class:`InputError` naming it as ``shown/<name>`` (the folder the user gave) with
+    exit code 1. Returns False where the generation has no seal (an older layout, a copy
+    made with ``copytree``, or published before seals): there is nothing to check
+    against, and the reader falls back on its own consistency checks."""
+    generation = Path(generation)
+    seal_path = generation / SEAL_FILE
+    try:
+        seal = json.loads(seal_path.read_text(encoding="utf-8"))
+        recorded = seal["sha256"]
+        if not isinstance(recorded, dict):
+            raise TypeError("sha256 is not a table")
+    except FileNotFoundError:
+        return False
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as err:
+        raise InputError(
+            str((shown or generation) / SEAL_FILE), "", f"not a readable seal ({err})"
+        ) from None
+    stage = seal.get("stage") or "the stage that wrote it"
+    wanted = tuple(names)
+    for rel, digest in recorded.items():
+        if not any(rel == n or rel.startswith(f"{n}/") for n in wanted):
+            continue
+        path = generation / rel
+        if not path.is_file():
+            continue  # the reader names a missing file itself
+        try:
+            found = sha256_file(path)
+        except OSError as err:
+            raise InputError(str((shown or generation) / rel), "", describe_os_error(err)) from None
+        if found != digest:
+            raise InputError(
+                str((shown or generation) / rel),
+                "checksum",
+                f"not the file this folder's `bayesbrt {stage}` published with the others "
+                f"(its SHA-256 differs from the one in {SEAL_FILE}): copied from another run "
+                f"or edited since; rerun {stage} into this folder",
+            )
+    return True
 
 
 def _carry_foreign(source: Path, target: Path, owned: Callable[[str], bool]) -> None:

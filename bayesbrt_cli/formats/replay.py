@@ -12,11 +12,17 @@ Step rows are long: one row per (interaction, step, monitor). A monitor's rows s
 its first breach (that step included); the others go on. ``belief`` holds the monitor's
 posterior after the step's update, flattened role-major over ``roles x betas`` (labels in
 the schema metadata, ``belief_labels``); monitors without a belief store null.
+
+A published replay generation is sealed with the checksum of every one of these files
+(:func:`bayesbrt_cli.formats.files.verify_generation`): :func:`read_replay` refuses a
+file copied over it from another replay, or edited since (InputError, exit 1); a folder
+without the seal (an older layout, a copy) is checked by the manifest's counts instead.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +31,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from bayesbrt_cli.errors import InputError, NothingUsableError
-from bayesbrt_cli.formats.files import current_generation
+from bayesbrt_cli.formats.files import current_generation, verify_generation
 
 STEPS_SCHEMA = pa.schema(
     [
@@ -154,16 +160,65 @@ def read_table(path: Path, schema: pa.Schema, config_hash: str, columns=None) ->
     return table
 
 
-def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, list[Path]]:
+_STEPS_FILE = re.compile(r"^\d{5}\.parquet$")  # steps/NNNNN.parquet: replay's own
+
+
+def step_shards(replay_dir: Path, manifest: dict) -> list[Path]:
+    """The step files of a replay generation: ``steps/NNNNN.parquet`` for each of the
+    manifest's ``n_shards`` that exists (every such name where the manifest does not say),
+    so that files put into ``steps/`` by anyone else are never read as steps."""
+    folder = Path(replay_dir) / "steps"
+    n = manifest.get("n_shards")
+    if isinstance(n, int) and not isinstance(n, bool) and n >= 0:
+        return [p for p in (folder / f"{k:05d}.parquet" for k in range(n)) if p.is_file()]
+    return sorted(p for p in folder.glob("*.parquet") if _STEPS_FILE.match(p.name))
+
+
+def _check_counts(manifest: dict, results: pd.DataFrame, skipped: pd.DataFrame, path: Path):
+    """Where a replay folder has no seal: its manifest's counts must be those of its
+    tables (InputError otherwise): results from another replay copied over this one's
+    are refused rather than reported under this one's manifest."""
+    found = {
+        "n_replayed": int(results["interaction_id"].nunique()),
+        "n_skipped": len(skipped),
+    }
+    differ = [
+        f"{key} {manifest[key]} in manifest.json, {value} in the tables"
+        for key, value in found.items()
+        if isinstance(manifest.get(key), int) and manifest[key] != value
+    ]
+    violations = manifest.get("violations")
+    if isinstance(violations, dict):
+        for monitor, count in violations.items():
+            value = int(results.loc[results["monitor"] == monitor, "violated"].sum())
+            if isinstance(count, int) and count != value:
+                differ.append(f"violated {monitor} {count} in manifest.json, {value} in results")
+    if differ:
+        raise InputError(
+            str(path),
+            "",
+            f"does not match the folder's manifest ({'; '.join(differ[:4])}): the folder "
+            "mixes files of different replays; rerun bayesbrt replay into it",
+        )
+
+
+def read_replay(
+    replay_dir: Path, verify_steps: bool = False
+) -> tuple[dict, pd.DataFrame, pd.DataFrame, list[Path]]:
     """(manifest, results, skipped, step shard paths) of a replay folder, validated.
 
-    Raises InputError for a missing or corrupted manifest, results or skipped file, and
-    NothingUsableError when results has no row. A replay folder's current generation is
-    resolved once, so that every file comes from the same complete set."""
-    replay_dir = Path(replay_dir)
+    Raises InputError for a missing or corrupted manifest, results or skipped file, for
+    files that were not published together (checked against the generation's seal:
+    the manifest, results and skipped, and the step files with ``verify_steps``; by the
+    manifest's counts where there is no seal), and NothingUsableError when results has
+    no row. A replay folder's current generation is resolved once, so that every file
+    comes from the same complete set."""
+    given = replay_dir = Path(replay_dir)
     if replay_dir.is_dir() and not (replay_dir / "manifest.json").exists():
         read_manifest(replay_dir)  # its message names the folder given, not a generation
     replay_dir = current_generation(replay_dir) or replay_dir
+    checked = ("manifest.json", "results.parquet", "skipped.parquet")
+    sealed = verify_generation(replay_dir, checked + (("steps",) if verify_steps else ()), given)
     manifest = read_manifest(replay_dir)
     config_hash = str(manifest["config_hash"])
     results = read_table(replay_dir / "results.parquet", RESULTS_SCHEMA, config_hash)
@@ -179,5 +234,7 @@ def read_replay(replay_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame, lis
         raise NothingUsableError(
             f"{replay_dir / 'results.parquet'}: no interaction was replayed ({detail})"
         )
-    shards = sorted((replay_dir / "steps").glob("*.parquet"))
-    return manifest, results.to_pandas(), skipped, shards
+    results = results.to_pandas()
+    if not sealed:
+        _check_counts(manifest, results, skipped, given / "results.parquet")
+    return manifest, results, skipped, step_shards(replay_dir, manifest)

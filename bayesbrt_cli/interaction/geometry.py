@@ -719,3 +719,44 @@ def _nearest_segments(
     starts = np.flatnonzero(np.concatenate([[True], cp[1:] != cp[:-1]]))
     d2, pick = first_min_per_run(d2_each, starts, np.diff(np.append(starts, cp.shape[0])))
     return seg[pick], t[pick], d2
+
+
+#: Cross products (m^2) this close to zero count as collinear in
+#: :func:`polygon_self_intersects`: a touch, not a crossing (about a micrometre over a metre).
+_CROSSING_TOLERANCE_M2 = 1e-6
+
+
+def polygon_self_intersects(polygon_xy: ArrayLike, block: int = 256) -> bool:
+    """Whether two edges of a closed polygon cross that do not share a vertex: a proper
+    crossing, each edge's end points strictly on both sides of the other (a touch or a
+    collinear overlap does not count). All pairs of edges, ``block`` edges at a time.
+
+    Args:
+        polygon_xy: ``(P, 2)`` vertices in metres, closed implicitly.
+    """
+    poly = _drop_repeated_vertices(_as_points(polygon_xy, "polygon_xy"))
+    if len(poly) > 1 and np.array_equal(poly[0], poly[-1]):
+        poly = poly[:-1]
+    n = len(poly)
+    if n < 4:
+        return False
+    poly = poly - poly.mean(axis=0)  # small numbers: the cross products' rounding with them
+    a, d = poly, np.roll(poly, -1, axis=0) - poly  # edge k: a[k] -> a[k] + d[k]
+    tol = _CROSSING_TOLERANCE_M2
+
+    def side(edge: np.ndarray, point: np.ndarray) -> np.ndarray:  # sign of cross(d, p - a)
+        c = d[edge][:, 0] * (point[:, 1] - a[edge][:, 1])
+        c -= d[edge][:, 1] * (point[:, 0] - a[edge][:, 0])
+        return np.where(c > tol, 1, np.where(c < -tol, -1, 0))
+
+    for lo in range(0, n, block):
+        i, j = np.meshgrid(np.arange(lo, min(lo + block, n)), np.arange(n), indexing="ij")
+        keep = (j > i + 1) & ~((i == 0) & (j == n - 1))  # not itself, not a neighbour
+        i, j = i[keep], j[keep]
+        if i.size == 0:
+            continue
+        s1 = side(i, a[j]) * side(i, a[j] + d[j])
+        s2 = side(j, a[i]) * side(j, a[i] + d[i])
+        if np.any((s1 < 0) & (s2 < 0)):
+            return True
+    return False

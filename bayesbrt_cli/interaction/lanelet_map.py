@@ -35,9 +35,11 @@ from bayesbrt_cli.interaction.geometry import (
     first_min_per_run,
     map_on_threads,
     points_in_polygon,
+    polygon_self_intersects,
     polygon_signed_area,
     polyline_arc_length,
     project_onto_candidates,
+    project_onto_polyline,
     project_onto_polyline_segments,
     resample_polyline_to_count,
     wrap_angle,
@@ -70,6 +72,12 @@ CENTERLINE_SPACING_M = 1.0
 _SUCCESSOR_TOLERANCE_M = 0.5
 #: Consecutive reference-path vertices closer than this (metres) are junction duplicates.
 _JUNCTION_DUPLICATE_M = 0.01
+
+#: Bounds whose vertices all lie this close (metres) to the other bound: a lanelet of no
+#: width (left bound equal to right), which no car can drive in.
+_ZERO_WIDTH_M = 0.05
+#: Element ids are 64-bit signed integers in lanelet2 (and in every table they reach here).
+_ID_RANGE = (-(1 << 63), (1 << 63) - 1)
 
 _ENTITY_PROBLEM = "entity declarations are not allowed (possible entity-expansion attack)"
 
@@ -277,13 +285,22 @@ class _OsmReader:
         if element_id is None:
             self._warn(label, f"missing or non-integer id {raw_id!r}; skipped")
             return
+        if not _ID_RANGE[0] <= element_id <= _ID_RANGE[1]:
+            shown = raw_id.strip()
+            shown = shown if len(shown) <= 40 else f"{shown[:40]}... ({len(shown)} characters)"
+            raise MapError(
+                self.path,
+                f"{name} {shown} ({self._here()})",
+                "id outside the 64-bit integer range of lanelet2 ids "
+                f"[{_ID_RANGE[0]}, {_ID_RANGE[1]}]",
+            )
         if name == "node":
             if element_id in self.node_seen:
                 self._warn(label, "duplicate node id; the first definition is kept")
                 return
             lat = _parse_float(attrs.get("lat"))
             lon = _parse_float(attrs.get("lon"))
-            if lat is None or lon is None or not (-90.0 <= lat <= 90.0):
+            if lat is None or lon is None or not (-90.0 <= lat <= 90.0 and -180 <= lon <= 180):
                 self._warn(
                     label,
                     f"invalid lat/lon ({attrs.get('lat')!r}, {attrs.get('lon')!r}); skipped",
@@ -421,12 +438,16 @@ class LaneletMap:
         successors: lanelet id -> ids of lanelets that start where it ends (both bound end
             points within 0.5 m of the other's start points), in driving direction.
         warnings: one message per skipped element, naming the file, the element and why.
+        self_intersecting: ids of the lanelets whose outline crosses itself (a bound that
+            crosses the other, or itself): kept, counted and noted in the ingest report (a
+            point inside a crossing may match a neighbouring lanelet instead).
     """
 
     source_path: str
     lanelets: tuple[Lanelet, ...]
     successors: dict[int, tuple[int, ...]]
     warnings: tuple[str, ...] = ()
+    self_intersecting: tuple[int, ...] = ()
 
     @cached_property
     def raster(self) -> LaneletRaster:
@@ -535,7 +556,9 @@ def load_lanelet_map(
 
     Broken elements are skipped one at a time with a warning each (a way referring to a
     missing node, a lanelet referring to a missing or skipped way, a lanelet without a left or
-    right bound, a bound with fewer than two distinct points); the rest of the map is kept.
+    right bound, a bound with fewer than two distinct points, a lanelet of no width: its left
+    bound equal to its right); the rest of the map is kept. A lanelet whose outline crosses
+    itself is kept and listed (:attr:`LaneletMap.self_intersecting`).
 
     Args:
         path: the ``.osm`` file.
@@ -546,7 +569,8 @@ def load_lanelet_map(
 
     Raises:
         MapError: the file cannot be read, is not well-formed XML, declares or references an
-            entity, is not an ``<osm>`` document, or has no usable lanelet.
+            entity, is not an ``<osm>`` document, has an element id outside int64, or has no
+            usable lanelet.
     """
     path_str = str(path)
     data = _OsmReader(path_str).read()
@@ -600,6 +624,11 @@ def load_lanelet_map(
                     problem = f"{role} bound way {refs[0]} has fewer than two distinct points"
             if problem:
                 break
+        if not problem and _zero_width(way_xy[bounds["left"][0]], way_xy[bounds["right"][0]]):
+            problem = (
+                f"left bound (way {bounds['left'][0]}) and right bound (way "
+                f"{bounds['right'][0]}) coincide: the lanelet has no width"
+            )
         if problem:
             warnings.append(f"{label}: {problem}; lanelet skipped")
             continue
@@ -615,6 +644,17 @@ def load_lanelet_map(
         lanelets=tuple(lanelets),
         successors=_successors(lanelets),
         warnings=tuple(warnings),
+        self_intersecting=tuple(
+            ll.lanelet_id for ll in lanelets if polygon_self_intersects(ll.polygon_xy)
+        ),
+    )
+
+
+def _zero_width(left: NDArray[np.float64], right: NDArray[np.float64]) -> bool:
+    """Whether every vertex of each bound lies within :data:`_ZERO_WIDTH_M` of the other."""
+    return all(
+        float(np.max(np.abs(project_onto_polyline(a, b)[1]))) <= _ZERO_WIDTH_M
+        for a, b in ((left, right), (right, left))
     )
 
 

@@ -12,8 +12,12 @@ Layouts recognised from the header (not from the file name):
 
 Every row is either kept or rejected with a reason and the line it came from. The fast
 path parses with pyarrow; a file that pyarrow cannot parse strictly (ragged rows,
-non-numeric fields, blank lines) goes through a line-by-line path that names each bad
-line. Nothing here raises for a bad *row*; a file that cannot be used at all raises
+non-numeric fields, blank lines, quotes, bare carriage returns) goes through a
+line-by-line path that names each bad line. A line ends at LF, CRLF or a bare CR (as
+pyarrow and Python's universal newlines read them; line numbers count every one), and
+each line is one row: a quote never continues a field onto the next line, so an
+unbalanced quote rejects its own line and nothing after it. Nothing here raises for a
+bad *row*; a file that cannot be used at all raises
 :class:`~bayesbrt_cli.errors.InputError`.
 
 Hostile input: rows outside physical bounds (``[ingest]``: positions, speeds, sizes,
@@ -29,7 +33,6 @@ import csv
 import io
 import re
 from collections import Counter
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,6 +71,12 @@ QUOTE_CHARS = 40  # a cell or column name of a recognised recording is quoted up
 MAX_ID = 1 << 53  # ids and times above are not exact as floats (and 100 * frame_id overflows)
 
 _SPLIT_SUFFIX = re.compile(r"^(?P<scenario>.+?)_(train|val|test|obs)(_.*)?$")
+_LINE_BREAK = re.compile(rb"\r\n|\r|\n")
+# csv's own words for a line it cannot read, in a recording's terms
+_CSV_PROBLEMS = {
+    "unexpected end of data": "a quote is not closed on its line",
+    "',' expected after '\"'": "text after a closing quote",
+}
 
 
 @dataclass
@@ -158,13 +167,21 @@ def scenario_name(path: Path) -> str:
 
 
 def _looks_binary(head: bytes) -> bool:
-    """NUL bytes, or a quarter undecodable or control bytes: a latin-1 header or a bad byte
-    in a row is text with a bad line, not binary (such lines are rejected one at a time)."""
-    if b"\x00" in head:
+    """A NUL byte in the first line (the header: UTF-16 text, an image), or a quarter
+    undecodable or control bytes: a latin-1 header, or a bad byte or a stray NUL in a row,
+    is text with a bad line, not binary (such lines are rejected one at a time)."""
+    if b"\x00" in head[: _first_line_end(head)[0]]:
         return True
     text = head.decode("utf-8", errors="replace")
     controls = sum(head.count(bytes([c])) for c in range(32) if c not in (9, 10, 12, 13))
     return text.count("\ufffd") + controls > len(head) / 4
+
+
+def _first_line_end(data: bytes) -> tuple[int, int]:
+    """(end of the first line, start of the second) in ``data``: its first LF, CRLF or bare
+    CR; (len, len) where it has none."""
+    match = _LINE_BREAK.search(data)
+    return (match.start(), match.end()) if match else (len(data), len(data))
 
 
 def _quoted(text: str) -> str:
@@ -314,39 +331,34 @@ def slow_parse(
     """Line-by-line parse naming every bad line; returns parseable rows and their lines.
 
     ``text`` is decoded with ``surrogateescape``: a line holding bytes that are not UTF-8 is
-    rejected, and so is one longer than :data:`MAX_LINE_CHARS` (csv's field limit would end
-    the parse); both go on to the csv reader as blank lines, so that the numbering holds."""
+    rejected, and so is one longer than :data:`MAX_LINE_CHARS`. Lines end at LF, CRLF or a
+    bare CR, and each is parsed as one row on its own (strict quoting): an unclosed quote
+    or text after a closing quote rejects that line alone, where a reader over the whole
+    text would continue the quoted field over the lines after it and lose them."""
     wanted = [(i, n) for i, n in enumerate(names) if n in NUMERIC_COLUMNS or n == "agent_type"]
     values: dict[str, list] = {n: [] for _, n in wanted}
     lines: list[int] = []
-
-    def checked(source: io.StringIO) -> Iterator[str]:
-        for offset, text_line in enumerate(source):
-            if len(text_line) > MAX_LINE_CHARS:
-                result.reject_row(
-                    first_line + offset,
-                    "line too long",
-                    f"{len(text_line)} characters, more than {MAX_LINE_CHARS}: not a row",
-                )
-                yield "\n"
-            elif not text_line.isascii() and not _is_utf8(text_line):
-                result.reject_row(
-                    first_line + offset, "not UTF-8 text", "the line has bytes that are not UTF-8"
-                )
-                yield "\n"
-            else:
-                yield text_line
-
-    rows = csv.reader(checked(io.StringIO(text)))
-    while True:
-        try:
-            row = next(rows)
-        except StopIteration:
-            break
-        except csv.Error as err:  # a NUL, a stray carriage return, an unclosed quote
-            result.reject_row(first_line + rows.line_num - 1, "unparseable line", str(err))
+    # universal newlines: \n, \r\n and a bare \r end a line, as pyarrow reads them
+    for offset, text_line in enumerate(io.StringIO(text, newline=None)):
+        line = first_line + offset
+        if len(text_line) > MAX_LINE_CHARS:
+            result.reject_row(
+                line,
+                "line too long",
+                f"{len(text_line)} characters, more than {MAX_LINE_CHARS}: not a row",
+            )
             continue
-        line = first_line + rows.line_num - 1  # the row's (last) line
+        if not text_line.isascii() and not _is_utf8(text_line):
+            result.reject_row(line, "not UTF-8 text", "the line has bytes that are not UTF-8")
+            continue
+        if not text_line.strip():
+            continue  # blank line
+        try:
+            row = next(csv.reader([text_line.rstrip("\n")], strict=True), [])
+        except csv.Error as err:
+            problem = _CSV_PROBLEMS.get(str(err), str(err))
+            result.reject_row(line, "unparseable line", f"{problem}; the line is not a row")
+            continue
         if not row or (len(row) == 1 and not row[0].strip()):
             continue  # blank line
         if len(row) != len(names):
@@ -573,9 +585,27 @@ def _file_contains(path: Path, token: bytes, chunk: int = 1 << 24) -> bool:
     return False
 
 
+def _quotes_and_bare_crs(path: Path, chunk: int = 1 << 24) -> tuple[bool, int]:
+    """Whether the file has a quote, and how many of its CR bytes are not followed by LF,
+    in one pass (bounded memory; a chunk without either costs two memchr)."""
+    quote, count = False, 0
+    with path.open("rb") as f:
+        carry = b""
+        while block := f.read(chunk):
+            block = carry + block
+            carry = block[-1:] if block.endswith(b"\r") else b""  # its LF may come next
+            if carry:
+                block = block[:-1]
+            quote = quote or b'"' in block
+            if b"\r" in block:
+                count += block.count(b"\r") - block.count(b"\r\n")
+        count += len(carry)
+    return quote, count
+
+
 def _ids_look_integer(data: bytes, names: list[str]) -> bool:
     """Whether the first data row writes its ids as plain integers (``12``, not ``12.0``)."""
-    row = data.split(b"\n", 1)[0].rstrip(b"\r").split(b",")
+    row = data[: _first_line_end(data)[0]].split(b",")
     ids = [row[i].strip() for i, n in enumerate(names) if n in INTEGER_COLUMNS and i < len(row)]
     return bool(ids) and all(v.lstrip(b"-").isdigit() for v in ids)
 
@@ -623,20 +653,29 @@ def read_track_file(path: str | Path, ic: IngestConfig | None = None) -> FileRea
         result.notes.append("UTF-8 byte-order mark skipped")
     if _looks_binary(head[:8192]):
         raise InputError(name, "file", "binary content, not a CSV text file")
-    newline = head.find(b"\n")
-    if newline < 0 and not whole:
+    header_end, body_start = _first_line_end(head)  # LF, CRLF or a bare CR
+    if header_end == len(head) and not whole:
         raise InputError(name, "line 1", f"no line break in the first {HEAD_BYTES} bytes")
-    header_bytes = head if newline < 0 else head[:newline]
-    header_text = header_bytes.decode("utf-8", errors="replace").strip("\r\n")
-    header = next(csv.reader([header_text]), [])  # within HEAD_BYTES: below csv's limit
+    header_text = head[:header_end].decode("utf-8", errors="replace")
+    try:  # within HEAD_BYTES: below csv's field limit
+        header = next(csv.reader([header_text], strict=True), [])
+    except csv.Error as err:
+        problem = _CSV_PROBLEMS.get(str(err), str(err))
+        raise InputError(name, "line 1", f"the header cannot be read as CSV: {problem}") from None
     layout, notes = _header_layout(name, header)  # latin-1 names: unrecognised -> refused
     result.layout = layout
     if "\ufffd" in header_text:
         result.notes.append("header is not UTF-8 text (its bad bytes were replaced)")
     result.notes.extend(notes)
     names = [h.strip() for h in header]
-    if newline < 0 or (whole and not head[newline + 1 :].strip()):
+    if header_end == len(head) or (whole and not head[body_start:].strip()):
         raise InputError(name, "file", "header only, no data rows")
+    quote, bare_cr = _quotes_and_bare_crs(path)
+    if bare_cr:
+        result.notes.append(
+            f"{bare_cr} line(s) end with a bare carriage return (CR), read as line breaks "
+            "(line numbers count them)"
+        )
     # pyarrow reads the file itself (no copy of it in memory); it skips a BOM and the header
     read_options = pacsv.ReadOptions(column_names=names, skip_rows=1, block_size=BLOCK_BYTES)
     if layout == "pedestrian":
@@ -649,9 +688,9 @@ def read_track_file(path: str | Path, ic: IngestConfig | None = None) -> FileRea
         )
         return result
     columns = (
-        None
-        if _file_contains(path, b'"')
-        else fast_parse(path, read_options, names, _ids_look_integer(head[newline + 1 :], names))
+        None  # quotes and bare CRs: the line-by-line path (one row per line, exact numbers)
+        if bare_cr or quote
+        else fast_parse(path, read_options, names, _ids_look_integer(head[body_start:], names))
     )
     pa.default_memory_pool().release_unused()  # parse buffers back to the OS, not kept pooled
     if columns is not None:
@@ -671,8 +710,7 @@ def read_track_file(path: str | Path, ic: IngestConfig | None = None) -> FileRea
         result.rejections.clear()
         result.rejected_row_counts.clear()
     data = path.read_bytes()[3 if bom else 0 :]
-    start = data.find(b"\n") + 1
-    text = data[start:].decode("utf-8", errors="surrogateescape")  # bad lines: slow_parse
+    text = data[_first_line_end(data)[1] :].decode("utf-8", errors="surrogateescape")
     del data
     columns, lines = slow_parse(result, text, names, first_line=2)
     result.rows_read = len(lines) + result.rejected_row_count

@@ -69,6 +69,23 @@ MAX_ROUTE_HYPOTHESES = 4
 MIN_TRACK_FRAMES = 3
 
 
+#: A row's recorded velocity (vx, vy) disagrees with its position's change (the central
+#: difference of x, y over the neighbouring frames; one-sided at a track's ends) when
+#: they differ by more than this many m/s plus this share of the larger of the two speeds
+#: (a stop's vx = vy = 0 while the car moves at 8 m/s does; the recordings' own noise,
+#: ~0.1 m/s, does not). Such rows are kept and flagged: speed, acceleration and steering
+#: come from (vx, vy) as recorded.
+VELOCITY_TOLERANCE_MPS = 1.0
+VELOCITY_TOLERANCE_SHARE = 0.25
+
+#: Map fit: moving rows (at most this many, evenly spread) are matched to the map; a map
+#: with fewer than MIN_MAP_FIT of them on a lanelet, or of those fewer than MIN_MAP_FIT in
+#: the lanelet's direction, does not fit the tracks (another scenario's map, a shifted
+#: one, swapped bounds) and is warned about.
+MAP_FIT_SAMPLE_ROWS = 4096
+MIN_MAP_FIT = 0.5
+
+
 @dataclass
 class FileOutcome:
     """Per-file result: tables and the file's part of the ingest report. ``frames`` is an
@@ -84,6 +101,7 @@ class FileOutcome:
 
 def _file_report(result: FileReadResult) -> dict:
     return {
+        "recording": "",
         "path": result.path,
         "layout": result.layout,
         "scenario": result.scenario,
@@ -95,31 +113,43 @@ def _file_report(result: FileReadResult) -> dict:
         "tracks_kept": 0,
         "tracks_rejected": {},
         "tracks_corrected": {},
+        "tracks_flagged": {},
+        "rows_flagged": {},
         "pedestrian_tracks": result.pedestrian_tracks,
         "interactions": 0,
         "map": None,
+        "warnings": [],
         "notes": list(result.notes),
         "rejections": [r.to_dict() for r in result.rejections],
     }
 
 
 def process_file(
-    path: Path, cfg: Config, map_path: Path | None, threads: bool = True
+    path: Path,
+    cfg: Config,
+    map_path: Path | None,
+    threads: bool = True,
+    recording: str | None = None,
 ) -> FileOutcome:
     """Read, clean, pair and tabulate one recording file (no writing). With ``threads``
     the path relations and the interactions table are computed in a thread meanwhile;
-    without, in the calling thread (see :func:`thread_pool`)."""
+    without, in the calling thread (see :func:`thread_pool`). ``recording`` starts the
+    interaction ids (``<scenario>/<file stem>`` when ``None``; the stage makes it unique
+    over its inputs)."""
     try:
         result = read_track_file(path, cfg.ingest)
     except InputError as err:
         report = _file_report(FileReadResult(path=str(path), layout="unknown", scenario=""))
+        report["recording"] = recording or ""
         report["status"] = "rejected"
         report["rejections"] = [
             {"place": err.place, "reason": "file rejected", "message": err.problem}
         ]
         report["error"] = str(err)
         return FileOutcome(report)
+    recording = recording or f"{result.scenario}/{path.stem}"
     report = _file_report(result)
+    report["recording"] = recording
     if result.layout == "pedestrian":
         report["status"] = "not_paired"
         return FileOutcome(report)
@@ -138,6 +168,14 @@ def process_file(
     report["tracks_read"] = int(track_status["read"])
     report["tracks_rejected"] = {k: int(v) for k, v in track_status["rejected"].items()}
     report["tracks_corrected"] = {k: int(v) for k, v in track_status["corrected"].items()}
+    report["tracks_flagged"] = {k: int(v) for k, v in track_status["flagged"].items()}
+    report["rows_flagged"] = {k: int(v) for k, v in track_status["flagged_rows"].items()}
+    for reason, n_rows in report["rows_flagged"].items():
+        report["warnings"].append(
+            f"{n_rows} row(s) of {report['tracks_flagged'][reason]} track(s): {reason} "
+            f"by more than {VELOCITY_TOLERANCE_MPS:g} m/s + {VELOCITY_TOLERANCE_SHARE:.0%} "
+            "(kept: their speed, acceleration and steering come from vx, vy as recorded)"
+        )
     report["notes"] = list(result.notes)
     if table is None:
         report["status"] = "rejected"
@@ -153,14 +191,61 @@ def process_file(
                 "path": str(map_path),
                 "lanelets": len(lmap.lanelets),
                 "warnings": list(lmap.warnings),
+                "self_intersecting_lanelets": list(lmap.self_intersecting),
+                **_map_fit(lmap, table, tracks, ic),
             }
+            report["warnings"].extend(_map_fit_warnings(report["map"]))
+            if lmap.self_intersecting:
+                listed = ", ".join(map(str, lmap.self_intersecting[:10]))
+                report["notes"].append(
+                    f"{len(lmap.self_intersecting)} lanelet(s) of {map_path} have an outline "
+                    f"that crosses itself ({listed}): kept; a point inside a crossing may "
+                    "match a neighbouring lanelet"
+                )
         except MapError as err:
             report["map"] = {"path": str(map_path), "error": str(err)}
-            report["notes"].append(f"map unusable, using recorded paths: {err}")
-    outcome = _pair_and_tabulate(path, result.scenario, table, tracks, cfg, lmap, threads)
+            report["warnings"].append(f"map unusable, using recorded paths: {err}")
+    outcome = _pair_and_tabulate(
+        path, recording, result.scenario, table, tracks, cfg, lmap, threads
+    )
     report["interactions"] = outcome.n_interactions
     outcome.report = report
     return outcome
+
+
+def _map_fit(lmap: LaneletMap, table: TrackTable, tracks: dict, ic) -> dict:
+    """How well the map fits the file's tracks: of up to MAP_FIT_SAMPLE_ROWS moving rows
+    (evenly spread over the file), how many lie on a lanelet, and how many of those in its
+    direction (within 90 degrees of a one-way lanelet's heading)."""
+    moving = np.flatnonzero(tracks["speed"] > ic.moving_speed_mps)
+    sample = moving[:: max(1, -(-moving.shape[0] // MAP_FIT_SAMPLE_ROWS))]
+    idx, diff = match_points(
+        lmap, np.stack([table.x_m[sample], table.y_m[sample]], axis=1), tracks["psi"][sample]
+    )
+    on = idx >= 0
+    return {
+        "rows_tested": int(sample.shape[0]),
+        "rows_on_lanelet": int(on.sum()),
+        "rows_along_lanelet": int((on & (diff <= math.pi / 2)).sum()),
+    }
+
+
+def _map_fit_warnings(fit: dict) -> list[str]:
+    """A warning where the map does not fit the tracks (see :func:`_map_fit`)."""
+    tested, on, along = fit["rows_tested"], fit["rows_on_lanelet"], fit["rows_along_lanelet"]
+    if tested and on < MIN_MAP_FIT * tested:
+        return [
+            f"the map does not fit the tracks: {on} of {tested} moving rows tested "
+            f"({on / tested:.0%}) lie on one of its lanelets (another scenario's map, or "
+            f"shifted?); cars off the map keep their recorded paths: {fit['path']}"
+        ]
+    if on and along < MIN_MAP_FIT * on:
+        return [
+            f"the map's lanelets run against the traffic: of {on} moving rows on a "
+            f"lanelet only {along} ({along / on:.0%}) drive in its direction (left and "
+            f"right bounds swapped?): {fit['path']}"
+        ]
+    return []
 
 
 @lru_cache(maxsize=16)
@@ -192,7 +277,13 @@ def _clean_tracks(
 ) -> tuple[TrackTable | None, dict, dict]:
     """Frame gaps, position jumps, too-short tracks, heading flips; then controls.
     Rejections are counted."""
-    status: dict = {"read": 0, "rejected": Counter(), "corrected": Counter()}
+    status: dict = {
+        "read": 0,
+        "rejected": Counter(),
+        "corrected": Counter(),
+        "flagged": Counter(),
+        "flagged_rows": Counter(),
+    }
     same_track = (np.diff(table.case_id) == 0) & (np.diff(table.track_id) == 0)
     status["read"] = int(len(table) - same_track.sum()) if len(table) else 0
     # a frame gap: keep each track's longest contiguous run of frames
@@ -267,6 +358,11 @@ def _clean_tracks(
         if len(table) == 0:
             return None, {}, status
         starts, lengths = kin.contiguous_segments((table.case_id, table.track_id), table.frame_id)
+    odd = _velocity_disagrees(table, starts, lengths, ic.frame_period_s)
+    if odd.any():
+        reason = "recorded velocity differs from the positions' change"
+        status["flagged_rows"][reason] += int(odd.sum())
+        status["flagged"][reason] += int(np.count_nonzero(np.add.reduceat(odd, starts)))
     tracks = _track_kinematics(table, starts, lengths, ic)
     tracks["length_med"] = _per_track_median(table.length_m, starts, lengths)
     tracks["width_med"] = _per_track_median(table.width_m, starts, lengths)
@@ -274,6 +370,24 @@ def _clean_tracks(
     for name in ("vx_mps", "vy_mps", "psi_rad", "length_m", "width_m", "line"):
         setattr(table, name, None)
     return table, tracks, status
+
+
+def _velocity_disagrees(
+    table: TrackTable, starts: np.ndarray, lengths: np.ndarray, dt_s: float
+) -> np.ndarray:
+    """(N,) bool: rows whose recorded velocity differs from their position's change (see
+    :data:`VELOCITY_TOLERANCE_MPS`). Tracks have at least 3 rows, sorted by frame;
+    positions and speeds are bounded (no overflow)."""
+    x, y = table.x_m, table.y_m
+    vx, vy = np.empty_like(x), np.empty_like(y)
+    vx[1:-1] = (x[2:] - x[:-2]) / (2 * dt_s)
+    vy[1:-1] = (y[2:] - y[:-2]) / (2 * dt_s)
+    ends = starts + lengths - 1
+    vx[starts], vy[starts] = (x[starts + 1] - x[starts]) / dt_s, (y[starts + 1] - y[starts]) / dt_s
+    vx[ends], vy[ends] = (x[ends] - x[ends - 1]) / dt_s, (y[ends] - y[ends - 1]) / dt_s
+    error = np.hypot(table.vx_mps - vx, table.vy_mps - vy)
+    speed = np.maximum(np.hypot(table.vx_mps, table.vy_mps), np.hypot(vx, vy))
+    return error > VELOCITY_TOLERANCE_MPS + VELOCITY_TOLERANCE_SHARE * speed
 
 
 def _track_kinematics(table: TrackTable, starts: np.ndarray, lengths: np.ndarray, ic) -> dict:
@@ -570,6 +684,7 @@ def _steering(tracks: dict, veh, ic) -> np.ndarray:
 
 def _pair_and_tabulate(
     path: Path,
+    recording: str,
     scenario: str,
     table: TrackTable,
     tracks: dict,
@@ -632,9 +747,8 @@ def _pair_and_tabulate(
     source_of[paired] = sources
     case = table.case_id[starts[r]]
     rid, hid = table.track_id[starts[r]], table.track_id[starts[h]]
-    label = f"{scenario}/{path.stem}"
     ids = [
-        f"{label}/{c}/{a}-{b}"
+        f"{recording}/{c}/{a}-{b}"
         for c, a, b in zip(case.tolist(), rid.tolist(), hid.tolist(), strict=True)
     ]
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import gc
 import json
 import math
 import os
@@ -38,7 +37,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.adapters import reach_problem
 from bayesbrt_cli.config import Config, ReachConfig
-from bayesbrt_cli.errors import ConfigError, UsageError
+from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.formats.bank import (
     BANK_FORMAT,
     CALIBRATION_REVISION,
@@ -63,12 +62,19 @@ from bayesbrt_cli.formats.bank import (
 )
 from bayesbrt_cli.formats.files import (
     folder_lock,
+    refuse_foreign_output,
     remove_leftovers,
     sha256_file,
     write_atomic,
     write_parquet,
 )
-from bayesbrt_cli.processes import check_workers, run_in_workers
+from bayesbrt_cli.processes import (
+    cap_workers,
+    check_backend,
+    check_workers,
+    in_dropping_context,
+    run_in_workers,
+)
 from bayesbrt_cli.reach.brt import relative_time_step, solve_relative_brts
 from bayesbrt_cli.reach.calibrate import accuracy_at_reference_nodes, values_at_reference_nodes
 from bayesbrt_cli.reach.lattice import (
@@ -89,7 +95,6 @@ from bayesbrt_cli.reach.storage import (
     mirror_psi_index,
 )
 from bayesbrt_cli.reach.target import target_boundary_points
-from bayesbrt_cli.vocab import BACKENDS
 
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
 # what a build may use at most of the memory available when it starts: the rest is for
@@ -100,23 +105,6 @@ MAX_BATCH = 8  # members per compiled batch: batching gains little beyond (FACTS
 
 
 SOLVER_THREAD = "bayesbrt-solve"  # the helper thread of BuildInterrupt.run
-
-
-def _in_dropping_context(frame) -> bool:
-    """Whether the interrupted ``frame`` runs inside a garbage-collection callback (JAX's
-    ``_xla_gc_callback``) or a ``__del__``, where Python prints an exception raised there
-    ("Exception ignored in") and drops it, or is the import system's own code (such as
-    the weakref callback that drops a module lock: an exception between its lock's
-    acquire and release would leave the import lock held). The handler leaves these to the
-    build's next :meth:`BuildInterrupt.check` (at most 0.05 s later while a solve runs)."""
-    if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
-        return True
-    callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks}
-    while frame is not None:
-        if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
-            return True
-        frame = frame.f_back
-    return False
 
 
 class BuildInterrupt:
@@ -135,22 +123,27 @@ class BuildInterrupt:
     0.05 s while a solve runs); :meth:`run` runs a long JAX call on a helper thread (which polls
     :meth:`check` between chunks of steps) while this one waits in short, interruptible
     waits; :meth:`deferred` holds the interrupt while an entry and its sidecar are written.
-    The previous handler is restored at the end. Not installed off the main thread, or
-    where SIGINT is ignored (``nohup``)."""
+    SIGTERM (``kill``, a scheduler's stop) is handled the same way. The previous handlers
+    are restored at the end. Not installed off the main thread, or where SIGINT is ignored
+    (``nohup``); SIGTERM's only where it is not ignored."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self) -> None:
         self.requested = False
         self.installed = False
-        self._previous = None
+        self._previous: dict = {}
         self._previous_hook = None
         self._holding = 0
 
     def __enter__(self) -> BuildInterrupt:
         if threading.current_thread() is threading.main_thread():
-            previous = signal.getsignal(signal.SIGINT)
-            if previous is not signal.SIG_IGN:
-                self._previous = previous
-                signal.signal(signal.SIGINT, self._handle)
+            if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+                for signum in self.SIGNALS:
+                    previous = signal.getsignal(signum)
+                    if previous is not signal.SIG_IGN:
+                        self._previous[signum] = previous
+                        signal.signal(signum, self._handle)
                 self._previous_hook = sys.unraisablehook
                 sys.unraisablehook = self._unraisable
                 self.installed = True
@@ -158,21 +151,23 @@ class BuildInterrupt:
 
     def __exit__(self, *exc) -> None:
         if self.installed:
-            previous = self._previous if self._previous is not None else signal.SIG_DFL
-            signal.signal(signal.SIGINT, previous)
+            for signum, previous in self._previous.items():
+                signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+            self._previous.clear()
             sys.unraisablehook = self._previous_hook
             self.installed = False
 
     def _unraisable(self, unraisable) -> None:
         """Where the interrupt still landed in a context that drops exceptions (a weakref
-        callback that :func:`_in_dropping_context` cannot tell), nothing is printed: the
-        request stands and the build's next :meth:`check` raises it."""
+        callback that :func:`~bayesbrt_cli.processes.in_dropping_context` cannot tell),
+        nothing is printed: the request stands and the build's next :meth:`check` raises
+        it."""
         if not (self.requested and unraisable.exc_type is KeyboardInterrupt):
             self._previous_hook(unraisable)
 
     def _handle(self, signum, frame) -> None:
         self.requested = True
-        if not self._holding and not _in_dropping_context(frame):
+        if not self._holding and not in_dropping_context(frame):
             raise KeyboardInterrupt
 
     def check(self) -> None:
@@ -201,8 +196,8 @@ class BuildInterrupt:
         finished = threading.Event()
 
         def target() -> None:
-            # SIGINT is for the main thread: none of it reaches XLA's threads (EINTR)
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            # SIGINT and SIGTERM are for the main thread: none reaches XLA's (EINTR)
+            signal.pthread_sigmask(signal.SIG_BLOCK, set(BuildInterrupt.SIGNALS))
             try:
                 result["value"] = fn(*args, **kwargs)
             except BaseException as err:  # handed to the waiting thread
@@ -984,15 +979,18 @@ def build_bank(
     build that cannot finish on this machine (ConfigError: memory, disk, time steps;
     :func:`build_estimate`). Reuses every entry that verifies (this bank's identity,
     checksum, shape, dtype, finite values) and solves the others again, naming each in the
-    manifest's ``messages``; a damaged manifest is rebuilt from the entries. Ctrl-C
-    raises KeyboardInterrupt within about a second (finished entries kept; a rerun
-    resumes)."""
+    manifest's ``messages``; a damaged manifest is rebuilt from the entries. Ctrl-C or
+    SIGTERM raises KeyboardInterrupt within about a second (finished entries kept; a rerun
+    resumes). ``workers`` is capped by the stored entries and this machine's cores (one
+    line on stderr says so; :func:`~bayesbrt_cli.processes.cap_workers`)."""
     check_workers(workers)
-    if backend not in BACKENDS:
-        raise UsageError(f"--backend must be one of {BACKENDS}, got {backend!r}")
-    if scheduler is not None and backend != "dask":
-        raise UsageError("--scheduler needs --backend dask")
+    check_backend(backend, scheduler)
+    if scheduler is None:  # a remote cluster's size is its own
+        workers = cap_workers(
+            workers, _stored_count(cfg.reach)[1], "--workers", ("entry", "entries")
+        )
     out = Path(out)
+    refuse_foreign_output(out, "build-bank")  # another stage's folder, before reading it
     refuse_other_config(out, cfg, entries_decide=True)
     estimate = _refuse_impossible(cfg, out, workers, solved_here=scheduler is None)
     with folder_lock(out, "build-bank"), BuildInterrupt() as interrupt:

@@ -17,7 +17,10 @@ interactions (``bayesbrt_cli.human.irl``), with held-out log-likelihoods.
 
 Outputs: ``out_toml``, a valid ``[human]`` section (the whole section of ``cfg`` with the
 fitted ``weights``; the metrics as comments), and ``<stem>_report.json`` beside it; both
-written atomically.
+written atomically. Before any work, either is refused (exit 2) where it lies in another
+stage's output folder (an ingest folder's ``interactions.parquet``, a bank's
+``manifest.json``) or is an existing file that fit-reward did not write (a config); an
+ingest table that is not the one published with the others is refused (exit 1).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from bayesbrt_cli import __version__
 from bayesbrt_cli.adapters import cached_human_model, horizon_steps, monitor_settings
 from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
 from bayesbrt_cli.errors import ConfigError, InputError, NothingUsableError, UsageError
-from bayesbrt_cli.formats.files import write_atomic
+from bayesbrt_cli.formats.files import refuse_foreign_output, verify_generation, write_atomic
 from bayesbrt_cli.formats.ingest import (
     ingest_generation,
     load_interactions,
@@ -62,6 +65,25 @@ WINDOW_STRIDE = 5  # frames between windows (0.5 s at 10 Hz): neighbours share 3
 L2 = 1e-3  # penalty per window toward the configured weights
 MIN_TRAIN_WINDOWS = 20
 CHUNK = 32  # frames per compiled feature batch (one program for every interaction)
+
+
+WEIGHTS_HEADER = "# bayesbrt fit-reward:"  # the first line of every weights file written here
+
+
+def written_by_fit_reward(path: Path) -> bool:
+    """Whether the existing ``path`` is a weights file (its first line WEIGHTS_HEADER) or a
+    report (``format`` FIT_FORMAT) of fit-reward, which a rerun may replace."""
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    if text.startswith(WEIGHTS_HEADER):
+        return True
+    try:
+        data = json.loads(text)
+    except ValueError:
+        return False
+    return isinstance(data, dict) and data.get("format") == FIT_FORMAT
 
 
 def report_path(out_toml: Path) -> Path:
@@ -170,7 +192,7 @@ def _weights_toml(human: HumanConfig, report: dict) -> str:
     held = report["heldout_mean_log_likelihood"]
     best = report["default_best_beta"]
     lines = [
-        "# bayesbrt fit-reward: the human's reward weights by maximum-entropy IRL over the",
+        f"{WEIGHTS_HEADER} the human's reward weights by maximum-entropy IRL over the",
         "# finite choice sets (follower model, the robot's recorded future; beta = 1 absorbed",
         "# into the weights' scale). Every other [human] setting is the one fitted with.",
         f"# interactions: {report['interactions']}",
@@ -235,7 +257,14 @@ def fit_reward(
     if seed < 0:
         raise UsageError(f"--seed must be >= 0, got {seed}")
     folder, out_toml = Path(interactions_dir), Path(out_toml)
+    for target in (out_toml, report_path(out_toml)):
+        refuse_foreign_output(target, "fit-reward", file=True, ours=written_by_fit_reward)
     source = ingest_generation(folder)
+    verify_generation(
+        source,
+        ("interactions.parquet", "reference_paths.parquet", "route_hypotheses.parquet"),
+        shown=folder,
+    )
     rows, paths = load_interactions(source, cfg)
     if rows.empty:
         raise NothingUsableError(f"{folder}: no interactions to fit on")

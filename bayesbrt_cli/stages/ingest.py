@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import hashlib
 import json
 import multiprocessing
 import os
+import stat
 import sys
 import time
 from collections import Counter
@@ -58,7 +60,7 @@ from bayesbrt_cli.interaction.reader import (
     scenario_name,
 )
 from bayesbrt_cli.interaction.transform import FileOutcome, process_file, thread_pool
-from bayesbrt_cli.processes import exit_with_owner, owned_workers
+from bayesbrt_cli.processes import cap_workers, exit_with_owner, owned_workers
 
 __all__ = [
     "IngestSummary",
@@ -72,8 +74,9 @@ __all__ = [
 
 
 # how a part is kept under _parts/: 2 = its frame files inside the part's own folder
-# (they were written into the published frames.parquet/ folder before generations)
-PART_LAYOUT = "2"
+# (they were written into the published frames.parquet/ folder before generations);
+# 3 = keyed by the recording's name too, its report with map fit and flagged rows
+PART_LAYOUT = "3"
 
 
 @dataclass
@@ -94,21 +97,125 @@ class IngestSummary:
 # ---------------------------------------------------------------------------------------
 
 
-def discover_inputs(paths: list[str | Path]) -> list[Path]:
-    """Expand files and folders (recursively) into CSV files, sorted, duplicates removed."""
+def discover_inputs(paths: list[str | Path], warnings: list[str] | None = None) -> list[Path]:
+    """Expand files and folders (recursively, following symbolic links to folders once)
+    into CSV files, sorted, duplicates (the same file by another path) removed.
+
+    What a folder holds but cannot be used is skipped with one warning each, appended to
+    ``warnings``: a folder that cannot be read, a ``.csv`` link to a missing file or in a
+    loop of links, a ``.csv`` that is not a regular file."""
+    warnings = [] if warnings is None else warnings
     found: list[Path] = []
     for raw in paths:
         p = Path(raw)
         if p.is_dir():
-            found.extend(q for q in sorted(p.rglob("*.csv")) if q.is_file())
+            found.extend(_csv_files(p, warnings))
         elif p.is_file():
             found.append(p)
         else:
             raise UsageError(f"{p}: no such file or folder")
     unique = sorted({q.resolve(): q for q in found}.values(), key=lambda q: str(q))
     if not unique:
-        raise UsageError(f"no .csv files found in {', '.join(map(str, paths))}")
+        why = f" ({'; '.join(warnings[:3])})" if warnings else ""
+        raise UsageError(f"no .csv files found in {', '.join(map(str, paths))}{why}")
     return unique
+
+
+def _csv_files(top: Path, warnings: list[str]) -> list[Path]:
+    """The ``.csv`` files under ``top``; every folder visited once (a link loop ends), and
+    by its own path before any link to it (the scenario is the folder's name)."""
+    found: list[Path] = []
+    seen: set[tuple[int, int]] = set()
+    stack, linked = [top], []
+    while stack or linked:
+        folder = stack.pop() if stack else linked.pop(0)
+        try:
+            st = folder.stat()
+            if (st.st_dev, st.st_ino) in seen:
+                continue  # reached again through a link: its files are listed already
+            seen.add((st.st_dev, st.st_ino))
+            with os.scandir(folder) as it:
+                entries = sorted(it, key=lambda e: e.name)
+        except OSError as err:
+            warnings.append(
+                f"{folder}: cannot read the folder ({err.strerror or err}); "
+                "the files in it are not ingested"
+            )
+            continue
+        for entry in entries:
+            path = Path(entry.path)
+            try:
+                is_dir = entry.is_dir()  # follows a link
+            except OSError:
+                is_dir = False
+            if is_dir:
+                (linked if entry.is_symlink() else stack).append(path)
+            elif entry.name.endswith(".csv"):
+                problem = _not_a_regular_file(path)
+                if problem is None:
+                    found.append(path)
+                else:
+                    warnings.append(f"{path}: {problem}; skipped")
+    return found
+
+
+def _not_a_regular_file(path: Path) -> str | None:
+    """Why ``path`` (a ``.csv`` in a searched folder) cannot be read as a file, or ``None``."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        if path.is_symlink():
+            return f"a symbolic link to {os.readlink(path)}, which does not exist"
+        return "vanished while the folder was searched"
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            return "a symbolic link in a loop of links (it leads to no file)"
+        return f"cannot be examined ({err.strerror or err})"
+    except RuntimeError:  # pragma: no cover - pathlib's own loop detection
+        return "a symbolic link in a loop of links (it leads to no file)"
+    return None if stat.S_ISREG(mode) else "not a regular file"
+
+
+def recording_names(files: list[Path]) -> tuple[list[str], dict[int, str]]:
+    """Each file's recording name, unique over ``files``, and the copies left out.
+
+    A recording is ``<scenario>/<file stem>`` (``SAMPLE_Merge/vehicle_tracks_000``): its
+    interactions' ids start with it. Files that would share one are told apart by content:
+    a byte-for-byte copy of an earlier file is left out (returned: index -> message naming
+    both; its interactions would count twice), and different recordings get the name
+    ``<scenario>/<path from the folder their paths share, without .csv>``
+    (``SAMPLE_Merge/a/SAMPLE_Merge/vehicle_tracks_000``)."""
+    names = [f"{scenario_name(f)}/{f.stem}" for f in files]
+    groups: dict[str, list[int]] = {}
+    for i, name in enumerate(names):
+        groups.setdefault(name, []).append(i)
+    copies: dict[int, str] = {}
+    for name, members in groups.items():
+        if len(members) < 2:
+            continue
+        first_of: dict[str, int] = {}
+        distinct = []
+        for i in members:
+            try:
+                digest = sha256_file(files[i])
+            except OSError:  # unreadable: rejected when read, never a copy
+                digest = f"unreadable {i}"
+            if digest in first_of:
+                copies[i] = (
+                    f"{files[i]}: file: the same content as {files[first_of[digest]]}, "
+                    "which is ingested; this copy is left out (its interactions would "
+                    "count twice)"
+                )
+            else:
+                first_of[digest] = i
+                distinct.append(i)
+        if len(distinct) < 2:
+            continue
+        root = Path(os.path.commonpath([files[i].absolute().parent for i in distinct]))
+        for i in distinct:
+            relative = files[i].absolute().relative_to(root).with_suffix("")
+            names[i] = f"{name.split('/', 1)[0]}/{relative.as_posix()}"
+    return names, copies
 
 
 def _map_for(scenario: str, maps_dir: Path | None) -> Path | None:
@@ -138,11 +245,23 @@ def _map_for(scenario: str, maps_dir: Path | None) -> Path | None:
 # ---------------------------------------------------------------------------------------
 
 
-def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
-    """The cache key of one file's part (its map hashed once per process)."""
+def _part_key(path: Path, map_path: Path | None, config_hash: str, recording: str = "") -> str:
+    """The cache key of one file's part (its map hashed once per process): its content,
+    name and recording name (the interaction ids), the map, the config. An unreadable
+    file is keyed by its state (size, times, inode), so that it is read again once that
+    changes (a chmod changes its ctime)."""
     h = hashlib.sha256()
-    h.update(sha256_file(path).encode())
+    try:
+        h.update(sha256_file(path).encode())
+    except OSError as err:
+        try:
+            st = path.stat()
+            state = f"{st.st_ino}:{st.st_size}:{st.st_mtime_ns}:{st.st_ctime_ns}"
+        except OSError:
+            state = str(time.time_ns())  # never reused
+        h.update(f"unreadable:{path}:{state}:{err.errno}".encode())
     h.update(path.name.encode())
+    h.update(recording.encode())
     if map_path is not None:
         h.update(_file_digest(map_path, map_path.stat().st_mtime_ns).encode())
     h.update(config_hash.encode())
@@ -151,14 +270,18 @@ def _part_key(path: Path, map_path: Path | None, config_hash: str) -> str:
     return h.hexdigest()[:24]
 
 
-def _part_keys(files: list[Path], map_paths: list[Path | None], config_hash: str) -> list[str]:
+def _part_keys(
+    files: list[Path], map_paths: list[Path | None], config_hash: str, recordings: list[str]
+) -> list[str]:
     """:func:`_part_key` of every file, each map hashed once (before the threads), the files
     hashed by two threads (hashlib releases the GIL on large blocks: the hashing is ahead
     of all work)."""
     for m in set(map_paths) - {None}:
         _file_digest(m, m.stat().st_mtime_ns)
     with ThreadPoolExecutor(max_workers=2) as pool:
-        return list(pool.map(lambda f, m: _part_key(f, m, config_hash), files, map_paths))
+        return list(
+            pool.map(lambda f, m, r: _part_key(f, m, config_hash, r), files, map_paths, recordings)
+        )
 
 
 def _metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
@@ -331,17 +454,22 @@ def run_one_file(
     out: Path,
     part_dir: Path | None = None,
     threads: bool = True,
+    recording: str | None = None,
 ) -> tuple[Path, dict]:
     """Process and save one file into the output folder ``out``; returns its part folder
     and report. Without ``part_dir`` (nothing to reuse: see :func:`ingest`) the part's key
     is computed here, with ``threads`` in a thread while the file is processed (hashing a
-    5 M-row file takes ~0.4 s)."""
+    5 M-row file takes ~0.4 s). ``recording`` names the interactions (see
+    :func:`recording_names`; ``<scenario>/<file stem>`` when ``None``)."""
+    recording = recording or f"{scenario_name(path)}/{path.stem}"
     key = None
     if part_dir is None:
         pool = thread_pool(threads, 1)
-        key = pool.submit(_part_key, path, map_path, cfg.section_hash("vehicle", "ingest"))
+        key = pool.submit(
+            _part_key, path, map_path, cfg.section_hash("vehicle", "ingest"), recording
+        )
         pool.shutdown(wait=False)
-    outcome = process_file(path, cfg, map_path, threads)
+    outcome = process_file(path, cfg, map_path, threads, recording=recording)
     if key is not None:
         part_dir = out / PARTS_FOLDER / key.result()
     return part_dir, _save_part(part_dir, outcome, cfg, threads)
@@ -374,15 +502,16 @@ def ingest(
     is then left as it was, and this run's report is ``OUT/ingest_report.failed.json``.
     """
     t0 = time.perf_counter()
-    worker_count(n_jobs, 1)  # a bad --n-jobs is refused before any work
-    files = discover_inputs(paths)
+    worker_count(n_jobs, 1, say=False)  # a bad --n-jobs is refused before any work
+    warnings: list[str] = []
+    files = discover_inputs(paths, warnings)
     maps = Path(maps_dir) if maps_dir is not None else None
     if maps is not None and not maps.is_dir():
         raise UsageError(f"{maps}: --maps must be a folder of <scenario>.osm files")
     out = Path(out_dir)
     with folder_lock(out, "ingest"):
         remove_leftovers(out, (PARTS_FOLDER,))
-        return _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0)
+        return _ingest_locked(files, out, cfg, maps, n_jobs, progress, t0, warnings)
 
 
 def _ingest_locked(
@@ -393,41 +522,58 @@ def _ingest_locked(
     n_jobs: int,
     progress: bool,
     t0: float,
+    warnings: list[str] | None = None,
 ) -> IngestSummary:
-    """:func:`ingest` while it holds the output folder's lock."""
+    """:func:`ingest` while it holds the output folder's lock; ``warnings``: the stage's
+    own so far (inputs skipped while searching), reported and printed."""
     from tqdm.auto import tqdm
 
+    warnings = [] if warnings is None else warnings
     _file_digest.cache_clear()  # maps are hashed once per run, not trusted from a run before
     config_hash = cfg.section_hash("vehicle", "ingest")
     part_dirs: list[Path | None] = [None] * len(files)
     reports: dict[int, dict] = {}
     jobs = []
+    recordings, copies = recording_names(files)
+    for i, message in copies.items():
+        reports[i] = _copy_report(files[i], message)
     map_paths = [_map_for(scenario_name(f), maps) for f in files]
+    warnings.extend(_missing_maps(files, map_paths, maps, copies))
+    todo = [i for i in range(len(files)) if i not in copies]
     parts = out / PARTS_FOLDER
     # an output folder without parts has nothing to reuse: each job keys its own file then
     # (its hashing overlaps the work instead of delaying all of it)
     if not parts.is_dir() or next(parts.iterdir(), None) is None:
-        jobs = [(i, f, m, None) for i, (f, m) in enumerate(zip(files, map_paths, strict=True))]
+        jobs = [(i, files[i], map_paths[i], None) for i in todo]
     else:
-        keys = _part_keys(files, map_paths, config_hash)
-        for i, (f, map_path, key) in enumerate(zip(files, map_paths, keys, strict=True)):
+        keys = _part_keys(
+            [files[i] for i in todo],
+            [map_paths[i] for i in todo],
+            config_hash,
+            [recordings[i] for i in todo],
+        )
+        for i, key in zip(todo, keys, strict=True):
+            f, map_path = files[i], map_paths[i]
             part_dirs[i] = parts / key
             cached = _load_part(parts / key)
             if cached is not None:
                 reports[i] = cached
             else:
                 jobs.append((i, f, map_path, parts / key))
-    n_reused = len(reports)
+    n_reused = len(reports) - len(copies)
     workers = worker_count(n_jobs, len(jobs))
     pool = None
     if workers == 1:
         results: Iterator[tuple[int, tuple[Path, dict]]] = (
-            (i, run_one_file(f, cfg, m, out, d)) for i, f, m, d in jobs
+            (i, run_one_file(f, cfg, m, out, d, recording=recordings[i])) for i, f, m, d in jobs
         )
     else:  # the workers start here, before the progress bar's thread (see worker_pool)
         with owned_workers():  # forked at the submits: they exit if this process dies
             pool = worker_pool(workers)
-            futures = [pool.submit(_indexed, i, f, cfg, m, out, d, False) for i, f, m, d in jobs]
+            futures = [
+                pool.submit(_indexed, i, f, cfg, m, out, d, False, recordings[i])
+                for i, f, m, d in jobs
+            ]
         results = (future.result() for future in as_completed(futures))
     try:
         with tqdm(
@@ -444,7 +590,7 @@ def _ingest_locked(
     had_output = current_generation(out) is not None or (out / "interactions.parquet").exists()
     with stage_generation(out) as staged:
         report, messages = _combine(
-            ordered, part_dirs, staged, cfg, time.perf_counter() - t0, n_reused
+            ordered, part_dirs, staged, cfg, time.perf_counter() - t0, n_reused, warnings
         )
         summary = IngestSummary(out, report, messages)
         failed_report = out / FAILED_REPORT
@@ -468,9 +614,46 @@ def _indexed(i: int, *args) -> tuple[int, tuple[Path, dict]]:
     return i, run_one_file(*args)
 
 
-def worker_count(n_jobs: int, n_tasks: int) -> int:
+def _copy_report(path: Path, message: str) -> dict:
+    """The report of a file left out as a copy of another (:func:`recording_names`)."""
+    return {
+        "path": str(path),
+        "layout": "unknown",
+        "scenario": scenario_name(path),
+        "status": "rejected",
+        "rows_read": 0,
+        "rows_kept": 0,
+        "rows_rejected": {},
+        "interactions": 0,
+        "rejections": [{"place": "file", "reason": "copy of another input", "message": message}],
+        "error": message,
+    }
+
+
+def _missing_maps(
+    files: list[Path], map_paths: list[Path | None], maps: Path | None, copies: dict[int, str]
+) -> list[str]:
+    """One warning per scenario that ``--maps`` has no map for (its cars keep their
+    recorded paths): a folder of the wrong maps must not pass unnoticed."""
+    if maps is None:
+        return []
+    missing = Counter(
+        scenario_name(f)
+        for i, (f, m) in enumerate(zip(files, map_paths, strict=True))
+        if m is None and i not in copies
+    )
+    return [
+        f"{maps}: no map {scenario}.osm for scenario {scenario} ({n} file(s)): its cars "
+        "keep their recorded paths"
+        for scenario, n in sorted(missing.items())
+    ]
+
+
+def worker_count(n_jobs: int, n_tasks: int, say: bool = True) -> int:
     """Worker processes for ``n_tasks`` files: ``n_jobs``, or as joblib counts a negative
-    one (-1: every core); never more than the files; 1: none (this process)."""
+    one (-1: every core); never more than the files or the cores (with ``say``, one line
+    on stderr where an explicit count is lowered: :func:`~bayesbrt_cli.processes.cap_workers`);
+    1: none (this process)."""
     cores = os.cpu_count() or 1
     if isinstance(n_jobs, bool) or not isinstance(n_jobs, int):
         raise UsageError(f"--n-jobs must be a whole number, got {n_jobs!r}")
@@ -480,9 +663,10 @@ def worker_count(n_jobs: int, n_tasks: int) -> int:
             f"(1: no worker processes; -1: one per core; -k: all but k - 1; "
             f"at least -{cores} here)"
         )
+    quiet = None if say and n_jobs > 0 else (lambda line: None)
     if n_jobs < 0:
         n_jobs = cores + 1 + n_jobs
-    return max(1, min(n_jobs, n_tasks))
+    return cap_workers(n_jobs, n_tasks, "--n-jobs", ("file", "files"), cores, say=quiet)
 
 
 def worker_pool(workers: int) -> ProcessPoolExecutor:
@@ -544,9 +728,11 @@ def _combine(
     cfg: Config,
     seconds: float,
     n_reused: int,
+    warnings: list[str] | None = None,
 ) -> tuple[dict, list[str]]:
     """Write the final tables (the parts' small tables concatenated, their frames linked)
-    and the report into the folder ``out`` (a staged generation)."""
+    and the report into the folder ``out`` (a staged generation); ``warnings``: the
+    stage's own (inputs skipped, maps missing), first among the messages."""
     small = {}
     for name, schema in (
         ("interactions", INTERACTIONS_SCHEMA),
@@ -573,7 +759,9 @@ def _combine(
     rows_rejected: Counter = Counter()
     tracks_rejected: Counter = Counter()
     tracks_corrected: Counter = Counter()
-    messages = []
+    tracks_flagged: Counter = Counter()
+    warnings = list(warnings or [])
+    messages = [f"warning: {w}" for w in warnings]
     clean_reports = [{k: v for k, v in rep.items() if not k.startswith("_")} for rep in reports]
     for rep in clean_reports:
         totals["files"] += 1
@@ -590,8 +778,17 @@ def _combine(
         rows_rejected.update(rep.get("rows_rejected", {}))
         tracks_rejected.update(rep.get("tracks_rejected", {}))
         tracks_corrected.update(rep.get("tracks_corrected", {}))
+        tracks_flagged.update(rep.get("tracks_flagged", {}))
+        totals["rows_flagged"] += sum(rep.get("rows_flagged", {}).values())
+        fit = rep.get("map") or {}
+        if "rows_tested" in fit:
+            totals["files_with_map"] += 1
+            totals["map_rows_tested"] += int(fit["rows_tested"])
+            totals["map_rows_on_lanelet"] += int(fit["rows_on_lanelet"])
+        totals["warnings"] += len(rep.get("warnings", []))
         messages.extend(_messages_for(rep))
     totals["rows_rejected"] = sum(rows_rejected.values())
+    totals["warnings"] += len(warnings)
     classes = Counter(small["interactions"].column("path_class").to_pylist())
     report = {
         "bayesbrt_version": __version__,
@@ -602,6 +799,8 @@ def _combine(
         "rows_rejected_by_reason": dict(rows_rejected),
         "tracks_rejected_by_reason": dict(tracks_rejected),
         "tracks_corrected_by_reason": dict(tracks_corrected),
+        "tracks_flagged_by_reason": dict(tracks_flagged),
+        "warnings": warnings,
         "path_classes": dict(classes),
         "files": clean_reports,
     }
@@ -629,6 +828,8 @@ def _messages_for(rep: dict) -> list[str]:
     for reason, count in rep.get("tracks_corrected", {}).items():
         what = "heading of " if reason.endswith("flip") else ""
         msgs.append(f"{path}: corrected {what}{count} track(s) ({reason})")
+    for warning in rep.get("warnings", []):
+        msgs.append(f"{path}: warning: {warning}")
     for note in rep.get("notes", []):
         msgs.append(f"{path}: note: {note}")
     if rep.get("map") and rep["map"].get("warnings"):

@@ -31,6 +31,13 @@ Recipe layout::
     backend = "loky"
 
     [report]                         # no options yet
+
+The whole recipe is checked before any stage runs, and a bad one writes nothing: every
+section, key and value (numbers within their ranges), the config and its presets, each
+stage's options (backend, scheduler address, monitor names) when it is read
+(:func:`load_recipe`), then what the data must hold (:func:`check_inputs`: the input
+paths' recordings, the maps folder, the scenarios ``[replay] scenarios`` names); each
+problem is one ConfigError naming the recipe and the key.
 """
 
 from __future__ import annotations
@@ -43,8 +50,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bayesbrt_cli.config import Config, check_table, load_config, read_toml, with_presets
-from bayesbrt_cli.errors import BankError, ConfigError
+from bayesbrt_cli.config import (
+    Bounds,
+    Config,
+    check_table,
+    load_config,
+    read_toml,
+    with_presets,
+)
+from bayesbrt_cli.errors import BankError, ConfigError, UsageError
 from bayesbrt_cli.formats.bank import (
     BANK_FORMAT,
     CALIBRATION_REVISION,
@@ -54,15 +68,20 @@ from bayesbrt_cli.formats.bank import (
     load_bank,
 )
 from bayesbrt_cli.formats.files import write_atomic
+from bayesbrt_cli.interaction.reader import scenario_name
+from bayesbrt_cli.processes import check_backend
+from bayesbrt_cli.vocab import MONITORS
 
 STAGES = ("ingest", "bank", "replay", "report")
-RECIPE_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
+# worker processes a recipe may ask for: the stages cap them by the work and the cores
+_WORKERS = Bounds(1, 100_000, "processes", integer=True)
+RECIPE_KEYS: dict[str, dict[str, type | tuple[type, ...] | Bounds]] = {
     "pipeline": {"out": str, "config": str, "presets": list},
-    "ingest": {"paths": list, "maps": str, "n_jobs": int, "one_per_pair": bool},
-    "bank": {"workers": int, "backend": str, "scheduler": str},
+    "ingest": {"paths": list, "maps": str, "n_jobs": _WORKERS, "one_per_pair": bool},
+    "bank": {"workers": _WORKERS, "backend": str, "scheduler": str},
     "replay": {
-        "n_jobs": int,
-        "limit": int,
+        "n_jobs": _WORKERS,
+        "limit": Bounds(1, 1_000_000_000, "interactions per scenario", integer=True),
         "scenarios": list,
         "backend": str,
         "scheduler": str,
@@ -70,6 +89,70 @@ RECIPE_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
     },
     "report": {},
 }
+
+
+def _strings(path: Path, where: str, values: list, allowed: tuple[str, ...] | None = None):
+    """``values`` if it is a list of distinct strings (each one of ``allowed`` where
+    given), else one ConfigError naming the recipe and ``where``."""
+    bad = [v for v in values if not isinstance(v, str) or (allowed and v not in allowed)]
+    if bad or len(set(values)) != len(values):
+        known = f" from {', '.join(allowed)}" if allowed else ""
+        raise ConfigError(f"{path}: {where} must be distinct names{known}, got {values!r}")
+    return values
+
+
+def check_options(path: Path, options: dict[str, dict[str, Any]]) -> None:
+    """The stages' options of a recipe (``[ingest]``, ``[bank]``, ``[replay]``), each as
+    its stage would refuse it, before any stage runs: one ConfigError naming the recipe
+    and the key (their types and numbers are :func:`check_table`'s)."""
+    _strings(path, "ingest.paths", options["ingest"].get("paths", []))
+    for section in ("bank", "replay"):
+        opts = options[section]
+        try:
+            check_backend(opts.get("backend", "loky"), opts.get("scheduler"))
+        except UsageError as err:  # the stage's own rule, in the recipe's words
+            text = str(err).replace("--backend", f"{section}.backend")
+            text = text.replace("--scheduler", f"{section}.scheduler")
+            raise ConfigError(f"{path}: {text}") from None
+    replay = options["replay"]
+    if "monitors" in replay:
+        if not replay["monitors"]:
+            raise ConfigError(f"{path}: replay.monitors must name at least one monitor")
+        _strings(path, "replay.monitors", replay["monitors"], MONITORS)
+    _strings(path, "replay.scenarios", replay.get("scenarios", []))
+
+
+def data_scenarios(recipe: Recipe) -> list[str]:
+    """The scenarios of the recordings the recipe's ``ingest.paths`` hold (as ingest
+    names them), after checking that the paths hold recordings and that ``ingest.maps``
+    is a folder: one ConfigError naming the recipe and the key otherwise."""
+    from bayesbrt_cli.stages.ingest import discover_inputs
+
+    try:
+        files = discover_inputs(list(recipe.ingest_paths))
+    except UsageError as err:
+        raise ConfigError(f"{recipe.source}: ingest.paths: {err}") from None
+    if recipe.maps is not None and not recipe.maps.is_dir():
+        raise ConfigError(
+            f"{recipe.source}: ingest.maps = {str(recipe.maps)!r} is not a folder "
+            "(of <scenario>.osm files)"
+        )
+    return sorted({scenario_name(f) for f in files})
+
+
+def check_inputs(recipe: Recipe) -> list[str]:
+    """What the recipe needs of its data, before any stage runs (:func:`data_scenarios`)
+    and every scenario ``[replay] scenarios`` names among them. Returns the scenarios the
+    replay covers."""
+    found = data_scenarios(recipe)
+    wanted = recipe.options["replay"].get("scenarios") or []
+    missing = [s for s in wanted if s not in found]
+    if missing:
+        raise ConfigError(
+            f"{recipe.source}: replay.scenarios {missing!r} are not in the data "
+            f"({', '.join(map(str, recipe.ingest_paths))} holds {', '.join(found)})"
+        )
+    return [s for s in found if s in set(wanted)] if wanted else found
 
 
 @dataclass(frozen=True)
@@ -113,6 +196,8 @@ def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Pat
     ing = raw.get("ingest", {})
     if not ing.get("paths"):
         raise ConfigError(f"{path}: ingest.paths must name at least one file or folder")
+    options = {s: dict(raw.get(s, {})) for s in STAGES}
+    check_options(path, options)
     paths = tuple(fill_path(str(p), data, path, "ingest.paths") for p in ing["paths"])
     maps = fill_path(ing["maps"], data, path, "ingest.maps") if "maps" in ing else None
     return Recipe(
@@ -122,7 +207,7 @@ def load_recipe(path: str | Path, data: str | Path | None = None, out: str | Pat
         cfg=cfg,
         ingest_paths=paths,
         maps=maps,
-        options={s: dict(raw.get(s, {})) for s in STAGES},
+        options=options,
     )
 
 
@@ -173,9 +258,11 @@ def write_stamp(folder: Path, key: str) -> None:
 def run_pipeline(
     recipe: Recipe, progress: bool = True, echo: Callable[[str], None] = print
 ) -> dict:
-    """Run the stages in order, skipping current ones. Returns the output folders."""
+    """Run the stages in order, skipping current ones, after checking the recipe's data
+    (:func:`check_inputs`). Returns the output folders."""
     from bayesbrt_cli.stages.report import report
 
+    check_inputs(recipe)
     cfg, opts, out = recipe.cfg, recipe.options, recipe.out
     dirs = {s: out / s for s in STAGES}
     ingest_key = ingest_step(recipe, dirs["ingest"], progress, echo)

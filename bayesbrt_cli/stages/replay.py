@@ -12,8 +12,17 @@ The driver (:func:`replay`) cuts the selected interactions, sorted by id, into f
 shards of ``replay.interactions_per_shard``; a shard is the unit of parallelism and of
 resuming. Its step records and result rows are written atomically and carry a key of
 everything they depend on; a rerun skips shards whose files are present, readable and
-keyed alike. The shard cut does not depend on ``--n-jobs`` or the backend, and each
-interaction is computed on its own, so results are identical whatever runs them.
+keyed alike and whose checksums (``shards/NNNNN.json``, written last) verify; a shard
+that is unreadable or fails its checksum (edited since it was written) is recomputed,
+with a warning on stderr, counted in the manifest. The shard cut does not depend on
+``--n-jobs`` or the backend, and each interaction is computed on its own, so results are
+identical whatever runs them.
+
+Before any work the inputs and the output folder are checked: an output folder of
+another stage, or inside one, is refused (exit 2); an ``interactions.parquet`` (or its
+sibling tables) that is not the one its ingest published with the others, such as one
+copied from another ingest, is refused (exit 1) by the generation's checksums or, where
+the folder has none, by the ingest report's interaction count.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ import math
 import os
 import platform
 import re
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +48,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import (
+    InputError,
     NothingUsableError,
     UsageError,
 )
@@ -47,8 +58,11 @@ from bayesbrt_cli.formats.files import (
     folder_lock,
     link_or_copy,
     publish_generation,
+    refuse_foreign_output,
     remove_leftovers,
+    sha256_file,
     stage_generation,
+    verify_generation,
     write_atomic,
     write_parquet,
 )
@@ -60,8 +74,8 @@ from bayesbrt_cli.formats.ingest import (
     read_interaction_data,
 )
 from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
-from bayesbrt_cli.processes import run_in_workers
-from bayesbrt_cli.vocab import BACKENDS, MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
+from bayesbrt_cli.processes import cap_workers, check_backend, run_in_workers
+from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
 
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
     from bayesbrt_cli.reach.levels import Level
@@ -390,7 +404,7 @@ def _write_parquet(path: Path, frame: pd.DataFrame, schema: pa.Schema, meta: dic
 # the published set (a generation of OUT: see bayesbrt_cli.formats.files); steps/ holds a hard link
 # to every shard's steps file
 PUBLISHED_NAMES = ("manifest.json", "results.parquet", "skipped.parquet", "steps")
-_SHARD_FILE = re.compile(r"^\d{5}\.(steps|results|skipped)\.parquet$")  # under shards/
+_SHARD_FILE = re.compile(r"^\d{5}\.((steps|results|skipped)\.parquet|json)$")  # under shards/
 _STEPS_FILE = re.compile(r"^\d{5}\.parquet$")  # under steps/
 
 
@@ -408,8 +422,16 @@ def _shard_paths(out: Path, k: int) -> dict[str, Path]:
     }
 
 
+def _checksum_path(out: Path, k: int) -> Path:
+    """A shard's checksums (``shards/NNNNN.json``): its run key and the SHA-256 of each of
+    its three files, written after them."""
+    return out / "shards" / f"{k:05d}.json"
+
+
 def _shard_done(out: Path, k: int, run_key: str) -> bool | None:
-    """True: finished with this key; False: absent or another key; None: unreadable."""
+    """True: finished with this key and its files verify; False: absent, unfinished (no
+    checksums yet) or of another key; None: unreadable, or a file whose checksum differs
+    from the one written with it (edited since: recomputed, never trusted)."""
     paths = _shard_paths(out, k)
     if not all(p.exists() for p in paths.values()):
         return False
@@ -419,7 +441,23 @@ def _shard_done(out: Path, k: int, run_key: str) -> bool | None:
             pq.ParquetFile(p).metadata  # noqa: B018  (footer readable)
     except (OSError, pa.ArrowException, AttributeError):
         return None
-    return keys == {run_key}
+    if keys != {run_key}:
+        return False
+    try:
+        sums = json.loads(_checksum_path(out, k).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return False  # killed before its checksums were written
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(sums, dict) or sums.get("run_key") != run_key:
+        return None
+    try:
+        verified = all(
+            sums.get("sha256", {}).get(name) == sha256_file(p) for name, p in paths.items()
+        )
+    except (OSError, AttributeError):
+        return None
+    return True if verified else None
 
 
 _BANKS: dict[str, Bank] = {}  # per worker process: each bank opened once
@@ -471,6 +509,9 @@ def _run_shard(
         RESULTS_SCHEMA,
         meta,
     )
+    sums = {"run_key": run_key, "sha256": {n: sha256_file(p) for n, p in paths.items()}}
+    text = json.dumps(sums, indent=1) + "\n"
+    write_atomic(_checksum_path(Path(out), k), lambda p: p.write_text(text, encoding="utf-8"))
     return {"shard": k, "replayed": len(results), "skipped": len(skipped)}
 
 
@@ -514,6 +555,8 @@ def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progr
     pool); yields their summaries as they finish."""
     from tqdm import tqdm
 
+    if scheduler is None:  # a remote cluster's size is its own
+        n_jobs = cap_workers(n_jobs, len(tasks), "--n-jobs", ("shard to run", "shards to run"))
     bar = tqdm(total=len(tasks), desc="replay", unit="shard", disable=not progress)
     try:
         if n_jobs == 1 and backend != "dask":
@@ -549,8 +592,7 @@ def replay(
     unknown = [m for m in monitors if m not in MONITORS]
     if unknown or not monitors:
         raise UsageError(f"unknown monitor(s) {unknown!r}; known: {', '.join(MONITORS)}")
-    if backend not in BACKENDS:
-        raise UsageError(f"--backend must be one of {BACKENDS}, got {backend!r}")
+    check_backend(backend, scheduler)
     if n_jobs < 1:
         raise UsageError(f"--n-jobs must be >= 1, got {n_jobs}")
     if limit is not None and limit < 1:
@@ -560,12 +602,15 @@ def replay(
     ):
         raise UsageError(f"--level must be a finite number of metres, got {level!r}")
     interactions_dir, out = Path(interactions_dir), Path(out_dir)
+    refuse_foreign_output(out, "replay")  # before any work; checked again under the lock
     source = ingest_generation(interactions_dir)
+    sealed = verify_generation(source, INGEST_TABLES, shown=interactions_dir)
     rows, paths = load_interactions(source, cfg)
     bank = load_bank(bank_dir, cfg)
     level_m = None if level is None else float(level)  # None: the calibrated level
     level = bank.level if level_m is None else _constant_level(level_m)
 
+    n_rows = len(rows)
     if scenarios:
         missing = sorted(set(scenarios) - set(rows["scenario"]))
         if missing:
@@ -580,6 +625,8 @@ def replay(
         rows = rows.sort_values("interaction_id", kind="stable")
     if rows.empty:
         raise NothingUsableError(f"{interactions_dir}: no interactions to replay")
+    if not sealed:
+        _check_ingest_report(source, interactions_dir, n_rows)
 
     with folder_lock(out, "replay"):
         return _replay_locked(
@@ -598,6 +645,34 @@ def replay(
             progress=progress,
             t0=t0,
             interactions_dir=interactions_dir,
+        )
+
+
+# what replay reads of an ingest generation (the frames are read by interaction id)
+INGEST_TABLES = (
+    "interactions.parquet",
+    "reference_paths.parquet",
+    "route_hypotheses.parquet",
+    "ingest_report.json",
+)
+
+
+def _check_ingest_report(source: Path, shown: Path, n_rows: int) -> None:
+    """Where an ingest folder has no checksums (an older layout or a copy), its report
+    must at least count the interactions its table holds: a table copied from another
+    ingest is refused (InputError) instead of being replayed against this one's frames."""
+    try:
+        report = json.loads((source / "ingest_report.json").read_text(encoding="utf-8"))
+        counted = report["totals"]["interactions"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # no (readable) report: nothing to compare with
+    if isinstance(counted, int) and counted != n_rows:
+        raise InputError(
+            str(shown / "interactions.parquet"),
+            "rows",
+            f"{n_rows} interaction(s), and the folder's ingest_report.json counts {counted}: "
+            "the table is not the one this ingest wrote (copied from another?); rerun "
+            "bayesbrt ingest into this folder",
         )
 
 
@@ -630,9 +705,19 @@ def _replay_locked(
     states = [_shard_done(out, k, key) for k, key in enumerate(keys)]
     todo = [k for k, s in enumerate(states) if s is not True]
     n_corrupt = sum(s is None for s in states)
-    if n_corrupt and progress:
-        bad = [str(_shard_paths(out, k)["steps"]) for k, s in enumerate(states) if s is None]
-        print(f"replay: {n_corrupt} unreadable shard(s) recomputed: {', '.join(bad[:5])}")
+    messages = []
+    if n_corrupt:  # a warning even with --quiet: what was on disk was not what replay wrote
+        bad = [
+            str(_shard_paths(out, k)["results"].parent / f"{k:05d}.*")
+            for k, s in enumerate(states)
+            if s is None
+        ]
+        messages.append(
+            f"{n_corrupt} shard(s) unreadable or failing their checksums (changed since "
+            f"they were written), recomputed: {', '.join(bad[:5])}"
+            + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+        )
+        print(f"replay: warning: {messages[-1]}", file=sys.stderr)
 
     if todo:
         todo_ids = [i for k in todo for i in cuts[k]]
@@ -665,7 +750,11 @@ def _replay_locked(
         ignore_index=True,
     )
     # the shards of an earlier, larger selection go; only this stage's own shard files
-    wanted = {p.name for k in range(len(cuts)) for p in _shard_paths(out, k).values()}
+    wanted = {
+        p.name
+        for k in range(len(cuts))
+        for p in (*_shard_paths(out, k).values(), _checksum_path(out, k))
+    }
     for f in (out / "shards").iterdir():
         if _SHARD_FILE.match(f.name) and f.name not in wanted:
             f.unlink()
@@ -691,6 +780,8 @@ def _replay_locked(
         "skipped_reasons": skipped["reason"].value_counts().to_dict(),
         "n_shards": len(cuts),
         "n_shards_reused": len(cuts) - len(todo),
+        "n_shards_recomputed_damaged": n_corrupt,
+        "messages": messages,
         "violations": violations,
         "n_jobs": n_jobs,
         "backend": backend,
@@ -719,16 +810,30 @@ def _replay_locked(
     )
 
 
+def _steps_checksum(out: Path, k: int) -> str:
+    """The SHA-256 of shard ``k``'s steps file, as its checksums record it (hashed again
+    where they cannot be read)."""
+    try:
+        return str(
+            json.loads(_checksum_path(out, k).read_text(encoding="utf-8"))["sha256"]["steps"]
+        )
+    except (OSError, ValueError, KeyError, TypeError):
+        return sha256_file(_shard_paths(out, k)["steps"])
+
+
 def _publish(out: Path, cfg: Config, bank: Bank, cuts, results, skipped, manifest: dict) -> None:
     """Stage the combined tables, the manifest and links to the shards' steps files, then
-    publish them as the new generation of ``out`` in one switch."""
+    publish them as the new generation of ``out`` in one switch, sealed with every file's
+    checksum (the steps files' from the shards' checksums, verified at this run's start)."""
+    checksums = {}
     with stage_generation(out) as staged:
         (staged / "steps").mkdir()
         for k in range(len(cuts)):
             link_or_copy(_shard_paths(out, k)["steps"], staged / "steps" / f"{k:05d}.parquet")
+            checksums[f"steps/{k:05d}.parquet"] = _steps_checksum(out, k)
         meta = _metadata("combined", cfg, bank.manifest["config_hash"])
         _write_parquet(staged / "results.parquet", results, RESULTS_SCHEMA, meta)
         _write_parquet(staged / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
         text = json.dumps(manifest, indent=2) + "\n"
         write_atomic(staged / "manifest.json", lambda p: p.write_text(text))
-        publish_generation(out, staged, PUBLISHED_NAMES, _owned)
+        publish_generation(out, staged, PUBLISHED_NAMES, _owned, checksums=checksums)

@@ -35,6 +35,7 @@ from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.formats.files import (
     folder_lock,
     publish_generation,
+    refuse_foreign_output,
     remove_leftovers,
     save_figure,
     stage_generation,
@@ -262,14 +263,18 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
 
     Raises:
         InputError: a missing or corrupted manifest, results, skipped file or step shard,
-            or files of another config hash.
+            files of another config hash, or files not published together (one copied
+            over the folder's from another replay: its checksum, or the manifest's
+            counts, differ).
         NothingUsableError: no replayed interaction.
-        UsageError: ``cfg`` differs from the replay's config.
+        UsageError: ``cfg`` differs from the replay's config; ``out`` is another stage's
+            output folder or inside one.
     """
     from tqdm.auto import tqdm
 
     replay_dir, out = Path(replay_dir), Path(out)
-    manifest, results, skipped, shards = read_replay(replay_dir)
+    refuse_foreign_output(out, "report")  # before any work; checked again under the lock
+    manifest, results, skipped, shards = read_replay(replay_dir, verify_steps=True)
     if cfg is None:
         try:
             cfg = config_from_dict(manifest["config"], source=str(replay_dir / "manifest.json"))

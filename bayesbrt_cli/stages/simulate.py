@@ -9,7 +9,10 @@ Layout of an output folder::
     table1_roundabout.*, table2_highway.*, table3_ablations.*  (when their rows exist)
     figures/<scene>__<human>_trajectories.{png,pdf}, ..._belief.{png,pdf}
 
-A row's two files are written atomically and carry a run key (the config hash, the number
+The folder is the study's own: its ``.lock`` names ``simulate``, and another stage's
+output folder (or one inside it) is refused before anything is written
+(:func:`bayesbrt_cli.formats.files.folder_lock`); the default bank ``OUT/bank`` is the one
+other stage's folder it holds. A row's two files are written atomically and carry a run key (the config hash, the number
 of interactions, the bank's config hash and entry checksums, the level): a rerun skips
 every row whose files are current (resumable per row), and recomputes rows made with
 another bank.
@@ -33,12 +36,25 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from bayesbrt_cli.config import Config, check_table, load_config, read_toml
+from bayesbrt_cli.config import (
+    Config,
+    SimulationConfig,
+    bounds_of,
+    check_table,
+    load_config,
+    read_toml,
+)
 from bayesbrt_cli.errors import ConfigError, UsageError
 from bayesbrt_cli.formats.bank import CALIBRATION_REVISION, SOLVER_REVISION, load_bank, revisions
-from bayesbrt_cli.formats.files import save_figure, write_atomic, write_parquet
+from bayesbrt_cli.formats.files import (
+    folder_lock,
+    remove_leftovers,
+    save_figure,
+    write_atomic,
+    write_parquet,
+)
 from bayesbrt_cli.formats.study import RESULTS_SCHEMA, STATE_COLUMNS, STEPS_SCHEMA
-from bayesbrt_cli.processes import check_workers, run_in_workers
+from bayesbrt_cli.processes import cap_workers, check_workers, run_in_workers
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import human_type
 from bayesbrt_cli.simulate.loop import run_interaction
@@ -534,6 +550,23 @@ def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
     return monitors
 
 
+def refuse_unconfigured_build(folder: Path, ask: str) -> None:
+    """Refuse (UsageError, before anything is written) to build or re-solve the bank at
+    ``folder`` under a config nobody named: the built-in defaults are the paper's grid,
+    a long build. ``ask``: the option or recipe key that names a config."""
+    found = revisions(folder)
+    if found == (SOLVER_REVISION, CALIBRATION_REVISION):
+        return
+    what = "holds no bank" if found is None else "holds a bank of an older solver revision"
+    r = Config().reach
+    raise UsageError(
+        f"{folder} {what}; simulate builds one only under a config it is given ({ask}): "
+        f"the built-in defaults are the paper's {r.n_px}x{r.n_py}x{r.n_psi}x{r.n_v}x{r.n_v} "
+        "grid, a long build. Name the config to build it under, e.g. configs/simulation.toml "
+        "(the study's)"
+    )
+
+
 def open_study_bank(bank_dir: Path | None, out: Path, cfg: Config, progress: bool):
     """The bank at ``bank_dir`` (default ``out/bank``), built there first if absent,
     solved by an older solver revision (``build_bank`` then re-solves its entries) or
@@ -556,17 +589,29 @@ def simulate(
     n: int | None = None,
     progress: bool = True,
     workers: int = 1,
+    config_given: bool = True,
 ) -> list[dict]:
     """``bayesbrt simulate``: one scene and human type through every monitor asked for
     (default full and bayes); writes the rows, ``summary.parquet``/``.md`` and figures.
-    Returns the summary rows (:func:`summarize`)."""
+    Returns the summary rows (:func:`summarize`). Without ``config_given`` (no
+    ``--config``: ``cfg`` is the built-in defaults) a bank that would have to be built is
+    refused (:func:`refuse_unconfigured_build`)."""
     monitors = _check_names(scene, human, monitors)
     check_workers(workers)
     n = cfg.simulation.interactions if n is None else n
     if not isinstance(n, int) or n < 1:
         raise UsageError(f"--n must be an integer >= 1, got {n!r}")
+    workers = cap_workers(workers, n, "--workers", ("interaction", "interactions"))
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if not config_given:
+        refuse_unconfigured_build(Path(bank_dir) if bank_dir else out / "bank", "--config")
+    with folder_lock(out, "simulate"):  # another stage's folder is refused, nothing written
+        remove_leftovers(out, ("rows", "steps", "figures"))
+        return _simulate(scene, human, monitors, out, cfg, bank_dir, n, progress, workers)
+
+
+def _simulate(scene, human, monitors, out: Path, cfg: Config, bank_dir, n, progress, workers):
+    """:func:`simulate` while it holds the output folder's lock."""
     bank = open_study_bank(Path(bank_dir) if bank_dir else None, out, cfg, progress)
     tables = [run_row(scene, human, m, bank, cfg, out, n, progress, workers) for m in monitors]
     summary = summarize(pa.concat_tables(tables))
@@ -575,7 +620,12 @@ def simulate(
     return summary
 
 
-STUDY_KEYS = {"out": str, "config": str, "bank": str, "interactions": int}
+STUDY_KEYS = {
+    "out": str,
+    "config": str,
+    "bank": str,
+    "interactions": bounds_of(SimulationConfig, "interactions"),  # overrides that setting
+}
 ROW_KEYS = {"scene": str, "human": str, "monitors": list}
 
 
@@ -617,8 +667,18 @@ def run_study(
     recipe = load_recipe(recipe_path)
     cfg = load_config(recipe["config"])
     out = Path(out) if out is not None else recipe["out"]
-    out.mkdir(parents=True, exist_ok=True)
+    if recipe["config"] is None:
+        bank = Path(recipe["bank"]) if recipe["bank"] else out / "bank"
+        refuse_unconfigured_build(bank, f"config in {recipe_path} [simulation]")
+    with folder_lock(out, "simulate"):  # another stage's folder is refused, nothing written
+        remove_leftovers(out, ("rows", "steps", "figures"))
+        return _study(recipe, cfg, out, progress, workers)
+
+
+def _study(recipe: dict, cfg: Config, out: Path, progress: bool, workers: int) -> dict:
+    """:func:`run_study` while it holds the output folder's lock."""
     n = recipe["interactions"] or cfg.simulation.interactions
+    workers = cap_workers(workers, n, "--workers", ("interaction", "interactions"))
     bank = open_study_bank(Path(recipe["bank"]) if recipe["bank"] else None, out, cfg, progress)
     tables = []
     for row in recipe["rows"]:

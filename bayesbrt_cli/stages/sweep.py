@@ -15,6 +15,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from bayesbrt_cli.config import (
+    Bounds,
     Config,
     check_table,
     load_config,
@@ -29,6 +30,8 @@ from bayesbrt_cli.stages.pipeline import (
     STAGES,
     Recipe,
     bank_step,
+    check_inputs,
+    check_options,
     fill_path,
     ingest_step,
     replay_step,
@@ -41,12 +44,12 @@ from bayesbrt_cli.stats import format_interval
 LEAVE_ONE_SCENARIO_OUT = "leave_one_scenario_out"
 
 
-_SWEEP_KEYS: dict[str, dict[str, type | tuple[type, ...]]] = {
+_SWEEP_KEYS: dict[str, dict[str, type | tuple[type, ...] | Bounds]] = {
     "sweep": {
         "out": str,
         "config": str,
-        "max_box_miss_pct": (int, float),
-        "fit_limit": int,
+        "max_box_miss_pct": Bounds(0, 100, "% of steps"),
+        "fit_limit": Bounds(1, 1_000_000_000, "pairs per scenario", integer=True),
     },
     "ingest": RECIPE_KEYS["ingest"],
     "bank": RECIPE_KEYS["bank"],
@@ -134,6 +137,7 @@ def load_sweep(path: str | Path, data: str | Path | None = None, out: str | Path
         maps=fill_path(ing["maps"], data_dir, path, "ingest.maps") if "maps" in ing else None,
         options={s: dict(raw.get(s, {})) for s in STAGES},
     )
+    check_options(path, recipe.options)
     entries = raw.get("variants")
     if not isinstance(entries, list) or not entries:
         raise ConfigError(f"{path}: no [[variants]]; name at least one")
@@ -168,15 +172,35 @@ def load_sweep(path: str | Path, data: str | Path | None = None, out: str | Path
                 cites=str(entry.get("cites", "")),
             )
         )
-    bound = float(sweep.get("max_box_miss_pct", 5.0))
-    if not (0.0 <= bound <= 100.0):
-        raise ConfigError(f"{path}: sweep.max_box_miss_pct must be in [0, 100], got {bound!r}")
-    fit_limit = sweep.get("fit_limit")
-    if fit_limit is not None and fit_limit < 1:
-        raise ConfigError(f"{path}: sweep.fit_limit must be >= 1, got {fit_limit!r}")
     return Sweep(
-        recipe=recipe, variants=tuple(variants), max_box_miss_pct=bound, fit_limit=fit_limit
+        recipe=recipe,
+        variants=tuple(variants),
+        max_box_miss_pct=float(sweep.get("max_box_miss_pct", 5.0)),  # its range: check_table
+        fit_limit=sweep.get("fit_limit"),
     )
+
+
+def _check_loso(sweep: Sweep, scenarios: list[str], where: str) -> None:
+    """A leave-one-scenario-out variant needs at least two scenarios (each fitted on the
+    others): one ConfigError naming the recipe's first such variant otherwise."""
+    for k, variant in enumerate(sweep.variants):
+        if variant.fit == LEAVE_ONE_SCENARIO_OUT and len(scenarios) < 2:
+            raise ConfigError(
+                f"{sweep.recipe.source}: variants[{k}].fit = {LEAVE_ONE_SCENARIO_OUT!r} "
+                f"(variant {variant.name!r}) fits each scenario's weights on the other "
+                f"scenarios and needs at least 2; {where} {len(scenarios)}"
+                f"{': ' + ', '.join(scenarios) if scenarios else ''}"
+            )
+
+
+def check_sweep_inputs(sweep: Sweep) -> list[str]:
+    """What the sweep needs of its data, before any stage runs: the recipe's
+    (:func:`~bayesbrt_cli.stages.pipeline.check_inputs`) and at least two scenarios for a
+    leave-one-scenario-out variant. Returns the scenarios the replays cover."""
+    scenarios = check_inputs(sweep.recipe)
+    named = sweep.recipe.options["replay"].get("scenarios")
+    _check_loso(sweep, scenarios, "replay.scenarios leaves" if named else "the data holds")
+    return scenarios
 
 
 def _scenarios_of(ingest_dir: Path) -> list[str]:
@@ -256,6 +280,7 @@ def run_sweep(sweep: Sweep, progress: bool = True, echo: Callable[[str], None] =
     table (``sweep.parquet``, ``sweep.md``) and trade-off figure. Every step is stamped
     and resumes like ``run``. Returns the output paths and the chosen default."""
 
+    check_sweep_inputs(sweep)  # before any stage: a bad recipe writes nothing
     recipe, out = sweep.recipe, sweep.recipe.out
     r = dict(recipe.options["replay"])
     ingest_dir = out / "ingest"
@@ -263,6 +288,8 @@ def run_sweep(sweep: Sweep, progress: bool = True, echo: Callable[[str], None] =
     scenarios = _scenarios_of(ingest_dir)
     if r.get("scenarios"):
         scenarios = [s for s in scenarios if s in set(r["scenarios"])]
+    # scenarios whose files gave no interaction are known only now: before any bank
+    _check_loso(sweep, scenarios, "the ingest found interactions in")
     banks: dict[str, tuple[Path, str]] = {}
     replays: dict[str, list[Path]] = {}
     for variant in sweep.variants:
