@@ -11,8 +11,9 @@ from bayesbrt_cli.config import Config, HumanConfig
 from bayesbrt_cli.human.choice import ProfileTable, profile_table
 from bayesbrt_cli.human.game import Model, robot_steer_limit
 from bayesbrt_cli.human.game import horizon_steps as game_horizon_steps
-from bayesbrt_cli.human.monitors import MonitorSettings, monitor_trace
+from bayesbrt_cli.human.monitors import MonitorSettings, monitor_trace, replay_frames
 from bayesbrt_cli.human.reward import RewardParams
+from bayesbrt_cli.interaction.kinematics import horizon_controls
 from bayesbrt_cli.reach.brt import Footprints
 from bayesbrt_cli.reach.dynamics import RelativeDynamics
 from bayesbrt_cli.reach.grid import relative_grid
@@ -98,8 +99,10 @@ def cached_human_model(cfg: Config, dt: float) -> Model:
 
 
 def monitor_settings(cfg: Config) -> MonitorSettings:
-    """What the monitors read of ``cfg.human`` and ``cfg.reach`` (the full box)."""
-    h = cfg.human
+    """What the monitors read of ``cfg.human``, ``cfg.reach`` (the full box, the
+    sub-horizons' boundaries [0, *sub_horizons_s, horizon_s])."""
+    h, r = cfg.human, cfg.reach
+    inner = tuple(float(b) for b in getattr(r, "sub_horizons_s", ()) or ())
     return MonitorSettings(
         horizon_s=h.horizon_s,
         betas=tuple(h.betas),
@@ -116,6 +119,7 @@ def monitor_settings(cfg: Config) -> MonitorSettings:
         mixing_weight=0.0 if h.mixing == "none" else h.mixing_weight,
         mix_previous=h.mixing == "previous",
         full_box=tuple(cfg.reach.full_box),
+        sub_horizons_s=(0.0, *inner, float(r.horizon_s)) if inner else (),
     )
 
 
@@ -124,9 +128,28 @@ def horizon_steps(cfg: Config, frame_period_s: float) -> int:
     return game_horizon_steps(cfg.human.horizon_s, frame_period_s)
 
 
+def oracle_controls(traj, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """The driver's acceleration (m/s^2) and yaw rate (rad/s) over every replay step's
+    horizon, each (S, H + 1), from frames <= i + H with the ingest's smoothing
+    (:func:`~bayesbrt_cli.interaction.kinematics.horizon_controls`): what the
+    least-conservative oracle bounds."""
+    n_steps = horizon_steps(cfg, traj.frame_period_s)
+    return horizon_controls(
+        traj.human_speed_mps,
+        traj.human_psi_rad,
+        replay_frames(traj.n_frames, n_steps),
+        n_steps,
+        traj.frame_period_s,
+        cfg.ingest.smoothing_window_frames,
+        cfg.ingest.smoothing_polyorder,
+    )
+
+
 def configured_monitor_trace(traj, cfg: Config, monitors: tuple[str, ...]):
     """:func:`~bayesbrt_cli.human.monitors.monitor_trace` of ``traj`` with the model and
-    settings of ``cfg`` (the model built once per config and frame period)."""
+    settings of ``cfg`` (the model built once per config and frame period), the oracle's
+    controls estimated when it is asked for."""
 
     model = cached_human_model(cfg, traj.frame_period_s)
-    return monitor_trace(traj, model, monitor_settings(cfg), monitors)
+    oracle = oracle_controls(traj, cfg) if "least_conservative" in monitors else None
+    return monitor_trace(traj, model, monitor_settings(cfg), monitors, oracle)

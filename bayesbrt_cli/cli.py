@@ -25,10 +25,12 @@ import typer
 from bayesbrt_cli import __version__
 from bayesbrt_cli.errors import (
     EXIT_INTERRUPTED,
+    EXIT_NOTHING_USABLE,
     EXIT_OK,
     EXIT_OUTPUT,
     EXIT_USAGE,
     BayesbrtError,
+    InputError,
     UsageError,
 )
 from bayesbrt_cli.processes import check_backend, discard_stdout, in_dropping_context
@@ -103,6 +105,17 @@ def _run(fn: Callable[[], T]) -> T:
     except BayesbrtError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(err.exit_code) from None
+    except UnicodeEncodeError as err:
+        if "surrogates" not in str(err):
+            raise
+        # a file or folder name with bytes that are not UTF-8 reached pyarrow or Parquet,
+        # which take UTF-8 names only (the stages refuse such names where they take them)
+        typer.echo(
+            "error: a file or folder name given is not UTF-8 text (it has bytes that are "
+            "not UTF-8); rename it",
+            err=True,
+        )
+        raise typer.Exit(EXIT_USAGE) from None
     except KeyboardInterrupt:
         typer.echo("interrupted; finished parts are kept and a rerun resumes", err=True)
         raise typer.Exit(EXIT_INTERRUPTED) from None
@@ -438,6 +451,7 @@ def bank_info(
         return _plot_format(plot)
 
     fmt = _run(check_options)
+    _run(lambda: _check_bank_folder(bank))
     b = _run(lambda: load_bank(bank))
     if plot is not None:  # the slice is checked against the bank before the long verify
 
@@ -485,6 +499,22 @@ def bank_info(
         typer.echo(f"wrote {plot}", err=True)
 
 
+def _check_bank_folder(bank: Path) -> None:
+    """InputError (exit 1) where ``bank`` is another stage's output folder (a replay or an
+    ingest folder passed as a bank): named for what it is, instead of a damaged bank that
+    build-bank would "rebuild" (it refuses a foreign folder)."""
+    from bayesbrt_cli.formats.files import folder_owner
+
+    owner = folder_owner(bank)
+    if owner and owner != "build-bank":
+        raise InputError(
+            str(bank),
+            "",
+            f"this is the output folder of `bayesbrt {owner}`, not a bank; "
+            "pass the --out folder of build-bank",
+        )
+
+
 def _replay_config(config: Path | None, bank: Path):
     """The method config: --config, or the bank's own vehicle and reach sections."""
     from bayesbrt_cli.config import load_config
@@ -493,10 +523,22 @@ def _replay_config(config: Path | None, bank: Path):
     return load_config(config) if config is not None else bank_config(bank)
 
 
-def _names(values: list[str] | None) -> tuple[str, ...] | None:
+def _names(values: list[str] | None, option: str) -> tuple[str, ...] | None:
+    """The names an option lists (comma-separated or repeated); None where it is not
+    given (the default). Given but naming nothing (``--monitors ''``) or naming one twice
+    (which would replay a monitor twice) is a UsageError: neither may pass for the default."""
     if not values:
         return None
-    return tuple(v.strip() for item in values for v in item.split(",") if v.strip())
+    names = [v.strip() for item in values for v in item.split(",") if v.strip()]
+    if not names:
+        raise UsageError(
+            f"{option} {', '.join(map(repr, values))} names nothing; "
+            "leave the option out for the default"
+        )
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise UsageError(f"{option} names {', '.join(twice)} more than once")
+    return tuple(names)
 
 
 @app.command()
@@ -539,6 +581,7 @@ def replay(
     from bayesbrt_cli.stages.replay import replay as run_replay
 
     _run(lambda: check_backend(backend, scheduler))  # before the config and any work
+    _run(lambda: _check_bank_folder(bank))
     cfg = _run(lambda: _replay_config(config, bank))
     s = _run(
         lambda: run_replay(
@@ -546,12 +589,12 @@ def replay(
             bank,
             out,
             cfg,
-            monitors=_names(monitors),
+            monitors=_names(monitors, "--monitors"),
             n_jobs=n_jobs,
             backend=backend,
             scheduler=scheduler,
             limit=limit,
-            scenarios=_names(scenarios),
+            scenarios=_names(scenarios, "--scenarios"),
             level=level,
             progress=not quiet,
         )
@@ -583,8 +626,11 @@ def report(
     result = _run(lambda: run_report(replay_dir, out, cfg, progress=not quiet))
     _echo(f"report: wrote {out / 'summary.md'}, summary.parquet, figures in {out / 'figures'}")
     headline = result.get("headline") if isinstance(result, dict) else None
-    if headline:
-        _echo(str(headline))
+    for monitor, values in (headline or {}).items():  # one readable line per monitor
+        cells = (  # + 0.0: no "-0"
+            f"{k} {v + 0.0:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in values.items()
+        )
+        _echo(f"  {monitor}: {', '.join(cells)}")
 
 
 @app.command()
@@ -671,6 +717,25 @@ def simulate(
     from bayesbrt_cli.stages.simulate import simulate as run_simulate
 
     if recipe is not None:
+
+        def refuse_ignored() -> None:
+            # a recipe names its own rows, config and bank: these options would be ignored
+            given = (
+                ("--scene", scene),
+                ("--human", human),
+                ("--monitors", monitors),
+                ("--config", config),
+                ("--bank", bank),
+                ("--n", n),
+            )
+            ignored = [name for name, v in given if v is not None]
+            if ignored:
+                raise UsageError(
+                    f"{', '.join(ignored)} with --recipe: the recipe names its rows, config, "
+                    "bank and interactions (only --out and --workers apply)"
+                )
+
+        _run(refuse_ignored)
         result = _run(lambda: run_study(recipe, out=out, progress=not quiet, workers=workers))
         for text in result["tables"]:
             _echo(text)
@@ -684,13 +749,15 @@ def simulate(
         ]
         if missing:
             raise UsageError(f"simulate needs {', '.join(missing)} (or --recipe)")
+        if bank is not None:
+            _check_bank_folder(bank)
         from bayesbrt_cli.config import load_config
 
         cfg = load_config(config)
         return run_simulate(
             scene,
             human,
-            _names(monitors),
+            _names(monitors, "--monitors"),
             out,
             cfg,
             bank_dir=bank,
@@ -702,12 +769,15 @@ def simulate(
 
     summary = _run(one)
     for r in summary:
-        rip = (
-            ""
-            if r["monitor"] == "bayes"
-            else f", RIP({r['monitor']}) {r['rip_mean_pct']:.2f} % "
-            f"[{r['rip_lo_pct']:.2f}, {r['rip_hi_pct']:.2f}]"
-        )
+        if r["monitor"] == "bayes":
+            rip = ""
+        elif not r["rip_pairs"]:  # RIP pairs a row with the bayes row of the same conditions
+            rip = f", RIP({r['monitor']}) n/a (no bayes row to pair with)"
+        else:
+            rip = (
+                f", RIP({r['monitor']}) {r['rip_mean_pct']:.2f} % "
+                f"[{r['rip_lo_pct']:.2f}, {r['rip_hi_pct']:.2f}]"
+            )
         _echo(
             f"simulate {r['scene']}/{r['human']}/{r['monitor']}: {r['interactions']} interactions, "
             f"CR {r['cr_pct']:.0f} % [{r['cr_lo_pct']:.0f}, {r['cr_hi_pct']:.0f}], "
@@ -771,8 +841,25 @@ def main() -> None:
         app()
     except BrokenPipeError:  # `bayesbrt ... | head`
         sys.exit(EXIT_OK)
+    except (MemoryError, ImportError) as err:
+        # a process memory limit (ulimit -v, a batch job's) too small to load the libraries
+        # or to hold the data: nothing new was published (the outputs switch at the end)
+        text = str(err)
+        if isinstance(err, ImportError) and not (
+            "failed to map segment" in text or "cannot allocate memory" in text.lower()
+        ):
+            raise
+        typer.echo(
+            "error: out of memory (the process's memory limit is too small; "
+            f"{type(err).__name__}: {text[:200] or 'no detail'}); the previous outputs are kept",
+            err=True,
+        )
+        sys.exit(EXIT_NOTHING_USABLE)
     except OSError as err:  # one no stage named (e.g. --help into a full disk)
-        typer.echo(f"error: {err}", err=True)
+        from bayesbrt_cli.formats.files import describe_os_error
+
+        where = f"{err.filename}: " if err.filename else ""
+        typer.echo(f"error: {where}{describe_os_error(err)}", err=True)
         sys.exit(EXIT_OUTPUT if err.errno in _WRITE_ERRNOS else EXIT_USAGE)
 
 

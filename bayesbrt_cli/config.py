@@ -71,7 +71,8 @@ class Bounds:
     number in the interval from ``lo`` to ``hi`` (each end closed unless ``lo_open`` /
     ``hi_open``), in ``unit``; an ``integer`` setting takes whole numbers only, never a
     bool. A list (``many``) holds at least ``min_len`` values, strictly ``increasing``
-    ones or ``distinct`` ones where asked."""
+    ones or ``distinct`` ones where asked; a ``nested`` list is a list of such lists (any
+    number of them, each checked so)."""
 
     lo: float
     hi: float
@@ -83,6 +84,7 @@ class Bounds:
     min_len: int = 0
     increasing: bool = False
     distinct: bool = False
+    nested: bool = False
 
     def interval(self) -> str:
         text = (
@@ -119,6 +121,13 @@ class Bounds:
             return None if problem is None else f"{name} {problem}"
         if not isinstance(value, tuple | list):
             return f"{name} must be a list, got {_show(value)}"
+        if self.nested:
+            inner = dataclasses.replace(self, nested=False)
+            for i, item in enumerate(value):
+                problem = inner.problem(f"{name}[{i}]", item)
+                if problem is not None:
+                    return problem
+            return None
         for i, item in enumerate(value):
             problem = self.scalar_problem(item)
             if problem is not None:
@@ -344,6 +353,20 @@ class ReachConfig:
     # rule's count, bank or calibration reference), before any work: the presets take
     # 83 (tiny) to 458 (paper reference); 10 000 is a 47 s horizon on the paper grid
     max_time_steps: int = _int(10_000, 1, 100_000_000, "steps")
+    # time-varying human bounds (docs/bank.md): the look-ahead boundaries b_1 < ... <
+    # b_J-1 (s, inside (0, horizon_s)) that cut the horizon into J sub-horizons [0, b_1],
+    # ..., [b_J-1, T], sub-horizon 0 the nearest, one box each; () = one sub-horizon, the
+    # one-box bank
+    sub_horizons_s: tuple[float, ...] = _nums((), 0, 1.0e6, "s", lo_open=True, increasing=True)
+    # the lattice of each sub-horizon after the nearest (k = 1..J-1), one level list each,
+    # holding the main lattice's two ends (so the full box is on it); () = the main
+    # lattice (a_h_levels_mps2, w_h_levels_radps) on every sub-horizon
+    far_a_h_levels_mps2: tuple[tuple[float, ...], ...] = _nums(
+        (), -_ACCEL_MAX_MPS2, _ACCEL_MAX_MPS2, "m/s^2", min_len=2, increasing=True, nested=True
+    )
+    far_w_h_levels_radps: tuple[tuple[float, ...], ...] = _nums(
+        (), -5, 5, "rad/s", min_len=2, increasing=True, nested=True
+    )
 
     def __post_init__(self) -> None:
         check_bounds(self)
@@ -383,6 +406,56 @@ class ReachConfig:
             or all(abs(lo + hi) <= 1e-9 for lo, hi in zip(w, reversed(w), strict=True)),
             f"reach.mirror_entries needs yaw-rate levels symmetric about 0, got {list(w)!r}",
         )
+        self._check_sub_horizons()
+
+    def _check_sub_horizons(self) -> None:
+        """The sub-horizon boundaries inside the horizon; one far lattice per far
+        sub-horizon, each on the full box with its ends (and mirror-symmetric in w with
+        ``mirror_entries``)."""
+        b = self.sub_horizons_s
+        _require(
+            all(x < self.horizon_s for x in b),
+            f"reach.sub_horizons_s must lie strictly inside (0, horizon_s = "
+            f"{self.horizon_s:g}) s, got {_show(b)}",
+        )
+        for name, main, unit in (
+            ("far_a_h_levels_mps2", self.a_h_levels_mps2, "m/s^2"),
+            ("far_w_h_levels_radps", self.w_h_levels_radps, "rad/s"),
+        ):
+            far = getattr(self, name)
+            _require(
+                not far or len(far) == len(b),
+                f"reach.{name} needs one level list per sub-horizon after the nearest "
+                f"({len(b)} with reach.sub_horizons_s = {_show(b)}), got {len(far)}",
+            )
+            for k, levels in enumerate(far):
+                _require(
+                    levels[0] == main[0] and levels[-1] == main[-1],
+                    f"reach.{name}[{k}] must start and end on the main lattice's ends "
+                    f"{_fmt(main[0])} and {_fmt(main[-1])} {unit} (the full box), got "
+                    f"{_show(levels)}",
+                )
+        for k, w in enumerate(self.far_w_h_levels_radps):
+            _require(
+                not self.mirror_entries
+                or all(abs(lo + hi) <= 1e-9 for lo, hi in zip(w, reversed(w), strict=True)),
+                f"reach.mirror_entries needs every far yaw-rate lattice symmetric about 0, "
+                f"got reach.far_w_h_levels_radps[{k}] = {_show(w)}",
+            )
+
+    @property
+    def sub_horizon_boundaries_s(self) -> tuple[float, ...]:
+        """(J + 1,) look-ahead boundaries 0 = b_0 < b_1 < ... < b_J = horizon_s, s."""
+        return (0.0, *self.sub_horizons_s, self.horizon_s)
+
+    @property
+    def sub_horizon_levels(self) -> tuple[tuple[tuple[float, ...], tuple[float, ...]], ...]:
+        """(a levels, w levels) of each sub-horizon's lattice, the nearest first."""
+        n_far = len(self.sub_horizons_s)
+        a = self.far_a_h_levels_mps2 or (self.a_h_levels_mps2,) * n_far
+        w = self.far_w_h_levels_radps or (self.w_h_levels_radps,) * n_far
+        near = (self.a_h_levels_mps2, self.w_h_levels_radps)
+        return (near, *zip(a, w, strict=True))
 
     @property
     def full_box(self) -> tuple[float, float, float, float]:
@@ -649,14 +722,14 @@ class Config:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return {f.name: section_dict(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
     def section_hash(self, *sections: str) -> str:
         """Hash of the named sections only (a stage's outputs depend on these)."""
         payload = {}
         for name in sections:
             section = getattr(self, name)
-            values = dataclasses.asdict(section)
+            values = section_dict(section)
             defaults = type(section)()
             for key in _HASHED_ONLY_WHEN_SET.get(name, ()):
                 if values[key] == getattr(defaults, key):
@@ -682,6 +755,24 @@ _HASHED_ONLY_WHEN_SET = {
         "max_time_steps",
     )
 }
+
+
+# fields left out of a section's serialized form (and so of every hash) while at their
+# defaults: outputs written before they existed keep their bytes and their hashes
+_OMITTED_AT_DEFAULT = {
+    "reach": ("sub_horizons_s", "far_a_h_levels_mps2", "far_w_h_levels_radps"),
+}
+
+
+def section_dict(section: Any) -> dict[str, Any]:
+    """A config section as a dict (``dataclasses.asdict``), without the fields of
+    ``_OMITTED_AT_DEFAULT`` that are at their defaults."""
+    values = dataclasses.asdict(section)
+    defaults = type(section)()
+    for key in _OMITTED_AT_DEFAULT.get(getattr(section, "SECTION", ""), ()):
+        if values[key] == getattr(defaults, key):
+            del values[key]
+    return values
 
 
 def _hash(payload: dict[str, Any]) -> str:
@@ -714,6 +805,11 @@ def config_differences(
     return out
 
 
+def _field_bounds(cls: type, name: str) -> Bounds | None:
+    """The :class:`Bounds` field ``name`` of section class ``cls`` declares, or None."""
+    return next(f for f in dataclasses.fields(cls) if f.name == name).metadata.get("bounds")
+
+
 def _as_float(value: int | float) -> int | float:
     """A TOML number as a float; an integer too large for one stays an int, which the
     field's :class:`Bounds` then refuses, quoting it."""
@@ -740,7 +836,23 @@ def config_from_dict(data: dict[str, Any], source: str = "<config>") -> Config:
             if isinstance(default, float):
                 values = {**values, key: _as_float(value)}
             elif isinstance(default, tuple):
-                if default and isinstance(default[0], str):
+                if _field_bounds(cls, key) is not None and _field_bounds(cls, key).nested:
+                    if not all(
+                        isinstance(inner, list | tuple)
+                        and all(
+                            isinstance(v, int | float) and not isinstance(v, bool) for v in inner
+                        )
+                        for inner in value
+                    ):
+                        raise ConfigError(
+                            f"{source}: {section}.{key} must be a list of lists of numbers, "
+                            f"got {_show(value)}"
+                        )
+                    values = {
+                        **values,
+                        key: tuple(tuple(_as_float(v) for v in inner) for inner in value),
+                    }
+                elif default and isinstance(default[0], str):
                     if not all(isinstance(v, str) for v in value):
                         raise ConfigError(
                             f"{source}: {section}.{key} must be a list of strings, got {value!r}"
@@ -767,11 +879,22 @@ def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
     when it is missing, unreadable or not TOML (shared by configs and recipes)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: {what} not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: cannot read the {what} ({err})") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder; give the {what} (a .toml file)") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read the {what} ({err.strerror or err})") from None
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise ConfigError(f"{path}: the {what} is UTF-16 text; save it as UTF-8 (TOML is UTF-8)")
+    try:
+        # a UTF-8 byte-order mark (Windows editors write one) is not part of the TOML
+        text = data.removeprefix(b"\xef\xbb\xbf").decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path}: the {what} is not UTF-8 text (byte {err.start}: {data[err.start : err.start + 1]!r})"
+        ) from None
     try:
         return tomllib.loads(text)
     except ValueError as err:  # TOMLDecodeError, or an integer beyond 4300 digits

@@ -57,6 +57,8 @@ def test_every_numeric_setting_of_every_section_declares_its_range() -> None:
             numeric = (isinstance(value, int | float) and not isinstance(value, bool)) or (
                 isinstance(value, tuple) and value and not isinstance(value[0], str)
             )
+            # an empty list's default says nothing of its elements: its annotation does
+            numeric = numeric or (value == () and "float" in str(f.type))
             assert numeric == ("bounds" in f.metadata), f"{section}.{f.name}"
             if numeric:
                 assert f.metadata["bounds"].problem(f"{section}.{f.name}", value) is None
@@ -67,7 +69,7 @@ def test_every_numeric_setting_refuses_infinity_nan_a_huge_integer_and_a_bool(
     section: str, key: str, bounds: Bounds
 ) -> None:
     for bad in (math.inf, -math.inf, math.nan, HUGE, -HUGE, True, bounds.hi * 10 + 1):
-        value = [bad] if bounds.many else bad
+        value = [[bad]] if bounds.nested else [bad] if bounds.many else bad
         with pytest.raises(ConfigError) as info:
             config_from_dict({section: {key: value}}, source="hostile.toml")
         message = str(info.value)

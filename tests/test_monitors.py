@@ -83,19 +83,29 @@ def test_every_monitor_gives_a_box_inside_the_full_box_at_every_step() -> None:
 
 
 def test_least_conservative_is_the_clipped_min_max_of_the_true_future_controls() -> None:
-    traj = _straight_pair()
+    from bayesbrt_cli.interaction.kinematics import savgol_per_track
+
+    t = np.arange(70) * 0.1
+    traj = dataclasses.replace(
+        _straight_pair(),
+        human_speed_mps=5.0 + 3.0 * np.sin(2.0 * t),  # accelerations beyond +-4 m/s^2 clip
+        human_psi_rad=np.pi / 2 + 0.4 * np.sin(1.5 * t),
+    )
     trace = configured_monitor_trace(traj, CFG, ("least_conservative",))
     a_lo, a_hi, w_lo, w_hi = CFG.reach.full_box
+    one = (np.array([0]), np.array([70]))
+    # the ingest's centred estimates over the whole track; the oracle's agree wherever
+    # their window ends by frame i + H (here: frames i .. i + 15)
+    accel = savgol_per_track(traj.human_speed_mps, *one, 11, 2, 1, 0.1)
+    yaw_rate = savgol_per_track(traj.human_psi_rad, *one, 11, 2, 1, 0.1)
     for s, i in enumerate(trace.frames):
-        a = traj.human_accel_mps2[i : i + 21]
-        w = traj.human_yaw_rate_radps[i : i + 21]
-        expected = [
-            np.clip(a.min(), a_lo, a_hi),
-            np.clip(a.max(), a_lo, a_hi),
-            np.clip(w.min(), w_lo, w_hi),
-            np.clip(w.max(), w_lo, w_hi),
-        ]
-        np.testing.assert_allclose(trace.boxes["least_conservative"][s], expected)
+        a, w = accel[i : i + 21], yaw_rate[i : i + 21]
+        box = trace.boxes["least_conservative"][s]
+        assert a_lo <= box[0] <= np.clip(a[:16].min(), a_lo, a_hi) + 1e-9
+        assert np.clip(a[:16].max(), a_lo, a_hi) - 1e-9 <= box[1] <= a_hi
+        assert w_lo <= box[2] <= np.clip(w[:16].min(), w_lo, w_hi) + 1e-9
+        assert np.clip(w[:16].max(), w_lo, w_hi) - 1e-9 <= box[3] <= w_hi
+    assert (trace.boxes["least_conservative"][:, 0] == a_lo).any()  # clipped
 
 
 def test_a_stationary_human_and_missing_frames_give_finite_results() -> None:

@@ -130,13 +130,14 @@ def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union
     assert not np.allclose(union, alone[0])  # the other slots widen it somewhere
 
 
-def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_the_recorded_path_off_map(
+def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_and_never_the_recorded_path(
     sample_ingest: Path,
 ) -> None:
     """Slot k at a frame is the k-th hypothesis of the frame's lanelet (its last one where
-    it has fewer) and the recorded path in a lanelet without hypotheses: the rule of
+    it has fewer); a frame in no lanelet holds the last lanelet before it, and before any
+    every slot is the straight line along the human's heading: the rule of
     route_hypothesis_paths, checked against local_paths frame by frame."""
-    from bayesbrt_cli.human.paths import local_paths
+    from bayesbrt_cli.human.paths import heading_paths, local_paths
     from bayesbrt_cli.stages import replay as rp
 
     cfg = Config(human=HumanConfig(route_source="map"))
@@ -144,7 +145,9 @@ def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_the_recorded_
     rows, paths = rp.load_interactions(sample_ingest, cfg)
     d = rp.read_interaction_data(sample_ingest, rows.head(1), paths)[0]
     n = len(d.frames["frame_id"])
-    lanelets = np.where(np.arange(n) < n // 3, 11, np.where(np.arange(n) < 2 * n // 3, 22, -1))
+    i = np.arange(n)
+    lanelets = np.select([i < n // 6, i < n // 3, i < 2 * n // 3], [-1, 11, 22], -1)
+    held = np.select([i < n // 6, i < n // 3], [-1, 11], 22)
     line = np.stack([d.frames["human_x_m"], d.frames["human_y_m"]], axis=1)
     routes = {11: [line + [0.0, 1.0]], 22: [line, line + [0.0, 3.5], line - [0.0, 3.5]]}
     d = dataclasses.replace(
@@ -154,19 +157,20 @@ def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_the_recorded_
     assert len(slots) == 3
     xy = np.stack([d.frames["human_x_m"], d.frames["human_y_m"]], axis=1)
     psi = np.asarray(d.frames["human_psi_rad"], dtype=np.float64)
+    args = (h.path_points, h.path_back_m, h.path_ahead_m)
     for k, slot in enumerate(slots):
         for f in range(n):
-            lines = routes.get(int(lanelets[f]))
-            expected = d.human_path_xy_m if lines is None else lines[min(k, len(lines) - 1)]
-            one = local_paths(
-                expected,
-                xy[f : f + 1],
-                psi[f : f + 1],
-                h.path_points,
-                h.path_back_m,
-                h.path_ahead_m,
-            )
+            here = (xy[f : f + 1], psi[f : f + 1], *args)
+            lines = routes.get(int(held[f]))
+            if lines is None:
+                one = heading_paths(*here)
+            else:
+                one = local_paths(lines[min(k, len(lines) - 1)], *here)
             np.testing.assert_allclose(slot[f], one[0], rtol=0, atol=1e-9)
+    # the recorded route is never read
+    elsewhere = dataclasses.replace(d, human_path_xy_m=d.human_path_xy_m + 500.0)
+    for a, b in zip(slots, rp.route_hypothesis_paths(elsewhere, cfg), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_the_route_source_is_validated() -> None:

@@ -9,7 +9,11 @@ Layout of a bank folder::
     index.parquet        entry, a_lo, a_hi, w_lo, w_hi (m/s^2, rad/s), file, sha256,
                          v_min, v_max, brt_fraction, mirror_of (-1: stored; else the
                          stored entry whose mirror image this one is); the bank id and
-                         config hash in its schema metadata
+                         config hash in its schema metadata. With J > 1 sub-horizons
+                         (``reach.sub_horizons_s``) a_lo..w_hi are the hull of the
+                         entry's schedule and sub_a_lo_mps2, sub_a_hi_mps2,
+                         sub_w_lo_radps, sub_w_hi_radps hold its box per sub-horizon
+                         (lists of J, the nearest first)
     entries/NNNN.npy     V at the horizon, float16 or uint8 codes (``reach.storage``),
                          stored as (psi, vR, vH, px, py) so that (px, py) slices are
                          contiguous (memory-mapped, no pickle)
@@ -54,10 +58,11 @@ from bayesbrt_cli.config import (
     VehicleConfig,
     config_differences,
     config_from_dict,
+    section_dict,
 )
 from bayesbrt_cli.errors import BankError, ConfigError, OtherConfigError
 from bayesbrt_cli.formats.files import sha256_file, write_atomic
-from bayesbrt_cli.reach.grid import Grid
+from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.storage import STORED_DTYPES, EntryView, mirror_psi_index, stored_problem
 
 BANK_FORMAT = "bayesbrt-bank/3"
@@ -111,6 +116,23 @@ INDEX_SCHEMA = pa.schema(
         ("mirror_of", pa.int64()),
     ]
 )
+
+
+# with J > 1 sub-horizons: each entry's box per sub-horizon (lists of J, the nearest first)
+SUB_HORIZON_COLUMNS = ("sub_a_lo_mps2", "sub_a_hi_mps2", "sub_w_lo_radps", "sub_w_hi_radps")
+
+
+def index_schema(n_sub_horizons: int) -> pa.Schema:
+    """The index's schema: :data:`INDEX_SCHEMA` for one sub-horizon (today's bank, the
+    same bytes), with :data:`SUB_HORIZON_COLUMNS` appended for more."""
+    if n_sub_horizons == 1:
+        return INDEX_SCHEMA
+    return pa.schema(
+        [
+            *INDEX_SCHEMA,
+            *((name, pa.list_(pa.float64(), n_sub_horizons)) for name in SUB_HORIZON_COLUMNS),
+        ]
+    )
 
 
 def bank_config_hash(cfg: Config) -> str:
@@ -336,7 +358,7 @@ def refuse_other_config(out: Path, cfg: Config, entries_decide: bool = False) ->
         owner = entries_owner(out / "entries")
         if owner is not None and owner[1] == config_hash and owner[0] != old.get("bank_id"):
             return
-    new = {"vehicle": dataclasses.asdict(cfg.vehicle), "reach": dataclasses.asdict(cfg.reach)}
+    new = {"vehicle": section_dict(cfg.vehicle), "reach": section_dict(cfg.reach)}
     defaults = {
         "vehicle": dataclasses.asdict(VehicleConfig()),
         "reach": dataclasses.asdict(ReachConfig()),
@@ -363,10 +385,36 @@ class Bank:
 
     folder: Path
     manifest: dict
-    boxes: np.ndarray  # (E, 4)
+    boxes: np.ndarray  # (E, 4); with J > 1 sub-horizons the hull of each schedule
     sha256: list[str]
     _cache: dict
     mirror_of: np.ndarray | None = None  # (E,) the stored source of a mirror image, or -1
+    schedules_: np.ndarray | None = None  # (E, J, 4) from the index; None: boxes[:, None]
+
+    @property
+    def schedules(self) -> np.ndarray:
+        """(E, J, 4) float64: each entry's box (a_lo, a_hi, w_lo, w_hi) per sub-horizon,
+        the nearest first (J = 1: :attr:`boxes` as (E, 1, 4))."""
+        return self.boxes[:, None] if self.schedules_ is None else self.schedules_
+
+    @property
+    def sub_horizons_s(self) -> np.ndarray:
+        """(J + 1,) float64 look-ahead boundaries [0, b_1, ..., T], s."""
+        r = self.manifest["config"]["reach"]
+        return np.array([0.0, *r.get("sub_horizons_s", ()), r["horizon_s"]], dtype=np.float64)
+
+    @property
+    def sub_horizon_levels(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(a levels, w levels) of each sub-horizon's lattice, the nearest first."""
+        r = self.manifest["config"]["reach"]
+        n_far = len(r.get("sub_horizons_s", ()))
+        a = r.get("far_a_h_levels_mps2") or [r["a_h_levels_mps2"]] * n_far
+        w = r.get("far_w_h_levels_radps") or [r["w_h_levels_radps"]] * n_far
+        near = (r["a_h_levels_mps2"], r["w_h_levels_radps"])
+        return [
+            (np.asarray(ak, dtype=np.float64), np.asarray(wk, dtype=np.float64))
+            for ak, wk in (near, *zip(a, w, strict=True))
+        ]
 
     @property
     def storage(self) -> str:
@@ -388,14 +436,39 @@ class Bank:
 
         return RelativeDynamics(**self.manifest["dynamics"])
 
+    def value_range(self) -> tuple[float, float]:
+        """(min, max) of V over every entry (m), from the index: a constant level outside
+        it makes every set empty (below) or the whole grid (above)."""
+        if "value_range" not in self._cache:
+            table = pq.read_table(self.folder / "index.parquet", columns=["v_min", "v_max"])
+            self._cache["value_range"] = (
+                float(np.min(table.column("v_min").to_numpy())),
+                float(np.max(table.column("v_max").to_numpy())),
+            )
+        return self._cache["value_range"]
+
     def lookup(self, box) -> int:
         """Entry of the smallest lattice box containing ``box`` (outward rounding)."""
         return int(self.lookup_many(np.asarray(box, dtype=np.float64)[None])[0])
 
     def lookup_many(self, boxes) -> np.ndarray:
-        """(N,) int32 entries of the smallest lattice boxes containing ``boxes`` (N, 4)."""
+        """(N,) int32 entries of the smallest lattice boxes containing ``boxes``: (N, 4),
+        one box over the whole horizon (with J > 1 sub-horizons: that box on every
+        sub-horizon), or (N, J, 4), one box per sub-horizon (the nearest first), each
+        rounded outward on its own sub-horizon's lattice."""
         from bayesbrt_cli.reach.query import outward_boxes
 
+        boxes = np.asarray(boxes, dtype=np.float64)
+        n_sub = len(self.sub_horizons_s) - 1
+        if boxes.ndim == 3 and boxes.shape[1:] != (n_sub, 4):
+            raise ValueError(
+                f"boxes per sub-horizon must be (N, {n_sub}, 4) for this bank's {n_sub} "
+                f"sub-horizons; got {boxes.shape}"
+            )
+        if n_sub > 1:
+            return self._lookup_schedules(boxes)
+        if boxes.ndim == 3:
+            boxes = boxes[:, 0]
         r = self.manifest["config"]["reach"]
         a, w = np.asarray(r["a_h_levels_mps2"]), np.asarray(r["w_h_levels_radps"])
         i = outward_boxes(boxes, a, w)
@@ -404,6 +477,57 @@ class Bank:
             box = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)[int(np.argmax(entries < 0))]
             raise BankError(f"{self.folder}: no entry holds the lattice box around {box.tolist()}")
         return entries
+
+    def _lookup_schedules(self, boxes: np.ndarray) -> np.ndarray:
+        """:meth:`lookup_many` with J > 1 sub-horizons: each sub-horizon's box rounded
+        outward on its lattice, then the entry of that schedule."""
+        from bayesbrt_cli.reach.query import outward_schedules
+
+        levels = self.sub_horizon_levels
+        n_sub = len(levels)
+        if boxes.ndim != 3:
+            boxes = np.repeat(boxes.reshape(-1, 4)[:, None], n_sub, axis=1)
+        indices = outward_schedules(boxes, levels)  # (N, J, 4) level indices
+        tables, schedule_table = self._schedule_tables(levels)
+        digits = tuple(
+            tables[k][indices[:, k, 0], indices[:, k, 1], indices[:, k, 2], indices[:, k, 3]]
+            for k in range(n_sub)
+        )
+        entries = schedule_table[digits]
+        if (entries < 0).any():  # every lattice schedule is an entry: else the bank is broken
+            bad = boxes[int(np.argmax(entries < 0))]
+            raise BankError(
+                f"{self.folder}: no entry holds the lattice schedule around {bad.tolist()}"
+            )
+        return entries
+
+    def _schedule_tables(self, levels) -> tuple[list[np.ndarray], np.ndarray]:
+        """Per sub-horizon k, (n_a, n_a, n_w, n_w) int: the index of each box of its
+        lattice (:func:`~bayesbrt_cli.reach.query.lattice_boxes` order) by its level
+        indices; and the (n_0, ..., n_J-1) int32 table of the entry holding each
+        combination of boxes (-1 for none), from the index's schedules."""
+        from bayesbrt_cli.reach.query import lattice_boxes
+
+        if "schedule_tables" not in self._cache:
+            tables, positions = [], []
+            for a, w in levels:
+                boxes = lattice_boxes(list(a), list(w))
+                table = np.full((len(a), len(a), len(w), len(w)), -1, dtype=np.int64)
+                ia = np.searchsorted(a, boxes[:, :2])
+                iw = np.searchsorted(w, boxes[:, 2:])
+                table[ia[:, 0], ia[:, 1], iw[:, 0], iw[:, 1]] = np.arange(len(boxes))
+                tables.append(table)
+                positions.append({tuple(np.round(b, 9)): i for i, b in enumerate(boxes)})
+            schedule_table = np.full([len(p) for p in positions], -1, dtype=np.int32)
+            for e in range(len(self.schedules) - 1, -1, -1):  # the first match wins
+                at = tuple(
+                    positions[k].get(tuple(np.round(b, 9)), -1)
+                    for k, b in enumerate(self.schedules[e])
+                )
+                if min(at) >= 0:
+                    schedule_table[at] = e
+            self._cache["schedule_tables"] = (tables, schedule_table)
+        return self._cache["schedule_tables"]
 
     def _entry_table(self, a_levels: np.ndarray, w_levels: np.ndarray) -> np.ndarray:
         """(n_a, n_a, n_w, n_w) int32: the entry of every lattice box by its level indices
@@ -593,6 +717,32 @@ def bank_config(folder: str | Path) -> Config:
     return config_from_dict(stored, source=f"{folder / 'manifest.json'}")
 
 
+def _check_manifest_config(path: Path, manifest: dict) -> None:
+    """The manifest's config must be the one its pieces were built under (it hashes to
+    the config hash every piece carries) and its grid the one that config gives: a hand
+    edit of either would make readers interpret the entries on another grid."""
+    try:
+        stored = config_from_dict(manifest.get("config") or {}, source=str(path))
+    except ConfigError as err:
+        raise BankError(f"{path}: its config does not load ({err}); rerun build-bank") from None
+    if (got := bank_config_hash(stored)) != manifest["config_hash"]:
+        raise BankError(
+            f"{path}: its config hashes to {got}, not to the config hash {manifest['config_hash']} "
+            "its pieces were built under: the manifest was edited; rerun build-bank"
+        )
+    r = stored.reach
+    grid = relative_grid(
+        r.px_half_extent_m, r.py_half_extent_m, r.v_max_mps, (r.n_px, r.n_py, r.n_psi, r.n_v, r.n_v)
+    )
+    g = manifest.get("grid") or {}
+    stated = (g.get("lo"), g.get("hi"), g.get("shape"), g.get("periodic"))
+    if stated != (list(grid.lo), list(grid.hi), list(grid.shape), list(grid.periodic)):
+        raise BankError(
+            f"{path}: its grid {g.get('shape')} is not the grid {list(grid.shape)} of its "
+            "config: the manifest was edited; rerun build-bank"
+        )
+
+
 def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
     """Open a bank; with ``cfg``, refuse one built under another config.
 
@@ -621,6 +771,7 @@ def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
             f"{path}: a bank written before bank identities; rerun build-bank on it (it "
             "keeps the entries its index lists and gives every piece the bank's identity)"
         )
+    _check_manifest_config(path, manifest)
     if cfg is not None and manifest["config_hash"] != bank_config_hash(cfg):
         refuse_other_config(folder, cfg)
     index_path = folder / "index.parquet"
@@ -648,6 +799,21 @@ def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
         )
     boxes = np.stack([index[c] for c in ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")], 1)
     mirror_of = np.asarray(index.get("mirror_of", [-1] * len(boxes)), dtype=np.int64)
-    bank = Bank(folder, manifest, boxes, list(index["sha256"]), {}, mirror_of)
+    schedules = None
+    if all(c in index for c in SUB_HORIZON_COLUMNS):  # J > 1 sub-horizons
+        schedules = np.stack(
+            [
+                np.asarray(index[c], dtype=np.float64).reshape(len(boxes), -1)
+                for c in SUB_HORIZON_COLUMNS
+            ],
+            axis=2,
+        )
+    bank = Bank(folder, manifest, boxes, list(index["sha256"]), {}, mirror_of, schedules)
+    n_sub = len(bank.sub_horizons_s) - 1
+    if bank.schedules.shape[1] != n_sub:
+        raise BankError(
+            f"{index_path}: boxes of {bank.schedules.shape[1]} sub-horizon(s), manifest.json's "
+            f"config has {n_sub}; rerun build-bank"
+        )
     bank.check_pieces()
     return bank

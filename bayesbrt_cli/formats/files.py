@@ -152,6 +152,22 @@ def save_figure(fig, base: Path, formats: tuple[str, ...] = ("png",), dpi: int =
     return paths
 
 
+def utf8_problem(path: str | Path) -> str | None:
+    """Why ``path`` cannot be named in the outputs, or None: a name with bytes that are not
+    UTF-8 (Python holds them as surrogates) cannot go into Parquet, JSON reports or
+    pyarrow's file paths, which are UTF-8."""
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError:
+        return "the path is not UTF-8 text (it has bytes that are not UTF-8); rename it"
+    return None
+
+
+def printable(path: str | Path) -> str:
+    """``path`` for a message: bytes that are not UTF-8 shown as U+FFFD."""
+    return str(path).encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+
+
 def describe_os_error(err: OSError) -> str:
     """What went wrong in words, without the (often missing or temporary) file name."""
     if err.errno in (errno.ENOSPC, errno.EDQUOT):
@@ -264,8 +280,20 @@ def refuse_foreign_output(
     above it, or above what its links resolve to, has a ``.lock`` naming a stage; only
     NESTED_STAGES may nest, such as a study's bank). A file output (``file=True``) is
     refused when it is a folder, when the folder it is in (or one above) is any stage's
-    output, and when it exists and ``ours(path)`` says this stage did not write it."""
+    output, and when it exists and ``ours(path)`` says this stage did not write it.
+    A path the OS cannot even look up (a name or path too long, a folder above it that
+    cannot be searched) is an :class:`OutputError` (exit 3) naming it; a path that is not
+    UTF-8 text (:func:`utf8_problem`) a UsageError."""
     path = Path(path)
+    problem = utf8_problem(path)
+    if problem:
+        raise UsageError(f"{printable(path)}: {problem}")
+    try:
+        os.lstat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        pass  # a new path (or a file in the way, which creating it names)
+    except OSError as err:  # ENAMETOOLONG, EACCES: pathlib's checks would raise a bare errno
+        raise OutputError(path, describe_os_error(err)) from None
     if file:
         if path.is_dir():
             raise UsageError(f"{path}: the output must be a file, and this is a folder")

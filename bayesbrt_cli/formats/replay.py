@@ -64,8 +64,15 @@ STEPS_SCHEMA = pa.schema(
         pa.field("area_m2", pa.float64(), nullable=False),
         pa.field("inside", pa.bool_(), nullable=False),  # value <= level_m: a breach
         # the bank entry's box does not contain the box of the controls the human applied
-        # over the next T (the oracle's box): the BRT did not cover what the human did
+        # over the next T (the oracle's box): the BRT did not cover what the human did; with
+        # sub-horizons, on some sub-horizon the entry's box does not contain the oracle's
+        # box of that sub-horizon (the driver's controls inside it)
         pa.field("box_miss", pa.bool_(), nullable=False),
+        # the same for the box the monitor asked for, before rounding out to the lattice
+        pa.field("box_miss_requested", pa.bool_(), nullable=True),
+        # m^2, the slice area of the time-varying oracle's entry (its box per sub-horizon;
+        # one sub-horizon: the oracle's own area)
+        pa.field("tv_oracle_area_m2", pa.float64(), nullable=True),
         pa.field("belief", pa.list_(pa.float64()), nullable=True),
         pa.field("n_candidates_kept", pa.int32(), nullable=True),
     ]
@@ -88,6 +95,19 @@ RESULTS_SCHEMA = pa.schema(
         pa.field("n_steps_lc_zero", pa.int32(), nullable=False),  # excluded, not divided by
         pa.field("mean_area_m2", pa.float64(), nullable=False),
         pa.field("n_steps_box_miss", pa.int32(), nullable=False),  # of the n_steps replayed
+        # the box asked for (before rounding to the lattice) missed: a miss the rounded
+        # entry may hide
+        pa.field("n_steps_box_miss_requested", pa.int32(), nullable=True),
+        # per sub-horizon (nearest first): steps whose entry's (requested) box on that
+        # sub-horizon missed the driver's controls inside it; a step missing on several
+        # counts in each, and in n_steps_box_miss once
+        pa.field("n_steps_box_miss_by_sub_horizon", pa.list_(pa.int32()), nullable=True),
+        pa.field("n_steps_box_miss_requested_by_sub_horizon", pa.list_(pa.int32()), nullable=True),
+        # the time-varying oracle (the driver's controls per sub-horizon, looked up as a
+        # schedule) against the paper's one-box oracle, percent, over the same steps as
+        # mean_overconservatism_pct: a second reference (0 with one sub-horizon)
+        pa.field("tv_oracle_overconservatism_pct", pa.float64(), nullable=True),
+        pa.field("mean_tv_oracle_area_m2", pa.float64(), nullable=True),
         # paired against full: mean over the steps before either one's breach (A_lc > 0) of
         # the monitor's over-conservatism minus full's, percentage points; null if none
         pa.field("paired_overconservatism_vs_full_pct", pa.float64(), nullable=True),

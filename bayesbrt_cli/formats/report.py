@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-__all__ = ["SUMMARY_COLUMNS", "SUMMARY_SCHEMA"]
+__all__ = ["LIST_COLUMNS", "SUMMARY_COLUMNS", "SUMMARY_SCHEMA"]
 
 SUMMARY_COLUMNS = [
     "scenario",
@@ -35,6 +35,22 @@ SUMMARY_COLUMNS = [
     "box_miss_pct_ci_lo",
     "box_miss_pct_ci_hi",
     "n_steps_box_miss",
+    # the box asked for, before rounding out to the bank's lattice
+    "box_miss_requested_pct",
+    "box_miss_requested_pct_ci_lo",
+    "box_miss_requested_pct_ci_hi",
+    "n_steps_box_miss_requested",
+    # per sub-horizon, nearest first (lists; one element with one sub-horizon)
+    "box_miss_by_sub_horizon_pct",
+    "box_miss_requested_by_sub_horizon_pct",
+    # -(paired vs full) / (full - oracle) x 100
+    "headroom_recovered_pct",
+    "headroom_recovered_pct_ci_lo",
+    "headroom_recovered_pct_ci_hi",
+    # the time-varying oracle against the paper's oracle
+    "tv_oracle_overconservatism_pct",
+    "tv_oracle_overconservatism_pct_ci_lo",
+    "tv_oracle_overconservatism_pct_ci_hi",
     "n_steps",
     "n_steps_scored",
     "n_steps_lc_zero",
@@ -43,11 +59,16 @@ SUMMARY_COLUMNS = [
 ]
 
 
+# percent per sub-horizon: list<float64> columns
+LIST_COLUMNS = ("box_miss_by_sub_horizon_pct", "box_miss_requested_by_sub_horizon_pct")
+
 SUMMARY_SCHEMA = pa.schema(
     [
         pa.field(
             name,
-            pa.string()
+            pa.list_(pa.float64())
+            if name in LIST_COLUMNS
+            else pa.string()
             if name in ("scenario", "monitor")
             else pa.int64()
             if name.startswith("n_")

@@ -1,5 +1,6 @@
 """The (role, beta) belief: likelihood of an observed window, Bayesian update with mixing,
-the marginal over candidates, pruning and the human's control bounds. Pure JAX, log space.
+the marginal over candidates, pruning and the human's control bounds (one box per
+sub-horizon of the prediction horizon, from the same kept candidates). Pure JAX, log space.
 
 Components are (model, beta) pairs flattened model-major: component ``m * B + b`` is model
 ``m`` (a row of the game's rewards, e.g. leader, follower) with ``betas[b]``.
@@ -23,6 +24,7 @@ from jax.scipy.special import logsumexp
 __all__ = [
     "bounds_of",
     "candidate_log_probs",
+    "hull",
     "log_likelihoods",
     "log_marginal",
     "prune",
@@ -105,21 +107,41 @@ def prune(log_probs, epsilon, cumulative: bool, mass):
 
 
 def bounds_of(candidate_bounds, kept, full_box):
-    """(4,) a_lo, a_hi, w_lo, w_hi: min and max over the kept candidates (and all their
-    steps) of acceleration and yaw rate, inside ``full_box``; the full box if none is kept.
+    """a_lo, a_hi, w_lo, w_hi: min and max over the kept candidates of acceleration and yaw
+    rate, per sub-horizon, inside ``full_box``; the full box if none is kept. The same
+    kept candidates serve every sub-horizon.
 
     Args:
-      candidate_bounds: (K, 4) per candidate min a, max a, min w, max w.
+      candidate_bounds: (K, J, 4) per candidate and sub-horizon min a, max a, min w,
+        max w over that sub-horizon's steps (:class:`~bayesbrt_cli.human.game.Game`), or
+        (K, 4) over all its steps.
       kept: (K,) bool.
       full_box: (4,).
+    Returns:
+      (J, 4) one box per sub-horizon, or (4,) for (K, 4) bounds.
     """
     inf = jnp.inf
-    lo_a = jnp.min(jnp.where(kept, candidate_bounds[:, 0], inf))
-    hi_a = jnp.max(jnp.where(kept, candidate_bounds[:, 1], -inf))
-    lo_w = jnp.min(jnp.where(kept, candidate_bounds[:, 2], inf))
-    hi_w = jnp.max(jnp.where(kept, candidate_bounds[:, 3], -inf))
-    box = jnp.stack([lo_a, hi_a, lo_w, hi_w])
+    mask = kept.reshape(kept.shape + (1,) * (candidate_bounds.ndim - 2))
+    lo_a = jnp.min(jnp.where(mask, candidate_bounds[..., 0], inf), axis=0)
+    hi_a = jnp.max(jnp.where(mask, candidate_bounds[..., 1], -inf), axis=0)
+    lo_w = jnp.min(jnp.where(mask, candidate_bounds[..., 2], inf), axis=0)
+    hi_w = jnp.max(jnp.where(mask, candidate_bounds[..., 3], -inf), axis=0)
+    box = jnp.stack([lo_a, hi_a, lo_w, hi_w], axis=-1)
     box = jnp.where(jnp.any(kept), box, full_box)
     lo = jnp.stack([full_box[0], full_box[0], full_box[2], full_box[2]])
     hi = jnp.stack([full_box[1], full_box[1], full_box[3], full_box[3]])
     return jnp.clip(box, lo, hi)
+
+
+def hull(boxes):
+    """(..., 4) the smallest box containing every sub-horizon's box of ``boxes``
+    (..., J, 4): the box over the whole horizon."""
+    return jnp.stack(
+        [
+            boxes[..., 0].min(axis=-1),
+            boxes[..., 1].max(axis=-1),
+            boxes[..., 2].min(axis=-1),
+            boxes[..., 3].max(axis=-1),
+        ],
+        axis=-1,
+    )

@@ -40,6 +40,7 @@ __all__ = [
     "game",
     "horizon_steps",
     "robot_steer_limit",
+    "sub_horizon_steps",
 ]
 
 LEADER, FOLLOWER, ISOLATED = 0, 1, 2  # rows of Game.rewards
@@ -48,6 +49,39 @@ LEADER, FOLLOWER, ISOLATED = 0, 1, 2  # rows of Game.rewards
 def horizon_steps(horizon_s: float, dt_s: float) -> int:
     """H, the planning horizon in steps: round(T / dt), at least 1."""
     return max(1, int(round(horizon_s / dt_s)))
+
+
+def sub_horizon_steps(boundaries_s, n_samples: int, dt_s: float) -> tuple[tuple[int, int], ...]:
+    """Which samples of a control sequence each sub-horizon holds: (first, last) sample
+    indices, both included, one pair per sub-horizon.
+
+    Sample j is the control at look-ahead j dt (a candidate's step j, held over
+    [j dt, (j + 1) dt]; the oracle's frame i + j). Sub-horizon k, look-ahead
+    [b_k, b_k+1], holds the samples with j dt in [b_k, b_k+1] (both ends: a sample at a
+    boundary is in both neighbours, as a continuous control's value at b_k must lie in
+    both boxes) and the sample whose hold covers b_k (j = floor(b_k / dt): a sub-horizon
+    shorter than dt still holds one); the first starts at sample 0 and the last runs to
+    the sequence's end. So every sample is in some sub-horizon, the union of the
+    sub-horizons' samples is the whole sequence (their boxes' hull is the box over T) and
+    one sub-horizon holds every sample.
+
+    Args:
+      boundaries_s: (J + 1,) look-ahead boundaries [0, b_1, ..., T] s, increasing.
+      n_samples: samples in the sequence (H for candidates, H + 1 for the oracle's frames).
+      dt_s: the sample period s.
+    """
+    b = np.asarray(boundaries_s, dtype=np.float64)
+    if b.ndim != 1 or b.size < 2 or not np.all(np.diff(b) > 0):
+        raise ValueError(f"sub-horizon boundaries must increase, got {b.tolist()}")
+    n_sub, last = b.size - 1, max(int(n_samples) - 1, 0)
+    eps = 1e-9  # in samples: 0.5 / 0.1 is sample 5, not 4.999...
+    out = []
+    for k in range(n_sub):
+        first = 0 if k == 0 else int(np.floor(b[k] / dt_s + eps))
+        end = last if k == n_sub - 1 else int(np.floor(b[k + 1] / dt_s + eps))
+        first = min(max(first, 0), last)
+        out.append((first, min(max(end, first), last)))
+    return tuple(out)
 
 
 class Model(NamedTuple):
@@ -86,7 +120,9 @@ class Frame(NamedTuple):
 class Game(NamedTuple):
     """The game at a frame."""
 
-    bounds: jnp.ndarray  # (K, 4) each human candidate's min a, max a, min w, max w
+    # (K, J, 4) each human candidate's min a, max a, min w, max w over the steps of each
+    # sub-horizon (:func:`sub_horizon_steps`); J = 1: over all H steps
+    bounds: jnp.ndarray
     rewards: jnp.ndarray  # (3, K) R_H of every candidate: leader, follower, isolated rows
     observed: jnp.ndarray  # (3,) R_H of the observed window under the same three models
     # with S route hypotheses (Frame.human_path (S, P, 2)): rewards (S, 3, K), observed (S, 3)
@@ -115,10 +151,19 @@ def robot_candidates(frame: Frame, model: Model, n_steps: int):
     return product_controls(a, s)
 
 
-def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) -> Game:
+def game(
+    frame: Frame,
+    model: Model,
+    n_steps: int,
+    n_circles: int,
+    stride: int,
+    sub_steps: tuple[tuple[int, int], ...] | None = None,
+) -> Game:
     """The three models' rewards at one frame (module docstring). ``n_steps`` (H),
-    ``n_circles`` and the safety ``stride`` are static. With S route hypotheses
-    (``frame.human_path`` (S, P, 2)) the rewards are per hypothesis (see :class:`Game`)."""
+    ``n_circles``, the safety ``stride`` and ``sub_steps`` (each sub-horizon's first and
+    last step, :func:`sub_horizon_steps`; None: one sub-horizon of all H steps) are
+    static. With S route hypotheses (``frame.human_path`` (S, P, 2)) the rewards are per
+    hypothesis (see :class:`Game`)."""
     dt, hp, rp = model.dt, model.human_reward, model.robot_reward
     h_cover = circle_cover(frame.human_size[0], frame.human_size[1], n_circles)
     r_cover = circle_cover(frame.robot_size[0], frame.robot_size[1], n_circles)
@@ -177,11 +222,17 @@ def game(frame: Frame, model: Model, n_steps: int, n_circles: int, stride: int) 
 
     bounds = jnp.stack(
         [
-            jnp.min(uh[..., 0], axis=1),
-            jnp.max(uh[..., 0], axis=1),
-            jnp.min(uh[..., 1], axis=1),
-            jnp.max(uh[..., 1], axis=1),
+            jnp.stack(
+                [
+                    jnp.min(u[..., 0], axis=1),
+                    jnp.max(u[..., 0], axis=1),
+                    jnp.min(u[..., 1], axis=1),
+                    jnp.max(u[..., 1], axis=1),
+                ],
+                axis=1,
+            )
+            for u in (uh[:, lo : hi + 1] for lo, hi in sub_steps or ((0, n_steps - 1),))
         ],
         axis=1,
-    )
+    )  # (K, J, 4)
     return Game(bounds=bounds, rewards=rewards, observed=observed, best_response=best)

@@ -7,8 +7,19 @@ monitor guards against (docs/method.md).
   set from frame i, candidates with P <= epsilon pruned, min/max of the survivors.
 - ``lambda_only``: the same with beta fixed (``human.lambda_only_beta``, 20).
 - ``beta_no_game``: the human in isolation (no robot terms in the reward), beta inferred.
-- ``least_conservative``: an ORACLE, not a monitor: min/max of the human's true recorded
-  acceleration and yaw rate over frames [i, i + H], clipped to the full box.
+- ``least_conservative``: an ORACLE, not a monitor: min/max of the human's true
+  acceleration and yaw rate at frames [i, i + H], clipped to the full box, the controls
+  estimated from the recorded speeds and headings of frames up to i + H only
+  (``interaction.kinematics.horizon_controls``): its window is exactly the BRT's horizon.
+
+Sub-horizons: the horizon's look-ahead is split at ``MonitorSettings.sub_horizons_s``
+(boundaries [0, b_1, ..., T], sub-horizon 0 the nearest); every monitor gives one box per
+sub-horizon (``MonitorTrace.sub_boxes``, (S, J, 4)): the model monitors the min/max of
+the same surviving candidates over that sub-horizon's steps, the oracle the driver's
+controls inside it (the time-varying oracle), ``full`` the full box on each.
+``MonitorTrace.boxes`` is the box over the whole horizon, the hull of the sub-boxes (one
+sub-horizon: the same box). Which samples a sub-horizon holds:
+:func:`~bayesbrt_cli.human.game.sub_horizon_steps`.
 
 Causality: the model monitors read the human's controls as one-sided estimates
 (``human_*_causal_*``, from frames <= i), so the belief and the candidates' anchor at
@@ -52,6 +63,7 @@ from bayesbrt_cli.human.game import (
     Model,
     game,
     horizon_steps,
+    sub_horizon_steps,
 )
 from bayesbrt_cli.human.paths import local_paths
 from bayesbrt_cli.vocab import MODEL_MONITORS, MONITORS, ROLES
@@ -70,7 +82,9 @@ __all__ = [
     "monitor_step",
     "prediction",
     "monitor_trace",
+    "predicted_boxes",
     "replay_frames",
+    "sub_horizon_boundaries",
 ]
 
 GAME_BATCH = 4  # games evaluated together inside lax.map (bounds memory)
@@ -101,6 +115,11 @@ class MonitorSettings:
     mixing_weight: float  # 0: no mixing
     mix_previous: bool
     full_box: tuple[float, float, float, float]
+    # look-ahead boundaries [0, b_1, ..., T] s of the sub-horizons (J + 1 of them);
+    # (): one sub-horizon [0, horizon_s]
+    sub_horizons_s: tuple[float, ...] = ()
+    # the oracle's control estimate: Savitzky-Golay window (frames, odd) and order, the
+    # ingest's smoothing
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,7 +139,9 @@ class PairTrajectory:
     human_y_m: np.ndarray
     human_psi_rad: np.ndarray
     human_speed_mps: np.ndarray
-    human_accel_mps2: np.ndarray  # centred estimates: the oracle's (they see 0.5 s ahead)
+    # centred estimates (they see 0.5 s ahead): the monitors' non-causal upper bound
+    # (control_estimate = "centred"); the oracle's come from frames <= i + H (monitor_trace's oracle_controls)
+    human_accel_mps2: np.ndarray
     human_yaw_rate_radps: np.ndarray
     human_accel_causal_mps2: np.ndarray  # one-sided estimates: what a monitor can know
     human_yaw_rate_causal_radps: np.ndarray
@@ -145,10 +166,21 @@ class MonitorTrace:
     """Per-step outputs of :func:`monitor_trace` (S steps)."""
 
     frames: np.ndarray  # (S,) frame index of each step
-    boxes: dict[str, np.ndarray]  # monitor -> (S, 4) [a_lo, a_hi, w_lo, w_hi] m/s^2, rad/s
+    # monitor -> (S, 4) [a_lo, a_hi, w_lo, w_hi] m/s^2, rad/s over the whole horizon T
+    boxes: dict[str, np.ndarray]
     beliefs: dict[str, np.ndarray | None]  # monitor -> (S, K) posterior after each update
     n_kept: dict[str, np.ndarray | None]  # monitor -> (S,) candidates surviving pruning
     belief_labels: dict[str, list[str]]  # monitor -> labels of its K belief components
+    # monitor -> (S, J, 4) one box per sub-horizon (nearest first); their hull is boxes[m]
+    sub_boxes: dict[str, np.ndarray]
+    boundaries_s: np.ndarray  # (J + 1,) the sub-horizons' look-ahead boundaries s
+
+
+def sub_horizon_boundaries(settings: MonitorSettings) -> np.ndarray:
+    """(J + 1,) float64 look-ahead boundaries [0, b_1, ..., T] s of the sub-horizons
+    (``settings.sub_horizons_s``; empty: [0, horizon_s], one sub-horizon)."""
+    b = settings.sub_horizons_s or (0.0, settings.horizon_s)
+    return np.asarray(b, dtype=np.float64)
 
 
 def replay_frames(n_frames: int, horizon_steps: int) -> np.ndarray:
@@ -286,14 +318,23 @@ def belief_step(log_b, past, settings, rows, betas):
     )
 
 
-def prediction(log_b, now, settings, rows, betas):
-    """The box from a belief and the present game (``now`` = its rewards and candidate
-    bounds): marginal, pruning, bounds. Returns (box (4,), belief (C,), number kept)."""
+def predicted_boxes(log_b, now, settings, rows, betas):
+    """The boxes from a belief and the present game (``now`` = its rewards and candidate
+    bounds (K, J, 4)): marginal, pruning, bounds of the same kept candidates on each
+    sub-horizon. Returns (boxes (J, 4), belief (C,), number kept)."""
     now_rewards, now_bounds = now
     log_p = bl.log_marginal(log_b, now_rewards[rows], betas)
     kept = bl.prune(log_p, settings["epsilon"], settings["cumulative"], settings["mass"])
-    box = bl.bounds_of(now_bounds, kept, settings["full_box"])
-    return box, jnp.exp(log_b), jnp.sum(kept)
+    boxes = bl.bounds_of(now_bounds, kept, settings["full_box"])
+    return boxes, jnp.exp(log_b), jnp.sum(kept)
+
+
+def prediction(log_b, now, settings, rows, betas):
+    """The box over the whole horizon from a belief and the present game (``now`` = its
+    rewards and candidate bounds, (K, J, 4) or (K, 4)): the hull of
+    :func:`predicted_boxes`. Returns (box (4,), belief (C,), number kept)."""
+    boxes, b, k = predicted_boxes(log_b, now, settings, rows, betas)
+    return (boxes if boxes.ndim == 1 else bl.hull(boxes)), b, k
 
 
 def monitor_step(log_b, past, now, settings, rows, betas):
@@ -303,15 +344,19 @@ def monitor_step(log_b, past, now, settings, rows, betas):
     return log_b, prediction(log_b, now, settings, rows, betas)
 
 
-@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride"))
-def _games(frames: Frame, model: Model, n_steps: int, n_circles: int, stride: int):
+@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride", "sub_steps"))
+def _games(frames: Frame, model: Model, n_steps: int, n_circles: int, stride: int, sub_steps):
     """The games of a chunk of :data:`GAME_CHUNK` frames (``lax.map``, batched)."""
     return jax.lax.map(
-        lambda f: game(f, model, n_steps, n_circles, stride), frames, batch_size=GAME_BATCH
+        lambda f: game(f, model, n_steps, n_circles, stride, sub_steps),
+        frames,
+        batch_size=GAME_BATCH,
     )
 
 
-def _all_games(frames: Frame, n_games: int, model: Model, n_steps, n_circles, stride):
+def _all_games(
+    frames: Frame, n_games: int, model: Model, n_steps, n_circles, stride, sub_steps=None
+):
     """The games of the first ``n_games`` frames of ``frames`` (G padded frames), in chunks
     of :data:`GAME_CHUNK`: the chunks share one compiled program whatever the
     interaction's length. The G - n_games padding games repeat the last one computed: only
@@ -324,6 +369,7 @@ def _all_games(frames: Frame, n_games: int, model: Model, n_steps, n_circles, st
             n_steps=n_steps,
             n_circles=n_circles,
             stride=stride,
+            sub_steps=sub_steps,
         )
         for i in range(0, min(n_games, n_padded), GAME_CHUNK)
     ]
@@ -335,10 +381,10 @@ def _all_games(frames: Frame, n_games: int, model: Model, n_steps, n_circles, st
 
 @partial(jax.jit, static_argnames=("n_steps",))
 def _beliefs(games, window_ok, settings, n_steps: int):
-    """The three model monitors' beliefs and boxes from the games at every (padded) frame.
-    With S route hypotheses (``frames.human_path`` (G, S, P, 2)) each hypothesis has its
-    own belief and box, and a step's box is their union (beliefs and kept counts:
-    hypothesis 0). Only the belief is sequential (a ``lax.scan`` of :func:`belief_step`);
+    """The three model monitors' beliefs and boxes (one per sub-horizon: (steps, J, 4))
+    from the games at every (padded) frame. With S route hypotheses (``frames.human_path``
+    (G, S, P, 2)) each hypothesis has its own belief and boxes, and a step's box on each
+    sub-horizon is their union (beliefs and kept counts: hypothesis 0). Only the belief is sequential (a ``lax.scan`` of :func:`belief_step`);
     the predictions, which need nothing from the next step, run for all steps at once."""
     hypotheses = games.rewards.ndim == 4  # (G, S, 3, K)
     n_games = games.rewards.shape[0]
@@ -355,7 +401,7 @@ def _beliefs(games, window_ok, settings, n_steps: int):
             return log_b, log_b
 
         def predict(log_b, rewards, bounds, rows=rows, betas=betas):
-            return prediction(log_b, (rewards, bounds), settings, rows, betas)
+            return predicted_boxes(log_b, (rewards, bounds), settings, rows, betas)
 
         if not hypotheses:
             _, log_bs = jax.lax.scan(update, init, (past_r, past_o, ok))
@@ -369,15 +415,7 @@ def _beliefs(games, window_ok, settings, n_steps: int):
             (past_r, past_o, ok),
         )
         box, b, k = jax.vmap(jax.vmap(predict, in_axes=(0, 0, None)))(log_bs, now_r, now_b)
-        union = jnp.stack(
-            [
-                box[:, :, 0].min(axis=1),
-                box[:, :, 1].max(axis=1),
-                box[:, :, 2].min(axis=1),
-                box[:, :, 3].max(axis=1),
-            ],
-            axis=1,
-        )
+        union = bl.hull(jnp.moveaxis(box, 1, -2))  # (steps, S, J, 4) -> (steps, J, 4)
         out[name] = (union, b[:, 0], k[:, 0])
     return out
 
@@ -408,29 +446,35 @@ def belief_settings(settings: MonitorSettings) -> dict:
 # ------------------------------------------------------------------------------ the trace
 
 
-def _least_conservative(accel, yaw_rate, frames, n_steps, full_box) -> np.ndarray:
+def _least_conservative(accel, yaw_rate, sub_steps, full_box) -> np.ndarray:
+    """(S, J, 4) the min/max of the driver's controls (S, H + 1) at the frames of each
+    sub-horizon (``sub_steps``: first and last sample), clipped to the full box; an axis
+    with no finite value gets the full box's range."""
     a = np.asarray(accel, dtype=np.float64)
     w = np.asarray(yaw_rate, dtype=np.float64)
-    out = np.tile(np.asarray(full_box, dtype=np.float64), (len(frames), 1))
-    for s, i in enumerate(frames):
-        fa, fw = a[i : i + n_steps + 1], w[i : i + n_steps + 1]
-        fa, fw = fa[np.isfinite(fa)], fw[np.isfinite(fw)]
-        if len(fa):
-            out[s, 0:2] = fa.min(), fa.max()
-        if len(fw):
-            out[s, 2:4] = fw.min(), fw.max()
+    out = np.tile(np.asarray(full_box, dtype=np.float64), (a.shape[0], len(sub_steps), 1))
+    with np.errstate(invalid="ignore"):
+        for k, (lo, hi) in enumerate(sub_steps):
+            for j, values in ((0, a[:, lo : hi + 1]), (2, w[:, lo : hi + 1])):
+                ok = np.isfinite(values).any(axis=1)
+                out[ok, k, j] = np.nanmin(values[ok], axis=1)
+                out[ok, k, j + 1] = np.nanmax(values[ok], axis=1)
     return _clip_to(out, full_box)
 
 
 def _clip_to(boxes: np.ndarray, full_box: np.ndarray) -> np.ndarray:
-    """(S, 4) boxes cut to the full box (each bound within its own axis's range)."""
+    """(..., 4) boxes cut to the full box (each bound within its own axis's range)."""
     lo = np.array([full_box[0], full_box[0], full_box[2], full_box[2]])
     hi = np.array([full_box[1], full_box[1], full_box[3], full_box[3]])
     return np.clip(boxes, lo, hi)
 
 
 def monitor_trace(
-    traj: PairTrajectory, model: Model, settings: MonitorSettings, monitors: tuple[str, ...]
+    traj: PairTrajectory,
+    model: Model,
+    settings: MonitorSettings,
+    monitors: tuple[str, ...],
+    oracle_controls: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> MonitorTrace:
     """Every requested monitor's human box at every replay step of one interaction.
 
@@ -440,21 +484,31 @@ def monitor_trace(
         (``adapters.cached_human_model``).
       settings: the monitors' settings (``adapters.monitor_settings``).
       monitors: names from :data:`MONITORS`.
+      oracle_controls: the driver's acceleration (m/s^2) and yaw rate (rad/s) at frames
+        i, ..., i + H of every step i, each (S, H + 1), estimated from frames <= i + H
+        (``interaction.kinematics.horizon_controls``, via ``adapters.oracle_controls``);
+        needed for ``least_conservative`` only.
     Returns:
       A :class:`MonitorTrace` over the S = max(0, F - 2H) steps of
-      :func:`replay_frames`, H = round(settings.horizon_s / frame_period_s). Beliefs are
-      the posterior after each step's update, role-major over roles x betas (None for
-      ``full`` and ``least_conservative``, which also have ``n_kept`` None).
+      :func:`replay_frames`, H = round(settings.horizon_s / frame_period_s): each
+      monitor's boxes per sub-horizon (S, J, 4) and their hull over T (S, 4). Beliefs
+      are the posterior after each step's update, role-major over roles x betas (None
+      for ``full`` and ``least_conservative``, which also have ``n_kept`` None).
     """
     unknown = [m for m in monitors if m not in MONITORS]
     if unknown:
         raise ValueError(f"unknown monitor(s) {unknown!r} (known: {', '.join(MONITORS)})")
-    n_steps = horizon_steps(settings.horizon_s, traj.frame_period_s)
+    dt = traj.frame_period_s
+    n_steps = horizon_steps(settings.horizon_s, dt)
     frames = replay_frames(traj.n_frames, n_steps)
     n = len(frames)
+    boundaries = sub_horizon_boundaries(settings)
+    n_sub = boundaries.size - 1
+    # static: one compiled game program per sub-horizon split
+    candidate_steps = sub_horizon_steps(boundaries, n_steps, dt)
     full_box = np.asarray(settings.full_box, dtype=np.float64)
     labels = belief_labels(settings)
-    boxes: dict[str, np.ndarray] = {}
+    sub_boxes: dict[str, np.ndarray] = {}
     beliefs: dict[str, np.ndarray | None] = {}
     kept: dict[str, np.ndarray | None] = {}
     out_labels: dict[str, list[str]] = {}
@@ -470,30 +524,60 @@ def monitor_trace(
             n_steps,
             settings.n_circles,
             settings.safety_stride,
+            candidate_steps,
         )
         results = _beliefs(games, window_ok, belief_settings(settings), n_steps=n_steps)
         results = jax.device_get(results)
     for m in monitors:
         if m == "full":
-            boxes[m] = np.tile(full_box, (n, 1))
+            sub_boxes[m] = np.tile(full_box, (n, n_sub, 1))
             beliefs[m], kept[m], out_labels[m] = None, None, []
         elif m == "least_conservative":
-            boxes[m] = _least_conservative(
-                traj.human_accel_mps2, traj.human_yaw_rate_radps, frames, n_steps, full_box
+            if oracle_controls is None:
+                raise ValueError("least_conservative needs oracle_controls (S, H + 1) each")
+            accel, yaw_rate = (np.asarray(c, dtype=np.float64) for c in oracle_controls)
+            if accel.shape != (n, n_steps + 1) or yaw_rate.shape != accel.shape:
+                raise ValueError(
+                    f"oracle_controls must be ({n}, {n_steps + 1}) each, got "
+                    f"{accel.shape} and {yaw_rate.shape}"
+                )
+            sub_boxes[m] = _least_conservative(
+                accel, yaw_rate, sub_horizon_steps(boundaries, n_steps + 1, dt), full_box
             )
             beliefs[m], kept[m], out_labels[m] = None, None, []
         else:
             out_labels[m] = labels[m]
             if results is None:
-                boxes[m] = np.zeros((0, 4))
+                sub_boxes[m] = np.zeros((0, n_sub, 4))
                 beliefs[m] = np.zeros((0, len(labels[m])))
                 kept[m] = np.zeros((0,), dtype=np.int64)
             else:
                 box, b, k = results[m]
                 # float32 in the model: clip in float64 so that 0.6 stays <= 0.6
-                boxes[m] = _clip_to(np.asarray(box[:n], dtype=np.float64), full_box)
+                sub_boxes[m] = _clip_to(np.asarray(box[:n], dtype=np.float64), full_box)
                 beliefs[m] = np.asarray(b[:n], dtype=np.float64)
                 kept[m] = np.asarray(k[:n], dtype=np.int64)
+    # the box over T: the hull of the sub-horizons' boxes (one sub-horizon: that box)
+    boxes = {m: _hull(v) for m, v in sub_boxes.items()}
     return MonitorTrace(
-        frames=frames, boxes=boxes, beliefs=beliefs, n_kept=kept, belief_labels=out_labels
+        frames=frames,
+        boxes=boxes,
+        beliefs=beliefs,
+        n_kept=kept,
+        belief_labels=out_labels,
+        sub_boxes=sub_boxes,
+        boundaries_s=boundaries,
+    )
+
+
+def _hull(boxes: np.ndarray) -> np.ndarray:
+    """(S, 4) float64 hull over the sub-horizons of (S, J, 4) boxes (numpy, exact)."""
+    return np.stack(
+        [
+            boxes[..., 0].min(axis=-1, initial=np.inf),
+            boxes[..., 1].max(axis=-1, initial=-np.inf),
+            boxes[..., 2].min(axis=-1, initial=np.inf),
+            boxes[..., 3].max(axis=-1, initial=-np.inf),
+        ],
+        axis=-1,
     )

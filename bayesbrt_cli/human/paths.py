@@ -1,11 +1,12 @@
 """Reference paths per frame: the stretch of a car's path around it, resampled to a fixed
-number of points (fixed shapes for the compiled model). Pure numpy."""
+number of points (fixed shapes for the compiled model), or, where no path is known, the
+straight line along the car's heading. Pure numpy."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["clean_polyline", "local_paths"]
+__all__ = ["clean_polyline", "heading_paths", "local_paths"]
 
 
 def clean_polyline(path: np.ndarray) -> np.ndarray:
@@ -17,18 +18,31 @@ def clean_polyline(path: np.ndarray) -> np.ndarray:
     return path[keep]
 
 
+def heading_paths(
+    xy: np.ndarray, psi: np.ndarray, n_points: int, back: float, ahead: float
+) -> np.ndarray:
+    """(F, P, 2) m: for each frame the straight line through the car (``xy`` (F, 2) m)
+    along its heading (``psi`` (F,) rad), from ``back`` m behind it to ``ahead`` m in
+    front, at ``n_points`` evenly spaced points: the path of a car that keeps its heading,
+    known from the frame alone."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    psi = np.asarray(psi, dtype=np.float64)
+    offsets = np.linspace(-back, ahead, n_points)
+    d = np.stack([np.cos(psi), np.sin(psi)], axis=1)
+    return xy[:, None, :] + offsets[None, :, None] * d[:, None, :]
+
+
 def local_paths(
     path: np.ndarray, xy: np.ndarray, psi: np.ndarray, n_points: int, back: float, ahead: float
 ) -> np.ndarray:
     """(F, P, 2): for each frame the reference path from ``back`` m behind the car's
     projection to ``ahead`` m in front, resampled to ``n_points`` points (straight
-    extensions beyond the path's ends; a straight line along the heading where the path
-    has fewer than two distinct points)."""
+    extensions beyond the path's ends; :func:`heading_paths` where the path has fewer
+    than two distinct points)."""
     path = clean_polyline(path)
-    offsets = np.linspace(-back, ahead, n_points)
     if len(path) < 2:
-        d = np.stack([np.cos(psi), np.sin(psi)], axis=1)
-        return xy[:, None, :] + offsets[None, :, None] * d[:, None, :]
+        return heading_paths(xy, psi, n_points, back, ahead)
+    offsets = np.linspace(-back, ahead, n_points)
     seg = np.diff(path, axis=0)
     seg_len = np.linalg.norm(seg, axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg_len)])

@@ -10,7 +10,8 @@ described by ``starts`` and ``lengths`` (both (K,) int64, one entry per track). 
   "interp" edge mode), so a track's ends never borrow samples from a neighbouring track.
 * Heading: ``psi_rad`` unwrapped per track, never derived from the velocity (at a stop
   vx = vy = 0 and psi holds its value). Annotation flips (psi opposite to the velocity
-  while moving) are detected and corrected, or the track is rejected.
+  while moving) are detected and corrected at each frame from the frames up to it, or
+  the track is rejected.
 * Steering: the kinematic bicycle model inverted, psi' = v / lr * sin(beta),
   beta = atan(lr / (lr + lf) * tan(delta_f)) (Rajamani; the paper's robot model).
 """
@@ -32,6 +33,7 @@ __all__ = [
     "concat_ranges",
     "contiguous_segments",
     "correct_heading_flips",
+    "fold_half_turns",
     "forward_fill_per_track",
     "savgol_per_track",
     "savgol_weights",
@@ -252,34 +254,83 @@ def correct_heading_flips(
     track_fraction: float = 0.9,
     jump_rad: float = 2.5,
 ) -> FlipResult:
-    """Detect psi opposite to the velocity while moving and correct it by pi.
+    """Detect psi opposite to the velocity while moving and correct it by pi, at every
+    frame from that frame and the ones before it only (as a monitor online could).
 
     A frame is *flipped* when the car moves faster than ``min_speed_mps`` and its psi is
-    more than 120 degrees from the velocity direction. A track flipped on at least
-    ``track_fraction`` of its moving frames is an annotation flip of the whole track (psi
-    + pi everywhere). Otherwise the track is cut at psi jumps larger than ``jump_rad`` (an
-    annotation flip appears as such a jump); each piece flipped on most of its moving frames
-    is turned by pi. If flipped moving frames remain (a car reversing, or a flip without a
-    jump), the track is rejected: the models here drive forward only.
+    more than 120 degrees from the velocity direction. Frame f's psi is turned by pi when
+    its track up to f is flipped on at least ``track_fraction`` of its moving frames (an
+    annotation flip of the whole track), or else when its *piece* up to f is flipped on
+    more than half of its moving frames; pieces are the runs between psi jumps larger than
+    ``jump_rad`` (an annotation flip appears as such a jump). A frame before the first
+    moving frame of its piece and track has no evidence and keeps its psi: a car that
+    stands, then moves off with a flipped heading, is turned from the frame it first moves
+    on (its psi jumps by pi there; :func:`fold_half_turns` keeps that out of yaw rates).
+    A perturbation of a track after frame K changes no psi at or before K.
+
+    ``status`` is decided on the whole track, as the pairing is: it selects the data, not
+    what a frame shows. The same two rules over all of a track's frames give
+    "corrected_full_flip" or "corrected_partial_flip"; where flipped moving frames remain
+    after them (a car reversing, or a flip without a jump) the track is
+    "rejected_heading_opposite_velocity": the models here drive forward only.
     """
     psi = np.asarray(psi_rad, dtype=np.float64).copy()
     speed = np.hypot(vx_mps, vy_mps)
     moving = speed > min_speed_mps
     cos_gap = np.cos(psi - np.arctan2(vy_mps, vx_mps))
     flipped = moving & (cos_gap < -0.5)
-    status = np.full(starts.shape[0], "ok", dtype=object)
     if not flipped.any():
-        return FlipResult(psi, status)
+        return FlipResult(psi, np.full(starts.shape[0], "ok", dtype=object))
+    n = psi.shape[0]
+    new_piece = np.zeros(n, dtype=bool)
+    new_piece[1:] = np.abs(wrap_angle(np.diff(psi))) > jump_rad
+    new_piece[starts] = True
+    piece_starts = np.flatnonzero(new_piece)
+    piece_lengths = np.diff(np.append(piece_starts, n))
+    track_flipped = _count_so_far(flipped, starts, lengths)
+    track_moving = _count_so_far(moving, starts, lengths)
+    piece_flipped = _count_so_far(flipped, piece_starts, piece_lengths)
+    piece_moving = _count_so_far(moving, piece_starts, piece_lengths)
+    whole = (track_flipped > 0) & (track_flipped >= track_fraction * track_moving)
+    turn = whole | ((piece_moving > 0) & (piece_flipped > 0.5 * piece_moving))
+    status = _flip_status(
+        psi, vx_mps, vy_mps, flipped, moving, starts, lengths, track_fraction, jump_rad
+    )
+    # only the turned rows are rewrapped: a row's bits never depend on another's flip
+    psi[turn] = wrap_angle(psi[turn] + np.pi)
+    return FlipResult(psi, status)
+
+
+def _count_so_far(values: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """(N,) int: how many of ``values`` (N,) bool are set in each row's run (``starts``,
+    ``lengths`` (R,), covering every row) from its first row up to and with the row."""
+    total = np.cumsum(values, dtype=np.int64)
+    return total - np.repeat(total[starts] - values[starts], lengths)
+
+
+def _flip_status(
+    psi: np.ndarray,
+    vx_mps: np.ndarray,
+    vy_mps: np.ndarray,
+    flipped: np.ndarray,
+    moving: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    track_fraction: float,
+    jump_rad: float,
+) -> np.ndarray:
+    """(K,) each track's status under the rules of :func:`correct_heading_flips` applied
+    to all its frames at once (a loop over the few tracks with flipped frames)."""
+    status = np.full(starts.shape[0], "ok", dtype=object)
     track_of_row = np.repeat(np.arange(starts.shape[0]), lengths)
     n_flipped = np.bincount(track_of_row, weights=flipped, minlength=starts.shape[0])
     n_moving = np.bincount(track_of_row, weights=moving, minlength=starts.shape[0])
     for k in np.flatnonzero(n_flipped > 0):
-        sl = slice(starts[k], starts[k] + lengths[k])
         if n_flipped[k] >= track_fraction * n_moving[k]:
-            psi[sl] = psi[sl] + np.pi
             status[k] = "corrected_full_flip"
             continue
-        seg_psi = psi[sl]
+        sl = slice(starts[k], starts[k] + lengths[k])
+        seg_psi = psi[sl].copy()
         jumps = np.flatnonzero(np.abs(wrap_angle(np.diff(seg_psi))) > jump_rad) + 1
         bounds = np.concatenate([[0], jumps, [seg_psi.shape[0]]])
         f, m = flipped[sl], moving[sl]
@@ -287,12 +338,27 @@ def correct_heading_flips(
             if m[a:b].any() and f[a:b].sum() > 0.5 * m[a:b].sum():
                 seg_psi[a:b] += np.pi
         still = m & (np.cos(seg_psi - np.arctan2(vy_mps[sl], vx_mps[sl])) < -0.5)
-        if still.any():
-            status[k] = "rejected_heading_opposite_velocity"
-        else:
-            psi[sl] = seg_psi
-            status[k] = "corrected_partial_flip"
-    return FlipResult(wrap_angle(psi), status)
+        status[k] = (
+            "rejected_heading_opposite_velocity" if still.any() else "corrected_partial_flip"
+        )
+    return status
+
+
+def fold_half_turns(psi_rad: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """(N,) headings (rad, unwrapped per track) with every step of more than a quarter
+    turn between two frames of a track folded by pi. No car turns 90 degrees in a frame
+    (0.1 s): such a step is a heading flip (an annotation's, or the flip correction of
+    :func:`correct_heading_flips` switching on), not a turn, so yaw rates are estimated
+    from this. The input itself (the same bits) where there is no such step."""
+    psi_rad = np.asarray(psi_rad, dtype=np.float64)
+    step = np.zeros(psi_rad.shape[0])
+    step[1:] = np.diff(psi_rad)
+    step[starts] = 0.0
+    half = np.abs(step) > math.pi / 2
+    if not half.any():
+        return psi_rad
+    total = np.cumsum(np.where(half, np.round(step / math.pi) * math.pi, 0.0))
+    return psi_rad - (total - np.repeat(total[starts], lengths))
 
 
 def slip_angle_from_steering(steer_rad: np.ndarray, lr_m: float, lf_m: float) -> np.ndarray:
@@ -326,3 +392,33 @@ def bicycle_steering_from_yaw_rate(
     beta = np.arcsin(np.clip(sin_beta, -math.sin(max_beta), math.sin(max_beta)))
     steer = np.arctan((lr_m + lf_m) / lr_m * np.tan(beta))
     return steer, valid
+
+
+def horizon_controls(
+    speed_mps, psi_rad, frames, n_steps: int, dt_s: float, window: int, polyorder: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The least-conservative oracle's view of the driver: the acceleration (m/s^2) and yaw rate (rad/s) at frames i, ..., i + H of
+    every step i of ``frames``, each (S, H + 1), estimated from the recorded speeds (m/s)
+    and headings (rad) of frames max(0, i - window // 2), ..., i + H only: the ingest's
+    Savitzky-Golay derivative (``window`` frames, order ``polyorder``) applied to that
+    run of frames as to a track of its own, so that near i + H the polynomial fitted to
+    the run's last ``window`` frames is evaluated off-centre. Frames inside the window
+    by more than window // 2 get the centred estimate, as the ingest's; nothing after
+    i + H is read (the centred estimates there would read window // 2 frames past it).
+    The headings are unwrapped within each run."""
+    frames = np.asarray(frames, dtype=np.int64)
+    if frames.size == 0:
+        return np.zeros((0, n_steps + 1)), np.zeros((0, n_steps + 1))
+    first = np.maximum(frames - window // 2, 0)
+    lengths = frames + n_steps + 1 - first
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    rows = concat_ranges(first, lengths)
+    speed = np.asarray(speed_mps, dtype=np.float64)[rows]
+    psi = unwrap_per_track(np.asarray(psi_rad, dtype=np.float64)[rows], starts, lengths)
+    # each run's last H + 1 rows: frames i .. i + H
+    tail = (starts + lengths - n_steps - 1)[:, None] + np.arange(n_steps + 1)[None, :]
+    out = []
+    for values in (speed, psi):
+        d = savgol_per_track(values, starts, lengths, window, polyorder, deriv=1, dt_s=dt_s)
+        out.append(d[tail])
+    return out[0], out[1]

@@ -177,6 +177,22 @@ def _looks_binary(head: bytes) -> bool:
     return text.count("\ufffd") + controls > len(head) / 4
 
 
+def _binary_kind(head: bytes) -> str:
+    """Why a file that :func:`_looks_binary` is refused, in words that say what to do where
+    it is a common wrapping of a CSV: compressed, or text in UTF-16 (a spreadsheet's
+    "Unicode text"); the recordings are UTF-8."""
+    if head.startswith(b"\x1f\x8b"):
+        return "gzip-compressed, not a CSV text file: decompress it (gunzip) first"
+    if head.startswith((b"PK\x03\x04", b"\xfd7zXZ", b"BZh", b"\x28\xb5\x2f\xfd")):
+        return "a compressed archive, not a CSV text file: extract it first"
+    even, odd = head[0:512:2], head[1:512:2]
+    if head.startswith((b"\xff\xfe", b"\xfe\xff")) or (
+        len(head) >= 4 and (even.count(0) > len(even) * 0.9 or odd.count(0) > len(odd) * 0.9)
+    ):
+        return "UTF-16 text, not UTF-8: save the CSV as UTF-8"
+    return "binary content, not a CSV text file"
+
+
 def _first_line_end(data: bytes) -> tuple[int, int]:
     """(end of the first line, start of the second) in ``data``: its first LF, CRLF or bare
     CR; (len, len) where it has none."""
@@ -652,7 +668,7 @@ def read_track_file(path: str | Path, ic: IngestConfig | None = None) -> FileRea
         head = head[3:]
         result.notes.append("UTF-8 byte-order mark skipped")
     if _looks_binary(head[:8192]):
-        raise InputError(name, "file", "binary content, not a CSV text file")
+        raise InputError(name, "file", _binary_kind(head))
     header_end, body_start = _first_line_end(head)  # LF, CRLF or a bare CR
     if header_end == len(head) and not whole:
         raise InputError(name, "line 1", f"no line break in the first {HEAD_BYTES} bytes")

@@ -394,6 +394,8 @@ def _track_kinematics(table: TrackTable, starts: np.ndarray, lengths: np.ndarray
     dt = ic.frame_period_s
     w, p = ic.smoothing_window_frames, ic.smoothing_polyorder
     psi = kin.unwrap_per_track(table.psi_rad, starts, lengths)
+    # a flip correction switching on mid-track jumps psi by pi: a flip, not a turn
+    turning = kin.fold_half_turns(psi, starts, lengths)
     speed = np.hypot(table.vx_mps, table.vy_mps)
     return {
         "starts": starts,
@@ -401,9 +403,9 @@ def _track_kinematics(table: TrackTable, starts: np.ndarray, lengths: np.ndarray
         "psi": psi,
         "speed": speed,
         "accel": kin.savgol_per_track(speed, starts, lengths, w, p, deriv=1, dt_s=dt),
-        "yaw_rate": kin.savgol_per_track(psi, starts, lengths, w, p, deriv=1, dt_s=dt),
+        "yaw_rate": kin.savgol_per_track(turning, starts, lengths, w, p, deriv=1, dt_s=dt),
         "accel_causal": kin.causal_savgol_per_track(speed, starts, lengths, w, p, 1, dt),
-        "yaw_rate_causal": kin.causal_savgol_per_track(psi, starts, lengths, w, p, 1, dt),
+        "yaw_rate_causal": kin.causal_savgol_per_track(turning, starts, lengths, w, p, 1, dt),
     }
 
 

@@ -19,7 +19,9 @@ __all__ = [
     "outward_box",
     "outward_boxes",
     "outward_indices",
+    "outward_schedules",
     "safe_control",
+    "schedule_boxes",
     "slice_area",
     "slice_areas",
     "slice_plane",
@@ -37,6 +39,29 @@ def lattice_boxes(a_levels, w_levels) -> np.ndarray:
     full = (a_levels[0], a_levels[-1], w_levels[0], w_levels[-1])
     boxes.remove(full)
     return np.array([full, *boxes], dtype=np.float64)
+
+
+def schedule_boxes(levels) -> np.ndarray:
+    """(E, J, 4) every schedule of boxes on the sub-horizons' lattices: ``levels`` holds
+    (a levels, w levels) per sub-horizon, the nearest first; each sub-horizon's boxes in
+    :func:`lattice_boxes` order. Far-major: the farthest sub-horizon's box varies
+    slowest, so the schedules that share a far box (and a far solve) are contiguous;
+    entry e = sum_k i_k * n_0 * ... * n_k-1 for box i_k of sub-horizon k's n_k. The
+    all-full schedule is entry 0; with one sub-horizon this is ``lattice_boxes``
+    (as (E, 1, 4))."""
+    per = [lattice_boxes(a, w) for a, w in levels]
+    digits = np.indices([len(p) for p in reversed(per)]).reshape(len(per), -1)[::-1]
+    return np.stack([per[k][digits[k]] for k in range(len(per))], axis=1)
+
+
+def outward_schedules(schedules, levels) -> np.ndarray:
+    """(N, J, 4) level indices of the smallest lattice schedule containing each schedule
+    of ``schedules`` (N, J, 4): every sub-horizon's box rounded outward on its own
+    lattice (:func:`outward_boxes`; ``levels`` as in :func:`schedule_boxes`)."""
+    schedules = np.asarray(schedules, dtype=np.float64).reshape(-1, len(levels), 4)
+    return np.stack(
+        [outward_boxes(schedules[:, k], a, w) for k, (a, w) in enumerate(levels)], axis=1
+    )
 
 
 def outward_indices(lo, hi, levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

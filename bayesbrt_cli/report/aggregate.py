@@ -19,7 +19,22 @@ Definitions (one row of ``results.parquet`` is one interaction and monitor):
   that breaches later is not scored on more steps than full.
 * box miss %: the steps at which the monitor's BRT entry did not contain the box of the
   controls the human applied over the next T, over all the monitor's replayed steps
-  (pooled: missed steps / steps); its interval resamples interactions.
+  (pooled: missed steps / steps); its interval resamples interactions. With
+  sub-horizons a step misses when the entry's box on any sub-horizon does not contain the
+  driver's controls inside that sub-horizon (per sub-horizon: ``box_miss_by_sub_horizon_pct``,
+  pooled, a step counted in each sub-horizon it misses). ``box_miss_requested_pct``: the
+  same for the box the monitor asked for, before rounding out to the bank's lattice (the
+  rounding hides some of its misses).
+* headroom recovered %: the share of the full BRT's excess over the oracle that the
+  monitor removes, -(paired vs full) / (over-conservatism of full - that of the oracle)
+  x 100, each a mean over interactions (the oracle's is 0 by definition where its row is
+  absent); its interval recomputes the ratio on every resample. 100 % for the oracle
+  itself, 0 for full; NaN where full is not above the oracle.
+* time-varying oracle %: the over-conservatism, against the paper's one-box oracle, of
+  the oracle whose box changes per sub-horizon (mean over interactions, over the same
+  steps as the monitor's own): a second reference, 0 with one sub-horizon. A monitor's
+  over-conservatism may fall below 0 (below the paper's oracle) when its sub-horizon
+  boxes are tighter than the oracle's one box over T; it is not clipped.
 * override %: the mean over interactions of the share of a monitor's replayed steps at
   which its safety controller would take over, V(x) <= level(x) + band (the BRT and its
   boundary layer, ``band`` metres of value wide). Needs the step records.
@@ -37,14 +52,15 @@ import zlib
 import numpy as np
 import pandas as pd
 
-from bayesbrt_cli.formats.report import SUMMARY_COLUMNS
+from bayesbrt_cli.formats.report import LIST_COLUMNS, SUMMARY_COLUMNS
 from bayesbrt_cli.stats import bootstrap_means, bootstrap_ratios, percentile_interval
-from bayesbrt_cli.vocab import MONITORS, REFERENCE_MONITOR
+from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
 
 __all__ = [
     "ALL_SCENARIOS",
     "choose_default",
     "findings_markdown",
+    "headroom_share",
     "monitor_order",
     "override_shares",
     "paper_findings",
@@ -106,12 +122,20 @@ def _group_rows(
     indices = rng.integers(0, n, size=(samples, n)) if n else np.zeros((samples, 0), int)
 
     def aligned(monitor: str, column: str) -> np.ndarray:
+        if column not in frame.columns:  # an older results table: no such quantity
+            return np.full(n, np.nan)
         rows = frame[frame["monitor"] == monitor].set_index(["scenario", "interaction_id"])
         return rows[column].astype("float64").reindex(key_index).to_numpy()
 
     has_reference = (frame["monitor"] == REFERENCE_MONITOR).any()
     reference = aligned(REFERENCE_MONITOR, "mean_overconservatism_pct") if has_reference else None
     reference_violated = aligned(REFERENCE_MONITOR, "violated") * 100.0 if has_reference else None
+    # the oracle's over-conservatism is 0 by definition; its row, where present, says so
+    oracle = (
+        aligned(ORACLE_MONITOR, "mean_overconservatism_pct")
+        if (frame["monitor"] == ORACLE_MONITOR).any()
+        else np.zeros(n)
+    )
     out = []
     for monitor in monitors:
         rows = frame[frame["monitor"] == monitor]
@@ -140,6 +164,21 @@ def _group_rows(
             bootstrap_ratios(missed * 100.0, stepped, indices), confidence
         )
         n_stepped = float(np.nansum(stepped))
+        missed_req = aligned(monitor, "n_steps_box_miss_requested")
+        r_lo, r_hi = percentile_interval(
+            bootstrap_ratios(missed_req * 100.0, stepped, indices), confidence
+        )
+        has_req = (
+            "n_steps_box_miss_requested" in rows
+            and rows["n_steps_box_miss_requested"].notna().any()
+        )
+        tv = aligned(monitor, "tv_oracle_overconservatism_pct")
+        t_lo, t_hi = percentile_interval(bootstrap_means(tv, indices), confidence)
+        if reference is not None:
+            headroom, headroom_boot = headroom_share(paired, reference, oracle, indices)
+            s_lo, s_hi = percentile_interval(headroom_boot, confidence)
+        else:
+            headroom = s_lo = s_hi = float("nan")
         share = aligned(monitor, "override_share") if "override_share" in frame.columns else None
         out.append(
             {
@@ -173,6 +212,28 @@ def _group_rows(
                 "box_miss_pct_ci_lo": m_lo,
                 "box_miss_pct_ci_hi": m_hi,
                 "n_steps_box_miss": int(rows["n_steps_box_miss"].sum()),
+                "box_miss_requested_pct": (
+                    float(np.nansum(missed_req) / n_stepped * 100.0)
+                    if n_stepped and has_req
+                    else float("nan")
+                ),
+                "box_miss_requested_pct_ci_lo": r_lo,
+                "box_miss_requested_pct_ci_hi": r_hi,
+                "n_steps_box_miss_requested": int(np.nansum(missed_req)),
+                "box_miss_by_sub_horizon_pct": _per_sub_horizon_pct(
+                    rows, "n_steps_box_miss_by_sub_horizon"
+                ),
+                "box_miss_requested_by_sub_horizon_pct": _per_sub_horizon_pct(
+                    rows, "n_steps_box_miss_requested_by_sub_horizon"
+                ),
+                "headroom_recovered_pct": headroom,
+                "headroom_recovered_pct_ci_lo": s_lo,
+                "headroom_recovered_pct_ci_hi": s_hi,
+                "tv_oracle_overconservatism_pct": (
+                    float(np.nanmean(tv)) if (~np.isnan(tv)).any() else float("nan")
+                ),
+                "tv_oracle_overconservatism_pct_ci_lo": t_lo,
+                "tv_oracle_overconservatism_pct_ci_hi": t_hi,
                 "n_steps": int(rows["n_steps"].sum()),
                 "n_steps_scored": int(rows["n_steps_scored"].sum()),
                 "n_steps_lc_zero": int(rows["n_steps_lc_zero"].sum()),
@@ -185,6 +246,56 @@ def _group_rows(
             }
         )
     return out
+
+
+def headroom_share(
+    paired: np.ndarray, full: np.ndarray, oracle: np.ndarray, indices: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """The share of the headroom recovered, percent: -mean(paired) / (mean(full) -
+    mean(oracle)) x 100, each a mean over interactions (NaN entries left out), and its
+    bootstrap replicates over the resamples ``indices`` (B, n). NaN where the headroom is
+    not positive (full not above the oracle) or a mean has no data.
+
+    Args:
+      paired: (n,) each interaction's paired over-conservatism vs full, points.
+      full: (n,) full's over-conservatism, percent.
+      oracle: (n,) the oracle's over-conservatism, percent (0 by definition).
+    """
+
+    def ratio(p, f, o):
+        p, f, o = (np.asarray(x, dtype=np.float64) for x in (p, f, o))
+        room = f - o
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(room > 0, -p / np.where(room > 0, room, 1.0) * 100.0, np.nan)
+
+    def mean(x):
+        x = np.asarray(x, dtype=np.float64)
+        return float(np.nanmean(x)) if (~np.isnan(x)).any() else float("nan")
+
+    point = float(ratio(mean(paired), mean(full), mean(oracle)))
+    boot = ratio(
+        bootstrap_means(paired, indices),
+        bootstrap_means(full, indices),
+        bootstrap_means(oracle, indices),
+    )
+    return point, boot
+
+
+def _per_sub_horizon_pct(rows: pd.DataFrame, column: str) -> list[float]:
+    """Pooled percent of steps per sub-horizon from the rows' per-sub-horizon counts
+    (lists) and their ``n_steps``; [] when the column is absent or the rows' sub-horizon
+    counts differ (results of different splits)."""
+    if column not in rows:
+        return []
+    lists = [np.asarray(v, dtype=np.float64) for v in rows[column] if v is not None]
+    lists = [v for v in lists if v.ndim == 1]
+    steps = rows.loc[[v is not None for v in rows[column]], "n_steps"].to_numpy(np.float64)
+    if not lists or len({v.size for v in lists}) != 1 or len(steps) != len(lists):
+        return []
+    total = float(steps.sum())
+    if total <= 0:
+        return []
+    return [float(x) for x in np.sum(lists, axis=0) / total * 100.0]
 
 
 def summarize(
@@ -230,7 +341,11 @@ def summarize(
     table = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
     return table.astype(
         {c: "int64" for c in SUMMARY_COLUMNS if c.startswith("n_")}
-        | {c: "float64" for c in SUMMARY_COLUMNS if c.endswith(("_pct", "_lo", "_hi", "_m2"))}
+        | {
+            c: "float64"
+            for c in SUMMARY_COLUMNS
+            if c.endswith(("_pct", "_lo", "_hi", "_m2")) and c not in LIST_COLUMNS
+        }
     )
 
 

@@ -2,6 +2,11 @@
 tubes nested, calibrate the level they are read at, and write the bank (its format and
 reader: :mod:`bayesbrt_cli.formats.bank`).
 
+With J > 1 sub-horizons (``reach.sub_horizons_s``) an entry is a schedule, one box per
+sub-horizon, and the bank is solved as a tree (:func:`plan_tasks`, :func:`solve_task`):
+each far sub-horizon's solve is done once per distinct far part of the schedules that
+remain to be solved and continued for every nearer box that follows it.
+
 Before any work, ``build-bank`` estimates the build's memory and disk and the solver's time
 steps from the config alone (:func:`build_estimate`) and refuses one that cannot finish;
 Ctrl-C stops it within about a second (exit 130), finished entries kept. It reuses what it
@@ -36,23 +41,24 @@ import pyarrow.parquet as pq
 
 from bayesbrt_cli import __version__
 from bayesbrt_cli.adapters import reach_problem
-from bayesbrt_cli.config import Config, ReachConfig
+from bayesbrt_cli.config import Config, ReachConfig, section_dict
 from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.formats.bank import (
     BANK_FORMAT,
     CALIBRATION_REVISION,
     DISK_ORDER,
-    INDEX_SCHEMA,
     LEVEL_FIELD_FILE,
     LEVEL_FIELD_META,
     LOGICAL_ORDER,
     SOLVER_REVISION,
+    SUB_HORIZON_COLUMNS,
     Identity,
     bank_config_hash,
     disk_shape,
     entry_state,
     header_problem,
     index_metadata,
+    index_schema,
     read_json,
     read_manifest,
     refuse_other_config,
@@ -75,9 +81,16 @@ from bayesbrt_cli.processes import (
     in_dropping_context,
     run_in_workers,
 )
-from bayesbrt_cli.reach.brt import relative_time_step, solve_relative_brts
+from bayesbrt_cli.reach.brt import (
+    advance_relative_brts,
+    relative_time_step,
+    relative_time_steps,
+    solve_relative_brts,
+    solve_relative_brts_schedule,
+)
 from bayesbrt_cli.reach.calibrate import accuracy_at_reference_nodes, values_at_reference_nodes
 from bayesbrt_cli.reach.lattice import (
+    as_schedules,
     children,
     mirror_sources,
     narrow_to_wide,
@@ -85,7 +98,7 @@ from bayesbrt_cli.reach.lattice import (
     self_mirrored,
 )
 from bayesbrt_cli.reach.levels import fit_level_field, reference_grid, target_floor
-from bayesbrt_cli.reach.query import lattice_boxes
+from bayesbrt_cli.reach.query import lattice_boxes, schedule_boxes
 from bayesbrt_cli.reach.solver import SolverSettings
 from bayesbrt_cli.reach.storage import (
     STORAGE_ERROR,
@@ -102,6 +115,10 @@ BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md
 MEMORY_HEADROOM = 0.9
 MAX_BATCH = 8  # members per compiled batch: batching gains little beyond (FACTS.md), and
 # smaller batches let the progress bar move and a killed build lose less
+# a tree of schedules (J > 1 sub-horizons) is split into about this many independent
+# tasks per worker: enough to balance the workers, few enough that the far solves each
+# task repeats stay a small share
+TASKS_PER_WORKER = 2
 
 
 SOLVER_THREAD = "bayesbrt-solve"  # the helper thread of BuildInterrupt.run
@@ -258,9 +275,37 @@ def _free_disk(folder: Path) -> int | None:
         return None
 
 
-def _stored_count(r: ReachConfig) -> tuple[int, int]:
+def bank_lattice(r: ReachConfig) -> tuple[np.ndarray, list, list]:
+    """(boxes, a levels, w levels) of the bank's entries. One sub-horizon: the lattice's
+    boxes (E, 4) and its two level lists (today's bank). J > 1: the schedules (E, J, 4)
+    (:func:`~bayesbrt_cli.reach.query.schedule_boxes`, far-major, the all-full schedule
+    first) and one level list per sub-horizon, the nearest first."""
+    levels = r.sub_horizon_levels
+    if len(levels) == 1:
+        a, w = levels[0]
+        return lattice_boxes(a, w), a, w
+    return schedule_boxes(levels), [a for a, _ in levels], [w for _, w in levels]
+
+
+def _lattice_count(a_levels, w_levels) -> tuple[int, int]:
+    """(boxes, boxes that are their own mirror images: w_lo = -w_hi) of one lattice."""
+    w = np.asarray(w_levels, dtype=np.float64)
+    own = int(sum(abs(w[i] + w[j]) <= 1e-9 for i in range(len(w)) for j in range(i + 1, len(w))))
+    pairs_a = math.comb(len(a_levels), 2)
+    return pairs_a * math.comb(len(w), 2), pairs_a * own
+
+
+def stored_count(r: ReachConfig) -> tuple[int, int]:
     """(boxes of the lattice, boxes stored) by counting, without listing them (a lattice
-    of many levels is refused before it is built)."""
+    of many levels is refused before it is built). J > 1 sub-horizons: schedules, the
+    product of the sub-horizons' lattices; with ``mirror_entries`` one of each mirror
+    pair is stored, (E + the schedules that are their own images) / 2."""
+    if len(r.sub_horizon_levels) > 1:
+        counts = [_lattice_count(a, w) for a, w in r.sub_horizon_levels]
+        n_schedules = math.prod(n for n, _ in counts)
+        if not r.mirror_entries:
+            return n_schedules, n_schedules
+        return n_schedules, (n_schedules + math.prod(own for _, own in counts)) // 2
     n_a, n_w = len(r.a_h_levels_mps2), len(r.w_h_levels_radps)
     n_boxes = math.comb(n_a, 2) * math.comb(n_w, 2)
     if not r.mirror_entries:
@@ -297,6 +342,15 @@ def build_estimate(
     * time steps: the CFL rule's count of the bank's solver and of the reference
       (:func:`~bayesbrt_cli.reach.brt.relative_time_step`).
 
+    With J > 1 sub-horizons the solve phase also counts what the tree holds (per
+    worker): the values at the end of every sub-horizon after the nearest along the path
+    being solved, one batch of them per level (``tree_held``: the sum over k >= 1 of
+    B_k x N x 4 x f, B_k = min(B, boxes of sub-horizon k)), and where workers solve, the
+    entries a worker returns at once (``tree_returned``: a task's share of the stored
+    entries x N x 1 or 2 B). ``sub_horizons`` gives the tree's cost in full-horizon BRT
+    solves (:func:`tree_cost`) beside the flat count (every stored entry solved whole).
+    The time steps are then the sum over the sub-horizons (and dt_s one per sub-horizon).
+
     The batch B is as the build sizes it: at most MAX_BATCH members and the stored entries,
     within ``reach.memory_budget_mb`` and ``available`` bytes (at least one member). Without
     ``solved_here`` (a remote Dask cluster solves), this machine's solve phase is one
@@ -309,13 +363,25 @@ def build_estimate(
     wide = 2 if dtype == np.float64 else 1
     ref = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor)
     n, n_ref = grid.size, ref.size
-    n_boxes, n_stored = _stored_count(r)
+    n_boxes, n_stored = stored_count(r)
     per_member = n * (BYTES_PER_POINT + 4) * wide
     fit = min(MAX_BATCH, n_stored, int(r.memory_budget_mb * 2**20 // per_member))
     if available is not None and solved_here:
         fit = min(fit, int(available * MEMORY_HEADROOM // (per_member * max(workers, 1))))
     batch = max(1, fit)
     n_cal = min(r.calibration_entries, n_stored)
+    held = returned = 0
+    n_sub = len(r.sub_horizon_levels)
+    if n_sub > 1:  # the tree's intermediate values and a worker's returned entries
+        held = sum(
+            min(batch, _lattice_count(a, w)[0]) * n * 4 * wide for a, w in r.sub_horizon_levels[1:]
+        )
+        if workers > 1 or not solved_here:
+            share = math.ceil(n_stored / (TASKS_PER_WORKER * max(workers, 1)))
+            returned = share * n * STORED_DTYPES[r.storage].itemsize
+        per_worker = batch * per_member + held + returned
+    else:
+        per_worker = batch * per_member
     per_reference = n_ref * BYTES_PER_POINT * wide
     # references solved at once: one per worker (a remote cluster's memory is its own),
     # as many as this machine holds
@@ -325,7 +391,7 @@ def build_estimate(
     # the missing references go into the workers' queue with the entries (no core idles
     # while the last reference is solved alone) where every worker can hold one: each
     # worker then holds a batch or a reference; a remote cluster's memory is its own
-    together = max(workers, 1) * max(batch * per_member, per_reference) + 6 * n
+    together = max(workers, 1) * max(per_worker, per_reference) + 6 * n
     with_entries = n_cal > 0 and (
         not solved_here
         or (
@@ -336,9 +402,9 @@ def build_estimate(
     )
     phases = {
         "solve": (
-            (together if with_entries else max(workers, 1) * batch * per_member + 6 * n)
+            (together if with_entries else max(workers, 1) * per_worker + 6 * n)
             if solved_here
-            else batch * n * STORED_DTYPES[r.storage].itemsize + 6 * n
+            else batch * n * STORED_DTYPES[r.storage].itemsize + returned + 6 * n
         ),
         "calibration": (
             (ref_workers if solved_here else 0) * per_reference + n_ref * (5 * n_cal + 24)
@@ -361,10 +427,34 @@ def build_estimate(
         "peak_phase": phase,
         "disk_bytes": n_stored * n * STORED_DTYPES[r.storage].itemsize + n_cal * n_ref * 4,
     }
+    if n_sub > 1:
+        estimate["tree_held_bytes"] = held
+        estimate["tree_returned_bytes"] = returned
     if available is not None and phases[phase] > available * MEMORY_HEADROOM:
         return estimate  # the steps are not counted for a build refused for its memory
-    dt, steps = relative_time_step(grid, dyn, r.full_box, r.horizon_s, r.cfl)
-    ref_dt, ref_steps = relative_time_step(ref, dyn, r.full_box, r.horizon_s, r.cfl)
+    if n_sub > 1:
+        bounds = r.sub_horizon_boundaries_s
+        per_sub = relative_time_steps(grid, dyn, r.full_box, bounds, r.cfl)
+        ref_per_sub = relative_time_steps(ref, dyn, r.full_box, bounds, r.cfl)
+        dt, steps = [d for d, _ in per_sub], sum(k for _, k in per_sub)
+        ref_dt, ref_steps = [d for d, _ in ref_per_sub], sum(k for _, k in ref_per_sub)
+        boxes, _, _ = bank_lattice(r)
+        sources = mirror_sources(boxes, r.mirror_entries)
+        stored_ids = [e for e in range(len(boxes)) if sources[e] < 0]
+        counts = [_lattice_count(a, w)[0] for a, w in r.sub_horizon_levels]
+        shares = [k / steps for _, k in per_sub]
+        estimate["sub_horizons"] = {
+            "boundaries_s": list(bounds),
+            "boxes_per_sub_horizon": counts,
+            "n_steps_per_sub_horizon": [k for _, k in per_sub],
+            "tree_cost_brts": round(tree_cost((n_sub, tuple(stored_ids)), counts, shares), 3),
+            "flat_cost_brts": len(stored_ids),
+            "note": "solver work in full-horizon BRT solves (time steps x members): the "
+            "tree solves each distinct far part of the stored schedules once",
+        }
+    else:
+        dt, steps = relative_time_step(grid, dyn, r.full_box, r.horizon_s, r.cfl)
+        ref_dt, ref_steps = relative_time_step(ref, dyn, r.full_box, r.horizon_s, r.cfl)
     estimate.update(
         dt_s=dt,
         n_steps=steps,
@@ -437,49 +527,209 @@ def _in_precision(dtype, fn, /, *args, **kwargs):
         return fn(*args, **kwargs)
 
 
-def _solve_batch(
+def _strides(counts: list[int]) -> list[int]:
+    """Entry e = sum_k i_k * strides[k] (:func:`~bayesbrt_cli.reach.query.schedule_boxes`:
+    far-major), for sub-horizon k's box i_k of counts[k]."""
+    return [math.prod(counts[:k]) for k in range(len(counts))]
+
+
+def tree_cost(task: tuple[int, tuple[int, ...]], counts: list[int], shares: list[float]) -> float:
+    """A task's solver work in full-horizon BRT solves (time steps x members).
+
+    A task ``(m, leaves)`` solves the schedules ``leaves`` (entries; their boxes on
+    sub-horizons m..J-1, the prefix, are the same, m = J: none fixed): the prefix once,
+    then every distinct part of the leaves nearer than m once per sub-horizon, so the
+    work is the sum over k >= m of shares[k] plus, per k < m, shares[k] x the distinct
+    boxes on sub-horizons k..J-1 among the leaves. ``counts``: boxes per sub-horizon;
+    ``shares``: each sub-horizon's share of the horizon's time steps (sum 1)."""
+    m, leaves = task
+    strides = _strides(counts)
+    cost = sum(shares[m:])
+    for k in range(m):
+        cost += shares[k] * len({e // strides[k] for e in leaves})
+    return cost
+
+
+def _split(task, counts: list[int], sizes: list[int]) -> list:
+    """A task split in independent parts (:func:`plan_tasks`): at the prefix's nearest
+    end into one task per box of the next nearer sub-horizon (each repeating the
+    prefix), or where that is the leaves (m = 1) into two halves, cut at a whole batch;
+    a task without a prefix (m = J) into its parts at no extra cost: one task per far box,
+    or for one sub-horizon one per batch (today's batches). [] where it cannot be split."""
+    m, leaves = task
+    n_sub = len(counts)
+    strides = _strides(counts)
+    if m == 1:
+        size = sizes[0]
+        if len(leaves) <= size:
+            return []
+        if n_sub == 1:  # no prefix to repeat: every batch its own task
+            return [(1, leaves[i : i + size]) for i in range(0, len(leaves), size)]
+        cut = size * math.ceil(len(leaves) / 2 / size)
+        return [(1, leaves[:cut]), (1, leaves[cut:])]
+    groups: dict[int, list[int]] = {}
+    for e in leaves:
+        groups.setdefault(e // strides[m - 1], []).append(e)
+    if len(groups) == 1 and m < n_sub:  # one box on the next sub-horizon: extend the prefix
+        return [(m - 1, leaves)]
+    return [(m - 1, tuple(g)) for g in groups.values()]
+
+
+def plan_tasks(
+    todo: list[int], counts: list[int], shares: list[float], sizes: list[int], parts: int
+) -> list[tuple[int, tuple[int, ...]]]:
+    """The schedules to solve, ``todo`` (entries, increasing), as independent tasks for
+    the workers: subtrees of the tree of schedules, each ``(m, leaves)`` solved by
+    :func:`solve_task`. The tree is first cut at its root (free), then the costliest
+    task (:func:`tree_cost`) is split (:func:`_split`) until there are ``parts`` tasks
+    or none can be split; splitting repeats a task's prefix, the price of independence.
+    ``parts`` = 1: one task, the whole tree (one process: nothing repeated). Longest
+    first."""
+    if not todo:
+        return []
+    n_sub = len(counts)
+    tasks = [(n_sub, tuple(todo))]
+    if parts <= 1:
+        return tasks
+    tasks = _split(tasks[0], counts, sizes)
+    while len(tasks) < parts:
+        costs = [tree_cost(t, counts, shares) for t in tasks]
+        for i in sorted(range(len(tasks)), key=lambda i: -costs[i]):
+            pieces = _split(tasks[i], counts, sizes)
+            if pieces:
+                tasks[i : i + 1] = pieces
+                break
+        else:
+            break
+    return sorted(tasks, key=lambda t: -tree_cost(t, counts, shares))
+
+
+def level_sizes(todo: list[int], counts: list[int], batch: int) -> list[int]:
+    """The batch of each sub-horizon's solves (members continued from one value at
+    once, padded to it: one compiled program per sub-horizon). One sub-horizon: the
+    entries in balanced batches of at most ``batch`` (today's rule). J > 1: per
+    sub-horizon k the size in 1..batch that solves the fewest members, counting padding
+    and half a member per batch, over the groups of ``todo`` that share their boxes on
+    k+1..J-1."""
+    if len(counts) == 1:
+        return [math.ceil(len(todo) / math.ceil(len(todo) / batch))] if todo else [batch]
+    strides = _strides(counts)
+    sizes = []
+    for k in range(len(counts)):
+        groups = Counter(p // counts[k] for p in {e // strides[k] for e in todo})
+        sizes.append(
+            min(
+                range(1, batch + 1),
+                key=lambda b: (
+                    sum(math.ceil(c / b) * (b + 0.5) for c in groups.values()),
+                    -b,
+                ),
+            )
+        )
+    return sizes
+
+
+def solve_task(
     cfg: Config,
     boxes: np.ndarray,
-    ids: list[int],
-    size: int | None = None,
+    task: tuple[int, tuple[int, ...]],
+    sizes: list[int],
     interrupt: BuildInterrupt | None = None,
-) -> list[tuple[np.ndarray, dict]]:
-    """Solve a batch of boxes in one compiled program; for each entry, (its values as
-    stored: encoded, in disk order, and its record: shape, range, seconds, time steps).
-    Nothing is written here: the building process stores what a worker (or a Dask
-    cluster's machine) returns (:func:`_store_entries`). A batch shorter than ``size`` is
-    padded with its last box (same shapes: no recompile). With ``interrupt`` (in the
-    building process), the solve runs in chunks on a helper thread and Ctrl-C stops it
-    after the current chunk."""
+):
+    """Solve one task of the tree (:func:`plan_tasks`), yielding each batch of finished
+    entries as (values as stored: encoded, in disk order, record: shape, range, seconds,
+    time steps) pairs. Nothing is written here: the building process stores what a
+    worker returns (:func:`_store_entries`).
+
+    The task's prefix (its boxes on sub-horizons m..J-1) is solved once from the target
+    (:func:`~bayesbrt_cli.reach.brt.advance_relative_brts`), then, depth first, the
+    values at each sub-horizon's near end are continued for every box of the next nearer
+    sub-horizon that the leaves use, ``sizes[k]`` boxes at a time (padded with the last:
+    one compiled program per sub-horizon), down to the nearest: each schedule's values,
+    bit for bit what solving it whole gives. One sub-horizon: today's batches. With
+    ``interrupt`` (in the building process) each solve runs in chunks on a helper thread
+    and Ctrl-C stops it after the current chunk."""
+    r = cfg.reach
     grid, dyn, feet, settings, dtype = reach_problem(cfg)
-    t0 = time.perf_counter()
-    padded = list(ids) + [ids[-1]] * max(0, (size or len(ids)) - len(ids))
-    solve = functools.partial(
-        _in_precision,
-        dtype,
-        solve_relative_brts,
-        grid, dyn, boxes[padded], cfg.reach.full_box, cfg.reach.horizon_s, feet, settings,
-        dtype=dtype,
-        between_chunks=interrupt.check if interrupt is not None and interrupt.installed else None,
-    )  # fmt: skip
-    values, info = solve() if interrupt is None else interrupt.run(solve)
-    values = np.asarray(values)[: len(ids)]
-    seconds = (time.perf_counter() - t0) / len(ids)
-    out = []
-    for j, k in enumerate(ids):
-        v = np.ascontiguousarray(encode(values[j], cfg.reach.storage).transpose(DISK_ORDER))
-        rec = {
-            "entry": k,
-            "shape": list(v.shape),
-            "v_min": float(values[j].min()),
-            "v_max": float(values[j].max()),
-            "brt_fraction": float((values[j] <= 0).mean()),
-            "seconds": seconds,
-            "dt_s": info["dt_s"],
-            "n_steps": info["n_steps"],
-        }
-        out.append((v, rec))
-    return out
+    schedules = as_schedules(boxes)
+    n_sub = schedules.shape[1]
+    counts = [_lattice_count(a, w)[0] for a, w in r.sub_horizon_levels]
+    strides = _strides(counts)
+    bounds = r.sub_horizon_boundaries_s
+    check = interrupt.check if interrupt is not None and interrupt.installed else None
+    steps: dict[int, tuple[float, int]] = {}
+    clock = [time.perf_counter()]
+
+    def advance(rows: np.ndarray, first: int, values):
+        solve = functools.partial(
+            _in_precision,
+            dtype,
+            advance_relative_brts,
+            grid, dyn, rows, bounds, r.full_box, values, first, feet, settings,
+            dtype=dtype,
+            between_chunks=check,
+        )  # fmt: skip
+        out, info = solve() if interrupt is None else interrupt.run(solve)
+        for j in range(rows.shape[1]):
+            steps[first + j] = (info["dt_s"][j], info["n_steps"][j])
+        return out
+
+    def finished(values, ids: list[int]) -> list[tuple[np.ndarray, dict]]:
+        values = np.asarray(values)[: len(ids)]
+        now = time.perf_counter()
+        seconds, clock[0] = (now - clock[0]) / len(ids), now
+        if n_sub == 1:
+            dt_s, n_steps = steps[0]
+        else:
+            dt_s = [steps[k][0] for k in range(n_sub)]
+            n_steps = [steps[k][1] for k in range(n_sub)]
+        out = []
+        for j, k in enumerate(ids):
+            v = np.ascontiguousarray(encode(values[j], r.storage).transpose(DISK_ORDER))
+            rec = {
+                "entry": k,
+                "shape": list(v.shape),
+                "v_min": float(values[j].min()),
+                "v_max": float(values[j].max()),
+                "brt_fraction": float((values[j] <= 0).mean()),
+                "seconds": seconds,
+                "dt_s": dt_s,
+                "n_steps": n_steps,
+            }
+            out.append((v, rec))
+        return out
+
+    def descend(values, m: int, ids: list[int]):
+        level = m - 1
+        groups: dict[int, list[int]] = {}
+        for e in ids:
+            groups.setdefault(e // strides[level], []).append(e)
+        parts = list(groups.values())
+        size = sizes[level]
+        for i in range(0, len(parts), size):
+            chunk = parts[i : i + size]
+            heads = [g[0] for g in chunk]
+            padded = heads + [heads[-1]] * (size - len(heads))
+            out = advance(schedules[padded, level][:, None], level, values)
+            if level == 0:
+                yield finished(out, heads)
+            else:
+                for j, g in enumerate(chunk):
+                    yield from descend(out[j], level, g)
+            del out
+
+    m, leaves = task
+    values = None
+    if m < n_sub:  # the prefix, solved once from the target
+        values = advance(schedules[[leaves[0]], m:], m, None)[0]
+    yield from descend(values, m, list(leaves))
+
+
+def _solve_task_list(
+    cfg: Config, boxes: np.ndarray, task: tuple[int, tuple[int, ...]], sizes: list[int]
+) -> list[tuple[np.ndarray, dict]]:
+    """:func:`solve_task` in a worker: all its entries at once."""
+    return [item for batch in solve_task(cfg, boxes, task, sizes) for item in batch]
 
 
 def _store_entries(
@@ -519,7 +769,7 @@ def _target_floor(cfg: Config, out: Path, boxes, sources, grid, ref_grid):
     reference's psi nodes and the grid's (vR, vH) nodes. Returns (floor, a note)."""
 
     r, v = cfg.reach, cfg.vehicle
-    a_levels, w_levels = np.unique(boxes[:, :2]), np.unique(boxes[:, 2:])
+    a_levels, w_levels = _distinct_levels(boxes)
     leaves = [k for k, kids in enumerate(children(boxes, a_levels, w_levels)) if not kids]
     sizes = (v.length_m, v.width_m, v.length_m, v.width_m)
     reach_m = 0.5 * math.hypot(v.length_m, v.width_m)  # a footprint's circumradius
@@ -547,6 +797,17 @@ def _target_floor(cfg: Config, out: Path, boxes, sources, grid, ref_grid):
         "bins_raised": int((floor > 0).sum()),
     }
     return floor, note
+
+
+def _distinct_levels(boxes: np.ndarray) -> tuple:
+    """(a levels, w levels) as the boxes' distinct bounds: two arrays for boxes (E, 4),
+    one array per sub-horizon for schedules (E, J, 4)."""
+    if np.ndim(boxes) == 2:
+        return np.unique(boxes[:, :2]), np.unique(boxes[:, 2:])
+    return (
+        [np.unique(boxes[:, k, :2]) for k in range(boxes.shape[1])],
+        [np.unique(boxes[:, k, 2:]) for k in range(boxes.shape[1])],
+    )
 
 
 def _calibration_sample(n_entries: int, k: int) -> list[int]:
@@ -625,20 +886,31 @@ def _store_reference(
 def solve_reference(
     cfg: Config, boxes: np.ndarray, k: int, interrupt: BuildInterrupt | None = None
 ) -> tuple[int, np.ndarray]:
-    """(k, entry k's WENO5 + TVD-RK3 reference on the reference grid, float32). Nothing
+    """(k, entry k's WENO5 + TVD-RK3 reference on the reference grid, float32): ``boxes``
+    (E, 4), or schedules (E, J, 4) solved over their sub-horizons. Nothing
     is written here: a worker returns it and the building process stores it. With
     ``interrupt`` (in the building process) Ctrl-C stops it after the current chunk."""
     r = cfg.reach
     grid, dyn, feet, _, dtype = reach_problem(cfg)
     ref_grid = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor)
-    solve = functools.partial(
-        _in_precision,
-        dtype,
-        solve_relative_brts,
-        ref_grid, dyn, boxes[[k]], r.full_box, r.horizon_s, feet,
-        SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl), dtype=dtype,
-        between_chunks=interrupt.check if interrupt is not None and interrupt.installed else None,
-    )  # fmt: skip
+    reference = SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl)
+    check = interrupt.check if interrupt is not None and interrupt.installed else None
+    if np.ndim(boxes) == 3 and np.shape(boxes)[1] > 1:  # a schedule: its own sub-horizons
+        solve = functools.partial(
+            _in_precision,
+            dtype,
+            solve_relative_brts_schedule,
+            ref_grid, dyn, np.asarray(boxes)[[k]], r.sub_horizon_boundaries_s, r.full_box,
+            feet, reference, dtype=dtype, between_chunks=check,
+        )  # fmt: skip
+    else:
+        solve = functools.partial(
+            _in_precision,
+            dtype,
+            solve_relative_brts,
+            ref_grid, dyn, as_schedules(boxes)[[k], 0], r.full_box, r.horizon_s, feet,
+            reference, dtype=dtype, between_chunks=check,
+        )  # fmt: skip
     values, _ = solve() if interrupt is None else interrupt.run(solve)
     return k, np.asarray(values)[0].astype(np.float32)
 
@@ -843,7 +1115,9 @@ def monotone_closure(
     sources: np.ndarray | None = None,
     interrupt: BuildInterrupt | None = None,
 ) -> dict:
-    """Make the stored tubes nested: V_B <- min(V_B, V_b) for every box b inside B.
+    """Make the stored tubes nested: V_B <- min(V_B, V_b) for every box b inside B (for
+    schedules, (E, J, 4) with one level list per sub-horizon: every schedule b with each
+    sub-horizon's box inside B's, one sub-horizon narrowed one level at a time).
 
     The exact value function is monotone in the human box (more human controls, a larger
     BRT), but a non-monotone scheme (ENO2, WENO5) can break it by a few points near the
@@ -928,10 +1202,12 @@ def check_monotonicity(
     interrupt: BuildInterrupt | None = None,
 ) -> dict:
     """Nesting of the zero sets and values for every box and each box one level narrower
-    on one side (nesting is transitive, so these pairs cover the whole lattice)."""
+    on one side (nesting is transitive, so these pairs cover the whole lattice). For
+    schedules (``boxes`` (E, J, 4), the levels one list per sub-horizon): every schedule
+    and each with one sub-horizon's box one level narrower on one side, along every
+    axis of every sub-horizon's lattice."""
     if a_levels is None or w_levels is None:  # the levels are the boxes' distinct bounds
-        a_levels = np.unique(boxes[:, :2])
-        w_levels = np.unique(boxes[:, 2:])
+        a_levels, w_levels = _distinct_levels(boxes)
     kids = children(boxes, a_levels, w_levels)
     if sources is None:
         sources = mirror_sources(boxes, False)
@@ -987,7 +1263,7 @@ def build_bank(
     check_backend(backend, scheduler)
     if scheduler is None:  # a remote cluster's size is its own
         workers = cap_workers(
-            workers, _stored_count(cfg.reach)[1], "--workers", ("entry", "entries")
+            workers, stored_count(cfg.reach)[1], "--workers", ("entry", "entries")
         )
     out = Path(out)
     refuse_foreign_output(out, "build-bank")  # another stage's folder, before reading it
@@ -1013,7 +1289,8 @@ def _build(
     entries = out / "entries"
     entries.mkdir(parents=True, exist_ok=True)
     grid, dyn, feet, settings, dtype = reach_problem(cfg)
-    boxes = lattice_boxes(cfg.reach.a_h_levels_mps2, cfg.reach.w_h_levels_radps)
+    boxes, a_levels, w_levels = bank_lattice(cfg.reach)  # (E, 4), or (E, J, 4) schedules
+    n_sub = len(cfg.reach.sub_horizon_levels)
     sources = mirror_sources(boxes, cfg.reach.mirror_entries)
     stored = [k for k in range(len(boxes)) if sources[k] < 0]
     identity, legacy_sha, messages = _build_identity(out, cfg, stored)
@@ -1033,12 +1310,19 @@ def _build(
             f"index were adopted as bank {identity.bank_id}"
         )
     todo = [k for k in stored if k not in done]
-    batch = estimate["batch_size"]
-    if todo:  # balanced batches; the last is padded to the same size (one compilation)
-        batch = math.ceil(len(todo) / math.ceil(len(todo) / batch))
-    batches = [todo[i : i + batch] for i in range(0, len(todo), batch)]
+    # the batch of each sub-horizon's solves (one sub-horizon: balanced batches, the last
+    # padded to the same size: one compilation) and the tree cut into independent tasks
+    counts = [_lattice_count(a, w)[0] for a, w in cfg.reach.sub_horizon_levels]
+    sizes = level_sizes(todo, counts, estimate["batch_size"])
+    batch = sizes[0]
+    per_sub = estimate.get("sub_horizons", {}).get("n_steps_per_sub_horizon", [1])
+    shares = [k / sum(per_sub) for k in per_sub]
+    parallel = backend == "dask" or workers > 1
+    tasks = plan_tasks(todo, counts, shares, sizes, TASKS_PER_WORKER * workers if parallel else 1)
     t0 = time.perf_counter()
-    pooled = backend == "dask" or (workers > 1 and len(batches) > 1)
+    pooled = backend == "dask" or (workers > 1 and len(tasks) > 1)
+    if not pooled:  # one process: the whole tree, nothing repeated
+        tasks = plan_tasks(todo, counts, shares, sizes, 1)
     references: dict[int, Path] = {}
     arrived = 0
     if pooled and estimate.get("references_with_entries"):
@@ -1055,10 +1339,14 @@ def _build(
         if pooled:
             # the workers solve (each exits if this process dies); this process writes
             calls = [(solve_reference, (cfg, boxes, k)) for k in references]
-            calls += [(_solve_batch, (cfg, boxes, ids, batch)) for ids in batches]
+            calls += [(_solve_task_list, (cfg, boxes, task, sizes)) for task in tasks]
             results = run_in_workers(calls, workers, backend, scheduler)
         else:
-            results = (_solve_batch(cfg, boxes, ids, batch, interrupt) for ids in batches)
+            results = (
+                solved
+                for task in tasks
+                for solved in solve_task(cfg, boxes, task, sizes, interrupt)
+            )
         for solved in results:
             interrupt.check()  # a KeyboardInterrupt dropped in a gc callback is raised here
             if isinstance(solved, tuple):  # a reference: (entry, values); a batch: a list
@@ -1071,34 +1359,43 @@ def _build(
             bar.update(len(solved))
     build_seconds = time.perf_counter() - t0
     closure, records = monotone_closure(
-        entries,
-        boxes,
-        cfg.reach.a_h_levels_mps2,
-        cfg.reach.w_h_levels_radps,
-        cfg.reach.storage,
-        sources,
-        interrupt,
+        entries, boxes, a_levels, w_levels, cfg.reach.storage, sources, interrupt
     )
     done = {k: records[k] for k in range(len(boxes))}
+    schedules = as_schedules(boxes)
+    hull = np.stack(
+        [
+            schedules[:, :, 0].min(1),
+            schedules[:, :, 1].max(1),
+            schedules[:, :, 2].min(1),
+            schedules[:, :, 3].max(1),
+        ],
+        axis=1,
+    )
     rows = [
         {
             "entry": k,
-            "a_lo_mps2": boxes[k, 0],
-            "a_hi_mps2": boxes[k, 1],
-            "w_lo_radps": boxes[k, 2],
-            "w_hi_radps": boxes[k, 3],
+            "a_lo_mps2": hull[k, 0],
+            "a_hi_mps2": hull[k, 1],
+            "w_lo_radps": hull[k, 2],
+            "w_hi_radps": hull[k, 3],
             "file": f"entries/{(k if sources[k] < 0 else int(sources[k])):04d}.npy",
             "sha256": done[k]["sha256"],
             "v_min": done[k]["v_min"],
             "v_max": done[k]["v_max"],
             "brt_fraction": done[k]["brt_fraction"],
             "mirror_of": int(sources[k]),
+            **(
+                {name: schedules[k, :, i].tolist() for i, name in enumerate(SUB_HORIZON_COLUMNS)}
+                if n_sub > 1
+                else {}
+            ),
         }
         for k in range(len(boxes))
     ]
     write_parquet(
         out / "index.parquet",
-        pa.Table.from_pylist(rows, schema=INDEX_SCHEMA),
+        pa.Table.from_pylist(rows, schema=index_schema(n_sub)),
         {"config_hash": identity.config_hash, "bank_id": identity.bank_id, "units": "m/s^2, rad/s"},
     )
     seconds = [done[k]["seconds"] for k in stored]
@@ -1110,8 +1407,8 @@ def _build(
         "identity_note": "every sidecar, the index and the level field carry this bank id "
         "and config hash; readers refuse a piece of another bank",
         "config": {
-            "vehicle": dataclasses.asdict(cfg.vehicle),
-            "reach": dataclasses.asdict(cfg.reach),
+            "vehicle": section_dict(cfg.vehicle),
+            "reach": section_dict(cfg.reach),
         },
         "grid": {
             "axes": ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"],
@@ -1165,16 +1462,30 @@ def _build(
         },
         "monotone_closure": closure,
         "monotonicity": check_monotonicity(
-            entries,
-            boxes,
-            0.1,
-            cfg.reach.a_h_levels_mps2,
-            cfg.reach.w_h_levels_radps,
-            cfg.reach.storage,
-            sources,
-            interrupt,
+            entries, boxes, 0.1, a_levels, w_levels, cfg.reach.storage, sources, interrupt
         ),
     }
+    if n_sub > 1:
+        manifest["sub_horizons"] = {
+            "boundaries_s": list(cfg.reach.sub_horizon_boundaries_s),
+            "levels": [
+                {"a_h_levels_mps2": list(a), "w_h_levels_radps": list(w)}
+                for a, w in cfg.reach.sub_horizon_levels
+            ],
+            "boxes_per_sub_horizon": counts,
+            "order": "far-major: entry = sum_k i_k n_0 ... n_k-1 (i_k: sub-horizon k's box, "
+            "the nearest k = 0); the all-full schedule is entry 0",
+            "mirror": "a schedule's mirror image mirrors every sub-horizon's box; of each "
+            "pair the one stored has w_lo + w_hi > 0 on the farthest sub-horizon whose box "
+            "is not its own image",
+            "note": "the monotone closure and check run along every axis of every "
+            "sub-horizon's lattice (one sub-horizon's box narrowed, the others fixed)",
+        }
+        manifest["timings"].update(
+            batch_sizes_per_sub_horizon=sizes,
+            tasks=len(tasks),
+            tree_cost_brts_this_run=round(sum(tree_cost(t, counts, shares) for t in tasks), 3),
+        )
     calibration = _calibrate(
         cfg,
         out,

@@ -40,11 +40,13 @@ from bayesbrt_cli.formats.files import (
     describe_os_error,
     folder_lock,
     link_or_copy,
+    printable,
     publish_generation,
     remove_leftovers,
     sha256_file,
     stage_generation,
     temporary_name,
+    utf8_problem,
     write_atomic,
     write_parquet,
 )
@@ -115,9 +117,12 @@ def discover_inputs(paths: list[str | Path], warnings: list[str] | None = None) 
         else:
             raise UsageError(f"{p}: no such file or folder")
     unique = sorted({q.resolve(): q for q in found}.values(), key=lambda q: str(q))
+    for q in [q for q in unique if utf8_problem(q)]:  # pyarrow and Parquet take UTF-8 names
+        warnings.append(f"{printable(q)}: {utf8_problem(q)}; skipped")
+        unique.remove(q)
     if not unique:
         why = f" ({'; '.join(warnings[:3])})" if warnings else ""
-        raise UsageError(f"no .csv files found in {', '.join(map(str, paths))}{why}")
+        raise UsageError(f"no .csv files found in {', '.join(map(printable, paths))}{why}")
     return unique
 
 

@@ -48,6 +48,7 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import (
+    BankError,
     InputError,
     NothingUsableError,
     UsageError,
@@ -80,8 +81,10 @@ from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
     from bayesbrt_cli.reach.levels import Level
 
-# 2: the level_m column (a level field); 3: box misses, the paired difference against full
-REPLAY_FORMAT = "bayesbrt-replay-3"
+# 2: the level_m column (a level field); 3: box misses, the paired difference against full;
+# 4: sub-horizon boxes, the requested box's misses, the time-varying oracle, the oracle's
+# window cut at T
+REPLAY_FORMAT = "bayesbrt-replay-4"
 STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
 UNITS = {
     "px_m, py_m": "m, human centre in the robot's frame",
@@ -92,6 +95,9 @@ UNITS = {
     "area_m2": "m^2 of {V <= level} in the (px, py) slice at (psi_rel, vR, vH)",
     "belief": "posterior over belief_labels (role-major)",
     "mean_overconservatism_pct": "percent, (A - A_lc) / A_lc x 100",
+    "tv_oracle_area_m2": "m^2, the slice area of the time-varying oracle's entry",
+    "tv_oracle_overconservatism_pct": "percent, (A_tv - A_lc) / A_lc x 100",
+    "n_steps_box_miss*_by_sub_horizon": "steps, one count per sub-horizon (nearest first)",
 }
 
 
@@ -155,9 +161,13 @@ def overconservatism_pct(area_m2: np.ndarray, lc_area_m2: np.ndarray) -> np.ndar
 def route_hypothesis_paths(data: InteractionData, cfg: Config) -> list[np.ndarray]:
     """The human's local reference path at every frame under each route hypothesis slot:
     K arrays of (F, P, 2) m, K the most hypotheses any frame has. Slot k at frame f is the
-    k-th successor chain from the lanelet the human is in at f (the last one where it has
-    fewer); a frame in no lanelet keeps the recorded path. Nothing after frame f is used."""
-    from bayesbrt_cli.human.paths import local_paths
+    k-th successor chain from the human's lanelet at f (its last one where it has fewer).
+    A frame whose lanelet has no hypotheses holds the last lanelet earlier in the
+    interaction that has; before any (the human not yet on a lanelet, or no map), every
+    slot is the straight line through the human along its heading at f
+    (:func:`~bayesbrt_cli.human.paths.heading_paths`). Nothing after frame f is used: the
+    recorded route, map-matched over the whole track, is never read."""
+    from bayesbrt_cli.human.paths import heading_paths, local_paths
 
     h = cfg.human
     f = data.frames
@@ -171,16 +181,22 @@ def route_hypothesis_paths(data: InteractionData, cfg: Config) -> list[np.ndarra
     }
     n_slots = max((len(v) for v in known.values()), default=1)
     slots = np.empty((n_slots, len(lanelets), h.path_points, 2))
+    # the last frame up to each one whose lanelet has hypotheses (frames in frame order)
+    has = np.isin(lanelets, np.fromiter(known, np.int64, len(known)))
+    last = np.maximum.accumulate(np.where(has, np.arange(len(lanelets)), -1))
+    held = np.where(last >= 0, lanelets[np.maximum(last, 0)], -1)
 
     def local(line, rows):
         return local_paths(line, xy[rows], psi[rows], h.path_points, h.path_back_m, h.path_ahead_m)
 
     # each row's path is computed on its own: only the rows and lines that are used
-    unknown = ~np.isin(lanelets, np.fromiter(known, np.int64, len(known)))
-    if unknown.any():
-        slots[:, unknown] = local(data.human_path_xy_m, unknown)
+    before = last < 0
+    if before.any():
+        slots[:, before] = heading_paths(
+            xy[before], psi[before], h.path_points, h.path_back_m, h.path_ahead_m
+        )
     for lanelet_id, lines in known.items():
-        rows = lanelets == lanelet_id
+        rows = held == lanelet_id
         for k, line in enumerate(lines[:n_slots]):
             slots[k, rows] = local(line, rows)
         slots[len(lines) :, rows] = slots[len(lines) - 1, rows]  # fewer: the last repeated
@@ -195,19 +211,21 @@ def interaction_trace(
     worst case over the routes the map allows); beliefs and kept counts are those of slot
     0. The slots share one game per frame: only the human's own rewards depend on the
     route (:func:`bayesbrt_cli.human.game.game`)."""
-    from bayesbrt_cli.adapters import cached_human_model, monitor_settings
+    from bayesbrt_cli.adapters import cached_human_model, monitor_settings, oracle_controls
     from bayesbrt_cli.human.monitors import monitor_trace
 
     traj = pair_trajectory(data, period_s)
     model, settings = cached_human_model(cfg, period_s), monitor_settings(cfg)
-    if cfg.human.route_source != "map" or not data.human_routes:
-        return monitor_trace(traj, model, settings, monitors)
+    oracle = oracle_controls(traj, cfg) if ORACLE_MONITOR in monitors else None
+    if cfg.human.route_source != "map":  # the recorded route: an upper bound
+        return monitor_trace(traj, model, settings, monitors, oracle)
+    # without a map (no hypotheses) every frame takes route_hypothesis_paths' heading line
     slots = route_hypothesis_paths(data, cfg)
     # 1, 2 or 4 slots (the last one repeated: the union is the same): few shapes compile
     slots += slots[-1:] * ((len(slots) if len(slots) <= 2 else 4) - len(slots))
     paths = slots[0] if len(slots) == 1 else np.stack(slots)
     return monitor_trace(
-        dataclasses.replace(traj, human_local_paths=paths), model, settings, monitors
+        dataclasses.replace(traj, human_local_paths=paths), model, settings, monitors, oracle
     )
 
 
@@ -222,6 +240,47 @@ def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> n
         | (guarded[:, 2] > applied[:, 2] + tol)
         | (guarded[:, 3] < applied[:, 3] - tol)
     )
+
+
+def sub_box_misses(guarded: np.ndarray, applied: np.ndarray) -> np.ndarray:
+    """(S, J) :func:`box_misses` per sub-horizon: the guarded boxes (S, J, 4) against the
+    boxes of the controls the human applied inside each sub-horizon (S, J, 4)."""
+    guarded, applied = np.asarray(guarded, np.float64), np.asarray(applied, np.float64)
+    if guarded.shape != applied.shape:
+        raise ValueError(f"boxes {guarded.shape} and applied boxes {applied.shape} differ")
+    n, j = guarded.shape[:2]
+    return box_misses(guarded.reshape(-1, 4), applied.reshape(-1, 4)).reshape(n, j)
+
+
+def bank_schedules(bank: Bank) -> np.ndarray:
+    """(E, J, 4) each entry's box per sub-horizon (a bank of one sub-horizon: its boxes)."""
+    schedules = getattr(bank, "schedules", None)
+    return np.asarray(bank.boxes)[:, None, :] if schedules is None else np.asarray(schedules)
+
+
+def check_sub_horizons(bank: Bank, boundaries_s) -> int:
+    """J, the bank's number of sub-horizons, once its boundaries are checked against the
+    monitors' (``boundaries_s`` (J + 1,) look-ahead s): BankError when either side has
+    more than one sub-horizon and they differ (each sub-horizon's box must be solved over
+    the look-ahead the monitor bounded it for)."""
+    mine = np.asarray(boundaries_s, dtype=np.float64)
+    theirs = getattr(bank, "sub_horizons_s", None)
+    theirs = np.array([0.0, np.nan]) if theirs is None else np.asarray(theirs, np.float64)
+    if mine.size == 2 and theirs.size == 2:
+        return 1  # one sub-horizon each: today's bank and monitors
+    if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=0, atol=1e-9):
+        raise BankError(
+            f"{bank.folder}: the bank's sub-horizons {_seconds(theirs)} s differ from the "
+            f"monitors' {_seconds(mine)} s ([reach] sub_horizons_s and horizon_s): build "
+            "the bank with the replay's [reach] section"
+        )
+    return theirs.size - 1
+
+
+def _seconds(boundaries: np.ndarray) -> str:
+    if np.isnan(boundaries).any():
+        return "[0, T] (one)"
+    return "[" + ", ".join(f"{b:g}" for b in boundaries) + "]"
 
 
 BOX_COLUMNS = ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
@@ -275,13 +334,27 @@ def replay_interaction(
     states = np.stack([f[c][frames] for c in STATE_COLUMNS], axis=1)  # (S, 5)
     level_at_states = level.at(bank.grid, states)  # (S,) m
 
-    entries = {m: bank.lookup_many(trace.boxes[m]) for m in wanted}
+    n_sub = check_sub_horizons(bank, trace.boundaries_s)
+    schedules = bank_schedules(bank)  # (E, J, 4)
+
+    def lookup(m: str) -> np.ndarray:
+        """The entry of monitor m's boxes: one per sub-horizon on a sub-horizon bank."""
+        return bank.lookup_many(trace.sub_boxes[m] if n_sub > 1 else trace.boxes[m])
+
+    entries = {m: lookup(m) for m in wanted}
+    # the paper's oracle: its one box over T (on every sub-horizon); the time-varying
+    # oracle, its box per sub-horizon, is a second reference (the same entry for J = 1)
+    entries[ORACLE_MONITOR] = bank.lookup_many(trace.boxes[ORACLE_MONITOR])
+    tv_entries = lookup(ORACLE_MONITOR)
     # every (entry, step) slice any monitor needs, its area computed once; the level's
     # planes once per step for all monitors
     level_planes = level.planes(bank.grid, states[:, 3], states[:, 4])
     pairs = np.unique(
         np.concatenate(
-            [e.astype(np.int64) * n_steps + np.arange(n_steps) for e in entries.values()]
+            [
+                e.astype(np.int64) * n_steps + np.arange(n_steps)
+                for e in (*entries.values(), tv_entries)
+            ]
         )
     )
     pair_area = np.empty(pairs.shape[0])
@@ -291,20 +364,26 @@ def replay_interaction(
         planes = level_planes if np.ndim(level_planes) == 0 else level_planes[:, :, steps]
         pair_area[at] = bank.areas(int(e), states[steps, 2:], planes)
 
+    def areas_of(e_m: np.ndarray) -> np.ndarray:
+        return pair_area[
+            np.searchsorted(pairs, e_m.astype(np.int64) * n_steps + np.arange(n_steps))
+        ]
+
     def evaluate(m: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         e_m = entries[m]
         values = np.empty(n_steps)
         for e in np.unique(e_m):
             rows = np.flatnonzero(e_m == e)
             values[rows] = bank.value_at(int(e), states[rows])
-        areas = pair_area[
-            np.searchsorted(pairs, e_m.astype(np.int64) * n_steps + np.arange(n_steps))
-        ]
-        return e_m, values, areas
+        return e_m, values, areas_of(e_m)
 
     evaluated = {m: evaluate(m) for m in wanted}
     lc_areas = evaluated[ORACLE_MONITOR][2]
-    oracle_box = trace.boxes[ORACLE_MONITOR]
+    tv_areas = areas_of(tv_entries)
+    # the time-varying oracle against the paper's: <= 0 where the bank is monotone
+    tv_over = overconservatism_pct(tv_areas, lc_areas)
+    # what the driver did, per sub-horizon: what each sub-horizon's box must contain
+    oracle_sub = trace.sub_boxes[ORACLE_MONITOR]
 
     full_inside = evaluated[REFERENCE_MONITOR][1] <= level_at_states
     full_breach = int(np.argmax(full_inside)) if full_inside.any() else None
@@ -318,12 +397,17 @@ def replay_interaction(
         over = overconservatism_pct(areas, lc_areas)
         scored = over[: n_steps if breach is None else breach]
         finite = scored[np.isfinite(scored)]
+        tv_scored = tv_over[: scored.size][np.isfinite(scored)]
         # paired with full: the steps before either monitor's breach, scored for both
         common = min(n_steps if b is None else b for b in (breach, full_breach))
         paired = (over - full_over)[:common]
         paired = paired[np.isfinite(paired)]
-        missed = box_misses(bank.boxes[entries], oracle_box)
         sl = slice(0, n_kept_steps)
+        # the entry's box on each sub-horizon, and the box the monitor asked for before
+        # rounding to the lattice, against the oracle's box on the same sub-horizon
+        missed_sub = sub_box_misses(schedules[entries], oracle_sub)  # (S, J)
+        requested_sub = sub_box_misses(trace.sub_boxes[m], oracle_sub)
+        missed, missed_requested = missed_sub.any(axis=1), requested_sub.any(axis=1)
         belief = trace.beliefs.get(m)
         kept = trace.n_kept.get(m)
         boxes_m, entry_boxes = trace.boxes[m][sl], bank.boxes[entries[sl]]
@@ -344,6 +428,8 @@ def replay_interaction(
                 "area_m2": areas[sl],
                 "inside": inside[sl],
                 "box_miss": missed[sl],
+                "box_miss_requested": missed_requested[sl],
+                "tv_oracle_area_m2": tv_areas[sl],
                 "belief": belief[sl] if belief is not None else n_kept_steps,
                 "n_candidates_kept": kept[sl] if kept is not None else n_kept_steps,
             }
@@ -363,6 +449,15 @@ def replay_interaction(
                 "n_steps_lc_zero": int(scored.size - finite.size),
                 "mean_area_m2": float(areas[sl].mean()),
                 "n_steps_box_miss": int(missed[sl].sum()),
+                "n_steps_box_miss_requested": int(missed_requested[sl].sum()),
+                "n_steps_box_miss_by_sub_horizon": missed_sub[sl].sum(axis=0).tolist(),
+                "n_steps_box_miss_requested_by_sub_horizon": (
+                    requested_sub[sl].sum(axis=0).tolist()
+                ),
+                "tv_oracle_overconservatism_pct": (
+                    float(tv_scored.mean()) if tv_scored.size else None
+                ),
+                "mean_tv_oracle_area_m2": float(tv_areas[sl].mean()),
                 "paired_overconservatism_vs_full_pct": (
                     float(paired.mean()) if paired.size else None
                 ),
@@ -608,6 +703,14 @@ def replay(
     rows, paths = load_interactions(source, cfg)
     bank = load_bank(bank_dir, cfg)
     level_m = None if level is None else float(level)  # None: the calibrated level
+    if level_m is not None:
+        v_lo, v_hi = bank.value_range()
+        if not v_lo <= level_m <= v_hi:
+            raise UsageError(
+                f"--level {level_m:g} m lies outside the bank's values [{v_lo:.3g}, {v_hi:.3g}] m: "
+                f"every set would be {'empty' if level_m < v_lo else 'the whole grid'}; "
+                "give a level inside that range (0: the raw BRT)"
+            )
     level = bank.level if level_m is None else _constant_level(level_m)
 
     n_rows = len(rows)

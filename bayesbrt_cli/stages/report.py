@@ -193,19 +193,26 @@ def summary_markdown(
         f"(seed {cfg.report.bootstrap_seed}); brackets: {conf} percentile intervals.",
         "",
         "| scenario | monitor | interactions | violated | violation % | over-conservatism % "
-        "| vs full (pp) | paired vs full (pp) | box miss % | unscored | steps "
+        "| vs full (pp) | paired vs full (pp) | headroom recovered % | box miss % "
+        "| box miss, requested % | time-varying oracle % | unscored | steps "
         "| steps A_lc = 0 (excluded) | override % |",
-        "| --- | --- | ---: | ---: | --- | --- | --- | --- | --- | ---: | ---: | ---: | ---: |",
+        "| --- | --- | ---: | ---: | --- | --- | --- | --- | --- | --- | --- | --- "
+        "| ---: | ---: | ---: | ---: |",
     ]
     for _, row in summary.iterrows():
         lines.append(
             f"| {row['scenario']} | {row['monitor']} | {row['n_interactions']} "
             f"| {row['n_interactions_violated']} | {_ci(row, 'violation_pct')} "
             f"| {_ci(row, 'mean_overconservatism_pct')} | {_ci(row, 'overconservatism_vs_full_pct')} "
-            f"| {_ci(row, 'paired_overconservatism_vs_full_pct')} | {_ci(row, 'box_miss_pct')} "
+            f"| {_ci(row, 'paired_overconservatism_vs_full_pct')} "
+            f"| {_ci(row, 'headroom_recovered_pct')} | {_ci(row, 'box_miss_pct')} "
+            f"| {_ci(row, 'box_miss_requested_pct')} "
+            f"| {_ci(row, 'tv_oracle_overconservatism_pct')} "
             f"| {row['n_interactions_unscored']} | {row['n_steps']} | {row['n_steps_lc_zero']} "
             f"| {format_number(row['override_pct'])} |"
         )
+    lines += _below_oracle_lines(summary)
+    lines += _sub_horizon_lines(summary)
     if (summary["monitor"] == "bayes").any() and (summary["monitor"] == "full").any():
         lines += ["", "## The paper's four findings for the bayes monitor", ""]
         lines += findings_markdown(paper_findings(summary))
@@ -234,7 +241,19 @@ def summary_markdown(
         "steps; per interaction, then the mean over interactions.",
         "- box miss %: replayed steps at which the monitor's bank entry did not contain the "
         "box of the controls the human applied over the next T (the oracle's box) / replayed "
-        "steps, pooled; the cost of pruning. The full box never misses.",
+        "steps, pooled; the cost of pruning. The full box never misses. With sub-horizons a "
+        "step misses when the entry's box on any sub-horizon does not contain the driver's "
+        "controls inside that sub-horizon.",
+        "- box miss, requested %: the same for the box the monitor asked for, before it was "
+        "rounded out to the bank's lattice (the rounding hides some of its misses).",
+        "- headroom recovered %: -(paired vs full) / (over-conservatism of full - that of "
+        "the oracle) x 100, each a mean over interactions: the share of the full BRT's "
+        "excess over the oracle the monitor removes (100 % for the oracle, 0 for full).",
+        "- time-varying oracle %: the over-conservatism (against the one-box oracle, %) of "
+        "the oracle whose box changes per sub-horizon (the driver's controls inside each), "
+        "over the same steps as the monitor's; 0 with one sub-horizon. Over-conservatism "
+        "stays measured against the one-box oracle and is not clipped: a sub-horizon "
+        "monitor may fall below it.",
         "- violation %: interactions whose state entered the monitor's BRT (V <= level) / "
         "interactions.",
         f"- override %: mean over interactions of the share of replayed steps with "
@@ -244,6 +263,59 @@ def summary_markdown(
         "",
     ]
     return "\n".join(lines)
+
+
+def _below_oracle_lines(summary: pd.DataFrame) -> list[str]:
+    """A note for every row whose mean over-conservatism lies below the oracle's 0."""
+    below = summary[
+        (summary["monitor"] != ORACLE_MONITOR) & (summary["mean_overconservatism_pct"] < 0)
+    ]
+    if below.empty:
+        return []
+    lines = [
+        "",
+        "Below the oracle (mean over-conservatism < 0, kept as it is): the monitor's BRT is "
+        "smaller than the one-box oracle's, its boxes per sub-horizon being tighter than "
+        "the driver's box over T:",
+        "",
+    ]
+    for _, row in below.iterrows():
+        lines.append(
+            f"- {row['scenario']} / {row['monitor']}: {_ci(row, 'mean_overconservatism_pct')} "
+            f"% (time-varying oracle: {format_number(row['tv_oracle_overconservatism_pct'])} %)"
+        )
+    return lines
+
+
+def _sub_horizon_lines(summary: pd.DataFrame) -> list[str]:
+    """The box-miss rates per sub-horizon where there is more than one sub-horizon."""
+    per = summary["box_miss_by_sub_horizon_pct"]
+    n_sub = max((len(v) for v in per if v is not None and len(v)), default=0)
+    if n_sub < 2:
+        return []
+
+    def cells(values) -> str:
+        if values is None or len(values) != n_sub:
+            return " | ".join(["n/a"] * n_sub)
+        return " | ".join(format_number(v) for v in values)
+
+    head = " | ".join(f"k = {k}" for k in range(n_sub))
+    lines = [
+        "",
+        "## Box miss per sub-horizon (k = 0 the nearest)",
+        "",
+        "Percent of replayed steps whose box on sub-horizon k (the rounded entry's, then the "
+        "requested one's) did not contain the driver's controls inside it.",
+        "",
+        f"| scenario | monitor | entry: {head} | requested: {head} |",
+        "| --- | --- |" + " ---: |" * (2 * n_sub),
+    ]
+    for _, row in summary.iterrows():
+        lines.append(
+            f"| {row['scenario']} | {row['monitor']} | {cells(row['box_miss_by_sub_horizon_pct'])} "
+            f"| {cells(row['box_miss_requested_by_sub_horizon_pct'])} |"
+        )
+    return lines
 
 
 def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: bool = True) -> dict:
@@ -460,6 +532,9 @@ def _write_report(
         row["monitor"]: {
             "violation_pct": float(row["violation_pct"]),
             "mean_overconservatism_pct": float(row["mean_overconservatism_pct"]),
+            "headroom_recovered_pct": float(row["headroom_recovered_pct"]),
+            "box_miss_pct": float(row["box_miss_pct"]),
+            "box_miss_requested_pct": float(row["box_miss_requested_pct"]),
             "n_interactions": int(row["n_interactions"]),
         }
         for _, row in summary[summary["scenario"] == ALL_SCENARIOS].iterrows()

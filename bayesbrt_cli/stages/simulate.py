@@ -599,8 +599,10 @@ def simulate(
     monitors = _check_names(scene, human, monitors)
     check_workers(workers)
     n = cfg.simulation.interactions if n is None else n
-    if not isinstance(n, int) or n < 1:
-        raise UsageError(f"--n must be an integer >= 1, got {n!r}")
+    # the bounds simulation.interactions declares: --n 10**20 would never finish
+    problem = bounds_of(SimulationConfig, "interactions").problem("--n", n)
+    if problem:
+        raise UsageError(problem)
     workers = cap_workers(workers, n, "--workers", ("interaction", "interactions"))
     out = Path(out)
     if not config_given:
