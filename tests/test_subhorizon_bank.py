@@ -369,3 +369,32 @@ def test_a_resumed_build_after_deleting_entries_equals_a_fresh_one(
     )
     assert load_bank(out).sha256 == fresh.sha256
     assert manifest["monotonicity"]["ok"]
+
+
+def test_a_sub_horizon_bank_carries_the_one_box_bank_of_its_nearest_lattice(
+    sub2_bank: Path, tmp_path: Path
+) -> None:
+    from bayesbrt_cli.errors import BankError, UsageError
+    from bayesbrt_cli.stages.build_bank import one_box_config
+
+    bank = load_bank(sub2_bank)
+    oracle = bank.paper_oracle
+    assert oracle.folder == sub2_bank / "oracle" and len(oracle.sub_horizons_s) == 2
+    assert oracle.manifest["config_hash"] == bank_config_hash(one_box_config(_tiny(**SUB2)))
+    assert oracle.grid == bank.grid
+    # every box of the nearest lattice, over the whole horizon, is one of its entries
+    near_a, near_w = bank.sub_horizon_levels[0]
+    for box in oracle.boxes:
+        assert np.isin(box[:2], near_a).all() and np.isin(box[2:], near_w).all()
+    assert len(oracle.boxes) == len({tuple(b) for b in bank.schedules[:, 0]})
+    # without it the bank cannot give the paper's oracle; build-bank builds it again
+    broken = tmp_path / "bank"
+    shutil.copytree(sub2_bank, broken, symlinks=True)
+    shutil.rmtree(broken / "oracle")
+    with pytest.raises(BankError, match="one-box bank"):
+        _ = load_bank(broken).paper_oracle
+    build_bank(_tiny(**SUB2), broken, progress=False)
+    assert load_bank(broken).paper_oracle.sha256 == oracle.sha256
+    # the one nesting allowed is that folder: a bank inside a bank elsewhere is refused
+    with pytest.raises(UsageError, match="inside the output folder"):
+        build_bank(_tiny(), broken / "entries" / "x", progress=False)

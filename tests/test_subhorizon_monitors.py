@@ -350,6 +350,12 @@ class FakeBank:
         self.grid = SimpleNamespace(ndim=5)
         self.calls: list[tuple] = []
 
+    @property
+    def paper_oracle(self) -> FakeBank:
+        """Its lattice is the same on every sub-horizon, so every box over T is one of its
+        schedules: the bank is its own one-box (paper's oracle) bank."""
+        return self
+
     def lookup_many(self, boxes) -> np.ndarray:
         boxes = np.asarray(boxes, dtype=np.float64)
         self.calls.append(boxes.shape)
@@ -623,7 +629,16 @@ def test_a_replay_on_a_two_sub_horizon_bank_scores_each_sub_horizon(tmp_path) ->
             assert len(r["n_steps_box_miss_requested_by_sub_horizon"]) == 2
     oracle = results.loc[["least_conservative"]]
     assert (oracle["mean_overconservatism_pct"].dropna() == 0).all()
-    assert (results["tv_oracle_overconservatism_pct"].dropna() <= 1e-9).all()
+    # the paper's oracle is read from the bank's one-box bank: its entries are boxes over T
+    # of the nearest lattice, which this bank's far lattice (the full box only) lacks
+    from bayesbrt_cli.formats.bank import load_bank
+
+    one_box = load_bank(tmp_path / "bank" / "oracle")
+    assert len(one_box.sub_horizons_s) == 2 and one_box.grid == load_bank(tmp_path / "bank").grid
+    lc = steps[steps["monitor"] == "least_conservative"]
+    entry_boxes = lc[[f"entry_{c}" for c in ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")]]
+    np.testing.assert_array_equal(entry_boxes.to_numpy(), one_box.boxes[lc["entry"].to_numpy()])
+    assert (lc["entry_a_hi_mps2"] < 3.0).any() or (lc["entry_a_lo_mps2"] > -4.0).any()
     assert (
         steps["tv_oracle_area_m2"]
         <= steps.groupby(["interaction_id", "step"])["area_m2"].transform("max") + 1e-9

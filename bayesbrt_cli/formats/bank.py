@@ -61,7 +61,7 @@ from bayesbrt_cli.config import (
     section_dict,
 )
 from bayesbrt_cli.errors import BankError, ConfigError, OtherConfigError
-from bayesbrt_cli.formats.files import sha256_file, write_atomic
+from bayesbrt_cli.formats.files import ORACLE_BANK_FOLDER, sha256_file, write_atomic
 from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.storage import STORED_DTYPES, EntryView, mirror_psi_index, stored_problem
 
@@ -402,6 +402,36 @@ class Bank:
         """(J + 1,) float64 look-ahead boundaries [0, b_1, ..., T], s."""
         r = self.manifest["config"]["reach"]
         return np.array([0.0, *r.get("sub_horizons_s", ()), r["horizon_s"]], dtype=np.float64)
+
+    @property
+    def paper_oracle(self) -> Bank:
+        """The bank the paper's least-conservative oracle (one box over T) is read from:
+        this bank with one sub-horizon; a sub-horizon bank's one-box bank of its nearest
+        lattice (``oracle/``, built with it; the same grid, vehicle and solver), whose
+        entries hold every box of that lattice over the whole horizon."""
+        if len(self.sub_horizons_s) == 2:
+            return self
+        if "paper_oracle" not in self._cache:
+            folder = self.folder / ORACLE_BANK_FOLDER
+            if not (folder / "manifest.json").is_file():
+                raise BankError(
+                    f"{folder}: a sub-horizon bank's one-box bank (the paper's oracle) is "
+                    "missing; rerun build-bank, which builds it"
+                )
+            oracle = load_bank(folder)
+            mine, its = self.manifest["config"], oracle.manifest["config"]
+            same = its["vehicle"] == mine["vehicle"] and all(
+                its["reach"].get(k) == v
+                for k, v in mine["reach"].items()
+                if k not in ("sub_horizons_s", "far_a_h_levels_mps2", "far_w_h_levels_radps")
+            )
+            if not same or oracle.manifest["grid"] != self.manifest["grid"]:
+                raise BankError(
+                    f"{folder}: its config is not this bank's with one sub-horizon; rerun "
+                    "build-bank"
+                )
+            self._cache["paper_oracle"] = oracle
+        return self._cache["paper_oracle"]
 
     @property
     def sub_horizon_levels(self) -> list[tuple[np.ndarray, np.ndarray]]:

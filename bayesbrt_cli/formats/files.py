@@ -212,6 +212,9 @@ STAGE_MARKERS = {
 }
 # a stage's folder may hold the folders of these stages (simulate's default bank OUT/bank)
 NESTED_STAGES = {"simulate": ("build-bank",)}
+# a sub-horizon bank's one-box bank (the paper's oracle, one box over T) lives in this
+# folder of it: the one place a bank nests in a bank
+ORACLE_BANK_FOLDER = "oracle"
 # the lock cannot be taken because another process holds it (the other errnos: the folder
 # cannot be locked at all)
 _BUSY = (errno.EAGAIN, errno.EWOULDBLOCK, errno.EACCES)
@@ -313,8 +316,16 @@ def refuse_foreign_output(
                 f"{path}: this is the output folder of `bayesbrt {owner}`; "
                 f"give {stage} a folder of its own"
             )
+    # a sub-horizon bank's own one-box bank: OUT/oracle of a bank, as given or resolved
+    own_oracle = (
+        (Path(os.path.abspath(path)).parent, Path(os.path.realpath(path)).parent)
+        if stage == "build-bank" and path.name == ORACLE_BANK_FOLDER
+        else ()
+    )
     for above in _ancestors(path):
         owner = _lock_owner(above) if above.is_dir() else None
+        if owner == "build-bank" and above in own_oracle:
+            continue
         if owner in STAGES and stage not in NESTED_STAGES.get(owner, ()):
             raise UsageError(
                 f"{path}: this is inside the output folder of `bayesbrt {owner}` ({above}); "

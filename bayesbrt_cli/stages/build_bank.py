@@ -67,6 +67,7 @@ from bayesbrt_cli.formats.bank import (
     write_json,
 )
 from bayesbrt_cli.formats.files import (
+    ORACLE_BANK_FOLDER,
     folder_lock,
     refuse_foreign_output,
     remove_leftovers,
@@ -1235,6 +1236,15 @@ def check_monotonicity(
     }
 
 
+def one_box_config(cfg: Config) -> Config:
+    """``cfg`` with one sub-horizon (the box over the whole horizon) on its nearest
+    lattice: the config of a sub-horizon bank's one-box oracle bank."""
+    reach = dataclasses.replace(
+        cfg.reach, sub_horizons_s=(), far_a_h_levels_mps2=(), far_w_h_levels_radps=()
+    )
+    return dataclasses.replace(cfg, reach=reach)
+
+
 def build_bank(
     cfg: Config,
     out: str | Path,
@@ -1269,6 +1279,15 @@ def build_bank(
     refuse_foreign_output(out, "build-bank")  # another stage's folder, before reading it
     refuse_other_config(out, cfg, entries_decide=True)
     estimate = _refuse_impossible(cfg, out, workers, solved_here=scheduler is None)
+    if cfg.reach.sub_horizons_s:
+        # the paper's oracle is one box over T: a sub-horizon bank's far lattices need not
+        # hold it, so the bank carries the one-box bank of its nearest lattice (same grid,
+        # vehicle and solver), built first so that the main manifest, written last, marks
+        # both complete
+        out.mkdir(parents=True, exist_ok=True)
+        build_bank(
+            one_box_config(cfg), out / ORACLE_BANK_FOLDER, workers, progress, backend, scheduler
+        )
     with folder_lock(out, "build-bank"), BuildInterrupt() as interrupt:
         remove_leftovers(out, ("entries", "reference"))  # of an interrupted build
         return _build(cfg, out, workers, progress, estimate, interrupt, backend, scheduler)

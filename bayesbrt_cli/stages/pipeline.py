@@ -245,7 +245,7 @@ def _bank_readable(folder: Path) -> bool:
     which reuses every entry that verifies."""
 
     try:
-        load_bank(folder)
+        _ = load_bank(folder).paper_oracle  # a sub-horizon bank's one-box bank too
     except BankError:
         return False
     return True

@@ -83,8 +83,8 @@ if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it 
 
 # 2: the level_m column (a level field); 3: box misses, the paired difference against full;
 # 4: sub-horizon boxes, the requested box's misses, the time-varying oracle, the oracle's
-# window cut at T
-REPLAY_FORMAT = "bayesbrt-replay-4"
+# window cut at T; 5: on a sub-horizon bank the paper's oracle read from its one-box bank
+REPLAY_FORMAT = "bayesbrt-replay-5"
 STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
 UNITS = {
     "px_m, py_m": "m, human centre in the robot's frame",
@@ -335,25 +335,27 @@ def replay_interaction(
     level_at_states = level.at(bank.grid, states)  # (S,) m
 
     n_sub = check_sub_horizons(bank, trace.boundaries_s)
-    schedules = bank_schedules(bank)  # (E, J, 4)
 
     def lookup(m: str) -> np.ndarray:
         """The entry of monitor m's boxes: one per sub-horizon on a sub-horizon bank."""
         return bank.lookup_many(trace.sub_boxes[m] if n_sub > 1 else trace.boxes[m])
 
     entries = {m: lookup(m) for m in wanted}
-    # the paper's oracle: its one box over T (on every sub-horizon); the time-varying
-    # oracle, its box per sub-horizon, is a second reference (the same entry for J = 1)
-    entries[ORACLE_MONITOR] = bank.lookup_many(trace.boxes[ORACLE_MONITOR])
+    # the paper's oracle: its one box over T, read from the bank's one-box bank (this
+    # bank for J = 1); the time-varying oracle, its box per sub-horizon, is a second
+    # reference (the same entry for J = 1)
+    paper = bank.paper_oracle
+    entries[ORACLE_MONITOR] = paper.lookup_many(trace.boxes[ORACLE_MONITOR])
     tv_entries = lookup(ORACLE_MONITOR)
     # every (entry, step) slice any monitor needs, its area computed once; the level's
-    # planes once per step for all monitors
+    # planes once per step for all monitors (the oracle's own, from its bank, apart)
     level_planes = level.planes(bank.grid, states[:, 3], states[:, 4])
     pairs = np.unique(
         np.concatenate(
             [
                 e.astype(np.int64) * n_steps + np.arange(n_steps)
-                for e in (*entries.values(), tv_entries)
+                for m, e in (*entries.items(), ("tv", tv_entries))
+                if paper is bank or m != ORACLE_MONITOR
             ]
         )
     )
@@ -369,13 +371,22 @@ def replay_interaction(
             np.searchsorted(pairs, e_m.astype(np.int64) * n_steps + np.arange(n_steps))
         ]
 
+    def oracle_areas(e_m: np.ndarray) -> np.ndarray:
+        out = np.empty(n_steps)
+        for e in np.unique(e_m):
+            rows = np.flatnonzero(e_m == e)
+            planes = level_planes if np.ndim(level_planes) == 0 else level_planes[:, :, rows]
+            out[rows] = paper.areas(int(e), states[rows, 2:], planes)
+        return out
+
     def evaluate(m: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        e_m = entries[m]
+        e_m, source = entries[m], paper if m == ORACLE_MONITOR else bank
         values = np.empty(n_steps)
         for e in np.unique(e_m):
             rows = np.flatnonzero(e_m == e)
-            values[rows] = bank.value_at(int(e), states[rows])
-        return e_m, values, areas_of(e_m)
+            values[rows] = source.value_at(int(e), states[rows])
+        apart = source is not bank
+        return e_m, values, oracle_areas(e_m) if apart else areas_of(e_m)
 
     evaluated = {m: evaluate(m) for m in wanted}
     lc_areas = evaluated[ORACLE_MONITOR][2]
@@ -405,12 +416,15 @@ def replay_interaction(
         sl = slice(0, n_kept_steps)
         # the entry's box on each sub-horizon, and the box the monitor asked for before
         # rounding to the lattice, against the oracle's box on the same sub-horizon
-        missed_sub = sub_box_misses(schedules[entries], oracle_sub)  # (S, J)
+        source = paper if m == ORACLE_MONITOR else bank
+        # the one-box oracle's entries hold their box on every sub-horizon
+        entry_sub = np.broadcast_to(bank_schedules(source)[entries], (n_steps, n_sub, 4))
+        missed_sub = sub_box_misses(entry_sub, oracle_sub)  # (S, J)
         requested_sub = sub_box_misses(trace.sub_boxes[m], oracle_sub)
         missed, missed_requested = missed_sub.any(axis=1), requested_sub.any(axis=1)
         belief = trace.beliefs.get(m)
         kept = trace.n_kept.get(m)
-        boxes_m, entry_boxes = trace.boxes[m][sl], bank.boxes[entries[sl]]
+        boxes_m, entry_boxes = trace.boxes[m][sl], source.boxes[entries[sl]]
         step_parts.append(
             {
                 "interaction_id": np.full(n_kept_steps, data.interaction_id, dtype=object),
@@ -629,12 +643,20 @@ def _constant_level(level_m: float) -> Level:
     return Level.constant(level_m)
 
 
+def _oracle_key(bank: Bank) -> tuple[str, ...]:
+    """A sub-horizon bank's one-box oracle bank's checksums (nothing for one sub-horizon:
+    the bank is its own, and one-sub-horizon run keys stay as they were)."""
+    oracle = bank.paper_oracle
+    return () if oracle is bank else (json.dumps(sorted(oracle.sha256)),)
+
+
 def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) -> str:
     h = hashlib.sha256()
     for part in (
         replay_config_hash(cfg),
         bank.manifest["config_hash"],
         json.dumps(sorted(bank.sha256)),
+        *_oracle_key(bank),
         json.dumps(list(monitors)),
         level.key,
         json.dumps(ids),
