@@ -8,7 +8,10 @@ Every 0.1 s step ``i`` (the human model's step; state x_i of both cars):
    game at x_{i-H} with what both cars then did over [i - H, i] (the belief update on
    the observed window, skipped while i < H); the three model monitors' belief,
    marginal, pruning and box (as in :mod:`bayesbrt_cli.human.monitors`, online);
-2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state;
+2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state
+   (on a bank of J > 1 sub-horizons, ``Bank.sub_horizons_s``: one box per sub-horizon,
+   the same kept candidates' min/max over that sub-horizon's steps, and the entry of
+   that schedule; see "Sub-horizons" below);
    the safety filter replaces the planner's control by the optimal safe control while
    V <= level + band (the bank's calibrated level at the state, or 0), or (look-ahead,
    ``simulation.filter_lookahead``) while one step of the planned control against a
@@ -29,6 +32,17 @@ the current control procrastinates (the best plan starts by holding, so holding 
 that is ever executed) and leaves the executed window worse than the best candidate in
 hindsight, which a rational human's should not be. When the safety controller acts, the
 robot's anchor is the safe control it applied.
+
+Sub-horizons: with ``reach.sub_horizons_s`` set (look-ahead boundaries [0, b_1, ..., T],
+sub-horizon 0 the nearest) the present game gives each candidate's bounds per
+sub-horizon (:func:`~bayesbrt_cli.human.game.sub_horizon_steps`), each model monitor the
+min/max of its kept candidates on each (:func:`~bayesbrt_cli.human.monitors.
+predicted_boxes`; ``full``: the full box on each), and the entry is the bank's schedule
+around them (``Bank.lookup_many`` of (1, J, 4)). ``Interaction.boxes`` stays the box over
+the whole horizon (their hull); ``Interaction.sub_boxes`` holds them. The filter's one-step
+look-ahead reads the nearest sub-horizon's box: the step lies inside it. The bank must be
+solved over the same sub-horizons (:func:`check_bank_sub_horizons`). One sub-horizon (the
+default) runs the program of a plain bank, bit for bit.
 """
 
 from __future__ import annotations
@@ -42,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from bayesbrt_cli.adapters import cached_human_model, horizon_steps, monitor_settings
-from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.errors import BankError, UsageError
+from bayesbrt_cli.human.belief import hull
 from bayesbrt_cli.human.choice import circle_cover
 from bayesbrt_cli.human.game import (
     FOLLOWER,
@@ -50,9 +65,17 @@ from bayesbrt_cli.human.game import (
     Frame,
     Model,
     game,
+    sub_horizon_steps,
 )
 from bayesbrt_cli.human.monitors import belief_labels as monitor_belief_labels
-from bayesbrt_cli.human.monitors import belief_settings, model_specs, monitor_step
+from bayesbrt_cli.human.monitors import (
+    belief_settings,
+    belief_step,
+    model_specs,
+    monitor_step,
+    predicted_boxes,
+    sub_horizon_boundaries,
+)
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
 from bayesbrt_cli.interaction.geometry import world_to_relative
 from bayesbrt_cli.reach.levels import Level
@@ -65,6 +88,7 @@ __all__ = [
     "SIM_MONITORS",
     "Interaction",
     "bicycle_step",
+    "check_bank_sub_horizons",
     "executed_reward",
     "footprints_overlap",
     "one_step_ahead",
@@ -87,7 +111,8 @@ class Interaction:
     relative_states: np.ndarray  # (N, 5) px, py, psi_rel, vR, vH at each step
     values: np.ndarray  # (N,) V of the monitor's BRT at the relative state
     overrides: np.ndarray  # (N,) bool, the safety controller acted
-    boxes: np.ndarray  # (N, 4) the monitor's human box a_lo, a_hi, w_lo, w_hi
+    boxes: np.ndarray  # (N, 4) the monitor's human box a_lo, a_hi, w_lo, w_hi, over T
+    sub_boxes: np.ndarray  # (N, J, 4) its box per sub-horizon, the nearest first (J = 1: boxes)
     entries: np.ndarray  # (N,) its bank entry
     n_kept: np.ndarray  # (N,) candidates kept by the monitor (choice-set size for full)
     beliefs: np.ndarray  # (N, C) the Bayesian monitor's belief after each step's update
@@ -156,6 +181,13 @@ def one_step_ahead(robot, human, robot_control, human_box, dt: float, v_max: flo
     return out
 
 
+def _clip_to_box(boxes: np.ndarray, full_box: np.ndarray) -> np.ndarray:
+    """(..., 4) boxes cut to the full box (each bound within its own axis's range)."""
+    lo = np.array([full_box[0], full_box[0], full_box[2], full_box[2]])
+    hi = np.array([full_box[1], full_box[1], full_box[3], full_box[3]])
+    return np.clip(boxes, lo, hi)
+
+
 def footprints_overlap(robot, human, length_r, width_r, length_h, width_h) -> bool:
     """Whether two oriented rectangles overlap (touching counts), by the separating-axis
     test on the four edge normals: exact for rectangles.
@@ -211,7 +243,7 @@ def initial_beliefs(cfg) -> dict[str, np.ndarray]:
     return {k: np.full(v, -math.log(v), np.float32) for k, v in n.items()}
 
 
-@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride"))
+@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride", "sub_steps"))
 def _decide(
     now: Frame,
     past: Frame,
@@ -222,19 +254,28 @@ def _decide(
     n_steps,
     n_circles,
     stride,
+    sub_steps=None,
 ):
+    """The robot's plan, the leader's rewards and each model monitor's (box over T,
+    belief, number kept, boxes per sub-horizon (J, 4)). ``sub_steps`` None: one
+    sub-horizon, today's program (its boxes per sub-horizon: the box, (1, 4))."""
     _, robot_plan, _ = plan(now, model, settings["planner_beta"], n_steps, n_circles, stride)
     now = now._replace(robot_plan=robot_plan)
-    g_now = game(now, model, n_steps, n_circles, stride)
+    g_now = game(now, model, n_steps, n_circles, stride, sub_steps)
     g_past = game(past, model, n_steps, n_circles, stride)
     out = {}
     past_game = (g_past.rewards, g_past.observed, past_valid)
     now_game = (g_now.rewards, g_now.bounds)
     for name, (rows, betas) in model_specs(settings).items():
-        log_b, (box, _, n_kept) = monitor_step(
-            log_beliefs[name], past_game, now_game, settings, rows, betas
-        )
-        out[name] = (box, log_b, n_kept)
+        if sub_steps is None:
+            log_b, (box, _, n_kept) = monitor_step(
+                log_beliefs[name], past_game, now_game, settings, rows, betas
+            )
+            out[name] = (box, log_b, n_kept, box[None])
+        else:
+            log_b = belief_step(log_beliefs[name], past_game, settings, rows, betas)
+            boxes, _, n_kept = predicted_boxes(log_b, now_game, settings, rows, betas)
+            out[name] = (hull(boxes), log_b, n_kept, boxes)
     return robot_plan, g_now.rewards[LEADER], out
 
 
@@ -267,6 +308,30 @@ def _frame(cfg, scene, robot, robot_ctrl, human, human_ctrl, plan_, obs_states, 
     )
 
 
+def check_bank_sub_horizons(bank, boundaries_s) -> int:
+    """J, the bank's number of sub-horizons, once its look-ahead boundaries
+    (``Bank.sub_horizons_s``) are checked against the monitors' (``boundaries_s`` (J + 1,)
+    s, from ``reach.sub_horizons_s`` and ``horizon_s``): BankError when either side has
+    more than one sub-horizon and they differ, since each sub-horizon's box must be solved
+    over the look-ahead the monitor bounded it for (replay refuses the same)."""
+    mine = np.asarray(boundaries_s, dtype=np.float64)
+    theirs = getattr(bank, "sub_horizons_s", None)
+    theirs = np.array([0.0, np.nan]) if theirs is None else np.asarray(theirs, np.float64)
+    if mine.size == 2 and theirs.size == 2:
+        return 1  # one sub-horizon each: a plain bank and plain monitors
+
+    def seconds(b: np.ndarray) -> str:
+        return "[0, T] (one)" if np.isnan(b).any() else "[" + ", ".join(f"{x:g}" for x in b) + "]"
+
+    if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=0, atol=1e-9):
+        raise BankError(
+            f"{getattr(bank, 'folder', 'the bank')}: the bank's sub-horizons {seconds(theirs)} s "
+            f"differ from the monitors' {seconds(mine)} s ([reach] sub_horizons_s and "
+            "horizon_s): build the bank with the study's [reach] section"
+        )
+    return theirs.size - 1
+
+
 def belief_labels(cfg, monitor: str) -> tuple[str, ...]:
     """Labels of ``monitor``'s belief components (none for ``full``), as replay's."""
     return tuple(monitor_belief_labels(monitor_settings(cfg)).get(monitor, ()))
@@ -283,7 +348,8 @@ def run_interaction(
         make_scene`).
       human: the simulated human (:func:`~bayesbrt_cli.simulate.humans.human_type`).
       monitor: one of :data:`SIM_MONITORS`.
-      bank: a loaded :class:`~bayesbrt_cli.formats.bank.Bank` built under ``cfg``.
+      bank: a loaded :class:`~bayesbrt_cli.formats.bank.Bank` built under ``cfg`` (its
+        sub-horizons those of ``cfg``: else BankError, :func:`check_bank_sub_horizons`).
       cfg: the :class:`~bayesbrt_cli.config.Config`.
       seed: integers seeding the noisy draws and the unmodeled human's controls (the same
         for every monitor of an initial condition: common random numbers).
@@ -302,6 +368,10 @@ def run_interaction(
     grid, dyn = bank.grid, bank.dynamics
     level = bank.level if sim.calibrated_level else Level.constant(0.0)
     full_box = np.asarray(cfg.reach.full_box, dtype=np.float64)
+    boundaries = sub_horizon_boundaries(monitor_settings(cfg))
+    n_sub = check_bank_sub_horizons(bank, boundaries)
+    # static in the compiled step: None keeps a plain bank's program (bit for bit)
+    sub_steps = sub_horizon_steps(boundaries, horizon, dt) if n_sub > 1 else None
     rng = np.random.default_rng(list(seed))
     key = jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
     constant = None
@@ -320,6 +390,7 @@ def run_interaction(
     rel, values = np.zeros((n, 5)), np.zeros(n)
     overrides = np.zeros(n, bool)
     boxes, entries, n_kept = np.zeros((n, 4)), np.zeros(n, np.int64), np.zeros(n, np.int64)
+    sub_boxes = np.zeros((n, n_sub, 4))
     labels = belief_labels(cfg, monitor)
     beliefs = np.zeros((n, len(labels)))
     log_beliefs = {k: jnp.asarray(b) for k, b in initial_beliefs(cfg).items()}
@@ -360,22 +431,34 @@ def run_interaction(
             n_steps=horizon,
             n_circles=h.n_circles,
             stride=h.safety_stride,
+            sub_steps=sub_steps,
         )
         log_beliefs = {k: o[1] for k, o in out.items()}
         robot_plan = np.asarray(robot_plan, np.float64)
         if monitor == "full":
             box, kept = full_box, h.n_candidates
+            sub = np.tile(full_box, (n_sub, 1))
         else:
             box = np.asarray(out[monitor][0], np.float64)
             kept = int(out[monitor][2])
             beliefs[i] = np.exp(np.asarray(out[monitor][1], np.float64))
-        entry = bank.lookup(box)
+            sub = box[None]
+        if n_sub > 1:
+            if monitor != "full":
+                # float32 in the model: clipped in float64 (0.6 stays <= 0.6); their hull
+                # is the box over T (clipping commutes with min and max)
+                sub = _clip_to_box(np.asarray(out[monitor][3], np.float64), full_box)
+                box = np.array([sub[:, 0].min(), sub[:, 1].max(), sub[:, 2].min(), sub[:, 3].max()])
+            entry = int(bank.lookup_many(sub[None])[0])
+        else:
+            entry = bank.lookup(box)
         rel[i] = relative_state(xr, xh)
         rel[i, 3:] = np.clip(rel[i, 3:], 0.0, v_max)
         level_here = float(level.at(grid, rel[i][None])[0])
         ahead = ahead_levels = None
         if sim.filter_lookahead:
-            ahead = one_step_ahead(xr, xh, robot_plan[0], box, dt, v_max, lr, lf)
+            # the step ahead lies in the nearest sub-horizon: its box (J = 1: the box)
+            ahead = one_step_ahead(xr, xh, robot_plan[0], sub[0], dt, v_max, lr, lf)
             ahead_levels = level.at(grid, ahead)
         u_r, active, values[i] = safety_filter(
             bank.values(entry), grid, dyn, rel[i], level_here, sim.safety_band_m, robot_plan[0],
@@ -406,6 +489,7 @@ def run_interaction(
             u_h = constant
         robot_ctrls[i], human_ctrls[i], overrides[i] = u_r, u_h, active
         boxes[i], entries[i], n_kept[i] = box, entry, kept
+        sub_boxes[i] = sub
         robot_anchor = u_r if active else robot_plan[1 % horizon]
         if constant is None:
             human_anchor = human_plan[min(offset, horizon - 1)]
@@ -430,6 +514,7 @@ def run_interaction(
         values=values,
         overrides=overrides,
         boxes=boxes,
+        sub_boxes=sub_boxes,
         entries=entries,
         n_kept=n_kept,
         beliefs=beliefs,

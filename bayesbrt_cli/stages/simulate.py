@@ -43,6 +43,7 @@ from bayesbrt_cli.config import (
     check_table,
     load_config,
     read_toml,
+    with_presets,
 )
 from bayesbrt_cli.errors import ConfigError, UsageError
 from bayesbrt_cli.formats.bank import CALIBRATION_REVISION, SOLVER_REVISION, load_bank, revisions
@@ -74,6 +75,7 @@ __all__ = [
     "PAPER_TABLE_I_II",
     "load_recipe",
     "open_study_bank",
+    "recipe_config",
     "run_study",
     "simulate",
     "summarize",
@@ -625,6 +627,7 @@ def _simulate(scene, human, monitors, out: Path, cfg: Config, bank_dir, n, progr
 STUDY_KEYS = {
     "out": str,
     "config": str,
+    "presets": list,  # overlays on the config, in order (configs/presets/)
     "bank": str,
     "interactions": bounds_of(SimulationConfig, "interactions"),  # overrides that setting
 }
@@ -632,8 +635,9 @@ ROW_KEYS = {"scene": str, "human": str, "monitors": list}
 
 
 def load_recipe(path: str | Path) -> dict:
-    """A simulation recipe (pipelines/simulation.toml): ``[simulation]`` out, config, bank,
-    optional interactions; ``[[rows]]`` scene, human, monitors."""
+    """A simulation recipe (pipelines/simulation.toml): ``[simulation]`` out, config,
+    optional presets (overlaid on the config in order, as a pipeline's), bank, optional
+    interactions; ``[[rows]]`` scene, human, monitors."""
     path = Path(path)
     data = read_toml(path, "simulation recipe")
     head = data.get("simulation")
@@ -652,10 +656,18 @@ def load_recipe(path: str | Path) -> dict:
     return {
         "out": Path(head.get("out", "out/simulation")),
         "config": head.get("config"),
+        "presets": list(head.get("presets", [])),
         "bank": head.get("bank"),
         "interactions": n,
         "rows": rows,
     }
+
+
+def recipe_config(recipe: dict, recipe_path: str | Path) -> Config:
+    """The study's config: the recipe's config file (None: the defaults) with its presets
+    overlaid in order; a bad config or preset is one ConfigError naming the recipe."""
+    cfg = load_config(recipe["config"])
+    return with_presets(cfg, recipe["presets"], Path(recipe_path), "simulation.presets")
 
 
 def run_study(
@@ -667,7 +679,7 @@ def run_study(
     """Every row of a recipe, then Tables I-III (Parquet and Markdown) and the figures."""
     check_workers(workers)
     recipe = load_recipe(recipe_path)
-    cfg = load_config(recipe["config"])
+    cfg = recipe_config(recipe, recipe_path)
     out = Path(out) if out is not None else recipe["out"]
     if recipe["config"] is None:
         bank = Path(recipe["bank"]) if recipe["bank"] else out / "bank"
@@ -706,7 +718,9 @@ def _study(recipe: dict, cfg: Config, out: Path, progress: bool, workers: int) -
         texts.append(_md_iii(rows))
         written += _write_table(rows, out / "table3_ablations", texts[-1], cfg)
     header = (
-        f"# Simulated study\n\nconfig {recipe['config']} (hash {cfg.hash}), bank {bank.folder}, "
+        f"# Simulated study\n\nconfig {recipe['config']}"
+        + "".join(f" + {p}" for p in recipe["presets"])
+        + f" (hash {cfg.hash}), bank {bank.folder}, "
         f"{n} interactions per row, BRT level {_level(bank, cfg).describe()} + band "
         f"{cfg.simulation.safety_band_m:g}.\n\n"
     )
