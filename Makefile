@@ -23,16 +23,20 @@ demo: $(STAMP)
 	$(BIN)/bayesbrt bank-info $(OUT)/demo/bank --plot $(OUT)/demo/bank_slice.png > $(OUT)/demo/bank_info.json
 	@echo "demo: summary $(OUT)/demo/report/summary.md, figures in $(OUT)/demo/report/figures/"
 
-# the results (docs/results.md, issue 15): the development set, eight locations
-# (../shared/data/interaction_dev): the sweep of human-model variants at 60 interactions per
-# scenario, then the default its rule chose at 200 per scenario
+# the results (docs/results.md): the development set, eight locations
+# (../shared/data/interaction_dev): the sweeps of human-model variants at 60 interactions per
+# scenario (one box over the horizon; one box per sub-horizon), then the default the
+# sub-horizon sweep's rule chose at 200 per scenario
 DEV ?= ../shared/data/interaction_dev
 results: $(STAMP)
 	$(BIN)/bayesbrt sweep pipelines/sweep_dev.toml --data $(DEV) --out $(OUT)/sweep_dev
+	$(BIN)/bayesbrt sweep pipelines/sweep_subhorizon_dev.toml --data $(DEV) --out $(OUT)/sweep_subhorizon_dev
 	$(BIN)/bayesbrt run pipelines/results_dev.toml --data $(DEV) --out $(OUT)/results_dev
 	mkdir -p docs/results
 	cp $(OUT)/sweep_dev/sweep.md docs/results/sweep_dev.md
 	cp $(OUT)/sweep_dev/tradeoff.png docs/results/tradeoff_dev.png
+	cp $(OUT)/sweep_subhorizon_dev/sweep.md docs/results/sweep_subhorizon_dev.md
+	cp $(OUT)/sweep_subhorizon_dev/tradeoff.png docs/results/tradeoff_subhorizon_dev.png
 	cp $(OUT)/results_dev/report/summary.md docs/results/summary_dev.md
 	cp $(OUT)/results_dev/report/figures/evaluation.png docs/results/evaluation_dev.png
 	cp $(OUT)/results_dev/report/figures/entries.png docs/results/entries_dev.png

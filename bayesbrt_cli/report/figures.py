@@ -163,7 +163,9 @@ def slice_figure(
             row = rows[rows["monitor"] == monitor]
             if row.empty:
                 continue
-            plane = slice_plane(bank.values(int(row["entry"].iloc[0])), g, psi, v_r, v_h)
+            # the oracle's entry is one of the one-box bank's (the bank itself for J = 1)
+            source = bank.paper_oracle if monitor == ORACLE_MONITOR else bank
+            plane = slice_plane(source.values(int(row["entry"].iloc[0])), g, psi, v_r, v_h)
             plane = plane - level.plane(g, v_r, v_h)
             color, _ = monitor_style(monitor)
             if plane.min() <= 0.0 < plane.max():
@@ -346,7 +348,7 @@ def box_trace_figure(steps, monitor: str = "bayes", oracle: str = "least_conserv
     return fig
 
 
-def entry_histogram_figure(counts, boxes, top: int = 12):
+def entry_histogram_figure(counts, boxes, top: int = 12, title_note: str = ""):
     """Which bank entry each monitor used: the share of its steps per entry, for the
     ``top`` entries used most overall. ``counts``: DataFrame (monitor, entry, n_steps);
     ``boxes``: (E, 4) the bank's boxes (labels)."""
@@ -370,7 +372,7 @@ def entry_histogram_figure(counts, boxes, top: int = 12):
         )
     ax.set_xticks(np.arange(len(entries)) + 0.4 - width / 2, labels, fontsize=7)
     ax.set_ylabel("share of the monitor's steps (%)")
-    ax.set_title("bank entries looked up, per monitor")
+    ax.set_title("bank entries looked up, per monitor" + title_note)
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig

@@ -524,8 +524,13 @@ def _write_report(
         paths += _save(figures.belief_figure(rows, roles, betas), fig_dir / f"belief_{name}")
         paths += _save(figures.box_trace_figure(rows), fig_dir / f"boxes_{name}")
     if entry_counts is not None and not entry_counts.empty:
-        boxes = bank.boxes if bank is not None else None
-        fig = figures.entry_histogram_figure(entry_counts, boxes)
+        boxes, note = (bank.boxes if bank is not None else None), ""
+        if bank is not None and len(bank.sub_horizons_s) > 2:
+            # a schedule's hull is the full box where the far lattice holds only it: label
+            # by the nearest sub-horizon's box; the oracle's entries are the one-box bank's
+            boxes, note = bank.schedules[:, 0], " (boxes: the nearest sub-horizon's)"
+            entry_counts = entry_counts[entry_counts["monitor"] != ORACLE_MONITOR]
+        fig = figures.entry_histogram_figure(entry_counts, boxes, title_note=note)
         paths += _save(fig, fig_dir / "entries", ("png", "pdf"))
 
     headline = {
