@@ -847,3 +847,28 @@ def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
         )
     bank.check_pieces()
     return bank
+
+
+def check_sub_horizons(bank, boundaries_s, section_of: str = "the replay's") -> int:
+    """J, the bank's number of sub-horizons, once its look-ahead boundaries
+    (``Bank.sub_horizons_s``) are checked against the monitors' (``boundaries_s`` (J + 1,)
+    s, from ``reach.sub_horizons_s`` and ``horizon_s``): BankError when either side has
+    more than one sub-horizon and they differ, since each sub-horizon's box must be solved
+    over the look-ahead the monitor bounded it for. Replay and the closed loop both ask
+    (``section_of`` names whose [reach] section the bank should be built with)."""
+    mine = np.asarray(boundaries_s, dtype=np.float64)
+    theirs = getattr(bank, "sub_horizons_s", None)
+    theirs = np.array([0.0, np.nan]) if theirs is None else np.asarray(theirs, np.float64)
+    if mine.size == 2 and theirs.size == 2:
+        return 1  # one sub-horizon each: a one-box bank and one-box monitors
+
+    def seconds(b: np.ndarray) -> str:
+        return "[0, T] (one)" if np.isnan(b).any() else "[" + ", ".join(f"{x:g}" for x in b) + "]"
+
+    if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=0, atol=1e-9):
+        raise BankError(
+            f"{getattr(bank, 'folder', 'the bank')}: the bank's sub-horizons {seconds(theirs)} s "
+            f"differ from the monitors' {seconds(mine)} s ([reach] sub_horizons_s and "
+            f"horizon_s): build the bank with {section_of} [reach] section"
+        )
+    return theirs.size - 1

@@ -56,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from bayesbrt_cli.adapters import cached_human_model, horizon_steps, monitor_settings
-from bayesbrt_cli.errors import BankError, UsageError
+from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.formats.bank import check_sub_horizons
 from bayesbrt_cli.human.belief import hull
 from bayesbrt_cli.human.choice import circle_cover
 from bayesbrt_cli.human.game import (
@@ -309,27 +310,9 @@ def _frame(cfg, scene, robot, robot_ctrl, human, human_ctrl, plan_, obs_states, 
 
 
 def check_bank_sub_horizons(bank, boundaries_s) -> int:
-    """J, the bank's number of sub-horizons, once its look-ahead boundaries
-    (``Bank.sub_horizons_s``) are checked against the monitors' (``boundaries_s`` (J + 1,)
-    s, from ``reach.sub_horizons_s`` and ``horizon_s``): BankError when either side has
-    more than one sub-horizon and they differ, since each sub-horizon's box must be solved
-    over the look-ahead the monitor bounded it for (replay refuses the same)."""
-    mine = np.asarray(boundaries_s, dtype=np.float64)
-    theirs = getattr(bank, "sub_horizons_s", None)
-    theirs = np.array([0.0, np.nan]) if theirs is None else np.asarray(theirs, np.float64)
-    if mine.size == 2 and theirs.size == 2:
-        return 1  # one sub-horizon each: a plain bank and plain monitors
-
-    def seconds(b: np.ndarray) -> str:
-        return "[0, T] (one)" if np.isnan(b).any() else "[" + ", ".join(f"{x:g}" for x in b) + "]"
-
-    if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=0, atol=1e-9):
-        raise BankError(
-            f"{getattr(bank, 'folder', 'the bank')}: the bank's sub-horizons {seconds(theirs)} s "
-            f"differ from the monitors' {seconds(mine)} s ([reach] sub_horizons_s and "
-            "horizon_s): build the bank with the study's [reach] section"
-        )
-    return theirs.size - 1
+    """J, once the bank's sub-horizons are checked against the study's monitors'
+    (:func:`~bayesbrt_cli.formats.bank.check_sub_horizons`, as replay checks them)."""
+    return check_sub_horizons(bank, boundaries_s, "the study's")
 
 
 def belief_labels(cfg, monitor: str) -> tuple[str, ...]:

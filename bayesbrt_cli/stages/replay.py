@@ -48,12 +48,11 @@ import pyarrow.parquet as pq
 from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import (
-    BankError,
     InputError,
     NothingUsableError,
     UsageError,
 )
-from bayesbrt_cli.formats.bank import Bank, load_bank
+from bayesbrt_cli.formats.bank import Bank, check_sub_horizons, load_bank
 from bayesbrt_cli.formats.files import (
     current_generation,
     folder_lock,
@@ -256,31 +255,6 @@ def bank_schedules(bank: Bank) -> np.ndarray:
     """(E, J, 4) each entry's box per sub-horizon (a bank of one sub-horizon: its boxes)."""
     schedules = getattr(bank, "schedules", None)
     return np.asarray(bank.boxes)[:, None, :] if schedules is None else np.asarray(schedules)
-
-
-def check_sub_horizons(bank: Bank, boundaries_s) -> int:
-    """J, the bank's number of sub-horizons, once its boundaries are checked against the
-    monitors' (``boundaries_s`` (J + 1,) look-ahead s): BankError when either side has
-    more than one sub-horizon and they differ (each sub-horizon's box must be solved over
-    the look-ahead the monitor bounded it for)."""
-    mine = np.asarray(boundaries_s, dtype=np.float64)
-    theirs = getattr(bank, "sub_horizons_s", None)
-    theirs = np.array([0.0, np.nan]) if theirs is None else np.asarray(theirs, np.float64)
-    if mine.size == 2 and theirs.size == 2:
-        return 1  # one sub-horizon each: today's bank and monitors
-    if mine.shape != theirs.shape or not np.allclose(mine, theirs, rtol=0, atol=1e-9):
-        raise BankError(
-            f"{bank.folder}: the bank's sub-horizons {_seconds(theirs)} s differ from the "
-            f"monitors' {_seconds(mine)} s ([reach] sub_horizons_s and horizon_s): build "
-            "the bank with the replay's [reach] section"
-        )
-    return theirs.size - 1
-
-
-def _seconds(boundaries: np.ndarray) -> str:
-    if np.isnan(boundaries).any():
-        return "[0, T] (one)"
-    return "[" + ", ".join(f"{b:g}" for b in boundaries) + "]"
 
 
 BOX_COLUMNS = ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
