@@ -93,3 +93,11 @@ def tiny_bank_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
             build_bank(load_config(TINY_CONFIG), out, progress=False)
             done.touch()
     return out
+
+
+def one_error_line(stderr: str) -> str:
+    """The single ``error:`` line a refused command prints (and no traceback)."""
+    assert "Traceback" not in stderr, stderr
+    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, stderr
+    return errors[0]

@@ -25,7 +25,7 @@ from bayesbrt_cli.processes import cap_workers, check_backend
 from bayesbrt_cli.stages.ingest import ingest
 from bayesbrt_cli.stages.replay import replay
 
-from .conftest import synthetic_rows, write_csv
+from .conftest import one_error_line, synthetic_rows, write_csv
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample"
@@ -44,14 +44,6 @@ def _cli(*args: str, timeout: float = 300, **popen) -> subprocess.CompletedProce
         cwd=REPO,
         **popen,
     )
-
-
-def _one_message(stderr: str) -> str:
-    """The single ``error:`` line of a refusal (and no traceback)."""
-    assert "Traceback" not in stderr, stderr
-    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
-    assert len(errors) == 1, stderr
-    return errors[0]
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +84,7 @@ def test_a_scheduler_address_that_is_not_one_exits_2_naming_the_option_before_an
     )
     proc = _cli(*args, "--out", str(out), "--backend", "dask", "--scheduler", NOT_AN_ADDRESS)
     assert proc.returncode == 2, proc.stderr
-    message = _one_message(proc.stderr)
+    message = one_error_line(proc.stderr)
     assert "--scheduler" in message and NOT_AN_ADDRESS in message and "HOST:PORT" in message
     assert not out.exists()  # refused before any work
 
@@ -198,14 +190,14 @@ def test_a_figure_in_a_missing_folder_creates_it_and_says_the_path_written(
     assert [p.name for p in plot.parent.iterdir()] == ["slice.png"]  # no temporary left
 
 
-def test_a_figure_that_cannot_be_written_exits_3_with_one_message(
+def test_a_figure_that_cannot_be_written_exits_3_withone_error_line(
     tmp_path: Path, tiny_bank_dir: Path
 ) -> None:
     blocker = tmp_path / "a_file"
     blocker.write_text("in the way\n")
     result = _bank_info(tiny_bank_dir, "--plot", str(blocker / "slice.png"))
     assert result.exit_code == 3, result.output
-    assert _one_message(result.stderr).startswith(f"error: {blocker}: cannot write")
+    assert one_error_line(result.stderr).startswith(f"error: {blocker}: cannot write")
 
 
 # --- standard output ----------------------------------------------------------------------
@@ -221,7 +213,7 @@ def test_a_summary_that_cannot_be_printed_after_a_publish_exits_3_and_the_output
             "--out", str(out), "--quiet", stdout=full,
         )  # fmt: skip
     assert proc.returncode == 3, proc.stderr
-    message = _one_message(proc.stderr)
+    message = one_error_line(proc.stderr)
     assert "standard output" in message and "complete" in message
     import pandas as pd
 

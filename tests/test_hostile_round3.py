@@ -24,7 +24,7 @@ from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import ConfigError, InputError
 from bayesbrt_cli.interaction.reader import read_track_file
 
-from .conftest import synthetic_rows, write_csv
+from .conftest import one_error_line, synthetic_rows, write_csv
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "tiny.toml"
@@ -42,13 +42,6 @@ def _cli(*args: str | bytes, timeout: float = 300) -> subprocess.CompletedProces
     )
 
 
-def _error_line(stderr: str) -> str:
-    assert "Traceback" not in stderr, stderr
-    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
-    assert len(errors) == 1, stderr
-    return errors[0]
-
-
 @pytest.mark.parametrize(
     ("option", "value"),
     [("--monitors", ""), ("--monitors", ","), ("--scenarios", ""), ("--scenarios", " , ")],
@@ -63,7 +56,7 @@ def test_an_option_given_but_naming_nothing_is_refused_not_read_as_all(
         + ["--config", str(TINY), "--out", str(out), option, value],
     )
     assert r.exit_code == 2, r.output
-    assert f"{option} " in _error_line(r.stderr) and "names nothing" in r.stderr
+    assert f"{option} " in one_error_line(r.stderr) and "names nothing" in r.stderr
     assert not out.exists()  # refused before any work
 
 
@@ -75,7 +68,7 @@ def test_a_monitor_named_twice_is_refused_instead_of_replayed_twice(tmp_path: Pa
         + [str(TINY), "--out", str(out), "--monitors", "full,bayes", "--monitors", "full"],
     )
     assert r.exit_code == 2, r.output
-    assert "--monitors names full more than once" in _error_line(r.stderr)
+    assert "--monitors names full more than once" in one_error_line(r.stderr)
     assert not out.exists()
 
 
@@ -86,7 +79,7 @@ def test_simulate_monitors_naming_nothing_is_refused_not_read_as_the_default(
     args = ["simulate", "--scene", "roundabout", "--human", "modeled", "--out", str(out)]
     r = runner.invoke(app, [*args, "--config", str(TINY), "--monitors", ""])
     assert r.exit_code == 2, r.output
-    assert "--monitors" in _error_line(r.stderr) and "names nothing" in r.stderr
+    assert "--monitors" in one_error_line(r.stderr) and "names nothing" in r.stderr
     assert not out.exists()
 
 
@@ -97,7 +90,7 @@ def test_simulate_n_beyond_its_declared_bounds_is_refused_before_any_work(
     args = ["simulate", "--scene", "roundabout", "--human", "modeled", "--out", str(out)]
     r = runner.invoke(app, [*args, "--config", str(TINY), "--n", str(10**20)])
     assert r.exit_code == 2, r.output
-    assert "--n must be an integer <= 100,000" in _error_line(r.stderr)
+    assert "--n must be an integer <= 100,000" in one_error_line(r.stderr)
     assert not out.exists()
 
 
@@ -111,7 +104,7 @@ def test_simulate_options_a_recipe_would_ignore_are_refused(
     recipe.write_text("[simulation]\nout = 'x'\n")  # never read: the refusal comes first
     r = runner.invoke(app, ["simulate", "--recipe", str(recipe), *extra])
     assert r.exit_code == 2, r.output
-    assert f"{extra[0]} with --recipe" in _error_line(r.stderr)
+    assert f"{extra[0]} with --recipe" in one_error_line(r.stderr)
 
 
 @pytest.mark.parametrize("owner", ["replay", "ingest"])
@@ -128,7 +121,7 @@ def test_another_stages_folder_given_as_the_bank_is_named_for_what_it_is(
     ):
         r = runner.invoke(app, args)
         assert r.exit_code == 1, r.output
-        message = _error_line(r.stderr)
+        message = one_error_line(r.stderr)
         assert f"output folder of `bayesbrt {owner}`, not a bank" in message
         assert "rebuild" not in message
     assert not (tmp_path / "r").exists()
@@ -140,7 +133,7 @@ def test_an_output_name_too_long_for_the_file_system_is_exit_3_naming_it(
     out = tmp_path / ("a" * 300)
     r = runner.invoke(app, ["ingest", str(good_csv), "--out", str(out), "--quiet"])
     assert r.exit_code == 3, r.output
-    message = _error_line(r.stderr)
+    message = one_error_line(r.stderr)
     assert str(out) in message and "name too long" in message.lower()
 
 
@@ -152,7 +145,7 @@ def test_an_output_name_that_is_not_utf8_is_refused_before_anything_is_written(
     r = _cli("ingest", str(good_csv), "--out", out, "--quiet")
     stderr = r.stderr.decode("utf-8", "replace")
     assert r.returncode == 2, stderr
-    assert "not UTF-8 text" in _error_line(stderr)
+    assert "not UTF-8 text" in one_error_line(stderr)
     assert not os.path.exists(out)
 
 
@@ -198,7 +191,7 @@ def test_an_input_folder_that_is_not_utf8_is_one_message_in_every_stage(tmp_path
         r = _cli(*args, "--out", str(tmp_path / "o.toml"), "--quiet")
         stderr = r.stderr.decode("utf-8", "replace")
         assert r.returncode in (1, 2), stderr
-        _error_line(stderr)  # one message, no traceback
+        one_error_line(stderr)  # one message, no traceback
 
 
 def test_a_config_with_a_utf8_byte_order_mark_reads_as_the_same_config(tmp_path: Path) -> None:
@@ -348,7 +341,7 @@ def test_a_bank_whose_manifest_config_or_grid_was_edited_is_refused(
         with pytest.raises(BankError, match=said):
             load_bank(bank)
         r = runner.invoke(app, ["bank-info", str(bank)])
-        assert r.exit_code == 1 and "the manifest was edited" in _error_line(r.stderr)
+        assert r.exit_code == 1 and "the manifest was edited" in one_error_line(r.stderr)
 
 
 def test_a_constant_level_outside_the_banks_values_is_refused(
@@ -367,5 +360,5 @@ def test_a_constant_level_outside_the_banks_values_is_refused(
              "--out", str(tmp_path / "r"), "--level", level],
         )  # fmt: skip
         assert r.exit_code == 2, r.output
-        assert "outside the bank's values" in _error_line(r.stderr)
+        assert "outside the bank's values" in one_error_line(r.stderr)
     assert not (tmp_path / "r").exists()
