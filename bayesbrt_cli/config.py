@@ -326,7 +326,7 @@ class ReachConfig:
     calibration_entries: int = _int(3, 0, 1_000_000, "entries")
     reference_psi_factor: int = _int(2, 2, 16)  # the reference refines psi this many times
     # and px, py this many times (1: the bank's px, py nodes); 2 resolves the footprints'
-    # corners that a coarse (px, py) spacing interpolates away (issue 16), at ~8x the
+    # corners that a coarse (px, py) spacing interpolates away, at ~8x the
     # reference's time
     reference_pxy_factor: int = _int(1, 1, 4)
     # {V <= delta} must hold this share of the reference BRT
@@ -347,7 +347,7 @@ class ReachConfig:
     # > 0: the level field also holds the target itself inside {V <= level} for every
     # entry, sampled every 0.1 m in (px, py) where the footprints' signed distance is in
     # (-this, 0] m (the grid's interpolation lifts V above 0 there near the corners, which
-    # the psi-refined reference cannot see); 0: off (issue 16)
+    # the psi-refined reference cannot see); 0: off
     level_target_floor_m: float = _num(0.0, 0, 5, "m")
     # build-bank refuses a config whose solve takes more time steps than this (the CFL
     # rule's count, bank or calibration reference), before any work: the presets take
@@ -673,7 +673,7 @@ class SimulationConfig:
     calibrated_level: bool = True  # BRT = {V <= the bank's calibrated level}; False: {V <= 0}
     # the planner's control also stands only if one step of it, against each corner of the
     # monitor's human box, stays out of the boundary layer: the discrete-time switch, which
-    # a 0.1 s held control otherwise crosses at the worst closing speeds (issue 16)
+    # a 0.1 s held control otherwise crosses at the worst closing speeds
     filter_lookahead: bool = True
     roundabout_radius_m: float = _num(20.0, 8, 1000, "m")
     roundabout_speed_limit_mps: float = _num(8.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)

@@ -1,4 +1,4 @@
-"""The GPU check (issue 18): the same BRTs on the GPU and on the CPU, in one process.
+"""The GPU check: the same BRTs on the GPU and on the CPU, in one process.
 
 Solves (1) a batch of the demo bank's boxes (configs/demo.toml) and (2) one box on the
 paper grid (configs/paper.toml, 41 x 41 x 24 x 12 x 12) on the first GPU and on the CPU,

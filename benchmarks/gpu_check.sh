@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU check (issue 18): a fresh environment with JAX's CUDA wheels, then
+# The GPU check: a fresh environment with JAX's CUDA wheels, then
 # benchmarks/gpu_check.py (the demo bank's batch and one paper-grid BRT on the GPU and the
 # CPU: seconds per BRT, sign agreement, largest difference). Under 5 minutes on one GPU.
 #

@@ -1,4 +1,4 @@
-"""A bank that is trustworthy against mixing, damage and impossible configs (issue 14):
+"""A bank that is trustworthy against mixing, damage and impossible configs:
 one identity in every piece, checked contents, a rebuilt manifest, a verifying bank-info,
 up-front refusal of builds that cannot finish, and Ctrl-C that always stops a build."""
 

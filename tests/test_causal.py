@@ -1,4 +1,4 @@
-"""A monitor sees only the past (issue 15): the one-sided control estimates, and that no
+"""A monitor sees only the past: the one-sided control estimates, and that no
 model monitor's box at step i changes when the human's recording after frame i does."""
 
 from __future__ import annotations

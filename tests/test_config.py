@@ -76,7 +76,7 @@ def test_the_config_knows_the_same_schemes_and_integrators_as_the_solver() -> No
 def test_the_paper_preset_has_the_shape_the_method_asks_for() -> None:
     """configs/paper.toml: px, py in [-20, 20] m, speeds [0, 14] m/s, at least
     41 x 41 x 24 x 12 x 12 nodes, at least 200 boxes whose levels span the full human box
-    a in [-4, 3] m/s^2, w in [-0.6, 0.6] rad/s (issue 3); stored compactly."""
+    a in [-4, 3] m/s^2, w in [-0.6, 0.6] rad/s; stored compactly."""
     from bayesbrt_cli.reach.query import lattice_boxes
 
     r = load_config(REPO / "configs" / "paper.toml").reach

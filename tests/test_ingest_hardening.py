@@ -1,4 +1,4 @@
-"""Hostile input to the ingest stage (issue 14): physically impossible values, a line too
+"""Hostile input to the ingest stage: physically impossible values, a line too
 long for csv or for a pyarrow block, bytes that are not UTF-8, a map that is a folder, and
 files that are not recordings. Each is refused or rejected by name, place and reason and
 counted; the rest is kept; nothing overflows, raises a traceback or echoes a foreign file."""

@@ -1,4 +1,4 @@
-"""Route hypotheses from the map (issue 15): the routes a monitor may assume for the human
+"""Route hypotheses from the map: the routes a monitor may assume for the human
 come from the lanelet it is in and the map's successors, never from its recorded route."""
 
 from __future__ import annotations

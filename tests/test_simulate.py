@@ -117,8 +117,8 @@ def test_the_safety_filter_keeps_a_worst_case_human_out_of_the_target_from_the_b
 def test_from_just_outside_the_calibrated_set_near_the_corners_the_filter_never_collides(
     tiny,
 ) -> None:
-    """Issue 16's grid-artefact test: footprints at most 1 m apart near a corner, V just
-    above the calibrated level (the filter's inside test says "outside"), a planner
+    """The grid-artefact test (docs/simulate.md): footprints at most 1 m apart near a
+    corner, V just above the calibrated level (the filter's inside test says "outside"), a planner
     driving at the human, the filter deciding every 0.1 s (the study's) and holding its
     control in between, the optimal disturbance of the full box, for the bank's horizon.
     The starts are also outside the reference's BRT: the calibration lets 0.5 % of the

@@ -1,4 +1,4 @@
-"""`bayesbrt sweep` (issue 15): variants as overlays, the rule stated before the run, one
+"""`bayesbrt sweep`: variants as overlays, the rule stated before the run, one
 table over shared work, resumable; bad recipes are one clear error."""
 
 from __future__ import annotations

@@ -443,7 +443,7 @@ def _outside(col: np.ndarray, low: float, high: float) -> np.ndarray | None:
 
 def _reject_out_of_bounds(reject, columns: dict[str, np.ndarray], keep, ic: IngestConfig) -> None:
     """Physically impossible rows (``[ingest]`` bounds), before any arithmetic on them:
-    1e308 would overflow differences and fake interactions (issue 14). ~60 ms on 5 M clean
+    1e308 would overflow differences and fake interactions. ~60 ms on 5 M clean
     rows."""
     x, y = columns["x"], columns["y"]
     bound = ic.max_abs_position_m

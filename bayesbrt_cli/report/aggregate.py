@@ -376,7 +376,7 @@ def choose_default(
     max_box_miss_pct: float,
     monitor: str = SWEEP_MONITOR,
 ) -> tuple[str | None, str]:
-    """The rule stated before the run (issue 15): among the ``eligible`` variants (causal
+    """The rule stated before the run: among the ``eligible`` variants (causal
     inputs, the map's route hypotheses, no in-sample weights), the one with the largest pooled paired over-conservatism
     reduction against full whose pooled box-miss rate is at most ``max_box_miss_pct``.
     Returns (variant or None, the reason in one sentence)."""

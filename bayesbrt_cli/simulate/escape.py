@@ -1,5 +1,5 @@
 """The safety filter against a worst-case human, from states just outside the calibrated
-set near the footprints (the grid-artefact check of issue 16). Pure numpy/JAX (no I/O).
+set near the footprints (the grid-artefact check, docs/simulate.md). Pure numpy/JAX (no I/O).
 
 A start is a relative state whose footprints are apart by at most ``max_distance_m`` and
 whose V lies just above the level, level < V <= level + ``value_band_m``: the filter's

@@ -372,5 +372,5 @@ def replay_step(
 
 
 # ---------------------------------------------------------------------------------------
-# bayesbrt sweep: the dev set through a list of human-model variants (issue 15)
+# bayesbrt sweep: the dev set through a list of human-model variants
 # ---------------------------------------------------------------------------------------
