@@ -132,11 +132,13 @@ ORCHESTRATORS = {
 
 
 def _allowed(module: str, target: str) -> bool:
-    """The layering (docs/ARCHITECTURE.md): cli -> stages -> formats, adapters -> config,
+    """The layering (docs/ARCHITECTURE.md): cli (and api) -> stages -> formats, adapters -> config,
     vocab, errors and the numerical core; the core (reach, human) imports only itself and
     vocab; nothing imports a stage but the CLI and the orchestrators."""
-    if module == "bayesbrt_cli.cli" or module == "bayesbrt_cli.__main__":
-        return True
+    if module in ("bayesbrt_cli.cli", "bayesbrt_cli.__main__", "bayesbrt_cli.api"):
+        return True  # the API's facade (api.py) sits at the command line's level
+    if target == "bayesbrt_cli.api":
+        return False  # only the package's lazy exports load it
     if target.startswith("bayesbrt_cli.stages.") or target == "bayesbrt_cli.cli":
         allowed = ORCHESTRATORS.get(module, set())
         return "*" in allowed or target in allowed
@@ -165,6 +167,7 @@ def test_the_layering_check_sees_a_forbidden_arrow(tmp_path: Path) -> None:
     assert not _allowed("bayesbrt_cli.human.monitors", "bayesbrt_cli.config")
     assert not _allowed("bayesbrt_cli.config", "bayesbrt_cli.formats.replay")
     assert _allowed("bayesbrt_cli.stages.simulate", "bayesbrt_cli.stages.build_bank")
+    assert not _allowed("bayesbrt_cli.stages.replay", "bayesbrt_cli.api")
     probe = tmp_path / "probe.py"
     probe.write_text(
         "from bayesbrt_cli.stages import build_bank\nimport bayesbrt_cli.stages.replay\n"
