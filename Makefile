@@ -68,16 +68,16 @@ simulate: $(STAMP)
 	@echo "simulate: tables in $(OUT)/simulation/tables.md, figures in $(OUT)/simulation/figures/"
 
 test: $(STAMP)
-	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
-	$(BIN)/ruff format --check bayesbrt_cli tests benchmarks scripts
+	$(BIN)/ruff check bayesbrt_cli bayesbrt tests benchmarks scripts examples
+	$(BIN)/ruff format --check bayesbrt_cli bayesbrt tests benchmarks scripts examples
 	$(BIN)/python -m pytest -q -n auto --maxprocesses=4 --dist worksteal
 
 lint: $(STAMP)
-	$(BIN)/ruff check bayesbrt_cli tests benchmarks scripts
+	$(BIN)/ruff check bayesbrt_cli bayesbrt tests benchmarks scripts examples
 
 format: $(STAMP)
-	$(BIN)/ruff format bayesbrt_cli tests benchmarks scripts
-	$(BIN)/ruff check --fix bayesbrt_cli tests benchmarks scripts
+	$(BIN)/ruff format bayesbrt_cli bayesbrt tests benchmarks scripts examples
+	$(BIN)/ruff check --fix bayesbrt_cli bayesbrt tests benchmarks scripts examples
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_ingest.py
