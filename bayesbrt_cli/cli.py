@@ -804,8 +804,8 @@ def fit_reward(
 ) -> None:
     """Learn the human's reward weights (max-entropy IRL); held-out log-likelihoods."""
     from bayesbrt_cli.config import load_config
+    from bayesbrt_cli.formats.fit import report_path
     from bayesbrt_cli.stages.fit_reward import fit_reward as run_fit
-    from bayesbrt_cli.stages.fit_reward import report_path
 
     def one():
         cfg = load_config(config)

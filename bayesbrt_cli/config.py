@@ -141,14 +141,27 @@ class Bounds:
         return None
 
 
-def _num(default: float, lo: float, hi: float, unit: str = "", **kw: Any) -> Any:
-    """A numeric setting with its default and :class:`Bounds`."""
-    return field(default=default, metadata={"bounds": Bounds(lo, hi, unit, **kw)})
+def _num(
+    default: float, lo: float, hi: float, unit: str = "", identity: bool = True, **kw: Any
+) -> Any:
+    """A numeric setting with its default and :class:`Bounds`. ``identity=False``: a
+    resource knob that never changes an output (a memory budget, a work limit): the
+    identity hashes (``formats/keys.py``) read it at its default (:func:`is_identity`)."""
+    metadata: dict[str, Any] = {"bounds": Bounds(lo, hi, unit, **kw)}
+    if not identity:
+        metadata["identity"] = False
+    return field(default=default, metadata=metadata)
 
 
-def _int(default: int, lo: int, hi: int, unit: str = "", **kw: Any) -> Any:
+def _int(default: int, lo: int, hi: int, unit: str = "", identity: bool = True, **kw: Any) -> Any:
     """A whole-number setting with its default and :class:`Bounds`."""
-    return _num(default, lo, hi, unit, integer=True, **kw)
+    return _num(default, lo, hi, unit, identity, integer=True, **kw)
+
+
+def is_identity(f: dataclasses.Field) -> bool:
+    """Whether a config field is part of what its outputs are (their hashes and keys);
+    ``False`` for a field declared with ``identity=False``."""
+    return f.metadata.get("identity", True)
 
 
 def _nums(default: tuple[float, ...], lo: float, hi: float, unit: str = "", **kw: Any) -> Any:
@@ -254,9 +267,15 @@ class IngestConfig:
     # a track is cut where it moves farther between consecutive frames than
     # max_speed_mps * frame_period_s + this (annotation noise): 12 m at the defaults
     position_jump_slack_m: float = _num(2.0, 0, 1000, "m", lo_open=True)
+    # the recordings' dataset layout (bayesbrt_cli/datasets/: reader, files, map names)
+    layout: str = "interaction"
 
     def __post_init__(self) -> None:
         check_bounds(self)
+        _require(
+            isinstance(self.layout, str) and bool(self.layout),
+            f"ingest.layout must name a dataset layout, got {self.layout!r}",
+        )
         _require(
             self.pair_rule in PAIR_RULES,
             f"ingest.pair_rule must be one of {PAIR_RULES}, got {self.pair_rule!r}",
@@ -321,7 +340,7 @@ class ReachConfig:
         (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6), -5, 5, "rad/s", min_len=2, increasing=True
     )
     # per batch of bank entries solved together
-    memory_budget_mb: float = _num(6000.0, 0, 1.0e7, "MB", lo_open=True)
+    memory_budget_mb: float = _num(6000.0, 0, 1.0e7, "MB", identity=False, lo_open=True)
     # entries compared with a finer reference (0: none)
     calibration_entries: int = _int(3, 0, 1_000_000, "entries")
     reference_psi_factor: int = _int(2, 2, 16)  # the reference refines psi this many times
@@ -352,7 +371,8 @@ class ReachConfig:
     # build-bank refuses a config whose solve takes more time steps than this (the CFL
     # rule's count, bank or calibration reference), before any work: the presets take
     # 83 (tiny) to 458 (paper reference); 10 000 is a 47 s horizon on the paper grid
-    max_time_steps: int = _int(10_000, 1, 100_000_000, "steps")
+    # (it bounds the work, it never changes a BRT: not part of a bank's identity)
+    max_time_steps: int = _int(10_000, 1, 100_000_000, "steps", identity=False)
     # time-varying human bounds (docs/bank.md): the look-ahead boundaries b_1 < ... <
     # b_J-1 (s, inside (0, horizon_s)) that cut the horizon into J sub-horizons [0, b_1],
     # ..., [b_J-1, T], sub-horizon 0 the nearest, one box each; () = one sub-horizon, the
@@ -760,6 +780,7 @@ _HASHED_ONLY_WHEN_SET = {
 # fields left out of a section's serialized form (and so of every hash) while at their
 # defaults: outputs written before they existed keep their bytes and their hashes
 _OMITTED_AT_DEFAULT = {
+    "ingest": ("layout",),
     "reach": ("sub_horizons_s", "far_a_h_levels_mps2", "far_w_h_levels_radps"),
 }
 

@@ -14,8 +14,8 @@ from typer.testing import CliRunner
 
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config
+from bayesbrt_cli.datasets.interaction.reader import read_track_file
 from bayesbrt_cli.errors import InputError, NothingUsableError
-from bayesbrt_cli.interaction.reader import read_track_file
 from bayesbrt_cli.stages.ingest import ingest
 
 from .conftest import HEADER, synthetic_rows, write_csv
@@ -334,7 +334,7 @@ def test_entity_bomb_map_is_refused_and_tracks_fall_back_to_recorded_paths(
 def test_map_with_dangling_references_keeps_its_good_lanelets_and_warns(
     tmp_path: Path, good_csv: Path
 ) -> None:
-    from bayesbrt_cli.interaction.lanelet_map import local_to_latlon
+    from bayesbrt_cli.datasets.interaction.lanelet_map import local_to_latlon
 
     def node(i: int, x: float, y: float) -> str:
         lat, lon = local_to_latlon(x, y)

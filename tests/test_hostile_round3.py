@@ -21,8 +21,8 @@ from typer.testing import CliRunner
 from bayesbrt_cli import cli
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import load_config
+from bayesbrt_cli.datasets.interaction.reader import read_track_file
 from bayesbrt_cli.errors import ConfigError, InputError
-from bayesbrt_cli.interaction.reader import read_track_file
 
 from .conftest import one_error_line, synthetic_rows, write_csv
 

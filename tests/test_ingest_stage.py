@@ -179,6 +179,7 @@ def test_a_single_file_frames_table_in_the_output_folder_is_replaced(
 def test_a_worker_without_threads_writes_the_same_frame_files(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from bayesbrt_cli.formats.ingest import read_arrow
     from bayesbrt_cli.interaction import transform
     from bayesbrt_cli.stages import ingest as stage
 
@@ -193,7 +194,7 @@ def test_a_worker_without_threads_writes_the_same_frame_files(
         # a part's frame files lie in its own folder (each published generation links them)
         tables[threads] = [pq.read_table(part_dir / name) for name in report["_frames_files"]]
         assert pq.ParquetFile(part_dir / report["_frames_files"][0]).num_row_groups > 1
-        assert stage.read_arrow(out / "part" / "interactions.arrow").num_rows > 0
+        assert read_arrow(out / "part" / "interactions.arrow").num_rows > 0
     for a, b in zip(tables[True], tables[False], strict=True):
         assert a.equals(b, check_metadata=True)
 

@@ -23,11 +23,12 @@ from bayesbrt_cli.adapters import horizon_steps, monitor_settings
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config, HumanConfig, config_from_dict, load_config
 from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
+from bayesbrt_cli.formats.fit import report_path
 from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human import irl
 from bayesbrt_cli.human.game import FOLLOWER
 from bayesbrt_cli.human.monitors import PairTrajectory, frames_of
-from bayesbrt_cli.stages.fit_reward import fit_reward, pair_key, report_path
+from bayesbrt_cli.stages.fit_reward import fit_reward, pair_key
 from bayesbrt_cli.stages.ingest import ingest
 from tests.conftest import real_data_path
 from tests.synthetic_humans import one_game, simulate_crossing

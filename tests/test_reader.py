@@ -8,8 +8,8 @@ import numpy as np
 import pyarrow.csv as pacsv
 import pytest
 
-from bayesbrt_cli.interaction import reader
-from bayesbrt_cli.interaction.reader import fast_parse, read_track_file
+from bayesbrt_cli.datasets.interaction import reader
+from bayesbrt_cli.datasets.interaction.reader import fast_parse, read_track_file
 
 from .conftest import HEADER, synthetic_rows, write_csv
 

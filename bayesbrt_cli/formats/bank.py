@@ -61,7 +61,8 @@ from bayesbrt_cli.config import (
     section_dict,
 )
 from bayesbrt_cli.errors import BankError, ConfigError, OtherConfigError
-from bayesbrt_cli.formats.files import ORACLE_BANK_FOLDER, sha256_file, write_atomic
+from bayesbrt_cli.formats.files import ORACLE_BANK_FOLDER, sha256_file, write_json
+from bayesbrt_cli.formats.keys import bank_config_hash
 from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.storage import STORED_DTYPES, EntryView, mirror_psi_index, stored_problem
 
@@ -135,19 +136,9 @@ def index_schema(n_sub_horizons: int) -> pa.Schema:
     )
 
 
-def bank_config_hash(cfg: Config) -> str:
-    # max_time_steps bounds the work, it never changes a BRT: not part of a bank's identity
-    reach = dataclasses.replace(cfg.reach, max_time_steps=ReachConfig.max_time_steps)
-    return dataclasses.replace(cfg, reach=reach).section_hash("vehicle", "reach")
-
-
 def save_npy(path: Path, values: np.ndarray) -> None:
     with path.open("wb") as f:
         np.save(f, values, allow_pickle=False)
-
-
-def write_json(path: Path, record: dict) -> None:
-    write_atomic(path, lambda p: p.write_text(json.dumps(record)))
 
 
 def read_json(path: Path) -> tuple[dict | None, str | None]:

@@ -58,6 +58,7 @@ __all__ = [
     "save_figure",
     "verify_generation",
     "write_atomic",
+    "write_json",
     "write_parquet",
 ]
 
@@ -109,6 +110,17 @@ def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def write_json(
+    path: Path, obj: object, *, indent: int | None = None, allow_nan: bool = True
+) -> None:
+    """``obj`` as JSON in ``path``, atomically (:func:`write_atomic`): on one line without
+    ``indent`` (a bank's sidecars), else indented and ending in a newline (reports)."""
+    text = json.dumps(obj, indent=indent, allow_nan=allow_nan)
+    if indent is not None:
+        text += "\n"
+    write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_parquet(

@@ -9,7 +9,13 @@ An ingest folder holds (see docs/ingest.md, "Outputs")::
     route_hypotheses.parquet the map's successor chains from every lanelet a human is
                              matched to: ROUTES_SCHEMA (empty without maps)
 
-Every table carries ``schema_version``, the config hash and the config in its metadata.
+Every table carries ``schema_version`` (:data:`VERSION`), the config hash and the config
+in its metadata (:func:`table_metadata`).
+
+The per-file cache under ``OUT/_parts/`` (:data:`PARTS_FOLDER`, :data:`PART_VERSION`): one
+folder per recording, keyed by :func:`part_key`, holding its frames as Parquet files, its
+small tables as Arrow IPC (:func:`write_arrow`, :func:`read_arrow`) and its report, written
+last (:func:`save_part`, :func:`load_part`).
 
 The reader (:func:`ingest_generation`, :func:`load_interactions`,
 :func:`read_interaction_data`) lives here too, so that every stage that reads an ingest
@@ -21,18 +27,29 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.dataset as pads
+import pyarrow.ipc  # noqa: F401  (pa.ipc)
 import pyarrow.parquet as pq
 
-from bayesbrt_cli.config import Config, config_differences
+from bayesbrt_cli import __version__
+from bayesbrt_cli.config import Config, config_differences, section_dict
 from bayesbrt_cli.errors import InputError, OtherConfigError, ReplayError, UsageError
-from bayesbrt_cli.formats.files import current_generation
+from bayesbrt_cli.formats.files import (
+    current_generation,
+    sha256_file,
+    write_atomic,
+    write_json,
+    write_parquet,
+)
+from bayesbrt_cli.formats.keys import ingest_config_hash, ingest_part_key
 
 __all__ = [
     "CAR_COLUMNS",
@@ -40,20 +57,35 @@ __all__ = [
     "FRAME_COLUMNS",
     "INTERACTIONS_SCHEMA",
     "PATHS_SCHEMA",
+    "PARTS_FOLDER",
+    "PART_VERSION",
     "ROUTES_SCHEMA",
-    "SCHEMA_VERSION",
     "UNITS",
+    "VERSION",
     "InteractionData",
-    "ingest_config_hash",
     "ingest_generation",
     "load_interactions",
+    "load_part",
     "pair_trajectory",
+    "parquet_options",
+    "part_key",
+    "read_arrow",
     "read_interaction_data",
+    "save_part",
+    "table_metadata",
+    "write_arrow",
+    "write_table",
 ]
 
 # 2: causal (one-sided) estimates of acceleration and yaw rate beside the centred ones;
 # 3: the human's lanelet per frame and the map's route hypotheses from each lanelet
-SCHEMA_VERSION = "3"
+VERSION = "3"
+
+PARTS_FOLDER = "_parts"  # the per-file cache
+# how a part is kept under _parts/: 2 = its frame files inside the part's own folder
+# (they were written into the published frames.parquet/ folder before generations);
+# 3 = keyed by the recording's name too, its report with map fit and flagged rows
+PART_VERSION = "3"
 
 INTERACTIONS_SCHEMA = pa.schema(
     [
@@ -160,6 +192,112 @@ UNITS = {
 
 
 # ---------------------------------------------------------------------------------------
+# the writer: table metadata, Parquet options, the per-file cache
+# ---------------------------------------------------------------------------------------
+
+
+def table_metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
+    """The metadata of an ingest table ``kind`` (``interactions``, ``frames``...): the
+    format's version, the config hash and JSON of ``[vehicle]`` and ``[ingest]``, units."""
+    config_hash, config_json = _config_metadata(cfg)
+    meta = {
+        "bayesbrt_version": __version__,
+        "schema_version": VERSION,
+        "table": kind,
+        "config_hash": config_hash,
+        "config": config_json,
+        "units": json.dumps(UNITS),
+    }
+    return {k.encode(): v.encode() for k, v in meta.items()}
+
+
+@lru_cache(maxsize=8)
+def _config_metadata(cfg: Config) -> tuple[str, str]:
+    """The hash and JSON of the config sections the ingest depends on, once per config
+    (every file's frames carry them: the whole config's ``to_dict`` was ~0.4 ms a file)."""
+    sections = {"vehicle": section_dict(cfg.vehicle), "ingest": section_dict(cfg.ingest)}
+    return ingest_config_hash(cfg), json.dumps(sections)
+
+
+def parquet_options(schema: pa.Schema) -> dict:
+    """zstd, dictionary encoding only for string columns (ids, classes): dictionary-encoding
+    the float columns too made frames 1.6x smaller on disk but writing 2x slower."""
+    return {
+        "compression": "zstd",
+        "use_dictionary": [f.name for f in schema if pa.types.is_string(f.type)],
+    }
+
+
+def write_table(table: pa.Table, path: Path, metadata: dict[bytes, bytes]) -> None:
+    """One ingest table as Parquet (:func:`parquet_options`), written atomically."""
+    write_parquet(path, table, metadata, **parquet_options(table.schema))
+
+
+def write_arrow(path: Path, table: pa.Table) -> None:
+    """Arrow IPC for the small per-file caches: an order of magnitude cheaper than Parquet."""
+
+    def write(tmp: Path) -> None:
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table)
+
+    write_atomic(path, write)
+
+
+def read_arrow(path: Path) -> pa.Table:
+    """A part's Arrow IPC file (memory-mapped), as one table."""
+    with pa.memory_map(str(path)) as source:
+        return pa.ipc.open_file(source).read_all()
+
+
+def part_key(path: Path, map_digest: str | None, config_hash: str, recording: str = "") -> str:
+    """The cache key of one file's part (:func:`~bayesbrt_cli.formats.keys.ingest_part_key`):
+    its content, name and recording name (the interaction ids), the map's checksum, the
+    config. An unreadable file is keyed by its state (size, times, inode), so that it is
+    read again once that changes (a chmod changes its ctime)."""
+    try:
+        content = sha256_file(path)
+    except OSError as err:
+        try:
+            st = path.stat()
+            state = f"{st.st_ino}:{st.st_size}:{st.st_mtime_ns}:{st.st_ctime_ns}"
+        except OSError:
+            state = str(time.time_ns())  # never reused
+        content = f"unreadable:{path}:{state}:{err.errno}"
+    return ingest_part_key(
+        content, path.name, recording, map_digest, config_hash, (VERSION, PART_VERSION)
+    )
+
+
+def load_part(part_dir: Path) -> dict | None:
+    """The report of a finished part, or ``None`` (missing or damaged: redo it)."""
+    try:
+        report = json.loads((part_dir / "report.json").read_text())
+        for name in report.get("_frames_files", []):
+            pq.read_metadata(part_dir / name)
+        for name in report.get("_tables", []):
+            read_arrow(part_dir / f"{name}.arrow")
+    except (OSError, ValueError, pa.ArrowException):
+        return None
+    return report
+
+
+def save_part(
+    part_dir: Path, report: dict, tables: dict[str, pa.Table | None], frames_files: list[str]
+) -> dict:
+    """Write one file's small tables (``interactions``, ``paths``, ``routes``; ``None``:
+    none) into its part folder beside its frame files, then its report last: the report
+    marks the part finished. Returns the report as written."""
+    written = []
+    for name, table in tables.items():
+        if table is not None:
+            write_arrow(part_dir / f"{name}.arrow", table)
+            written.append(name)
+    report = {**report, "_tables": written, "_frames_files": frames_files}
+    write_json(part_dir / "report.json", report, indent=2, allow_nan=False)
+    return report
+
+
+# ---------------------------------------------------------------------------------------
 # the reader
 # ---------------------------------------------------------------------------------------
 
@@ -183,10 +321,6 @@ FRAME_COLUMNS = [
     "v_r_mps",
     "v_h_mps",
 ]
-
-
-def ingest_config_hash(cfg: Config) -> str:
-    return cfg.section_hash("vehicle", "ingest")
 
 
 @dataclass(frozen=True)
@@ -258,10 +392,10 @@ def load_interactions(folder: Path, cfg: Config) -> tuple[pd.DataFrame, pd.DataF
         raise InputError(path, "file", f"unreadable Parquet ({err})") from None
     config_hash, stored = _table_config(path, table)
     version = (table.schema.metadata or {}).get(b"schema_version", b"?").decode()
-    if version != SCHEMA_VERSION:
+    if version != VERSION:
         raise ReplayError(
             f"{path}: written by an ingest of schema {version}, this replay reads schema "
-            f"{SCHEMA_VERSION} (causal control estimates); rerun `bayesbrt ingest`"
+            f"{VERSION} (causal control estimates); rerun `bayesbrt ingest`"
         )
     if config_hash != ingest_config_hash(cfg):
         here = {"vehicle": cfg.to_dict()["vehicle"], "ingest": cfg.to_dict()["ingest"]}

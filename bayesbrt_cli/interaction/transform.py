@@ -1,5 +1,5 @@
-"""The per-file transform of ``ingest``: one INTERACTION recording (and its map) ->
-validated rows (:mod:`.reader`), cleaned tracks (frame gaps, heading flips), controls
+"""The per-file transform of ``ingest``: one recording (and its map) -> validated rows
+(its dataset layout's reader: :mod:`bayesbrt_cli.datasets`), cleaned tracks (frame gaps, heading flips), controls
 (:mod:`.kinematics`), robot/human pairs (:mod:`.pairs`), every paired car's reference
 path (its lanelet route's centreline with a map, else its own smoothed recorded path)
 and the human's route hypotheses, tabulated as Arrow tables (schemas:
@@ -21,7 +21,16 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from bayesbrt_cli import datasets
 from bayesbrt_cli.config import Config
+from bayesbrt_cli.datasets.interaction.lanelet_map import (
+    LaneletMap,
+    load_lanelet_map,
+    match_points,
+    reference_path_xy,
+    routes_from_matches,
+    successor_chains,
+)
 from bayesbrt_cli.errors import InputError, MapError
 from bayesbrt_cli.formats.ingest import (
     FRAMES_SCHEMA,
@@ -36,20 +45,12 @@ from bayesbrt_cli.interaction.geometry import (
     project_onto_polylines,
     world_to_relative,
 )
-from bayesbrt_cli.interaction.lanelet_map import (
-    LaneletMap,
-    load_lanelet_map,
-    match_points,
-    reference_path_xy,
-    routes_from_matches,
-    successor_chains,
-)
 from bayesbrt_cli.interaction.pairs import (
     classify_path_pairs,
     find_interactions,
     resample_tracks_flat,
 )
-from bayesbrt_cli.interaction.reader import FileReadResult, TrackTable, read_track_file
+from bayesbrt_cli.interaction.tracks import FileReadResult, TrackTable
 from bayesbrt_cli.vocab import PATH_CLASSES
 
 __all__ = ["FileOutcome", "cached_map", "process_file", "thread_pool"]
@@ -137,7 +138,7 @@ def process_file(
     interaction ids (``<scenario>/<file stem>`` when ``None``; the stage makes it unique
     over its inputs)."""
     try:
-        result = read_track_file(path, cfg.ingest)
+        result = datasets.layout(cfg.ingest.layout).read(path, cfg)
     except InputError as err:
         report = _file_report(FileReadResult(path=str(path), layout="unknown", scenario=""))
         report["recording"] = recording or ""

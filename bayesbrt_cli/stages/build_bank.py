@@ -53,7 +53,6 @@ from bayesbrt_cli.formats.bank import (
     SOLVER_REVISION,
     SUB_HORIZON_COLUMNS,
     Identity,
-    bank_config_hash,
     disk_shape,
     entry_state,
     header_problem,
@@ -64,7 +63,6 @@ from bayesbrt_cli.formats.bank import (
     refuse_other_config,
     save_npy,
     stored_entry,
-    write_json,
 )
 from bayesbrt_cli.formats.files import (
     ORACLE_BANK_FOLDER,
@@ -73,8 +71,10 @@ from bayesbrt_cli.formats.files import (
     remove_leftovers,
     sha256_file,
     write_atomic,
+    write_json,
     write_parquet,
 )
+from bayesbrt_cli.formats.keys import bank_config_hash
 from bayesbrt_cli.processes import (
     cap_workers,
     check_backend,

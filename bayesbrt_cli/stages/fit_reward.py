@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import math
 import time
 import tomllib
@@ -38,58 +37,38 @@ import pandas as pd
 
 from bayesbrt_cli import __version__
 from bayesbrt_cli.adapters import cached_human_model, horizon_steps, monitor_settings
-from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
+from bayesbrt_cli.config import Config, config_from_dict
 from bayesbrt_cli.errors import ConfigError, InputError, NothingUsableError, UsageError
-from bayesbrt_cli.formats.files import refuse_foreign_output, verify_generation, write_atomic
+from bayesbrt_cli.formats.files import refuse_foreign_output, verify_generation
+from bayesbrt_cli.formats.fit import (
+    VERSION,
+    report_path,
+    weights_toml,
+    write_fit,
+    written_by_fit_reward,
+)
 from bayesbrt_cli.formats.ingest import (
     ingest_generation,
     load_interactions,
     pair_trajectory,
     read_interaction_data,
 )
+from bayesbrt_cli.formats.keys import config_hash
 from bayesbrt_cli.human import irl
 from bayesbrt_cli.human.game import Frame
 from bayesbrt_cli.human.monitors import frames_of
 from bayesbrt_cli.vocab import FEATURES
 
 __all__ = [
-    "FIT_FORMAT",
     "fit_reward",
     "pair_key",
-    "report_path",
     "split_pairs",
 ]
 
-FIT_FORMAT = "bayesbrt-fit-reward-1"
 WINDOW_STRIDE = 5  # frames between windows (0.5 s at 10 Hz): neighbours share 3/4 of T
 L2 = 1e-3  # penalty per window toward the configured weights
 MIN_TRAIN_WINDOWS = 20
 CHUNK = 32  # frames per compiled feature batch (one program for every interaction)
-
-
-WEIGHTS_HEADER = "# bayesbrt fit-reward:"  # the first line of every weights file written here
-
-
-def written_by_fit_reward(path: Path) -> bool:
-    """Whether the existing ``path`` is a weights file (its first line WEIGHTS_HEADER) or a
-    report (``format`` FIT_FORMAT) of fit-reward, which a rerun may replace."""
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError:
-        return False
-    if text.startswith(WEIGHTS_HEADER):
-        return True
-    try:
-        data = json.loads(text)
-    except ValueError:
-        return False
-    return isinstance(data, dict) and data.get("format") == FIT_FORMAT
-
-
-def report_path(out_toml: Path) -> Path:
-    """The JSON report beside the weights file: ``<stem>_report.json``."""
-    out_toml = Path(out_toml)
-    return out_toml.with_name(f"{out_toml.stem}_report.json")
 
 
 def pair_key(row) -> str:
@@ -171,48 +150,6 @@ def _features(windows: list[list[np.ndarray]], model, cfg: Config, n_steps: int,
         )
         out.append(np.asarray(phi)[: min(CHUNK, n - lo)])
     return np.concatenate(out)
-
-
-def _toml_value(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, tuple | list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"no TOML form for {value!r}")
-
-
-def _weights_toml(human: HumanConfig, report: dict) -> str:
-    """The ``[human]`` section with the fitted weights; the metrics as comments."""
-    held = report["heldout_mean_log_likelihood"]
-    best = report["default_best_beta"]
-    lines = [
-        f"{WEIGHTS_HEADER} the human's reward weights by maximum-entropy IRL over the",
-        "# finite choice sets (follower model, the robot's recorded future; beta = 1 absorbed",
-        "# into the weights' scale). Every other [human] setting is the one fitted with.",
-        f"# interactions: {report['interactions']}",
-        f"# {report['n_train_interactions']} training / {report['n_holdout_interactions']} held-out "
-        f"interactions ({report['n_train_pairs']} / {report['n_holdout_pairs']} pairs), "
-        f"{report['n_train_windows']} / {report['n_holdout_windows']} windows, "
-        f"{report['n_candidates']} candidates + the observation; config hash {report['config_hash']}",
-        "# held-out mean log-likelihood per window:",
-        f"#   fitted weights           {held['fitted']:.4f}",
-        f"#   configured, beta = 1     {held['default']:.4f}",
-        f"#   configured, beta = {best['beta']:<7.4g} {held['default_best_beta']:.4f} (best on the training windows)",
-        f"#   uniform (beta -> 0)      {held['uniform']:.4f}",
-        f"# fit: {report['fit']['iterations']} Newton iterations, converged "
-        f"{str(report['fit']['converged']).lower()}, l2 = {report['fit']['l2']:g}",
-        f"# configured weights: {_toml_value(tuple(report['default_weights']))}",
-        "[human]",
-    ]
-    for f in dataclasses.fields(HumanConfig):
-        lines.append(f"{f.name} = {_toml_value(getattr(human, f.name))}")
-    return "\n".join(lines) + "\n"
 
 
 def fit_reward(
@@ -339,9 +276,9 @@ def fit_reward(
 
     held_rows, train_rows = rows[held], rows[~held]
     report = {
-        "format": FIT_FORMAT,
+        "format": VERSION,
         "bayesbrt_version": __version__,
-        "config_hash": cfg.hash,
+        "config_hash": config_hash(cfg),
         "interactions": str(folder.resolve()),
         "weights_file": str(out_toml),
         "model": "follower (the robot's recorded future), beta = 1",
@@ -376,16 +313,11 @@ def fit_reward(
         "seconds": 0.0,
     }
     human = dataclasses.replace(cfg.human, weights=tuple(float(w) for w in fitted))
-    text = _weights_toml(human, report)
+    text = weights_toml(human, report)
     try:  # the file must load as it is
         config_from_dict(tomllib.loads(text), source=str(out_toml))
     except (ConfigError, tomllib.TOMLDecodeError) as err:  # pragma: no cover - a bug here
         raise RuntimeError(f"fit-reward wrote an invalid [human] section: {err}") from err
     report["seconds"] = round(time.perf_counter() - t0, 2)
-    out_toml.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(out_toml, lambda p: p.write_text(text, encoding="utf-8"))
-    write_atomic(
-        report_path(out_toml),
-        lambda p: p.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8"),
-    )
+    write_fit(out_toml, text, report)
     return report

@@ -1,4 +1,5 @@
-"""The ``ingest`` stage: INTERACTION recordings -> pairwise interactions (Parquet).
+"""The ``ingest`` stage: recordings (of the dataset layout ``[ingest] layout`` names:
+:mod:`bayesbrt_cli.datasets`) -> pairwise interactions (Parquet).
 
 Per file, :func:`~bayesbrt_cli.interaction.transform.process_file` reads, cleans, pairs
 and tabulates (files in a process pool, or one file on threads). Every file's results are cached under
@@ -12,13 +13,8 @@ set as it was.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import errno
-import hashlib
-import json
 import multiprocessing
 import os
-import stat
 import sys
 import time
 from collections import Counter
@@ -29,12 +25,12 @@ from functools import lru_cache
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.ipc  # noqa: F401  (pa.ipc)
 import pyarrow.parquet as pq
 
-from bayesbrt_cli import __version__
+from bayesbrt_cli import __version__, datasets
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.errors import MapError, NothingUsableError, OutputError, UsageError
+from bayesbrt_cli.datasets import DatasetLayout
+from bayesbrt_cli.errors import NothingUsableError, OutputError, UsageError
 from bayesbrt_cli.formats.files import (
     current_generation,
     describe_os_error,
@@ -47,20 +43,23 @@ from bayesbrt_cli.formats.files import (
     stage_generation,
     temporary_name,
     utf8_problem,
-    write_atomic,
-    write_parquet,
+    write_json,
 )
 from bayesbrt_cli.formats.ingest import (
     FRAMES_SCHEMA,
     INTERACTIONS_SCHEMA,
+    PARTS_FOLDER,
     PATHS_SCHEMA,
     ROUTES_SCHEMA,
-    SCHEMA_VERSION,
-    UNITS,
+    load_part,
+    parquet_options,
+    part_key,
+    read_arrow,
+    save_part,
+    table_metadata,
+    write_table,
 )
-from bayesbrt_cli.interaction.reader import (
-    scenario_name,
-)
+from bayesbrt_cli.formats.keys import ingest_config_hash
 from bayesbrt_cli.interaction.transform import FileOutcome, process_file, thread_pool
 from bayesbrt_cli.processes import cap_workers, exit_with_owner, owned_workers
 
@@ -68,17 +67,10 @@ __all__ = [
     "IngestSummary",
     "discover_inputs",
     "ingest",
-    "read_arrow",
     "run_one_file",
     "worker_count",
     "worker_pool",
 ]
-
-
-# how a part is kept under _parts/: 2 = its frame files inside the part's own folder
-# (they were written into the published frames.parquet/ folder before generations);
-# 3 = keyed by the recording's name too, its report with map fit and flagged rows
-PART_LAYOUT = "3"
 
 
 @dataclass
@@ -99,89 +91,34 @@ class IngestSummary:
 # ---------------------------------------------------------------------------------------
 
 
-def discover_inputs(paths: list[str | Path], warnings: list[str] | None = None) -> list[Path]:
-    """Expand files and folders (recursively, following symbolic links to folders once)
-    into CSV files, sorted, duplicates (the same file by another path) removed.
+def discover_inputs(
+    paths: list[str | Path], warnings: list[str] | None = None, layout: DatasetLayout | None = None
+) -> list[Path]:
+    """The recording files of ``layout`` (the INTERACTION layout's CSVs by default) named
+    or under ``paths`` (:meth:`~bayesbrt_cli.datasets.DatasetLayout.discover`), sorted,
+    duplicates (the same file by another path) removed.
 
     What a folder holds but cannot be used is skipped with one warning each, appended to
-    ``warnings``: a folder that cannot be read, a ``.csv`` link to a missing file or in a
-    loop of links, a ``.csv`` that is not a regular file."""
+    ``warnings`` (a folder that cannot be read, a broken link, not a regular file), and so
+    is a file whose name is not UTF-8."""
     warnings = [] if warnings is None else warnings
-    found: list[Path] = []
-    for raw in paths:
-        p = Path(raw)
-        if p.is_dir():
-            found.extend(_csv_files(p, warnings))
-        elif p.is_file():
-            found.append(p)
-        else:
-            raise UsageError(f"{p}: no such file or folder")
+    layout = layout or datasets.layout("interaction")
+    found = layout.discover(paths, warnings)
     unique = sorted({q.resolve(): q for q in found}.values(), key=lambda q: str(q))
     for q in [q for q in unique if utf8_problem(q)]:  # pyarrow and Parquet take UTF-8 names
         warnings.append(f"{printable(q)}: {utf8_problem(q)}; skipped")
         unique.remove(q)
     if not unique:
         why = f" ({'; '.join(warnings[:3])})" if warnings else ""
-        raise UsageError(f"no .csv files found in {', '.join(map(printable, paths))}{why}")
+        raise UsageError(
+            f"no {layout.recording_suffix} files found in {', '.join(map(printable, paths))}{why}"
+        )
     return unique
 
 
-def _csv_files(top: Path, warnings: list[str]) -> list[Path]:
-    """The ``.csv`` files under ``top``; every folder visited once (a link loop ends), and
-    by its own path before any link to it (the scenario is the folder's name)."""
-    found: list[Path] = []
-    seen: set[tuple[int, int]] = set()
-    stack, linked = [top], []
-    while stack or linked:
-        folder = stack.pop() if stack else linked.pop(0)
-        try:
-            st = folder.stat()
-            if (st.st_dev, st.st_ino) in seen:
-                continue  # reached again through a link: its files are listed already
-            seen.add((st.st_dev, st.st_ino))
-            with os.scandir(folder) as it:
-                entries = sorted(it, key=lambda e: e.name)
-        except OSError as err:
-            warnings.append(
-                f"{folder}: cannot read the folder ({err.strerror or err}); "
-                "the files in it are not ingested"
-            )
-            continue
-        for entry in entries:
-            path = Path(entry.path)
-            try:
-                is_dir = entry.is_dir()  # follows a link
-            except OSError:
-                is_dir = False
-            if is_dir:
-                (linked if entry.is_symlink() else stack).append(path)
-            elif entry.name.endswith(".csv"):
-                problem = _not_a_regular_file(path)
-                if problem is None:
-                    found.append(path)
-                else:
-                    warnings.append(f"{path}: {problem}; skipped")
-    return found
-
-
-def _not_a_regular_file(path: Path) -> str | None:
-    """Why ``path`` (a ``.csv`` in a searched folder) cannot be read as a file, or ``None``."""
-    try:
-        mode = path.stat().st_mode
-    except FileNotFoundError:
-        if path.is_symlink():
-            return f"a symbolic link to {os.readlink(path)}, which does not exist"
-        return "vanished while the folder was searched"
-    except OSError as err:
-        if err.errno == errno.ELOOP:
-            return "a symbolic link in a loop of links (it leads to no file)"
-        return f"cannot be examined ({err.strerror or err})"
-    except RuntimeError:  # pragma: no cover - pathlib's own loop detection
-        return "a symbolic link in a loop of links (it leads to no file)"
-    return None if stat.S_ISREG(mode) else "not a regular file"
-
-
-def recording_names(files: list[Path]) -> tuple[list[str], dict[int, str]]:
+def recording_names(
+    files: list[Path], scenario: Callable[[Path], str]
+) -> tuple[list[str], dict[int, str]]:
     """Each file's recording name, unique over ``files``, and the copies left out.
 
     A recording is ``<scenario>/<file stem>`` (``SAMPLE_Merge/vehicle_tracks_000``): its
@@ -189,8 +126,8 @@ def recording_names(files: list[Path]) -> tuple[list[str], dict[int, str]]:
     a byte-for-byte copy of an earlier file is left out (returned: index -> message naming
     both; its interactions would count twice), and different recordings get the name
     ``<scenario>/<path from the folder their paths share, without .csv>``
-    (``SAMPLE_Merge/a/SAMPLE_Merge/vehicle_tracks_000``)."""
-    names = [f"{scenario_name(f)}/{f.stem}" for f in files]
+    (``SAMPLE_Merge/a/SAMPLE_Merge/vehicle_tracks_000``); ``scenario``: the layout's."""
+    names = [f"{scenario(f)}/{f.stem}" for f in files]
     groups: dict[str, list[int]] = {}
     for i, name in enumerate(names):
         groups.setdefault(name, []).append(i)
@@ -223,23 +160,6 @@ def recording_names(files: list[Path]) -> tuple[list[str], dict[int, str]]:
     return names, copies
 
 
-def _map_for(scenario: str, maps_dir: Path | None) -> Path | None:
-    """``maps_dir/<scenario>.osm``, ``None`` where there is none (recorded paths then).
-
-    Raises :class:`MapError` where that name exists but is not a file (a folder, a device):
-    silently using no map there would change every reference path."""
-    if maps_dir is None:
-        return None
-    candidate = maps_dir / f"{scenario}.osm"
-    if candidate.is_file():
-        return candidate
-    if candidate.is_dir():
-        raise MapError(str(candidate), "", "is a folder, not a file (a lanelet2 .osm map)")
-    if candidate.exists():
-        raise MapError(str(candidate), "", "is not a regular file (a lanelet2 .osm map)")
-    return None
-
-
 # ---------------------------------------------------------------------------------------
 # per file
 # ---------------------------------------------------------------------------------------
@@ -251,28 +171,10 @@ def _map_for(scenario: str, maps_dir: Path | None) -> Path | None:
 
 
 def _part_key(path: Path, map_path: Path | None, config_hash: str, recording: str = "") -> str:
-    """The cache key of one file's part (its map hashed once per process): its content,
-    name and recording name (the interaction ids), the map, the config. An unreadable
-    file is keyed by its state (size, times, inode), so that it is read again once that
-    changes (a chmod changes its ctime)."""
-    h = hashlib.sha256()
-    try:
-        h.update(sha256_file(path).encode())
-    except OSError as err:
-        try:
-            st = path.stat()
-            state = f"{st.st_ino}:{st.st_size}:{st.st_mtime_ns}:{st.st_ctime_ns}"
-        except OSError:
-            state = str(time.time_ns())  # never reused
-        h.update(f"unreadable:{path}:{state}:{err.errno}".encode())
-    h.update(path.name.encode())
-    h.update(recording.encode())
-    if map_path is not None:
-        h.update(_file_digest(map_path, map_path.stat().st_mtime_ns).encode())
-    h.update(config_hash.encode())
-    h.update(SCHEMA_VERSION.encode())
-    h.update(PART_LAYOUT.encode())
-    return h.hexdigest()[:24]
+    """The cache key of one file's part (:func:`~bayesbrt_cli.formats.ingest.part_key`),
+    its map hashed once per process."""
+    map_digest = None if map_path is None else _file_digest(map_path, map_path.stat().st_mtime_ns)
+    return part_key(path, map_digest, config_hash, recording)
 
 
 def _part_keys(
@@ -289,77 +191,6 @@ def _part_keys(
         )
 
 
-def _metadata(cfg: Config, kind: str) -> dict[bytes, bytes]:
-    config_hash, config_json = _config_metadata(cfg)
-    meta = {
-        "bayesbrt_version": __version__,
-        "schema_version": SCHEMA_VERSION,
-        "table": kind,
-        "config_hash": config_hash,
-        "config": config_json,
-        "units": json.dumps(UNITS),
-    }
-    return {k.encode(): v.encode() for k, v in meta.items()}
-
-
-@lru_cache(maxsize=8)
-def _config_metadata(cfg: Config) -> tuple[str, str]:
-    """The hash and JSON of the config sections the ingest depends on, once per config
-    (every file's frames carry them: the whole config's ``to_dict`` was ~0.4 ms a file)."""
-    sections = {
-        "vehicle": dataclasses.asdict(cfg.vehicle),
-        "ingest": dataclasses.asdict(cfg.ingest),
-    }
-    return cfg.section_hash("vehicle", "ingest"), json.dumps(sections)
-
-
-def _parquet_options(schema: pa.Schema) -> dict:
-    """zstd, dictionary encoding only for string columns (ids, classes): dictionary-encoding
-    the float columns too made frames 1.6x smaller on disk but writing 2x slower."""
-    return {
-        "compression": "zstd",
-        "use_dictionary": [f.name for f in schema if pa.types.is_string(f.type)],
-    }
-
-
-def _write_table(table: pa.Table, path: Path, metadata: dict[bytes, bytes]) -> None:
-    write_parquet(path, table, metadata, **_parquet_options(table.schema))
-
-
-def write_json_atomic(data: dict, path: Path) -> None:
-    text = json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n"
-    write_atomic(path, lambda tmp: tmp.write_text(text))
-
-
-def _write_arrow_atomic(table: pa.Table, path: Path) -> None:
-    """Arrow IPC for the small per-file caches: an order of magnitude cheaper than Parquet."""
-
-    def write(tmp: Path) -> None:
-        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
-            writer.write_table(table)
-
-    write_atomic(path, write)
-
-
-def read_arrow(path: Path) -> pa.Table:
-    """A part's Arrow IPC file (memory-mapped), as one table."""
-    with pa.memory_map(str(path)) as source:
-        return pa.ipc.open_file(source).read_all()
-
-
-def _load_part(part_dir: Path) -> dict | None:
-    """The report of a finished part, or ``None`` (missing or damaged: redo it)."""
-    try:
-        report = json.loads((part_dir / "report.json").read_text())
-        for name in report.get("_frames_files", []):
-            pq.read_metadata(part_dir / name)
-        for name in report.get("_tables", []):
-            read_arrow(part_dir / f"{name}.arrow")
-    except (OSError, ValueError, pa.ArrowException):
-        return None
-    return report
-
-
 def _save_part(part_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool = True) -> dict:
     """Write one file's tables into its part folder, then its report last: the report marks
     the part finished. Its frames are streamed by row group into Parquet files that are
@@ -374,20 +205,13 @@ def _save_part(part_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool 
             FRAMES_SCHEMA,
             part_dir,
             f"part-{part_dir.name}",
-            _metadata(cfg, "frames"),
+            table_metadata(cfg, "frames"),
             threads=threads,
         )
     if isinstance(outcome.interactions, Future):  # computed in a thread meanwhile
         outcome.interactions = outcome.interactions.result()
-    written = []
-    for name in ("interactions", "paths", "routes"):
-        table = getattr(outcome, name)
-        if table is not None:
-            _write_arrow_atomic(table, part_dir / f"{name}.arrow")
-            written.append(name)
-    report = {**outcome.report, "_tables": written, "_frames_files": frames_files}
-    write_json_atomic(report, part_dir / "report.json")
-    return report
+    tables = {name: getattr(outcome, name) for name in ("interactions", "paths", "routes")}
+    return save_part(part_dir, outcome.report, tables, frames_files)
 
 
 def write_parquet_parts(
@@ -420,7 +244,7 @@ def write_parquet_parts(
                     final = folder / f"{stem}-{k}.parquet"
                     tmp = temporary_name(final)
                     writers.append(
-                        (tmp, final, pq.ParquetWriter(tmp, schema, **_parquet_options(schema)))
+                        (tmp, final, pq.ParquetWriter(tmp, schema, **parquet_options(schema)))
                     )
                 if pending[k] is not None:
                     pending[k].result()  # keep each file's row groups in order
@@ -466,13 +290,11 @@ def run_one_file(
     is computed here, with ``threads`` in a thread while the file is processed (hashing a
     5 M-row file takes ~0.4 s). ``recording`` names the interactions (see
     :func:`recording_names`; ``<scenario>/<file stem>`` when ``None``)."""
-    recording = recording or f"{scenario_name(path)}/{path.stem}"
+    recording = recording or f"{datasets.layout(cfg.ingest.layout).scenario(path)}/{path.stem}"
     key = None
     if part_dir is None:
         pool = thread_pool(threads, 1)
-        key = pool.submit(
-            _part_key, path, map_path, cfg.section_hash("vehicle", "ingest"), recording
-        )
+        key = pool.submit(_part_key, path, map_path, ingest_config_hash(cfg), recording)
         pool.shutdown(wait=False)
     outcome = process_file(path, cfg, map_path, threads, recording=recording)
     if key is not None:
@@ -509,10 +331,11 @@ def ingest(
     t0 = time.perf_counter()
     worker_count(n_jobs, 1, say=False)  # a bad --n-jobs is refused before any work
     warnings: list[str] = []
-    files = discover_inputs(paths, warnings)
+    layout = datasets.layout(cfg.ingest.layout)
+    files = discover_inputs(paths, warnings, layout)
     maps = Path(maps_dir) if maps_dir is not None else None
     if maps is not None and not maps.is_dir():
-        raise UsageError(f"{maps}: --maps must be a folder of <scenario>.osm files")
+        raise UsageError(f"{maps}: --maps must be a folder of <scenario>{layout.map_suffix} files")
     out = Path(out_dir)
     with folder_lock(out, "ingest"):
         remove_leftovers(out, (PARTS_FOLDER,))
@@ -535,15 +358,16 @@ def _ingest_locked(
 
     warnings = [] if warnings is None else warnings
     _file_digest.cache_clear()  # maps are hashed once per run, not trusted from a run before
-    config_hash = cfg.section_hash("vehicle", "ingest")
+    layout = datasets.layout(cfg.ingest.layout)
+    config_hash = ingest_config_hash(cfg)
     part_dirs: list[Path | None] = [None] * len(files)
     reports: dict[int, dict] = {}
     jobs = []
-    recordings, copies = recording_names(files)
+    recordings, copies = recording_names(files, layout.scenario)
     for i, message in copies.items():
-        reports[i] = _copy_report(files[i], message)
-    map_paths = [_map_for(scenario_name(f), maps) for f in files]
-    warnings.extend(_missing_maps(files, map_paths, maps, copies))
+        reports[i] = _copy_report(files[i], message, layout.scenario(files[i]))
+    map_paths = [layout.map_for(layout.scenario(f), maps) for f in files]
+    warnings.extend(_missing_maps(files, map_paths, maps, copies, layout))
     todo = [i for i in range(len(files)) if i not in copies]
     parts = out / PARTS_FOLDER
     # an output folder without parts has nothing to reuse: each job keys its own file then
@@ -560,7 +384,7 @@ def _ingest_locked(
         for i, key in zip(todo, keys, strict=True):
             f, map_path = files[i], map_paths[i]
             part_dirs[i] = parts / key
-            cached = _load_part(parts / key)
+            cached = load_part(parts / key)
             if cached is not None:
                 reports[i] = cached
             else:
@@ -619,12 +443,12 @@ def _indexed(i: int, *args) -> tuple[int, tuple[Path, dict]]:
     return i, run_one_file(*args)
 
 
-def _copy_report(path: Path, message: str) -> dict:
+def _copy_report(path: Path, message: str, scenario: str) -> dict:
     """The report of a file left out as a copy of another (:func:`recording_names`)."""
     return {
         "path": str(path),
         "layout": "unknown",
-        "scenario": scenario_name(path),
+        "scenario": scenario,
         "status": "rejected",
         "rows_read": 0,
         "rows_kept": 0,
@@ -636,19 +460,23 @@ def _copy_report(path: Path, message: str) -> dict:
 
 
 def _missing_maps(
-    files: list[Path], map_paths: list[Path | None], maps: Path | None, copies: dict[int, str]
+    files: list[Path],
+    map_paths: list[Path | None],
+    maps: Path | None,
+    copies: dict[int, str],
+    layout: DatasetLayout,
 ) -> list[str]:
     """One warning per scenario that ``--maps`` has no map for (its cars keep their
     recorded paths): a folder of the wrong maps must not pass unnoticed."""
     if maps is None:
         return []
     missing = Counter(
-        scenario_name(f)
+        layout.scenario(f)
         for i, (f, m) in enumerate(zip(files, map_paths, strict=True))
         if m is None and i not in copies
     )
     return [
-        f"{maps}: no map {scenario}.osm for scenario {scenario} ({n} file(s)): its cars "
+        f"{maps}: no map {scenario}{layout.map_suffix} for scenario {scenario} ({n} file(s)): its cars "
         "keep their recorded paths"
         for scenario, n in sorted(missing.items())
     ]
@@ -691,7 +519,6 @@ def worker_pool(workers: int) -> ProcessPoolExecutor:
 
 
 FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
-PARTS_FOLDER = "_parts"  # the per-file cache
 
 
 FAILED_REPORT = "ingest_report.failed.json"  # a nothing-usable run's report
@@ -721,8 +548,10 @@ def _link_frames(folder: Path, reports: list[dict], part_dirs: list[Path], cfg: 
             link_or_copy(part_dir / name, folder / name)
             names += 1
     if not names:
-        _write_table(
-            FRAMES_SCHEMA.empty_table(), folder / "part-empty.parquet", _metadata(cfg, "frames")
+        write_table(
+            FRAMES_SCHEMA.empty_table(),
+            folder / "part-empty.parquet",
+            table_metadata(cfg, "frames"),
         )
 
 
@@ -752,12 +581,14 @@ def _combine(
         small[name] = (
             pa.concat_tables([p.cast(schema) for p in parts]) if parts else schema.empty_table()
         )
-    _write_table(
-        small["interactions"], out / "interactions.parquet", _metadata(cfg, "interactions")
+    write_table(
+        small["interactions"], out / "interactions.parquet", table_metadata(cfg, "interactions")
     )
-    _write_table(small["paths"], out / "reference_paths.parquet", _metadata(cfg, "reference_paths"))
-    _write_table(
-        small["routes"], out / "route_hypotheses.parquet", _metadata(cfg, "route_hypotheses")
+    write_table(
+        small["paths"], out / "reference_paths.parquet", table_metadata(cfg, "reference_paths")
+    )
+    write_table(
+        small["routes"], out / "route_hypotheses.parquet", table_metadata(cfg, "route_hypotheses")
     )
     _link_frames(out / FRAMES_DATASET, reports, part_dirs, cfg)
     totals: Counter = Counter()
@@ -797,7 +628,7 @@ def _combine(
     classes = Counter(small["interactions"].column("path_class").to_pylist())
     report = {
         "bayesbrt_version": __version__,
-        "config_hash": cfg.section_hash("vehicle", "ingest"),
+        "config_hash": ingest_config_hash(cfg),
         "seconds": round(seconds, 3),
         "files_reused_from_cache": n_reused,
         "totals": dict(totals),
@@ -809,7 +640,7 @@ def _combine(
         "path_classes": dict(classes),
         "files": clean_reports,
     }
-    write_json_atomic(report, out / "ingest_report.json")
+    write_json(out / "ingest_report.json", report, indent=2, allow_nan=False)
     return report, messages
 
 

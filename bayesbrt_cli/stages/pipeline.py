@@ -43,13 +43,13 @@ problem is one ConfigError naming the recipe and the key.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bayesbrt_cli import datasets
 from bayesbrt_cli.config import (
     Bounds,
     Config,
@@ -63,12 +63,17 @@ from bayesbrt_cli.formats.bank import (
     BANK_FORMAT,
     CALIBRATION_REVISION,
     SOLVER_REVISION,
-    bank_config_hash,
     level_summary,
     load_bank,
 )
 from bayesbrt_cli.formats.files import write_atomic
-from bayesbrt_cli.interaction.reader import scenario_name
+from bayesbrt_cli.formats.keys import (
+    bank_config_hash,
+    ingest_config_hash,
+    replay_config_hash,
+    report_config_hash,
+    stage_key,
+)
 from bayesbrt_cli.processes import check_backend
 from bayesbrt_cli.vocab import MONITORS
 
@@ -128,16 +133,17 @@ def data_scenarios(recipe: Recipe) -> list[str]:
     is a folder: one ConfigError naming the recipe and the key otherwise."""
     from bayesbrt_cli.stages.ingest import discover_inputs
 
+    data = datasets.layout(recipe.cfg.ingest.layout)
     try:
-        files = discover_inputs(list(recipe.ingest_paths))
+        files = discover_inputs(list(recipe.ingest_paths), layout=data)
     except UsageError as err:
         raise ConfigError(f"{recipe.source}: ingest.paths: {err}") from None
     if recipe.maps is not None and not recipe.maps.is_dir():
         raise ConfigError(
             f"{recipe.source}: ingest.maps = {str(recipe.maps)!r} is not a folder "
-            "(of <scenario>.osm files)"
+            f"(of <scenario>{data.map_suffix} files)"
         )
-    return sorted({scenario_name(f) for f in files})
+    return sorted({data.scenario(f) for f in files})
 
 
 def check_inputs(recipe: Recipe) -> list[str]:
@@ -226,11 +232,6 @@ def _fingerprint(paths: tuple[Path, ...], suffixes: tuple[str, ...]) -> list:
     return out
 
 
-def stage_key(*parts: Any) -> str:
-    text = json.dumps(parts, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
-
-
 def stamp_ok(folder: Path, key: str, outputs: tuple[str, ...]) -> bool:
     try:
         stamp = json.loads((folder / ".stage.json").read_text())
@@ -270,7 +271,7 @@ def run_pipeline(
     replay_key = replay_step(
         cfg, dirs, opts["replay"], (ingest_key, bank_key), progress, echo, dirs["replay"]
     )
-    report_key = stage_key("report", replay_key, cfg.section_hash("report"))
+    report_key = stage_key("report", replay_key, report_config_hash(cfg))
     if stamp_ok(dirs["report"], report_key, ("summary.parquet", "summary.md")):
         echo(f"run: report is current ({dirs['report']})")
     else:
@@ -282,17 +283,18 @@ def run_pipeline(
 
 def ingest_step(recipe: Recipe, folder: Path, progress: bool, echo) -> str:
     """Ingest the recipe's recordings into ``folder`` unless its stamp is current; the key."""
-    from bayesbrt_cli.formats.ingest import SCHEMA_VERSION
+    from bayesbrt_cli.formats import ingest as ingest_format
     from bayesbrt_cli.stages.ingest import ingest
 
     cfg, opts = recipe.cfg, recipe.options["ingest"]
+    data = datasets.layout(cfg.ingest.layout)
     # each key holds the stage's output format too: a new format makes the stage rerun
     key = stage_key(
         "ingest",
-        SCHEMA_VERSION,
-        _fingerprint(recipe.ingest_paths, (".csv",)),
-        _fingerprint((recipe.maps,), (".osm",)) if recipe.maps else None,
-        cfg.section_hash("vehicle", "ingest"),
+        ingest_format.VERSION,
+        _fingerprint(recipe.ingest_paths, (data.recording_suffix,)),
+        _fingerprint((recipe.maps,), (data.map_suffix,)) if recipe.maps else None,
+        ingest_config_hash(cfg),
         opts.get("one_per_pair", False),
     )
     if stamp_ok(folder, key, ("interactions.parquet", "frames.parquet")):
@@ -344,7 +346,7 @@ def replay_step(
 ) -> str:
     """Replay ``dirs["ingest"]`` on ``dirs["bank"]`` into ``folder`` with the replay
     options ``r`` unless its stamp is current; the key (``keys``: the inputs' keys)."""
-    from bayesbrt_cli.stages.replay import REPLAY_FORMAT, replay, replay_config_hash
+    from bayesbrt_cli.stages.replay import REPLAY_FORMAT, replay
 
     key = stage_key("replay", REPLAY_FORMAT, *keys, replay_config_hash(cfg), r)
     if stamp_ok(folder, key, ("results.parquet", "manifest.json")):

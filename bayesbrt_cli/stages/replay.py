@@ -28,7 +28,6 @@ the folder has none, by the ingest report's interaction count.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -73,6 +72,7 @@ from bayesbrt_cli.formats.ingest import (
     pair_trajectory,
     read_interaction_data,
 )
+from bayesbrt_cli.formats.keys import replay_config_hash, replay_run_key
 from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
 from bayesbrt_cli.processes import cap_workers, check_backend, run_in_workers
 from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
@@ -114,15 +114,6 @@ def enable_compilation_cache() -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     except OSError:  # an unwritable home: compile in every process, nothing lost
         pass
-
-
-def replay_config_hash(cfg: Config) -> str:
-    """What the step records depend on besides the bank: vehicle, human model, replay."""
-    return cfg.section_hash(*_replay_sections(cfg))
-
-
-def _replay_sections(cfg: Config) -> tuple[str, ...]:
-    return tuple(s for s in ("vehicle", "ingest", "human", "replay") if hasattr(cfg, s))
 
 
 # ---------------------------------------------------------------------------------------
@@ -617,28 +608,21 @@ def _constant_level(level_m: float) -> Level:
     return Level.constant(level_m)
 
 
-def _oracle_key(bank: Bank) -> tuple[str, ...]:
-    """A sub-horizon bank's one-box oracle bank's checksums (nothing for one sub-horizon:
-    the bank is its own, and one-sub-horizon run keys stay as they were)."""
-    oracle = bank.paper_oracle
-    return () if oracle is bank else (json.dumps(sorted(oracle.sha256)),)
-
-
 def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) -> str:
-    h = hashlib.sha256()
-    for part in (
-        replay_config_hash(cfg),
+    # a sub-horizon bank's one-box oracle bank's checksums too (none for one sub-horizon:
+    # the bank is its own, and one-sub-horizon run keys stay as they were)
+    oracle = bank.paper_oracle
+    oracle_sha256 = None if oracle is bank else oracle.sha256
+    return replay_run_key(
+        cfg,
         bank.manifest["config_hash"],
-        json.dumps(sorted(bank.sha256)),
-        *_oracle_key(bank),
-        json.dumps(list(monitors)),
+        bank.sha256,
+        oracle_sha256,
+        monitors,
         level.key,
-        json.dumps(ids),
+        ids,
         REPLAY_FORMAT,
-    ):
-        h.update(part.encode())
-        h.update(b"\0")
-    return h.hexdigest()[:24]
+    )
 
 
 def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progress: bool):

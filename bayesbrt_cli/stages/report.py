@@ -42,6 +42,7 @@ from bayesbrt_cli.formats.files import (
     write_atomic,
     write_parquet,
 )
+from bayesbrt_cli.formats.keys import report_config_hash
 from bayesbrt_cli.formats.replay import (
     STEPS_SCHEMA,
     read_replay,
@@ -456,7 +457,7 @@ def _write_report(
     fig_dir.mkdir(exist_ok=True)
     metadata = {
         b"config_hash": config_hash.encode(),
-        b"report_config_hash": cfg.section_hash("report").encode(),
+        b"report_config_hash": report_config_hash(cfg).encode(),
         b"level": repr(level).encode(),
         b"level_kind": str(manifest.get("level_kind", "constant")).encode(),
         b"override_band_m": repr(band).encode(),

@@ -25,8 +25,6 @@ standard deviation over the initial conditions both monitors ran.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import time
 import zlib
@@ -54,6 +52,7 @@ from bayesbrt_cli.formats.files import (
     write_atomic,
     write_parquet,
 )
+from bayesbrt_cli.formats.keys import config_hash, simulate_run_key
 from bayesbrt_cli.formats.study import RESULTS_SCHEMA, STATE_COLUMNS, STEPS_SCHEMA
 from bayesbrt_cli.processes import cap_workers, check_workers, run_in_workers
 from bayesbrt_cli.reach.levels import Level
@@ -114,15 +113,8 @@ def _run_key(cfg: Config, bank, n: int) -> str:
     """What a row's files depend on: the config, the number of interactions, and the bank
     itself (its config hash, every entry's checksum, the level used), so that a bank
     rebuilt or replaced under the same config is never read through stale rows."""
-
-    payload = {
-        "config_hash": cfg.hash,
-        "interactions": n,
-        "bank_config_hash": bank.manifest.get("config_hash"),
-        "bank_entries_sha256": list(bank.sha256),
-        "level": _level(bank, cfg).key,
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:24]
+    level_key = _level(bank, cfg).key
+    return simulate_run_key(cfg, n, bank.manifest.get("config_hash"), bank.sha256, level_key)
 
 
 def _current(path: Path, run_key: str) -> bool:
@@ -244,7 +236,7 @@ def run_row(
         for key, value in cols.items():
             steps[key].extend(value)
     meta = {
-        b"config_hash": cfg.hash.encode(),
+        b"config_hash": config_hash(cfg).encode(),
         b"interactions": str(n).encode(),
         b"bank": str(bank.folder).encode(),
         b"run_key": run_key.encode(),
@@ -481,7 +473,7 @@ def _write_table(rows: list[dict], base: Path, markdown: str, cfg: Config) -> li
     write_parquet(
         parquet,
         pa.Table.from_pylist(rows),
-        {"config_hash": cfg.hash, "units": "percent"},
+        {"config_hash": config_hash(cfg), "units": "percent"},
         compression="snappy",
     )
     write_atomic(md, lambda p: p.write_text(markdown))

@@ -23,8 +23,9 @@ from bayesbrt_cli.config import (
     with_presets,
 )
 from bayesbrt_cli.errors import ConfigError
-from bayesbrt_cli.formats.bank import bank_config_hash
+from bayesbrt_cli.formats import fit
 from bayesbrt_cli.formats.files import current_generation, write_atomic
+from bayesbrt_cli.formats.keys import bank_config_hash, fit_inputs, stage_key
 from bayesbrt_cli.stages.pipeline import (
     RECIPE_KEYS,
     STAGES,
@@ -35,7 +36,6 @@ from bayesbrt_cli.stages.pipeline import (
     fill_path,
     ingest_step,
     replay_step,
-    stage_key,
     stamp_ok,
     write_stamp,
 )
@@ -216,11 +216,11 @@ def _fitted_config(
     """The variant's config with weights fitted (fit-reward) on the ``train`` scenarios,
     cached in ``folder`` under a key of the inputs."""
 
-    from bayesbrt_cli.stages.fit_reward import FIT_FORMAT, fit_reward
+    from bayesbrt_cli.stages.fit_reward import fit_reward
 
     cfg = variant.cfg
     key = stage_key(
-        "fit", FIT_FORMAT, _fit_inputs(cfg), sorted(train), fit_limit, _stamp_of(ingest_dir)
+        "fit", fit.VERSION, fit_inputs(cfg), sorted(train), fit_limit, _stamp_of(ingest_dir)
     )
     weights_toml = folder / "weights.toml"
     if not stamp_ok(folder, key, ("weights.toml",)):
@@ -237,34 +237,13 @@ def _fitted_config(
             f"{report['n_train_windows']} windows"
         )
         write_stamp(folder, key)
-    human = read_toml(weights_toml, "fitted weights")["human"]
-    return dataclasses.replace(
-        cfg, human=dataclasses.replace(cfg.human, weights=tuple(human["weights"]))
-    )
-
-
-_BELIEF_ONLY = (
-    "betas",
-    "lambda_only_beta",
-    "epsilon",
-    "prune_rule",
-    "cumulative_mass",
-    "mixing",
-    "mixing_weight",
-)
-
-
-def _fit_inputs(cfg: Config) -> dict:
-    """What a reward fit depends on: the vehicle, ingest and human sections without the
-    belief's settings (the fit scores windows at beta = 1), so variants that differ only in
-    their belief share one fit."""
-    human = {k: v for k, v in cfg.to_dict()["human"].items() if k not in _BELIEF_ONLY}
-    return {"sections": cfg.section_hash("vehicle", "ingest"), "human": human}
+    weights = fit.read_weights(weights_toml)
+    return dataclasses.replace(cfg, human=dataclasses.replace(cfg.human, weights=weights))
 
 
 def fit_folder(out: Path, cfg: Config, scenario: str) -> Path:
     """Where the sweep keeps the weights fitted for ``scenario`` (on the others)."""
-    return out / "fits" / stage_key(_fit_inputs(cfg))[:16] / scenario
+    return out / "fits" / stage_key(fit_inputs(cfg))[:16] / scenario
 
 
 def _stamp_of(folder: Path) -> str | None:

@@ -1,4 +1,5 @@
-"""The one adapter from INTERACTION track CSVs to one canonical, validated table.
+"""The reader of the INTERACTION dataset's track CSVs: one file -> one canonical,
+validated :class:`~bayesbrt_cli.interaction.tracks.TrackTable`.
 
 Layouts recognised from the header (not from the file name):
 
@@ -33,7 +34,6 @@ import csv
 import io
 import re
 from collections import Counter
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,7 @@ import pyarrow.csv as pacsv
 
 from bayesbrt_cli.config import IngestConfig
 from bayesbrt_cli.errors import InputError
+from bayesbrt_cli.interaction.tracks import FileReadResult, TrackTable
 
 RECORDED_COLUMNS = (
     "track_id",
@@ -65,7 +66,6 @@ VEHICLE_AGENT_TYPES = frozenset({"car", "truck", "bus", "truck_bus", "vehicle"})
 FRAME_PERIOD_MS = 100  # 10 Hz: timestamp_ms == 100 * frame_id (+ a constant per file)
 HEAD_BYTES = 1 << 16  # read first: header, emptiness, binary checks
 BLOCK_BYTES = 1 << 22  # pyarrow's blocks; a longer line sends the file to the slow path
-MAX_LISTED_REJECTIONS = 200  # per file in the report; every rejection is still counted
 MAX_LINE_CHARS = 1 << 16  # a row is ~100 characters; below csv's field limit (131072)
 QUOTE_CHARS = 40  # a cell or column name of a recognised recording is quoted up to this
 MAX_ID = 1 << 53  # ids and times above are not exact as floats (and 100 * frame_id overflows)
@@ -77,83 +77,6 @@ _CSV_PROBLEMS = {
     "unexpected end of data": "a quote is not closed on its line",
     "',' expected after '\"'": "text after a closing quote",
 }
-
-
-@dataclass
-class Rejection:
-    """One rejected row, track or file: where and why."""
-
-    place: str  # "line 17", "track 4", "file"
-    reason: str  # short category used for counting, e.g. "non-numeric value"
-    message: str  # the full sentence
-
-    def to_dict(self) -> dict[str, str]:
-        return {"place": self.place, "reason": self.reason, "message": self.message}
-
-
-@dataclass
-class TrackTable:
-    """Validated rows of one file, sorted by (case_id, track_id, frame_id).
-
-    All arrays have shape (N,). Units: metres, m/s, radians, milliseconds. ``case_id`` is -1
-    for the recorded layout. ``line`` is the 1-based line of the row in the source file.
-    """
-
-    case_id: np.ndarray  # int64
-    track_id: np.ndarray  # int64
-    frame_id: np.ndarray  # int64
-    timestamp_ms: np.ndarray  # int64
-    x_m: np.ndarray  # float64
-    y_m: np.ndarray
-    vx_mps: np.ndarray
-    vy_mps: np.ndarray
-    psi_rad: np.ndarray
-    length_m: np.ndarray
-    width_m: np.ndarray
-    line: np.ndarray  # int64
-
-    def __len__(self) -> int:
-        return int(self.track_id.shape[0])
-
-    def take(self, index: np.ndarray) -> TrackTable:
-        return TrackTable(**{k: v[index] for k, v in self.__dict__.items()})
-
-
-@dataclass
-class FileReadResult:
-    """What reading one file produced: the kept table (``None`` if nothing), counts, reasons."""
-
-    path: str
-    layout: str  # "recorded" | "cases" | "pedestrian" | "unknown"
-    scenario: str
-    rows_read: int = 0
-    table: TrackTable | None = None
-    rejections: list[Rejection] = field(default_factory=list)
-    rejected_row_counts: Counter = field(default_factory=Counter)
-    notes: list[str] = field(default_factory=list)
-    pedestrian_tracks: int = 0
-
-    @property
-    def rejected_row_count(self) -> int:
-        return sum(self.rejected_row_counts.values())
-
-    @property
-    def rows_kept(self) -> int:
-        return 0 if self.table is None else len(self.table)
-
-    def reject_row(self, line: int, reason: str, detail: str) -> None:
-        """Record one rejected row (1-based source line); ``detail`` ends the message."""
-        self.rejected_row_counts[reason] += 1
-        if len(self.rejections) < MAX_LISTED_REJECTIONS:
-            self.rejections.append(Rejection(f"line {int(line)}", reason, f"{reason}: {detail}"))
-
-    def reject_rows(self, lines: np.ndarray, reason: str, detail: str) -> None:
-        """Record rejected rows sharing one reason and detail."""
-        lines = np.asarray(lines)
-        self.rejected_row_counts[reason] += int(lines.size)
-        room = max(MAX_LISTED_REJECTIONS - len(self.rejections), 0)
-        for line in lines[:room]:
-            self.rejections.append(Rejection(f"line {int(line)}", reason, f"{reason}: {detail}"))
 
 
 def scenario_name(path: Path) -> str:
