@@ -5,7 +5,20 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MONITOR_STYLE", "car_outline", "monitor_style"]
+from bayesbrt_cli.vocab import ORACLE_MONITOR
+
+__all__ = [
+    "MONITOR_LINESTYLE",
+    "MONITOR_STYLE",
+    "ORACLE_LABEL",
+    "beta_colors",
+    "car_outline",
+    "interaction_title",
+    "legend_label",
+    "monitor_linestyle",
+    "monitor_style",
+    "role_color",
+]
 
 # Colours and labels of the monitors, in the order figures draw them.
 MONITOR_STYLE = {
@@ -17,9 +30,61 @@ MONITOR_STYLE = {
 }
 
 
+# Line styles, so that monitors that ask for the same box stay apart where lines overlap.
+MONITOR_LINESTYLE = {
+    "full": "-",
+    "bayes": "--",
+    "lambda_only": "-.",
+    "beta_no_game": ":",
+    "least_conservative": "-",
+}
+
+# The oracle is the human's recorded future, not something a robot could run.
+ORACLE_LABEL = "oracle (least conservative, not a monitor)"
+
+# The belief's hypotheses keep one colour in every panel, none of them a monitor's.
+_ROLE_COLORS = {"leader": "tab:olive", "follower": "tab:cyan"}
+_MORE_ROLE_COLORS = ("tab:pink", "tab:brown", "0.55")
+
+
 def monitor_style(monitor: str) -> tuple[str, str]:
     """(matplotlib colour, label) of a monitor; grey and its own name for an unknown one."""
     return MONITOR_STYLE.get(monitor, ("0.4", monitor))
+
+
+def monitor_linestyle(monitor: str) -> str:
+    """The matplotlib line style of a monitor's lines and outlines; solid for an unknown one."""
+    return MONITOR_LINESTYLE.get(monitor, "-")
+
+
+def legend_label(monitor: str) -> str:
+    """A monitor's label in a legend: its :func:`monitor_style` label, the oracle's saying
+    what it is."""
+    return ORACLE_LABEL if monitor == ORACLE_MONITOR else monitor_style(monitor)[1]
+
+
+def role_color(role: str, index: int) -> str:
+    """The colour of the role hypothesis ``role`` (``index``: its place among the roles)."""
+    return _ROLE_COLORS.get(role, _MORE_ROLE_COLORS[index % len(_MORE_ROLE_COLORS)])
+
+
+def beta_colors(n: int) -> list[str]:
+    """Grey levels of ``n`` model-confidence hypotheses in ascending beta: light for a noisy
+    human (low beta), dark for a rational one."""
+    return [str(round(v, 3)) for v in np.linspace(0.8, 0.15, n)] if n > 1 else ["0.4"] * n
+
+
+def interaction_title(interaction_id: str, scenario: str | None = None) -> str:
+    """A reader's name of an interaction: ``<recording>/<case>/<robot>-<human>`` (the
+    ingest's ids) reads "<scenario>: robot car <robot>, human car <human> (<recording
+    file>, case <case>)"; any other id "interaction <id> (<scenario>)"."""
+    parts = str(interaction_id).split("/")
+    cars = parts[-1].split("-") if len(parts) >= 4 else []
+    if len(cars) == 2 and all(c.lstrip("+").isdigit() for c in cars):
+        name = scenario or parts[0]
+        recording = "/".join(parts[1:-2])
+        return f"{name}: robot car {cars[0]}, human car {cars[1]} ({recording}, case {parts[-2]})"
+    return f"interaction {interaction_id}" + (f" ({scenario})" if scenario else "")
 
 
 def car_outline(

@@ -423,16 +423,17 @@ def test_plot_functions_return_figures(replay_dir, bank, cfg, reported) -> None:
     assert len(right.patches) == summary["violation_pct"].notna().sum()
     # the slice figure: one panel per step, each with both cars and at least one BRT contour
     panels = [ax for ax in slices.axes if ax.get_title().startswith("t = ")]
-    assert [ax.get_title().split("step ")[1].rstrip(")") for ax in panels] == ["0", "3", "7"]
+    assert [ax.get_title().split("(step ")[1].split(")")[0] for ax in panels] == ["0", "3", "7"]
     for ax in panels:
         assert len(ax.patches) >= 2  # the robot's and the human's outlines
     assert any(ax.collections for ax in panels)  # contours of {V <= level}
-    # the belief figure: P(role) and P(beta) each sum to 1 at every step
-    role_lines, beta_lines = belief.axes[0].get_lines(), belief.axes[1].get_lines()
-    assert len(role_lines) == 2 and len(beta_lines) == 3
-    for lines in (role_lines, beta_lines):
-        total = np.sum([line.get_ydata() for line in lines], axis=0)
-        assert np.allclose(total, 1.0, atol=1e-5)
+    # the belief figure: P(role) and P(beta) stacked, each stack's top at 1 at every step
+    role_areas, beta_areas = belief.axes[0].collections, belief.axes[1].collections
+    assert len(role_areas) == 2 and len(beta_areas) == 3
+    for areas in (role_areas, beta_areas):
+        top = areas[-1].get_paths()[0].vertices[:, 1]
+        n_steps = int((one["monitor"] == "bayes").sum())
+        assert np.isclose(top, 1.0, atol=1e-5).sum() >= n_steps and top.max() < 1.0 + 1e-5
     for fig in made:
         assert isinstance(fig, matplotlib.figure.Figure)
         plt.close(fig)

@@ -10,9 +10,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
-from bayesbrt_cli.figure_style import MONITOR_STYLE, car_outline, monitor_style  # noqa: E402
+from bayesbrt_cli.figure_style import (  # noqa: E402
+    MONITOR_STYLE,
+    car_outline,
+    legend_label,
+    monitor_linestyle,
+    monitor_style,
+)
 from bayesbrt_cli.reach.query import slice_plane
+from bayesbrt_cli.report.figures import belief_panels
 
 __all__ = ["belief_figure", "trajectory_figure"]
 
@@ -29,15 +37,22 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
     n_steps = int(steps["step"].max()) + 1
     times = np.linspace(0, n_steps - 1, n_times + 2)[1:-1].round().astype(int)
     fig, axes = plt.subplots(
-        1, n_times + 1, figsize=(4.0 * (n_times + 1), 4.0), squeeze=False, constrained_layout=True
+        1, n_times + 1, figsize=(3.6 * (n_times + 1), 4.9), squeeze=False, constrained_layout=True
     )
     ax = axes[0, 0]
     ax.plot(scene.robot_path[:, 0], scene.robot_path[:, 1], color="0.8", lw=3, zorder=0)
     ax.plot(scene.human_path[:, 0], scene.human_path[:, 1], color="0.9", lw=3, zorder=0)
-    for m in monitors:
+    for k, m in enumerate(monitors):
         s = steps[steps["monitor"] == m].sort_values("step")
         color, label = monitor_style(m)
-        ax.plot(s["robot_x_m"], s["robot_y_m"], color=color, lw=1.5, label=f"robot ({label})")
+        ax.plot(
+            s["robot_x_m"],
+            s["robot_y_m"],
+            color=color,
+            lw=max(2.4 - 0.6 * k, 1.0),  # wide lines first: equal paths stay visible
+            ls=monitor_linestyle(m),
+            label=f"robot ({label})",
+        )
         ax.plot(
             s["human_x_m"], s["human_y_m"], color=color, lw=1.0, ls=":", label=f"human ({label})"
         )
@@ -65,8 +80,15 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
             c, s_ = np.cos(r["robot_psi_rad"]), np.sin(r["robot_psi_rad"])
             xx = r["robot_x_m"] + c * pxg - s_ * pyg
             yy = r["robot_y_m"] + s_ * pxg + c * pyg
-            if plane.min() <= 0.0 < plane.max():
-                ax.contour(xx, yy, plane, levels=[0.0], colors=[color], linewidths=1.4)
+            if plane.min() <= 0.0 < plane.max():  # filled, translucent, as in the paper
+                ax.contourf(
+                    xx, yy, plane, levels=[float(plane.min()) - 1.0, 0.0], colors=[color],
+                    alpha=0.18,
+                )  # fmt: skip
+                ax.contour(
+                    xx, yy, plane, levels=[0.0], colors=[color], linewidths=1.4,
+                    linestyles=monitor_linestyle(m),
+                )  # fmt: skip
             for car, fill in (("robot", 0.5), ("human", 0.25)):
                 o = car_outline(
                     r[f"{car}_x_m"],
@@ -79,32 +101,66 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
             if r["override"]:
                 ax.plot(r["robot_x_m"], r["robot_y_m"], marker="x", color=color, ms=8)
         ax.set_aspect("equal")
-        ax.set_title(f"t = {t * 0.1:.1f} s: BRT slices (x: safety controller on)", fontsize=8)
+        ax.set_xlabel("x (m, world)")
+        ax.set_title(
+            f"t = {t * 0.1:.1f} s: each monitor's BRT slice {{V <= level}}\n"
+            "at its own robot's (psi_rel, vR, vH), around its robot",
+            fontsize=8,
+        )
+    axes[0, 0].set_xlabel("x (m, world)")
+    axes[0, 0].set_ylabel("y (m, world)")
     handles = [
-        Line2D([], [], color=monitor_style(m)[0], label=monitor_style(m)[1]) for m in monitors
+        Patch(
+            facecolor=(*matplotlib.colors.to_rgb(monitor_style(m)[0]), 0.18),
+            edgecolor=monitor_style(m)[0],
+            linestyle=monitor_linestyle(m),
+            label=legend_label(m),
+        )
+        for m in monitors
     ]
-    axes[0, -1].legend(handles=handles, fontsize=7, loc="upper right")
+    handles += [
+        Patch(color="0.5", alpha=0.5, label="robot (darker) and human car, per monitor"),
+        Line2D([], [], marker="x", color="0.3", ls="none", ms=8, label="safety controller on"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=7)
+    fig.suptitle(
+        f"{scene.name}: one interaction under each monitor, level {level.describe()}", fontsize=10
+    )
     return fig
 
 
 def belief_figure(steps, betas: list[float]):
-    """The Bayesian monitor's belief over one interaction: P(role) and P(beta) (``belief``
-    role-major over leader, follower x ``betas``), and its human box widths."""
+    """The Bayesian monitor's belief over one interaction: P(role) and P(beta) as stacked
+    areas (``belief`` role-major over leader, follower x ``betas``), and the widths of its
+    human box, a_hi - a_lo (m/s^2) and w_hi - w_lo (rad/s)."""
     s = steps.sort_values("step")
+    roles = ["leader", "follower"]
     belief = np.stack([np.asarray(b, dtype=float) for b in s["belief"]]).reshape(
-        len(s), 2, len(betas)
+        len(s), len(roles), len(betas)
     )
     t = s["time_s"].to_numpy()
-    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True, constrained_layout=True)
-    for i, role in enumerate(("leader", "follower")):
-        axes[0].plot(t, belief[:, i, :].sum(1), label=role)
-    for j, beta in enumerate(betas):
-        axes[1].plot(t, belief[:, :, j].sum(1), label=f"beta = {beta:g}")
-    axes[2].plot(t, s["a_hi_mps2"] - s["a_lo_mps2"], label="a_hi - a_lo (m/s^2)")
-    axes[2].plot(t, s["w_hi_radps"] - s["w_lo_radps"], label="w_hi - w_lo (rad/s)")
-    for ax, label in zip(axes, ("P(role)", "P(beta)", "box width"), strict=True):
-        ax.set_ylabel(label)
-        ax.legend(fontsize=7)
-    axes[2].set_xlabel("time (s)")
-    fig.suptitle(f"{s['scene'].iloc[0]}, {s['human'].iloc[0]} human: Bayesian belief", fontsize=10)
+    fig, axes = plt.subplots(4, 1, figsize=(8.5, 8.5), sharex=True, constrained_layout=True)
+    belief_panels(axes[0], axes[1], t, belief, roles, betas)
+    color, name = monitor_style("bayes")
+    for ax, (lo, hi), unit in zip(
+        axes[2:],
+        (("a_lo_mps2", "a_hi_mps2"), ("w_lo_radps", "w_hi_radps")),
+        ("a_hi - a_lo (m/s^2)", "w_hi - w_lo (rad/s)"),
+        strict=True,
+    ):
+        ax.plot(t, s[hi] - s[lo], color=color, drawstyle="steps-post")
+        ax.set_ylabel(unit)
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"the {name} monitor's belief over the human's role", fontsize=9)
+    axes[1].set_title(f"the {name} monitor's belief over the human's model confidence", fontsize=9)
+    axes[2].set_title(
+        f"width of the human control box the {name} monitor guarded against", fontsize=9
+    )
+    axes[3].set_xlabel("time (s)")
+    fig.suptitle(
+        f"{s['scene'].iloc[0]} scene, {s['human'].iloc[0]} simulated human: "
+        f"the {name} monitor's belief",
+        fontsize=10,
+    )
     return fig
