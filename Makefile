@@ -21,7 +21,7 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/bayesbrt run pipelines/demo.toml --out $(OUT)/demo
 	$(BIN)/bayesbrt bank-info $(OUT)/demo/bank --plot $(OUT)/demo/bank_slice.png > $(OUT)/demo/bank_info.json
-	@echo "demo: summary $(OUT)/demo/report/summary.md, figures in $(OUT)/demo/report/figures/"
+	@echo "demo: summary $(OUT)/demo/report/summary.md, figures in $(OUT)/demo/report/figures/, HTML report $(OUT)/demo/report/html/index.html"
 
 # the results (docs/results.md): the development set, eight locations
 # (../shared/data/interaction_dev): the sweeps of human-model variants at 60 interactions per

@@ -617,14 +617,23 @@ def report(
         typer.Option("--config", help="Method config (TOML); default: the replay's own config."),
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    html: Annotated[
+        bool,
+        typer.Option(
+            "--html",
+            help="Also write OUT/html/: index.html and a page per interaction (static files).",
+        ),
+    ] = False,
 ) -> None:
     """Aggregate replay results: summary.parquet, summary.md and figures."""
     from bayesbrt_cli.config import load_config
     from bayesbrt_cli.stages.report import report as run_report
 
     cfg = _run(lambda: load_config(config)) if config is not None else None
-    result = _run(lambda: run_report(replay_dir, out, cfg, progress=not quiet))
+    result = _run(lambda: run_report(replay_dir, out, cfg, progress=not quiet, html=html))
     _echo(f"report: wrote {out / 'summary.md'}, summary.parquet, figures in {out / 'figures'}")
+    if html:
+        _echo(f"report: HTML report {out / 'html' / 'index.html'}")
     headline = result.get("headline") if isinstance(result, dict) else None
     for monitor, values in (headline or {}).items():  # one readable line per monitor
         cells = (  # + 0.0: no "-0"

@@ -47,6 +47,7 @@ __all__ = [
     "ingest_config_hash",
     "ingest_generation",
     "load_interactions",
+    "map_files",
     "pair_trajectory",
     "read_interaction_data",
 ]
@@ -363,3 +364,21 @@ def _interaction_data(
             )
         )
     return out
+
+
+def map_files(folder: Path) -> dict[str, Path]:
+    """scenario -> the lanelet map (``.osm``) the ingest in ``folder`` read for it, from its
+    ``ingest_report.json``, where that file is still there; empty without maps (or without
+    the report)."""
+    try:
+        report = json.loads((Path(folder) / "ingest_report.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return {}
+    found: dict[str, Path] = {}
+    for rep in report.get("files", []) if isinstance(report, dict) else []:
+        fit = rep.get("map") if isinstance(rep, dict) else None
+        if isinstance(fit, dict) and "error" not in fit and isinstance(fit.get("path"), str):
+            path = Path(fit["path"])
+            if path.is_file():
+                found.setdefault(str(rep.get("scenario") or path.stem), path)
+    return found

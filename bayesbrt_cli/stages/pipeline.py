@@ -30,7 +30,8 @@ Recipe layout::
     scenarios = []                   # optional
     backend = "loky"
 
-    [report]                         # no options yet
+    [report]
+    html = true                      # also the browsable report OUT/report/html/ (optional)
 
 The whole recipe is checked before any stage runs, and a bad one writes nothing: every
 section, key and value (numbers within their ranges), the config and its presets, each
@@ -87,7 +88,7 @@ RECIPE_KEYS: dict[str, dict[str, type | tuple[type, ...] | Bounds]] = {
         "scheduler": str,
         "monitors": list,
     },
-    "report": {},
+    "report": {"html": bool},
 }
 
 
@@ -270,13 +271,18 @@ def run_pipeline(
     replay_key = replay_step(
         cfg, dirs, opts["replay"], (ingest_key, bank_key), progress, echo, dirs["replay"]
     )
+    html = bool(opts["report"].get("html", False))
+    # the HTML pages are made from the same inputs: the key stays; a missing html/ reruns
     report_key = stage_key("report", replay_key, cfg.section_hash("report"))
-    if stamp_ok(dirs["report"], report_key, ("summary.parquet", "summary.md")):
+    expected = ("summary.parquet", "summary.md") + (("html/index.html",) if html else ())
+    if stamp_ok(dirs["report"], report_key, expected):
         echo(f"run: report is current ({dirs['report']})")
     else:
-        report(dirs["replay"], dirs["report"], cfg, progress=progress)
+        report(dirs["replay"], dirs["report"], cfg, progress=progress, html=html)
         write_stamp(dirs["report"], report_key)
     echo(f"run: summary {dirs['report'] / 'summary.md'}, figures in {dirs['report'] / 'figures'}")
+    if html:
+        echo(f"run: HTML report {dirs['report'] / 'html' / 'index.html'}")
     return dirs
 
 

@@ -34,6 +34,7 @@ from bayesbrt_cli.errors import (
 from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.formats.files import (
     folder_lock,
+    link_or_copy,
     publish_generation,
     refuse_foreign_output,
     remove_leftovers,
@@ -42,18 +43,35 @@ from bayesbrt_cli.formats.files import (
     write_atomic,
     write_parquet,
 )
+from bayesbrt_cli.formats.ingest import (
+    ingest_generation,
+    load_interactions,
+    map_files,
+    read_interaction_data,
+)
 from bayesbrt_cli.formats.replay import (
     STEPS_SCHEMA,
     read_replay,
     read_table,
 )
 from bayesbrt_cli.formats.report import SUMMARY_SCHEMA
+from bayesbrt_cli.interaction.lanelet_map import load_lanelet_map
+from bayesbrt_cli.report import html as html_report
 from bayesbrt_cli.report.aggregate import (
     ALL_SCENARIOS,
     findings_markdown,
+    monitor_order,
     override_shares,
     paper_findings,
     summarize,
+)
+from bayesbrt_cli.report.html import HTML_FOLDER
+from bayesbrt_cli.report.html import owns as html_owns
+from bayesbrt_cli.report.html_data import (
+    HTML_STEP_COLUMNS,
+    interaction_payload,
+    interaction_rows,
+    lanelet_outlines,
 )
 from bayesbrt_cli.stats import format_interval, format_number
 from bayesbrt_cli.vocab import ORACLE_MONITOR, REFERENCE_MONITOR, ROLES
@@ -62,6 +80,7 @@ __all__ = [
     "belief_axes",
     "choose_interactions",
     "report",
+    "write_html",
 ]
 
 DEFAULT_ROLES = ROLES
@@ -318,7 +337,13 @@ def _sub_horizon_lines(summary: pd.DataFrame) -> list[str]:
     return lines
 
 
-def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: bool = True) -> dict:
+def report(
+    replay_dir: Path,
+    out: Path,
+    cfg: Config | None = None,
+    progress: bool = True,
+    html: bool = False,
+) -> dict:
     """Aggregate a replay folder into ``summary.parquet``, ``summary.md`` and figures.
 
     Args:
@@ -327,11 +352,13 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
         cfg: the config; ``None`` uses the one stored in the replay manifest. A given
             config must match the replay's outside its ``report`` section.
         progress: tqdm progress bars.
+        html: also write the browsable report ``OUT/html/`` (:func:`write_html`).
 
     Returns:
         dict with ``summary_parquet``, ``summary_md``, ``figures`` (paths), ``interactions``
         (those drawn), ``headline`` ({monitor: {violation_pct, mean_overconservatism_pct}}
-        over all scenarios), ``n_results_rows``, ``n_skipped``, ``notes``.
+        over all scenarios), ``n_results_rows``, ``n_skipped``, ``notes``; with ``html``
+        also ``html`` (the path of ``OUT/html/index.html``).
 
     Raises:
         InputError: a missing or corrupted manifest, results, skipped file or step shard,
@@ -410,7 +437,25 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
                 config_hash=config_hash,
                 progress=progress,
             )
-            publish_generation(out, staged, PUBLISHED_NAMES, _owned)
+            if html:
+                written["html"] = write_html(
+                    staged,
+                    manifest=manifest,
+                    results=results,
+                    summary=summary,
+                    shards=shards,
+                    cfg=cfg,
+                    labels=labels,
+                    figures=written["figures"],
+                    notes=notes,
+                    progress=progress,
+                )
+            names = PUBLISHED_NAMES + ((HTML_FOLDER,) if html else ())
+            publish_generation(out, staged, names, _owned)
+        if not html and (out / HTML_FOLDER).is_symlink() and not (out / HTML_FOLDER).exists():
+            (out / HTML_FOLDER).unlink()  # an earlier --html report's, gone with its generation
+    if html:
+        written["html"] = out / HTML_FOLDER / "index.html"
     # the paths as published: OUT/<name> (links into the new generation)
     written["summary_parquet"] = out / "summary.parquet"
     written["summary_md"] = out / "summary.md"
@@ -424,8 +469,13 @@ PUBLISHED_NAMES = ("summary.parquet", "summary.md", "figures")
 
 def _owned(name: str) -> bool:
     """Whether an entry of a published report is the stage's own: a table or a figure."""
-    return name in PUBLISHED_NAMES or (
-        name.endswith((".png", ".pdf")) and name.startswith(("evaluation", "slices_", "belief_"))
+    return (
+        name in PUBLISHED_NAMES
+        or (
+            name.endswith((".png", ".pdf"))
+            and name.startswith(("evaluation", "slices_", "belief_"))
+        )
+        or html_owns(name)
     )
 
 
@@ -554,3 +604,166 @@ def _write_report(
         "n_skipped": len(skipped),
         "notes": notes,
     }
+
+
+def write_html(
+    staged: Path,
+    *,
+    manifest: dict,
+    results: pd.DataFrame,
+    summary: pd.DataFrame,
+    shards: list[Path],
+    cfg: Config,
+    labels: bytes | None,
+    figures: list[Path],
+    notes: list[str],
+    progress: bool,
+) -> Path:
+    """The browsable report ``staged/html/`` (:mod:`bayesbrt_cli.report.html`): the
+    replay's tables, its bank (the BRT slices) and its ingest folder (tracks, reference
+    paths, maps), each read once; a page per replayed interaction, built shard by shard.
+    Without the bank or the ingest folder the pages leave the slices or the tracks out
+    (a note says so). Returns the path of ``index.html``."""
+    config_hash = str(manifest["config_hash"])
+    html_notes: list[str] = []
+    bank = level = None
+    try:
+        bank = load_bank(manifest.get("bank", ""))
+        level = _replayed_level(bank, manifest)
+    except BankError as err:
+        bank = None
+        html_notes.append(f"BRT slices left out: {err}")
+    keys = set(
+        zip(results["scenario"].astype(str), results["interaction_id"].astype(str), strict=True)
+    )
+    data, durations, maps = {}, {}, {}
+    ingest_dir = manifest.get("interactions")
+    try:
+        if not ingest_dir:
+            raise InputError("manifest.json", "interactions", "names no ingest folder")
+        folder = ingest_generation(ingest_dir)
+        rows, paths = load_interactions(folder, cfg)
+        ids = list(zip(rows["scenario"], rows["interaction_id"], strict=True))
+        rows = rows[[k in keys for k in ids]]
+        ids = list(zip(rows["scenario"], rows["interaction_id"], strict=True))
+        durations = dict(zip(ids, rows["duration_s"], strict=True))
+        for item in read_interaction_data(folder, rows, paths):
+            data[(item.scenario, item.interaction_id)] = item
+        scenarios = {s for s, _ in keys}
+        for scenario, osm in map_files(folder).items():
+            if scenario in scenarios:
+                try:
+                    maps[scenario] = lanelet_outlines(load_lanelet_map(osm).lanelets)
+                except BayesbrtError as err:
+                    html_notes.append(f"map of {scenario} left out: {err}")
+    except BayesbrtError as err:
+        html_notes.append(f"tracks and maps left out (the replay's ingest folder): {err}")
+    betas = tuple(getattr(getattr(cfg, "human", None), "betas", DEFAULT_BETAS))
+    pages = {k: html_report.page_name(*k) for k in sorted(keys)}
+
+    def each_page():
+        axes = None
+        for shard in shards:
+            table = read_table(shard, STEPS_SCHEMA, config_hash, columns=HTML_STEP_COLUMNS)
+            frame = table.to_pandas()
+            by_monitor = results.groupby(["scenario", "interaction_id"], sort=False)
+            for (scenario, interaction), rows in frame.groupby(
+                ["scenario", "interaction_id"], sort=True
+            ):
+                key = (str(scenario), str(interaction))
+                if key not in pages:
+                    continue
+                if axes is None:
+                    beliefs = rows["belief"].dropna()
+                    n = len(beliefs.iloc[0]) if len(beliefs) else 6
+                    axes = belief_axes(labels, n, betas)
+                item = data.get(key)
+                payload = interaction_payload(
+                    key[0],
+                    key[1],
+                    rows,
+                    by_monitor.get_group(key),
+                    item.frames if item is not None else None,
+                    {"robot": item.robot_path_xy_m, "human": item.human_path_xy_m}
+                    if item is not None
+                    else {},
+                    {"robot": item.robot_size_m, "human": item.human_size_m}
+                    if item is not None
+                    else {
+                        "robot": (cfg.vehicle.length_m, cfg.vehicle.width_m),
+                        "human": (cfg.vehicle.length_m, cfg.vehicle.width_m),
+                    },
+                    axes[0],
+                    axes[1],
+                    bank=bank,
+                    level=level,
+                    duration_s=durations.get(key),
+                )
+                yield html_report.InteractionPage(
+                    name=pages[key],
+                    title=f"{key[0]} / {key[1]}",
+                    payload=payload,
+                    map_scenario=key[0] if key[0] in maps else None,
+                )
+
+    conf = f"{cfg.report.confidence:.0%}"
+    head = ("scenario", "monitor", "interactions", "violated", "violation %")
+    head += ("over-conservatism %", "paired vs full (pp)", "headroom recovered %")
+    head += ("box miss %", "override %")
+    summary_rows = tuple(
+        (
+            str(r["scenario"]),
+            html_report.monitor_legend([r["monitor"]])[0]["label"],
+            str(r["n_interactions"]),
+            str(r["n_interactions_violated"]),
+            _ci(r, "violation_pct"),
+            _ci(r, "mean_overconservatism_pct"),
+            _ci(r, "paired_overconservatism_vs_full_pct"),
+            _ci(r, "headroom_recovered_pct"),
+            _ci(r, "box_miss_pct"),
+            format_number(r["override_pct"]),
+        )
+        for _, r in summary.iterrows()
+    )
+    findings, findings_note = None, ""
+    if {"bayes", REFERENCE_MONITOR} <= set(summary["monitor"]):
+        table = paper_findings(summary)
+        names = list(dict.fromkeys(table["finding"]))
+        cells = []
+        for scenario, group in table.groupby("scenario", sort=False):
+            got = {r.finding: f"{r.verdict}: {r.evidence}" for r in group.itertuples(index=False)}
+            cells.append((str(scenario), *(got.get(n, "-") for n in names)))
+        numbered = [f"({i}) {n}" for i, n in zip("i ii iii iv".split(), names, strict=False)]
+        findings = (("scenario", *numbered), tuple(cells))
+        findings_note = findings_markdown(table)[-1]
+    overview = html_report.ReportOverview(
+        title="bayesbrt report",
+        lines=(
+            f"Replay config hash {config_hash}, BRT level {_level_text(manifest)}; "
+            f"brackets: {conf} bootstrap intervals over interactions "
+            f"({cfg.report.bootstrap_samples} resamples).",
+            f"{len(pages)} interactions replayed, monitors: "
+            + ", ".join(m["label"] for m in html_report.monitor_legend(_monitors(results))),
+        ),
+        summary=(head, summary_rows),
+        findings=findings,
+        findings_note=findings_note,
+        monitors=tuple(_monitors(results)),
+        interactions=tuple(interaction_rows(results, durations, pages)),
+        figures=tuple(p for p in figures if p.suffix == ".png"),
+        notes=tuple(notes + html_notes),
+    )
+    info = html_report.write_html_report(
+        staged / HTML_FOLDER,
+        overview,
+        each_page(),
+        maps,
+        link_or_copy,
+        n_pages=len(pages),
+        progress=progress,
+    )
+    return info["index"]
+
+
+def _monitors(results: pd.DataFrame) -> list[str]:
+    return monitor_order(results["monitor"].unique())
