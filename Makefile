@@ -45,14 +45,14 @@ results: $(STAMP)
 REAL ?= ../shared/data/interaction
 results-shared: $(STAMP)
 	$(BIN)/bayesbrt run pipelines/real.toml --data $(REAL) --out $(OUT)/real
-	$(BIN)/bayesbrt replay $(OUT)/real/ingest --bank $(OUT)/real/bank --out $(OUT)/real/replay_level0 --level 0 --limit 200 --n-jobs 2
+	$(BIN)/bayesbrt replay $(OUT)/real/ingest --bank $(OUT)/real/bank --out $(OUT)/real/replay_level0 --level 0 --limit 200 --workers 2
 	$(BIN)/bayesbrt report $(OUT)/real/replay_level0 --out $(OUT)/real/report_level0
 	mkdir -p docs/results
 	cp $(OUT)/real/report/summary.md docs/results/summary_calibrated.md
 	cp $(OUT)/real/report/figures/evaluation.png docs/results/evaluation_calibrated.png
 	cp $(OUT)/real/report_level0/summary.md docs/results/summary_level0.md
 	cp $(OUT)/real/report_level0/figures/evaluation.png docs/results/evaluation_level0.png
-	$(BIN)/bayesbrt replay $(OUT)/real/ingest --bank $(OUT)/real/bank --config configs/real_fitted.toml --out $(OUT)/real/replay_fitted --limit 200 --n-jobs 2
+	$(BIN)/bayesbrt replay $(OUT)/real/ingest --bank $(OUT)/real/bank --config configs/real_fitted.toml --out $(OUT)/real/replay_fitted --limit 200 --workers 2
 	$(BIN)/bayesbrt report $(OUT)/real/replay_fitted --out $(OUT)/real/report_fitted
 	cp $(OUT)/real/report_fitted/summary.md docs/results/summary_fitted_weights.md
 	cp $(OUT)/real/report_fitted/figures/evaluation.png docs/results/evaluation_fitted_weights.png

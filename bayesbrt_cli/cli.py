@@ -13,6 +13,7 @@ import dataclasses
 import errno
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Annotated, TypeVar
 
 import typer
+import typer.core
 
 from bayesbrt_cli import __version__
 from bayesbrt_cli.errors import (
@@ -34,10 +36,12 @@ from bayesbrt_cli.errors import (
     UsageError,
 )
 from bayesbrt_cli.processes import check_backend, discard_stdout, in_dropping_context
+from bayesbrt_cli.vocab import MONITORS, SIM_MONITORS, Backend, HumanKind, SceneKind
 
 EXIT_CODES = (
-    "Exit codes: 0 success; 1 nothing usable; 2 usage or config error; "
-    "3 an output could not be written; 130 interrupted (Ctrl-C or SIGTERM; a rerun resumes)."
+    f"Exit codes: {EXIT_OK} success; {EXIT_NOTHING_USABLE} nothing usable; "
+    f"{EXIT_USAGE} usage or config error; {EXIT_OUTPUT} an output could not be written; "
+    f"{EXIT_INTERRUPTED} interrupted (Ctrl-C or SIGTERM; a rerun resumes)."
 )
 
 T = TypeVar("T")
@@ -161,14 +165,114 @@ def _os_problem(err: OSError) -> str:
     return describe_os_error(err)
 
 
+# --- the command line's conventions ---------------------------------------------------
+
+
+def _help_text(text: str | None, markup: bool) -> str | None:
+    """A help text as written: each paragraph's lines joined (the help reflows them to
+    the terminal), and where the help is drawn with Rich markup, square brackets escaped
+    (``[pipeline] out`` would otherwise be read as a markup tag and vanish)."""
+    if not text:
+        return text
+    paragraphs = [" ".join(p.split()) for p in re.split(r"\n\s*\n", text.strip())]
+    text = "\n\n".join(paragraphs)
+    # Rich's own escape (rich.markup.escape), without importing Rich for every command
+    return _MARKUP_TAG.sub(r"\1\1\\\2", text) if markup else text
+
+
+# what Rich reads as a markup tag: "[" and a letter, "#", "/" or "@" up to the next "]"
+# (with the backslashes before it, which are doubled so that they stay backslashes)
+_MARKUP_TAG = re.compile(r"(\\*)(\[[a-z#/@][^[]*?])")
+
+
+class _Conventions:
+    """What every command and the group share: help texts shown as written
+    (:func:`_help_text`), and flags (``--quiet``, ``--help``) without a value metavar."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        markup = typer.core.HAS_RICH and self.rich_markup_mode == "rich"
+        self.help = _help_text(self.help, markup)
+        for param in self.params:
+            param.help = _help_text(getattr(param, "help", None), markup)
+
+    def get_params(self, ctx):
+        # every parameter the help draws, the ones added after __init__ (--help, the
+        # completion options) included: a boolean flag takes no value, so no <bool>
+        params = super().get_params(ctx)
+        for param in params:
+            if getattr(param, "is_flag", False) and param.metavar is None:
+                param.metavar = ""
+        return params
+
+
+class _Command(_Conventions, typer.core.TyperCommand):
+    pass
+
+
+class _Group(_Conventions, typer.core.TyperGroup):
+    pass
+
+
+def _choice_value(value):
+    """An Enum option's member as the plain string the stages take (a StrEnum's value)."""
+    return None if value is None else str(value)
+
+
+def _names_of(known: tuple[str, ...], option: str):
+    """The callback of an option naming some of ``known`` (comma-separated or repeated):
+    a name not among them is Typer's usage error (exit 2) listing them; the values pass
+    on as given (the command reads them with :func:`_names`)."""
+
+    def check(values: list[str] | None) -> list[str] | None:
+        given = [v.strip() for item in values or () for v in item.split(",")]
+        unknown = [v for v in given if v and v not in known]
+        if unknown:
+            raise typer.BadParameter(
+                f"{', '.join(map(repr, unknown))} is not one of {', '.join(known)}",
+                param_hint=f"'{option}'",
+            )
+        return values
+
+    return check
+
+
+def _one_worker_count(workers: int | None, n_jobs: int | None) -> int:
+    """The worker count of ``--workers`` / ``-j`` or of its hidden older name ``--n-jobs``
+    (the same option; 1 where neither is given). Both given and different: UsageError."""
+    if workers is not None and n_jobs is not None and workers != n_jobs:
+        raise UsageError(
+            f"--workers {workers} and --n-jobs {n_jobs}: --n-jobs is the older name of "
+            "--workers; give one"
+        )
+    return next((v for v in (workers, n_jobs) if v is not None), 1)
+
+
+def _workers(workers: int | None, n_jobs: int | None) -> int:
+    """:func:`_one_worker_count` as a command's first step (a conflict exits 2)."""
+    return _run(lambda: _one_worker_count(workers, n_jobs))
+
+
+def _older_workers_name():
+    """The hidden ``--n-jobs``: the older name of ``--workers``, still taken."""
+    return typer.Option("--n-jobs", hidden=True, help="The older name of --workers.")
+
+
+WORKERS_CAP = "at most one per core and per {} (more are lowered, with a message); default 1"
+MONITORS_HELP = "Monitors, comma-separated or repeated, from: {} (default: {})."
+RECIPE = "RECIPE"  # the metavar of every recipe file (run, sweep, simulate --recipe)
+
+
 app = typer.Typer(
     name="bayesbrt",
     help=(
         "Evaluate confidence-aware game-theoretic HJ safety monitors on INTERACTION recordings.\n\n"
         f"{EXIT_CODES}"
     ),
+    cls=_Group,
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
+    context_settings={"help_option_names": ["-h", "--help"]},
     pretty_exceptions_enable=False,
     result_callback=_summary_written,
 )
@@ -193,16 +297,18 @@ def _main(
     _stdout_failed.clear()
 
 
-@app.command()
+@app.command(cls=_Command)
 def ingest(
     paths: Annotated[
         list[Path], typer.Argument(help="INTERACTION CSV files or folders (searched recursively).")
     ],
-    out: Annotated[Path, typer.Option("--out", help="Output folder.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")],
     maps: Annotated[
         Path | None, typer.Option("--maps", help="Folder of lanelet2 maps named <scenario>.osm.")
     ] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="Method config (TOML).")
+    ] = None,
     one_per_pair: Annotated[
         bool,
         typer.Option(
@@ -210,13 +316,24 @@ def ingest(
             help="Keep one role assignment per pair: the car with the lower track id is the robot.",
         ),
     ] = False,
-    n_jobs: Annotated[int, typer.Option("--n-jobs", help="Files processed in parallel.")] = 1,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    n_jobs: Annotated[
+        int | None,
+        typer.Option(
+            "--workers",
+            "-j",
+            help="Files read in parallel processes, "
+            + WORKERS_CAP.format("file")
+            + "; -k: all cores but k - 1.",
+        ),
+    ] = None,
+    n_jobs_older: Annotated[int | None, _older_workers_name()] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Turn recordings into pairwise robot/human interactions (Parquet)."""
     from bayesbrt_cli.config import load_config
     from bayesbrt_cli.stages.ingest import ingest as run_ingest
 
+    n_jobs = _workers(n_jobs, n_jobs_older)
     cfg = _run(lambda: load_config(config))
     if one_per_pair:
         cfg = dataclasses.replace(
@@ -254,21 +371,33 @@ def ingest(
         typer.echo("warning: no interaction met the pair thresholds", err=True)
 
 
-@app.command("build-bank")
+@app.command("build-bank", cls=_Command)
 def build_bank(
     config: Annotated[
-        Path, typer.Option("--config", help="Method config (TOML), e.g. configs/demo.toml.")
+        Path, typer.Option("--config", "-c", help="Method config (TOML), e.g. configs/demo.toml.")
     ],
-    out: Annotated[Path, typer.Option("--out", help="Bank folder (created; a rerun resumes).")],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Bank folder (created; a rerun resumes).")
+    ],
     workers: Annotated[
-        int,
+        int | None,
         typer.Option(
-            "--workers", help="Processes solving batches in parallel (a local Dask cluster's size)."
+            "--workers",
+            "-j",
+            help="Processes solving batches in parallel (a local Dask cluster's size), "
+            + WORKERS_CAP.format("stored entry")
+            + ".",
         ),
-    ] = 1,
+    ] = None,
+    n_jobs_older: Annotated[int | None, _older_workers_name()] = None,
     backend: Annotated[
-        str, typer.Option("--backend", help="loky (this machine) or dask (a cluster).")
-    ] = "loky",
+        Backend,
+        typer.Option(
+            "--backend",
+            help="loky: processes on this machine; dask: a Dask cluster.",
+            callback=_choice_value,
+        ),
+    ] = Backend.LOKY,
     scheduler: Annotated[
         str | None,
         typer.Option(
@@ -277,14 +406,16 @@ def build_bank(
             "written here. Without it, --backend dask starts a local cluster.",
         ),
     ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
-    """Precompute the bank of 5-D BRTs, one per box of human control bounds."""
+    """Precompute the bank of 5-D BRTs (backward reachable tubes), one per box of human
+    control bounds."""
     from bayesbrt_cli.config import load_config
     from bayesbrt_cli.formats.bank import level_summary
     from bayesbrt_cli.stages.build_bank import SOLVER_THREAD
     from bayesbrt_cli.stages.build_bank import build_bank as run_build
 
+    workers = _workers(workers, n_jobs_older)
     _run(lambda: check_backend(backend, scheduler))  # before the config and any work
     cfg = _run(lambda: load_config(config))
     try:
@@ -393,7 +524,7 @@ def _slice_value(option: str, value: float | None, default: float, lo: float, hi
     return value
 
 
-@app.command("bank-info")
+@app.command("bank-info", cls=_Command)
 def bank_info(
     bank: Annotated[Path, typer.Argument(help="Bank folder.")],
     plot: Annotated[
@@ -541,21 +672,45 @@ def _names(values: list[str] | None, option: str) -> tuple[str, ...] | None:
     return tuple(names)
 
 
-@app.command()
+@app.command(cls=_Command)
 def replay(
     interactions: Annotated[Path, typer.Argument(help="Ingest output folder.")],
     bank: Annotated[Path, typer.Option("--bank", help="Bank folder (build-bank).")],
-    out: Annotated[Path, typer.Option("--out", help="Replay folder (created; a rerun resumes).")],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Replay folder (created; a rerun resumes).")
+    ],
     config: Annotated[
         Path | None,
-        typer.Option("--config", help="Method config (TOML); default: the bank's own config."),
+        typer.Option(
+            "--config", "-c", help="Method config (TOML); default: the bank's own config."
+        ),
     ] = None,
     monitors: Annotated[
         list[str] | None,
-        typer.Option("--monitors", help="Monitors, comma-separated or repeated (default: all)."),
+        typer.Option(
+            "--monitors",
+            metavar="NAME[,NAME...]",
+            help=MONITORS_HELP.format(", ".join(MONITORS), "the config's replay.monitors"),
+            callback=_names_of(MONITORS, "--monitors"),
+        ),
     ] = None,
-    n_jobs: Annotated[int, typer.Option("--n-jobs", help="Worker processes.")] = 1,
-    backend: Annotated[str, typer.Option("--backend", help="loky (one machine) or dask.")] = "loky",
+    n_jobs: Annotated[
+        int | None,
+        typer.Option(
+            "--workers",
+            "-j",
+            help="Worker processes, " + WORKERS_CAP.format("shard to run") + ".",
+        ),
+    ] = None,
+    n_jobs_older: Annotated[int | None, _older_workers_name()] = None,
+    backend: Annotated[
+        Backend,
+        typer.Option(
+            "--backend",
+            help="loky: processes on this machine; dask: a Dask cluster.",
+            callback=_choice_value,
+        ),
+    ] = Backend.LOKY,
     scheduler: Annotated[
         str | None,
         typer.Option("--scheduler", help="Dask scheduler address (default: a local cluster)."),
@@ -565,7 +720,11 @@ def replay(
     ] = None,
     scenarios: Annotated[
         list[str] | None,
-        typer.Option("--scenarios", help="Only these scenarios (comma-separated)."),
+        typer.Option(
+            "--scenarios",
+            metavar="NAME[,NAME...]",
+            help="Only these scenarios, comma-separated or repeated.",
+        ),
     ] = None,
     level: Annotated[
         float | None,
@@ -575,11 +734,12 @@ def replay(
             "(its level field, or its scalar delta); 0 gives the raw set.",
         ),
     ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Replay interactions through every monitor: per-step records and per-interaction results."""
     from bayesbrt_cli.stages.replay import replay as run_replay
 
+    n_jobs = _workers(n_jobs, n_jobs_older)
     _run(lambda: check_backend(backend, scheduler))  # before the config and any work
     _run(lambda: _check_bank_folder(bank))
     cfg = _run(lambda: _replay_config(config, bank))
@@ -608,15 +768,17 @@ def replay(
     _echo(f"wrote {out / 'results.parquet'}, steps/, manifest.json")
 
 
-@app.command()
+@app.command(cls=_Command)
 def report(
     replay_dir: Annotated[Path, typer.Argument(help="Replay output folder.")],
-    out: Annotated[Path, typer.Option("--out", help="Report folder.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Report folder.")],
     config: Annotated[
         Path | None,
-        typer.Option("--config", help="Method config (TOML); default: the replay's own config."),
+        typer.Option(
+            "--config", "-c", help="Method config (TOML); default: the replay's own config."
+        ),
     ] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Aggregate replay results: summary.parquet, summary.md and figures."""
     from bayesbrt_cli.config import load_config
@@ -633,16 +795,19 @@ def report(
         _echo(f"  {monitor}: {', '.join(cells)}")
 
 
-@app.command()
+@app.command(cls=_Command)
 def run(
     pipeline: Annotated[
-        Path, typer.Argument(help="Pipeline recipe (TOML), e.g. pipelines/demo.toml.")
+        Path,
+        typer.Argument(metavar=RECIPE, help="Pipeline recipe (TOML), e.g. pipelines/demo.toml."),
     ],
     data: Annotated[
         Path | None, typer.Option("--data", help="Fills {data} in the recipe's paths.")
     ] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Overrides [pipeline] out.")] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Overrides the recipe's [pipeline] out.")
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
     """Run a pipeline recipe: ingest, build-bank, replay, report; current stages are skipped."""
     from bayesbrt_cli.stages.pipeline import load_recipe, run_pipeline
@@ -651,43 +816,58 @@ def run(
     _run(lambda: run_pipeline(recipe, progress=not quiet, echo=_echo))
 
 
-@app.command()
+@app.command(cls=_Command)
 def sweep(
     recipe: Annotated[
-        Path, typer.Argument(help="Sweep recipe (TOML), e.g. pipelines/sweep_dev.toml.")
+        Path,
+        typer.Argument(metavar=RECIPE, help="Sweep recipe (TOML), e.g. pipelines/sweep_dev.toml."),
     ],
     data: Annotated[
         Path | None, typer.Option("--data", help="Fills {data} in the recipe's paths.")
     ] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Overrides [sweep] out.")] = None,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Overrides the recipe's [sweep] out.")
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
-    """Replay the same interactions through a list of human-model variants (shared ingest
-    and banks, each step resumable); write one table, the trade-off figure and the default
-    chosen by the rule stated in the table."""
+    """Run a sweep recipe: replay the same interactions through a list of human-model
+    variants (shared ingest and banks, each step resumable); write one table, the
+    trade-off figure and the default chosen by the rule stated in the table."""
     from bayesbrt_cli.stages.sweep import load_sweep, run_sweep
 
     plan = _run(lambda: load_sweep(recipe, data=data, out=out))
     _run(lambda: run_sweep(plan, progress=not quiet, echo=_echo))
 
 
-@app.command()
+@app.command(cls=_Command)
 def simulate(
-    scene: Annotated[str | None, typer.Option("--scene", help="roundabout or highway.")] = None,
+    scene: Annotated[
+        SceneKind | None,
+        typer.Option("--scene", help="The simulated scene.", callback=_choice_value),
+    ] = None,
     human: Annotated[
-        str | None, typer.Option("--human", help="modeled, noisy or unmodeled.")
+        HumanKind | None,
+        typer.Option(
+            "--human",
+            help="The simulated human: modeled (the monitors' model), noisy or unmodeled.",
+            callback=_choice_value,
+        ),
     ] = None,
     monitors: Annotated[
         list[str] | None,
         typer.Option(
             "--monitors",
-            help="full, bayes, lambda_only, beta_no_game; comma-separated or repeated (default: full,bayes).",
+            metavar="NAME[,NAME...]",
+            help=MONITORS_HELP.format(", ".join(SIM_MONITORS), "full,bayes"),
+            callback=_names_of(SIM_MONITORS, "--monitors"),
         ),
     ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", help="Output folder (a rerun resumes).")
+        Path | None, typer.Option("--out", "-o", help="Output folder (a rerun resumes).")
     ] = None,
-    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="Method config (TOML).")
+    ] = None,
     bank: Annotated[
         Path | None,
         typer.Option(
@@ -702,20 +882,30 @@ def simulate(
     recipe: Annotated[
         Path | None,
         typer.Option(
-            "--recipe", help="Run a whole study recipe (pipelines/simulation.toml): Tables I-III."
+            "--recipe",
+            metavar=RECIPE,
+            help="Run a whole study recipe (pipelines/simulation.toml): Tables I-III.",
         ),
     ] = None,
     workers: Annotated[
-        int,
-        typer.Option("--workers", help="Processes sharing each row's initial conditions."),
-    ] = 1,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+        int | None,
+        typer.Option(
+            "--workers",
+            "-j",
+            help="Processes sharing each row's initial conditions, "
+            + WORKERS_CAP.format("interaction")
+            + ".",
+        ),
+    ] = None,
+    n_jobs_older: Annotated[int | None, _older_workers_name()] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Closed-loop simulated study: a planning robot, a simulated human, a monitor's safety filter."""
     from bayesbrt_cli.errors import UsageError
     from bayesbrt_cli.stages.simulate import run_study
     from bayesbrt_cli.stages.simulate import simulate as run_simulate
 
+    workers = _workers(workers, n_jobs_older)
     if recipe is not None:
 
         def refuse_ignored() -> None:
@@ -786,13 +976,15 @@ def simulate(
     _echo(f"wrote {out / 'summary.md'}, summary.parquet, rows/, steps/, figures/")
 
 
-@app.command("fit-reward")
+@app.command("fit-reward", cls=_Command)
 def fit_reward(
     interactions: Annotated[Path, typer.Argument(help="Ingest output folder.")],
     out: Annotated[
-        Path, typer.Option("--out", help="Weights file to write (a [human] TOML section).")
+        Path, typer.Option("--out", "-o", help="Weights file to write (a [human] TOML section).")
     ],
-    config: Annotated[Path | None, typer.Option("--config", help="Method config (TOML).")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="Method config (TOML).")
+    ] = None,
     holdout: Annotated[
         float, typer.Option("--holdout", help="Share of car pairs held out, in (0, 1).")
     ] = 0.2,
@@ -800,7 +992,7 @@ def fit_reward(
         int | None, typer.Option("--limit", help="At most this many car pairs per scenario.")
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Orders the pairs for the split.")] = 0,
-    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Learn the human's reward weights (max-entropy IRL); held-out log-likelihoods."""
     from bayesbrt_cli.config import load_config

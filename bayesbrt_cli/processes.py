@@ -164,7 +164,7 @@ def cap_workers(
     tasks: shards, entries, files, interactions) and this machine's cores (a process per
     core is the parallelism; more only cost memory and start-up). Where it lowers an
     explicit count it says so in one line (on stderr unless ``say``), e.g.
-    ``--n-jobs 100000 capped to 2 (2 cores, 5 shards)``. ``unit`` is the task's name,
+    ``--workers 100000 capped to 2 (2 cores, 5 shards)``. ``unit`` is the task's name,
     singular and plural. At least 1 (this process)."""
     cores = available_cores() if cores is None else max(1, cores)
     count = max(1, min(requested, work, cores))

@@ -102,7 +102,7 @@ def run_cli(label: str, inputs: Path, maps: bool, n_jobs: int) -> dict:
     out = WORK / "out" / label.replace(" ", "_")
     shutil.rmtree(out, ignore_errors=True)  # no reuse of cached parts: measure the real work
     cmd = [sys.executable, "-m", "bayesbrt_cli", "ingest", str(inputs), "--out", str(out)]
-    cmd += ["--quiet", "--n-jobs", str(n_jobs)]
+    cmd += ["--quiet", "--workers", str(n_jobs)]
     if maps:
         cmd += ["--maps", str(SHARED / "maps")]
     t0 = time.perf_counter()

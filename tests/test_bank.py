@@ -463,7 +463,7 @@ def test_a_dask_cluster_builds_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_
 
 def test_bad_backend_options_of_build_bank_give_one_clear_message(tmp_path: Path) -> None:
     cases = [
-        (["--backend", "slurm"], "--backend must be one of"),
+        (["--backend", "slurm"], "'slurm' is not one of"),  # Typer's choice error
         (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler needs --backend dask"),
     ]
     for extra, message in cases:

@@ -397,12 +397,12 @@ def test_each_row_of_the_exit_code_table_is_what_a_real_command_gives(
 
 def test_a_worker_count_is_capped_by_the_work_and_the_cores_in_one_line() -> None:
     said: list[str] = []
-    assert cap_workers(100000, 1, "--n-jobs", ("shard", "shards"), cores=2, say=said.append) == 1
+    assert cap_workers(100000, 1, "--workers", ("shard", "shards"), cores=2, say=said.append) == 1
     assert cap_workers(100000, 9, "--workers", ("entry", "entries"), 2, said.append) == 2
     assert cap_workers(2, 9, "--workers", ("entry", "entries"), 4, said.append) == 2
-    assert cap_workers(3, 0, "--n-jobs", ("file", "files"), 4, said.append) == 1
+    assert cap_workers(3, 0, "--workers", ("file", "files"), 4, said.append) == 1
     assert said == [
-        "--n-jobs 100000 capped to 1 (2 cores, 1 shard)",
+        "--workers 100000 capped to 1 (2 cores, 1 shard)",
         "--workers 100000 capped to 2 (2 cores, 9 entries)",
     ]
 
@@ -413,10 +413,10 @@ def test_replay_with_100000_jobs_and_one_interaction_starts_no_pool_and_says_so(
     t0 = time.monotonic()
     proc = _cli(
         "replay", str(sample_ingest), "--bank", str(tiny_bank_dir), "--out", str(tmp_path / "r"),
-        "--n-jobs", "100000", "--limit", "1", "--scenarios", "SAMPLE_Merge", "--quiet",
+        "--workers", "100000", "--limit", "1", "--scenarios", "SAMPLE_Merge", "--quiet",
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    assert "--n-jobs 100000 capped to 1 (" in proc.stderr and "1 shard to run)" in proc.stderr
+    assert "--workers 100000 capped to 1 (" in proc.stderr and "1 shard to run)" in proc.stderr
     assert time.monotonic() - t0 < 120
 
 
@@ -437,11 +437,11 @@ def test_ingest_with_100000_jobs_uses_one_worker_per_file_at_most_and_says_so(
 ) -> None:
     proc = _cli(
         "ingest", str(SAMPLE / "recorded_trackfiles"), "--out", str(tmp_path / "o"),
-        "--n-jobs", "100000", "--quiet",
+        "-j", "100000", "--quiet",
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     count = min(os.cpu_count() or 1, 2)
-    assert re.search(rf"--n-jobs 100000 capped to {count} \(\d+ cores?, 2 files\)", proc.stderr)
+    assert re.search(rf"--workers 100000 capped to {count} \(\d+ cores?, 2 files\)", proc.stderr)
 
 
 def test_simulate_caps_its_workers_by_the_interactions_before_any_work(

@@ -328,9 +328,9 @@ def test_bad_options_are_refused_before_any_work(tmp_path: Path) -> None:
     cores = os.cpu_count() or 1
     result = runner.invoke(
         app,
-        ["ingest", str(MERGE), "--out", str(tmp_path / "i"), "--n-jobs", str(-(cores + 1))],
+        ["ingest", str(MERGE), "--out", str(tmp_path / "i"), "--workers", str(-(cores + 1))],
     )
-    assert result.exit_code == 2 and "--n-jobs" in result.output, result.output
+    assert result.exit_code == 2 and "--workers" in result.output, result.output
     assert not (tmp_path / "i").exists()
     for level in ("nan", "inf", "-inf"):
         result = runner.invoke(

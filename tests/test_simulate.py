@@ -297,8 +297,8 @@ def test_rows_made_with_another_bank_are_recomputed(tiny, tmp_path: Path) -> Non
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--scene", "parking", "--human", "modeled"], "unknown scene 'parking'"),
-        (["--scene", "highway", "--human", "drunk"], "unknown human type 'drunk'"),
+        (["--scene", "parking", "--human", "modeled"], "'parking' is not one of"),
+        (["--scene", "highway", "--human", "drunk"], "'drunk' is not one of"),
         (["--scene", "highway", "--human", "noisy", "--monitors", "full,oracle"], "'oracle'"),
         (
             ["--scene", "highway", "--human", "noisy", "--n", "0"],
@@ -313,7 +313,8 @@ def test_bad_simulate_options_give_one_clear_message(
     result = CliRunner().invoke(app, ["simulate", *args, "--out", str(tmp_path / "o")])
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
-    assert result.output.count("error:") == 1
+    # one message: the command's error line, or Typer's for an option's fixed choices
+    assert result.output.count("error:") + result.output.count("Invalid value") == 1
 
 
 @pytest.mark.parametrize(

@@ -507,7 +507,7 @@ def ingest(
     is then left as it was, and this run's report is ``OUT/ingest_report.failed.json``.
     """
     t0 = time.perf_counter()
-    worker_count(n_jobs, 1, say=False)  # a bad --n-jobs is refused before any work
+    worker_count(n_jobs, 1, say=False)  # a bad --workers is refused before any work
     warnings: list[str] = []
     files = discover_inputs(paths, warnings)
     maps = Path(maps_dir) if maps_dir is not None else None
@@ -661,17 +661,17 @@ def worker_count(n_jobs: int, n_tasks: int, say: bool = True) -> int:
     1: none (this process)."""
     cores = os.cpu_count() or 1
     if isinstance(n_jobs, bool) or not isinstance(n_jobs, int):
-        raise UsageError(f"--n-jobs must be a whole number, got {n_jobs!r}")
+        raise UsageError(f"--workers must be a whole number, got {n_jobs!r}")
     if n_jobs == 0 or (n_jobs < 0 and cores + 1 + n_jobs < 1):
         raise UsageError(
-            f"--n-jobs {n_jobs} leaves no worker on this machine's {cores} core(s) "
+            f"--workers {n_jobs} leaves no worker on this machine's {cores} core(s) "
             f"(1: no worker processes; -1: one per core; -k: all but k - 1; "
             f"at least -{cores} here)"
         )
     quiet = None if say and n_jobs > 0 else (lambda line: None)
     if n_jobs < 0:
         n_jobs = cores + 1 + n_jobs
-    return cap_workers(n_jobs, n_tasks, "--n-jobs", ("file", "files"), cores, say=quiet)
+    return cap_workers(n_jobs, n_tasks, "--workers", ("file", "files"), cores, say=quiet)
 
 
 def worker_pool(workers: int) -> ProcessPoolExecutor:

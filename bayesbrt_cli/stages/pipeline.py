@@ -1,4 +1,4 @@
-"""``bayesbrt run PIPELINE.toml``: ingest, build-bank, replay and report, chained.
+"""``bayesbrt run RECIPE``: ingest, build-bank, replay and report, chained.
 
 A recipe names the data, the method config and the outputs; every relative path in it is
 relative to the current folder (run from the repository root). ``{data}`` in a path is
@@ -18,14 +18,14 @@ Recipe layout::
     [ingest]
     paths = ["data/sample/recorded_trackfiles"]
     maps = "data/sample/maps"        # optional
-    n_jobs = 1
+    workers = 1                      # worker processes (n_jobs: its older name)
 
     [bank]
     workers = 1
     backend = "loky"                 # or "dask" (scheduler = "tcp://host:8786", optional)
 
     [replay]
-    n_jobs = 2
+    workers = 2
     limit = 200                      # interactions per scenario (optional)
     scenarios = []                   # optional
     backend = "loky"
@@ -75,11 +75,24 @@ from bayesbrt_cli.vocab import MONITORS
 STAGES = ("ingest", "bank", "replay", "report")
 # worker processes a recipe may ask for: the stages cap them by the work and the cores
 _WORKERS = Bounds(1, 100_000, "processes", integer=True)
+# a stage's worker count: `workers`, or its older name `n_jobs` (the same value)
+WORKER_KEYS = ("workers", "n_jobs")
+# the name each stage's options hold it under once read (what recipes named it before
+# both were taken): the replay step's stage key hashes its options, so a recipe that
+# renames the key keeps its stages current
+STAGE_WORKER_KEY = {"ingest": "n_jobs", "bank": "workers", "replay": "n_jobs"}
 RECIPE_KEYS: dict[str, dict[str, type | tuple[type, ...] | Bounds]] = {
     "pipeline": {"out": str, "config": str, "presets": list},
-    "ingest": {"paths": list, "maps": str, "n_jobs": _WORKERS, "one_per_pair": bool},
-    "bank": {"workers": _WORKERS, "backend": str, "scheduler": str},
+    "ingest": {
+        "paths": list,
+        "maps": str,
+        "workers": _WORKERS,
+        "n_jobs": _WORKERS,
+        "one_per_pair": bool,
+    },
+    "bank": {"workers": _WORKERS, "n_jobs": _WORKERS, "backend": str, "scheduler": str},
     "replay": {
+        "workers": _WORKERS,
         "n_jobs": _WORKERS,
         "limit": Bounds(1, 1_000_000_000, "interactions per scenario", integer=True),
         "scenarios": list,
@@ -101,10 +114,27 @@ def _strings(path: Path, where: str, values: list, allowed: tuple[str, ...] | No
     return values
 
 
+def one_worker_count(path: Path, section: str, opts: dict[str, Any]) -> None:
+    """The section's worker count under :data:`STAGE_WORKER_KEY`'s name, in place, from
+    ``workers`` or ``n_jobs`` (either; both only with the same value, else one
+    ConfigError naming the recipe and the keys)."""
+    given = {k: opts.pop(k) for k in WORKER_KEYS if k in opts}
+    if len(set(given.values())) > 1:
+        raise ConfigError(
+            f"{path}: {section}.workers = {given['workers']} and {section}.n_jobs = "
+            f"{given['n_jobs']}: n_jobs is the older name of workers; give one"
+        )
+    if given:
+        opts[STAGE_WORKER_KEY[section]] = next(iter(given.values()))
+
+
 def check_options(path: Path, options: dict[str, dict[str, Any]]) -> None:
     """The stages' options of a recipe (``[ingest]``, ``[bank]``, ``[replay]``), each as
     its stage would refuse it, before any stage runs: one ConfigError naming the recipe
-    and the key (their types and numbers are :func:`check_table`'s)."""
+    and the key (their types and numbers are :func:`check_table`'s). Each section's
+    worker count is put under one name (:func:`one_worker_count`)."""
+    for section in STAGE_WORKER_KEY:
+        one_worker_count(path, section, options[section])
     _strings(path, "ingest.paths", options["ingest"].get("paths", []))
     for section in ("bank", "replay"):
         opts = options[section]

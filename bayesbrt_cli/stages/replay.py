@@ -15,7 +15,7 @@ everything they depend on; a rerun skips shards whose files are present, readabl
 keyed alike and whose checksums (``shards/NNNNN.json``, written last) verify; a shard
 that is unreadable or fails its checksum (edited since it was written) is recomputed,
 with a warning on stderr, counted in the manifest. The shard cut does not depend on
-``--n-jobs`` or the backend, and each interaction is computed on its own, so results are
+``--workers`` or the backend, and each interaction is computed on its own, so results are
 identical whatever runs them.
 
 Before any work the inputs and the output folder are checked: an output folder of
@@ -647,7 +647,7 @@ def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progr
     from tqdm import tqdm
 
     if scheduler is None:  # a remote cluster's size is its own
-        n_jobs = cap_workers(n_jobs, len(tasks), "--n-jobs", ("shard to run", "shards to run"))
+        n_jobs = cap_workers(n_jobs, len(tasks), "--workers", ("shard to run", "shards to run"))
     bar = tqdm(total=len(tasks), desc="replay", unit="shard", disable=not progress)
     try:
         if n_jobs == 1 and backend != "dask":
@@ -685,7 +685,7 @@ def replay(
         raise UsageError(f"unknown monitor(s) {unknown!r}; known: {', '.join(MONITORS)}")
     check_backend(backend, scheduler)
     if n_jobs < 1:
-        raise UsageError(f"--n-jobs must be >= 1, got {n_jobs}")
+        raise UsageError(f"--workers must be >= 1, got {n_jobs}")
     if limit is not None and limit < 1:
         raise UsageError(f"--limit must be >= 1, got {limit}")
     if level is not None and not (

@@ -1,4 +1,4 @@
-"""``bayesbrt sweep SWEEP.toml``: one ingest, each distinct bank once, every variant's
+"""``bayesbrt sweep RECIPE``: one ingest, each distinct bank once, every variant's
 replay (per scenario with weights fitted on the others for a leave-one-scenario-out
 variant), then the sweep's table and trade-off figure. Each step is stamped and resumes
 like ``bayesbrt run`` (:mod:`bayesbrt_cli.stages.pipeline`, whose steps it reuses)."""
