@@ -14,14 +14,17 @@ from bayesbrt_cli.human.game import horizon_steps as game_horizon_steps
 from bayesbrt_cli.human.monitors import MonitorSettings, monitor_trace, replay_frames
 from bayesbrt_cli.human.reward import RewardParams
 from bayesbrt_cli.interaction.kinematics import horizon_controls
-from bayesbrt_cli.reach.brt import Footprints
+from bayesbrt_cli.reach.brt import Footprints, ReachProblem
+from bayesbrt_cli.reach.calibrate import CalibrationSettings
 from bayesbrt_cli.reach.dynamics import RelativeDynamics
 from bayesbrt_cli.reach.grid import relative_grid
+from bayesbrt_cli.reach.lattice import Lattice
+from bayesbrt_cli.reach.plan import BuildSpec
 from bayesbrt_cli.reach.solver import SolverSettings
 
 
-def reach_problem(cfg: Config):
-    """(grid, dynamics, footprints, solver settings, numpy dtype) from the config."""
+def reach_problem(cfg: Config) -> ReachProblem:
+    """The grid, dynamics, footprints, solver settings and numpy dtype of ``cfg``."""
 
     r, v = cfg.reach, cfg.vehicle
     grid = relative_grid(
@@ -38,7 +41,26 @@ def reach_problem(cfg: Config):
     )
     feet = Footprints(v.length_m, v.width_m, v.length_m, v.width_m)
     settings = SolverSettings(scheme=r.scheme, integrator=r.integrator, cfl=r.cfl)
-    return grid, dyn, feet, settings, np.dtype(r.dtype)
+    return ReachProblem(grid, dyn, feet, settings, np.dtype(r.dtype))
+
+
+def bank_spec(cfg: Config) -> BuildSpec:
+    """What a bank build of ``cfg`` solves, stores and calibrates (``cfg.reach``, the
+    vehicle's size through the footprints)."""
+    r = cfg.reach
+    calibration = CalibrationSettings(
+        entries=r.calibration_entries,
+        psi_factor=r.reference_psi_factor,
+        pxy_factor=r.reference_pxy_factor,
+        coverage=r.calibration_coverage,
+        ring_m=r.level_field_ring_m,
+        bin_coverage=r.level_field_bin_coverage,
+        target_floor_m=r.level_target_floor_m,
+    )
+    lattice = Lattice(r.sub_horizon_levels, r.sub_horizon_boundaries_s, r.mirror_entries)
+    return BuildSpec(
+        reach_problem(cfg), lattice, r.full_box, r.storage, r.memory_budget_mb, calibration
+    )
 
 
 def reward_params(cfg_h: HumanConfig, robot: bool) -> RewardParams:

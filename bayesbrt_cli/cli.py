@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import errno
-import math
 import os
 import signal
 import sys
@@ -30,7 +29,6 @@ from bayesbrt_cli.errors import (
     EXIT_OUTPUT,
     EXIT_USAGE,
     BayesbrtError,
-    InputError,
     UsageError,
 )
 from bayesbrt_cli.processes import check_backend, discard_stdout, in_dropping_context
@@ -281,14 +279,13 @@ def build_bank(
 ) -> None:
     """Precompute the bank of 5-D BRTs, one per box of human control bounds."""
     from bayesbrt_cli.config import load_config
-    from bayesbrt_cli.formats.bank import level_summary
-    from bayesbrt_cli.stages.build_bank import SOLVER_THREAD
+    from bayesbrt_cli.processes import HELPER_THREAD
     from bayesbrt_cli.stages.build_bank import build_bank as run_build
 
     _run(lambda: check_backend(backend, scheduler))  # before the config and any work
     cfg = _run(lambda: load_config(config))
     try:
-        manifest = _run(
+        summary = _run(
             lambda: run_build(
                 cfg,
                 out,
@@ -305,7 +302,7 @@ def build_bank(
             stop.exit_code == 130
             and workers == 1  # (worker processes need the normal exit's clean-up)
             and backend == "loky"
-            and any(t.name == SOLVER_THREAD and t.is_alive() for t in threading.enumerate())
+            and any(t.name == HELPER_THREAD and t.is_alive() for t in threading.enumerate())
         ):  # Ctrl-C while XLA compiles on the solver thread: a normal exit would wait for
             # it (seconds); every finished entry is on disk already (atomic writes)
             import os
@@ -314,39 +311,35 @@ def build_bank(
             sys.stderr.flush()
             os._exit(130)
         raise
-    for message in manifest.get("messages", [])[:MAX_MESSAGES]:
+    for message in summary.messages[:MAX_MESSAGES]:
         typer.echo(f"  {message}", err=True)
-    if len(manifest.get("messages", [])) > MAX_MESSAGES:
-        typer.echo(
-            f"  ... {len(manifest['messages']) - MAX_MESSAGES} more in manifest.json", err=True
-        )
-    mono = manifest["monotonicity"]
+    if len(summary.messages) > MAX_MESSAGES:
+        typer.echo(f"  ... {len(summary.messages) - MAX_MESSAGES} more in manifest.json", err=True)
+    mono = summary.monotonicity
     _echo(
-        f"build-bank: {manifest['entries']} BRTs on a {'x'.join(map(str, manifest['grid']['shape']))} grid "
-        f"({manifest['timings']['entries_reused']} reused, {manifest['timings'].get('entries_rebuilt', 0)} "
-        f"rebuilt), {manifest['timings']['seconds_per_entry_mean']:.2f} s "
+        f"build-bank: {summary.entries} BRTs on a {'x'.join(map(str, summary.grid_shape))} grid "
+        f"({summary.entries_reused} reused, {summary.entries_rebuilt} "
+        f"rebuilt), {summary.seconds_per_entry_mean:.2f} s "
         f"per BRT; monotonicity {'ok' if mono['ok'] else 'VIOLATED'} ({mono['pairs_checked']} pairs, "
         f"{mono['nesting_violations']} nesting violations, max value increase {mono['max_value_increase']:.3g})"
     )
-    storage = manifest["storage"]
     _echo(
-        f"  storage: {storage['dtype']}, {storage['entries_stored']} entries on disk"
+        f"  storage: {summary.storage}, {summary.entries_stored} entries on disk"
         + (
-            f" ({storage['entries_mirrored']} more read as mirror images)"
-            if storage["entries_mirrored"]
+            f" ({summary.entries_mirrored} more read as mirror images)"
+            if summary.entries_mirrored
             else ""
         )
-        + f", {storage['bytes_on_disk'] / 2**20:.1f} MiB"
+        + f", {summary.bytes_on_disk / 2**20:.1f} MiB"
     )
-    closure = manifest.get("monotone_closure", {})
+    closure = summary.closure
     if closure.get("points_lowered"):
         _echo(
             f"  monotone closure: {closure['entries_lowered']} wider entries lowered to their "
             f"narrower ones at {closure['points_lowered']} points ({closure['nesting_violations_fixed']} "
             f"nesting violations of the scheme fixed, largest lowering {closure['max_lowering']:.3g})"
         )
-    cal = manifest["calibration"]
-    for acc in cal["entries"]:
+    for acc in summary.calibration_entries:
         field = acc.get("level_field")
         _echo(
             f"  entry {acc['entry']} vs reference: sign agreement {acc['sign_agreement']:.4f}, volume error "
@@ -359,38 +352,7 @@ def build_bank(
                 else ""
             )
         )
-    _echo(f"{level_summary(manifest)}; wrote {out / 'manifest.json'}")
-
-
-def _plot_format(plot: Path) -> str:
-    """The figure format ``--plot`` names by its suffix (png, pdf, svg...: matplotlib's);
-    UsageError for a folder, no suffix or an unknown one (matplotlib would add .png to
-    the name, or fail after the work)."""
-    from matplotlib.backend_bases import FigureCanvasBase
-
-    formats = sorted(FigureCanvasBase.get_supported_filetypes())
-    if plot.is_dir():
-        raise UsageError(f"--plot {plot} is a folder: give a file, e.g. {plot / 'slice.png'}")
-    fmt = plot.suffix.lower().lstrip(".")
-    if fmt not in formats:
-        raise UsageError(
-            f"--plot {plot}: "
-            + (f"unknown figure format .{fmt}" if fmt else "no file suffix")
-            + f"; use one of {', '.join('.' + f for f in formats)}"
-        )
-    return fmt
-
-
-def _slice_value(option: str, value: float | None, default: float, lo: float, hi: float) -> float:
-    """A slice speed for ``--plot``: finite and on the bank's grid, [lo, hi] m/s (UsageError
-    otherwise); unset, ``default`` brought onto the grid."""
-    if value is None:
-        return min(max(default, lo), hi)
-    if not math.isfinite(value) or not lo <= value <= hi:
-        raise UsageError(
-            f"{option} must be a speed on the bank's grid, {lo:g}-{hi:g} m/s; got {value}"
-        )
-    return value
+    _echo(f"{summary.level_summary}; wrote {out / 'manifest.json'}")
 
 
 @app.command("bank-info")
@@ -432,46 +394,12 @@ def bank_info(
     option exits 2 before the bank is read; a figure that cannot be written exits 3."""
     import json as _json
 
-    from bayesbrt_cli.formats.bank import load_bank
+    from bayesbrt_cli.stages.bank_info import bank_info as run_bank_info
+    from bayesbrt_cli.stages.bank_info import draw_slice
 
-    def check_options() -> str | None:
-        given = [
-            n
-            for n, v in (("--entry", entry), ("--psi", psi), ("--v-r", v_r), ("--v-h", v_h))
-            if v is not None
-        ]
-        if plot is None:
-            if given:
-                raise UsageError(
-                    f"{', '.join(given)} without --plot: they choose the slice it draws"
-                )
-            return None
-        if psi is not None and not math.isfinite(psi):
-            raise UsageError(f"--psi must be a finite angle in rad, got {psi}")
-        return _plot_format(plot)
-
-    fmt = _run(check_options)
-    _run(lambda: _check_bank_folder(bank))
-    b = _run(lambda: load_bank(bank))
-    if plot is not None:  # the slice is checked against the bank before the long verify
-
-        def choose():
-            n = len(b.boxes)
-            if entry is not None and not 0 <= entry < n:
-                raise UsageError(f"--entry {entry}: {bank} has {n} entries, 0-{n - 1}")
-            g = b.grid
-            return (
-                n - 1 if entry is None else entry,
-                math.remainder(psi or 0.0, 2 * math.pi),  # the heading axis is periodic
-                _slice_value("--v-r", v_r, 6.0, g.lo[3], g.hi[3]),
-                _slice_value("--v-h", v_h, 6.0, g.lo[4], g.hi[4]),
-            )
-
-        chosen, psi_rad, v_r_mps, v_h_mps = _run(choose)
-    checked = _run(b.verify) if verify else None
-    m = dict(b.manifest)
-    m.pop("config", None)
-    _echo(_json.dumps(m, indent=2))
+    info = _run(lambda: run_bank_info(bank, plot, entry, psi, v_r, v_h, verify))
+    _echo(_json.dumps(info.manifest, indent=2))
+    checked = info.verified
     typer.echo(
         f"verified: {checked['entries_verified']} stored entries (checksums, shapes, dtypes, "
         f"finite values){' and the level field' if checked['level_field'] else ''}"
@@ -480,39 +408,17 @@ def bank_info(
         "checksums not read)",
         err=True,
     )
-    if plot is not None:
-        from bayesbrt_cli.errors import OutputError
-        from bayesbrt_cli.formats.files import write_atomic
-        from bayesbrt_cli.report.figures import bank_slice_figure
-
-        def draw() -> None:
-            fig = bank_slice_figure(b, [0, chosen], psi_rad, v_r_mps, v_h_mps)
-            try:
-                plot.parent.mkdir(parents=True, exist_ok=True)
-            except (FileExistsError, NotADirectoryError):  # a file where a folder must be
-                raise OutputError(plot.parent, "a file is in the way of the folder") from None
-            except OSError as err:
-                raise OutputError(plot.parent, _os_problem(err)) from None
-            write_atomic(plot, lambda tmp: fig.savefig(tmp, format=fmt, dpi=120))
-
-        _run(draw)
-        typer.echo(f"wrote {plot}", err=True)
+    if info.slice is not None:
+        written = _run(lambda: draw_slice(info))
+        typer.echo(f"wrote {written}", err=True)
 
 
 def _check_bank_folder(bank: Path) -> None:
-    """InputError (exit 1) where ``bank`` is another stage's output folder (a replay or an
-    ingest folder passed as a bank): named for what it is, instead of a damaged bank that
-    build-bank would "rebuild" (it refuses a foreign folder)."""
-    from bayesbrt_cli.formats.files import folder_owner
+    """InputError (exit 1) where ``bank`` is another stage's output folder
+    (:func:`~bayesbrt_cli.formats.bank.check_bank_folder`)."""
+    from bayesbrt_cli.formats.bank import check_bank_folder
 
-    owner = folder_owner(bank)
-    if owner and owner != "build-bank":
-        raise InputError(
-            str(bank),
-            "",
-            f"this is the output folder of `bayesbrt {owner}`, not a bank; "
-            "pass the --out folder of build-bank",
-        )
+    check_bank_folder(bank)
 
 
 def _replay_config(config: Path | None, bank: Path):

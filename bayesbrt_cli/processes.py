@@ -17,6 +17,7 @@ import gc
 import importlib.util
 import os
 import re
+import shutil
 import signal
 import sys
 import threading
@@ -27,13 +28,17 @@ from bayesbrt_cli.errors import UsageError
 from bayesbrt_cli.vocab import BACKENDS
 
 __all__ = [
+    "HELPER_THREAD",
     "OWNER_ENV",
+    "GracefulInterrupt",
     "available_cores",
+    "available_memory",
     "cap_workers",
     "check_backend",
     "check_workers",
     "discard_stdout",
     "exit_with_owner",
+    "free_disk",
     "in_dropping_context",
     "in_worker",
     "owned_workers",
@@ -110,7 +115,7 @@ def in_dropping_context(frame) -> bool:
     ("Exception ignored in") and drops it, or is the import system's own code (such as
     the weakref callback that drops a module lock: an exception between its lock's
     acquire and release would leave the import lock held). A signal handler raises
-    KeyboardInterrupt only outside these (build-bank's ``BuildInterrupt`` raises it at its
+    KeyboardInterrupt only outside these (build-bank's ``GracefulInterrupt`` raises it at its
     next check, the CLI's handler delivers the signal again shortly after)."""
     if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
         return True
@@ -120,6 +125,159 @@ def in_dropping_context(frame) -> bool:
             return True
         frame = frame.f_back
     return False
+
+
+HELPER_THREAD = "bayesbrt-solve"  # the helper thread of GracefulInterrupt.run
+
+
+class GracefulInterrupt:
+    """Ctrl-C during a long computation (a bank's build), handled so that it always stops
+    within about a second and never half-writes a file.
+
+    Python runs a SIGINT handler only on the main thread, between bytecodes: a compiled
+    JAX call (XLA compiling for seconds, a solve for minutes) holds it, and the
+    KeyboardInterrupt of the default handler can land in a garbage-collection callback
+    (JAX's ``_xla_gc_callback``), where it is printed and dropped. So, while the work
+    runs: the handler records the request and raises, except inside a gc callback or a
+    ``__del__`` (where the exception would be printed and dropped) or the import system's
+    own code; one dropped where it cannot tell (a weakref callback) is not printed
+    (``sys.unraisablehook``, restored at the end) and stands; :meth:`check` raises
+    wherever the work polls it (between solver chunks, files written, and every 0.05 s
+    while a call runs on :meth:`run`'s helper thread, which polls :meth:`check` between
+    chunks of steps) while this one waits in short, interruptible waits; :meth:`deferred`
+    holds the interrupt while a file and its sidecar are written. SIGTERM (``kill``, a
+    scheduler's stop) is handled the same way. The previous handlers are restored at the
+    end. Not installed off the main thread, or where SIGINT is ignored (``nohup``);
+    SIGTERM's only where it is not ignored."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.installed = False
+        self._previous: dict = {}
+        self._previous_hook = None
+        self._holding = 0
+
+    def __enter__(self) -> GracefulInterrupt:
+        if threading.current_thread() is threading.main_thread():
+            if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+                for signum in self.SIGNALS:
+                    previous = signal.getsignal(signum)
+                    if previous is not signal.SIG_IGN:
+                        self._previous[signum] = previous
+                        signal.signal(signum, self._handle)
+                self._previous_hook = sys.unraisablehook
+                sys.unraisablehook = self._unraisable
+                self.installed = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.installed:
+            for signum, previous in self._previous.items():
+                signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+            self._previous.clear()
+            sys.unraisablehook = self._previous_hook
+            self.installed = False
+
+    def _unraisable(self, unraisable) -> None:
+        """Where the interrupt still landed in a context that drops exceptions (a weakref
+        callback that :func:`in_dropping_context` cannot tell),
+        nothing is printed: the request stands and the next :meth:`check` raises it."""
+        if not (self.requested and unraisable.exc_type is KeyboardInterrupt):
+            self._previous_hook(unraisable)
+
+    def _handle(self, signum, frame) -> None:
+        self.requested = True
+        if not self._holding and not in_dropping_context(frame):
+            raise KeyboardInterrupt
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self):
+        """A block that finishes before an interrupt is raised (a file and its sidecar)."""
+        self._holding += 1
+        try:
+            yield
+        finally:
+            self._holding -= 1
+        self.check()
+
+    def run(self, fn: Callable, *args, **kwargs):
+        """``fn(*args, **kwargs)`` on a helper thread while this one waits; ``fn`` must
+        poll :meth:`check` (the solver's ``between_chunks``) to stop once interrupted. The
+        helper is not a daemon: an exit waits for its current chunk (or compilation)
+        unless the CLI leaves at once (``os._exit``, as ``build-bank`` does with one
+        worker)."""
+        if not self.installed:
+            return fn(*args, **kwargs)
+        result: dict = {}
+        finished = threading.Event()
+
+        def target() -> None:
+            # SIGINT and SIGTERM are for the main thread: none reaches XLA's (EINTR)
+            signal.pthread_sigmask(signal.SIG_BLOCK, set(GracefulInterrupt.SIGNALS))
+            try:
+                result["value"] = fn(*args, **kwargs)
+            except BaseException as err:  # handed to the waiting thread
+                result["error"] = err
+            finally:
+                finished.set()
+
+        helper = threading.Thread(target=target, name=HELPER_THREAD)
+        with self.deferred():  # not inside start(): a helper left starting is never joined
+            helper.start()
+        # wait on an Event, not on join(timeout): a KeyboardInterrupt raised inside
+        # Thread.join can mark a running thread stopped (CPython 3.11, bpo-45274's
+        # cleanup), and the interpreter's exit then kills it mid-compilation (abort)
+        while not finished.wait(0.05):
+            self.check()
+        helper.join()
+        if "error" in result:
+            raise result["error"]
+        return result["value"]
+
+
+def available_memory() -> tuple[int | None, str]:
+    """(bytes this process may allocate now, where the number comes from): /proc/meminfo's
+    MemAvailable, else the physical memory (os.sysconf), capped by a cgroup v2 limit."""
+    available, source = None, "unknown"
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                available, source = int(line.split()[1]) * 1024, "MemAvailable"
+    except (OSError, ValueError, IndexError):
+        pass
+    if available is None:
+        try:
+            available = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+            source = "physical memory"
+        except (ValueError, OSError, AttributeError):
+            return None, source
+    try:
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if limit != "max":
+            room = int(limit) - int(Path("/sys/fs/cgroup/memory.current").read_text())
+            if room < available:
+                available, source = max(room, 0), "the cgroup's memory.max"
+    except (OSError, ValueError):
+        pass
+    return available, source
+
+
+def free_disk(folder: Path) -> int | None:
+    """Free bytes on the file system that will hold ``folder`` (its nearest existing
+    ancestor), or None where it cannot be told."""
+    folder = Path(folder).absolute()
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        return shutil.disk_usage(folder).free
+    except OSError:
+        return None
 
 
 def discard_stdout() -> None:

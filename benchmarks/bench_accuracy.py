@@ -76,7 +76,8 @@ def main() -> None:
 
     cfg = load_config(args.preset)
     r = cfg.reach
-    grid, dyn, feet, _, _ = reach_problem(cfg)
+    problem = reach_problem(cfg)
+    grid, dyn, feet = problem.grid, problem.dynamics, problem.footprints
     shape = list(grid.shape)
     shape[2] *= args.psi_factor
     ref_grid = Grid(grid.lo, grid.hi, tuple(shape), grid.periodic)

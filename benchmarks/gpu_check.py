@@ -30,7 +30,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def solve_on(device, cfg, boxes) -> tuple[np.ndarray, float]:
     """(values (B, *grid), seconds per BRT of the second, compiled call) on ``device``."""
-    grid, dyn, feet, settings, dtype = reach_problem(cfg)
+    p = reach_problem(cfg)
+    grid, dyn, feet, settings, dtype = p.grid, p.dynamics, p.footprints, p.settings, p.dtype
     with jax.default_device(device):
         run = lambda: solve_relative_brts(  # noqa: E731
             grid, dyn, boxes, cfg.reach.full_box, cfg.reach.horizon_s, feet, settings, dtype=dtype

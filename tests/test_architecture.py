@@ -179,7 +179,8 @@ def test_stages_sit_on_one_floor_one_file_per_command() -> None:
     """Every command's stage is a module of stages/, and no stage lives elsewhere."""
     stages = {p.stem for p in (PACKAGE / "stages").glob("*.py") if p.name != "__init__.py"}
     assert stages == {
-        "ingest", "build_bank", "replay", "report", "fit_reward", "simulate", "sweep", "pipeline"
+        "ingest", "build_bank", "bank_info", "replay", "report", "fit_reward", "simulate", "sweep",
+        "pipeline",
     }  # fmt: skip
     stray = [
         str(p.relative_to(PACKAGE))

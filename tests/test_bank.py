@@ -197,7 +197,7 @@ def test_a_rerun_rebuilds_only_missing_or_corrupted_entries(
     out = tmp_path / "bank"
     shutil.copytree(tiny_bank, out)
     (out / "entries" / "0003.npy").unlink()
-    manifest = build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False)
+    manifest = build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False).manifest
     assert manifest["timings"]["entries_reused"] == 8
     # a corrupted entry is refused by queries, then rebuilt by build-bank
     data = bytearray((out / "entries" / "0005.npy").read_bytes())
@@ -205,7 +205,7 @@ def test_a_rerun_rebuilds_only_missing_or_corrupted_entries(
     (out / "entries" / "0005.npy").write_bytes(bytes(data))
     with pytest.raises(BankError, match="checksum"):
         load_bank(out).values(5)
-    manifest = build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False)
+    manifest = build_bank(load_config(REPO / "configs" / "tiny.toml"), out, progress=False).manifest
     assert manifest["timings"]["entries_reused"] == 8
     load_bank(out).values(5)
 
@@ -392,18 +392,19 @@ def test_two_workers_solve_the_calibration_references_as_one_process_does(
     rerun with every entry kept, two at a time in the calibration. Each is the reference
     the building process solves itself, bit for bit, and the calibration reads them as it
     reads its own."""
-    from bayesbrt_cli.stages.build_bank import solve_reference
+    from bayesbrt_cli.adapters import bank_spec
+    from bayesbrt_cli.reach.plan import solve_reference
 
     cfg = load_config(REPO / "configs" / "tiny.toml")
     two = dataclasses.replace(cfg, reach=dataclasses.replace(cfg.reach, calibration_entries=2))
-    manifest = build_bank(two, tmp_path / "w2", workers=2, progress=False)
+    manifest = build_bank(two, tmp_path / "w2", workers=2, progress=False).manifest
     assert manifest["resources"]["reference_workers"] == 2
     assert manifest["resources"]["references_with_entries"]
     assert manifest["timings"]["batch_size"] < manifest["storage"]["entries_stored"]
     assert manifest["timings"]["references_solved_with_entries"] == 2
     first = {f.name: np.load(f) for f in (tmp_path / "w2" / "reference").glob("*.npy")}
     shutil.rmtree(tmp_path / "w2" / "reference")
-    again = build_bank(two, tmp_path / "w2", workers=2, progress=False)
+    again = build_bank(two, tmp_path / "w2", workers=2, progress=False).manifest
     assert again["timings"]["entries_solved"] == 0
     assert again["timings"]["references_solved_with_entries"] == 0
     assert again["calibration"]["entries"] == manifest["calibration"]["entries"]
@@ -414,7 +415,7 @@ def test_two_workers_solve_the_calibration_references_as_one_process_does(
     ]
     assert len(files) == 2
     for f in files:
-        _, here = solve_reference(two, boxes, int(f.name[:4]))
+        _, here = solve_reference(bank_spec(two), boxes, int(f.name[:4]))
         assert np.array_equal(np.load(f), here)
         assert np.array_equal(first[f.name], here)
 
@@ -438,7 +439,7 @@ def test_a_dask_cluster_builds_the_same_bank_byte_for_byte(tiny_bank: Path, tmp_
             progress=False,
             backend="dask",
             scheduler=cluster.scheduler_address,
-        )
+        ).manifest
     assert manifest["timings"]["entries_solved"] == 9 and manifest["timings"]["batch_size"] < 9
     assert load_bank(tiny_bank).sha256 == load_bank(tmp_path / "remote").sha256
     # the calibration's reference was solved on the cluster too: the same file
@@ -500,7 +501,9 @@ def test_float64_is_selectable_and_agrees_with_float32() -> None:
 def test_the_monotone_closure_lowers_a_wider_box_to_its_narrower_ones_and_is_idempotent(
     tmp_path: Path,
 ) -> None:
-    from bayesbrt_cli.stages.build_bank import check_monotonicity, monotone_closure
+    from bayesbrt_cli.formats.bank import closure_records, closure_rewriter, entry_loader
+    from bayesbrt_cli.processes import GracefulInterrupt
+    from bayesbrt_cli.reach.lattice import check_monotonicity, monotone_closure
 
     a_levels, w_levels = (-1.0, 0.0, 1.0), (-0.5, 0.5)
     boxes = lattice_boxes(a_levels, w_levels)  # full [-1, 1] first, then [-1, 0], [0, 1]
@@ -517,16 +520,21 @@ def test_the_monotone_closure_lowers_a_wider_box_to_its_narrower_ones_and_is_ide
         (entries / f"{k:04d}.json").write_text(
             json.dumps({"entry": k, "sha256": sha256_file(entries / f"{k:04d}.npy")})
         )
-    before = check_monotonicity(entries, boxes, tolerance=0.0)
+    sources = np.full(len(boxes), -1)
+    load, rewrite = entry_loader(entries, sources), closure_rewriter(entries, GracefulInterrupt())
+    before = check_monotonicity(boxes, 0.0, load)
     assert before["nesting_violations"] >= 0 and not before["ok"]
-    stats, records = monotone_closure(entries, boxes, a_levels, w_levels)
+    changed = monotone_closure(boxes, a_levels, w_levels, load, rewrite)
+    stats, records = closure_records(entries, sources, changed)
     assert stats["entries_lowered"] == 1 and stats["points_lowered"] == 1
-    after = check_monotonicity(entries, boxes, tolerance=0.0)
+    after = check_monotonicity(boxes, 0.0, load)
     assert after["ok"] and after["nesting_violations"] == 0
     full = np.load(entries / "0000.npy")
     assert full[1, 2, 0, 1, 1] == narrow[1, 2, 0, 1, 1]  # the min of its narrower boxes
     assert records[0]["sha256"] == sha256_file(entries / "0000.npy")
-    again, _ = monotone_closure(entries, boxes, a_levels, w_levels)
+    again, _ = closure_records(
+        entries, sources, monotone_closure(boxes, a_levels, w_levels, load, rewrite)
+    )
     assert again["entries_rewritten_this_run"] == 0 and again["points_lowered"] == 1
 
 

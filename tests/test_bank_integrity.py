@@ -26,13 +26,9 @@ from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import BankError, ConfigError
 from bayesbrt_cli.formats.bank import bank_config_hash, load_bank
 from bayesbrt_cli.formats.files import sha256_file
+from bayesbrt_cli.reach.plan import BYTES_PER_POINT, MEMORY_HEADROOM
 from bayesbrt_cli.stages import build_bank as bank_module
-from bayesbrt_cli.stages.build_bank import (
-    BYTES_PER_POINT,
-    MEMORY_HEADROOM,
-    build_bank,
-    build_estimate,
-)
+from bayesbrt_cli.stages.build_bank import build_bank, build_estimate
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "tiny.toml"
@@ -122,7 +118,7 @@ def test_a_manifest_and_level_field_of_another_bank_are_refused_then_rebuilt(
     with pytest.raises(BankError, match=r"index\.parquet: of another bank"):
         load_bank(same)
     # build-bank keeps the entries (the folder's own) and rebuilds the foreign pieces
-    built = build_bank(_tiny(), mixed, progress=False)
+    built = build_bank(_tiny(), mixed, progress=False).manifest
     assert built["timings"]["entries_reused"] == 9 and built["timings"]["entries_solved"] == 0
     assert built["bank_id"] == json.loads((base / "manifest.json").read_text())["bank_id"]
     assert any("manifest.json: of another config" in m for m in built["messages"])
@@ -164,7 +160,7 @@ def test_build_bank_rebuilds_entries_of_another_config_swapped_in_with_their_sid
     meta = folder / "entries" / "0005.json"
     info = json.loads((other / "entries" / "0005.json").read_text())
     meta.write_text(json.dumps({**info, "sha256": sha256_file(folder / "entries" / "0005.npy")}))
-    built = build_bank(_tiny(), folder, progress=False)
+    built = build_bank(_tiny(), folder, progress=False).manifest
     assert built["timings"]["entries_rebuilt"] == 2 and built["timings"]["entries_reused"] == 7
     rebuilt = [m for m in built["messages"] if "solved again" in m]
     assert len(rebuilt) == 2 and all("of another config" in m for m in rebuilt)
@@ -204,7 +200,7 @@ def test_an_entry_with_a_valid_checksum_but_bad_contents_is_refused_and_rebuilt(
     result = _cli("bank-info", str(folder))
     assert result.exit_code == 1 and "0002.npy" in result.output, result.output
     assert "Traceback" not in result.output
-    built = build_bank(_tiny(), folder, progress=False)
+    built = build_bank(_tiny(), folder, progress=False).manifest
     assert built["timings"]["entries_rebuilt"] == 1 and built["timings"]["entries_reused"] == 8
     assert load_bank(folder).verify()["entries_verified"] == 9
 
@@ -221,7 +217,7 @@ def test_a_half_written_manifest_is_refused_by_readers_and_rebuilt_from_the_entr
     assert result.exit_code == 1 and "rerun build-bank" in result.output
     reference = next((folder / "reference").glob("*.npy"))
     solved = reference.stat().st_mtime_ns
-    built = build_bank(_tiny(), folder, progress=False)
+    built = build_bank(_tiny(), folder, progress=False).manifest
     assert built["timings"]["entries_reused"] == 9 and built["timings"]["entries_solved"] == 0
     assert built["bank_id"] == json.loads(text)["bank_id"]  # the entries' identity
     assert any("manifest.json: not valid JSON" in m for m in built["messages"])
@@ -270,7 +266,7 @@ def test_a_bank_written_before_identities_is_refused_then_adopted(
         load_bank(folder)
     reference = next((folder / "reference").glob("*.npy"))
     solved = reference.stat().st_mtime_ns
-    built = build_bank(_tiny(), folder, progress=False)
+    built = build_bank(_tiny(), folder, progress=False).manifest
     assert built["timings"]["entries_reused"] == 9 and built["bank_id"] != old_id
     assert reference.stat().st_mtime_ns == solved
     assert any("before bank identities" in m for m in built["messages"])
@@ -316,7 +312,7 @@ def test_the_estimate_counts_the_solvers_steps_and_its_stated_memory(base: Path)
     est = build_estimate(_tiny())
     assert est["n_steps"] == manifest["solver"]["n_steps"] == 83
     assert est["dt_s"] == manifest["solver"]["dt_s"]
-    grid = reach_problem(_tiny())[0]
+    grid = reach_problem(_tiny()).grid
     n = grid.size
     assert (
         est["batch_size"] == 8
@@ -344,11 +340,11 @@ def test_the_estimate_counts_the_solvers_steps_and_its_stated_memory(base: Path)
 def test_builds_beyond_the_available_memory_or_disk_are_refused(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(bank_module, "_available_memory", lambda: (40 * 2**20, "test"))
+    monkeypatch.setattr(bank_module, "available_memory", lambda: (40 * 2**20, "test"))
     with pytest.raises(ConfigError, match=r"peak \(calibration.*40 MiB available \(test\)"):
         build_bank(_tiny(), tmp_path / "b", progress=False)
     monkeypatch.undo()
-    monkeypatch.setattr(bank_module, "_free_disk", lambda folder: 1000)
+    monkeypatch.setattr(bank_module, "free_disk", lambda folder: 1000)
     with pytest.raises(ConfigError, match=r"needs about [\d.]+ MiB on disk.* 1000 B free"):
         build_bank(_tiny(), tmp_path / "b", progress=False)
     assert not (tmp_path / "b").exists()
@@ -409,7 +405,7 @@ def test_ctrl_c_always_stops_a_build_with_130_and_a_rerun_resumes(tmp_path: Path
         assert {name: now[name] for name in kept} == kept  # finished entries are not solved again
         kept = now
     assert len(kept) == 9  # the calibration runs after every entry
-    manifest = build_bank(load_config(cfg), out, progress=False)
+    manifest = build_bank(load_config(cfg), out, progress=False).manifest
     assert manifest["timings"]["entries_reused"] == 9 and manifest["timings"]["entries_solved"] == 0
     assert load_bank(out).verify()["entries_verified"] == 9
 
@@ -429,7 +425,7 @@ def test_ctrl_c_stops_a_build_on_worker_processes_and_a_rerun_resumes(tmp_path: 
     assert "interrupted" in err and "Traceback" not in err, err
     kept = {p.name: json.loads(p.read_text())["sha256"] for p in entries.glob("*.json")}
     assert 1 <= len(kept) < 9
-    manifest = build_bank(load_config(cfg), out, workers=2, progress=False)
+    manifest = build_bank(load_config(cfg), out, workers=2, progress=False).manifest
     assert manifest["timings"]["entries_reused"] == len(kept)
     assert load_bank(out).verify()["entries_verified"] == 9
 
@@ -446,7 +442,7 @@ def test_a_ctrl_c_dropped_where_the_handler_cannot_tell_is_not_printed_and_still
     import signal
     import weakref
 
-    from bayesbrt_cli.stages.build_bank import BuildInterrupt
+    from bayesbrt_cli.processes import GracefulInterrupt
 
     dropped: list = []
     monkeypatch.setattr(sys, "unraisablehook", dropped.append)
@@ -466,7 +462,7 @@ def test_a_ctrl_c_dropped_where_the_handler_cannot_tell_is_not_printed_and_still
         assert ref() is None
 
     try:
-        with BuildInterrupt() as interrupt:
+        with GracefulInterrupt() as interrupt:
             assert interrupt.installed
             interrupt.requested = True  # what the SIGINT handler records first
             drop(KeyboardInterrupt)
@@ -481,7 +477,7 @@ def test_a_ctrl_c_dropped_where_the_handler_cannot_tell_is_not_printed_and_still
             "import sys; frame = sys._getframe()", "<frozen importlib._bootstrap>", "exec"
         )
         exec(code, frames)
-        with BuildInterrupt() as interrupt:
+        with GracefulInterrupt() as interrupt:
             handler = signal.getsignal(signal.SIGINT)
             handler(signal.SIGINT, frames["frame"])  # in the import system: recorded only
             assert interrupt.requested
@@ -502,7 +498,7 @@ def test_a_ctrl_c_that_lands_in_a_gc_callback_is_raised_at_the_next_check(
     import signal
     import threading
 
-    from bayesbrt_cli.stages.build_bank import BuildInterrupt
+    from bayesbrt_cli.processes import GracefulInterrupt
 
     dropped: list = []
     monkeypatch.setattr(sys, "unraisablehook", dropped.append)
@@ -511,7 +507,7 @@ def test_a_ctrl_c_that_lands_in_a_gc_callback_is_raised_at_the_next_check(
     before = signal.getsignal(signal.SIGINT)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        with BuildInterrupt() as interrupt:
+        with GracefulInterrupt() as interrupt:
             assert interrupt.installed, (threading.current_thread().name, before)
 
             def callback(phase: str, info: dict) -> None:

@@ -169,7 +169,7 @@ def test_a_corrupted_source_is_refused_for_its_mirror_image_and_rebuilt(
     path.write_bytes(bytes(data))
     with pytest.raises(BankError, match="checksum"):
         load_bank(out).values(mirror)
-    manifest = build_bank(_tiny(storage="uint8", mirror_entries=True), out, progress=False)
+    manifest = build_bank(_tiny(storage="uint8", mirror_entries=True), out, progress=False).manifest
     assert manifest["timings"]["entries_reused"] == 5
     load_bank(out).values(mirror)
 

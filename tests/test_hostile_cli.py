@@ -327,7 +327,7 @@ def test_sigterm_stops_a_build_with_130_and_a_rerun_reuses_the_finished_entries(
     assert 1 <= kept < 9
     from bayesbrt_cli.stages.build_bank import build_bank
 
-    manifest = build_bank(load_config(cfg), out, progress=False)
+    manifest = build_bank(load_config(cfg), out, progress=False).manifest
     assert manifest["timings"]["entries_reused"] >= kept
 
 

@@ -142,13 +142,12 @@ def test_a_new_bank_format_reruns_the_bank_stage(
     recipe_file: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import bayesbrt_cli.formats.bank as bank_format
-    import bayesbrt_cli.stages.build_bank as bank_stage
     import bayesbrt_cli.stages.pipeline as pipeline_stage
 
     recipe = load_recipe(recipe_file, data=SAMPLE)
     run_pipeline(recipe, progress=False, echo=lambda line: None)  # everything current
     # a new version of the code: every module that names the format sees the new one
-    for module in (bank_format, bank_stage, pipeline_stage):
+    for module in (bank_format, pipeline_stage):
         monkeypatch.setattr(module, "BANK_FORMAT", "bayesbrt-bank/test")
     said: list[str] = []
     run_pipeline(recipe, progress=False, echo=said.append)

@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
+from bayesbrt_cli.adapters import bank_spec, reach_problem
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import (
     ConfigError,
@@ -21,23 +22,19 @@ from bayesbrt_cli.config import (
     overlay,
     read_toml,
 )
-from bayesbrt_cli.formats.bank import INDEX_SCHEMA, bank_config_hash, load_bank
+from bayesbrt_cli.formats.bank import INDEX_SCHEMA, bank_config_hash, entry_loader, load_bank
 from bayesbrt_cli.reach.brt import solve_relative_brts, solve_relative_brts_schedule
-from bayesbrt_cli.reach.lattice import children, mirror_sources
-from bayesbrt_cli.reach.query import lattice_boxes, outward_box, schedule_boxes
-from bayesbrt_cli.reach.storage import encode, mirror_psi_index
-from bayesbrt_cli.stages.build_bank import (
-    DISK_ORDER,
-    bank_lattice,
-    build_bank,
-    build_estimate,
+from bayesbrt_cli.reach.lattice import (
     check_monotonicity,
-    level_sizes,
-    plan_tasks,
-    solve_task,
+    children,
+    lattice_entries,
+    mirror_sources,
     stored_count,
-    tree_cost,
 )
+from bayesbrt_cli.reach.plan import level_sizes, plan_tasks, solve_task, tree_cost
+from bayesbrt_cli.reach.query import lattice_boxes, outward_box, schedule_boxes
+from bayesbrt_cli.reach.storage import DISK_ORDER, encode, mirror_psi_index
+from bayesbrt_cli.stages.build_bank import build_bank, build_estimate
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "configs" / "tiny.toml"
@@ -64,7 +61,7 @@ def _stored(values: np.ndarray, storage: str) -> np.ndarray:
 def _task_entries(cfg, boxes, tasks, sizes) -> dict[int, np.ndarray]:
     got: dict[int, np.ndarray] = {}
     for task in tasks:
-        for batch in solve_task(cfg, boxes, task, sizes):
+        for batch in solve_task(bank_spec(cfg), boxes, task, sizes):
             for values, rec in batch:
                 assert rec["entry"] not in got  # every schedule solved once
                 got[rec["entry"]] = values
@@ -127,7 +124,7 @@ def test_the_presets_state_their_entry_counts_and_the_middle_yaw_lattice_mirrors
         preset = REPO / "configs" / "presets" / f"{name}.toml"
         cfg = config_from_dict(overlay(base, read_toml(preset)), source=str(preset))
         assert cfg.reach.mirror_entries
-        counts[name] = stored_count(cfg.reach)
+        counts[name] = stored_count(bank_spec(cfg).lattice)
         text = preset.read_text()
         assert f"{counts[name][0]} entries" in text and f"{counts[name][1]} solved" in text
     assert counts == {"sub2_near05": (420, 252), "sub2_near1": (420, 252), "sub3": (324, 180)}
@@ -142,9 +139,9 @@ def test_the_sub_horizon_keys_at_their_defaults_build_todays_bank_byte_for_byte(
     """tiny.toml as is and with the three keys written out at their defaults: the same
     config hash as before they existed, today's index schema and config, and every file
     the same bytes (the manifest's timings and the sidecars' seconds aside)."""
-    import bayesbrt_cli.stages.build_bank as stage
+    import secrets
 
-    monkeypatch.setattr(stage.secrets, "token_hex", lambda n=8: "0123456789abcdef")
+    monkeypatch.setattr(secrets, "token_hex", lambda n=8: "0123456789abcdef")
     plain = load_config(TINY)
     spelled = _tiny(sub_horizons_s=[], far_a_h_levels_mps2=[], far_w_h_levels_radps=[])
     assert bank_config_hash(plain) == bank_config_hash(spelled) == TODAYS_TINY_HASH
@@ -177,16 +174,15 @@ def test_the_sub_horizon_keys_at_their_defaults_build_todays_bank_byte_for_byte(
 
 def test_one_sub_horizon_through_the_tree_gives_todays_entries_bit_for_bit() -> None:
     cfg = load_config(TINY)
-    boxes, a_levels, w_levels = bank_lattice(cfg.reach)
+    boxes, a_levels, w_levels = lattice_entries(bank_spec(cfg).lattice)
     np.testing.assert_array_equal(boxes, lattice_boxes(a_levels, w_levels))
     todo = list(range(len(boxes)))
     sizes = level_sizes(todo, [len(boxes)], 4)
     tasks = plan_tasks(todo, [len(boxes)], [1.0], sizes, parts=4)
     assert sizes == [3] and sorted(len(t[1]) for t in tasks) == [3, 3, 3]  # today's batches
     got = _task_entries(cfg, boxes, tasks, sizes)
-    from bayesbrt_cli.adapters import reach_problem
-
-    grid, dyn, feet, settings, _ = reach_problem(cfg)
+    p = reach_problem(cfg)
+    grid, dyn, feet, settings = p.grid, p.dynamics, p.footprints, p.settings
     want, _ = solve_relative_brts(
         grid, dyn, boxes, cfg.reach.full_box, cfg.reach.horizon_s, feet, settings
     )
@@ -201,18 +197,16 @@ def test_one_sub_horizon_through_the_tree_gives_todays_entries_bit_for_bit() -> 
 def test_a_two_sub_horizon_trees_entries_are_each_schedule_solved_whole_bit_for_bit() -> None:
     """The whole tree in one process and the tree cut into tasks for four workers both
     give, for every stored schedule, what solving that schedule whole gives."""
-    from bayesbrt_cli.adapters import reach_problem
-
     cfg = _tiny(**SUB2)
     r = cfg.reach
-    schedules, _, _ = bank_lattice(r)
+    schedules, _, _ = lattice_entries(bank_spec(cfg).lattice)
     assert schedules.shape == (27, 2, 4)
     np.testing.assert_array_equal(schedules[0], [r.full_box, r.full_box])
     # far-major: the schedules that share a far box are contiguous
     assert all((schedules[9 * i : 9 * i + 9, 1] == schedules[9 * i, 1]).all() for i in range(3))
     sources = mirror_sources(schedules, True)
     todo = [e for e in range(27) if sources[e] < 0]
-    assert len(todo) == stored_count(r)[1] == 15
+    assert len(todo) == stored_count(bank_spec(cfg).lattice)[1] == 15
     counts, shares = [9, 3], [0.5, 0.5]
     sizes = level_sizes(todo, counts, 4)
     whole = plan_tasks(todo, counts, shares, sizes, parts=1)
@@ -222,7 +216,8 @@ def test_a_two_sub_horizon_trees_entries_are_each_schedule_solved_whole_bit_for_
     flat = len(todo)
     assert tree_cost(whole[0], counts, shares) < sum(tree_cost(t, counts, shares) for t in cut)
     assert sum(tree_cost(t, counts, shares) for t in cut) < flat
-    grid, dyn, feet, settings, _ = reach_problem(cfg)
+    p = reach_problem(cfg)
+    grid, dyn, feet, settings = p.grid, p.dynamics, p.footprints, p.settings
     want, _ = solve_relative_brts_schedule(
         grid, dyn, schedules[todo], r.sub_horizon_boundaries_s, r.full_box, feet, settings
     )
@@ -314,9 +309,8 @@ def test_the_monotonicity_check_passes_a_two_sub_horizon_bank_and_catches_a_plan
     assert full[at] <= 0
     full[at] = np.float16(5.0)
     np.save(out / "entries" / "0000.npy", full, allow_pickle=False)
-    check = check_monotonicity(
-        out / "entries", schedules, 0.1, a_levels, w_levels, "float16", bank.mirror_of
-    )
+    load = entry_loader(out / "entries", bank.mirror_of)
+    check = check_monotonicity(schedules, 0.1, load, a_levels, w_levels, "float16")
     assert check["pairs_checked"] == 54
     assert not check["ok"] and check["nesting_violations"] >= 1
 
@@ -325,8 +319,6 @@ def test_mirror_schedules_read_as_their_images(sub2_bank: Path) -> None:
     """A mirror entry is its source with every sub-horizon's yaw-rate box mirrored, read as
     the source's values with py and psi mirrored; and it is the mirror schedule's own
     solution up to the scheme's rounding (the same zero set but for a few nodes)."""
-    from bayesbrt_cli.adapters import reach_problem
-
     bank = load_bank(sub2_bank)
     mirrors = np.flatnonzero(bank.mirror_of >= 0)
     assert len(mirrors) == 12
@@ -340,7 +332,8 @@ def test_mirror_schedules_read_as_their_images(sub2_bank: Path) -> None:
         np.testing.assert_array_equal(got, src[:, ::-1][:, :, mirror_psi_index(src.shape[2])])
     cfg = _tiny(**SUB2)
     r = cfg.reach
-    grid, dyn, feet, settings, _ = reach_problem(cfg)
+    p = reach_problem(cfg)
+    grid, dyn, feet, settings = p.grid, p.dynamics, p.footprints, p.settings
     e = int(mirrors[-1])
     direct, _ = solve_relative_brts_schedule(
         grid, dyn, bank.schedules[[e]], r.sub_horizon_boundaries_s, r.full_box, feet, settings
@@ -360,7 +353,7 @@ def test_a_resumed_build_after_deleting_entries_equals_a_fresh_one(
     for k in gone:
         (out / "entries" / f"{k:04d}.npy").unlink()
         (out / "entries" / f"{k:04d}.json").unlink()
-    manifest = build_bank(_tiny(**SUB2), out, progress=False)
+    manifest = build_bank(_tiny(**SUB2), out, progress=False).manifest
     assert manifest["timings"]["entries_solved"] == 3
     assert manifest["timings"]["entries_reused"] == 12
     # only what is missing: two far solves (of their far boxes) and three near ones

@@ -43,15 +43,22 @@ stored; the others are read as their mirror images.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import os
+import platform
+import secrets
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from bayesbrt_cli import __version__
 from bayesbrt_cli.config import (
     Config,
     ReachConfig,
@@ -60,10 +67,31 @@ from bayesbrt_cli.config import (
     config_from_dict,
     section_dict,
 )
-from bayesbrt_cli.errors import BankError, ConfigError, OtherConfigError
-from bayesbrt_cli.formats.files import ORACLE_BANK_FOLDER, sha256_file, write_atomic
+from bayesbrt_cli.errors import BankError, ConfigError, InputError, OtherConfigError
+from bayesbrt_cli.formats.files import (
+    ORACLE_BANK_FOLDER,
+    folder_owner,
+    sha256_file,
+    write_atomic,
+    write_parquet,
+)
+from bayesbrt_cli.processes import GracefulInterrupt
 from bayesbrt_cli.reach.grid import Grid, relative_grid
-from bayesbrt_cli.reach.storage import STORED_DTYPES, EntryView, mirror_psi_index, stored_problem
+from bayesbrt_cli.reach.storage import (
+    DISK_ORDER,
+    STORAGE_ERROR,
+    STORED_DTYPES,
+    EntryView,
+    decode,
+    mirror_psi_index,
+    stored_problem,
+)
+
+if TYPE_CHECKING:  # the writers' argument types (their modules load JAX)
+    from bayesbrt_cli.reach.brt import ReachProblem
+    from bayesbrt_cli.reach.calibrate import Calibration, CalibrationSettings
+    from bayesbrt_cli.reach.lattice import Lattice, Lowering
+    from bayesbrt_cli.reach.plan import BuildPlan
 
 BANK_FORMAT = "bayesbrt-bank/3"
 
@@ -74,12 +102,6 @@ OLDER_FORMATS_READ = ("bayesbrt-bank/2",)
 
 def readable_format(fmt) -> bool:
     return fmt == BANK_FORMAT or fmt in OLDER_FORMATS_READ
-
-
-# entries are stored with the (px, py) plane innermost, so that a slice (the BRT's area at
-# a (psi, vR, vH), read at every replay step) is 8 contiguous blocks instead of a stride
-# through the whole file; Bank.values returns the logical (px, py, psi, vR, vH) view
-DISK_ORDER = (2, 3, 4, 0, 1)  # logical axes in the order they are stored
 
 
 LOGICAL_ORDER = tuple(int(i) for i in np.argsort(DISK_ORDER))  # stored -> logical
@@ -723,6 +745,20 @@ class Bank:
         }
 
 
+def check_bank_folder(bank: Path) -> None:
+    """InputError (exit 1) where ``bank`` is another stage's output folder (a replay or an
+    ingest folder passed as a bank): named for what it is, instead of a damaged bank that
+    build-bank would "rebuild" (it refuses a foreign folder)."""
+    owner = folder_owner(bank)
+    if owner and owner != "build-bank":
+        raise InputError(
+            str(bank),
+            "",
+            f"this is the output folder of `bayesbrt {owner}`, not a bank; "
+            "pass the --out folder of build-bank",
+        )
+
+
 def revisions(folder: str | Path) -> tuple[int, int] | None:
     """(solver revision, calibration revision) a bank's manifest records, or None where it
     has no readable manifest with both."""
@@ -872,3 +908,552 @@ def check_sub_horizons(bank, boundaries_s, section_of: str = "the replay's") -> 
             f"horizon_s): build the bank with {section_of} [reach] section"
         )
     return theirs.size - 1
+
+
+# --- writing a bank: its identity on a rebuild, entries, references, the level field,
+# the index and the manifest (build-bank's files; the solves are reach.plan's) -----------
+
+
+def build_identity(
+    out: Path, config_hash: str, stored: list[int]
+) -> tuple[Identity, dict[int, str], list[str]]:
+    """The identity a (re)build of ``out`` writes, the checksums of a legacy bank's index
+    (entries written before identities that may be adopted), and messages.
+
+    The bank id is the one most of the entries' sidecars of this config carry (the
+    manifest's on a tie, as the entries are the expensive part), else the manifest's, else
+    the index's, else a new random one. A bank written before identities gets a new id."""
+    messages = []
+    manifest, problem = read_manifest(out / "manifest.json")
+    if manifest is not None and manifest.get("config_hash") != config_hash:
+        manifest, problem = None, f"of another config (config hash {manifest.get('config_hash')!r})"
+    if problem not in (None, "missing"):
+        messages.append(f"{out / 'manifest.json'}: {problem}; rebuilt from the entries that verify")
+    manifest_id = (manifest or {}).get("bank_id")
+    meta = index_metadata(out / "index.parquet")
+    counts: Counter = Counter()
+    for k in stored:
+        info, _ = read_json(out / "entries" / f"{k:04d}.json")
+        if info is not None and info.get("config_hash") == config_hash and info.get("bank_id"):
+            counts[info["bank_id"]] += 1
+    if counts:
+        bank_id = max(counts, key=lambda i: (counts[i], i == manifest_id))
+    elif manifest_id:
+        bank_id = manifest_id
+    elif meta.get("bank_id") and meta.get("config_hash") == config_hash:
+        bank_id = meta["bank_id"]
+    else:
+        bank_id = secrets.token_hex(8)
+    if manifest_id and manifest_id != bank_id:
+        messages.append(
+            f"{out / 'manifest.json'}: of another bank (bank id {manifest_id!r}, the entries' "
+            f"{bank_id!r}); rebuilt from the entries that verify"
+        )
+    legacy_sha: dict[int, str] = {}
+    if "bank_id" not in meta and meta.get("config_hash") == config_hash and not manifest_id:
+        try:  # a bank written before identities: its index lists its own entries
+            index = pq.read_table(out / "index.parquet", columns=["entry", "sha256"]).to_pydict()
+            legacy_sha = dict(zip(index["entry"], index["sha256"], strict=True))
+        except (OSError, ValueError, KeyError, pa.ArrowException):
+            legacy_sha = {}
+    return Identity(bank_id, config_hash), legacy_sha, messages
+
+
+@dataclass(frozen=True)
+class KeptEntries:
+    """What a (re)build finds in a bank folder: its identity, the sidecars of the stored
+    entries that verify (entry -> record), how many were on disk but not usable, the
+    checksums of a legacy bank's index (non-empty: adopted) and messages naming what
+    was found wrong."""
+
+    identity: Identity
+    done: dict[int, dict]
+    rebuilt: int
+    legacy_sha: dict[int, str]
+    messages: list[str]
+
+
+def kept_entries(
+    out: Path,
+    config_hash: str,
+    stored: list[int],
+    grid_shape,
+    storage: str,
+    poll: Callable[[], None],
+) -> KeptEntries:
+    """The entries of ``out`` that a build of ``config_hash`` reuses (:func:`entry_state`:
+    this bank's identity, checksum, shape, dtype), the others named; ``poll`` is called
+    before each (an interrupt's check)."""
+    identity, legacy_sha, messages = build_identity(out, config_hash, stored)
+    entries = out / "entries"
+    shape = disk_shape(grid_shape)
+    done, rebuilt = {}, 0
+    for k in stored:
+        poll()
+        rec, problem = entry_state(entries, k, identity, shape, storage, legacy_sha)
+        if rec is not None:
+            done[k] = rec
+        elif problem is not None:  # on disk but not usable: counted and named
+            rebuilt += 1
+            messages.append(f"{entries / f'{k:04d}.npy'}: {problem}; solved again")
+    if legacy_sha and done:
+        messages.append(
+            f"{out}: a bank written before bank identities; {len(done)} entries matching its "
+            f"index were adopted as bank {identity.bank_id}"
+        )
+    return KeptEntries(identity, done, rebuilt, legacy_sha, messages)
+
+
+def store_entries(
+    entries: Path,
+    solved: list[tuple[np.ndarray, dict]],
+    identity: Identity,
+    interrupt: GracefulInterrupt,
+) -> list[dict]:
+    """Write each solved entry (values as stored, its record) atomically and its sidecar
+    (the bank's identity, solver revision, checksum, shape, range) after it, the pair
+    never split by Ctrl-C; returns the sidecars."""
+    out = []
+    for values, solved_rec in solved:
+        k = solved_rec["entry"]
+        rec = {
+            "entry": k,
+            "format": BANK_FORMAT,
+            **identity.fields(),
+            "solver_revision": SOLVER_REVISION,
+            **{key: v for key, v in solved_rec.items() if key != "entry"},
+        }
+        data = entries / f"{k:04d}.npy"
+        with interrupt.deferred():
+            write_atomic(data, lambda p, v=values: save_npy(p, v))
+            rec["sha256"] = sha256_file(data)
+            write_json(entries / f"{k:04d}.json", rec)
+        out.append(rec)
+    return out
+
+
+def entry_loader(entries: Path, sources: np.ndarray) -> Callable[[int], np.ndarray]:
+    """Entry index -> its values as stored (:func:`stored_entry`)."""
+    return functools.partial(stored_entry, entries, sources=sources)
+
+
+def entry_values_loader(
+    entries: Path, sources: np.ndarray, storage: str
+) -> Callable[[int], np.ndarray]:
+    """Entry index -> its V, m, float32, on the grid's logical axes (px, py, psi, vR, vH)."""
+
+    def load(k: int) -> np.ndarray:
+        stored = stored_entry(entries, k, sources)
+        return decode(stored, storage).transpose(LOGICAL_ORDER).astype(np.float32)
+
+    return load
+
+
+def closure_rewriter(
+    entries: Path, interrupt: GracefulInterrupt
+) -> Callable[[int, np.ndarray, Lowering], None]:
+    """The writer :func:`~bayesbrt_cli.reach.lattice.monotone_closure` hands a lowered
+    entry to: the entry rewritten atomically with its new checksum, range and BRT share,
+    what the closure changed added up in its sidecar's ``closure`` (both or, after
+    Ctrl-C, neither)."""
+
+    def rewrite(k: int, lowest: np.ndarray, lowering: Lowering) -> None:
+        data, meta = entries / f"{k:04d}.npy", entries / f"{k:04d}.json"
+        rec = json.loads(meta.read_text())
+        closure = rec.get("closure", {"points_lowered": 0, "nesting_fixed": 0, "max_lowering": 0.0})
+        closure["points_lowered"] += lowering.points_lowered
+        closure["nesting_fixed"] += lowering.nesting_fixed
+        closure["max_lowering"] = max(closure["max_lowering"], lowering.max_lowering)
+        with interrupt.deferred():  # the entry and its sidecar's checksum together
+            write_atomic(data, lambda p, v=lowest: save_npy(p, v))
+            rec.update(
+                sha256=sha256_file(data),
+                v_min=lowering.v_min,
+                brt_fraction=lowering.brt_fraction,
+                closure=closure,
+            )
+            write_json(meta, rec)
+
+    return rewrite
+
+
+def closure_records(entries: Path, sources: np.ndarray, changed: int) -> tuple[dict, list[dict]]:
+    """(the manifest's ``monotone_closure``: what the closure changed over every run, from
+    the sidecars; ``changed``: the entries rewritten this run) and every entry's sidecar
+    record (a mirror image's is its source's)."""
+    n = len(sources)
+    stored = {
+        k: json.loads((entries / f"{k:04d}.json").read_text()) for k in range(n) if sources[k] < 0
+    }
+    records = [stored[k] if sources[k] < 0 else stored[int(sources[k])] for k in range(n)]
+    closures = [r["closure"] for r in stored.values() if "closure" in r]
+    return {
+        "entries_lowered": len(closures),
+        "entries_rewritten_this_run": changed,
+        "points_lowered": int(sum(c["points_lowered"] for c in closures)),
+        "nesting_violations_fixed": int(sum(c["nesting_fixed"] for c in closures)),
+        "max_lowering": float(max((c["max_lowering"] for c in closures), default=0.0)),
+        "note": "V_B = min(V_B, V_b) over narrower boxes b: the BRTs nest; only grows BRTs",
+    }, records
+
+
+def kept_reference(
+    path: Path, shape: tuple[int, ...], identity: Identity, legacy: bool
+) -> np.ndarray | None:
+    """A kept calibration reference that can be reused: its sidecar's identity and checksum
+    (a legacy bank's reference without a sidecar is adopted), float32 of the reference
+    grid's shape, finite values; None otherwise (it is solved again)."""
+    info, problem = read_json(path.with_suffix(".json"))
+    if info is not None and (identity.problem(info) is not None or not path.is_file()):
+        return None
+    if info is None and not (legacy and problem == "missing" and path.is_file()):
+        return None
+    try:
+        if info is not None and sha256_file(path) != info.get("sha256"):
+            return None
+        if header_problem(path, shape, np.dtype(np.float32)) is not None:
+            return None
+        reference = np.load(path, allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+    if not np.isfinite(reference).all():
+        return None
+    if info is None:  # adopted from a bank written before identities
+        write_reference_sidecar(path, identity)
+    return reference
+
+
+def write_reference_sidecar(path: Path, identity: Identity) -> None:
+    write_json(
+        path.with_suffix(".json"),
+        {**identity.fields(), "sha256": sha256_file(path), "solver_revision": SOLVER_REVISION},
+    )
+
+
+def kept_references(
+    out: Path, sample: list[int], shape: tuple[int, ...], identity: Identity, legacy: bool
+) -> tuple[dict[int, Path], dict[int, np.ndarray | None]]:
+    """For each entry of the calibration ``sample``, its reference's path under
+    ``out/reference`` (one per solver revision) and the reference kept there if it can be
+    reused (else None; :func:`kept_reference`)."""
+    if not sample:
+        return {}, {}
+    ref_dir = out / "reference"
+    ref_dir.mkdir(exist_ok=True)
+    paths = {k: ref_dir / f"{k:04d}_rev{SOLVER_REVISION}.npy" for k in sample}
+    return paths, {k: kept_reference(paths[k], shape, identity, legacy) for k in sample}
+
+
+def store_reference(
+    path: Path, reference: np.ndarray, identity: Identity, interrupt: GracefulInterrupt
+) -> None:
+    """Write a calibration reference and its sidecar (both or, after Ctrl-C, neither)."""
+    with interrupt.deferred():
+        write_atomic(path, lambda p: save_npy(p, reference))
+        write_reference_sidecar(path, identity)
+
+
+def remove_level_field(out: Path) -> None:
+    """The level field and its sidecar removed: never left from another calibration."""
+    for stale in (LEVEL_FIELD_FILE, LEVEL_FIELD_META):
+        (out / stale).unlink(missing_ok=True)
+
+
+def calibration_record(
+    out: Path,
+    calibration: Calibration | None,
+    settings: CalibrationSettings,
+    identity: Identity,
+    interrupt: GracefulInterrupt,
+    seconds: float,
+) -> dict:
+    """The manifest's ``calibration`` (None: no entry sampled), the level field written to
+    ``LEVEL_FIELD_FILE`` with its sidecar where it beats the scalar delta."""
+    if calibration is None:
+        return {
+            "delta": 0.0,
+            "entries": [],
+            "note": "no calibration (reach.calibration_entries = 0)",
+            "revision": CALIBRATION_REVISION,
+        }
+    record = {
+        "delta": calibration.delta,
+        "coverage": settings.coverage,
+        "reference": {
+            "scheme": "weno5",
+            "integrator": "rk3",
+            "shape": list(calibration.reference_shape),
+        },
+        "entries": calibration.entries,
+        "worst_over_approximation_at_delta": calibration.worst_scalar,
+    }
+    worst, field = calibration.worst_scalar, calibration.field
+    if field is not None:
+        with interrupt.deferred():
+            write_atomic(out / LEVEL_FIELD_FILE, lambda p: save_npy(p, field))
+            field_sha = sha256_file(out / LEVEL_FIELD_FILE)
+            write_json(
+                out / LEVEL_FIELD_META,
+                {**identity.fields(), "sha256": field_sha, "shape": list(field.shape)},
+            )
+        worst = calibration.worst_field
+        record["level_field"] = {
+            "file": LEVEL_FIELD_FILE,
+            "sha256": field_sha,
+            "shape": list(field.shape),
+            "axes": ["px_m", "py_m", "v_r_mps", "v_h_mps"],
+            "ring_m": settings.ring_m,
+            "bin_coverage": settings.bin_coverage,
+            "min_m": float(field.min()),
+            "max_m": float(field.max()),
+            "worst_over_approximation": calibration.worst_field,
+            "note": "the level per ring of max(|px|, |py|) and (vR, vH) node pair; "
+            "queries read {V <= level(x)} by default",
+        }
+        if calibration.floor_note is not None:
+            record["level_field"]["target_floor"] = calibration.floor_note
+    elif calibration.worst_field is not None:
+        record["level_field_note"] = (
+            f"a field did not beat the scalar delta ({calibration.worst_field:+.1%} against "
+            f"{calibration.worst_scalar:+.1%}): the scalar is used"
+        )
+    record["worst_over_approximation"] = worst
+    record["bound_met"] = worst <= 0.20
+    record["revision"] = CALIBRATION_REVISION
+    record["seconds"] = round(seconds, 3)
+    return record
+
+
+def write_index(
+    out: Path, boxes: np.ndarray, sources: np.ndarray, records: list[dict], identity: Identity
+) -> None:
+    """``index.parquet``: one row per entry (its box, or its schedule's hull and boxes per
+    sub-horizon; its file, checksum and range from ``records``, the sidecars), the
+    bank's identity in the schema's metadata."""
+    from bayesbrt_cli.reach.lattice import as_schedules
+
+    schedules = as_schedules(boxes)
+    n_sub = schedules.shape[1]
+    hull = np.stack(
+        [
+            schedules[:, :, 0].min(1),
+            schedules[:, :, 1].max(1),
+            schedules[:, :, 2].min(1),
+            schedules[:, :, 3].max(1),
+        ],
+        axis=1,
+    )
+    rows = [
+        {
+            "entry": k,
+            "a_lo_mps2": hull[k, 0],
+            "a_hi_mps2": hull[k, 1],
+            "w_lo_radps": hull[k, 2],
+            "w_hi_radps": hull[k, 3],
+            "file": f"entries/{(k if sources[k] < 0 else int(sources[k])):04d}.npy",
+            "sha256": records[k]["sha256"],
+            "v_min": records[k]["v_min"],
+            "v_max": records[k]["v_max"],
+            "brt_fraction": records[k]["brt_fraction"],
+            "mirror_of": int(sources[k]),
+            **(
+                {name: schedules[k, :, i].tolist() for i, name in enumerate(SUB_HORIZON_COLUMNS)}
+                if n_sub > 1
+                else {}
+            ),
+        }
+        for k in range(len(boxes))
+    ]
+    write_parquet(
+        out / "index.parquet",
+        pa.Table.from_pylist(rows, schema=index_schema(n_sub)),
+        {"config_hash": identity.config_hash, "bank_id": identity.bank_id, "units": "m/s^2, rad/s"},
+    )
+
+
+@dataclass(frozen=True)
+class BuildRun:
+    """What one run of ``build-bank`` did (the manifest's ``timings``): its seconds, the
+    stored entries reused, rebuilt (on disk but not usable) and solved, the plan of its
+    solves and the calibration references solved in the entries' queue."""
+
+    seconds: float
+    entries_reused: int
+    entries_rebuilt: int
+    entries_solved: int
+    plan: BuildPlan
+    references_solved_with_entries: int
+
+
+def bank_manifest(
+    cfg: Config,
+    identity: Identity,
+    problem: ReachProblem,
+    lattice: Lattice,
+    records: list[dict],
+    stored: list[int],
+    run: BuildRun,
+    estimate: dict,
+    messages: list[str],
+    checks: tuple[dict, dict],
+    calibration: dict,
+    entries: Path,
+) -> dict:
+    """The manifest of a bank built for ``cfg`` (its vehicle and reach sections): its
+    identity, the problem solved, every entry's sidecar ``records`` (the stored ones:
+    ``stored``), what this ``run`` did, the build's ``estimate``, ``messages``, the
+    monotone closure's and the monotonicity check's records (``checks``), the lattice's
+    sub-horizons and the ``calibration`` (:func:`calibration_record`)."""
+    import jax
+
+    grid, settings = problem.grid, problem.settings
+    storage = cfg.reach.storage
+    closure, monotonicity = checks
+    manifest = {
+        "format": BANK_FORMAT,
+        "bayesbrt_version": __version__,
+        "bank_id": identity.bank_id,
+        "config_hash": identity.config_hash,
+        "identity_note": "every sidecar, the index and the level field carry this bank id "
+        "and config hash; readers refuse a piece of another bank",
+        "config": {
+            "vehicle": section_dict(cfg.vehicle),
+            "reach": section_dict(cfg.reach),
+        },
+        "grid": {
+            "axes": ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"],
+            "lo": list(grid.lo),
+            "hi": list(grid.hi),
+            "shape": list(grid.shape),
+            "periodic": list(grid.periodic),
+        },
+        "dynamics": dataclasses.asdict(problem.dynamics),
+        "footprints": dataclasses.asdict(problem.footprints),
+        "solver": {
+            **dataclasses.asdict(settings),
+            "dtype": str(problem.dtype),
+            "dt_s": records[0]["dt_s"],
+            "n_steps": records[0]["n_steps"],
+            "dissipation": "local Lax-Friedrichs, shared full-box bounds",
+            "revision": SOLVER_REVISION,
+        },
+        "entries": len(records),
+        "storage": {
+            "dtype": storage,
+            "axis_order_on_disk": [
+                ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"][i] for i in DISK_ORDER
+            ],
+            **STORAGE_ERROR[storage],
+            "entries_stored": len(stored),
+            "entries_mirrored": len(records) - len(stored),
+            "bytes_on_disk": int(sum((entries / f"{k:04d}.npy").stat().st_size for k in stored)),
+        },
+        "timings": {
+            "seconds_this_run": round(run.seconds, 3),
+            "seconds_per_entry_mean": float(np.mean([records[k]["seconds"] for k in stored])),
+            "entries_reused": run.entries_reused,
+            "entries_rebuilt": run.entries_rebuilt,
+            "entries_solved": run.entries_solved,
+            "batch_size": run.plan.sizes[0],
+            "references_solved_with_entries": run.references_solved_with_entries,
+        },
+        "resources": {
+            **estimate,
+            "max_time_steps": cfg.reach.max_time_steps,
+            "note": "estimated before the build from the config (stages.build_bank.build_estimate)",
+        },
+        "messages": messages,
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.machine(),
+            "cpus": os.cpu_count(),
+            "jax": jax.__version__,
+            "devices": [str(d) for d in jax.devices()],
+        },
+        "monotone_closure": closure,
+        "monotonicity": monotonicity,
+    }
+    if lattice.n_sub > 1:
+        manifest["sub_horizons"] = {
+            "boundaries_s": list(lattice.boundaries_s),
+            "levels": [
+                {"a_h_levels_mps2": list(a), "w_h_levels_radps": list(w)} for a, w in lattice.levels
+            ],
+            "boxes_per_sub_horizon": run.plan.counts,
+            "order": "far-major: entry = sum_k i_k n_0 ... n_k-1 (i_k: sub-horizon k's box, "
+            "the nearest k = 0); the all-full schedule is entry 0",
+            "mirror": "a schedule's mirror image mirrors every sub-horizon's box; of each "
+            "pair the one stored has w_lo + w_hi > 0 on the farthest sub-horizon whose box "
+            "is not its own image",
+            "note": "the monotone closure and check run along every axis of every "
+            "sub-horizon's lattice (one sub-horizon's box narrowed, the others fixed)",
+        }
+        manifest["timings"].update(
+            batch_sizes_per_sub_horizon=run.plan.sizes,
+            tasks=len(run.plan.tasks),
+            tree_cost_brts_this_run=round(run.plan.tree_cost_brts, 3),
+        )
+    manifest["calibration"] = calibration
+    manifest["level_delta"] = calibration["delta"]
+    manifest["level_delta_note"] = (
+        "queries count {V <= level_delta} as inside the BRT by default (or {V <= level(x)} "
+        "with calibration.level_field); level 0 is the raw set"
+    )
+    return manifest
+
+
+def write_manifest(out: Path, manifest: dict) -> None:
+    """``out/manifest.json``, written last: it marks the bank complete."""
+    write_atomic(
+        out / "manifest.json", lambda p: p.write_text(json.dumps(manifest, indent=2) + "\n")
+    )
+
+
+@dataclass(frozen=True)
+class BuildSummary:
+    """What ``build-bank`` reports of the bank it built in ``folder``: its entries and
+    grid, this run's reuse and mean solve time (s per entry), the storage, the monotone
+    closure's and the monotonicity check's records, each sampled entry's calibration,
+    the level in one line (:func:`level_summary`), the build's messages, and the
+    manifest as written."""
+
+    folder: Path
+    entries: int
+    grid_shape: tuple[int, ...]
+    entries_reused: int
+    entries_rebuilt: int
+    entries_solved: int
+    seconds_per_entry_mean: float
+    storage: str
+    entries_stored: int
+    entries_mirrored: int
+    bytes_on_disk: int
+    closure: dict
+    monotonicity: dict
+    calibration_entries: tuple[dict, ...]
+    level_summary: str
+    messages: tuple[str, ...]
+    manifest: dict
+
+    @classmethod
+    def from_manifest(cls, folder: Path, manifest: dict) -> BuildSummary:
+        timings, storage = manifest["timings"], manifest["storage"]
+        return cls(
+            folder=Path(folder),
+            entries=manifest["entries"],
+            grid_shape=tuple(manifest["grid"]["shape"]),
+            entries_reused=timings["entries_reused"],
+            entries_rebuilt=timings["entries_rebuilt"],
+            entries_solved=timings["entries_solved"],
+            seconds_per_entry_mean=timings["seconds_per_entry_mean"],
+            storage=storage["dtype"],
+            entries_stored=storage["entries_stored"],
+            entries_mirrored=storage["entries_mirrored"],
+            bytes_on_disk=storage["bytes_on_disk"],
+            closure=manifest["monotone_closure"],
+            monotonicity=manifest["monotonicity"],
+            calibration_entries=tuple(manifest["calibration"]["entries"]),
+            level_summary=level_summary(manifest),
+            messages=tuple(manifest["messages"]),
+            manifest=manifest,
+        )

@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -44,7 +45,9 @@ from bayesbrt_cli.reach.target import box_signed_distance
 
 __all__ = [
     "Footprints",
+    "ReachProblem",
     "advance_relative_brts",
+    "in_precision",
     "relative_target",
     "relative_time_step",
     "relative_time_steps",
@@ -62,6 +65,28 @@ class Footprints:
     width_r_m: float = 1.8
     length_h_m: float = 4.6
     width_h_m: float = 1.8
+
+
+@dataclass(frozen=True)
+class ReachProblem:
+    """One reachability problem, as every solve of a bank takes it: the 5-D relative grid,
+    the dynamics, both cars' footprints, the solver's method and the numpy dtype of the
+    solve (float32, or float64 with JAX's 64-bit types on: :func:`in_precision`)."""
+
+    grid: Grid
+    dynamics: RelativeDynamics
+    footprints: Footprints
+    settings: SolverSettings
+    dtype: np.dtype
+
+
+def in_precision(dtype, fn, /, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with JAX's 64-bit types on for a float64 ``dtype`` and off
+    otherwise, in this thread only: the process's own setting is left as it was. Call it
+    where the solve runs (a helper thread does not inherit it)."""
+
+    with jax.enable_x64(dtype == np.float64):
+        return fn(*args, **kwargs)
 
 
 def _check_grid(grid: Grid) -> None:

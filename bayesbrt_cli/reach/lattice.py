@@ -1,6 +1,8 @@
 """The lattice of human boxes as arrays: which boxes are one level narrower, which are
-mirror images of others (w -> -w), and the monotone closure that makes their tubes nest.
-Pure numpy, no I/O: the stage reads and writes the entries.
+mirror images of others (w -> -w), the monotone closure that makes their tubes nest and
+the check that they do. Pure numpy, no I/O: the closure and the check read entries
+through a loader (entry index -> its values as stored) and hand what they lower to a
+writer, which the bank's format supplies.
 
 Every function takes boxes (E, 4) (one box over the whole horizon) or schedules (E, J, 4)
 (one box per sub-horizon, the nearest first; :func:`~bayesbrt_cli.reach.query.schedule_boxes`),
@@ -11,7 +13,95 @@ lattices, and the tubes nest along every one of its axes."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
 import numpy as np
+
+from bayesbrt_cli.reach.query import lattice_boxes, schedule_boxes
+from bayesbrt_cli.reach.storage import decode, mirror_psi_index
+
+Levels = tuple[tuple[float, ...], tuple[float, ...]]  # (a levels m/s^2, w levels rad/s)
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """The boxes of human control bounds a bank holds: one (a levels, w levels) pair per
+    sub-horizon, the nearest first; the look-ahead boundaries (J + 1,) 0 = b_0 < ... <
+    b_J = horizon, s; and whether mirror images (w -> -w) are read from one stored
+    entry."""
+
+    levels: tuple[Levels, ...]
+    boundaries_s: tuple[float, ...]
+    mirror: bool
+
+    @property
+    def n_sub(self) -> int:
+        """J, the sub-horizons (1: one box over the whole horizon)."""
+        return len(self.levels)
+
+    @property
+    def horizon_s(self) -> float:
+        return self.boundaries_s[-1]
+
+    @property
+    def counts(self) -> list[int]:
+        """Boxes of each sub-horizon's lattice, the nearest first."""
+        return [lattice_count(a, w)[0] for a, w in self.levels]
+
+
+def lattice_count(a_levels, w_levels) -> tuple[int, int]:
+    """(boxes, boxes that are their own mirror images: w_lo = -w_hi) of one lattice."""
+    w = np.asarray(w_levels, dtype=np.float64)
+    own = int(sum(abs(w[i] + w[j]) <= 1e-9 for i in range(len(w)) for j in range(i + 1, len(w))))
+    pairs_a = math.comb(len(a_levels), 2)
+    return pairs_a * math.comb(len(w), 2), pairs_a * own
+
+
+def stored_count(lattice: Lattice) -> tuple[int, int]:
+    """(boxes of the lattice, boxes stored) by counting, without listing them (a lattice
+    of many levels is refused before it is built). J > 1 sub-horizons: schedules, the
+    product of the sub-horizons' lattices; with ``mirror`` one of each mirror pair is
+    stored, (E + the schedules that are their own images) / 2."""
+    if lattice.n_sub > 1:
+        counts = [lattice_count(a, w) for a, w in lattice.levels]
+        n_schedules = math.prod(n for n, _ in counts)
+        if not lattice.mirror:
+            return n_schedules, n_schedules
+        return n_schedules, (n_schedules + math.prod(own for _, own in counts)) // 2
+    a_levels, w_levels = lattice.levels[0]
+    n_a, n_w = len(a_levels), len(w_levels)
+    n_boxes = math.comb(n_a, 2) * math.comb(n_w, 2)
+    if not lattice.mirror:
+        return n_boxes, n_boxes
+    w = np.asarray(w_levels)
+    first = np.maximum(np.arange(n_w) + 1, np.searchsorted(w, -w - 1e-9, side="left"))
+    w_pairs = int(np.maximum(n_w - first, 0).sum())  # pairs i < j with w_i + w_j >= 0
+    return n_boxes, math.comb(n_a, 2) * w_pairs
+
+
+def lattice_entries(lattice: Lattice) -> tuple[np.ndarray, list, list]:
+    """(boxes, a levels, w levels) of the bank's entries. One sub-horizon: the lattice's
+    boxes (E, 4) and its two level lists. J > 1: the schedules (E, J, 4)
+    (:func:`~bayesbrt_cli.reach.query.schedule_boxes`, far-major, the all-full schedule
+    first) and one level list per sub-horizon, the nearest first."""
+    if lattice.n_sub == 1:
+        a, w = lattice.levels[0]
+        return lattice_boxes(a, w), a, w
+    levels = lattice.levels
+    return schedule_boxes(levels), [a for a, _ in levels], [w for _, w in levels]
+
+
+def distinct_levels(boxes: np.ndarray) -> tuple:
+    """(a levels, w levels) as the boxes' distinct bounds: two arrays for boxes (E, 4),
+    one array per sub-horizon for schedules (E, J, 4)."""
+    if np.ndim(boxes) == 2:
+        return np.unique(boxes[:, :2]), np.unique(boxes[:, 2:])
+    return (
+        [np.unique(boxes[:, k, :2]) for k in range(boxes.shape[1])],
+        [np.unique(boxes[:, k, 2:]) for k in range(boxes.shape[1])],
+    )
 
 
 def as_schedules(boxes: np.ndarray) -> np.ndarray:
@@ -110,7 +200,9 @@ def self_mirrored(boxes: np.ndarray, sources: np.ndarray) -> np.ndarray:
     return (sources >= 0).any() & own
 
 
-def nested_minimum(stored: np.ndarray, narrower, mirror_self: bool, mirror_psi) -> np.ndarray:
+def nested_minimum(
+    stored: np.ndarray, narrower: Iterable, mirror_self: bool, mirror_psi
+) -> np.ndarray:
     """One box's closed values: the minimum of its own stored values (disk order (psi, vR,
     vH, px, py)) and those of every narrower box in ``narrower`` (an iterable of arrays of
     the same shape); with ``mirror_self`` also its own mirror image (psi through
@@ -122,3 +214,122 @@ def nested_minimum(stored: np.ndarray, narrower, mirror_self: bool, mirror_psi) 
     if mirror_self:
         np.minimum(lowest, lowest[mirror_psi][..., ::-1], out=lowest)
     return lowest
+
+
+@dataclass(frozen=True)
+class Lowering:
+    """What the closure changed in one entry: the points whose stored value it lowered,
+    the points it moved into the BRT (the scheme's nesting violations), the largest
+    lowering (m), and the lowered entry's least value (m) and BRT share."""
+
+    points_lowered: int
+    nesting_fixed: int
+    max_lowering: float
+    v_min: float
+    brt_fraction: float
+
+
+def monotone_closure(
+    boxes: np.ndarray,
+    a_levels,
+    w_levels,
+    load: Callable[[int], np.ndarray],
+    rewrite: Callable[[int, np.ndarray, Lowering], None],
+    storage: str = "float16",
+    sources: np.ndarray | None = None,
+    check: Callable[[], None] | None = None,
+) -> int:
+    """Make the stored tubes nested: V_B <- min(V_B, V_b) for every box b inside B (for
+    schedules, (E, J, 4) with one level list per sub-horizon: every schedule b with each
+    sub-horizon's box inside B's, one sub-horizon narrowed one level at a time). Returns
+    the entries rewritten.
+
+    ``load(k)``: entry k as stored (a mirror image read from its source); ``rewrite(k,
+    lowest, lowering)``: store the lowered values of stored entry k. The exact value
+    function is monotone in the human box (more human controls, a larger BRT), but a
+    non-monotone scheme (ENO2, WENO5) can break it by a few points near the zero level.
+    Taking the minimum over the narrower boxes only grows a wider box's BRT (the safe
+    side) and restores what the outward lookup relies on. Boxes are processed from narrow
+    to wide, one level step at a time, so the closure is transitive; it is idempotent, so
+    a resumed build simply runs it again. Only stored entries are rewritten; on a
+    mirror-symmetric lattice the closure of a mirror image is the mirror image of its
+    source's closure, once the boxes that are their own mirror images are made exactly
+    symmetric (also the lower of the two). Both codecs are monotone, so the minimum of
+    stored values (or codes) is the stored minimum. ``check`` is called before each entry
+    (an interrupt's poll)."""
+    if sources is None:
+        sources = mirror_sources(boxes, False)
+    kids = children(boxes, a_levels, w_levels)
+    changed = 0
+    # a box that is its own mirror image (w_lo = -w_hi) is made exactly symmetric, the
+    # lower of V and its mirror image: the scheme is symmetric only up to rounding, and a
+    # mirrored wider box is compared with it, not with its mirror image
+    self_mirror = self_mirrored(boxes, sources)
+    for k in narrow_to_wide(boxes, a_levels, w_levels):
+        if check is not None:
+            check()
+        if (not kids[k] and not self_mirror[k]) or sources[k] >= 0:
+            continue
+        values = np.asarray(load(k))
+        lowest = nested_minimum(
+            values,
+            (load(c) for c in kids[k]),
+            bool(self_mirror[k]),
+            mirror_psi_index(values.shape[0]),
+        )
+        lowered = lowest < values
+        if not lowered.any():
+            continue
+        low_m, values_m = decode(lowest, storage), decode(values, storage)
+        lowering = Lowering(
+            points_lowered=int(lowered.sum()),
+            nesting_fixed=int(((low_m <= 0) & (values_m > 0)).sum()),
+            max_lowering=float((values_m.astype(np.float32) - low_m.astype(np.float32)).max()),
+            v_min=float(low_m.min()),
+            brt_fraction=float((low_m <= 0).mean()),
+        )
+        rewrite(k, lowest, lowering)
+        changed += 1
+    return changed
+
+
+def check_monotonicity(
+    boxes: np.ndarray,
+    tolerance: float,
+    load: Callable[[int], np.ndarray],
+    a_levels=None,
+    w_levels=None,
+    storage: str = "float16",
+    check: Callable[[], None] | None = None,
+) -> dict:
+    """Nesting of the zero sets and values for every box and each box one level narrower
+    on one side (nesting is transitive, so these pairs cover the whole lattice), entries
+    read through ``load`` (entry index -> values as stored). For schedules (``boxes`` (E,
+    J, 4), the levels one list per sub-horizon): every schedule and each with one
+    sub-horizon's box one level narrower on one side, along every axis of every
+    sub-horizon's lattice. ``check`` is called before each box (an interrupt's poll)."""
+    if a_levels is None or w_levels is None:  # the levels are the boxes' distinct bounds
+        a_levels, w_levels = distinct_levels(boxes)
+    kids = children(boxes, a_levels, w_levels)
+    pairs = 0
+    nesting_violations = 0
+    worst = 0.0
+    for i, narrower in enumerate(kids):
+        if check is not None:
+            check()
+        if not narrower:
+            continue
+        vi = decode(load(i), storage).astype(np.float32)
+        wide_out = vi > 0
+        for j in narrower:
+            vj = decode(load(j), storage)
+            nesting_violations += int(np.count_nonzero((vj <= 0) & wide_out))
+            worst = max(worst, float(np.max(vi - vj)))
+            pairs += 1
+    return {
+        "pairs_checked": pairs,
+        "nesting_violations": nesting_violations,
+        "max_value_increase": worst,
+        "tolerance": tolerance,
+        "ok": nesting_violations == 0 and worst <= tolerance,
+    }

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "DISK_ORDER",
     "STORAGE_ERROR",
     "STORED_DTYPES",
     "UINT8_OFFSET_M",
@@ -59,6 +60,10 @@ STORAGE_ERROR = {
 
 
 # the dtype of a stored entry per codec: anything else on disk is not an entry of this bank
+# entries are stored with the (px, py) plane innermost, so that a slice (the BRT's area at
+# a (psi, vR, vH), read at every replay step) is 8 contiguous blocks instead of a stride
+# through the whole file; a bank's reader returns the logical (px, py, psi, vR, vH) view
+DISK_ORDER = (2, 3, 4, 0, 1)  # logical axes in the order they are stored
 STORED_DTYPES = {"float16": np.dtype(np.float16), "uint8": np.dtype(np.uint8)}
 
 

@@ -64,7 +64,6 @@ from bayesbrt_cli.formats.bank import (
     CALIBRATION_REVISION,
     SOLVER_REVISION,
     bank_config_hash,
-    level_summary,
     load_bank,
 )
 from bayesbrt_cli.formats.files import write_atomic
@@ -326,7 +325,7 @@ def bank_step(cfg: Config, folder: Path, opts: dict, progress: bool, echo) -> st
     if stamp_ok(folder, key, ("manifest.json", "index.parquet")) and _bank_readable(folder):
         echo(f"run: bank is current ({folder})")
         return key
-    manifest = build_bank(
+    summary = build_bank(
         cfg,
         folder,
         workers=opts.get("workers", 1),
@@ -334,7 +333,7 @@ def bank_step(cfg: Config, folder: Path, opts: dict, progress: bool, echo) -> st
         backend=opts.get("backend", "loky"),
         scheduler=opts.get("scheduler"),
     )
-    echo(f"run: bank built, {manifest['entries']} BRTs, {level_summary(manifest)}")
+    echo(f"run: bank built, {summary.entries} BRTs, {summary.level_summary}")
     write_stamp(folder, key)
     return key
 
