@@ -12,6 +12,7 @@ from bayesbrt_cli.human.choice import ProfileTable, profile_table
 from bayesbrt_cli.human.game import Model, robot_steer_limit
 from bayesbrt_cli.human.game import horizon_steps as game_horizon_steps
 from bayesbrt_cli.human.monitors import MonitorSettings, monitor_trace, replay_frames
+from bayesbrt_cli.human.paths import route_hypothesis_paths
 from bayesbrt_cli.human.reward import RewardParams
 from bayesbrt_cli.interaction.kinematics import horizon_controls
 from bayesbrt_cli.reach.brt import Footprints
@@ -153,3 +154,20 @@ def configured_monitor_trace(traj, cfg: Config, monitors: tuple[str, ...]):
     model = cached_human_model(cfg, traj.frame_period_s)
     oracle = oracle_controls(traj, cfg) if "least_conservative" in monitors else None
     return monitor_trace(traj, model, monitor_settings(cfg), monitors, oracle)
+
+
+def route_paths(data, cfg: Config) -> list[np.ndarray]:
+    """:func:`~bayesbrt_cli.human.paths.route_hypothesis_paths` of an interaction (an
+    :class:`~bayesbrt_cli.formats.ingest.InteractionData`: the human's lanelet, position
+    and heading per frame and the route hypotheses of its lanelets), the paths sampled as
+    ``cfg.human`` says: K arrays of (F, P, 2) m."""
+    h, f = cfg.human, data.frames
+    return route_hypothesis_paths(
+        f["human_lanelet_id"],
+        np.stack([f["human_x_m"], f["human_y_m"]], axis=1),
+        f["human_psi_rad"],
+        data.human_routes,
+        h.path_points,
+        h.path_back_m,
+        h.path_ahead_m,
+    )

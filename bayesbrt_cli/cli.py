@@ -625,8 +625,7 @@ def report(
     cfg = _run(lambda: load_config(config)) if config is not None else None
     result = _run(lambda: run_report(replay_dir, out, cfg, progress=not quiet))
     _echo(f"report: wrote {out / 'summary.md'}, summary.parquet, figures in {out / 'figures'}")
-    headline = result.get("headline") if isinstance(result, dict) else None
-    for monitor, values in (headline or {}).items():  # one readable line per monitor
+    for monitor, values in result.headline.items():  # one readable line per monitor
         cells = (  # + 0.0: no "-0"
             f"{k} {v + 0.0:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in values.items()
         )

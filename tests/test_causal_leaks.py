@@ -101,9 +101,9 @@ def test_a_recording_without_a_flipped_track_keeps_every_heading_bit_for_bit(
 
 
 def test_before_the_first_lanelet_match_every_slot_is_the_line_along_the_heading() -> None:
+    from bayesbrt_cli.adapters import route_paths as route_hypothesis_paths
     from bayesbrt_cli.formats.ingest import InteractionData
     from bayesbrt_cli.human.paths import heading_paths
-    from bayesbrt_cli.stages.replay import route_hypothesis_paths
 
     n = 30
     t = np.arange(n) * 0.1
@@ -207,7 +207,7 @@ def _recordings(case: str, k: int, horizon: int) -> tuple[pd.DataFrame, pd.DataF
 def test_a_perturbed_future_changes_no_ingested_column_and_no_monitor_output_up_to_frame_k(
     case: str, tmp_path: Path, tiny_bank_dir: Path
 ) -> None:
-    from bayesbrt_cli.adapters import horizon_steps
+    from bayesbrt_cli.adapters import horizon_steps, route_paths
     from bayesbrt_cli.formats.bank import load_bank
     from bayesbrt_cli.stages import replay as rp
     from bayesbrt_cli.stages.ingest import ingest
@@ -256,9 +256,7 @@ def test_a_perturbed_future_changes_no_ingested_column_and_no_monitor_output_up_
             np.asarray(fa[column])[seen], np.asarray(fb[column])[seen], err_msg=column
         )
     # 2. the route hypotheses' paths
-    for pa_, pb_ in zip(
-        rp.route_hypothesis_paths(a, cfg), rp.route_hypothesis_paths(b, cfg), strict=True
-    ):
+    for pa_, pb_ in zip(route_paths(a, cfg), route_paths(b, cfg), strict=True):
         np.testing.assert_array_equal(pa_[seen], pb_[seen])
     # 3. every monitor's boxes, per-sub-horizon boxes, beliefs and kept counts
     monitors = (REFERENCE_MONITOR, *MODEL_MONITORS, ORACLE_MONITOR)

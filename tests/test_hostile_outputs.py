@@ -165,7 +165,7 @@ def test_simulate_into_a_replay_folder_is_refused_and_the_report_still_reads_it(
     assert "Traceback" not in result.output
     assert sorted(p.name for p in (o["replay"] / "steps").iterdir()) == steps_before
     info = report(o["replay"], tmp_path / "report", progress=False)
-    assert info["n_results_rows"] == len(pd.read_parquet(o["replay"] / "results.parquet"))
+    assert info.n_results_rows == len(pd.read_parquet(o["replay"] / "results.parquet"))
 
 
 @POSIX
@@ -177,7 +177,7 @@ def test_the_report_reads_only_replays_own_step_files(outputs, tmp_path: Path) -
     replay(o["ingest"], o["bank"], replayed, o["cfg"], limit=1, progress=False)
     pq.write_table(pa.table({"x": [1.0]}), replayed / "steps" / "roundabout__a__b.parquet")
     info = report(replayed, tmp_path / "report", progress=False)
-    assert info["summary_parquet"].exists()
+    assert info.summary_parquet.exists()
 
 
 @POSIX

@@ -313,7 +313,10 @@ def test_report_prints_its_headline_one_readable_line_per_monitor(
     import bayesbrt_cli.stages.report as report_stage
 
     headline = {"full": {"violation_pct": 50.0, "headroom_recovered_pct": -0.0, "n": 2}}
-    monkeypatch.setattr(report_stage, "report", lambda *a, **k: {"headline": headline})
+    summary = report_stage.ReportSummary(
+        tmp_path / "s.parquet", tmp_path / "s.md", (), (), headline, 2, 0, ()
+    )
+    monkeypatch.setattr(report_stage, "report", lambda *a, **k: summary)
     r = runner.invoke(app, ["report", str(tmp_path / "rep"), "--out", str(tmp_path / "rpt")])
     assert r.exit_code == 0, r.output
     assert "  full: violation_pct 50, headroom_recovered_pct 0, n 2" in r.stdout.splitlines()

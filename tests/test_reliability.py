@@ -517,7 +517,7 @@ def test_a_failed_report_rerun_leaves_the_previous_report(
     replayed, out = tmp_path / "replay", tmp_path / "report"
     replay(i["ingest"], i["bank"], replayed, i["cfg"], limit=1, progress=False)
     first = report(replayed, out, progress=False)
-    assert all(p.exists() for p in first["figures"]) and first["summary_md"].exists()
+    assert all(p.exists() for p in first.figures) and first.summary_md.exists()
     before = {p.name: p.read_bytes() for p in (out / "figures").iterdir()}
     summary = (out / "summary.md").read_text()
     (out / "figures" / "my_notes.txt").write_text("mine")

@@ -24,7 +24,8 @@ from bayesbrt_cli.formats.report import SUMMARY_SCHEMA
 from bayesbrt_cli.reach.query import interpolate, slice_area, slice_plane
 from bayesbrt_cli.report import figures
 from bayesbrt_cli.report.aggregate import override_shares, summarize
-from bayesbrt_cli.stages.report import choose_interactions, report
+from bayesbrt_cli.report.selection import choose_interactions
+from bayesbrt_cli.stages.report import report
 from bayesbrt_cli.stats import bootstrap_means, percentile_interval
 
 REPO = Path(__file__).resolve().parents[1]
@@ -372,10 +373,10 @@ def test_report_writes_the_table_markdown_and_figures(reported, cfg) -> None:
     assert summary.loc[("all", "bayes"), "mean_overconservatism_pct"] == pytest.approx(25.0)
     assert summary.loc[("all", "bayes"), "overconservatism_vs_full_pct"] == pytest.approx(-50.0)
     assert summary.loc[("all", "full"), "override_pct"] >= 0
-    assert info["headline"]["bayes"]["violation_pct"] == pytest.approx(100 / 6)
+    assert info.headline["bayes"]["violation_pct"] == pytest.approx(100 / 6)
     text = (out / "summary.md").read_text()
     assert "| B_merge | bayes |" in text and "too short" in text
-    names = {p.name for p in info["figures"]}
+    names = {p.name for p in info.figures}
     assert {"evaluation.png", "evaluation.pdf"} <= names
     assert any(n.startswith("slices_") and n.endswith(".png") for n in names)
     assert not any(
@@ -385,11 +386,11 @@ def test_report_writes_the_table_markdown_and_figures(reported, cfg) -> None:
     assert any(n.startswith("boxes_") and n.endswith(".png") for n in names)
     assert {"entries.png", "entries.pdf"} <= names
     assert "four findings" in text and "| all |" in text
-    for path in info["figures"]:
+    for path in info.figures:
         assert path.parent == out / "figures" and path.stat().st_size > 1000
     # the interaction bayes violated is drawn
-    assert "B_merge/B02" in info["interactions"]
-    assert len(info["interactions"]) <= cfg.report.slice_interactions + 1
+    assert "B_merge/B02" in info.interactions
+    assert len(info.interactions) <= cfg.report.slice_interactions + 1
 
 
 def test_report_is_deterministic(replay_dir, reported, tmp_path) -> None:
@@ -532,11 +533,11 @@ def test_a_config_other_than_the_replays_is_refused(replay_dir, cfg, tmp_path) -
     # another report section is fine: it is what the report stage varies
     fewer = dataclasses.replace(cfg, report=dataclasses.replace(cfg.report, bootstrap_samples=50))
     info = report(replay_dir, tmp_path / "ok", cfg=fewer, progress=False)
-    assert info["summary_parquet"].exists()
+    assert info.summary_parquet.exists()
 
 
 def test_belief_axes_come_from_the_labels_or_the_configs_betas() -> None:
-    from bayesbrt_cli.stages.report import belief_axes
+    from bayesbrt_cli.report.selection import belief_axes
 
     labels = json.dumps(LABELS).encode()
     assert belief_axes(labels, 6) == (["leader", "follower"], [0.1, 1.0, 20.0])

@@ -90,6 +90,7 @@ def test_every_stored_hypothesis_follows_the_maps_successors(sample_ingest: Path
 def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union(
     sample_ingest: Path,
 ) -> None:
+    from bayesbrt_cli.adapters import route_paths
     from bayesbrt_cli.stages import replay as rp
 
     cfg = Config(human=HumanConfig(route_source="map"))
@@ -104,12 +105,12 @@ def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union
             k: [v[0], v[0] + [0.0, 3.5], v[0] - [0.0, 3.5]] for k, v in d.human_routes.items()
         },
     )
-    slots = rp.route_hypothesis_paths(d, cfg)
+    slots = route_paths(d, cfg)
     on_map = np.asarray(d.frames["human_lanelet_id"]) >= 0
     assert on_map.any() and len(slots) >= 2  # a union of several
     # a recorded route that says something else entirely changes no frame on the map
     elsewhere = dataclasses.replace(d, human_path_xy_m=d.human_path_xy_m + 500.0)
-    for a, b in zip(slots, rp.route_hypothesis_paths(elsewhere, cfg), strict=True):
+    for a, b in zip(slots, route_paths(elsewhere, cfg), strict=True):
         np.testing.assert_array_equal(a[on_map], b[on_map])
     # the slots share one game per frame; each alone, run as its own trace, gives the
     # same boxes, and the guarded box is exactly their union
@@ -137,6 +138,7 @@ def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_and_never_the
     it has fewer); a frame in no lanelet holds the last lanelet before it, and before any
     every slot is the straight line along the human's heading: the rule of
     route_hypothesis_paths, checked against local_paths frame by frame."""
+    from bayesbrt_cli.adapters import route_paths
     from bayesbrt_cli.human.paths import heading_paths, local_paths
     from bayesbrt_cli.stages import replay as rp
 
@@ -153,7 +155,7 @@ def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_and_never_the
     d = dataclasses.replace(
         d, frames={**d.frames, "human_lanelet_id": lanelets}, human_routes=routes
     )
-    slots = rp.route_hypothesis_paths(d, cfg)
+    slots = route_paths(d, cfg)
     assert len(slots) == 3
     xy = np.stack([d.frames["human_x_m"], d.frames["human_y_m"]], axis=1)
     psi = np.asarray(d.frames["human_psi_rad"], dtype=np.float64)
@@ -169,7 +171,7 @@ def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_and_never_the
             np.testing.assert_allclose(slot[f], one[0], rtol=0, atol=1e-9)
     # the recorded route is never read
     elsewhere = dataclasses.replace(d, human_path_xy_m=d.human_path_xy_m + 500.0)
-    for a, b in zip(slots, rp.route_hypothesis_paths(elsewhere, cfg), strict=True):
+    for a, b in zip(slots, route_paths(elsewhere, cfg), strict=True):
         np.testing.assert_array_equal(a, b)
 
 

@@ -33,12 +33,8 @@ from bayesbrt_cli.interaction.kinematics import savgol_per_track
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.reach.query import outward_boxes
 from bayesbrt_cli.report.aggregate import summarize
-from bayesbrt_cli.stages.replay import (
-    box_misses,
-    check_sub_horizons,
-    replay_interaction,
-    sub_box_misses,
-)
+from bayesbrt_cli.report.metrics import box_misses, sub_box_misses
+from bayesbrt_cli.stages.replay import check_sub_horizons, replay_interaction
 from bayesbrt_cli.vocab import MONITORS
 
 # smaller choice sets than the defaults: the model's cost shrinks, not its logic
@@ -535,7 +531,7 @@ def test_the_headroom_share_is_the_paired_reduction_over_full_minus_the_oracle()
 
 
 def test_a_monitor_below_the_oracle_is_kept_below_it_and_the_report_says_so() -> None:
-    from bayesbrt_cli.stages.report import summary_markdown
+    from bayesbrt_cli.report.markdown import summary_markdown
 
     results = _results(-50.0, 40.0, 0.0)  # bayes at -10 %: below the oracle
     s = summarize(results, samples=50, seed=0)
@@ -543,7 +539,11 @@ def test_a_monitor_below_the_oracle_is_kept_below_it_and_the_report_says_so() ->
     assert bayes["mean_overconservatism_pct"] == pytest.approx(-10.0)  # not clipped
     assert bayes["headroom_recovered_pct"] == pytest.approx(125.0)
     skipped = pd.DataFrame(columns=["interaction_id", "scenario", "reason"])
-    text = summary_markdown(s, skipped, {"config_hash": "x", "level": 0.0}, Config(), 0.5)
+    r = Config().report
+    manifest = {"config_hash": "x", "level": 0.0}
+    text = summary_markdown(
+        s, skipped, manifest, r.bootstrap_samples, r.bootstrap_seed, r.confidence, 0.5
+    )
     assert "Below the oracle" in text and "all / bayes" in text
     assert "headroom recovered %" in text and "box miss, requested %" in text
     assert "## Box miss per sub-horizon" in text

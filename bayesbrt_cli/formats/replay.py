@@ -22,6 +22,8 @@ without the seal (an older layout, a copy) is checked by the manifest's counts i
 from __future__ import annotations
 
 import json
+import os
+import platform
 import re
 from pathlib import Path
 
@@ -30,8 +32,35 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from bayesbrt_cli import __version__
 from bayesbrt_cli.errors import InputError, NothingUsableError
-from bayesbrt_cli.formats.files import current_generation, verify_generation
+from bayesbrt_cli.formats.files import (
+    current_generation,
+    verify_generation,
+    write_atomic,
+    write_parquet,
+)
+from bayesbrt_cli.report.metrics import SHIPPED_RESULT_COLUMNS, result_columns, result_fields
+
+# 2: the level_m column (a level field); 3: box misses, the paired difference against full;
+# 4: sub-horizon boxes, the requested box's misses, the time-varying oracle, the oracle's
+# window cut at T; 5: on a sub-horizon bank the paper's oracle read from its one-box bank
+REPLAY_FORMAT = "bayesbrt-replay-5"
+STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
+BOX_COLUMNS = ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
+UNITS = {
+    "px_m, py_m": "m, human centre in the robot's frame",
+    "psi_rel_rad": "rad, human heading minus robot heading",
+    "a_*_mps2, w_*_radps": "human control box: m/s^2, rad/s",
+    "value": "V of the looked-up entry at the state (m, signed-distance units); inf outside px/py",
+    "level_m": "m, the BRT's level at the state: {V <= level_m} is inside",
+    "area_m2": "m^2 of {V <= level} in the (px, py) slice at (psi_rel, vR, vH)",
+    "belief": "posterior over belief_labels (role-major)",
+    "mean_overconservatism_pct": "percent, (A - A_lc) / A_lc x 100",
+    "tv_oracle_area_m2": "m^2, the slice area of the time-varying oracle's entry",
+    "tv_oracle_overconservatism_pct": "percent, (A_tv - A_lc) / A_lc x 100",
+    "n_steps_box_miss*_by_sub_horizon": "steps, one count per sub-horizon (nearest first)",
+}
 
 STEPS_SCHEMA = pa.schema(
     [
@@ -78,42 +107,32 @@ STEPS_SCHEMA = pa.schema(
     ]
 )
 
-RESULTS_SCHEMA = pa.schema(
-    [
-        pa.field("interaction_id", pa.string(), nullable=False),
-        pa.field("scenario", pa.string(), nullable=False),
-        pa.field("monitor", pa.string(), nullable=False),
-        pa.field("n_steps_available", pa.int32(), nullable=False),  # steps the interaction has
-        pa.field("n_steps", pa.int32(), nullable=False),  # replayed, up to and incl. the breach
-        pa.field("violated", pa.bool_(), nullable=False),
-        pa.field("breach_step", pa.int32(), nullable=True),
-        pa.field("breach_time_s", pa.float64(), nullable=True),
-        # over-conservatism against least_conservative, mean over the steps before the
-        # breach whose least-conservative area is > 0; null when there is no such step
-        pa.field("mean_overconservatism_pct", pa.float64(), nullable=True),
-        pa.field("n_steps_scored", pa.int32(), nullable=False),
-        pa.field("n_steps_lc_zero", pa.int32(), nullable=False),  # excluded, not divided by
-        pa.field("mean_area_m2", pa.float64(), nullable=False),
-        pa.field("n_steps_box_miss", pa.int32(), nullable=False),  # of the n_steps replayed
-        # the box asked for (before rounding to the lattice) missed: a miss the rounded
-        # entry may hide
-        pa.field("n_steps_box_miss_requested", pa.int32(), nullable=True),
-        # per sub-horizon (nearest first): steps whose entry's (requested) box on that
-        # sub-horizon missed the driver's controls inside it; a step missing on several
-        # counts in each, and in n_steps_box_miss once
-        pa.field("n_steps_box_miss_by_sub_horizon", pa.list_(pa.int32()), nullable=True),
-        pa.field("n_steps_box_miss_requested_by_sub_horizon", pa.list_(pa.int32()), nullable=True),
-        # the time-varying oracle (the driver's controls per sub-horizon, looked up as a
-        # schedule) against the paper's one-box oracle, percent, over the same steps as
-        # mean_overconservatism_pct: a second reference (0 with one sub-horizon)
-        pa.field("tv_oracle_overconservatism_pct", pa.float64(), nullable=True),
-        pa.field("mean_tv_oracle_area_m2", pa.float64(), nullable=True),
-        # paired against full: mean over the steps before either one's breach (A_lc > 0) of
-        # the monitor's over-conservatism minus full's, percentage points; null if none
-        pa.field("paired_overconservatism_vs_full_pct", pa.float64(), nullable=True),
-        pa.field("n_steps_paired", pa.int32(), nullable=False),
-    ]
+RESULT_KEYS = (
+    pa.field("interaction_id", pa.string(), nullable=False),
+    pa.field("scenario", pa.string(), nullable=False),
+    pa.field("monitor", pa.string(), nullable=False),
 )
+
+
+def results_schema() -> pa.Schema:
+    """``results.parquet``: the keys, then one column per registered per-interaction
+    quantity (:func:`bayesbrt_cli.report.metrics.result_columns`, where each column's
+    definition lives), read at call time so that a metric registered later is written."""
+    return pa.schema([*RESULT_KEYS, *result_fields()])
+
+
+# the format's own columns: n_steps_available, n_steps (replayed, up to and incl. the
+# breach), violated, breach_step, breach_time_s; over-conservatism against
+# least_conservative (mean over the steps before the breach whose least-conservative area
+# is > 0, null when there is none), n_steps_scored, n_steps_lc_zero (excluded, not divided
+# by); mean_area_m2; box misses of the n_steps replayed (the entry's box, the box asked for
+# before rounding to the lattice, and both per sub-horizon, nearest first: a step missing on
+# several counts in each and in n_steps_box_miss once); the time-varying oracle against the
+# paper's one-box oracle over the same steps as mean_overconservatism_pct (0 with one
+# sub-horizon) and its mean area; paired against full (mean over the steps before either
+# one's breach, A_lc > 0, of the monitor's over-conservatism minus full's, points) and
+# n_steps_paired
+RESULTS_SCHEMA = results_schema()
 
 SKIPPED_SCHEMA = pa.schema(
     [
@@ -258,3 +277,107 @@ def read_replay(
     if not sealed:
         _check_counts(manifest, results, skipped, given / "results.parquet")
     return manifest, results, skipped, step_shards(replay_dir, manifest)
+
+
+# ---------------------------------------------------------------------------- the writer
+
+# the published set (a generation of OUT: see bayesbrt_cli.formats.files); steps/ holds a
+# hard link to every shard's steps file
+PUBLISHED_NAMES = ("manifest.json", "results.parquet", "skipped.parquet", "steps")
+
+
+def owned(name: str) -> bool:
+    """Whether an entry of a published replay set is the replay's own."""
+    return name in PUBLISHED_NAMES or bool(_STEPS_FILE.match(name))
+
+
+def added_result_columns() -> tuple[str, ...]:
+    """The results columns of metrics registered beyond the format's own (none normally)."""
+    return tuple(c.name for c in result_columns() if c.name not in SHIPPED_RESULT_COLUMNS)
+
+
+def units() -> dict[str, str]:
+    """The ``units`` metadata: :data:`UNITS`, and those of the added results columns."""
+    added = set(added_result_columns())
+    return UNITS | {c.name: c.unit for c in result_columns() if c.name in added and c.unit}
+
+
+def table_metadata(
+    run_key: str, config_hash: str, bank_config_hash: str, belief_labels
+) -> dict[bytes, bytes]:
+    """The schema metadata of every replay table: what it was made from and its units;
+    ``belief_labels`` {monitor: labels} of the beliefs in the step records."""
+    meta = {
+        "bayesbrt_version": __version__,
+        "config_hash": config_hash,
+        "bank_config_hash": bank_config_hash,
+        "run_key": run_key,
+        "belief_labels": json.dumps(belief_labels),
+        "units": json.dumps(units()),
+    }
+    return {k.encode(): v.encode() for k, v in meta.items()}
+
+
+def write_table(path: Path, frame: pd.DataFrame, schema: pa.Schema, meta: dict) -> None:
+    """One replay table from its rows (a pandas frame in ``schema``'s columns), atomically."""
+    write_parquet(path, pa.Table.from_pandas(frame, schema=schema, preserve_index=False), meta)
+
+
+def replay_manifest(
+    *,
+    config_hash: str,
+    config: dict,
+    interactions: Path,
+    bank_folder: Path,
+    bank_config_hash: str,
+    level,
+    monitors: tuple[str, ...],
+    oracle_monitor: str,
+    n_interactions: int,
+    results: pd.DataFrame,
+    skipped: pd.DataFrame,
+    n_shards: int,
+    n_shards_reused: int,
+    n_shards_recomputed_damaged: int,
+    messages: list[str],
+    violations: dict[str, int],
+    n_jobs: int,
+    backend: str,
+    seconds: float,
+) -> dict:
+    """``manifest.json`` of a replay: its inputs (resolved paths), the ``level`` (a
+    :class:`~bayesbrt_cli.reach.levels.Level`), the counts of its tables, the shards and
+    how they ran, the machine."""
+    return {
+        "format": REPLAY_FORMAT,
+        "bayesbrt_version": __version__,
+        "config_hash": config_hash,
+        "config": config,
+        "interactions": str(Path(interactions).resolve()),
+        "bank": str(Path(bank_folder).resolve()),
+        "bank_config_hash": bank_config_hash,
+        "level": level.max_m,
+        "level_kind": "field" if level.is_field else "constant",
+        "level_description": level.describe(),
+        "level_key": level.key,
+        "monitors": list(monitors),
+        "oracle_monitor": oracle_monitor,
+        "n_interactions": n_interactions,
+        "n_replayed": int(results["interaction_id"].nunique()),
+        "n_skipped": len(skipped),
+        "skipped_reasons": skipped["reason"].value_counts().to_dict(),
+        "n_shards": n_shards,
+        "n_shards_reused": n_shards_reused,
+        "n_shards_recomputed_damaged": n_shards_recomputed_damaged,
+        "messages": messages,
+        "violations": violations,
+        "n_jobs": n_jobs,
+        "backend": backend,
+        "seconds": round(seconds, 2),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+    }
+
+
+def write_manifest(path: Path, manifest: dict) -> None:
+    text = json.dumps(manifest, indent=2) + "\n"
+    write_atomic(path, lambda p: p.write_text(text))

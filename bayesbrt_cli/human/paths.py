@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["clean_polyline", "heading_paths", "local_paths"]
+__all__ = ["clean_polyline", "heading_paths", "local_paths", "route_hypothesis_paths"]
 
 
 def clean_polyline(path: np.ndarray) -> np.ndarray:
@@ -62,3 +62,43 @@ def local_paths(
     out[before] = path[0] + s[before][:, None] * d_first
     out[after] = path[-1] + (s[after] - arc[-1])[:, None] * d_last
     return out
+
+
+def route_hypothesis_paths(
+    lanelet_ids: np.ndarray,
+    xy: np.ndarray,
+    psi: np.ndarray,
+    routes: dict[int, list[np.ndarray]],
+    n_points: int,
+    back: float,
+    ahead: float,
+) -> list[np.ndarray]:
+    """The car's local reference path at every frame under each route hypothesis slot:
+    K arrays of (F, P, 2) m, K the most hypotheses any frame has. Slot k at frame f is the
+    k-th successor chain (``routes[lanelet]``, polylines in m) from the car's lanelet at f
+    (``lanelet_ids`` (F,); its last one where it has fewer). A frame whose lanelet has no
+    hypotheses holds the last lanelet earlier in the interaction that has; before any (the
+    car not yet on a lanelet, or no map), every slot is the straight line through the car
+    (``xy`` (F, 2) m) along its heading (``psi`` (F,) rad) at f (:func:`heading_paths`).
+    Nothing after frame f is used: a route map-matched over the whole track is never read."""
+    lanelets = np.asarray(lanelet_ids, dtype=np.int64)
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    psi = np.asarray(psi, dtype=np.float64)
+    known = {int(i): routes[int(i)] for i in np.unique(lanelets) if int(i) in routes}
+    n_slots = max((len(v) for v in known.values()), default=1)
+    slots = np.empty((n_slots, len(lanelets), n_points, 2))
+    # the last frame up to each one whose lanelet has hypotheses (frames in frame order)
+    has = np.isin(lanelets, np.fromiter(known, np.int64, len(known)))
+    last = np.maximum.accumulate(np.where(has, np.arange(len(lanelets)), -1))
+    held = np.where(last >= 0, lanelets[np.maximum(last, 0)], -1)
+
+    # each row's path is computed on its own: only the rows and lines that are used
+    before = last < 0
+    if before.any():
+        slots[:, before] = heading_paths(xy[before], psi[before], n_points, back, ahead)
+    for lanelet_id, lines in known.items():
+        rows = held == lanelet_id
+        for k, line in enumerate(lines[:n_slots]):
+            slots[k, rows] = local_paths(line, xy[rows], psi[rows], n_points, back, ahead)
+        slots[len(lines) :, rows] = slots[len(lines) - 1, rows]  # fewer: the last repeated
+    return list(slots)

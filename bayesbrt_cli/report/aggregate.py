@@ -1,43 +1,11 @@
 """Aggregation of replay results into the report's table (DESIGN.md section 6). Pandas and
 numpy only: no plotting, no I/O.
 
-Definitions (one row of ``results.parquet`` is one interaction and monitor):
-
-* over-conservatism of monitor m: the mean over interactions of each interaction's
-  ``mean_overconservatism_pct`` (itself the mean of (A_m - A_lc) / A_lc x 100 over the
-  steps before m's breach with A_lc > 0). Negative values are kept, not clipped;
-  interactions with a null mean (no scorable step) are excluded and counted.
-* violation %: violated interactions / interactions x 100.
-* difference against ``full``: the mean over interactions scored by both of
-  (over-conservatism of m) - (over-conservatism of full): paired, so a monitor equal to
-  full has exactly zero.
-* violation vs full: the paired mean over interactions of (violated by the monitor -
-  violated by full) x 100, percentage points.
-* paired vs full: the mean over interactions of each interaction's
-  ``paired_overconservatism_vs_full_pct``: the difference of the two monitors'
-  over-conservatism over the steps both replayed (before either breach), so a monitor
-  that breaches later is not scored on more steps than full.
-* box miss %: the steps at which the monitor's BRT entry did not contain the box of the
-  controls the human applied over the next T, over all the monitor's replayed steps
-  (pooled: missed steps / steps); its interval resamples interactions. With
-  sub-horizons a step misses when the entry's box on any sub-horizon does not contain the
-  driver's controls inside that sub-horizon (per sub-horizon: ``box_miss_by_sub_horizon_pct``,
-  pooled, a step counted in each sub-horizon it misses). ``box_miss_requested_pct``: the
-  same for the box the monitor asked for, before rounding out to the bank's lattice (the
-  rounding hides some of its misses).
-* headroom recovered %: the share of the full BRT's excess over the oracle that the
-  monitor removes, -(paired vs full) / (over-conservatism of full - that of the oracle)
-  x 100, each a mean over interactions (the oracle's is 0 by definition where its row is
-  absent); its interval recomputes the ratio on every resample. 100 % for the oracle
-  itself, 0 for full; NaN where full is not above the oracle.
-* time-varying oracle %: the over-conservatism, against the paper's one-box oracle, of
-  the oracle whose box changes per sub-horizon (mean over interactions, over the same
-  steps as the monitor's own): a second reference, 0 with one sub-horizon. A monitor's
-  over-conservatism may fall below 0 (below the paper's oracle) when its sub-horizon
-  boxes are tighter than the oracle's one box over T; it is not clipped.
-* override %: the mean over interactions of the share of a monitor's replayed steps at
-  which its safety controller would take over, V(x) <= level(x) + band (the BRT and its
-  boundary layer, ``band`` metres of value wide). Needs the step records.
+One row of ``results.parquet`` is one interaction and monitor; each reported quantity is
+a :class:`~bayesbrt_cli.report.metrics.Metric` of :mod:`bayesbrt_cli.report.metrics`
+(its per-interaction columns, its aggregation over interactions, its unit and its
+definition, the one written into ``summary.md``); :func:`summarize` runs every registered
+metric's aggregation per scenario and monitor.
 
 Intervals are percentile bootstrap intervals that resample interactions with replacement.
 Within a scenario every monitor uses the same resampled interactions (paired), drawn from
@@ -51,15 +19,17 @@ import zlib
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
-from bayesbrt_cli.formats.report import LIST_COLUMNS, SUMMARY_COLUMNS
-from bayesbrt_cli.stats import bootstrap_means, bootstrap_ratios, percentile_interval
+from bayesbrt_cli.formats.report import summary_schema
+from bayesbrt_cli.report.metrics import MonitorGroup, headroom_share, metrics
 from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
 
 __all__ = [
     "ALL_SCENARIOS",
     "choose_default",
     "findings_markdown",
+    "headline",
     "headroom_share",
     "monitor_order",
     "override_shares",
@@ -127,175 +97,27 @@ def _group_rows(
         rows = frame[frame["monitor"] == monitor].set_index(["scenario", "interaction_id"])
         return rows[column].astype("float64").reindex(key_index).to_numpy()
 
-    has_reference = (frame["monitor"] == REFERENCE_MONITOR).any()
-    reference = aligned(REFERENCE_MONITOR, "mean_overconservatism_pct") if has_reference else None
-    reference_violated = aligned(REFERENCE_MONITOR, "violated") * 100.0 if has_reference else None
-    # the oracle's over-conservatism is 0 by definition; its row, where present, says so
-    oracle = (
-        aligned(ORACLE_MONITOR, "mean_overconservatism_pct")
-        if (frame["monitor"] == ORACLE_MONITOR).any()
-        else np.zeros(n)
-    )
+    replayed = set(frame["monitor"])
     out = []
     for monitor in monitors:
         rows = frame[frame["monitor"] == monitor]
         if rows.empty:
             continue
-        violated = aligned(monitor, "violated") * 100.0
-        over = aligned(monitor, "mean_overconservatism_pct")
-        present = ~np.isnan(violated)
-        scored = int((~np.isnan(over)).sum())
-        v_lo, v_hi = percentile_interval(bootstrap_means(violated, indices), confidence)
-        o_lo, o_hi = percentile_interval(bootstrap_means(over, indices), confidence)
-        if reference is not None:
-            diff = over - reference  # NaN where either is unscored
-            d_mean = float(np.nanmean(diff)) if (~np.isnan(diff)).any() else float("nan")
-            d_lo, d_hi = percentile_interval(bootstrap_means(diff, indices), confidence)
-            v_diff = violated - reference_violated
-            vd_mean = float(np.nanmean(v_diff)) if (~np.isnan(v_diff)).any() else float("nan")
-            vd_lo, vd_hi = percentile_interval(bootstrap_means(v_diff, indices), confidence)
-        else:
-            d_mean = d_lo = d_hi = float("nan")
-            vd_mean = vd_lo = vd_hi = float("nan")
-        paired = aligned(monitor, "paired_overconservatism_vs_full_pct")
-        p_lo, p_hi = percentile_interval(bootstrap_means(paired, indices), confidence)
-        missed, stepped = aligned(monitor, "n_steps_box_miss"), aligned(monitor, "n_steps")
-        m_lo, m_hi = percentile_interval(
-            bootstrap_ratios(missed * 100.0, stepped, indices), confidence
+        group = MonitorGroup(
+            monitor=monitor,
+            rows=rows,
+            aligned=aligned,
+            columns=frozenset(frame.columns),
+            has_reference=REFERENCE_MONITOR in replayed,
+            has_oracle=ORACLE_MONITOR in replayed,
+            indices=indices,
+            confidence=confidence,
         )
-        n_stepped = float(np.nansum(stepped))
-        missed_req = aligned(monitor, "n_steps_box_miss_requested")
-        r_lo, r_hi = percentile_interval(
-            bootstrap_ratios(missed_req * 100.0, stepped, indices), confidence
-        )
-        has_req = (
-            "n_steps_box_miss_requested" in rows
-            and rows["n_steps_box_miss_requested"].notna().any()
-        )
-        tv = aligned(monitor, "tv_oracle_overconservatism_pct")
-        t_lo, t_hi = percentile_interval(bootstrap_means(tv, indices), confidence)
-        if reference is not None:
-            headroom, headroom_boot = headroom_share(paired, reference, oracle, indices)
-            s_lo, s_hi = percentile_interval(headroom_boot, confidence)
-        else:
-            headroom = s_lo = s_hi = float("nan")
-        share = aligned(monitor, "override_share") if "override_share" in frame.columns else None
-        out.append(
-            {
-                "scenario": scenario,
-                "monitor": monitor,
-                "n_interactions": int(present.sum()),
-                "n_interactions_violated": int(rows["violated"].sum()),
-                "violation_pct": float(np.nanmean(violated)),
-                "violation_pct_ci_lo": v_lo,
-                "violation_pct_ci_hi": v_hi,
-                "n_interactions_scored": scored,
-                "n_interactions_unscored": int(present.sum()) - scored,
-                "mean_overconservatism_pct": float(np.nanmean(over)) if scored else float("nan"),
-                "mean_overconservatism_pct_ci_lo": o_lo,
-                "mean_overconservatism_pct_ci_hi": o_hi,
-                "overconservatism_vs_full_pct": d_mean,
-                "overconservatism_vs_full_pct_ci_lo": d_lo,
-                "overconservatism_vs_full_pct_ci_hi": d_hi,
-                "violation_vs_full_pct": vd_mean,
-                "violation_vs_full_pct_ci_lo": vd_lo,
-                "violation_vs_full_pct_ci_hi": vd_hi,
-                "paired_overconservatism_vs_full_pct": (
-                    float(np.nanmean(paired)) if (~np.isnan(paired)).any() else float("nan")
-                ),
-                "paired_overconservatism_vs_full_pct_ci_lo": p_lo,
-                "paired_overconservatism_vs_full_pct_ci_hi": p_hi,
-                "n_steps_paired": int(rows["n_steps_paired"].sum()),
-                "box_miss_pct": (
-                    float(np.nansum(missed) / n_stepped * 100.0) if n_stepped else float("nan")
-                ),
-                "box_miss_pct_ci_lo": m_lo,
-                "box_miss_pct_ci_hi": m_hi,
-                "n_steps_box_miss": int(rows["n_steps_box_miss"].sum()),
-                "box_miss_requested_pct": (
-                    float(np.nansum(missed_req) / n_stepped * 100.0)
-                    if n_stepped and has_req
-                    else float("nan")
-                ),
-                "box_miss_requested_pct_ci_lo": r_lo,
-                "box_miss_requested_pct_ci_hi": r_hi,
-                "n_steps_box_miss_requested": int(np.nansum(missed_req)),
-                "box_miss_by_sub_horizon_pct": _per_sub_horizon_pct(
-                    rows, "n_steps_box_miss_by_sub_horizon"
-                ),
-                "box_miss_requested_by_sub_horizon_pct": _per_sub_horizon_pct(
-                    rows, "n_steps_box_miss_requested_by_sub_horizon"
-                ),
-                "headroom_recovered_pct": headroom,
-                "headroom_recovered_pct_ci_lo": s_lo,
-                "headroom_recovered_pct_ci_hi": s_hi,
-                "tv_oracle_overconservatism_pct": (
-                    float(np.nanmean(tv)) if (~np.isnan(tv)).any() else float("nan")
-                ),
-                "tv_oracle_overconservatism_pct_ci_lo": t_lo,
-                "tv_oracle_overconservatism_pct_ci_hi": t_hi,
-                "n_steps": int(rows["n_steps"].sum()),
-                "n_steps_scored": int(rows["n_steps_scored"].sum()),
-                "n_steps_lc_zero": int(rows["n_steps_lc_zero"].sum()),
-                "mean_area_m2": float(rows["mean_area_m2"].mean()),
-                "override_pct": (
-                    float(np.nanmean(share) * 100.0)
-                    if share is not None and (~np.isnan(share)).any()
-                    else float("nan")
-                ),
-            }
-        )
+        row = {"scenario": scenario, "monitor": monitor}
+        for metric in metrics():
+            row |= metric.aggregate(group)
+        out.append(row)
     return out
-
-
-def headroom_share(
-    paired: np.ndarray, full: np.ndarray, oracle: np.ndarray, indices: np.ndarray
-) -> tuple[float, np.ndarray]:
-    """The share of the headroom recovered, percent: -mean(paired) / (mean(full) -
-    mean(oracle)) x 100, each a mean over interactions (NaN entries left out), and its
-    bootstrap replicates over the resamples ``indices`` (B, n). NaN where the headroom is
-    not positive (full not above the oracle) or a mean has no data.
-
-    Args:
-      paired: (n,) each interaction's paired over-conservatism vs full, points.
-      full: (n,) full's over-conservatism, percent.
-      oracle: (n,) the oracle's over-conservatism, percent (0 by definition).
-    """
-
-    def ratio(p, f, o):
-        p, f, o = (np.asarray(x, dtype=np.float64) for x in (p, f, o))
-        room = f - o
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(room > 0, -p / np.where(room > 0, room, 1.0) * 100.0, np.nan)
-
-    def mean(x):
-        x = np.asarray(x, dtype=np.float64)
-        return float(np.nanmean(x)) if (~np.isnan(x)).any() else float("nan")
-
-    point = float(ratio(mean(paired), mean(full), mean(oracle)))
-    boot = ratio(
-        bootstrap_means(paired, indices),
-        bootstrap_means(full, indices),
-        bootstrap_means(oracle, indices),
-    )
-    return point, boot
-
-
-def _per_sub_horizon_pct(rows: pd.DataFrame, column: str) -> list[float]:
-    """Pooled percent of steps per sub-horizon from the rows' per-sub-horizon counts
-    (lists) and their ``n_steps``; [] when the column is absent or the rows' sub-horizon
-    counts differ (results of different splits)."""
-    if column not in rows:
-        return []
-    lists = [np.asarray(v, dtype=np.float64) for v in rows[column] if v is not None]
-    lists = [v for v in lists if v.ndim == 1]
-    steps = rows.loc[[v is not None for v in rows[column]], "n_steps"].to_numpy(np.float64)
-    if not lists or len({v.size for v in lists}) != 1 or len(steps) != len(lists):
-        return []
-    total = float(steps.sum())
-    if total <= 0:
-        return []
-    return [float(x) for x in np.sum(lists, axis=0) / total * 100.0]
 
 
 def summarize(
@@ -306,7 +128,8 @@ def summarize(
     overrides: pd.DataFrame | None = None,
 ) -> pd.DataFrame:
     """The report's table: one row per scenario x monitor, then the scenario ``"all"``
-    (every interaction pooled) per monitor; columns :data:`SUMMARY_COLUMNS`.
+    (every interaction pooled) per monitor; columns those of
+    :func:`~bayesbrt_cli.formats.report.summary_schema` (every registered metric's).
 
     Args:
         results: rows of RESULTS_SCHEMA (one per interaction and monitor).
@@ -338,15 +161,33 @@ def summarize(
         )
     if not frame.empty:
         rows += _group_rows(frame, ALL_SCENARIOS, monitors, samples, seed, confidence)
-    table = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+    schema = summary_schema()
+    table = pd.DataFrame(rows, columns=schema.names)
     return table.astype(
-        {c: "int64" for c in SUMMARY_COLUMNS if c.startswith("n_")}
-        | {
-            c: "float64"
-            for c in SUMMARY_COLUMNS
-            if c.endswith(("_pct", "_lo", "_hi", "_m2")) and c not in LIST_COLUMNS
-        }
+        {f.name: "int64" for f in schema if pa.types.is_integer(f.type)}
+        | {f.name: "float64" for f in schema if pa.types.is_floating(f.type)}
     )
+
+
+# the report's one line per monitor (every scenario pooled), in the order printed
+HEADLINE = (
+    "violation_pct",
+    "mean_overconservatism_pct",
+    "headroom_recovered_pct",
+    "box_miss_pct",
+    "box_miss_requested_pct",
+    "n_interactions",
+)
+
+
+def headline(summary: pd.DataFrame) -> dict[str, dict[str, float | int]]:
+    """{monitor: {column: value}} of the :data:`HEADLINE` columns over all scenarios."""
+    return {
+        row["monitor"]: {
+            name: int(row[name]) if name.startswith("n_") else float(row[name]) for name in HEADLINE
+        }
+        for _, row in summary[summary["scenario"] == ALL_SCENARIOS].iterrows()
+    }
 
 
 # ------------------------------------------------------------------------------- the sweep
@@ -364,7 +205,7 @@ def sweep_table(
     for name, results in results_by_variant.items():
         table = summarize(results, samples=samples, seed=seed, confidence=confidence)
         parts.append(table.assign(variant=name))
-    columns = ["variant", *SUMMARY_COLUMNS]
+    columns = ["variant", *summary_schema().names]
     if not parts:
         return pd.DataFrame(columns=columns)
     return pd.concat(parts, ignore_index=True)[columns]

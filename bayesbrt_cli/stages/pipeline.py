@@ -344,7 +344,8 @@ def replay_step(
 ) -> str:
     """Replay ``dirs["ingest"]`` on ``dirs["bank"]`` into ``folder`` with the replay
     options ``r`` unless its stamp is current; the key (``keys``: the inputs' keys)."""
-    from bayesbrt_cli.stages.replay import REPLAY_FORMAT, replay, replay_config_hash
+    from bayesbrt_cli.formats.replay import REPLAY_FORMAT
+    from bayesbrt_cli.stages.replay import replay, replay_config_hash
 
     key = stage_key("replay", REPLAY_FORMAT, *keys, replay_config_hash(cfg), r)
     if stamp_ok(folder, key, ("results.parquet", "manifest.json")):

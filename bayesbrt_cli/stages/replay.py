@@ -32,7 +32,6 @@ import hashlib
 import json
 import math
 import os
-import platform
 import re
 import sys
 import time
@@ -45,7 +44,6 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import (
     InputError,
@@ -73,31 +71,32 @@ from bayesbrt_cli.formats.ingest import (
     pair_trajectory,
     read_interaction_data,
 )
-from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
+from bayesbrt_cli.formats.replay import (
+    BOX_COLUMNS,
+    PUBLISHED_NAMES,
+    REPLAY_FORMAT,
+    SKIPPED_SCHEMA,
+    STATE_COLUMNS,
+    STEPS_SCHEMA,
+    added_result_columns,
+    owned,
+    replay_manifest,
+    results_schema,
+    table_metadata,
+    write_manifest,
+    write_table,
+)
 from bayesbrt_cli.processes import cap_workers, check_backend, run_in_workers
+from bayesbrt_cli.report.metrics import (
+    MonitorSteps,
+    overconservatism_pct,
+    result_columns,
+    sub_box_misses,
+)
 from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
 
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
     from bayesbrt_cli.reach.levels import Level
-
-# 2: the level_m column (a level field); 3: box misses, the paired difference against full;
-# 4: sub-horizon boxes, the requested box's misses, the time-varying oracle, the oracle's
-# window cut at T; 5: on a sub-horizon bank the paper's oracle read from its one-box bank
-REPLAY_FORMAT = "bayesbrt-replay-5"
-STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
-UNITS = {
-    "px_m, py_m": "m, human centre in the robot's frame",
-    "psi_rel_rad": "rad, human heading minus robot heading",
-    "a_*_mps2, w_*_radps": "human control box: m/s^2, rad/s",
-    "value": "V of the looked-up entry at the state (m, signed-distance units); inf outside px/py",
-    "level_m": "m, the BRT's level at the state: {V <= level_m} is inside",
-    "area_m2": "m^2 of {V <= level} in the (px, py) slice at (psi_rel, vR, vH)",
-    "belief": "posterior over belief_labels (role-major)",
-    "mean_overconservatism_pct": "percent, (A - A_lc) / A_lc x 100",
-    "tv_oracle_area_m2": "m^2, the slice area of the time-varying oracle's entry",
-    "tv_oracle_overconservatism_pct": "percent, (A_tv - A_lc) / A_lc x 100",
-    "n_steps_box_miss*_by_sub_horizon": "steps, one count per sub-horizon (nearest first)",
-}
 
 
 def enable_compilation_cache() -> None:
@@ -147,61 +146,6 @@ def _skip_reason(data: InteractionData, horizon_steps: int) -> str | None:
     return None
 
 
-def overconservatism_pct(area_m2: np.ndarray, lc_area_m2: np.ndarray) -> np.ndarray:
-    """(A - A_lc) / A_lc x 100 per step; NaN where A_lc == 0 (excluded, not divided by)."""
-    area_m2 = np.asarray(area_m2, dtype=np.float64)
-    lc = np.asarray(lc_area_m2, dtype=np.float64)
-    out = np.full(area_m2.shape, np.nan)
-    ok = lc > 0
-    out[ok] = (area_m2[ok] - lc[ok]) / lc[ok] * 100.0
-    return out
-
-
-def route_hypothesis_paths(data: InteractionData, cfg: Config) -> list[np.ndarray]:
-    """The human's local reference path at every frame under each route hypothesis slot:
-    K arrays of (F, P, 2) m, K the most hypotheses any frame has. Slot k at frame f is the
-    k-th successor chain from the human's lanelet at f (its last one where it has fewer).
-    A frame whose lanelet has no hypotheses holds the last lanelet earlier in the
-    interaction that has; before any (the human not yet on a lanelet, or no map), every
-    slot is the straight line through the human along its heading at f
-    (:func:`~bayesbrt_cli.human.paths.heading_paths`). Nothing after frame f is used: the
-    recorded route, map-matched over the whole track, is never read."""
-    from bayesbrt_cli.human.paths import heading_paths, local_paths
-
-    h = cfg.human
-    f = data.frames
-    lanelets = np.asarray(f["human_lanelet_id"], dtype=np.int64)
-    xy = np.stack([f["human_x_m"], f["human_y_m"]], axis=1)
-    psi = np.asarray(f["human_psi_rad"], dtype=np.float64)
-    known = {
-        int(i): data.human_routes[int(i)]
-        for i in np.unique(lanelets)
-        if int(i) in data.human_routes
-    }
-    n_slots = max((len(v) for v in known.values()), default=1)
-    slots = np.empty((n_slots, len(lanelets), h.path_points, 2))
-    # the last frame up to each one whose lanelet has hypotheses (frames in frame order)
-    has = np.isin(lanelets, np.fromiter(known, np.int64, len(known)))
-    last = np.maximum.accumulate(np.where(has, np.arange(len(lanelets)), -1))
-    held = np.where(last >= 0, lanelets[np.maximum(last, 0)], -1)
-
-    def local(line, rows):
-        return local_paths(line, xy[rows], psi[rows], h.path_points, h.path_back_m, h.path_ahead_m)
-
-    # each row's path is computed on its own: only the rows and lines that are used
-    before = last < 0
-    if before.any():
-        slots[:, before] = heading_paths(
-            xy[before], psi[before], h.path_points, h.path_back_m, h.path_ahead_m
-        )
-    for lanelet_id, lines in known.items():
-        rows = held == lanelet_id
-        for k, line in enumerate(lines[:n_slots]):
-            slots[k, rows] = local(line, rows)
-        slots[len(lines) :, rows] = slots[len(lines) - 1, rows]  # fewer: the last repeated
-    return list(slots)
-
-
 def interaction_trace(
     data: InteractionData, cfg: Config, monitors: tuple[str, ...], period_s: float
 ):
@@ -210,7 +154,12 @@ def interaction_trace(
     worst case over the routes the map allows); beliefs and kept counts are those of slot
     0. The slots share one game per frame: only the human's own rewards depend on the
     route (:func:`bayesbrt_cli.human.game.game`)."""
-    from bayesbrt_cli.adapters import cached_human_model, monitor_settings, oracle_controls
+    from bayesbrt_cli.adapters import (
+        cached_human_model,
+        monitor_settings,
+        oracle_controls,
+        route_paths,
+    )
     from bayesbrt_cli.human.monitors import monitor_trace
 
     traj = pair_trajectory(data, period_s)
@@ -219,7 +168,7 @@ def interaction_trace(
     if cfg.human.route_source != "map":  # the recorded route: an upper bound
         return monitor_trace(traj, model, settings, monitors, oracle)
     # without a map (no hypotheses) every frame takes route_hypothesis_paths' heading line
-    slots = route_hypothesis_paths(data, cfg)
+    slots = route_paths(data, cfg)
     # 1, 2 or 4 slots (the last one repeated: the union is the same): few shapes compile
     slots += slots[-1:] * ((len(slots) if len(slots) <= 2 else 4) - len(slots))
     paths = slots[0] if len(slots) == 1 else np.stack(slots)
@@ -228,36 +177,10 @@ def interaction_trace(
     )
 
 
-def box_misses(guarded: np.ndarray, applied: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """(S,) True where the guarded box (S, 4) [a_lo, a_hi, w_lo, w_hi] does not contain the
-    box of the controls the human applied over the next T (the oracle's box, (S, 4)): the
-    steps at which the monitor's BRT did not cover what the human went on to do."""
-    guarded, applied = np.asarray(guarded, np.float64), np.asarray(applied, np.float64)
-    return (
-        (guarded[:, 0] > applied[:, 0] + tol)
-        | (guarded[:, 1] < applied[:, 1] - tol)
-        | (guarded[:, 2] > applied[:, 2] + tol)
-        | (guarded[:, 3] < applied[:, 3] - tol)
-    )
-
-
-def sub_box_misses(guarded: np.ndarray, applied: np.ndarray) -> np.ndarray:
-    """(S, J) :func:`box_misses` per sub-horizon: the guarded boxes (S, J, 4) against the
-    boxes of the controls the human applied inside each sub-horizon (S, J, 4)."""
-    guarded, applied = np.asarray(guarded, np.float64), np.asarray(applied, np.float64)
-    if guarded.shape != applied.shape:
-        raise ValueError(f"boxes {guarded.shape} and applied boxes {applied.shape} differ")
-    n, j = guarded.shape[:2]
-    return box_misses(guarded.reshape(-1, 4), applied.reshape(-1, 4)).reshape(n, j)
-
-
 def bank_schedules(bank: Bank) -> np.ndarray:
     """(E, J, 4) each entry's box per sub-horizon (a bank of one sub-horizon: its boxes)."""
     schedules = getattr(bank, "schedules", None)
     return np.asarray(bank.boxes)[:, None, :] if schedules is None else np.asarray(schedules)
-
-
-BOX_COLUMNS = ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
 
 
 def _steps_table(parts: list[dict]) -> pa.Table:
@@ -288,7 +211,9 @@ def replay_interaction(
 ) -> tuple[pa.Table | None, pd.DataFrame | None, str | None]:
     """Replay one interaction at ``level`` (the bank's calibrated one, or a constant).
     Returns (step records (an Arrow table of STEPS_SCHEMA), result rows, None), or (None,
-    None, reason) when it cannot be replayed."""
+    None, reason) when it cannot be replayed. A monitor's result row holds every
+    registered per-interaction quantity of its :class:`~bayesbrt_cli.report.metrics.MonitorSteps`
+    (:func:`~bayesbrt_cli.report.metrics.result_columns`)."""
 
     from bayesbrt_cli.adapters import horizon_steps as steps_of_horizon
 
@@ -373,29 +298,32 @@ def replay_interaction(
     full_inside = evaluated[REFERENCE_MONITOR][1] <= level_at_states
     full_breach = int(np.argmax(full_inside)) if full_inside.any() else None
     full_over = overconservatism_pct(evaluated[REFERENCE_MONITOR][2], lc_areas)
+    time_s = f["time_s"][frames]
+    columns = result_columns()
     step_parts, result_rows = [], []
     for m in monitors:
         entries, values, areas = evaluated[m]
-        inside = values <= level_at_states
-        breach = int(np.argmax(inside)) if inside.any() else None
-        n_kept_steps = n_steps if breach is None else breach + 1
-        over = overconservatism_pct(areas, lc_areas)
-        scored = over[: n_steps if breach is None else breach]
-        finite = scored[np.isfinite(scored)]
-        tv_scored = tv_over[: scored.size][np.isfinite(scored)]
-        # paired with full: the steps before either monitor's breach, scored for both
-        common = min(n_steps if b is None else b for b in (breach, full_breach))
-        paired = (over - full_over)[:common]
-        paired = paired[np.isfinite(paired)]
-        sl = slice(0, n_kept_steps)
         # the entry's box on each sub-horizon, and the box the monitor asked for before
         # rounding to the lattice, against the oracle's box on the same sub-horizon
         source = paper if m == ORACLE_MONITOR else bank
         # the one-box oracle's entries hold their box on every sub-horizon
         entry_sub = np.broadcast_to(bank_schedules(source)[entries], (n_steps, n_sub, 4))
-        missed_sub = sub_box_misses(entry_sub, oracle_sub)  # (S, J)
-        requested_sub = sub_box_misses(trace.sub_boxes[m], oracle_sub)
-        missed, missed_requested = missed_sub.any(axis=1), requested_sub.any(axis=1)
+        steps = MonitorSteps(
+            monitor=m,
+            time_s=time_s,
+            states=states,
+            boxes=trace.boxes[m],
+            inside=values <= level_at_states,
+            area_m2=areas,
+            overconservatism_pct=overconservatism_pct(areas, lc_areas),
+            reference_overconservatism_pct=full_over,
+            reference_breach_step=full_breach,
+            tv_oracle_area_m2=tv_areas,
+            tv_oracle_overconservatism_pct=tv_over,
+            box_miss_by_sub_horizon=sub_box_misses(entry_sub, oracle_sub),  # (S, J)
+            box_miss_requested_by_sub_horizon=sub_box_misses(trace.sub_boxes[m], oracle_sub),
+        )
+        n_kept_steps, sl = steps.n_steps, steps.replayed
         belief = trace.beliefs.get(m)
         kept = trace.n_kept.get(m)
         boxes_m, entry_boxes = trace.boxes[m][sl], source.boxes[entries[sl]]
@@ -405,7 +333,7 @@ def replay_interaction(
                 "scenario": np.full(n_kept_steps, data.scenario, dtype=object),
                 "step": np.arange(n_kept_steps, dtype=np.int32),
                 "frame_id": f["frame_id"][frames][sl],
-                "time_s": f["time_s"][frames][sl],
+                "time_s": time_s[sl],
                 "monitor": np.full(n_kept_steps, m, dtype=object),
                 **{c: states[sl, j] for j, c in enumerate(STATE_COLUMNS)},
                 **{c: boxes_m[:, j] for j, c in enumerate(BOX_COLUMNS)},
@@ -414,45 +342,24 @@ def replay_interaction(
                 "value": values[sl],
                 "level_m": level_at_states[sl],
                 "area_m2": areas[sl],
-                "inside": inside[sl],
-                "box_miss": missed[sl],
-                "box_miss_requested": missed_requested[sl],
+                "inside": steps.inside[sl],
+                "box_miss": steps.box_miss[sl],
+                "box_miss_requested": steps.box_miss_requested[sl],
                 "tv_oracle_area_m2": tv_areas[sl],
                 "belief": belief[sl] if belief is not None else n_kept_steps,
                 "n_candidates_kept": kept[sl] if kept is not None else n_kept_steps,
             }
         )
+        # one row per monitor: every registered per-interaction quantity of its steps
         result_rows.append(
-            {
-                "interaction_id": data.interaction_id,
-                "scenario": data.scenario,
-                "monitor": m,
-                "n_steps_available": n_steps,
-                "n_steps": n_kept_steps,
-                "violated": breach is not None,
-                "breach_step": breach,
-                "breach_time_s": float(f["time_s"][frames][breach]) if breach is not None else None,
-                "mean_overconservatism_pct": float(finite.mean()) if finite.size else None,
-                "n_steps_scored": int(finite.size),
-                "n_steps_lc_zero": int(scored.size - finite.size),
-                "mean_area_m2": float(areas[sl].mean()),
-                "n_steps_box_miss": int(missed[sl].sum()),
-                "n_steps_box_miss_requested": int(missed_requested[sl].sum()),
-                "n_steps_box_miss_by_sub_horizon": missed_sub[sl].sum(axis=0).tolist(),
-                "n_steps_box_miss_requested_by_sub_horizon": (
-                    requested_sub[sl].sum(axis=0).tolist()
-                ),
-                "tv_oracle_overconservatism_pct": (
-                    float(tv_scored.mean()) if tv_scored.size else None
-                ),
-                "mean_tv_oracle_area_m2": float(tv_areas[sl].mean()),
-                "paired_overconservatism_vs_full_pct": (
-                    float(paired.mean()) if paired.size else None
-                ),
-                "n_steps_paired": int(paired.size),
-            }
+            {"interaction_id": data.interaction_id, "scenario": data.scenario, "monitor": m}
+            | {c.name: c.value(steps) for c in columns}
         )
-    return _steps_table(step_parts), pd.DataFrame(result_rows), None
+    return (
+        _steps_table(step_parts),
+        pd.DataFrame(result_rows, columns=results_schema().names),
+        None,
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -469,31 +376,11 @@ def _metadata(run_key: str, cfg: Config, bank_hash: str) -> dict[bytes, bytes]:
     from bayesbrt_cli.adapters import monitor_settings
     from bayesbrt_cli.human.monitors import belief_labels
 
-    meta = {
-        "bayesbrt_version": __version__,
-        "config_hash": replay_config_hash(cfg),
-        "bank_config_hash": bank_hash,
-        "run_key": run_key,
-        "belief_labels": json.dumps(belief_labels(monitor_settings(cfg))),
-        "units": json.dumps(UNITS),
-    }
-    return {k.encode(): v.encode() for k, v in meta.items()}
+    labels = belief_labels(monitor_settings(cfg))
+    return table_metadata(run_key, replay_config_hash(cfg), bank_hash, labels)
 
 
-def _write_parquet(path: Path, frame: pd.DataFrame, schema: pa.Schema, meta: dict) -> None:
-    write_parquet(path, pa.Table.from_pandas(frame, schema=schema, preserve_index=False), meta)
-
-
-# the published set (a generation of OUT: see bayesbrt_cli.formats.files); steps/ holds a hard link
-# to every shard's steps file
-PUBLISHED_NAMES = ("manifest.json", "results.parquet", "skipped.parquet", "steps")
 _SHARD_FILE = re.compile(r"^\d{5}\.((steps|results|skipped)\.parquet|json)$")  # under shards/
-_STEPS_FILE = re.compile(r"^\d{5}\.parquet$")  # under steps/
-
-
-def _owned(name: str) -> bool:
-    """Whether an entry of a published replay set is the stage's own."""
-    return name in PUBLISHED_NAMES or bool(_STEPS_FILE.match(name))
 
 
 def _shard_paths(out: Path, k: int) -> dict[str, Path]:
@@ -581,15 +468,14 @@ def _run_shard(
     meta = _metadata(run_key, cfg, bank.manifest["config_hash"])
     steps_table = pa.concat_tables(steps).combine_chunks() if steps else STEPS_SCHEMA.empty_table()
     write_parquet(paths["steps"], steps_table, meta)
-    _write_parquet(
+    write_table(
         paths["skipped"], pd.DataFrame(skipped, columns=SKIPPED_SCHEMA.names), SKIPPED_SCHEMA, meta
     )
-    _write_parquet(
+    schema = results_schema()
+    write_table(
         paths["results"],
-        pd.concat(results, ignore_index=True)
-        if results
-        else RESULTS_SCHEMA.empty_table().to_pandas(),
-        RESULTS_SCHEMA,
+        pd.concat(results, ignore_index=True) if results else schema.empty_table().to_pandas(),
+        schema,
         meta,
     )
     sums = {"run_key": run_key, "sha256": {n: sha256_file(p) for n, p in paths.items()}}
@@ -624,6 +510,13 @@ def _oracle_key(bank: Bank) -> tuple[str, ...]:
     return () if oracle is bank else (json.dumps(sorted(oracle.sha256)),)
 
 
+def _added_columns_key() -> tuple[str, ...]:
+    """The results columns of metrics registered beyond the format's own (nothing
+    normally: the format's run keys stay as they were)."""
+    added = added_result_columns()
+    return (json.dumps(added),) if added else ()
+
+
 def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) -> str:
     h = hashlib.sha256()
     for part in (
@@ -631,6 +524,7 @@ def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) ->
         bank.manifest["config_hash"],
         json.dumps(sorted(bank.sha256)),
         *_oracle_key(bank),
+        *_added_columns_key(),
         json.dumps(list(monitors)),
         level.key,
         json.dumps(ids),
@@ -859,34 +753,27 @@ def _replay_locked(
             f.unlink()
     violations = {m: int(results.loc[results["monitor"] == m, "violated"].sum()) for m in monitors}
     seconds = time.perf_counter() - t0
-    manifest = {
-        "format": REPLAY_FORMAT,
-        "bayesbrt_version": __version__,
-        "config_hash": replay_config_hash(cfg),
-        "config": cfg.to_dict(),
-        "interactions": str(interactions_dir.resolve()),
-        "bank": str(bank.folder.resolve()),
-        "bank_config_hash": bank.manifest["config_hash"],
-        "level": level.max_m,
-        "level_kind": "field" if level.is_field else "constant",
-        "level_description": level.describe(),
-        "level_key": level.key,
-        "monitors": list(monitors),
-        "oracle_monitor": ORACLE_MONITOR,
-        "n_interactions": len(ids),
-        "n_replayed": int(results["interaction_id"].nunique()),
-        "n_skipped": len(skipped),
-        "skipped_reasons": skipped["reason"].value_counts().to_dict(),
-        "n_shards": len(cuts),
-        "n_shards_reused": len(cuts) - len(todo),
-        "n_shards_recomputed_damaged": n_corrupt,
-        "messages": messages,
-        "violations": violations,
-        "n_jobs": n_jobs,
-        "backend": backend,
-        "seconds": round(seconds, 2),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
-    }
+    manifest = replay_manifest(
+        config_hash=replay_config_hash(cfg),
+        config=cfg.to_dict(),
+        interactions=interactions_dir,
+        bank_folder=bank.folder,
+        bank_config_hash=bank.manifest["config_hash"],
+        level=level,
+        monitors=monitors,
+        oracle_monitor=ORACLE_MONITOR,
+        n_interactions=len(ids),
+        results=results,
+        skipped=skipped,
+        n_shards=len(cuts),
+        n_shards_reused=len(cuts) - len(todo),
+        n_shards_recomputed_damaged=n_corrupt,
+        messages=messages,
+        violations=violations,
+        n_jobs=n_jobs,
+        backend=backend,
+        seconds=seconds,
+    )
     had_output = current_generation(out) is not None or (out / "results.parquet").exists()
     if not results.empty or not had_output:
         _publish(out, cfg, bank, cuts, results, skipped, manifest)
@@ -931,8 +818,7 @@ def _publish(out: Path, cfg: Config, bank: Bank, cuts, results, skipped, manifes
             link_or_copy(_shard_paths(out, k)["steps"], staged / "steps" / f"{k:05d}.parquet")
             checksums[f"steps/{k:05d}.parquet"] = _steps_checksum(out, k)
         meta = _metadata("combined", cfg, bank.manifest["config_hash"])
-        _write_parquet(staged / "results.parquet", results, RESULTS_SCHEMA, meta)
-        _write_parquet(staged / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
-        text = json.dumps(manifest, indent=2) + "\n"
-        write_atomic(staged / "manifest.json", lambda p: p.write_text(text))
-        publish_generation(out, staged, PUBLISHED_NAMES, _owned, checksums=checksums)
+        write_table(staged / "results.parquet", results, results_schema(), meta)
+        write_table(staged / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
+        write_manifest(staged / "manifest.json", manifest)
+        publish_generation(out, staged, PUBLISHED_NAMES, owned, checksums=checksums)

@@ -4,22 +4,20 @@ Reads (bayesbrt_cli/formats/replay.py)::
 
     REPLAY_DIR/manifest.json, results.parquet, skipped.parquet, steps/NNNNN.parquet
 
-Writes (each file atomically)::
+Writes (each file atomically; bayesbrt_cli/formats/report.py)::
 
-    OUT/summary.parquet   SUMMARY_SCHEMA: scenario x monitor (and "all"), metrics with
-                          bootstrap intervals; config hash, level, bootstrap settings in
-                          the metadata
-    OUT/summary.md        the same table in Markdown, skipped interactions by reason
-    OUT/figures/          evaluation.{png,pdf}, slices_<id>.{png,pdf}, belief_<id>.{png,pdf}
+    OUT/summary.parquet, summary.md, figures/
+
+The stage reads, calls :mod:`bayesbrt_cli.report` (the aggregation, the Markdown, the
+figures and which interactions they draw) and writes; it returns a :class:`ReportSummary`.
 """
 
 from __future__ import annotations
 
 import json
-import re
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -39,39 +37,32 @@ from bayesbrt_cli.formats.files import (
     remove_leftovers,
     save_figure,
     stage_generation,
-    write_atomic,
-    write_parquet,
 )
 from bayesbrt_cli.formats.replay import (
     STEPS_SCHEMA,
     read_replay,
     read_table,
 )
-from bayesbrt_cli.formats.report import SUMMARY_SCHEMA
-from bayesbrt_cli.report.aggregate import (
-    ALL_SCENARIOS,
-    findings_markdown,
-    override_shares,
-    paper_findings,
-    summarize,
+from bayesbrt_cli.formats.report import (
+    PUBLISHED_NAMES,
+    owned,
+    summary_metadata,
+    write_summary,
 )
-from bayesbrt_cli.stats import format_interval, format_number
-from bayesbrt_cli.vocab import ORACLE_MONITOR, REFERENCE_MONITOR, ROLES
+from bayesbrt_cli.report.aggregate import headline, override_shares, summarize
+from bayesbrt_cli.report.markdown import summary_markdown
+from bayesbrt_cli.report.selection import (
+    DEFAULT_BETAS,
+    belief_axes,
+    choose_interactions,
+    safe_name,
+    slice_steps,
+)
+from bayesbrt_cli.vocab import ORACLE_MONITOR
 
-__all__ = [
-    "belief_axes",
-    "choose_interactions",
-    "report",
-]
+__all__ = ["ReportSummary", "report"]
 
-DEFAULT_ROLES = ROLES
-DEFAULT_BETAS = (0.1, 1.0, 20.0)
-SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
 _OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value", "level_m", "entry"]
-
-
-def _level_text(manifest: dict) -> str:
-    return manifest.get("level_description") or f"{float(manifest['level']):.4g} m"
 
 
 def _replayed_level(bank, manifest: dict):
@@ -98,77 +89,6 @@ def _check_config(cfg: Config, manifest: dict, path: Path) -> None:
         raise OtherConfigError(path, "replayed", diffs, "omit --config to use the replay's own")
 
 
-def belief_axes(
-    labels: bytes | None, n: int, betas: tuple[float, ...] = DEFAULT_BETAS
-) -> tuple[list[str], list[float]]:
-    """Roles and betas of a flattened role-major belief from the shard's ``belief_labels``
-    metadata (a JSON list like ["leader/0.1", ...] or {"roles": [...], "betas": [...]});
-    else the design's roles (leader first) x ``betas`` (the config's ``human.betas``)."""
-    try:
-        data = json.loads(labels) if labels else None
-    except ValueError:
-        data = None
-    if isinstance(data, dict) and "bayes" in data:  # the replay's {monitor: labels}
-        data = data["bayes"]
-    if isinstance(data, dict) and "roles" in data and "betas" in data:
-        roles, betas = [str(r) for r in data["roles"]], [float(b) for b in data["betas"]]
-        if len(roles) * len(betas) == n:
-            return roles, betas
-    if isinstance(data, list) and len(data) == n and all(isinstance(x, str) for x in data):
-        pairs = []
-        for label in data:
-            numbers = re.findall(r"[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?", label)
-            words = re.findall(r"[A-Za-z_]+", label.replace("beta", " "))
-            if numbers and words:
-                pairs.append((words[0], float(numbers[-1])))
-        roles = list(dict.fromkeys(r for r, _ in pairs))
-        betas = list(dict.fromkeys(b for _, b in pairs))
-        if len(pairs) == n and len(roles) * len(betas) == n:
-            return roles, betas
-    if n == len(DEFAULT_ROLES) * len(betas):
-        return list(DEFAULT_ROLES), [float(b) for b in betas]
-    return ["all roles"], [float(i) for i in range(n)]
-
-
-def choose_interactions(results: pd.DataFrame, k: int) -> list[tuple[str, str]]:
-    """(scenario, interaction_id) of the interactions drawn in the slice and belief
-    figures, deterministically: the ``k`` with the largest mean-area difference between
-    full and bayes (ties by id), plus the first interaction bayes violated (by scenario
-    and id) when none of those is violated by it. Without both monitors: the first ``k``
-    interactions by scenario and id."""
-    frame = results.astype({"scenario": str, "interaction_id": str})
-    keys = ["scenario", "interaction_id"]
-    areas = frame.pivot_table(index=keys, columns="monitor", values="mean_area_m2", aggfunc="first")
-    if REFERENCE_MONITOR in areas and "bayes" in areas:
-        diff = (areas[REFERENCE_MONITOR] - areas["bayes"]).fillna(-np.inf).rename("diff")
-        order = diff.reset_index().sort_values(["diff", *keys], ascending=[False, True, True])
-        chosen = list(order[keys].itertuples(index=False, name=None))[:k]
-        violated = frame[(frame["monitor"] == "bayes") & frame["violated"]].sort_values(keys)
-        picks = list(violated[keys].itertuples(index=False, name=None))
-        if picks and not set(picks) & set(chosen):
-            chosen.append(picks[0])
-        return chosen
-    return sorted(set(frame[keys].itertuples(index=False, name=None)))[:k]
-
-
-def _slice_steps(steps: pd.DataFrame, n: int) -> list[int]:
-    """``n`` steps spread evenly over those where any drawn monitor has a row; bayes's
-    breach step is always among them."""
-    drawn = steps[steps["monitor"].isin(SLICE_MONITORS)]
-    pool = np.unique((drawn if len(drawn) else steps)["step"].to_numpy())
-    picks = sorted(set(pool[np.linspace(0, len(pool) - 1, min(n, len(pool))).round().astype(int)]))
-    breach = steps[(steps["monitor"] == "bayes") & steps["inside"]]["step"]
-    if len(breach) and int(breach.iloc[0]) not in picks:
-        b = int(breach.iloc[0])
-        picks[int(np.argmin([abs(p - b) for p in picks]))] = b
-        picks = sorted(set(picks))
-    return [int(p) for p in picks]
-
-
-def _safe_name(interaction: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", interaction).strip("_") or "interaction"
-
-
 def _save(fig, base: Path, formats: tuple[str, ...] = ("png",)) -> list[Path]:
     """The report's figures at 150 dpi. The summary figures also go to PDF; the
     per-interaction ones are PNG only (their PDFs took as long again to write, for
@@ -176,149 +96,34 @@ def _save(fig, base: Path, formats: tuple[str, ...] = ("png",)) -> list[Path]:
     return save_figure(fig, base, formats, dpi=150)
 
 
-def _ci(row, name: str) -> str:
-    return format_interval(row[name], row[f"{name}_ci_lo"], row[f"{name}_ci_hi"])
+@dataclass(frozen=True)
+class ReportSummary:
+    """What a report wrote and its headline.
+
+    Attributes:
+        summary_parquet, summary_md: the tables as published (``OUT/<name>``).
+        figures: every figure file written, as published.
+        interactions: ``scenario/interaction_id`` of the interactions drawn.
+        headline: {monitor: {column: value}} over every scenario pooled
+            (:func:`bayesbrt_cli.report.aggregate.headline`).
+        n_results_rows: rows of the replay's results.
+        n_skipped: interactions the replay skipped.
+        notes: what was left out, and why.
+    """
+
+    summary_parquet: Path
+    summary_md: Path
+    figures: tuple[Path, ...]
+    interactions: tuple[str, ...]
+    headline: dict
+    n_results_rows: int
+    n_skipped: int
+    notes: tuple[str, ...]
 
 
-def summary_markdown(
-    summary: pd.DataFrame, skipped: pd.DataFrame, manifest: dict, cfg: Config, band: float
-) -> str:
-    """The Markdown report: the table, skipped interactions by reason, the definitions."""
-    conf = f"{cfg.report.confidence:.0%}"
-    lines = [
-        "# bayesbrt report",
-        "",
-        f"Replay config hash `{manifest['config_hash']}`, BRT level {_level_text(manifest)}, "
-        f"{cfg.report.bootstrap_samples} bootstrap resamples of interactions "
-        f"(seed {cfg.report.bootstrap_seed}); brackets: {conf} percentile intervals.",
-        "",
-        "| scenario | monitor | interactions | violated | violation % | over-conservatism % "
-        "| vs full (pp) | paired vs full (pp) | headroom recovered % | box miss % "
-        "| box miss, requested % | time-varying oracle % | unscored | steps "
-        "| steps A_lc = 0 (excluded) | override % |",
-        "| --- | --- | ---: | ---: | --- | --- | --- | --- | --- | --- | --- | --- "
-        "| ---: | ---: | ---: | ---: |",
-    ]
-    for _, row in summary.iterrows():
-        lines.append(
-            f"| {row['scenario']} | {row['monitor']} | {row['n_interactions']} "
-            f"| {row['n_interactions_violated']} | {_ci(row, 'violation_pct')} "
-            f"| {_ci(row, 'mean_overconservatism_pct')} | {_ci(row, 'overconservatism_vs_full_pct')} "
-            f"| {_ci(row, 'paired_overconservatism_vs_full_pct')} "
-            f"| {_ci(row, 'headroom_recovered_pct')} | {_ci(row, 'box_miss_pct')} "
-            f"| {_ci(row, 'box_miss_requested_pct')} "
-            f"| {_ci(row, 'tv_oracle_overconservatism_pct')} "
-            f"| {row['n_interactions_unscored']} | {row['n_steps']} | {row['n_steps_lc_zero']} "
-            f"| {format_number(row['override_pct'])} |"
-        )
-    lines += _below_oracle_lines(summary)
-    lines += _sub_horizon_lines(summary)
-    if (summary["monitor"] == "bayes").any() and (summary["monitor"] == "full").any():
-        lines += ["", "## The paper's four findings for the bayes monitor", ""]
-        lines += findings_markdown(paper_findings(summary))
-    lines += ["", "## Skipped interactions", ""]
-    if skipped.empty:
-        lines.append("None.")
-    else:
-        lines += ["| scenario | reason | interactions |", "| --- | --- | ---: |"]
-        counts = skipped.groupby(["scenario", "reason"]).size().reset_index(name="n")
-        for _, row in counts.sort_values(["scenario", "reason"]).iterrows():
-            lines.append(f"| {row['scenario']} | {row['reason']} | {row['n']} |")
-        lines.append(f"| {ALL_SCENARIOS} | (every reason) | {len(skipped)} |")
-    lines += [
-        "",
-        "## Definitions",
-        "",
-        "- over-conservatism %: per interaction, the mean over the steps before the monitor's "
-        "breach of (A_m - A_lc) / A_lc x 100 (A: the BRT's area in the (px, py) slice, lc: the "
-        "least-conservative oracle); steps with A_lc = 0 are counted and excluded; then the mean "
-        "over interactions (unscored: interactions with no such step, excluded). Negative "
-        "values are kept.",
-        "- vs full: the paired mean over interactions of (over-conservatism of the monitor - that "
-        "of full), in percentage points.",
-        "- paired vs full: the same difference over only the steps both monitors replayed "
-        "(before either one's breach), so a monitor that breaches later is not scored on more "
-        "steps; per interaction, then the mean over interactions.",
-        "- box miss %: replayed steps at which the monitor's bank entry did not contain the "
-        "box of the controls the human applied over the next T (the oracle's box) / replayed "
-        "steps, pooled; the cost of pruning. The full box never misses. With sub-horizons a "
-        "step misses when the entry's box on any sub-horizon does not contain the driver's "
-        "controls inside that sub-horizon.",
-        "- box miss, requested %: the same for the box the monitor asked for, before it was "
-        "rounded out to the bank's lattice (the rounding hides some of its misses).",
-        "- headroom recovered %: -(paired vs full) / (over-conservatism of full - that of "
-        "the oracle) x 100, each a mean over interactions: the share of the full BRT's "
-        "excess over the oracle the monitor removes (100 % for the oracle, 0 for full).",
-        "- time-varying oracle %: the over-conservatism (against the one-box oracle, %) of "
-        "the oracle whose box changes per sub-horizon (the driver's controls inside each), "
-        "over the same steps as the monitor's; 0 with one sub-horizon. Over-conservatism "
-        "stays measured against the one-box oracle and is not clipped: a sub-horizon "
-        "monitor may fall below it.",
-        "- violation %: interactions whose state entered the monitor's BRT (V <= level) / "
-        "interactions.",
-        f"- override %: mean over interactions of the share of replayed steps with "
-        f"V <= level + {band:.3g} m (the BRT and a boundary layer one grid cell wide).",
-        "- intervals: percentile bootstrap over interactions, the same resamples for every "
-        "monitor of a scenario.",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def _below_oracle_lines(summary: pd.DataFrame) -> list[str]:
-    """A note for every row whose mean over-conservatism lies below the oracle's 0."""
-    below = summary[
-        (summary["monitor"] != ORACLE_MONITOR) & (summary["mean_overconservatism_pct"] < 0)
-    ]
-    if below.empty:
-        return []
-    lines = [
-        "",
-        "Below the oracle (mean over-conservatism < 0, kept as it is): the monitor's BRT is "
-        "smaller than the one-box oracle's, its boxes per sub-horizon being tighter than "
-        "the driver's box over T:",
-        "",
-    ]
-    for _, row in below.iterrows():
-        lines.append(
-            f"- {row['scenario']} / {row['monitor']}: {_ci(row, 'mean_overconservatism_pct')} "
-            f"% (time-varying oracle: {format_number(row['tv_oracle_overconservatism_pct'])} %)"
-        )
-    return lines
-
-
-def _sub_horizon_lines(summary: pd.DataFrame) -> list[str]:
-    """The box-miss rates per sub-horizon where there is more than one sub-horizon."""
-    per = summary["box_miss_by_sub_horizon_pct"]
-    n_sub = max((len(v) for v in per if v is not None and len(v)), default=0)
-    if n_sub < 2:
-        return []
-
-    def cells(values) -> str:
-        if values is None or len(values) != n_sub:
-            return " | ".join(["n/a"] * n_sub)
-        return " | ".join(format_number(v) for v in values)
-
-    head = " | ".join(f"k = {k}" for k in range(n_sub))
-    lines = [
-        "",
-        "## Box miss per sub-horizon (k = 0 the nearest)",
-        "",
-        "Percent of replayed steps whose box on sub-horizon k (the rounded entry's, then the "
-        "requested one's) did not contain the driver's controls inside it.",
-        "",
-        f"| scenario | monitor | entry: {head} | requested: {head} |",
-        "| --- | --- |" + " ---: |" * (2 * n_sub),
-    ]
-    for _, row in summary.iterrows():
-        lines.append(
-            f"| {row['scenario']} | {row['monitor']} | {cells(row['box_miss_by_sub_horizon_pct'])} "
-            f"| {cells(row['box_miss_requested_by_sub_horizon_pct'])} |"
-        )
-    return lines
-
-
-def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: bool = True) -> dict:
+def report(
+    replay_dir: Path, out: Path, cfg: Config | None = None, progress: bool = True
+) -> ReportSummary:
     """Aggregate a replay folder into ``summary.parquet``, ``summary.md`` and figures.
 
     Args:
@@ -329,9 +134,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
         progress: tqdm progress bars.
 
     Returns:
-        dict with ``summary_parquet``, ``summary_md``, ``figures`` (paths), ``interactions``
-        (those drawn), ``headline`` ({monitor: {violation_pct, mean_overconservatism_pct}}
-        over all scenarios), ``n_results_rows``, ``n_skipped``, ``notes``.
+        a :class:`ReportSummary` (the paths as published).
 
     Raises:
         InputError: a missing or corrupted manifest, results, skipped file or step shard,
@@ -394,7 +197,7 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
     with folder_lock(out, "report"):
         remove_leftovers(out)
         with stage_generation(out) as staged:
-            written = _write_report(
+            figures, chosen = _write_report(
                 staged,
                 summary=summary,
                 results=results,
@@ -410,22 +213,17 @@ def report(replay_dir: Path, out: Path, cfg: Config | None = None, progress: boo
                 config_hash=config_hash,
                 progress=progress,
             )
-            publish_generation(out, staged, PUBLISHED_NAMES, _owned)
+            publish_generation(out, staged, PUBLISHED_NAMES, owned)
     # the paths as published: OUT/<name> (links into the new generation)
-    written["summary_parquet"] = out / "summary.parquet"
-    written["summary_md"] = out / "summary.md"
-    written["figures"] = [out / p.relative_to(staged) for p in written["figures"]]
-    return written
-
-
-# the published set (a generation of OUT: see bayesbrt_cli.formats.files)
-PUBLISHED_NAMES = ("summary.parquet", "summary.md", "figures")
-
-
-def _owned(name: str) -> bool:
-    """Whether an entry of a published report is the stage's own: a table or a figure."""
-    return name in PUBLISHED_NAMES or (
-        name.endswith((".png", ".pdf")) and name.startswith(("evaluation", "slices_", "belief_"))
+    return ReportSummary(
+        summary_parquet=out / "summary.parquet",
+        summary_md=out / "summary.md",
+        figures=tuple(out / p.relative_to(staged) for p in figures),
+        interactions=tuple(f"{s}/{i}" for s, i in chosen),
+        headline=headline(summary),
+        n_results_rows=len(results),
+        n_skipped=len(skipped),
+        notes=tuple(notes),
     )
 
 
@@ -445,37 +243,35 @@ def _write_report(
     notes: list[str],
     config_hash: str,
     progress: bool,
-) -> dict:
+) -> tuple[list[Path], list[tuple[str, str]]]:
     """Write the summary tables and the figures into ``out`` (a staged generation); returns
-    :func:`report`'s dict with the staged paths."""
+    the figures' staged paths and the (scenario, interaction_id) drawn."""
     from tqdm.auto import tqdm
 
     from bayesbrt_cli.report import figures
 
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
-    metadata = {
-        b"config_hash": config_hash.encode(),
-        b"report_config_hash": cfg.section_hash("report").encode(),
-        b"level": repr(level).encode(),
-        b"level_kind": str(manifest.get("level_kind", "constant")).encode(),
-        b"override_band_m": repr(band).encode(),
-        b"bootstrap": json.dumps(
-            {
-                "samples": cfg.report.bootstrap_samples,
-                "seed": cfg.report.bootstrap_seed,
-                "confidence": cfg.report.confidence,
-                "resampling": "interactions, paired across monitors within a scenario",
-            }
-        ).encode(),
-        b"units": b"*_pct: percent (0-100); *_vs_full_pct: percentage points; *_m2: m^2",
-    }
-    table = pa.Table.from_pandas(summary, schema=SUMMARY_SCHEMA, preserve_index=False)
-    summary_parquet = out / "summary.parquet"
-    write_parquet(summary_parquet, table, metadata)
-    summary_md = out / "summary.md"
-    text = summary_markdown(summary, skipped, manifest, cfg, band)
-    write_atomic(summary_md, lambda p: p.write_text(text, encoding="utf-8"))
+    metadata = summary_metadata(
+        config_hash=config_hash,
+        report_config_hash=cfg.section_hash("report"),
+        level=level,
+        level_kind=str(manifest.get("level_kind", "constant")),
+        override_band_m=band,
+        bootstrap_samples=cfg.report.bootstrap_samples,
+        bootstrap_seed=cfg.report.bootstrap_seed,
+        confidence=cfg.report.confidence,
+    )
+    text = summary_markdown(
+        summary,
+        skipped,
+        manifest,
+        cfg.report.bootstrap_samples,
+        cfg.report.bootstrap_seed,
+        cfg.report.confidence,
+        band,
+    )
+    write_summary(out, summary, text, metadata)
 
     paths = _save(
         figures.evaluation_figure(summary, cfg.report.confidence),
@@ -501,7 +297,7 @@ def _write_report(
             ).to_pandas()
         except (OSError, pa.ArrowException) as err:
             raise InputError(str(shard), "", f"not a readable Parquet file ({err})") from None
-        name = _safe_name(
+        name = safe_name(
             interaction
             if len(set(i for _, i in chosen)) == len(chosen)
             else f"{scenario}_{interaction}"
@@ -510,7 +306,7 @@ def _write_report(
             fig = figures.slice_figure(
                 bank,
                 rows,
-                _slice_steps(rows, cfg.report.slice_times),
+                slice_steps(rows, cfg.report.slice_times),
                 slice_level,
                 cfg.vehicle.length_m,
                 cfg.vehicle.width_m,
@@ -533,24 +329,4 @@ def _write_report(
         fig = figures.entry_histogram_figure(entry_counts, boxes, title_note=note)
         paths += _save(fig, fig_dir / "entries", ("png", "pdf"))
 
-    headline = {
-        row["monitor"]: {
-            "violation_pct": float(row["violation_pct"]),
-            "mean_overconservatism_pct": float(row["mean_overconservatism_pct"]),
-            "headroom_recovered_pct": float(row["headroom_recovered_pct"]),
-            "box_miss_pct": float(row["box_miss_pct"]),
-            "box_miss_requested_pct": float(row["box_miss_requested_pct"]),
-            "n_interactions": int(row["n_interactions"]),
-        }
-        for _, row in summary[summary["scenario"] == ALL_SCENARIOS].iterrows()
-    }
-    return {
-        "summary_parquet": summary_parquet,
-        "summary_md": summary_md,
-        "figures": paths,
-        "interactions": [f"{s}/{i}" for s, i in chosen],
-        "headline": headline,
-        "n_results_rows": len(results),
-        "n_skipped": len(skipped),
-        "notes": notes,
-    }
+    return paths, chosen
