@@ -130,17 +130,22 @@ def replay_run_key(
     level_key: str,
     interaction_ids: Sequence[str],
     version: str,
+    added_columns: Sequence[str] = (),
 ) -> str:
     """A replay shard's key: the replay config, the bank (its config hash and entries'
     checksums; a sub-horizon bank's one-box oracle bank's too, ``None`` where the bank is
-    its own oracle), the monitors, the level, the shard's interactions, the format."""
+    its own oracle), the results columns of metrics registered beyond the format's own
+    (none normally: then the key is the format's as it always was), the monitors, the
+    level, the shard's interactions, the format."""
     h = hashlib.sha256()
     oracle = () if oracle_sha256 is None else (json.dumps(sorted(oracle_sha256)),)
+    added = (json.dumps(list(added_columns)),) if added_columns else ()
     for part in (
         replay_config_hash(cfg),
         bank_hash,
         json.dumps(sorted(bank_sha256)),
         *oracle,
+        *added,
         json.dumps(list(monitors)),
         level_key,
         json.dumps(list(interaction_ids)),
