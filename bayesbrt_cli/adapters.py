@@ -18,6 +18,7 @@ from bayesbrt_cli.reach.brt import Footprints
 from bayesbrt_cli.reach.dynamics import RelativeDynamics
 from bayesbrt_cli.reach.grid import relative_grid
 from bayesbrt_cli.reach.solver import SolverSettings
+from bayesbrt_cli.vocab import ControlEstimate, Mixing, PruneRule, monitor_spec
 
 
 def reach_problem(cfg: Config):
@@ -107,17 +108,17 @@ def monitor_settings(cfg: Config) -> MonitorSettings:
         horizon_s=h.horizon_s,
         betas=tuple(h.betas),
         lambda_only_beta=h.lambda_only_beta,
-        causal_controls=h.control_estimate == "causal",
+        causal_controls=h.control_estimate == ControlEstimate.CAUSAL,
         path_points=h.path_points,
         path_back_m=h.path_back_m,
         path_ahead_m=h.path_ahead_m,
         n_circles=h.n_circles,
         safety_stride=h.safety_stride,
         epsilon=h.epsilon,
-        prune_cumulative=h.prune_rule == "cumulative",
+        prune_cumulative=h.prune_rule == PruneRule.CUMULATIVE,
         cumulative_mass=h.cumulative_mass,
-        mixing_weight=0.0 if h.mixing == "none" else h.mixing_weight,
-        mix_previous=h.mixing == "previous",
+        mixing_weight=0.0 if h.mixing == Mixing.NONE else h.mixing_weight,
+        mix_previous=h.mixing == Mixing.PREVIOUS,
         full_box=tuple(cfg.reach.full_box),
         sub_horizons_s=(0.0, *inner, float(r.horizon_s)) if inner else (),
     )
@@ -145,11 +146,16 @@ def oracle_controls(traj, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+def needs_oracle_controls(monitors) -> bool:
+    """Whether any of ``monitors`` is an oracle (it bounds the driver's own controls)."""
+    return any(monitor_spec(m).oracle for m in monitors)
+
+
 def configured_monitor_trace(traj, cfg: Config, monitors: tuple[str, ...]):
     """:func:`~bayesbrt_cli.human.monitors.monitor_trace` of ``traj`` with the model and
     settings of ``cfg`` (the model built once per config and frame period), the oracle's
     controls estimated when it is asked for."""
 
     model = cached_human_model(cfg, traj.frame_period_s)
-    oracle = oracle_controls(traj, cfg) if "least_conservative" in monitors else None
+    oracle = oracle_controls(traj, cfg) if needs_oracle_controls(monitors) else None
     return monitor_trace(traj, model, monitor_settings(cfg), monitors, oracle)

@@ -34,6 +34,7 @@ from bayesbrt_cli.errors import (
     UsageError,
 )
 from bayesbrt_cli.processes import check_backend, discard_stdout, in_dropping_context
+from bayesbrt_cli.vocab import PROPOSED_MONITOR, Backend, PairRule
 
 EXIT_CODES = (
     "Exit codes: 0 success; 1 nothing usable; 2 usage or config error; "
@@ -220,7 +221,7 @@ def ingest(
     cfg = _run(lambda: load_config(config))
     if one_per_pair:
         cfg = dataclasses.replace(
-            cfg, ingest=dataclasses.replace(cfg.ingest, pair_rule="lower_id_robot")
+            cfg, ingest=dataclasses.replace(cfg.ingest, pair_rule=PairRule.LOWER_ID_ROBOT)
         )
     summary = _run(
         lambda: run_ingest(paths, out, cfg, maps_dir=maps, n_jobs=n_jobs, progress=not quiet)
@@ -304,7 +305,7 @@ def build_bank(
         if (
             stop.exit_code == 130
             and workers == 1  # (worker processes need the normal exit's clean-up)
-            and backend == "loky"
+            and backend == Backend.LOKY
             and any(t.name == SOLVER_THREAD and t.is_alive() for t in threading.enumerate())
         ):  # Ctrl-C while XLA compiles on the solver thread: a normal exit would wait for
             # it (seconds); every finished entry is on disk already (atomic writes)
@@ -769,7 +770,7 @@ def simulate(
 
     summary = _run(one)
     for r in summary:
-        if r["monitor"] == "bayes":
+        if r["monitor"] == PROPOSED_MONITOR:
             rip = ""
         elif not r["rip_pairs"]:  # RIP pairs a row with the bayes row of the same conditions
             rip = f", RIP({r['monitor']}) n/a (no bayes row to pair with)"

@@ -17,29 +17,45 @@ import json
 import math
 import tomllib
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, ClassVar
 
 from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.vocab import (
-    CONTROL_ESTIMATES,
-    DTYPES,
     FEATURES,
-    INTEGRATORS,
-    MIXINGS,
     MONITORS,
-    PAIR_RULES,
-    PRUNE_RULES,
-    ROLES,
-    ROUTE_SOURCES,
-    SCHEMES,
-    STORAGES,
+    ControlEstimate,
+    Dtype,
+    Feature,
+    Integrator,
+    Mixing,
+    PairRule,
+    PruneRule,
+    Role,
+    RouteSource,
+    Scheme,
+    Storage,
+    monitor_names,
 )
+from bayesbrt_cli.vocab import values as choice_values
 
 
 def _require(condition: bool, message: str) -> None:
     if not condition:
         raise ConfigError(message)
+
+
+def _as_member(section: Any, name: str, choices: type[StrEnum]) -> None:
+    """Field ``name`` of a config section as the member of ``choices`` its string names
+    (a TOML string is parsed into it); else one ConfigError quoting the allowed ones. The
+    member is its own string: hashes and serialized configs hold the plain value."""
+    value, allowed = getattr(section, name), choice_values(choices)
+    _require(
+        isinstance(value, str) and value in allowed,
+        f"{section.SECTION}.{name} must be one of {allowed}, got {value!r}",
+    )
+    object.__setattr__(section, name, choices(value))
 
 
 def _show(value: Any) -> str:
@@ -225,7 +241,8 @@ class IngestConfig:
     max_closest_distance_m: float = _num(10.0, 0, 1000, "m", lo_open=True)
     # frames kept before and after the window (replay history)
     frames_context_s: float = _num(2.0, 0, 60, "s")
-    pair_rule: str = "both"  # "both" role assignments, or "lower_id_robot" (one per pair)
+    # "both" role assignments, or "lower_id_robot" (one per pair)
+    pair_rule: PairRule = PairRule.BOTH
     # two paths "meet" where centres pass within this
     path_conflict_distance_m: float = _num(1.5, 0, 100, "m", lo_open=True)
     # same direction if within this
@@ -257,10 +274,7 @@ class IngestConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self)
-        _require(
-            self.pair_rule in PAIR_RULES,
-            f"ingest.pair_rule must be one of {PAIR_RULES}, got {self.pair_rule!r}",
-        )
+        _as_member(self, "pair_rule", PairRule)
         _require(
             self.smoothing_window_frames > self.smoothing_polyorder,
             f"ingest.smoothing_window_s={self.smoothing_window_s!r} gives {self.smoothing_window_frames} frames, "
@@ -302,10 +316,10 @@ class ReachConfig:
     v_max_mps: float = _num(14.0, 0, _SPEED_MAX_MPS, "m/s", lo_open=True)
     n_v: int = _int(12, 3, 1_000_000, "nodes")
     horizon_s: float = _num(2.0, 0, 1.0e6, "s", lo_open=True)
-    scheme: str = "eno2"
-    integrator: str = "rk2"
+    scheme: Scheme = Scheme.ENO2
+    integrator: Integrator = Integrator.RK2
     cfl: float = _num(0.75, 0, 1, lo_open=True)
-    dtype: str = "float32"
+    dtype: Dtype = Dtype.FLOAT32
     a_r_lo_mps2: float = _num(-5.0, -_ACCEL_MAX_MPS2, _ACCEL_MAX_MPS2, "m/s^2")
     a_r_hi_mps2: float = _num(3.0, 0, _ACCEL_MAX_MPS2, "m/s^2", lo_open=True)
     beta_max_rad: float = _num(0.325, 0, math.pi / 2, "rad", lo_open=True, hi_open=True)
@@ -333,7 +347,7 @@ class ReachConfig:
     calibration_coverage: float = _num(0.995, 0.5, 1, hi_open=True)
     # storage of the entries: "float16" (exact sign, 2^-11 relative error) or "uint8"
     # (1/16 m steps rounded down, so stored <= solved: half the size, error on the safe side)
-    storage: str = "float16"
+    storage: Storage = Storage.FLOAT16
     # with mirror-symmetric yaw-rate levels, solve and store only boxes with w_lo + w_hi >= 0;
     # the others are their mirror images (py -> -py, psi -> -psi): ~40 % less time and disk
     mirror_entries: bool = False
@@ -375,18 +389,13 @@ class ReachConfig:
             f"reach.a_r_lo_mps2 ({self.a_r_lo_mps2!r}) must be below reach.a_r_hi_mps2 "
             f"({self.a_r_hi_mps2!r})",
         )
-        _require(
-            self.scheme in SCHEMES, f"reach.scheme must be one of {SCHEMES}, got {self.scheme!r}"
-        )
-        _require(
-            self.integrator in INTEGRATORS,
-            f"reach.integrator must be one of {INTEGRATORS}, got {self.integrator!r}",
-        )
-        _require(self.dtype in DTYPES, f"reach.dtype must be one of {DTYPES}, got {self.dtype!r}")
-        _require(
-            self.storage in STORAGES,
-            f"reach.storage must be one of {STORAGES}, got {self.storage!r}",
-        )
+        for name, choices in (
+            ("scheme", Scheme),
+            ("integrator", Integrator),
+            ("dtype", Dtype),
+            ("storage", Storage),
+        ):
+            _as_member(self, name, choices)
         _require(
             isinstance(self.mirror_entries, bool),
             f"reach.mirror_entries must be true or false, got {self.mirror_entries!r}",
@@ -476,24 +485,22 @@ class ReplayConfig:
     """How recorded interactions are replayed through the monitors."""
 
     SECTION: ClassVar[str] = "replay"
-    monitors: tuple[str, ...] = (
-        "full",
-        "bayes",
-        "lambda_only",
-        "beta_no_game",
-        "least_conservative",
-    )
+    # names of registered monitors (vocab.monitor_names: the built-in ones and any
+    # registered at run time), kept as plain strings
+    monitors: tuple[str, ...] = MONITORS
     # one steps/ shard (and one resumable unit) each
     interactions_per_shard: int = _int(16, 1, 100_000, "interactions")
 
     def __post_init__(self) -> None:
         check_bounds(self)
+        known = monitor_names()
         _require(
             len(self.monitors) >= 1
-            and all(m in MONITORS for m in self.monitors)
+            and all(isinstance(m, str) and m in known for m in self.monitors)
             and len(set(self.monitors)) == len(self.monitors),
-            f"replay.monitors must be distinct names from {MONITORS}, got {list(self.monitors)!r}",
+            f"replay.monitors must be distinct names from {known}, got {list(self.monitors)!r}",
         )
+        object.__setattr__(self, "monitors", tuple(str(m) for m in self.monitors))
 
 
 @dataclass(frozen=True)
@@ -532,19 +539,20 @@ class HumanConfig:
     )
     lambda_only_beta: float = _num(20.0, 0, _BETA_MAX, lo_open=True)  # the ablation's beta
     epsilon: float = _num(0.001, 0, 1, lo_open=True, hi_open=True)  # prune marginal P <= this
-    prune_rule: str = "threshold"  # or "cumulative": most likely first up to cumulative_mass
+    # or "cumulative": most likely first up to cumulative_mass
+    prune_rule: PruneRule = PruneRule.THRESHOLD
     cumulative_mass: float = _num(0.85, 0, 1, lo_open=True)  # the authors' code's (FACTS.md)
-    mixing: str = "prior"  # after each update mix with the prior ("previous", "none")
+    mixing: Mixing = Mixing.PRIOR  # after each update mix with the prior ("previous", "none")
     # weight of the prior (or previous belief) in the mix
     mixing_weight: float = _num(0.05, 0, 1, hi_open=True)
     # the human controls the monitors read: "causal" (one-sided filter, frames <= i: a
     # monitor online) or "centred" (also frames i+1..i+5: a non-causal upper bound)
-    control_estimate: str = "causal"
+    control_estimate: ControlEstimate = ControlEstimate.CAUSAL
     # the human's reference path: "map" (the successor chains the map allows from the
     # lanelet it is in, each a hypothesis; the box is the union over them: what a monitor
     # online can know) or "recorded" (its map-matched recorded route, which holds where it
     # will go: an upper bound)
-    route_source: str = "map"
+    route_source: RouteSource = RouteSource.MAP
     seed: int = _int(0, 0, _SEED_MAX)  # draws of the polynomial coefficients
     # human choice set: 18 x 17 = 306 candidates; each >= 3 (low, high, hold)
     n_accel_profiles: int = _int(18, 3, 1000, "profiles")
@@ -570,7 +578,7 @@ class HumanConfig:
     # soft barrier: half penalty at this footprint distance (< 0: inside the footprint)
     safety_margin_m: float = _num(1.5, -10, 100, "m")
     safety_scale_m: float = _num(0.5, 0, 100, "m", lo_open=True)  # and its width
-    features: tuple[str, ...] = FEATURES
+    features: tuple[Feature, ...] = tuple(Feature)
     weights: tuple[float, ...] = _nums((0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0), 0, 1.0e6)
     robot_weights: tuple[float, ...] = _nums((0.5, 0.25, 0.25, 0.1, 0.5, 0.25, 1.0), 0, 1.0e6)
     # local reference path per frame, resampled to this many points
@@ -584,21 +592,13 @@ class HumanConfig:
 
     def __post_init__(self) -> None:
         check_bounds(self)
-        _require(
-            self.prune_rule in PRUNE_RULES,
-            f"human.prune_rule must be one of {PRUNE_RULES}, got {self.prune_rule!r}",
-        )
-        _require(
-            self.mixing in MIXINGS, f"human.mixing must be one of {MIXINGS}, got {self.mixing!r}"
-        )
-        _require(
-            self.route_source in ROUTE_SOURCES,
-            f"human.route_source must be one of {ROUTE_SOURCES}, got {self.route_source!r}",
-        )
-        _require(
-            self.control_estimate in CONTROL_ESTIMATES,
-            f"human.control_estimate must be one of {CONTROL_ESTIMATES}, got {self.control_estimate!r}",
-        )
+        for name, choices in (
+            ("prune_rule", PruneRule),
+            ("mixing", Mixing),
+            ("route_source", RouteSource),
+            ("control_estimate", ControlEstimate),
+        ):
+            _as_member(self, name, choices)
         _require(
             self.n_candidates < 1.0 / self.epsilon,
             f"human choice set too large for epsilon: n_accel_profiles x n_yaw_rate_profiles = "
@@ -614,6 +614,7 @@ class HumanConfig:
             len(set(self.features)) == len(self.features),
             f"human.features must not repeat a name, got {list(self.features)!r}",
         )
+        object.__setattr__(self, "features", tuple(Feature(f) for f in self.features))
         for name in ("weights", "robot_weights"):
             value = getattr(self, name)
             _require(
@@ -660,7 +661,7 @@ class SimulationConfig:
     # the modeled human samples its Boltzmann choice at this beta
     modeled_beta: float = _num(20.0, 0, _BETA_MAX, lo_open=True)
     noisy_beta: float = _num(1.0, 0, _BETA_MAX, lo_open=True)  # the noisy human's rationality
-    human_role: str = "follower"  # the modeled and noisy humans' Stackelberg role
+    human_role: Role = Role.FOLLOWER  # the modeled and noisy humans' Stackelberg role
     # they draw a new profile every 5 steps (0.5 s) and follow it
     human_replan_steps: int = _int(5, 1, 10_000, "steps")
     # the distracted driver's constant acceleration ~ U(lo, hi)
@@ -690,10 +691,7 @@ class SimulationConfig:
                 isinstance(getattr(self, name), bool),
                 f"simulation.{name} must be true or false, got {getattr(self, name)!r}",
             )
-        _require(
-            self.human_role in ROLES,
-            f"simulation.human_role must be one of {ROLES}, got {self.human_role!r}",
-        )
+        _as_member(self, "human_role", Role)
         _require(
             self.unmodeled_accel_lo_mps2 <= self.unmodeled_accel_hi_mps2,
             f"simulation.unmodeled_accel_lo_mps2 ({self.unmodeled_accel_lo_mps2!r}) must not exceed "
@@ -766,13 +764,23 @@ _OMITTED_AT_DEFAULT = {
 
 def section_dict(section: Any) -> dict[str, Any]:
     """A config section as a dict (``dataclasses.asdict``), without the fields of
-    ``_OMITTED_AT_DEFAULT`` that are at their defaults."""
-    values = dataclasses.asdict(section)
+    ``_OMITTED_AT_DEFAULT`` that are at their defaults; a choice (a StrEnum member) as
+    its plain string."""
+    values = {k: _plain(v) for k, v in dataclasses.asdict(section).items()}
     defaults = type(section)()
     for key in _OMITTED_AT_DEFAULT.get(getattr(section, "SECTION", ""), ()):
         if values[key] == getattr(defaults, key):
             del values[key]
     return values
+
+
+def _plain(value: Any) -> Any:
+    """A StrEnum member (or a tuple of them) as its plain string(s), anything else as is."""
+    if isinstance(value, StrEnum):
+        return str(value)
+    if isinstance(value, tuple):
+        return tuple(_plain(v) for v in value)
+    return value
 
 
 def _hash(payload: dict[str, Any]) -> str:
@@ -922,7 +930,10 @@ def overlay(base: dict[str, Any], preset: dict[str, Any]) -> dict[str, Any]:
 def _toml_types(default: Any) -> type | tuple[type, ...]:
     """The TOML value types a config field with this default accepts: a number for a
     float (an integer is read as one), a list for a tuple (or a tuple: a config's own
-    ``to_dict``, overlaid by presets), else the default's own type."""
+    ``to_dict``, overlaid by presets), a string for a choice (a StrEnum member), else the
+    default's own type."""
+    if isinstance(default, str):
+        return str
     if isinstance(default, float):
         return (int, float)
     if isinstance(default, tuple):

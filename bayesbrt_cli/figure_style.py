@@ -1,25 +1,33 @@
-"""What every figure shares: one colour and label per monitor, and the cars' outlines.
-Pure numpy (no plotting library): the report's and the simulated study's figures import it."""
+"""What every figure shares: one colour and label per monitor (the monitors' registry,
+``vocab.monitor_specs``), and the cars' outlines. Pure numpy (no plotting library): the
+report's and the simulated study's figures import it."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MONITOR_STYLE", "car_outline", "monitor_style"]
+from bayesbrt_cli.vocab import monitor_names, monitor_spec
 
-# Colours and labels of the monitors, in the order figures draw them.
-MONITOR_STYLE = {
-    "full": ("tab:red", "full"),
-    "bayes": ("tab:blue", "Bayesian"),
-    "lambda_only": ("tab:purple", "lambda-only"),
-    "beta_no_game": ("tab:orange", "beta, no game"),
-    "least_conservative": ("tab:green", "least-conservative"),
-}
+__all__ = ["UNKNOWN_COLOUR", "car_outline", "drawing_order", "monitor_style"]
+
+UNKNOWN_COLOUR = "#666666"  # a monitor no longer registered (read from an older output)
 
 
 def monitor_style(monitor: str) -> tuple[str, str]:
-    """(matplotlib colour, label) of a monitor; grey and its own name for an unknown one."""
-    return MONITOR_STYLE.get(monitor, ("0.4", monitor))
+    """(colour "#rrggbb", label) of a registered monitor; grey and its own name for an
+    unknown one."""
+    try:
+        spec = monitor_spec(monitor)
+    except ValueError:
+        return UNKNOWN_COLOUR, monitor
+    return spec.colour, spec.label
+
+
+def drawing_order(monitors) -> list[str]:
+    """The registered ``monitors`` among those given, in the order figures draw them (the
+    registry's)."""
+    present = set(monitors)
+    return [m for m in monitor_names() if m in present]
 
 
 def car_outline(

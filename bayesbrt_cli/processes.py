@@ -24,7 +24,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from bayesbrt_cli.errors import UsageError
-from bayesbrt_cli.vocab import BACKENDS
+from bayesbrt_cli.vocab import BACKENDS, Backend
 
 __all__ = [
     "OWNER_ENV",
@@ -197,7 +197,7 @@ def check_backend(backend: str, scheduler: str | None) -> None:
     the stage connects (then UsageError too)."""
     if backend not in BACKENDS:
         raise UsageError(f"--backend must be one of {BACKENDS}, got {backend!r}")
-    if scheduler is not None and backend != "dask":
+    if scheduler is not None and backend != Backend.DASK:
         raise UsageError("--scheduler needs --backend dask")
     if scheduler is not None:
         match = _SCHEDULER.fullmatch(scheduler)
@@ -206,7 +206,7 @@ def check_backend(backend: str, scheduler: str | None) -> None:
                 f"--scheduler {scheduler!r} is not a Dask scheduler address: expected "
                 "[tcp://]HOST:PORT, e.g. tcp://10.0.0.5:8786"
             )
-    if backend == "dask":
+    if backend == Backend.DASK:
         if importlib.util.find_spec("distributed") is None:
             raise UsageError("--backend dask needs dask.distributed: pip install 'bayesbrt[dask]'")
 
@@ -272,7 +272,7 @@ def run_in_workers(
 
     tasks = [delayed(in_worker)(fn, *args) for fn, args in calls]
     n_jobs = max(1, min(n_jobs, len(tasks)))  # loky starts every worker asked for at once
-    if backend == "dask":
+    if backend == Backend.DASK:
         yield from _on_dask(tasks, n_jobs, scheduler)
         return
     with (

@@ -1,6 +1,7 @@
 """Every choice list of the tool, once: the names a config, a CLI option or a file may
-hold. JAX-free and import-free, so that the config, the CLI, the formats and the
-numerical core all read the same list.
+hold, and the registry of monitors (:class:`MonitorSpec`). JAX-free and import-free, so
+that the config, the CLI, the formats, the figures and the numerical core all read the
+same list.
 
 Each is a :class:`~enum.StrEnum`: a member is its own string (``Scheme.ENO2 == "eno2"``),
 so configs, Parquet columns and hashes hold plain strings and nothing changes on disk.
@@ -10,6 +11,9 @@ where stated (the features' order is the weight vector's).
 
 from __future__ import annotations
 
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
 from enum import StrEnum
 
 __all__ = [
@@ -25,6 +29,7 @@ __all__ = [
     "ORACLE_MONITOR",
     "PAIR_RULES",
     "PATH_CLASSES",
+    "PROPOSED_MONITOR",
     "PRUNE_RULES",
     "REFERENCE_MONITOR",
     "ROLES",
@@ -37,10 +42,13 @@ __all__ = [
     "ControlEstimate",
     "Dtype",
     "Feature",
+    "GameRow",
     "HumanKind",
     "Integrator",
     "Mixing",
     "Monitor",
+    "MonitorKind",
+    "MonitorSpec",
     "PairRule",
     "PathClass",
     "PruneRule",
@@ -49,6 +57,11 @@ __all__ = [
     "SceneKind",
     "Scheme",
     "Storage",
+    "monitor_names",
+    "monitor_spec",
+    "monitor_specs",
+    "register_monitor",
+    "unregister_monitor",
     "values",
 ]
 
@@ -101,7 +114,8 @@ class Feature(StrEnum):
 
 
 class Monitor(StrEnum):
-    """The replayed monitors (``replay.monitors``); the last is the oracle."""
+    """The built-in monitors (``replay.monitors``), each registered below with its
+    :class:`MonitorSpec`; the last is the oracle."""
 
     FULL = "full"
     BAYES = "bayes"
@@ -110,11 +124,29 @@ class Monitor(StrEnum):
     LEAST_CONSERVATIVE = "least_conservative"
 
 
+class MonitorKind(StrEnum):
+    """What a monitor's human box is made of (``human.monitors.monitor_trace``)."""
+
+    FULL = "full"  # the full human box at every step: the reference
+    BELIEF = "belief"  # min/max of the candidates a belief over (game row, beta) keeps
+    ORACLE = "oracle"  # the driver's own controls over the horizon: the yardstick
+    BOXES = "boxes"  # a function of the recorded interaction (MonitorSpec.boxes)
+
+
 class Role(StrEnum):
     """The human's Stackelberg role."""
 
     LEADER = "leader"
     FOLLOWER = "follower"
+
+
+class GameRow(StrEnum):
+    """The human models a belief monitor weighs: the game's rows of human rewards
+    (``human.game``): the two Stackelberg roles, and the human in isolation."""
+
+    LEADER = "leader"
+    FOLLOWER = "follower"
+    ISOLATED = "isolated"
 
 
 class PairRule(StrEnum):
@@ -190,10 +222,9 @@ DTYPES = values(Dtype)
 STORAGES = values(Storage)
 FEATURES = values(Feature)
 MONITORS = values(Monitor)
-ORACLE_MONITOR = str(Monitor.LEAST_CONSERVATIVE)  # the human's true future: an oracle
-REFERENCE_MONITOR = str(Monitor.FULL)
-MODEL_MONITORS = (str(Monitor.BAYES), str(Monitor.LAMBDA_ONLY), str(Monitor.BETA_NO_GAME))
-SIM_MONITORS = (str(Monitor.FULL), *MODEL_MONITORS)  # the closed loop has no oracle
+ORACLE_MONITOR = Monitor.LEAST_CONSERVATIVE  # the human's true future: an oracle
+REFERENCE_MONITOR = Monitor.FULL  # the paired reference of every comparison
+PROPOSED_MONITOR = Monitor.BAYES  # the paper's monitor: its findings, figures, RIP
 ROLES = values(Role)
 PAIR_RULES = values(PairRule)
 PATH_CLASSES = values(PathClass)
@@ -204,3 +235,164 @@ ROUTE_SOURCES = values(RouteSource)
 SCENES = values(SceneKind)
 HUMAN_KINDS = values(HumanKind)
 BACKENDS = values(Backend)
+
+
+# ------------------------------------------------------------------------ the monitors
+
+_HEX_COLOUR = re.compile(r"#[0-9a-fA-F]{6}")
+
+
+@dataclass(frozen=True)
+class MonitorSpec:
+    """One monitor: everything the replay, the closed loop, the report and the figures
+    need to know of it besides its numerics (``human.monitors`` computes its boxes by
+    ``kind``).
+
+    - ``name``: its string in configs, tables and files (``replay.monitors``).
+    - ``kind``: what its box is made of (:class:`MonitorKind`).
+    - ``label``: its name in figures and the report's prose; ``table_label``: in the
+      simulated study's tables (default: ``label``).
+    - ``colour``: its colour in every figure, ``"#rrggbb"``.
+    - ``rows`` (BELIEF): the game rows (:class:`GameRow`) its belief weighs, role-major.
+    - ``betas`` (BELIEF): its rationality levels: the name of the
+      ``human.monitors.MonitorSettings`` field holding them (``"betas"``, or
+      ``"lambda_only_beta"``: one level), or the levels themselves.
+    - ``boxes`` (BOXES): ``boxes(traj, frames, boundaries_s, settings) -> (S, J, 4)``
+      [a_lo, a_hi, w_lo, w_hi] m/s^2, rad/s per step and sub-horizon, from the recorded
+      ``human.monitors.PairTrajectory``, the steps' frame indices (S,), the sub-horizons'
+      look-ahead boundaries (J + 1,) s and the ``MonitorSettings``; clipped to the full
+      box by the caller.
+    """
+
+    name: str
+    kind: MonitorKind
+    label: str
+    colour: str
+    table_label: str = ""
+    rows: tuple[str, ...] = ()
+    betas: str | tuple[float, ...] = "betas"
+    boxes: Callable | None = None
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not self.name or not isinstance(self.name, str) or not self.name.isidentifier():
+            problems.append(f"a name must be a lowercase identifier, got {self.name!r}")
+        elif self.name != self.name.lower():
+            problems.append(f"a name must be a lowercase identifier, got {self.name!r}")
+        if self.kind not in tuple(MonitorKind):
+            problems.append(f"kind must be one of {values(MonitorKind)}, got {self.kind!r}")
+        if not (isinstance(self.colour, str) and _HEX_COLOUR.fullmatch(self.colour)):
+            problems.append(f"colour must be '#rrggbb', got {self.colour!r}")
+        if self.kind == MonitorKind.BELIEF:
+            if not self.rows or any(r not in values(GameRow) for r in self.rows):
+                problems.append(f"rows must be names from {values(GameRow)}, got {self.rows!r}")
+            if isinstance(self.betas, tuple):
+                if not self.betas or not all(
+                    isinstance(b, int | float) and not isinstance(b, bool) and b > 0
+                    for b in self.betas
+                ):
+                    problems.append(f"betas must be numbers > 0, got {self.betas!r}")
+            elif self.betas not in ("betas", "lambda_only_beta"):
+                problems.append(
+                    "betas must be 'betas', 'lambda_only_beta' or a tuple of numbers, "
+                    f"got {self.betas!r}"
+                )
+        if self.kind == MonitorKind.BOXES and not callable(self.boxes):
+            problems.append("a 'boxes' monitor needs its boxes function")
+        if problems:
+            raise ValueError(f"monitor {self.name!r}: " + "; ".join(problems))
+        object.__setattr__(self, "name", str(self.name))  # a plain string in every file
+        object.__setattr__(self, "kind", MonitorKind(self.kind))
+        object.__setattr__(self, "rows", tuple(str(r) for r in self.rows))
+        object.__setattr__(self, "table_label", self.table_label or self.label)
+
+    @property
+    def oracle(self) -> bool:
+        """The driver's recorded future: the replay's yardstick, not a monitor online."""
+        return self.kind == MonitorKind.ORACLE
+
+    @property
+    def closed_loop(self) -> bool:
+        """Whether the simulated study can run it (it needs no recorded future)."""
+        return self.kind in (MonitorKind.FULL, MonitorKind.BELIEF)
+
+
+_REGISTRY: dict[str, MonitorSpec] = {}
+
+
+def register_monitor(spec: MonitorSpec, replace: bool = False) -> MonitorSpec:
+    """Add ``spec`` to the monitors every stage iterates (after those registered before
+    it), or with ``replace`` put it in the place of the one of its name; a name taken, or
+    a built-in one, is a ValueError. A monitor registered at run time exists in this
+    process only: replay it with one worker (``--n-jobs 1``), or register it in a module
+    the workers import."""
+    if not isinstance(spec, MonitorSpec):
+        raise TypeError(f"register_monitor takes a MonitorSpec, got {type(spec).__name__}")
+    if spec.name in _REGISTRY and not replace:
+        raise ValueError(f"monitor {spec.name!r} is registered already")
+    if spec.name in values(Monitor) and spec.name in _REGISTRY:
+        raise ValueError(f"monitor {spec.name!r} is built in")
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def unregister_monitor(name: str) -> None:
+    """Remove a monitor registered at run time (a built-in one is a ValueError)."""
+    if name in values(Monitor):
+        raise ValueError(f"monitor {name!r} is built in")
+    if name not in _REGISTRY:
+        raise ValueError(f"no monitor {name!r} is registered")
+    del _REGISTRY[name]
+
+
+def monitor_spec(name: str) -> MonitorSpec:
+    """The registered :class:`MonitorSpec` of ``name`` (ValueError naming the known ones)."""
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown monitor {name!r} (known: {', '.join(_REGISTRY)})") from None
+
+
+def monitor_specs(kind: MonitorKind | None = None) -> tuple[MonitorSpec, ...]:
+    """Every registered monitor (of ``kind``), in registration order (tables, figures)."""
+    return tuple(s for s in _REGISTRY.values() if kind is None or s.kind == kind)
+
+
+def monitor_names(kind: MonitorKind | None = None) -> tuple[str, ...]:
+    """The names of :func:`monitor_specs`."""
+    return tuple(s.name for s in monitor_specs(kind))
+
+
+for _spec in (
+    MonitorSpec(Monitor.FULL, MonitorKind.FULL, "full", "#d62728", "Full"),
+    MonitorSpec(
+        Monitor.BAYES,
+        MonitorKind.BELIEF,
+        "Bayesian",
+        "#1f77b4",
+        "Bayes",
+        rows=(GameRow.LEADER, GameRow.FOLLOWER),
+    ),
+    MonitorSpec(
+        Monitor.LAMBDA_ONLY,
+        MonitorKind.BELIEF,
+        "lambda-only",
+        "#9467bd",
+        rows=(GameRow.LEADER, GameRow.FOLLOWER),
+        betas="lambda_only_beta",
+    ),
+    MonitorSpec(
+        Monitor.BETA_NO_GAME,
+        MonitorKind.BELIEF,
+        "beta, no game",
+        "#ff7f0e",
+        "beta-no-game",
+        rows=(GameRow.ISOLATED,),
+    ),
+    MonitorSpec(Monitor.LEAST_CONSERVATIVE, MonitorKind.ORACLE, "least-conservative", "#2ca02c"),
+):
+    register_monitor(_spec)
+
+# the built-in ones (the registry may hold more: monitor_names)
+MODEL_MONITORS = monitor_names(MonitorKind.BELIEF)
+SIM_MONITORS = tuple(s.name for s in monitor_specs() if s.closed_loop)  # no oracle

@@ -66,11 +66,35 @@ def test_the_smoothing_window_is_an_odd_number_of_frames() -> None:
 
 
 def test_the_config_knows_the_same_schemes_and_integrators_as_the_solver() -> None:
-    # kept as literals in config.py so that loading a config does not import JAX
-    from bayesbrt_cli import config
-    from bayesbrt_cli.vocab import INTEGRATORS, SCHEMES
+    # both read vocab.py, so that loading a config does not import JAX
+    from bayesbrt_cli.config import ReachConfig
+    from bayesbrt_cli.vocab import Integrator, Scheme
 
-    assert config.SCHEMES == SCHEMES and config.INTEGRATORS == INTEGRATORS
+    for scheme in Scheme:
+        assert ReachConfig(scheme=str(scheme)).scheme is scheme
+    for integrator in Integrator:
+        assert ReachConfig(integrator=str(integrator)).integrator is integrator
+
+
+def test_a_choice_is_parsed_into_its_member_and_written_as_its_string() -> None:
+
+    from bayesbrt_cli.config import config_from_dict
+    from bayesbrt_cli.vocab import Mixing, Role, Scheme
+
+    cfg = config_from_dict(
+        {
+            "reach": {"scheme": "weno5"},
+            "human": {"mixing": "previous"},
+            "simulation": {"human_role": "leader"},
+        }
+    )
+    assert cfg.reach.scheme is Scheme.WENO5 and cfg.human.mixing is Mixing.PREVIOUS
+    assert cfg.simulation.human_role is Role.LEADER
+    as_dict = cfg.to_dict()
+    assert type(as_dict["reach"]["scheme"]) is str and as_dict["reach"]["scheme"] == "weno5"
+    assert all(type(f) is str for f in as_dict["human"]["features"])
+    assert "<" not in repr(as_dict)  # no member left in the serialized form
+    assert config_from_dict(as_dict).hash == cfg.hash
 
 
 def test_the_paper_preset_has_the_shape_the_method_asks_for() -> None:

@@ -64,6 +64,7 @@ from bayesbrt_cli.errors import BankError, ConfigError, OtherConfigError
 from bayesbrt_cli.formats.files import ORACLE_BANK_FOLDER, sha256_file, write_atomic
 from bayesbrt_cli.reach.grid import Grid, relative_grid
 from bayesbrt_cli.reach.storage import STORED_DTYPES, EntryView, mirror_psi_index, stored_problem
+from bayesbrt_cli.vocab import Storage
 
 BANK_FORMAT = "bayesbrt-bank/3"
 
@@ -448,7 +449,7 @@ class Bank:
 
     @property
     def storage(self) -> str:
-        return self.manifest.get("storage", {}).get("dtype", "float16")
+        return self.manifest.get("storage", {}).get("dtype", str(Storage.FLOAT16))
 
     @property
     def identity(self) -> Identity:
@@ -632,7 +633,7 @@ class Bank:
                 )
             stored = _map_checked(path, disk_shape(self.manifest["grid"]["shape"]), self.storage)
             logical = stored.transpose(LOGICAL_ORDER)
-            if self.storage == "float16" and source == entry:
+            if self.storage == Storage.FLOAT16 and source == entry:
                 self._cache[entry] = logical
             else:
                 self._cache[entry] = EntryView(logical, self.storage, mirror=source != entry)

@@ -1,5 +1,12 @@
 """The monitors: for every replay step of one interaction, the human control box each
-monitor guards against (docs/method.md).
+monitor guards against (docs/method.md). Which monitors exist, and of which kind, is the
+registry's (``vocab.monitor_specs``); this module computes each kind's boxes:
+
+- a ``full`` monitor: the full box; a ``belief`` monitor: the belief over its
+  ``MonitorSpec.rows`` x ``betas`` below; an ``oracle``: the driver's controls; a
+  ``boxes`` monitor: its own function of the recorded interaction (``MonitorSpec.boxes``).
+
+The built-in ones:
 
 - ``full``: the full human box (``reach.full_box``) at every step.
 - ``bayes``: the confidence-aware game-theoretic model: belief over role {leader,
@@ -66,7 +73,16 @@ from bayesbrt_cli.human.game import (
     sub_horizon_steps,
 )
 from bayesbrt_cli.human.paths import local_paths
-from bayesbrt_cli.vocab import MODEL_MONITORS, MONITORS, ROLES
+from bayesbrt_cli.vocab import (
+    MODEL_MONITORS,
+    MONITORS,
+    GameRow,
+    MonitorKind,
+    MonitorSpec,
+    monitor_names,
+    monitor_spec,
+    monitor_specs,
+)
 
 __all__ = [
     "MODEL_MONITORS",
@@ -75,6 +91,7 @@ __all__ = [
     "PairTrajectory",
     "belief_settings",
     "MonitorSettings",
+    "belief_betas",
     "belief_labels",
     "frames_of",
     "model_specs",
@@ -189,13 +206,20 @@ def replay_frames(n_frames: int, horizon_steps: int) -> np.ndarray:
     return np.arange(horizon_steps, n_frames - horizon_steps, dtype=np.int64)
 
 
+def belief_betas(spec: MonitorSpec, settings: MonitorSettings) -> tuple[float, ...]:
+    """A belief monitor's rationality levels: its own, or the settings' field it names
+    (``MonitorSpec.betas``; a single number is one level)."""
+    if isinstance(spec.betas, tuple):
+        return tuple(float(b) for b in spec.betas)
+    value = getattr(settings, spec.betas)
+    return tuple(value) if isinstance(value, tuple) else (value,)
+
+
 def belief_labels(settings: MonitorSettings) -> dict[str, list[str]]:
-    """Labels of each model monitor's belief components, role-major."""
-    h = settings
+    """Labels of each registered belief monitor's components ("row/beta=b"), row-major."""
     return {
-        "bayes": [f"{r}/beta={b:g}" for r in ROLES for b in h.betas],
-        "lambda_only": [f"{r}/beta={h.lambda_only_beta:g}" for r in ROLES],
-        "beta_no_game": [f"isolated/beta={b:g}" for b in h.betas],
+        spec.name: [f"{r}/beta={b:g}" for r in spec.rows for b in belief_betas(spec, settings)]
+        for spec in monitor_specs(MonitorKind.BELIEF)
     }
 
 
@@ -379,9 +403,9 @@ def _all_games(
     return jax.tree.map(lambda a: np.concatenate([a, np.repeat(a[-1:], n_pad, axis=0)]), games)
 
 
-@partial(jax.jit, static_argnames=("n_steps",))
-def _beliefs(games, window_ok, settings, n_steps: int):
-    """The three model monitors' beliefs and boxes (one per sub-horizon: (steps, J, 4))
+@partial(jax.jit, static_argnames=("n_steps", "specs"))
+def _beliefs(games, window_ok, settings, n_steps: int, specs: tuple[MonitorSpec, ...]):
+    """The belief monitors' beliefs and boxes (one per sub-horizon: (steps, J, 4))
     from the games at every (padded) frame. With S route hypotheses (``frames.human_path``
     (G, S, P, 2)) each hypothesis has its own belief and boxes, and a step's box on each
     sub-horizon is their union (beliefs and kept counts: hypothesis 0). Only the belief is sequential (a ``lax.scan`` of :func:`belief_step`);
@@ -392,7 +416,7 @@ def _beliefs(games, window_ok, settings, n_steps: int):
     past_r, past_o, ok = games.rewards[:n_scan], games.observed[:n_scan], window_ok[:n_scan]
     now_r, now_b = games.rewards[n_steps:], games.bounds[n_steps:]
     out = {}
-    for name, (rows, betas) in model_specs(settings).items():
+    for name, (rows, betas) in model_specs(settings, specs).items():
         n_comp = rows.shape[0] * betas.shape[0]
         init = jnp.full((n_comp,), -jnp.log(float(n_comp)))
 
@@ -420,13 +444,25 @@ def _beliefs(games, window_ok, settings, n_steps: int):
     return out
 
 
-def model_specs(settings) -> dict:
-    """Each model monitor's game rows and beta set: monitor -> (rows, betas)."""
-    return {
-        "bayes": (jnp.asarray((LEADER, FOLLOWER)), settings["betas"]),
-        "lambda_only": (jnp.asarray((LEADER, FOLLOWER)), settings["lambda_beta"]),
-        "beta_no_game": (jnp.asarray((ISOLATED,)), settings["betas"]),
-    }
+GAME_ROWS = {GameRow.LEADER: LEADER, GameRow.FOLLOWER: FOLLOWER, GameRow.ISOLATED: ISOLATED}
+# the traced arrays of belief_settings holding each MonitorSettings field of betas
+_BETA_ARRAYS = {"betas": "betas", "lambda_only_beta": "lambda_beta"}
+
+
+def model_specs(settings, specs: tuple[MonitorSpec, ...] | None = None) -> dict:
+    """Each belief monitor's game rows and beta set: monitor -> (rows (R,) int32, betas
+    (B,) float32); ``settings`` as :func:`belief_settings` gives them, ``specs`` the
+    belief monitors (default: every registered one; a compiled caller passes them as a
+    static argument, so that a monitor registered later is traced too)."""
+    out = {}
+    for spec in monitor_specs(MonitorKind.BELIEF) if specs is None else specs:
+        rows = jnp.asarray(tuple(GAME_ROWS[r] for r in spec.rows))
+        if isinstance(spec.betas, tuple):
+            betas = jnp.asarray(spec.betas, jnp.float32)
+        else:
+            betas = settings[_BETA_ARRAYS[spec.betas]]
+        out[spec.name] = (rows, betas)
+    return out
 
 
 def belief_settings(settings: MonitorSettings) -> dict:
@@ -483,21 +519,23 @@ def monitor_trace(
       model: the game's model built for ``traj.frame_period_s``
         (``adapters.cached_human_model``).
       settings: the monitors' settings (``adapters.monitor_settings``).
-      monitors: names from :data:`MONITORS`.
+      monitors: names of registered monitors (``vocab.monitor_names``).
       oracle_controls: the driver's acceleration (m/s^2) and yaw rate (rad/s) at frames
         i, ..., i + H of every step i, each (S, H + 1), estimated from frames <= i + H
         (``interaction.kinematics.horizon_controls``, via ``adapters.oracle_controls``);
-        needed for ``least_conservative`` only.
+        needed for an oracle (``least_conservative``) only.
     Returns:
       A :class:`MonitorTrace` over the S = max(0, F - 2H) steps of
       :func:`replay_frames`, H = round(settings.horizon_s / frame_period_s): each
       monitor's boxes per sub-horizon (S, J, 4) and their hull over T (S, 4). Beliefs
       are the posterior after each step's update, role-major over roles x betas (None
-      for ``full`` and ``least_conservative``, which also have ``n_kept`` None).
+      for every monitor but a belief one, which also have ``n_kept`` None).
     """
-    unknown = [m for m in monitors if m not in MONITORS]
+    known = monitor_names()
+    unknown = [m for m in monitors if m not in known]
     if unknown:
-        raise ValueError(f"unknown monitor(s) {unknown!r} (known: {', '.join(MONITORS)})")
+        raise ValueError(f"unknown monitor(s) {unknown!r} (known: {', '.join(known)})")
+    specs = {m: monitor_spec(m) for m in monitors}
     dt = traj.frame_period_s
     n_steps = horizon_steps(settings.horizon_s, dt)
     frames = replay_frames(traj.n_frames, n_steps)
@@ -512,7 +550,7 @@ def monitor_trace(
     beliefs: dict[str, np.ndarray | None] = {}
     kept: dict[str, np.ndarray | None] = {}
     out_labels: dict[str, list[str]] = {}
-    wanted_models = [m for m in monitors if m in MODEL_MONITORS]
+    wanted_models = [m for m in monitors if specs[m].kind == MonitorKind.BELIEF]
     results = None
     if wanted_models and n > 0:
         frame, window_ok = frames_of(traj, settings, n_steps)
@@ -526,15 +564,30 @@ def monitor_trace(
             settings.safety_stride,
             candidate_steps,
         )
-        results = _beliefs(games, window_ok, belief_settings(settings), n_steps=n_steps)
+        results = _beliefs(
+            games,
+            window_ok,
+            belief_settings(settings),
+            n_steps=n_steps,
+            specs=monitor_specs(MonitorKind.BELIEF),
+        )
         results = jax.device_get(results)
     for m in monitors:
-        if m == "full":
+        kind = specs[m].kind
+        if kind == MonitorKind.FULL:
             sub_boxes[m] = np.tile(full_box, (n, n_sub, 1))
             beliefs[m], kept[m], out_labels[m] = None, None, []
-        elif m == "least_conservative":
+        elif kind == MonitorKind.BOXES:
+            given = np.asarray(specs[m].boxes(traj, frames, boundaries, settings), np.float64)
+            if given.shape != (n, n_sub, 4):
+                raise ValueError(
+                    f"monitor {m!r}: boxes must be ({n}, {n_sub}, 4), got {given.shape}"
+                )
+            sub_boxes[m] = _clip_to(given, full_box)
+            beliefs[m], kept[m], out_labels[m] = None, None, []
+        elif kind == MonitorKind.ORACLE:
             if oracle_controls is None:
-                raise ValueError("least_conservative needs oracle_controls (S, H + 1) each")
+                raise ValueError(f"{m} needs oracle_controls (S, H + 1) each")
             accel, yaw_rate = (np.asarray(c, dtype=np.float64) for c in oracle_controls)
             if accel.shape != (n, n_steps + 1) or yaw_rate.shape != accel.shape:
                 raise ValueError(

@@ -25,7 +25,7 @@ import numpy as np
 
 from bayesbrt_cli.interaction.geometry import map_on_threads
 from bayesbrt_cli.interaction.kinematics import concat_ranges, wrap_angle
-from bayesbrt_cli.vocab import PATH_CLASSES
+from bayesbrt_cli.vocab import PATH_CLASSES, PathClass
 
 __all__ = [
     "PairWindows",
@@ -442,7 +442,7 @@ def classify_path_pairs(
     if paths.cell_m < conflict_m:
         raise ValueError(f"cell size {paths.cell_m} m is below conflict_m {conflict_m} m")
     p = a.shape[0]
-    classes = np.full(p, _CLASS_CODE["none"], dtype=np.int8)
+    classes = np.full(p, _CLASS_CODE[PathClass.NONE], dtype=np.int8)
     pet = np.full(p, np.nan)
     conflict = np.full((p, 2), np.nan)
     if p == 0:
@@ -521,7 +521,7 @@ def _classify_chunk(
     """:func:`classify_path_pairs` of the pairs ``a``, ``b`` (P,) of one chunk."""
     paths, conflict_m = inputs.paths, inputs.conflict_m
     p = a.shape[0]
-    classes = np.full(p, _CLASS_CODE["none"], dtype=np.int8)
+    classes = np.full(p, _CLASS_CODE[PathClass.NONE], dtype=np.int8)
     pet = np.full(p, np.nan)
     conflict = np.full((p, 2), np.nan)
     ok = np.flatnonzero((paths.count[a] >= 2) & (paths.count[b] >= 2))
@@ -550,8 +550,8 @@ def _classify_chunk(
     out = ok[met_pairs]
     classes[out] = np.where(
         is_shared,
-        np.where(starts_on, _CLASS_CODE["following"], _CLASS_CODE["merging"]),
-        _CLASS_CODE["crossing"],
+        np.where(starts_on, _CLASS_CODE[PathClass.FOLLOWING], _CLASS_CODE[PathClass.MERGING]),
+        _CLASS_CODE[PathClass.CROSSING],
     )
     point = paths.xy[ka]
     conflict[out] = point

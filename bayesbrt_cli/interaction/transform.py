@@ -50,7 +50,7 @@ from bayesbrt_cli.interaction.pairs import (
     resample_tracks_flat,
 )
 from bayesbrt_cli.interaction.reader import FileReadResult, TrackTable, read_track_file
-from bayesbrt_cli.vocab import PATH_CLASSES
+from bayesbrt_cli.vocab import PATH_CLASSES, PairRule
 
 __all__ = ["FileOutcome", "cached_map", "process_file", "thread_pool"]
 
@@ -714,7 +714,7 @@ def _pair_and_tabulate(
         max_closest_m=ic.max_closest_distance_m,
         n_threads=2 if threads else 1,
     )
-    if len(windows) and ic.pair_rule == "lower_id_robot":
+    if len(windows) and ic.pair_rule == PairRule.LOWER_ID_ROBOT:
         keep = table.track_id[starts[windows.robot]] < table.track_id[starts[windows.human]]
         windows = type(windows)(*(getattr(windows, f)[keep] for f in windows.__dataclass_fields__))
     if len(windows) == 0:

@@ -19,15 +19,19 @@ copy per view and emit scalar code for the pads it fused into the loop: on the 2
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import jax.numpy as jnp
 from jax import lax
 
 from bayesbrt_cli.reach.grid import Grid
-from bayesbrt_cli.vocab import SCHEMES
+from bayesbrt_cli.vocab import SCHEMES, Scheme
 
 __all__ = [
     "SCHEMES",
+    "SCHEME_TABLE",
+    "SpatialScheme",
     "flat_pad_width",
     "natural_groups",
     "storage_groups",
@@ -35,10 +39,6 @@ __all__ = [
     "upwind_derivatives",
     "weno5_reconstruction",
 ]
-
-
-# nodes reached on each side of a node: first_order i +- 1, eno2 i +- 2, weno5 i +- 3
-_REACH = {"first_order": 1, "eno2": 2, "weno5": 3}
 
 
 def storage_groups(grid: Grid, min_inner: int = 32) -> tuple[tuple[int, ...], ...]:
@@ -73,7 +73,7 @@ def flat_pad_width(grid: Grid, scheme: str) -> int:
     open axis, up to ``n - 1`` nodes, the wrap, on a periodic one), rounded up to whole
     rows of grid axis 0, so that the buffer is also the values padded along axis 0 alone
     (the solver's loop carries it in that shape)."""
-    reach = _REACH[scheme]
+    reach = SCHEME_TABLE[scheme].reach_nodes
     strides = tuple(math.prod(grid.shape[k + 1 :]) for k in range(grid.ndim))
     widest = max(
         (max(n - 1, reach) if p else reach) * s
@@ -165,41 +165,54 @@ def _smaller(a, b):
     return jnp.where(jnp.abs(a) <= jnp.abs(b), a, b)
 
 
-def _axis_derivatives(nb: _Neighbours, k: int, scheme: str):
-    """(left, right) derivatives along grid axis k."""
+def _weno5(nb: _Neighbours, k: int):
+    """(left, right) fifth-order WENO derivatives along grid axis k."""
     grid = nb.grid
     n, h, periodic = grid.shape[k], grid.spacing[k], grid.periodic[k]
-    v = nb.values
     i = nb.index(k)
 
     def back(o):
         """Backward difference (V_j - V_{j-1}) / h at node j = i + o, unclamped."""
         return (nb.at(k, o) - nb.at(k, o - 1)) / h
 
-    if scheme == "weno5":
-        # d_m = backward difference at node i + m, the nodes clamped to [0, n - 1] and the
-        # one at node 0 replaced by the forward one there (linear extrapolation of V), so
-        # d_m = D[clamp(i + m - 1, 0, n - 2)] with D[j] = (V_{j+1} - V_j) / h
-        if periodic:
-            d = {m: back(m) for m in range(-2, 4)}
-        else:
-            d = {1: jnp.where(i == n - 1, back(0), back(1))}  # D at clamp(i)
-            for m in range(2, 4):
-                d[m] = jnp.where(i + m - 1 > n - 2, d[m - 1], back(m))
-            for m in range(0, -3, -1):
-                d[m] = jnp.where(i + m - 1 < 0, d[m + 1], back(m))
-        left = weno5_reconstruction(d[-2], d[-1], d[0], d[1], d[2])
-        right = weno5_reconstruction(d[3], d[2], d[1], d[0], d[-1])
-        return left, right
+    # d_m = backward difference at node i + m, the nodes clamped to [0, n - 1] and the
+    # one at node 0 replaced by the forward one there (linear extrapolation of V), so
+    # d_m = D[clamp(i + m - 1, 0, n - 2)] with D[j] = (V_{j+1} - V_j) / h
+    if periodic:
+        d = {m: back(m) for m in range(-2, 4)}
+    else:
+        d = {1: jnp.where(i == n - 1, back(0), back(1))}  # D at clamp(i)
+        for m in range(2, 4):
+            d[m] = jnp.where(i + m - 1 > n - 2, d[m - 1], back(m))
+        for m in range(0, -3, -1):
+            d[m] = jnp.where(i + m - 1 < 0, d[m + 1], back(m))
+    left = weno5_reconstruction(d[-2], d[-1], d[0], d[1], d[2])
+    right = weno5_reconstruction(d[3], d[2], d[1], d[0], d[-1])
+    return left, right
 
+
+def _first_order(nb: _Neighbours, k: int):
+    """(left, right) one-sided first differences along grid axis k."""
+    grid = nb.grid
+    n, h, periodic = grid.shape[k], grid.spacing[k], grid.periodic[k]
+    v = nb.values
+    i = nb.index(k)
     up, down = nb.at(k, 1), nb.at(k, -1)
     right = (up - v) / h
     left = (v - down) / h
     if not periodic:
         right = jnp.where(i == n - 1, left, right)
         left = jnp.where(i == 0, right, left)
-    if scheme == "first_order":
-        return left, right
+    return left, right
+
+
+def _eno2(nb: _Neighbours, k: int):
+    """(left, right) second-order ENO derivatives along grid axis k: the first differences
+    corrected with the smaller of the two adjacent second differences."""
+    grid = nb.grid
+    n, h, periodic = grid.shape[k], grid.spacing[k], grid.periodic[k]
+    i = nb.index(k)
+    left, right = _first_order(nb, k)
 
     def second(o):
         """(V_{j+1} - 2 V_j + V_{j-1}) / h^2 at node j = i + o; 0 at and beyond the ends
@@ -214,6 +227,23 @@ def _axis_derivatives(nb: _Neighbours, k: int, scheme: str):
     left = left + 0.5 * h * _smaller(dd_down, dd)
     right = right - 0.5 * h * _smaller(dd, dd_up)
     return left, right
+
+
+@dataclass(frozen=True)
+class SpatialScheme:
+    """One spatial scheme: the nodes it reaches on each side of a node, and its
+    ``axis_derivatives(neighbours, k) -> (left, right)`` along grid axis k."""
+
+    reach_nodes: int
+    axis_derivatives: Callable
+
+
+# Scheme -> its derivatives: adding a scheme is a member of vocab.Scheme and a row here
+SCHEME_TABLE = {
+    Scheme.FIRST_ORDER: SpatialScheme(1, _first_order),
+    Scheme.ENO2: SpatialScheme(2, _eno2),
+    Scheme.WENO5: SpatialScheme(3, _weno5),
+}
 
 
 def upwind_derivatives(
@@ -242,4 +272,5 @@ def upwind_derivatives(
     if scheme not in SCHEMES:
         raise ValueError(f"unknown scheme {scheme!r}; known: {SCHEMES}")
     nb = _Neighbours(values, grid, scheme, groups or natural_groups(grid), padded)
-    return tuple(_axis_derivatives(nb, k, scheme) for k in range(grid.ndim))
+    derivatives = SCHEME_TABLE[scheme].axis_derivatives
+    return tuple(derivatives(nb, k) for k in range(grid.ndim))

@@ -61,7 +61,7 @@ from bayesbrt_cli.reach.schemes import (
     storage_shape,
     upwind_derivatives,
 )
-from bayesbrt_cli.vocab import INTEGRATORS, SCHEMES
+from bayesbrt_cli.vocab import INTEGRATORS, SCHEMES, Integrator, Scheme
 
 __all__ = [
     "INTEGRATORS",
@@ -80,8 +80,8 @@ __all__ = [
 class SolverSettings:
     """Static choices of the numerical method."""
 
-    scheme: str = "eno2"
-    integrator: str = "rk2"
+    scheme: Scheme = Scheme.ENO2
+    integrator: Integrator = Integrator.RK2
     cfl: float = 0.75
     tube: bool = True
 
@@ -90,6 +90,8 @@ class SolverSettings:
             raise ValueError(f"scheme must be one of {SCHEMES}, got {self.scheme!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        object.__setattr__(self, "scheme", Scheme(self.scheme))
+        object.__setattr__(self, "integrator", Integrator(self.integrator))
         if not 0 < self.cfl <= 1:
             raise ValueError(f"cfl must be in (0, 1], got {self.cfl!r}")
 
@@ -237,7 +239,7 @@ def _runge_kutta(values, rhs, post, dt, n_steps, a, b):
 # stage on the paper grid, the same bits). With WENO5 and first order the same loop was
 # 1.5-1.6x slower: XLA moved the flat view's reshape into the stage's kernel, where every
 # neighbour's address became a division (benchmarks/RESULTS.md).
-_CARRIED_PADDING = frozenset({"eno2"})
+_CARRIED_PADDING = frozenset({Scheme.ENO2})
 
 
 def _runge_kutta_carrying_padding(values, rhs, post, dt, n_steps, a, b, grid, scheme):
@@ -283,9 +285,9 @@ def _runge_kutta_carrying_padding(values, rhs, post, dt, n_steps, a, b, grid, sc
 
 
 _STAGES = {
-    "euler": ((0.0,), (1.0,)),
-    "rk2": ((0.0, 0.5), (1.0, 0.5)),
-    "rk3": ((0.0, 0.75, 1.0 / 3.0), (1.0, 0.25, 2.0 / 3.0)),
+    Integrator.EULER: ((0.0,), (1.0,)),
+    Integrator.RK2: ((0.0, 0.5), (1.0, 0.5)),
+    Integrator.RK3: ((0.0, 0.75, 1.0 / 3.0), (1.0, 0.25, 2.0 / 3.0)),
 }
 
 

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from bayesbrt_cli.vocab import Storage
+
 __all__ = [
     "STORAGE_ERROR",
     "STORED_DTYPES",
@@ -41,11 +43,11 @@ UINT8_STEP_M = 1.0 / 16.0  # one code, m; exact in binary, so decoding is exact
 UINT8_TOP_M = UINT8_OFFSET_M + 255 * UINT8_STEP_M  # 11.9375 m
 
 STORAGE_ERROR = {
-    "float16": {
+    Storage.FLOAT16: {
         "relative_error_bound": 2.0**-11,
         "note": "round to nearest; the sign of V is preserved exactly",
     },
-    "uint8": {
+    Storage.UINT8: {
         "offset_m": UINT8_OFFSET_M,
         "step_m": UINT8_STEP_M,
         "range_m": [UINT8_OFFSET_M, UINT8_TOP_M],
@@ -59,7 +61,7 @@ STORAGE_ERROR = {
 
 
 # the dtype of a stored entry per codec: anything else on disk is not an entry of this bank
-STORED_DTYPES = {"float16": np.dtype(np.float16), "uint8": np.dtype(np.uint8)}
+STORED_DTYPES = {Storage.FLOAT16: np.dtype(np.float16), Storage.UINT8: np.dtype(np.uint8)}
 
 
 def stored_problem(stored: np.ndarray, shape: tuple[int, ...], storage: str) -> str | None:
@@ -82,9 +84,9 @@ def stored_problem(stored: np.ndarray, shape: tuple[int, ...], storage: str) -> 
 
 def encode(values: np.ndarray, storage: str) -> np.ndarray:
     """Values (m, any shape) as stored: float16, or uint8 codes rounded down."""
-    if storage == "float16":
+    if storage == Storage.FLOAT16:
         return values.astype(np.float16)
-    if storage != "uint8":
+    if storage != Storage.UINT8:
         raise ValueError(f"unknown storage {storage!r}")
     v = np.asarray(values, dtype=np.float64)
     codes = np.clip(np.floor((v - UINT8_OFFSET_M) / UINT8_STEP_M), 0, 255).astype(np.uint8)
@@ -96,7 +98,7 @@ def encode(values: np.ndarray, storage: str) -> np.ndarray:
 
 def decode(stored: np.ndarray, storage: str) -> np.ndarray:
     """Stored values or codes back to metres (float16 stays float16; uint8 -> float32)."""
-    if storage == "float16":
+    if storage == Storage.FLOAT16:
         return stored
     return (UINT8_OFFSET_M + UINT8_STEP_M * np.asarray(stored, dtype=np.float32)).astype(np.float32)
 
@@ -144,7 +146,7 @@ class EntryView:
         self.shape = stored_logical.shape
         self.ndim = 5
         self.size = stored_logical.size
-        self.dtype = np.dtype(np.float16 if storage == "float16" else np.float32)
+        self.dtype = np.dtype(np.float16 if storage == Storage.FLOAT16 else np.float32)
 
     def __len__(self) -> int:
         return self.shape[0]

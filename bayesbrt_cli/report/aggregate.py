@@ -54,7 +54,7 @@ import pandas as pd
 
 from bayesbrt_cli.formats.report import LIST_COLUMNS, SUMMARY_COLUMNS
 from bayesbrt_cli.stats import bootstrap_means, bootstrap_ratios, percentile_interval
-from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, REFERENCE_MONITOR, monitor_names
 
 __all__ = [
     "ALL_SCENARIOS",
@@ -97,8 +97,9 @@ def override_shares(steps: pd.DataFrame, band: float) -> pd.DataFrame:
 
 
 def monitor_order(names) -> list[str]:
-    """``names`` in the order of MONITORS, any others after them, sorted (tables, figures)."""
-    known = [m for m in MONITORS if m in set(names)]
+    """``names`` in the registry's order (``vocab.monitor_names``), any others after them,
+    sorted (tables, figures)."""
+    known = [m for m in monitor_names() if m in set(names)]
     return known + sorted(set(names) - set(known))
 
 

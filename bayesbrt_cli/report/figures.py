@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D
 
 from bayesbrt_cli.figure_style import car_outline, monitor_style  # noqa: E402
-from bayesbrt_cli.vocab import ORACLE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR
 
 __all__ = [
     "bank_slice_figure",
@@ -131,7 +131,7 @@ def slice_figure(
     level,
     length_m: float = 4.6,
     width_m: float = 1.8,
-    monitors: tuple[str, ...] = ("full", "bayes", "least_conservative"),
+    monitors: tuple[str, ...] = (REFERENCE_MONITOR, PROPOSED_MONITOR, ORACLE_MONITOR),
 ):
     """BRT slices of one interaction in the (px, py) plane, one panel per step in
     ``step_ids``: the contours {V <= level} (``level`` a
@@ -199,7 +199,7 @@ def slice_figure(
     return fig
 
 
-def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "bayes"):
+def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = PROPOSED_MONITOR):
     """The belief of ``monitor`` over time (role marginal and beta marginal) and the human
     box widths a_hi - a_lo (m/s^2) and w_hi - w_lo (rad/s) every monitor asked for; a cross
     marks a monitor's breach step.
@@ -261,7 +261,7 @@ def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "b
     return fig
 
 
-def tradeoff_figure(table, chosen: str | None, monitor: str = "bayes"):
+def tradeoff_figure(table, chosen: str | None, monitor: str = PROPOSED_MONITOR):
     """The sweep's trade-off: per variant, the paired over-conservatism reduction against
     full (points; up is less conservative) against the box-miss % (left panel) and the
     violation % (right), pooled (large markers, 95 % interval bars) and per scenario
@@ -309,7 +309,7 @@ def tradeoff_figure(table, chosen: str | None, monitor: str = "bayes"):
     return fig
 
 
-def box_trace_figure(steps, monitor: str = "bayes", oracle: str = "least_conservative"):
+def box_trace_figure(steps, monitor: str = PROPOSED_MONITOR, oracle: str = ORACLE_MONITOR):
     """The box ``monitor`` guarded against over time (its bank entry, shaded; the box it
     asked for, lines) beside the oracle's box (the controls the human then applied),
     for acceleration and yaw rate; red marks a box-miss step. ``steps``: one

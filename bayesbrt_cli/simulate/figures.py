@@ -11,8 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D
 
-from bayesbrt_cli.figure_style import MONITOR_STYLE, car_outline, monitor_style  # noqa: E402
+from bayesbrt_cli.figure_style import car_outline, drawing_order, monitor_style  # noqa: E402
 from bayesbrt_cli.reach.query import slice_plane
+from bayesbrt_cli.vocab import ROLES  # noqa: E402
 
 __all__ = ["belief_figure", "trajectory_figure"]
 
@@ -25,7 +26,7 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
     plane at that time's (psi_rel, vR, vH), drawn around its robot in the world frame, and
     both cars' footprints."""
 
-    monitors = [m for m in MONITOR_STYLE if m in set(steps["monitor"])]
+    monitors = drawing_order(steps["monitor"])
     n_steps = int(steps["step"].max()) + 1
     times = np.linspace(0, n_steps - 1, n_times + 2)[1:-1].round().astype(int)
     fig, axes = plt.subplots(
@@ -96,7 +97,7 @@ def belief_figure(steps, betas: list[float]):
     )
     t = s["time_s"].to_numpy()
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True, constrained_layout=True)
-    for i, role in enumerate(("leader", "follower")):
+    for i, role in enumerate(ROLES):
         axes[0].plot(t, belief[:, i, :].sum(1), label=role)
     for j, beta in enumerate(betas):
         axes[1].plot(t, belief[:, :, j].sum(1), label=f"beta = {beta:g}")

@@ -27,7 +27,7 @@ from bayesbrt_cli.errors import UsageError
 from bayesbrt_cli.human.choice import bicycle_rollout, circle_cover, unicycle_rollout
 from bayesbrt_cli.human.game import FOLLOWER, LEADER, Frame, Model, human_candidates
 from bayesbrt_cli.human.reward import SAFETY, own_rewards, pairwise_safety
-from bayesbrt_cli.vocab import HUMAN_KINDS
+from bayesbrt_cli.vocab import HUMAN_KINDS, HumanKind, Role
 
 __all__ = [
     "HUMAN_KINDS",
@@ -54,10 +54,10 @@ def human_type(name: str, sim) -> HumanType:
     """The :class:`HumanType` called ``name`` under the simulation config ``sim``."""
     if name not in HUMAN_KINDS:
         raise UsageError(f"unknown human type {name!r} (known: {', '.join(HUMAN_KINDS)})")
-    row = LEADER if sim.human_role == "leader" else FOLLOWER
-    if name == "modeled":
+    row = LEADER if sim.human_role == Role.LEADER else FOLLOWER
+    if name == HumanKind.MODELED:
         return HumanType(name, row, float(sim.modeled_beta))
-    if name == "noisy":
+    if name == HumanKind.NOISY:
         return HumanType(name, row, float(sim.noisy_beta))
     return HumanType(name, None, 0.0)
 

@@ -6,7 +6,7 @@ Every 0.1 s step ``i`` (the human model's step; state x_i of both cars):
 1. one compiled call (:func:`_decide`): the robot's plan (:func:`~bayesbrt_cli.simulate.
    robot.plan`); the game at x_i with that plan (every model monitor's prediction); the
    game at x_{i-H} with what both cars then did over [i - H, i] (the belief update on
-   the observed window, skipped while i < H); the three model monitors' belief,
+   the observed window, skipped while i < H); every registered belief monitor's belief,
    marginal, pruning and box (as in :mod:`bayesbrt_cli.human.monitors`, online);
 2. the active monitor's box -> the bank entry (outward lookup) -> V at the relative state
    (on a bank of J > 1 sub-horizons, ``Bank.sub_horizons_s``: one box per sub-horizon,
@@ -83,13 +83,14 @@ from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import box_corners, plan, safety_filter
 from bayesbrt_cli.simulate.scenes import Scene, local_path
-from bayesbrt_cli.vocab import SIM_MONITORS
+from bayesbrt_cli.vocab import SIM_MONITORS, MonitorKind, monitor_spec, monitor_specs
 
 __all__ = [
     "SIM_MONITORS",
     "Interaction",
     "bicycle_step",
     "check_bank_sub_horizons",
+    "closed_loop_monitors",
     "executed_reward",
     "footprints_overlap",
     "one_step_ahead",
@@ -239,12 +240,17 @@ def _settings(cfg, human: HumanType) -> dict:
 
 
 def initial_beliefs(cfg) -> dict[str, np.ndarray]:
-    """Uniform log beliefs of the three model monitors (role-major components)."""
-    n = {"bayes": 2 * len(cfg.human.betas), "lambda_only": 2, "beta_no_game": len(cfg.human.betas)}
+    """Uniform log beliefs of every registered belief monitor (row-major components)."""
+    n = {k: len(v) for k, v in monitor_belief_labels(monitor_settings(cfg)).items()}
     return {k: np.full(v, -math.log(v), np.float32) for k, v in n.items()}
 
 
-@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride", "sub_steps"))
+def closed_loop_monitors() -> tuple[str, ...]:
+    """The registered monitors the study can run (no oracle, no recorded future)."""
+    return tuple(spec.name for spec in monitor_specs() if spec.closed_loop)
+
+
+@partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride", "sub_steps", "specs"))
 def _decide(
     now: Frame,
     past: Frame,
@@ -256,9 +262,11 @@ def _decide(
     n_circles,
     stride,
     sub_steps=None,
+    specs=None,
 ):
     """The robot's plan, the leader's rewards and each model monitor's (box over T,
-    belief, number kept, boxes per sub-horizon (J, 4)). ``sub_steps`` None: one
+    belief, number kept, boxes per sub-horizon (J, 4)); ``specs``: the belief monitors
+    (static; None: every registered one). ``sub_steps`` None: one
     sub-horizon, today's program (its boxes per sub-horizon: the box, (1, 4))."""
     _, robot_plan, _ = plan(now, model, settings["planner_beta"], n_steps, n_circles, stride)
     now = now._replace(robot_plan=robot_plan)
@@ -267,7 +275,7 @@ def _decide(
     out = {}
     past_game = (g_past.rewards, g_past.observed, past_valid)
     now_game = (g_now.rewards, g_now.bounds)
-    for name, (rows, betas) in model_specs(settings).items():
+    for name, (rows, betas) in model_specs(settings, specs).items():
         if sub_steps is None:
             log_b, (box, _, n_kept) = monitor_step(
                 log_beliefs[name], past_game, now_game, settings, rows, betas
@@ -330,17 +338,17 @@ def run_interaction(
       scene: the scene and its initial condition (:func:`~bayesbrt_cli.simulate.scenes.
         make_scene`).
       human: the simulated human (:func:`~bayesbrt_cli.simulate.humans.human_type`).
-      monitor: one of :data:`SIM_MONITORS`.
+      monitor: one of :func:`closed_loop_monitors` (the built-in :data:`SIM_MONITORS`).
       bank: a loaded :class:`~bayesbrt_cli.formats.bank.Bank` built under ``cfg`` (its
         sub-horizons those of ``cfg``: else BankError, :func:`check_bank_sub_horizons`).
       cfg: the :class:`~bayesbrt_cli.config.Config`.
       seed: integers seeding the noisy draws and the unmodeled human's controls (the same
         for every monitor of an initial condition: common random numbers).
     """
-    if monitor not in SIM_MONITORS:
-        raise UsageError(
-            f"unknown monitor {monitor!r} for simulate (known: {', '.join(SIM_MONITORS)})"
-        )
+    known = closed_loop_monitors()
+    if monitor not in known:
+        raise UsageError(f"unknown monitor {monitor!r} for simulate (known: {', '.join(known)})")
+    full_only = monitor_spec(monitor).kind == MonitorKind.FULL
     sim, h, v = cfg.simulation, cfg.human, cfg.vehicle
     dt = cfg.ingest.frame_period_s
     n = max(1, int(round(sim.duration_s / dt)))
@@ -415,10 +423,11 @@ def run_interaction(
             n_circles=h.n_circles,
             stride=h.safety_stride,
             sub_steps=sub_steps,
+            specs=monitor_specs(MonitorKind.BELIEF),
         )
         log_beliefs = {k: o[1] for k, o in out.items()}
         robot_plan = np.asarray(robot_plan, np.float64)
-        if monitor == "full":
+        if full_only:
             box, kept = full_box, h.n_candidates
             sub = np.tile(full_box, (n_sub, 1))
         else:
@@ -427,7 +436,7 @@ def run_interaction(
             beliefs[i] = np.exp(np.asarray(out[monitor][1], np.float64))
             sub = box[None]
         if n_sub > 1:
-            if monitor != "full":
+            if not full_only:
                 # float32 in the model: clipped in float64 (0.6 stays <= 0.6); their hull
                 # is the box over T (clipping commutes with min and max)
                 sub = _clip_to_box(np.asarray(out[monitor][3], np.float64), full_box)

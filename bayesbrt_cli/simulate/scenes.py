@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bayesbrt_cli.errors import UsageError
-from bayesbrt_cli.vocab import SCENES
+from bayesbrt_cli.vocab import SCENES, SceneKind
 
 __all__ = ["SCENES", "Scene", "arc_lengths", "local_path", "make_scene", "point_at"]
 
@@ -131,7 +131,7 @@ def make_scene(name: str, sim, index: int) -> Scene:
     if name not in SCENES:
         raise UsageError(f"unknown scene {name!r} (known: {', '.join(SCENES)})")
     rng = np.random.default_rng([sim.seed, SCENES.index(name), index])
-    if name == "roundabout":
+    if name == SceneKind.ROUNDABOUT:
         radius = sim.roundabout_radius_m
         robot_path, human_path, robot_merge, human_merge = _roundabout_paths(radius)
         limit = sim.roundabout_speed_limit_mps

@@ -109,6 +109,7 @@ from bayesbrt_cli.reach.storage import (
     mirror_psi_index,
 )
 from bayesbrt_cli.reach.target import target_boundary_points
+from bayesbrt_cli.vocab import Backend, Integrator, Scheme
 
 BYTES_PER_POINT = 300  # alive per grid point and member while solving (FACTS.md)
 # what a build may use at most of the memory available when it starts: the rest is for
@@ -894,7 +895,7 @@ def solve_reference(
     r = cfg.reach
     grid, dyn, feet, _, dtype = reach_problem(cfg)
     ref_grid = reference_grid(grid, r.reference_psi_factor, r.reference_pxy_factor)
-    reference = SolverSettings(scheme="weno5", integrator="rk3", cfl=r.cfl)
+    reference = SolverSettings(scheme=Scheme.WENO5, integrator=Integrator.RK3, cfl=r.cfl)
     check = interrupt.check if interrupt is not None and interrupt.installed else None
     if np.ndim(boxes) == 3 and np.shape(boxes)[1] > 1:  # a schedule: its own sub-horizons
         solve = functools.partial(
@@ -967,9 +968,9 @@ def _calibrate(
 
     missing = [k for k in sample if kept[k] is None]
     # on a cluster even one reference is solved there: this machine's estimate excludes it
-    if missing and (backend == "dask" or (len(missing) > 1 and reference_workers > 1)):
+    if missing and (backend == Backend.DASK or (len(missing) > 1 and reference_workers > 1)):
         calls = [(solve_reference, (cfg, boxes, k)) for k in missing]
-        n_jobs = workers if backend == "dask" else reference_workers
+        n_jobs = workers if backend == Backend.DASK else reference_workers
         for k, reference in tqdm(
             run_in_workers(calls, n_jobs, backend, scheduler),
             total=len(missing),
@@ -1002,7 +1003,11 @@ def _calibrate(
     calibration = {
         "delta": delta,
         "coverage": r.calibration_coverage,
-        "reference": {"scheme": "weno5", "integrator": "rk3", "shape": list(ref_grid.shape)},
+        "reference": {
+            "scheme": str(Scheme.WENO5),
+            "integrator": str(Integrator.RK3),
+            "shape": list(ref_grid.shape),
+        },
         "entries": results,
         "worst_over_approximation_at_delta": worst_scalar,
     }
@@ -1336,10 +1341,10 @@ def _build(
     batch = sizes[0]
     per_sub = estimate.get("sub_horizons", {}).get("n_steps_per_sub_horizon", [1])
     shares = [k / sum(per_sub) for k in per_sub]
-    parallel = backend == "dask" or workers > 1
+    parallel = backend == Backend.DASK or workers > 1
     tasks = plan_tasks(todo, counts, shares, sizes, TASKS_PER_WORKER * workers if parallel else 1)
     t0 = time.perf_counter()
-    pooled = backend == "dask" or (workers > 1 and len(tasks) > 1)
+    pooled = backend == Backend.DASK or (workers > 1 and len(tasks) > 1)
     if not pooled:  # one process: the whole tree, nothing repeated
         tasks = plan_tasks(todo, counts, shares, sizes, 1)
     references: dict[int, Path] = {}

@@ -70,7 +70,7 @@ from bayesbrt_cli.formats.bank import (
 from bayesbrt_cli.formats.files import write_atomic
 from bayesbrt_cli.interaction.reader import scenario_name
 from bayesbrt_cli.processes import check_backend
-from bayesbrt_cli.vocab import MONITORS
+from bayesbrt_cli.vocab import PairRule, monitor_names
 
 STAGES = ("ingest", "bank", "replay", "report")
 # worker processes a recipe may ask for: the stages cap them by the work and the cores
@@ -118,7 +118,7 @@ def check_options(path: Path, options: dict[str, dict[str, Any]]) -> None:
     if "monitors" in replay:
         if not replay["monitors"]:
             raise ConfigError(f"{path}: replay.monitors must name at least one monitor")
-        _strings(path, "replay.monitors", replay["monitors"], MONITORS)
+        _strings(path, "replay.monitors", replay["monitors"], monitor_names())
     _strings(path, "replay.scenarios", replay.get("scenarios", []))
 
 
@@ -301,7 +301,7 @@ def ingest_step(recipe: Recipe, folder: Path, progress: bool, echo) -> str:
     icfg = cfg
     if opts.get("one_per_pair"):
         icfg = dataclasses.replace(
-            cfg, ingest=dataclasses.replace(cfg.ingest, pair_rule="lower_id_robot")
+            cfg, ingest=dataclasses.replace(cfg.ingest, pair_rule=PairRule.LOWER_ID_ROBOT)
         )
     summary = ingest(
         list(recipe.ingest_paths),

@@ -75,7 +75,13 @@ from bayesbrt_cli.formats.ingest import (
 )
 from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, SKIPPED_SCHEMA, STEPS_SCHEMA
 from bayesbrt_cli.processes import cap_workers, check_backend, run_in_workers
-from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
+from bayesbrt_cli.vocab import (
+    ORACLE_MONITOR,
+    REFERENCE_MONITOR,
+    Backend,
+    RouteSource,
+    monitor_names,
+)
 
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
     from bayesbrt_cli.reach.levels import Level
@@ -210,13 +216,18 @@ def interaction_trace(
     worst case over the routes the map allows); beliefs and kept counts are those of slot
     0. The slots share one game per frame: only the human's own rewards depend on the
     route (:func:`bayesbrt_cli.human.game.game`)."""
-    from bayesbrt_cli.adapters import cached_human_model, monitor_settings, oracle_controls
+    from bayesbrt_cli.adapters import (
+        cached_human_model,
+        monitor_settings,
+        needs_oracle_controls,
+        oracle_controls,
+    )
     from bayesbrt_cli.human.monitors import monitor_trace
 
     traj = pair_trajectory(data, period_s)
     model, settings = cached_human_model(cfg, period_s), monitor_settings(cfg)
-    oracle = oracle_controls(traj, cfg) if ORACLE_MONITOR in monitors else None
-    if cfg.human.route_source != "map":  # the recorded route: an upper bound
+    oracle = oracle_controls(traj, cfg) if needs_oracle_controls(monitors) else None
+    if cfg.human.route_source != RouteSource.MAP:  # the recorded route: an upper bound
         return monitor_trace(traj, model, settings, monitors, oracle)
     # without a map (no hypotheses) every frame takes route_hypothesis_paths' heading line
     slots = route_hypothesis_paths(data, cfg)
@@ -650,7 +661,7 @@ def _parallel_map(tasks, n_jobs: int, backend: str, scheduler: str | None, progr
         n_jobs = cap_workers(n_jobs, len(tasks), "--n-jobs", ("shard to run", "shards to run"))
     bar = tqdm(total=len(tasks), desc="replay", unit="shard", disable=not progress)
     try:
-        if n_jobs == 1 and backend != "dask":
+        if n_jobs == 1 and backend != Backend.DASK:
             done = (_run_shard(*task) for task in tasks)
         else:
             done = run_in_workers(
@@ -680,9 +691,10 @@ def replay(
     """Replay the ingested interactions through the monitors; see the module docstring."""
     t0 = time.perf_counter()
     monitors = tuple(monitors or cfg.replay.monitors)
-    unknown = [m for m in monitors if m not in MONITORS]
+    known = monitor_names()
+    unknown = [m for m in monitors if m not in known]
     if unknown or not monitors:
-        raise UsageError(f"unknown monitor(s) {unknown!r}; known: {', '.join(MONITORS)}")
+        raise UsageError(f"unknown monitor(s) {unknown!r}; known: {', '.join(known)}")
     check_backend(backend, scheduler)
     if n_jobs < 1:
         raise UsageError(f"--n-jobs must be >= 1, got {n_jobs}")

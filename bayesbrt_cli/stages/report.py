@@ -56,7 +56,7 @@ from bayesbrt_cli.report.aggregate import (
     summarize,
 )
 from bayesbrt_cli.stats import format_interval, format_number
-from bayesbrt_cli.vocab import ORACLE_MONITOR, REFERENCE_MONITOR, ROLES
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR, ROLES
 
 __all__ = [
     "belief_axes",
@@ -66,7 +66,7 @@ __all__ = [
 
 DEFAULT_ROLES = ROLES
 DEFAULT_BETAS = (0.1, 1.0, 20.0)
-SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
+SLICE_MONITORS = (REFERENCE_MONITOR, PROPOSED_MONITOR, ORACLE_MONITOR)
 _OVERRIDE_COLUMNS = ["interaction_id", "scenario", "monitor", "value", "level_m", "entry"]
 
 
@@ -108,8 +108,8 @@ def belief_axes(
         data = json.loads(labels) if labels else None
     except ValueError:
         data = None
-    if isinstance(data, dict) and "bayes" in data:  # the replay's {monitor: labels}
-        data = data["bayes"]
+    if isinstance(data, dict) and PROPOSED_MONITOR in data:  # the replay's {monitor: labels}
+        data = data[PROPOSED_MONITOR]
     if isinstance(data, dict) and "roles" in data and "betas" in data:
         roles, betas = [str(r) for r in data["roles"]], [float(b) for b in data["betas"]]
         if len(roles) * len(betas) == n:
@@ -139,11 +139,13 @@ def choose_interactions(results: pd.DataFrame, k: int) -> list[tuple[str, str]]:
     frame = results.astype({"scenario": str, "interaction_id": str})
     keys = ["scenario", "interaction_id"]
     areas = frame.pivot_table(index=keys, columns="monitor", values="mean_area_m2", aggfunc="first")
-    if REFERENCE_MONITOR in areas and "bayes" in areas:
-        diff = (areas[REFERENCE_MONITOR] - areas["bayes"]).fillna(-np.inf).rename("diff")
+    if REFERENCE_MONITOR in areas and PROPOSED_MONITOR in areas:
+        diff = (areas[REFERENCE_MONITOR] - areas[PROPOSED_MONITOR]).fillna(-np.inf).rename("diff")
         order = diff.reset_index().sort_values(["diff", *keys], ascending=[False, True, True])
         chosen = list(order[keys].itertuples(index=False, name=None))[:k]
-        violated = frame[(frame["monitor"] == "bayes") & frame["violated"]].sort_values(keys)
+        violated = frame[(frame["monitor"] == PROPOSED_MONITOR) & frame["violated"]].sort_values(
+            keys
+        )
         picks = list(violated[keys].itertuples(index=False, name=None))
         if picks and not set(picks) & set(chosen):
             chosen.append(picks[0])
@@ -157,7 +159,7 @@ def _slice_steps(steps: pd.DataFrame, n: int) -> list[int]:
     drawn = steps[steps["monitor"].isin(SLICE_MONITORS)]
     pool = np.unique((drawn if len(drawn) else steps)["step"].to_numpy())
     picks = sorted(set(pool[np.linspace(0, len(pool) - 1, min(n, len(pool))).round().astype(int)]))
-    breach = steps[(steps["monitor"] == "bayes") & steps["inside"]]["step"]
+    breach = steps[(steps["monitor"] == PROPOSED_MONITOR) & steps["inside"]]["step"]
     if len(breach) and int(breach.iloc[0]) not in picks:
         b = int(breach.iloc[0])
         picks[int(np.argmin([abs(p - b) for p in picks]))] = b
@@ -213,7 +215,9 @@ def summary_markdown(
         )
     lines += _below_oracle_lines(summary)
     lines += _sub_horizon_lines(summary)
-    if (summary["monitor"] == "bayes").any() and (summary["monitor"] == "full").any():
+    if (summary["monitor"] == PROPOSED_MONITOR).any() and (
+        summary["monitor"] == REFERENCE_MONITOR
+    ).any():
         lines += ["", "## The paper's four findings for the bayes monitor", ""]
         lines += findings_markdown(paper_findings(summary))
     lines += ["", "## Skipped interactions", ""]

@@ -58,7 +58,7 @@ from bayesbrt_cli.formats.study import RESULTS_SCHEMA, STATE_COLUMNS, STEPS_SCHE
 from bayesbrt_cli.processes import cap_workers, check_workers, run_in_workers
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import human_type
-from bayesbrt_cli.simulate.loop import run_interaction
+from bayesbrt_cli.simulate.loop import closed_loop_monitors, run_interaction
 from bayesbrt_cli.simulate.scenes import make_scene
 from bayesbrt_cli.stages.build_bank import build_bank
 from bayesbrt_cli.stats import (
@@ -68,7 +68,16 @@ from bayesbrt_cli.stats import (
     percentile_interval,
     wilson_interval,
 )
-from bayesbrt_cli.vocab import HUMAN_KINDS, SCENES, SIM_MONITORS
+from bayesbrt_cli.vocab import (
+    HUMAN_KINDS,
+    PROPOSED_MONITOR,
+    REFERENCE_MONITOR,
+    SCENES,
+    HumanKind,
+    Monitor,
+    SceneKind,
+    monitor_spec,
+)
 
 __all__ = [
     "PAPER_TABLE_III",
@@ -92,14 +101,8 @@ PAPER_TABLE_I_II = {
     ("highway", "unmodeled"): (0, 64.8, 0, 62.3, 0.13, 0.08),
 }
 PAPER_TABLE_III = {
-    ("lambda_only", "unmodeled"): (25, 11.3, 9.18, 2.9),
-    ("beta_no_game", "modeled"): (0, 24.7, 29.18, 3.63),
-}
-MONITOR_LABEL = {
-    "full": "Full",
-    "bayes": "Bayes",
-    "lambda_only": "lambda-only",
-    "beta_no_game": "beta-no-game",
+    (Monitor.LAMBDA_ONLY, HumanKind.UNMODELED): (25, 11.3, 9.18, 2.9),
+    (Monitor.BETA_NO_GAME, HumanKind.MODELED): (0, 24.7, 29.18, 3.63),
 }
 
 
@@ -300,9 +303,9 @@ def summarize(results) -> list[dict]:
     df = results.to_pandas() if hasattr(results, "to_pandas") else results
     rows = []
     for (scene, human, monitor), g in df.groupby(["scene", "human", "monitor"], sort=False):
-        bayes = df[(df.scene == scene) & (df.human == human) & (df.monitor == "bayes")]
+        bayes = df[(df.scene == scene) & (df.human == human) & (df.monitor == PROPOSED_MONITOR)]
         rip = np.array([])
-        if monitor != "bayes" and len(bayes):
+        if monitor != PROPOSED_MONITOR and len(bayes):
             both = g.merge(bayes, on="interaction", suffixes=("", "_bayes"))
             rip = rip_values(both["reward_bayes"].to_numpy(), both["reward"].to_numpy())
         n, collided = int(len(g)), int(g["collided"].sum())
@@ -355,8 +358,10 @@ def _lookup(summary: list[dict], scene, human, monitor) -> dict | None:
 def table_i_ii(summary: list[dict], scene: str) -> list[dict]:
     """Table I (roundabout) or II (highway): ours and the paper's per human type."""
     rows = []
-    for human in ("modeled", "noisy", "unmodeled"):
-        full, bayes = (_lookup(summary, scene, human, m) for m in ("full", "bayes"))
+    for human in HUMAN_KINDS:
+        full, bayes = (
+            _lookup(summary, scene, human, m) for m in (REFERENCE_MONITOR, PROPOSED_MONITOR)
+        )
         if full is None or bayes is None:
             continue
         p = PAPER_TABLE_I_II[(scene, human)]
@@ -367,7 +372,7 @@ def table_i_ii(summary: list[dict], scene: str) -> list[dict]:
                 "interactions": min(full["interactions"], bayes["interactions"]),
                 **{
                     f"{m}_{k}": r[k]
-                    for m, r in (("full", full), ("bayes", bayes))
+                    for m, r in ((REFERENCE_MONITOR, full), (PROPOSED_MONITOR, bayes))
                     for k in ("cr_pct", "cr_lo_pct", "cr_hi_pct", "sor_pct", "sor_lo_pct")
                     + ("sor_hi_pct",)
                 },
@@ -392,14 +397,14 @@ def table_iii(summary: list[dict]) -> list[dict]:
     beta-no-game vs a modeled one)."""
     rows = []
     for (monitor, human), p in PAPER_TABLE_III.items():
-        r = _lookup(summary, "roundabout", human, monitor)
+        r = _lookup(summary, SceneKind.ROUNDABOUT, human, monitor)
         if r is None:
             continue
         rows.append(
             {
-                "scene": "roundabout",
-                "monitor": monitor,
-                "human": human,
+                "scene": str(SceneKind.ROUNDABOUT),
+                "monitor": str(monitor),
+                "human": str(human),
                 "interactions": r["interactions"],
                 **{
                     k: r[k]
@@ -430,7 +435,7 @@ def _md_i_ii(rows: list[dict], title: str) -> str:
     ]
     for r in rows:
         cells = []
-        for m in ("full", "bayes"):
+        for m in (REFERENCE_MONITOR, PROPOSED_MONITOR):
             cells.append(f"{_interval(r, f'{m}_cr', 0)} ({r[f'paper_{m}_cr_pct']:g})")
             cells.append(f"{_interval(r, f'{m}_sor')} ({r[f'paper_{m}_sor_pct']:g})")
         lines.append(
@@ -453,7 +458,7 @@ def _md_iii(rows: list[dict]) -> str:
     ]
     for r in rows:
         lines.append(
-            f"| {MONITOR_LABEL[r['monitor']]} | {r['human']} | {r['interactions']} "
+            f"| {monitor_spec(r['monitor']).table_label} | {r['human']} | {r['interactions']} "
             f"| {_interval(r, 'cr', 0)} ({r['paper_cr_pct']:g}) "
             f"| {_interval(r, 'sor')} ({r['paper_sor_pct']:g}) "
             f"| {_rip_cell(r)} ({r['paper_rip_mean_pct']:g} +- {r['paper_rip_std_pct']:g}) |"
@@ -520,7 +525,7 @@ def _figures(out: Path, scene: str, human: str, monitors, bank, cfg: Config) -> 
             one, sc, bank, level, cfg.simulation.slice_times, cfg.vehicle
         )
         written += _save(fig, out / "figures" / f"{scene}__{human}__{k:02d}_trajectories")
-        bay = one[one["monitor"] == "bayes"]
+        bay = one[one["monitor"] == PROPOSED_MONITOR]
         if len(bay):
             fig = figures.belief_figure(bay, list(cfg.human.betas))
             written += _save(fig, out / "figures" / f"{scene}__{human}__{k:02d}_belief")
@@ -543,11 +548,12 @@ def _check_names(scene: str, human: str, monitors) -> tuple[str, ...]:
         raise UsageError(f"unknown scene {scene!r} (known: {', '.join(SCENES)})")
     if human not in HUMAN_KINDS:
         raise UsageError(f"unknown human type {human!r} (known: {', '.join(HUMAN_KINDS)})")
-    monitors = tuple(monitors) if monitors else ("full", "bayes")
-    bad = [m for m in monitors if m not in SIM_MONITORS]
+    monitors = tuple(monitors) if monitors else (str(REFERENCE_MONITOR), str(PROPOSED_MONITOR))
+    known = closed_loop_monitors()
+    bad = [m for m in monitors if m not in known]
     if bad or len(set(monitors)) != len(monitors):
         raise UsageError(
-            f"--monitors must be distinct names from {', '.join(SIM_MONITORS)}, got {list(monitors)!r}"
+            f"--monitors must be distinct names from {', '.join(known)}, got {list(monitors)!r}"
         )
     return monitors
 

@@ -40,6 +40,7 @@ from bayesbrt_cli.stages.pipeline import (
     write_stamp,
 )
 from bayesbrt_cli.stats import format_interval
+from bayesbrt_cli.vocab import PROPOSED_MONITOR, REFERENCE_MONITOR, ControlEstimate, RouteSource
 
 LEAVE_ONE_SCENARIO_OUT = "leave_one_scenario_out"
 
@@ -82,12 +83,12 @@ class Variant:
 
     @property
     def causal(self) -> bool:
-        return self.cfg.human.control_estimate == "causal"
+        return self.cfg.human.control_estimate == ControlEstimate.CAUSAL
 
     @property
     def online(self) -> bool:
         """The human's route from the map (hypotheses), not from its recorded future."""
-        return self.cfg.human.route_source == "map"
+        return self.cfg.human.route_source == RouteSource.MAP
 
     @property
     def eligible(self) -> bool:
@@ -418,8 +419,8 @@ def _sweep_markdown(sweep: Sweep, table, chosen: str | None, reason: str) -> str
         "| full violation % | over-conservatism % |",
         "| --- | --- | ---: | --- | --- | --- | --- | --- |",
     ]
-    full = table[table["monitor"] == "full"].set_index(["variant", "scenario"])
-    for _, row in table[table["monitor"] == "bayes"].iterrows():
+    full = table[table["monitor"] == REFERENCE_MONITOR].set_index(["variant", "scenario"])
+    for _, row in table[table["monitor"] == PROPOSED_MONITOR].iterrows():
         f = (
             full.loc[(row["variant"], row["scenario"])]
             if (row["variant"], row["scenario"]) in full.index
