@@ -1,18 +1,21 @@
-"""What every figure shares: one colour and label per monitor, and the cars' outlines.
-Pure numpy (no plotting library): the report's and the simulated study's figures import it."""
+"""What every figure shares: one colour and label per monitor (the monitors' registry,
+``vocab.monitor_specs``), a line style per monitor, the belief's hypothesis colours, the
+readers' names of interactions, and the cars' outlines. Pure numpy (no plotting library):
+the report's, the HTML report's and the simulated study's figures import it."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from bayesbrt_cli.vocab import ORACLE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, Monitor, monitor_names, monitor_spec
 
 __all__ = [
     "MONITOR_LINESTYLE",
-    "MONITOR_STYLE",
     "ORACLE_LABEL",
+    "UNKNOWN_COLOUR",
     "beta_colors",
     "car_outline",
+    "drawing_order",
     "interaction_title",
     "legend_label",
     "monitor_linestyle",
@@ -20,23 +23,16 @@ __all__ = [
     "role_color",
 ]
 
-# Colours and labels of the monitors, in the order figures draw them.
-MONITOR_STYLE = {
-    "full": ("tab:red", "full"),
-    "bayes": ("tab:blue", "Bayesian"),
-    "lambda_only": ("tab:purple", "lambda-only"),
-    "beta_no_game": ("tab:orange", "beta, no game"),
-    "least_conservative": ("tab:green", "least-conservative"),
-}
+UNKNOWN_COLOUR = "#666666"  # a monitor no longer registered (read from an older output)
 
-
-# Line styles, so that monitors that ask for the same box stay apart where lines overlap.
+# Line styles, so that monitors that ask for the same box stay apart where lines overlap;
+# a monitor not listed (a registered one) draws solid lines.
 MONITOR_LINESTYLE = {
-    "full": "-",
-    "bayes": "--",
-    "lambda_only": "-.",
-    "beta_no_game": ":",
-    "least_conservative": "-",
+    Monitor.FULL: "-",
+    Monitor.BAYES: "--",
+    Monitor.LAMBDA_ONLY: "-.",
+    Monitor.BETA_NO_GAME: ":",
+    Monitor.LEAST_CONSERVATIVE: "-",
 }
 
 # The oracle is the human's recorded future, not something a robot could run.
@@ -48,12 +44,24 @@ _MORE_ROLE_COLORS = ("tab:pink", "tab:brown", "0.55")
 
 
 def monitor_style(monitor: str) -> tuple[str, str]:
-    """(matplotlib colour, label) of a monitor; grey and its own name for an unknown one."""
-    return MONITOR_STYLE.get(monitor, ("0.4", monitor))
+    """(colour "#rrggbb", label) of a registered monitor; grey and its own name for an
+    unknown one."""
+    try:
+        spec = monitor_spec(monitor)
+    except ValueError:
+        return UNKNOWN_COLOUR, monitor
+    return spec.colour, spec.label
+
+
+def drawing_order(monitors) -> list[str]:
+    """The registered ``monitors`` among those given, in the order figures draw them (the
+    registry's)."""
+    present = set(monitors)
+    return [m for m in monitor_names() if m in present]
 
 
 def monitor_linestyle(monitor: str) -> str:
-    """The matplotlib line style of a monitor's lines and outlines; solid for an unknown one."""
+    """The matplotlib line style of a monitor's lines and outlines; solid for one not listed."""
     return MONITOR_LINESTYLE.get(monitor, "-")
 
 

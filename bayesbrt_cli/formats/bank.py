@@ -94,6 +94,7 @@ if TYPE_CHECKING:  # the writers' argument types (their modules load JAX)
     from bayesbrt_cli.reach.calibrate import Calibration, CalibrationSettings
     from bayesbrt_cli.reach.lattice import Lattice, Lowering
     from bayesbrt_cli.reach.plan import BuildPlan
+from bayesbrt_cli.vocab import Storage
 
 BANK_FORMAT = "bayesbrt-bank/3"
 
@@ -462,7 +463,7 @@ class Bank:
 
     @property
     def storage(self) -> str:
-        return self.manifest.get("storage", {}).get("dtype", "float16")
+        return self.manifest.get("storage", {}).get("dtype", str(Storage.FLOAT16))
 
     @property
     def identity(self) -> Identity:
@@ -646,7 +647,7 @@ class Bank:
                 )
             stored = _map_checked(path, disk_shape(self.manifest["grid"]["shape"]), self.storage)
             logical = stored.transpose(LOGICAL_ORDER)
-            if self.storage == "float16" and source == entry:
+            if self.storage == Storage.FLOAT16 and source == entry:
                 self._cache[entry] = logical
             else:
                 self._cache[entry] = EntryView(logical, self.storage, mirror=source != entry)

@@ -23,7 +23,7 @@ import pyarrow as pa
 
 from bayesbrt_cli.formats.report import summary_schema
 from bayesbrt_cli.report.metrics import MonitorGroup, headroom_share, metrics
-from bayesbrt_cli.vocab import MONITORS, ORACLE_MONITOR, REFERENCE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR, monitor_names
 
 __all__ = [
     "ALL_SCENARIOS",
@@ -67,8 +67,9 @@ def override_shares(steps: pd.DataFrame, band: float) -> pd.DataFrame:
 
 
 def monitor_order(names) -> list[str]:
-    """``names`` in the order of MONITORS, any others after them, sorted (tables, figures)."""
-    known = [m for m in MONITORS if m in set(names)]
+    """``names`` in the registry's order (``vocab.monitor_names``), any others after them,
+    sorted (tables, figures)."""
+    known = [m for m in monitor_names() if m in set(names)]
     return known + sorted(set(names) - set(known))
 
 
@@ -192,7 +193,7 @@ def headline(summary: pd.DataFrame) -> dict[str, dict[str, float | int]]:
 
 # ------------------------------------------------------------------------------- the sweep
 
-SWEEP_MONITOR = "bayes"  # the monitor a variant is judged by
+SWEEP_MONITOR = PROPOSED_MONITOR  # the monitor a variant is judged by
 
 
 def sweep_table(

@@ -20,7 +20,7 @@ from bayesbrt_cli.figure_style import (  # noqa: E402
     monitor_style,
     role_color,
 )
-from bayesbrt_cli.vocab import ORACLE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR
 
 __all__ = [
     "BREACH_LABEL",
@@ -186,7 +186,7 @@ def slice_figure(
     level,
     length_m: float = 4.6,
     width_m: float = 1.8,
-    monitors: tuple[str, ...] = ("full", "bayes", "least_conservative"),
+    monitors: tuple[str, ...] = (REFERENCE_MONITOR, PROPOSED_MONITOR, ORACLE_MONITOR),
 ):
     """BRT slices of one interaction in the (px, py) plane, one panel per step in
     ``step_ids``, in the paper's style (Figs. 4, 5): each monitor's set {V <= level}
@@ -380,7 +380,7 @@ def belief_panels(ax_role, ax_beta, time_s, belief, roles: list[str], betas: lis
 BREACH_LABEL = "breach: that monitor's replay stops"
 
 
-def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "bayes"):
+def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = PROPOSED_MONITOR):
     """The belief of ``monitor`` over time (role marginal and beta marginal, stacked
     areas) and the human box widths a_hi - a_lo (m/s^2) and w_hi - w_lo (rad/s) every
     monitor asked for (one colour and line style per monitor); a cross marks a monitor's
@@ -457,7 +457,7 @@ def belief_figure(steps, roles: list[str], betas: list[float], monitor: str = "b
     return fig
 
 
-def tradeoff_figure(table, chosen: str | None, monitor: str = "bayes"):
+def tradeoff_figure(table, chosen: str | None, monitor: str = PROPOSED_MONITOR):
     """The sweep's trade-off: per variant, the paired over-conservatism reduction against
     full (points; up is less conservative) against the box-miss % (left panel) and the
     violation % (right), pooled (large markers, 95 % interval bars) and per scenario
@@ -505,7 +505,7 @@ def tradeoff_figure(table, chosen: str | None, monitor: str = "bayes"):
     return fig
 
 
-def box_trace_figure(steps, monitor: str = "bayes", oracle: str = "least_conservative"):
+def box_trace_figure(steps, monitor: str = PROPOSED_MONITOR, oracle: str = ORACLE_MONITOR):
     """The box ``monitor`` guarded against over time (its bank entry, shaded; the box it
     asked for, lines) beside the oracle's box (the controls the human then applied),
     for acceleration and yaw rate; a red band marks a box-miss step, a dotted line the

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from bayesbrt_cli.report.aggregate import monitor_order
-from bayesbrt_cli.vocab import ORACLE_MONITOR, REFERENCE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR
 
 __all__ = [
     "HTML_STEP_COLUMNS",
@@ -50,7 +50,7 @@ HTML_STEP_COLUMNS = [
     "box_miss",
     "belief",
 ]
-SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
+SLICE_MONITORS = (REFERENCE_MONITOR, PROPOSED_MONITOR, ORACLE_MONITOR)
 # int8 codes of V - level: this many grid spacings either side of the boundary keep their
 # value (the contour interpolates between nodes there); farther ones are clipped
 _CODE_SPAN_CELLS = 3.0

@@ -32,7 +32,7 @@ from bayesbrt_cli.report.html_data import (
 from bayesbrt_cli.report.markdown import level_text
 from bayesbrt_cli.report.selection import DEFAULT_BETAS, belief_axes, replayed_level
 from bayesbrt_cli.stats import format_interval, format_number
-from bayesbrt_cli.vocab import REFERENCE_MONITOR
+from bayesbrt_cli.vocab import PROPOSED_MONITOR, REFERENCE_MONITOR
 
 __all__ = ["write_html"]
 
@@ -161,7 +161,7 @@ def write_html(
         for _, r in summary.iterrows()
     )
     findings, findings_note = None, ""
-    if {"bayes", REFERENCE_MONITOR} <= set(summary["monitor"]):
+    if {PROPOSED_MONITOR, REFERENCE_MONITOR} <= set(summary["monitor"]):
         table = paper_findings(summary)
         names = list(dict.fromkeys(table["finding"]))
         cells = []

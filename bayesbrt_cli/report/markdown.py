@@ -9,7 +9,7 @@ import pandas as pd
 from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, findings_markdown, paper_findings
 from bayesbrt_cli.report.metrics import definitions, table_cells
 from bayesbrt_cli.stats import format_interval, format_number
-from bayesbrt_cli.vocab import ORACLE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR
 
 __all__ = ["level_text", "summary_markdown"]
 
@@ -55,7 +55,9 @@ def summary_markdown(
         )
     lines += _below_oracle_lines(summary)
     lines += _sub_horizon_lines(summary)
-    if (summary["monitor"] == "bayes").any() and (summary["monitor"] == "full").any():
+    if (summary["monitor"] == PROPOSED_MONITOR).any() and (
+        summary["monitor"] == REFERENCE_MONITOR
+    ).any():
         lines += ["", "## The paper's four findings for the bayes monitor", ""]
         lines += findings_markdown(paper_findings(summary))
     lines += ["", "## Skipped interactions", ""]

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from bayesbrt_cli.errors import BankError
-from bayesbrt_cli.vocab import ORACLE_MONITOR, REFERENCE_MONITOR, ROLES
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR, ROLES
 
 __all__ = [
     "replayed_level",
@@ -24,7 +24,7 @@ __all__ = [
 
 DEFAULT_ROLES = ROLES
 DEFAULT_BETAS = (0.1, 1.0, 20.0)
-SLICE_MONITORS = (REFERENCE_MONITOR, "bayes", ORACLE_MONITOR)
+SLICE_MONITORS = (REFERENCE_MONITOR, PROPOSED_MONITOR, ORACLE_MONITOR)
 
 
 def belief_axes(
@@ -37,8 +37,8 @@ def belief_axes(
         data = json.loads(labels) if labels else None
     except ValueError:
         data = None
-    if isinstance(data, dict) and "bayes" in data:  # the replay's {monitor: labels}
-        data = data["bayes"]
+    if isinstance(data, dict) and PROPOSED_MONITOR in data:  # the replay's {monitor: labels}
+        data = data[PROPOSED_MONITOR]
     if isinstance(data, dict) and "roles" in data and "betas" in data:
         roles, betas = [str(r) for r in data["roles"]], [float(b) for b in data["betas"]]
         if len(roles) * len(betas) == n:
@@ -68,11 +68,13 @@ def choose_interactions(results: pd.DataFrame, k: int) -> list[tuple[str, str]]:
     frame = results.astype({"scenario": str, "interaction_id": str})
     keys = ["scenario", "interaction_id"]
     areas = frame.pivot_table(index=keys, columns="monitor", values="mean_area_m2", aggfunc="first")
-    if REFERENCE_MONITOR in areas and "bayes" in areas:
-        diff = (areas[REFERENCE_MONITOR] - areas["bayes"]).fillna(-np.inf).rename("diff")
+    if REFERENCE_MONITOR in areas and PROPOSED_MONITOR in areas:
+        diff = (areas[REFERENCE_MONITOR] - areas[PROPOSED_MONITOR]).fillna(-np.inf).rename("diff")
         order = diff.reset_index().sort_values(["diff", *keys], ascending=[False, True, True])
         chosen = list(order[keys].itertuples(index=False, name=None))[:k]
-        violated = frame[(frame["monitor"] == "bayes") & frame["violated"]].sort_values(keys)
+        violated = frame[(frame["monitor"] == PROPOSED_MONITOR) & frame["violated"]].sort_values(
+            keys
+        )
         picks = list(violated[keys].itertuples(index=False, name=None))
         if picks and not set(picks) & set(chosen):
             chosen.append(picks[0])
@@ -86,7 +88,7 @@ def slice_steps(steps: pd.DataFrame, n: int) -> list[int]:
     drawn = steps[steps["monitor"].isin(SLICE_MONITORS)]
     pool = np.unique((drawn if len(drawn) else steps)["step"].to_numpy())
     picks = sorted(set(pool[np.linspace(0, len(pool) - 1, min(n, len(pool))).round().astype(int)]))
-    breach = steps[(steps["monitor"] == "bayes") & steps["inside"]]["step"]
+    breach = steps[(steps["monitor"] == PROPOSED_MONITOR) & steps["inside"]]["step"]
     if len(breach) and int(breach.iloc[0]) not in picks:
         b = int(breach.iloc[0])
         picks[int(np.argmin([abs(p - b) for p in picks]))] = b

@@ -13,14 +13,15 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from bayesbrt_cli.figure_style import (  # noqa: E402
-    MONITOR_STYLE,
     car_outline,
+    drawing_order,
     legend_label,
     monitor_linestyle,
     monitor_style,
 )
 from bayesbrt_cli.reach.query import slice_plane
 from bayesbrt_cli.report.figures import belief_panels
+from bayesbrt_cli.vocab import PROPOSED_MONITOR
 
 __all__ = ["belief_figure", "trajectory_figure"]
 
@@ -33,7 +34,7 @@ def trajectory_figure(steps, scene, bank, level, n_times: int, vehicle):
     plane at that time's (psi_rel, vR, vH), drawn around its robot in the world frame, and
     both cars' footprints."""
 
-    monitors = [m for m in MONITOR_STYLE if m in set(steps["monitor"])]
+    monitors = drawing_order(steps["monitor"])
     n_steps = int(steps["step"].max()) + 1
     times = np.linspace(0, n_steps - 1, n_times + 2)[1:-1].round().astype(int)
     fig, axes = plt.subplots(
@@ -141,7 +142,7 @@ def belief_figure(steps, betas: list[float]):
     t = s["time_s"].to_numpy()
     fig, axes = plt.subplots(4, 1, figsize=(8.5, 8.5), sharex=True, constrained_layout=True)
     belief_panels(axes[0], axes[1], t, belief, roles, betas)
-    color, name = monitor_style("bayes")
+    color, name = monitor_style(PROPOSED_MONITOR)
     for ax, (lo, hi), unit in zip(
         axes[2:],
         (("a_lo_mps2", "a_hi_mps2"), ("w_lo_radps", "w_hi_radps")),
