@@ -119,8 +119,8 @@ def test_a_registered_layout_runs_through_ingest_replay_and_report(
     s = replay(tmp_path / "ingest", tiny_bank_dir, tmp_path / "replay", toy_cfg, progress=False)
     assert s.n_replayed == summary.n_interactions
     out = report(tmp_path / "replay", tmp_path / "report", progress=False)
-    assert Path(out["summary_md"]).read_text().strip()
-    assert pq.read_table(out["summary_parquet"]).num_rows > 0
+    assert Path(out.summary_md).read_text().strip()
+    assert pq.read_table(out.summary_parquet).num_rows > 0
 
 
 def test_the_default_layout_stays_out_of_the_hash_and_the_stored_config() -> None:

@@ -174,7 +174,7 @@ def test_replay_writes_the_toys_rows_with_sensible_values(replayed: Path, cfg) -
 
 def test_report_summarises_and_draws_the_toys(replayed: Path, tmp_path: Path) -> None:
     out = report(replayed, tmp_path / "report", progress=False)
-    summary = pd.read_parquet(out["summary_parquet"])
+    summary = pd.read_parquet(out.summary_parquet)
     pooled = summary[summary["scenario"] == "all"].set_index("monitor")
     for name in TOY_NAMES:
         assert name in pooled.index
@@ -190,5 +190,5 @@ def test_report_summarises_and_draws_the_toys(replayed: Path, tmp_path: Path) ->
     # the registry's order: after the built-in monitors in every table
     order = list(summary[summary["scenario"] == "all"]["monitor"])
     assert order.index("narrow_box") > order.index("bayes")
-    text = Path(out["summary_md"]).read_text()
+    text = Path(out.summary_md).read_text()
     assert "| all | leader_only |" in text and "| all | narrow_box |" in text
