@@ -95,6 +95,28 @@ def tiny_bank_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def dev_ingest_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The whole development set (eight locations, with their maps) ingested once per test
+    run with the default config (whose [vehicle] and [ingest] tiny.toml shares), and shared
+    like :func:`tiny_bank_dir` by every module and xdist worker. Skips where the set is
+    absent. Read it; a test that changes an ingest copies it."""
+    from bayesbrt_cli.config import Config
+    from bayesbrt_cli.stages.ingest import ingest
+
+    data = dev_data_path()
+    run_root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        run_root = run_root.parent
+    out, done = run_root / "shared_dev_ingest", run_root / "shared_dev_ingest.done"
+    with open(run_root / "shared_dev_ingest.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            ingest([data / "recorded_trackfiles"], out, Config(), data / "maps", progress=False)
+            done.touch()
+    return out
+
+
 def one_error_line(stderr: str) -> str:
     """The single ``error:`` line a refused command prints (and no traceback)."""
     assert "Traceback" not in stderr, stderr

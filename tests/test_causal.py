@@ -117,18 +117,11 @@ def test_the_control_estimate_is_validated_and_part_of_the_config_hash() -> None
 
 
 def test_on_the_eight_dev_locations_the_causal_estimates_track_the_centred_ones(
-    tmp_path,
+    dev_ingest_dir,
 ) -> None:
     import pyarrow.dataset as pads
 
-    from bayesbrt_cli.stages.ingest import ingest
-    from tests.conftest import dev_data_path
-
-    data = dev_data_path()
-    ingest(
-        [data / "recorded_trackfiles"], tmp_path, Config(), maps_dir=data / "maps", progress=False
-    )
-    frames = pads.dataset(tmp_path / "frames.parquet").to_table().to_pandas()
+    frames = pads.dataset(dev_ingest_dir / "frames.parquet").to_table().to_pandas()
     assert frames["interaction_id"].str.split("/").str[0].nunique() == 8
     for car in ("robot", "human"):
         for q, unit, bound in (("accel", "mps2", 0.2), ("yaw_rate", "radps", 0.01)):

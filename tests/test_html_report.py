@@ -170,8 +170,8 @@ def test_the_report_works_in_a_headless_browser(reported, tmp_path) -> None:
             header.click()
             assert rows.nth(0).locator("td").nth(1).inner_text() != first
             assert "sorted-desc" in (header.get_attribute("class") or "")
-            # the filter narrows the table
-            page.fill("#filter", first)
+            # the filter narrows the table (the cell shows the id less its scenario's prefix)
+            page.fill("#filter", rows.nth(0).locator("td").nth(1).get_attribute("title"))
             assert rows.count() == 1
             page.fill("#filter", "")
 
@@ -202,6 +202,71 @@ def test_the_report_works_in_a_headless_browser(reported, tmp_path) -> None:
             assert not errors, errors
 
             shot = tmp_path / "interaction.png"
+            page.screenshot(path=str(shot), full_page=True)
+            data = shot.read_bytes()
+            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        finally:
+            browser.close()
+
+
+@pytest.fixture(scope="module")
+def dev_reported(cfg, tiny_bank_dir, dev_ingest_dir, tmp_path_factory) -> Path:
+    """The HTML report of the development set (eight locations, ingested once per run)
+    replayed on the tiny bank, two interactions per location."""
+    root = tmp_path_factory.mktemp("html_dev")
+    replay(dev_ingest_dir, tiny_bank_dir, root / "replay", cfg, limit=2, progress=False)
+    report(root / "replay", root / "report", progress=False, html=True)
+    return root / "report" / "html"
+
+
+def test_the_dev_set_report_lists_all_eight_locations_and_clicks_through(
+    dev_reported, tmp_path
+) -> None:
+    sync_playwright = _browser()
+    html = dev_reported
+    rows_data = _page_data(html / "index.html", "report-data")["rows"]
+    scenarios = sorted({r["scenario"] for r in rows_data})
+    assert len(scenarios) == 8 and len(rows_data) == 16
+    # every location's lanelet map was read from the paths the ingest recorded
+    assert sorted(p.stem for p in (html / "maps").glob("*.js")) == scenarios
+    executable = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            errors: list[str] = []
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto((html / "index.html").resolve().as_uri())
+            rows = page.locator("#interaction-table tbody tr")
+            assert rows.count() == len(rows_data)
+            shown = {rows.nth(i).locator("td").nth(0).inner_text() for i in range(rows.count())}
+            assert sorted(shown) == scenarios
+            assert not errors, errors
+
+            # the last location alone, then its first row opens its page
+            page.select_option("#scenario", scenarios[-1])
+            assert rows.count() == 2
+            href = rows.nth(0).get_attribute("data-href")
+            rows.nth(0).locator("td").nth(2).click()
+            page.wait_for_load_state("load")
+            assert unquote(urlparse(page.url).path).endswith(href)
+            assert scenarios[-1] in page.locator("h1").inner_text()
+            assert page.get_attribute("#map", "data-outlines") not in (None, "0")
+            assert not errors, errors
+
+            # the slider moves the step
+            label = page.locator("#step-label")
+            before = label.inner_text()
+            n = int(page.locator("#step-slider").get_attribute("max"))
+            assert n >= 1
+            page.locator("#step-slider").evaluate(
+                "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", n
+            )
+            assert label.inner_text() != before
+            assert not errors, errors
+
+            shot = tmp_path / "dev_interaction.png"
             page.screenshot(path=str(shot), full_page=True)
             data = shot.read_bytes()
             assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000

@@ -32,6 +32,7 @@ __all__ = [
     "OWNED_NAMES",
     "ReportOverview",
     "css_colour",
+    "interaction_title",
     "monitor_legend",
     "owns",
     "page_name",
@@ -84,6 +85,14 @@ def page_name(scenario: str, interaction_id: str) -> str:
     """The file stem of an interaction's page: ``<scenario>__<id>``, characters other than
     letters, digits, ``.``, ``_`` and ``-`` as ``_`` (unique per interaction)."""
     return re.sub(r"[^A-Za-z0-9._-]+", "_", f"{scenario}__{interaction_id}").strip("_.")
+
+
+def interaction_title(scenario: str, interaction_id: str) -> str:
+    """An interaction's heading, ``<scenario> / <id>``, the id less a leading
+    ``<scenario>/`` (ingest's ids begin with their recording's scenario)."""
+    prefix = f"{scenario}/"
+    short = interaction_id[len(prefix) :] if interaction_id.startswith(prefix) else interaction_id
+    return f"{scenario} / {short}"
 
 
 @dataclass(frozen=True)

@@ -702,7 +702,7 @@ def write_html(
                 )
                 yield html_report.InteractionPage(
                     name=pages[key],
-                    title=f"{key[0]} / {key[1]}",
+                    title=html_report.interaction_title(*key),
                     payload=payload,
                     map_scenario=key[0] if key[0] in maps else None,
                 )

@@ -107,9 +107,11 @@
           var td = document.createElement("td");
           var v = value(r, c);
           if (c.key === "interaction_id") {
-            var a = document.createElement("a");
+            // the id without its scenario's prefix (the first column gives the scenario)
+            var prefix = r.scenario + "/", a = document.createElement("a");
             a.href = tr.dataset.href;
-            a.textContent = v;
+            a.textContent = String(v).indexOf(prefix) === 0 ? String(v).slice(prefix.length) : v;
+            td.title = v;
             td.appendChild(a);
           } else {
             td.textContent = c.text ? v : fmt(v, c.digits);
@@ -338,16 +340,20 @@
       }
       var fr = new Frame(canvas, mapView[0], mapView[1], { equal: true });
       fr.clip();
-      var ctx2 = fr.ctx;
+      var ctx2 = fr.ctx, drawn = 0;
       if (map) {
         ctx2.save();
         ctx2.fillStyle = "#ececec"; ctx2.strokeStyle = "#b5b5b5"; ctx2.lineWidth = 0.8;
         map.outlines.forEach(function (o) {
-          var inside = false;
+          // drawn where its bounding box meets the view: a long lanelet may cross the view
+          // with every vertex outside it
+          var x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
           for (var k = 0; k < o.length; k += 2) {
-            if (o[k] >= fr.xr[0] && o[k] <= fr.xr[1] && o[k + 1] >= fr.yr[0] && o[k + 1] <= fr.yr[1]) { inside = true; break; }
+            x0 = Math.min(x0, o[k]); x1 = Math.max(x1, o[k]);
+            y0 = Math.min(y0, o[k + 1]); y1 = Math.max(y1, o[k + 1]);
           }
-          if (!inside) return;
+          if (x1 < fr.xr[0] || x0 > fr.xr[1] || y1 < fr.yr[0] || y0 > fr.yr[1]) return;
+          drawn++;
           ctx2.beginPath();
           for (var j = 0; j < o.length; j += 2) {
             if (j) ctx2.lineTo(fr.X(o[j]), fr.Y(o[j + 1])); else ctx2.moveTo(fr.X(o[j]), fr.Y(o[j + 1]));
@@ -356,6 +362,7 @@
         });
         ctx2.restore();
       }
+      canvas.dataset.outlines = String(drawn);
       if (data.paths.robot) fr.line(data.paths.robot[0], data.paths.robot[1], "#555", 1, [5, 4]);
       if (data.paths.human) fr.line(data.paths.human[0], data.paths.human[1], "#8c564b", 1, [5, 4]);
       if (frames) {
