@@ -6,8 +6,8 @@ Everything else a researcher needs is a name the package exports as it is
 :class:`~bayesbrt_cli.formats.bank.Bank`'s queries,
 :func:`~bayesbrt_cli.formats.replay.read_replay`,
 :func:`~bayesbrt_cli.config.load_config`. This module sits at the command line's level:
-it reads through ``formats`` and calls a stage's function, and nothing imports it but
-the package's lazy exports.
+it reads through ``formats`` and calls replay's evaluation (:mod:`bayesbrt_cli.evaluate`),
+and nothing imports it but the package's lazy exports.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from pathlib import Path
 
 from bayesbrt_cli.config import Config, load_config
 from bayesbrt_cli.errors import UsageError
+from bayesbrt_cli.evaluate import interaction_trace
 from bayesbrt_cli.formats.ingest import (
     InteractionData,
     ingest_generation,
@@ -23,7 +24,6 @@ from bayesbrt_cli.formats.ingest import (
     read_interaction_data,
 )
 from bayesbrt_cli.human.monitors import MonitorTrace
-from bayesbrt_cli.stages.replay import interaction_trace
 
 __all__ = ["trace_interaction"]
 

@@ -19,7 +19,8 @@ import time
 from pathlib import Path
 
 from bayesbrt_cli.config import load_config
-from bayesbrt_cli.stages import replay as rp
+from bayesbrt_cli.evaluate import interaction_trace
+from bayesbrt_cli.formats.ingest import load_interactions, read_interaction_data
 
 MONITORS = ("full", "least_conservative", "bayes", "lambda_only", "beta_no_game")
 
@@ -29,12 +30,12 @@ def main(ingest: Path, per_scenario: int) -> dict:
     out: dict = {"per_scenario": per_scenario}
     for source in ("recorded", "map"):
         cfg = dataclasses.replace(base, human=dataclasses.replace(base.human, route_source=source))
-        rows, paths = rp.load_interactions(ingest, cfg)
-        data = rp.read_interaction_data(ingest, rows.groupby("scenario").head(per_scenario), paths)
+        rows, paths = load_interactions(ingest, cfg)
+        data = read_interaction_data(ingest, rows.groupby("scenario").head(per_scenario), paths)
         for label in ("cold", "warm"):
             t0 = time.perf_counter()
             steps = sum(
-                len(rp.interaction_trace(d, cfg, MONITORS, cfg.ingest.frame_period_s).frames)
+                len(interaction_trace(d, cfg, MONITORS, cfg.ingest.frame_period_s).frames)
                 for d in data
             )
             out[f"{source}_{label}_s"] = round(time.perf_counter() - t0, 2)

@@ -133,8 +133,10 @@ ORCHESTRATORS = {
 
 def _allowed(module: str, target: str) -> bool:
     """The layering (docs/ARCHITECTURE.md): cli (and api) -> stages -> formats, adapters -> config,
-    vocab, errors and the numerical core; the core (reach, human) imports only itself and
-    vocab; nothing imports a stage but the CLI and the orchestrators."""
+    vocab, errors and the numerical core; evaluate (one interaction's monitors against a
+    bank) beside adapters, which it imports, and no format or adapter imports it; the core
+    (reach, human) imports only itself and vocab; nothing imports a stage but the CLI and
+    the orchestrators."""
     if module in ("bayesbrt_cli.cli", "bayesbrt_cli.__main__", "bayesbrt_cli.api"):
         return True  # the API's facade (api.py) sits at the command line's level
     if target == "bayesbrt_cli.api":
@@ -149,7 +151,11 @@ def _allowed(module: str, target: str) -> bool:
     if module == "bayesbrt_cli.config":
         return target in ("bayesbrt_cli.errors", "bayesbrt_cli.vocab")
     if module.startswith("bayesbrt_cli.formats.") or module == "bayesbrt_cli.adapters":
-        return not target.startswith(("bayesbrt_cli.adapters", "bayesbrt_cli.stages"))
+        return not target.startswith(
+            ("bayesbrt_cli.adapters", "bayesbrt_cli.stages", "bayesbrt_cli.evaluate")
+        )
+    if module == "bayesbrt_cli.evaluate":  # beside the adapters, over formats and the core
+        return not target.startswith("bayesbrt_cli.stages")
     return True
 
 
@@ -168,6 +174,10 @@ def test_the_layering_check_sees_a_forbidden_arrow(tmp_path: Path) -> None:
     assert not _allowed("bayesbrt_cli.config", "bayesbrt_cli.formats.replay")
     assert _allowed("bayesbrt_cli.stages.simulate", "bayesbrt_cli.stages.build_bank")
     assert not _allowed("bayesbrt_cli.stages.replay", "bayesbrt_cli.api")
+    assert not _allowed("bayesbrt_cli.evaluate", "bayesbrt_cli.stages.replay")
+    assert not _allowed("bayesbrt_cli.formats.replay", "bayesbrt_cli.evaluate")
+    assert not _allowed("bayesbrt_cli.adapters", "bayesbrt_cli.evaluate")
+    assert _allowed("bayesbrt_cli.evaluate", "bayesbrt_cli.adapters")
     probe = tmp_path / "probe.py"
     probe.write_text(
         "from bayesbrt_cli.stages import build_bank\nimport bayesbrt_cli.stages.replay\n"

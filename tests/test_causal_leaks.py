@@ -208,8 +208,9 @@ def test_a_perturbed_future_changes_no_ingested_column_and_no_monitor_output_up_
     case: str, tmp_path: Path, tiny_bank_dir: Path
 ) -> None:
     from bayesbrt_cli.adapters import horizon_steps, route_paths
+    from bayesbrt_cli.evaluate import interaction_trace, replay_interaction
     from bayesbrt_cli.formats.bank import load_bank
-    from bayesbrt_cli.stages import replay as rp
+    from bayesbrt_cli.formats.ingest import load_interactions, read_interaction_data
     from bayesbrt_cli.stages.ingest import ingest
 
     cfg = load_config(TINY_CONFIG)  # the default method with the tiny bank's [reach]
@@ -224,10 +225,10 @@ def test_a_perturbed_future_changes_no_ingested_column_and_no_monitor_output_up_
         csv = _write(table, tmp_path / name / scenario / "vehicle_tracks_000.csv")
         summary = ingest([csv.parent], tmp_path / f"{name}_out", cfg, maps_dir=maps, progress=False)
         reports[name] = summary
-        rows, paths = rp.load_interactions(tmp_path / f"{name}_out", cfg)
+        rows, paths = load_interactions(tmp_path / f"{name}_out", cfg)
         rows = rows[rows["interaction_id"].str.endswith(f"/{pair}")]
         assert len(rows) == 1
-        data[name] = rp.read_interaction_data(tmp_path / f"{name}_out", rows, paths)[0]
+        data[name] = read_interaction_data(tmp_path / f"{name}_out", rows, paths)[0]
     a, b = data["recorded"], data["changed"]
     fa, fb = a.frames, b.frames
     # the same interaction window (the selection of data is decided on whole tracks)
@@ -260,8 +261,8 @@ def test_a_perturbed_future_changes_no_ingested_column_and_no_monitor_output_up_
         np.testing.assert_array_equal(pa_[seen], pb_[seen])
     # 3. every monitor's boxes, per-sub-horizon boxes, beliefs and kept counts
     monitors = (REFERENCE_MONITOR, *MODEL_MONITORS, ORACLE_MONITOR)
-    ta = rp.interaction_trace(a, cfg, monitors, cfg.ingest.frame_period_s)
-    tb = rp.interaction_trace(b, cfg, monitors, cfg.ingest.frame_period_s)
+    ta = interaction_trace(a, cfg, monitors, cfg.ingest.frame_period_s)
+    tb = interaction_trace(b, cfg, monitors, cfg.ingest.frame_period_s)
     np.testing.assert_array_equal(ta.frames, tb.frames)
     step_seen = frame[ta.frames] <= k
     assert step_seen.sum() >= 10 and (~step_seen).sum() >= 10
@@ -274,8 +275,8 @@ def test_a_perturbed_future_changes_no_ingested_column_and_no_monitor_output_up_
             np.testing.assert_array_equal(x[step_seen], y[step_seen], err_msg=f"{m} {name}")
     # 4. the step records of a replay against a bank: all but the oracle's columns
     bank = load_bank(tiny_bank_dir)
-    sa, _, why_a = rp.replay_interaction(a, bank, cfg, monitors[:-1], bank.level)
-    sb, _, why_b = rp.replay_interaction(b, bank, cfg, monitors[:-1], bank.level)
+    sa, _, why_a = replay_interaction(a, bank, cfg, monitors[:-1], bank.level)
+    sb, _, why_b = replay_interaction(b, bank, cfg, monitors[:-1], bank.level)
     assert why_a is None and why_b is None
     sa, sb = sa.to_pandas(), sb.to_pandas()
     sa, sb = sa[sa["frame_id"] <= k], sb[sb["frame_id"] <= k]
@@ -287,8 +288,8 @@ def test_a_perturbed_future_changes_no_ingested_column_and_no_monitor_output_up_
     # the check has teeth: the recorded route (the upper-bound preset) reads the future
     if maps is None:
         upper = Config(human=HumanConfig(route_source="recorded"))
-        ua = rp.interaction_trace(a, upper, ("bayes",), cfg.ingest.frame_period_s)
-        ub = rp.interaction_trace(b, upper, ("bayes",), cfg.ingest.frame_period_s)
+        ua = interaction_trace(a, upper, ("bayes",), cfg.ingest.frame_period_s)
+        ub = interaction_trace(b, upper, ("bayes",), cfg.ingest.frame_period_s)
         assert not all(
             np.array_equal(getattr(ua, n)["bayes"][step_seen], getattr(ub, n)["bayes"][step_seen])
             for n in ("boxes", "beliefs", "n_kept")

@@ -91,11 +91,16 @@ def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union
     sample_ingest: Path,
 ) -> None:
     from bayesbrt_cli.adapters import route_paths
-    from bayesbrt_cli.stages import replay as rp
+    from bayesbrt_cli.evaluate import interaction_trace
+    from bayesbrt_cli.formats.ingest import (
+        load_interactions,
+        pair_trajectory,
+        read_interaction_data,
+    )
 
     cfg = Config(human=HumanConfig(route_source="map"))
-    rows, paths = rp.load_interactions(sample_ingest, cfg)
-    data = rp.read_interaction_data(sample_ingest, rows.head(4), paths)
+    rows, paths = load_interactions(sample_ingest, cfg)
+    data = read_interaction_data(sample_ingest, rows.head(4), paths)
     d = next(x for x in data if x.human_routes)
     # the sample's map has no splits: a second and third hypothesis per lanelet, the
     # first one shifted by a lane either side (three slots: padded to four inside)
@@ -114,11 +119,11 @@ def test_the_map_hypotheses_ignore_the_recorded_route_and_the_box_is_their_union
         np.testing.assert_array_equal(a[on_map], b[on_map])
     # the slots share one game per frame; each alone, run as its own trace, gives the
     # same boxes, and the guarded box is exactly their union
-    trace = rp.interaction_trace(d, cfg, ("bayes",), 0.1)
+    trace = interaction_trace(d, cfg, ("bayes",), 0.1)
     alone = np.stack(
         [
             configured_monitor_trace(
-                dataclasses.replace(rp.pair_trajectory(d, 0.1), human_local_paths=paths_k),
+                dataclasses.replace(pair_trajectory(d, 0.1), human_local_paths=paths_k),
                 cfg,
                 ("bayes",),
             ).boxes["bayes"]
@@ -139,13 +144,13 @@ def test_each_slot_holds_its_lanelets_hypothesis_the_last_repeated_and_never_the
     every slot is the straight line along the human's heading: the rule of
     route_hypothesis_paths, checked against local_paths frame by frame."""
     from bayesbrt_cli.adapters import route_paths
+    from bayesbrt_cli.formats.ingest import load_interactions, read_interaction_data
     from bayesbrt_cli.human.paths import heading_paths, local_paths
-    from bayesbrt_cli.stages import replay as rp
 
     cfg = Config(human=HumanConfig(route_source="map"))
     h = cfg.human
-    rows, paths = rp.load_interactions(sample_ingest, cfg)
-    d = rp.read_interaction_data(sample_ingest, rows.head(1), paths)[0]
+    rows, paths = load_interactions(sample_ingest, cfg)
+    d = read_interaction_data(sample_ingest, rows.head(1), paths)[0]
     n = len(d.frames["frame_id"])
     i = np.arange(n)
     lanelets = np.select([i < n // 6, i < n // 3, i < 2 * n // 3], [-1, 11, 22], -1)

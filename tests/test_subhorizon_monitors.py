@@ -19,6 +19,8 @@ from bayesbrt_cli.adapters import cached_human_model, monitor_settings
 from bayesbrt_cli.adapters import oracle_controls as oracle_controls_of
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import BankError
+from bayesbrt_cli.evaluate import replay_interaction
+from bayesbrt_cli.formats.bank import check_sub_horizons
 from bayesbrt_cli.formats.ingest import InteractionData
 from bayesbrt_cli.formats.replay import RESULTS_SCHEMA
 from bayesbrt_cli.human import belief as bl
@@ -34,7 +36,6 @@ from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.reach.query import outward_boxes
 from bayesbrt_cli.report.aggregate import summarize
 from bayesbrt_cli.report.metrics import box_misses, sub_box_misses
-from bayesbrt_cli.stages.replay import check_sub_horizons, replay_interaction
 from bayesbrt_cli.vocab import MONITORS
 
 # smaller choice sets than the defaults: the model's cost shrinks, not its logic

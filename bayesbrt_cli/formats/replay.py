@@ -7,6 +7,8 @@ A replay folder holds::
     steps/NNNNN.parquet one shard per chunk of interactions: STEPS_SCHEMA
     results.parquet     one row per interaction and monitor: RESULTS_SCHEMA
     skipped.parquet     interactions not replayed and why: SKIPPED_SCHEMA
+    shards/             the resumable working files: per shard NNNNN.{steps,results,skipped}
+                        .parquet, then NNNNN.json (its run key and their SHA-256), written last
 
 Step rows are long: one row per (interaction, step, monitor). A monitor's rows stop at
 its first breach (that step included); the others go on. ``belief`` holds the monitor's
@@ -36,6 +38,7 @@ from bayesbrt_cli import __version__
 from bayesbrt_cli.errors import InputError, NothingUsableError
 from bayesbrt_cli.formats.files import (
     current_generation,
+    sha256_file,
     verify_generation,
     write_atomic,
     write_parquet,
@@ -381,3 +384,111 @@ def replay_manifest(
 def write_manifest(path: Path, manifest: dict) -> None:
     text = json.dumps(manifest, indent=2) + "\n"
     write_atomic(path, lambda p: p.write_text(text))
+
+
+# ---------------------------------------------------------------------------------------
+# the shards: replay's resumable working files under OUT/shards/
+# ---------------------------------------------------------------------------------------
+
+SHARD_FILE = re.compile(r"^\d{5}\.((steps|results|skipped)\.parquet|json)$")  # under shards/
+
+
+def shard_paths(out: Path, k: int) -> dict[str, Path]:
+    """Shard ``k``'s three files under ``OUT/shards/``: steps, results and skipped."""
+    return {
+        "steps": out / "shards" / f"{k:05d}.steps.parquet",
+        "results": out / "shards" / f"{k:05d}.results.parquet",
+        "skipped": out / "shards" / f"{k:05d}.skipped.parquet",
+    }
+
+
+def shard_checksum_path(out: Path, k: int) -> Path:
+    """A shard's checksums (``shards/NNNNN.json``): its run key and the SHA-256 of each of
+    its three files, written after them."""
+    return out / "shards" / f"{k:05d}.json"
+
+
+def shard_done(out: Path, k: int, run_key: str) -> bool | None:
+    """True: finished with this key and its files verify; False: absent, unfinished (no
+    checksums yet) or of another key; None: unreadable, or a file whose checksum differs
+    from the one written with it (edited since: recomputed, never trusted)."""
+    paths = shard_paths(out, k)
+    if not all(p.exists() for p in paths.values()):
+        return False
+    try:
+        keys = {pq.read_schema(p).metadata.get(b"run_key", b"").decode() for p in paths.values()}
+        for p in paths.values():
+            pq.ParquetFile(p).metadata  # noqa: B018  (footer readable)
+    except (OSError, pa.ArrowException, AttributeError):
+        return None
+    if keys != {run_key}:
+        return False
+    try:
+        sums = json.loads(shard_checksum_path(out, k).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return False  # killed before its checksums were written
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(sums, dict) or sums.get("run_key") != run_key:
+        return None
+    try:
+        verified = all(
+            sums.get("sha256", {}).get(name) == sha256_file(p) for name, p in paths.items()
+        )
+    except (OSError, AttributeError):
+        return None
+    return True if verified else None
+
+
+def write_shard(
+    out: Path,
+    k: int,
+    steps: list[pa.Table],
+    results: list[pd.DataFrame],
+    skipped: list[dict],
+    meta: dict[bytes, bytes],
+    run_key: str,
+) -> None:
+    """Shard ``k``'s files, each atomically: the interactions' step tables (STEPS_SCHEMA)
+    concatenated, the skipped records ({interaction_id, scenario, reason}), the result
+    rows (results last), then the checksums that mark the shard finished."""
+    paths = shard_paths(out, k)
+    steps_table = pa.concat_tables(steps).combine_chunks() if steps else STEPS_SCHEMA.empty_table()
+    write_parquet(paths["steps"], steps_table, meta)
+    write_table(
+        paths["skipped"], pd.DataFrame(skipped, columns=SKIPPED_SCHEMA.names), SKIPPED_SCHEMA, meta
+    )
+    schema = results_schema()
+    write_table(
+        paths["results"],
+        pd.concat(results, ignore_index=True) if results else schema.empty_table().to_pandas(),
+        schema,
+        meta,
+    )
+    sums = {"run_key": run_key, "sha256": {n: sha256_file(p) for n, p in paths.items()}}
+    text = json.dumps(sums, indent=1) + "\n"
+    write_atomic(shard_checksum_path(out, k), lambda p: p.write_text(text, encoding="utf-8"))
+
+
+def shard_steps_checksum(out: Path, k: int) -> str:
+    """The SHA-256 of shard ``k``'s steps file, as its checksums record it (hashed again
+    where they cannot be read)."""
+    try:
+        return str(
+            json.loads(shard_checksum_path(out, k).read_text(encoding="utf-8"))["sha256"]["steps"]
+        )
+    except (OSError, ValueError, KeyError, TypeError):
+        return sha256_file(shard_paths(out, k)["steps"])
+
+
+def remove_other_shards(out: Path, n_shards: int) -> None:
+    """Delete the shard files of an earlier, larger selection: those of ``OUT/shards/``
+    named as replay names them (SHARD_FILE) beyond the first ``n_shards``; nothing else."""
+    wanted = {
+        p.name
+        for k in range(n_shards)
+        for p in (*shard_paths(out, k).values(), shard_checksum_path(out, k))
+    }
+    for f in (out / "shards").iterdir():
+        if SHARD_FILE.match(f.name) and f.name not in wanted:
+            f.unlink()

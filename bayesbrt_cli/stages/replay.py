@@ -1,12 +1,9 @@
 """The replay stage: every recorded interaction through every monitor, in parallel.
 
-One interaction is replayed by :func:`replay_interaction` (pure given its arrays and the
-bank): the monitors' human boxes come from :func:`bayesbrt_cli.human.monitors.monitor_trace`,
-each box is rounded outward to a bank entry, and V and the (px, py) slice area are read at
-the recorded relative state. A monitor whose BRT contains the state (V <= level, the
-level being the bank's calibrated field at the state, or a given constant) is
-breached at that step and its replay stops there; the others go on. The boxes do not
-depend on the BRT, so the trace is computed once for all steps and cut per monitor.
+One interaction is evaluated by :func:`bayesbrt_cli.evaluate.replay_interaction` (the
+monitors' boxes, the bank's look-ups, the step records and the registered metrics'
+result columns); this module orchestrates: options, the lock, shards, the worker pool,
+resuming and publishing.
 
 The driver (:func:`replay`) cuts the selected interactions, sorted by id, into fixed
 shards of ``replay.interactions_per_shard``; a shard is the unit of parallelism and of
@@ -27,29 +24,21 @@ the folder has none, by the ingest report's interaction count.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.errors import (
-    InputError,
-    NothingUsableError,
-    UsageError,
-)
-from bayesbrt_cli.formats.bank import Bank, check_sub_horizons, load_bank
+from bayesbrt_cli.errors import InputError, NothingUsableError, UsageError
+from bayesbrt_cli.evaluate import replay_interaction
+from bayesbrt_cli.formats.bank import Bank, load_bank
 from bayesbrt_cli.formats.files import (
     current_generation,
     folder_lock,
@@ -57,49 +46,35 @@ from bayesbrt_cli.formats.files import (
     publish_generation,
     refuse_foreign_output,
     remove_leftovers,
-    sha256_file,
     stage_generation,
     verify_generation,
-    write_atomic,
-    write_parquet,
 )
 from bayesbrt_cli.formats.ingest import (
     InteractionData,
     ingest_generation,
     load_interactions,
-    pair_trajectory,
     read_interaction_data,
 )
 from bayesbrt_cli.formats.keys import replay_config_hash, replay_run_key
 from bayesbrt_cli.formats.replay import (
-    BOX_COLUMNS,
     PUBLISHED_NAMES,
     REPLAY_FORMAT,
     SKIPPED_SCHEMA,
-    STATE_COLUMNS,
-    STEPS_SCHEMA,
     added_result_columns,
     owned,
+    remove_other_shards,
     replay_manifest,
     results_schema,
+    shard_done,
+    shard_paths,
+    shard_steps_checksum,
     table_metadata,
     write_manifest,
+    write_shard,
     write_table,
 )
 from bayesbrt_cli.processes import cap_workers, check_backend, run_in_workers
-from bayesbrt_cli.report.metrics import (
-    MonitorSteps,
-    overconservatism_pct,
-    result_columns,
-    sub_box_misses,
-)
-from bayesbrt_cli.vocab import (
-    ORACLE_MONITOR,
-    REFERENCE_MONITOR,
-    Backend,
-    RouteSource,
-    monitor_names,
-)
+from bayesbrt_cli.vocab import ORACLE_MONITOR, Backend, monitor_names
 
 if TYPE_CHECKING:  # the Level module imports JAX; replay loads it only when it runs
     from bayesbrt_cli.reach.levels import Level
@@ -122,250 +97,6 @@ def enable_compilation_cache() -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# one interaction
-# ---------------------------------------------------------------------------------------
-
-
-def _skip_reason(data: InteractionData, horizon_steps: int) -> str | None:
-    frame_ids = data.frames["frame_id"]
-    if frame_ids.size == 0:
-        return "no frames"
-    if np.any(np.diff(frame_ids) != 1):
-        return "frames are not consecutive"
-    if frame_ids.size < 2 * horizon_steps + 1:
-        return (
-            f"too short: {frame_ids.size} frames, {2 * horizon_steps + 1} needed for "
-            f"T of history and T of future"
-        )
-    for name, values in data.frames.items():
-        if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
-            return f"non-finite {name}"
-    return None
-
-
-def interaction_trace(
-    data: InteractionData, cfg: Config, monitors: tuple[str, ...], period_s: float
-):
-    """The monitors' trace; with ``human.route_source = "map"`` the model monitors keep
-    one belief per route hypothesis slot and guard against the union of their boxes (the
-    worst case over the routes the map allows); beliefs and kept counts are those of slot
-    0. The slots share one game per frame: only the human's own rewards depend on the
-    route (:func:`bayesbrt_cli.human.game.game`)."""
-    from bayesbrt_cli.adapters import (
-        cached_human_model,
-        monitor_settings,
-        needs_oracle_controls,
-        oracle_controls,
-        route_paths,
-    )
-    from bayesbrt_cli.human.monitors import monitor_trace
-
-    traj = pair_trajectory(data, period_s)
-    model, settings = cached_human_model(cfg, period_s), monitor_settings(cfg)
-    oracle = oracle_controls(traj, cfg) if needs_oracle_controls(monitors) else None
-    if cfg.human.route_source != RouteSource.MAP:  # the recorded route: an upper bound
-        return monitor_trace(traj, model, settings, monitors, oracle)
-    # without a map (no hypotheses) every frame takes route_hypothesis_paths' heading line
-    slots = route_paths(data, cfg)
-    # 1, 2 or 4 slots (the last one repeated: the union is the same): few shapes compile
-    slots += slots[-1:] * ((len(slots) if len(slots) <= 2 else 4) - len(slots))
-    paths = slots[0] if len(slots) == 1 else np.stack(slots)
-    return monitor_trace(
-        dataclasses.replace(traj, human_local_paths=paths), model, settings, monitors, oracle
-    )
-
-
-def bank_schedules(bank: Bank) -> np.ndarray:
-    """(E, J, 4) each entry's box per sub-horizon (a bank of one sub-horizon: its boxes)."""
-    schedules = getattr(bank, "schedules", None)
-    return np.asarray(bank.boxes)[:, None, :] if schedules is None else np.asarray(schedules)
-
-
-def _steps_table(parts: list[dict]) -> pa.Table:
-    """The step records (STEPS_SCHEMA) of one interaction from each monitor's columns:
-    numpy arrays (``belief`` (n, C)), or the row count n for a column the monitor does
-    not have (``belief`` and ``n_candidates_kept`` of full and least_conservative: null
-    rows). Built in Arrow directly: a pandas frame per monitor, and its list column of
-    per-step arrays, cost more than the rest of the interaction's records."""
-
-    def column(values, type_) -> pa.Array:
-        if isinstance(values, int):
-            return pa.nulls(values, type_)
-        if pa.types.is_list(type_):  # (n, C) rows: one list of C per step
-            values = np.asarray(values, dtype=np.float64)
-            offsets = np.arange(values.shape[0] + 1, dtype=np.int32) * values.shape[1]
-            return pa.ListArray.from_arrays(offsets, values.ravel(), type=type_)
-        return pa.array(values, type_)
-
-    columns = {
-        f.name: pa.chunked_array([column(part[f.name], f.type) for part in parts], f.type)
-        for f in STEPS_SCHEMA
-    }
-    return pa.Table.from_pydict(columns, schema=STEPS_SCHEMA)
-
-
-def replay_interaction(
-    data: InteractionData, bank: Bank, cfg: Config, monitors: tuple[str, ...], level: Level
-) -> tuple[pa.Table | None, pd.DataFrame | None, str | None]:
-    """Replay one interaction at ``level`` (the bank's calibrated one, or a constant).
-    Returns (step records (an Arrow table of STEPS_SCHEMA), result rows, None), or (None,
-    None, reason) when it cannot be replayed. A monitor's result row holds every
-    registered per-interaction quantity of its :class:`~bayesbrt_cli.report.metrics.MonitorSteps`
-    (:func:`~bayesbrt_cli.report.metrics.result_columns`)."""
-
-    from bayesbrt_cli.adapters import horizon_steps as steps_of_horizon
-
-    period_s = cfg.ingest.frame_period_s
-    horizon_steps = steps_of_horizon(cfg, period_s)  # the monitors' H, one rule
-    reason = _skip_reason(data, horizon_steps)
-    if reason is not None:
-        return None, None, reason
-    # the oracle scores the others; full is the paired reference
-    wanted = tuple(dict.fromkeys((*monitors, ORACLE_MONITOR, REFERENCE_MONITOR)))
-    trace = interaction_trace(data, cfg, wanted, period_s)
-    frames = trace.frames
-    n_steps = int(frames.size)
-    if n_steps == 0:
-        return None, None, "too short for T of history and T of future"
-    f = data.frames
-    states = np.stack([f[c][frames] for c in STATE_COLUMNS], axis=1)  # (S, 5)
-    level_at_states = level.at(bank.grid, states)  # (S,) m
-
-    n_sub = check_sub_horizons(bank, trace.boundaries_s)
-
-    def lookup(m: str) -> np.ndarray:
-        """The entry of monitor m's boxes: one per sub-horizon on a sub-horizon bank."""
-        return bank.lookup_many(trace.sub_boxes[m] if n_sub > 1 else trace.boxes[m])
-
-    entries = {m: lookup(m) for m in wanted}
-    # the paper's oracle: its one box over T, read from the bank's one-box bank (this
-    # bank for J = 1); the time-varying oracle, its box per sub-horizon, is a second
-    # reference (the same entry for J = 1)
-    paper = bank.paper_oracle
-    entries[ORACLE_MONITOR] = paper.lookup_many(trace.boxes[ORACLE_MONITOR])
-    tv_entries = lookup(ORACLE_MONITOR)
-    # every (entry, step) slice any monitor needs, its area computed once; the level's
-    # planes once per step for all monitors (the oracle's own, from its bank, apart)
-    level_planes = level.planes(bank.grid, states[:, 3], states[:, 4])
-    pairs = np.unique(
-        np.concatenate(
-            [
-                e.astype(np.int64) * n_steps + np.arange(n_steps)
-                for m, e in (*entries.items(), ("tv", tv_entries))
-                if paper is bank or m != ORACLE_MONITOR
-            ]
-        )
-    )
-    pair_area = np.empty(pairs.shape[0])
-    for e in np.unique(pairs // n_steps):
-        at = np.flatnonzero(pairs // n_steps == e)
-        steps = pairs[at] % n_steps
-        planes = level_planes if np.ndim(level_planes) == 0 else level_planes[:, :, steps]
-        pair_area[at] = bank.areas(int(e), states[steps, 2:], planes)
-
-    def areas_of(e_m: np.ndarray) -> np.ndarray:
-        return pair_area[
-            np.searchsorted(pairs, e_m.astype(np.int64) * n_steps + np.arange(n_steps))
-        ]
-
-    def oracle_areas(e_m: np.ndarray) -> np.ndarray:
-        out = np.empty(n_steps)
-        for e in np.unique(e_m):
-            rows = np.flatnonzero(e_m == e)
-            planes = level_planes if np.ndim(level_planes) == 0 else level_planes[:, :, rows]
-            out[rows] = paper.areas(int(e), states[rows, 2:], planes)
-        return out
-
-    def evaluate(m: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        e_m, source = entries[m], paper if m == ORACLE_MONITOR else bank
-        values = np.empty(n_steps)
-        for e in np.unique(e_m):
-            rows = np.flatnonzero(e_m == e)
-            values[rows] = source.value_at(int(e), states[rows])
-        apart = source is not bank
-        return e_m, values, oracle_areas(e_m) if apart else areas_of(e_m)
-
-    evaluated = {m: evaluate(m) for m in wanted}
-    lc_areas = evaluated[ORACLE_MONITOR][2]
-    tv_areas = areas_of(tv_entries)
-    # the time-varying oracle against the paper's: <= 0 where the bank is monotone
-    tv_over = overconservatism_pct(tv_areas, lc_areas)
-    # what the driver did, per sub-horizon: what each sub-horizon's box must contain
-    oracle_sub = trace.sub_boxes[ORACLE_MONITOR]
-
-    full_inside = evaluated[REFERENCE_MONITOR][1] <= level_at_states
-    full_breach = int(np.argmax(full_inside)) if full_inside.any() else None
-    full_over = overconservatism_pct(evaluated[REFERENCE_MONITOR][2], lc_areas)
-    time_s = f["time_s"][frames]
-    columns = result_columns()
-    step_parts, result_rows = [], []
-    for m in monitors:
-        entries, values, areas = evaluated[m]
-        # the entry's box on each sub-horizon, and the box the monitor asked for before
-        # rounding to the lattice, against the oracle's box on the same sub-horizon
-        source = paper if m == ORACLE_MONITOR else bank
-        # the one-box oracle's entries hold their box on every sub-horizon
-        entry_sub = np.broadcast_to(bank_schedules(source)[entries], (n_steps, n_sub, 4))
-        steps = MonitorSteps(
-            monitor=m,
-            time_s=time_s,
-            states=states,
-            boxes=trace.boxes[m],
-            inside=values <= level_at_states,
-            area_m2=areas,
-            overconservatism_pct=overconservatism_pct(areas, lc_areas),
-            reference_overconservatism_pct=full_over,
-            reference_breach_step=full_breach,
-            tv_oracle_area_m2=tv_areas,
-            tv_oracle_overconservatism_pct=tv_over,
-            box_miss_by_sub_horizon=sub_box_misses(entry_sub, oracle_sub),  # (S, J)
-            box_miss_requested_by_sub_horizon=sub_box_misses(trace.sub_boxes[m], oracle_sub),
-        )
-        n_kept_steps, sl = steps.n_steps, steps.replayed
-        belief = trace.beliefs.get(m)
-        kept = trace.n_kept.get(m)
-        boxes_m, entry_boxes = trace.boxes[m][sl], source.boxes[entries[sl]]
-        step_parts.append(
-            {
-                "interaction_id": np.full(n_kept_steps, data.interaction_id, dtype=object),
-                "scenario": np.full(n_kept_steps, data.scenario, dtype=object),
-                "step": np.arange(n_kept_steps, dtype=np.int32),
-                "frame_id": f["frame_id"][frames][sl],
-                "time_s": time_s[sl],
-                "monitor": np.full(n_kept_steps, m, dtype=object),
-                **{c: states[sl, j] for j, c in enumerate(STATE_COLUMNS)},
-                **{c: boxes_m[:, j] for j, c in enumerate(BOX_COLUMNS)},
-                "entry": entries[sl],
-                **{f"entry_{c}": entry_boxes[:, j] for j, c in enumerate(BOX_COLUMNS)},
-                "value": values[sl],
-                "level_m": level_at_states[sl],
-                "area_m2": areas[sl],
-                "inside": steps.inside[sl],
-                "box_miss": steps.box_miss[sl],
-                "box_miss_requested": steps.box_miss_requested[sl],
-                "tv_oracle_area_m2": tv_areas[sl],
-                "belief": belief[sl] if belief is not None else n_kept_steps,
-                "n_candidates_kept": kept[sl] if kept is not None else n_kept_steps,
-            }
-        )
-        # one row per monitor: every registered per-interaction quantity of its steps
-        result_rows.append(
-            {"interaction_id": data.interaction_id, "scenario": data.scenario, "monitor": m}
-            | {c.name: c.value(steps) for c in columns}
-        )
-    return (
-        _steps_table(step_parts),
-        pd.DataFrame(result_rows, columns=results_schema().names),
-        None,
-    )
-
-
-# ---------------------------------------------------------------------------------------
-# inputs
-# ---------------------------------------------------------------------------------------
-
-
-# ---------------------------------------------------------------------------------------
 # shards
 # ---------------------------------------------------------------------------------------
 
@@ -376,56 +107,6 @@ def _metadata(run_key: str, cfg: Config, bank_hash: str) -> dict[bytes, bytes]:
 
     labels = belief_labels(monitor_settings(cfg))
     return table_metadata(run_key, replay_config_hash(cfg), bank_hash, labels)
-
-
-_SHARD_FILE = re.compile(r"^\d{5}\.((steps|results|skipped)\.parquet|json)$")  # under shards/
-
-
-def _shard_paths(out: Path, k: int) -> dict[str, Path]:
-    """A shard's cached files under ``OUT/shards/`` (the resumable part of a replay)."""
-    return {
-        "steps": out / "shards" / f"{k:05d}.steps.parquet",
-        "results": out / "shards" / f"{k:05d}.results.parquet",
-        "skipped": out / "shards" / f"{k:05d}.skipped.parquet",
-    }
-
-
-def _checksum_path(out: Path, k: int) -> Path:
-    """A shard's checksums (``shards/NNNNN.json``): its run key and the SHA-256 of each of
-    its three files, written after them."""
-    return out / "shards" / f"{k:05d}.json"
-
-
-def _shard_done(out: Path, k: int, run_key: str) -> bool | None:
-    """True: finished with this key and its files verify; False: absent, unfinished (no
-    checksums yet) or of another key; None: unreadable, or a file whose checksum differs
-    from the one written with it (edited since: recomputed, never trusted)."""
-    paths = _shard_paths(out, k)
-    if not all(p.exists() for p in paths.values()):
-        return False
-    try:
-        keys = {pq.read_schema(p).metadata.get(b"run_key", b"").decode() for p in paths.values()}
-        for p in paths.values():
-            pq.ParquetFile(p).metadata  # noqa: B018  (footer readable)
-    except (OSError, pa.ArrowException, AttributeError):
-        return None
-    if keys != {run_key}:
-        return False
-    try:
-        sums = json.loads(_checksum_path(out, k).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        return False  # killed before its checksums were written
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None
-    if not isinstance(sums, dict) or sums.get("run_key") != run_key:
-        return None
-    try:
-        verified = all(
-            sums.get("sha256", {}).get(name) == sha256_file(p) for name, p in paths.items()
-        )
-    except (OSError, AttributeError):
-        return None
-    return True if verified else None
 
 
 _BANKS: dict[str, Bank] = {}  # per worker process: each bank opened once
@@ -447,8 +128,8 @@ def _run_shard(
     out: str,
     run_key: str,
 ) -> dict:
-    """Replay one shard and write its three files atomically (results last); ``level_m``
-    a constant level, or ``None`` for the bank's calibrated one."""
+    """Replay one shard and write its files (:func:`~bayesbrt_cli.formats.replay.write_shard`);
+    ``level_m`` a constant level, or ``None`` for the bank's calibrated one."""
     enable_compilation_cache()
     bank = _worker_bank(bank_folder)
     level = bank.level if level_m is None else _constant_level(level_m)
@@ -462,23 +143,8 @@ def _run_shard(
         else:
             steps.append(s)
             results.append(r)
-    paths = _shard_paths(Path(out), k)
     meta = _metadata(run_key, cfg, bank.manifest["config_hash"])
-    steps_table = pa.concat_tables(steps).combine_chunks() if steps else STEPS_SCHEMA.empty_table()
-    write_parquet(paths["steps"], steps_table, meta)
-    write_table(
-        paths["skipped"], pd.DataFrame(skipped, columns=SKIPPED_SCHEMA.names), SKIPPED_SCHEMA, meta
-    )
-    schema = results_schema()
-    write_table(
-        paths["results"],
-        pd.concat(results, ignore_index=True) if results else schema.empty_table().to_pandas(),
-        schema,
-        meta,
-    )
-    sums = {"run_key": run_key, "sha256": {n: sha256_file(p) for n, p in paths.items()}}
-    text = json.dumps(sums, indent=1) + "\n"
-    write_atomic(_checksum_path(Path(out), k), lambda p: p.write_text(text, encoding="utf-8"))
+    write_shard(Path(out), k, steps, results, skipped, meta, run_key)
     return {"shard": k, "replayed": len(results), "skipped": len(skipped)}
 
 
@@ -680,13 +346,13 @@ def _replay_locked(
     size = cfg.replay.interactions_per_shard
     cuts = [ids[i : i + size] for i in range(0, len(ids), size)]
     keys = [_run_key(cfg, bank, monitors, level, c) for c in cuts]
-    states = [_shard_done(out, k, key) for k, key in enumerate(keys)]
+    states = [shard_done(out, k, key) for k, key in enumerate(keys)]
     todo = [k for k, s in enumerate(states) if s is not True]
     n_corrupt = sum(s is None for s in states)
     messages = []
     if n_corrupt:  # a warning even with --quiet: what was on disk was not what replay wrote
         bad = [
-            str(_shard_paths(out, k)["results"].parent / f"{k:05d}.*")
+            str(shard_paths(out, k)["results"].parent / f"{k:05d}.*")
             for k, s in enumerate(states)
             if s is None
         ]
@@ -720,22 +386,14 @@ def _replay_locked(
             pass
 
     results = pd.concat(
-        [pd.read_parquet(_shard_paths(out, k)["results"]) for k in range(len(cuts))],
+        [pd.read_parquet(shard_paths(out, k)["results"]) for k in range(len(cuts))],
         ignore_index=True,
     )
     skipped = pd.concat(
-        [pd.read_parquet(_shard_paths(out, k)["skipped"]) for k in range(len(cuts))],
+        [pd.read_parquet(shard_paths(out, k)["skipped"]) for k in range(len(cuts))],
         ignore_index=True,
     )
-    # the shards of an earlier, larger selection go; only this stage's own shard files
-    wanted = {
-        p.name
-        for k in range(len(cuts))
-        for p in (*_shard_paths(out, k).values(), _checksum_path(out, k))
-    }
-    for f in (out / "shards").iterdir():
-        if _SHARD_FILE.match(f.name) and f.name not in wanted:
-            f.unlink()
+    remove_other_shards(out, len(cuts))  # those of an earlier, larger selection
     violations = {m: int(results.loc[results["monitor"] == m, "violated"].sum()) for m in monitors}
     seconds = time.perf_counter() - t0
     manifest = replay_manifest(
@@ -781,17 +439,6 @@ def _replay_locked(
     )
 
 
-def _steps_checksum(out: Path, k: int) -> str:
-    """The SHA-256 of shard ``k``'s steps file, as its checksums record it (hashed again
-    where they cannot be read)."""
-    try:
-        return str(
-            json.loads(_checksum_path(out, k).read_text(encoding="utf-8"))["sha256"]["steps"]
-        )
-    except (OSError, ValueError, KeyError, TypeError):
-        return sha256_file(_shard_paths(out, k)["steps"])
-
-
 def _publish(out: Path, cfg: Config, bank: Bank, cuts, results, skipped, manifest: dict) -> None:
     """Stage the combined tables, the manifest and links to the shards' steps files, then
     publish them as the new generation of ``out`` in one switch, sealed with every file's
@@ -800,8 +447,8 @@ def _publish(out: Path, cfg: Config, bank: Bank, cuts, results, skipped, manifes
     with stage_generation(out) as staged:
         (staged / "steps").mkdir()
         for k in range(len(cuts)):
-            link_or_copy(_shard_paths(out, k)["steps"], staged / "steps" / f"{k:05d}.parquet")
-            checksums[f"steps/{k:05d}.parquet"] = _steps_checksum(out, k)
+            link_or_copy(shard_paths(out, k)["steps"], staged / "steps" / f"{k:05d}.parquet")
+            checksums[f"steps/{k:05d}.parquet"] = shard_steps_checksum(out, k)
         meta = _metadata("combined", cfg, bank.manifest["config_hash"])
         write_table(staged / "results.parquet", results, results_schema(), meta)
         write_table(staged / "skipped.parquet", skipped, SKIPPED_SCHEMA, meta)
