@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import importlib.util
+import multiprocessing
 import os
 import re
 import shutil
@@ -22,6 +23,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 from bayesbrt_cli.errors import UsageError
@@ -43,6 +45,9 @@ __all__ = [
     "in_worker",
     "owned_workers",
     "run_in_workers",
+    "thread_pool",
+    "worker_count",
+    "worker_pool",
 ]
 
 OWNER_ENV = "BAYESBRT_OWNER_PID"
@@ -337,6 +342,74 @@ def cap_workers(
         else:
             say(line)
     return count
+
+
+class _InlineExecutor:
+    """The part of :class:`ThreadPoolExecutor` used here, running each call at submit."""
+
+    def submit(self, fn: Callable, /, *args, **kwargs) -> Future:
+        future: Future = Future()
+        future.set_result(fn(*args, **kwargs))  # an exception propagates at once
+        return future
+
+    def shutdown(self, wait: bool = True) -> None:
+        del wait
+
+    def __enter__(self) -> _InlineExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+
+def thread_pool(threads: bool, max_workers: int) -> ThreadPoolExecutor | _InlineExecutor:
+    """Threads for a process that has the machine to itself; inline calls in a worker of a
+    parallel ingest, whose sibling workers already occupy the other cores (there the
+    threads only added thread starts and GIL hand-offs: ~10 % of the time)."""
+    return ThreadPoolExecutor(max_workers=max_workers) if threads else _InlineExecutor()
+
+
+def worker_count(
+    n_jobs: int,
+    n_tasks: int,
+    unit: tuple[str, str] = ("task", "tasks"),
+    say: bool = True,
+    option: str = "--workers",
+) -> int:
+    """Worker processes for ``n_tasks`` tasks (``unit``: their name, singular and plural):
+    ``n_jobs``, or as joblib counts a negative one (-1: every core); never more than the
+    tasks or the cores (with ``say``, one line on stderr where an explicit count is
+    lowered: :func:`cap_workers`); 1: none (this process)."""
+    cores = os.cpu_count() or 1
+    if isinstance(n_jobs, bool) or not isinstance(n_jobs, int):
+        raise UsageError(f"{option} must be a whole number, got {n_jobs!r}")
+    if n_jobs == 0 or (n_jobs < 0 and cores + 1 + n_jobs < 1):
+        raise UsageError(
+            f"{option} {n_jobs} leaves no worker on this machine's {cores} core(s) "
+            f"(1: no worker processes; -1: one per core; -k: all but k - 1; "
+            f"at least -{cores} here)"
+        )
+    quiet = None if say and n_jobs > 0 else (lambda line: None)
+    if n_jobs < 0:
+        n_jobs = cores + 1 + n_jobs
+    return cap_workers(n_jobs, n_tasks, option, unit, cores, say=quiet)
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """A process pool (ingest's, over files). On Linux its processes are forked, so they
+    start with the caller's modules already imported: a spawned worker (joblib's loky)
+    took 0.5-1 s to start and import numpy, pyarrow and the stage before its first task.
+    They fork at the first submit, so submit while this process has no other thread (a
+    progress bar starts one); elsewhere they are spawned (fork is unsafe on macOS and
+    missing on Windows)."""
+    # not after JAX is loaded (a test run, a caller that solved something): its threads
+    # make a fork unsafe, so such a process spawns its workers
+    method = "fork" if sys.platform.startswith("linux") and "jax" not in sys.modules else "spawn"
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context(method),
+        initializer=exit_with_owner,  # no worker outlives a killed stage
+    )
 
 
 # [scheme://]host:port, the form a Dask scheduler's address takes (tcp://10.0.0.5:8786)

@@ -168,7 +168,7 @@ def test_every_shipped_config_preset_and_recipe_still_loads(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from bayesbrt_cli.config import overlay
-    from bayesbrt_cli.stages import simulate
+    from bayesbrt_cli.formats import study
     from bayesbrt_cli.stages.pipeline import load_recipe
     from bayesbrt_cli.stages.sweep import load_sweep
 
@@ -185,7 +185,7 @@ def test_every_shipped_config_preset_and_recipe_still_loads(
         if "sweep" in raw:
             load_sweep(path, data=tmp_path)
         elif "rows" in raw:
-            load_config(simulate.load_recipe(path)["config"])
+            load_config(study.load_recipe(path)["config"])
         else:
             load_recipe(path, data=tmp_path)
         loaded += 1

@@ -228,7 +228,7 @@ def test_worker_count_follows_n_jobs_and_the_number_of_files() -> None:
     import os
 
     from bayesbrt_cli.errors import UsageError
-    from bayesbrt_cli.stages.ingest import worker_count
+    from bayesbrt_cli.processes import worker_count
 
     assert worker_count(1, 10) == 1
     assert worker_count(2, 10) == min(2, os.cpu_count() or 1)  # capped by the cores
@@ -242,7 +242,7 @@ def test_workers_are_spawned_not_forked_once_jax_is_loaded(monkeypatch) -> None:
     import sys
     import types
 
-    from bayesbrt_cli.stages.ingest import worker_pool
+    from bayesbrt_cli.processes import worker_pool
 
     monkeypatch.delitem(sys.modules, "jax", raising=False)
     pool = worker_pool(1)

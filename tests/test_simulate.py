@@ -367,7 +367,7 @@ def test_the_simulation_numerics_import_no_io_or_plotting_library() -> None:
     import ast
 
     forbidden = {"pandas", "pyarrow", "matplotlib", "typer", "tqdm", "joblib"}
-    for name in ("scenes", "humans", "robot", "loop"):
+    for name in ("scenes", "humans", "robot", "loop", "tables"):
         tree = ast.parse((REPO / "bayesbrt_cli" / "simulate" / f"{name}.py").read_text())
         imported = {
             (node.module if isinstance(node, ast.ImportFrom) else a.name).split(".")[0]

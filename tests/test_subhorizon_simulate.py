@@ -16,11 +16,12 @@ from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import config_from_dict, load_config
 from bayesbrt_cli.errors import BankError, ConfigError
 from bayesbrt_cli.formats.bank import load_bank
+from bayesbrt_cli.formats.study import load_recipe, recipe_config
 from bayesbrt_cli.human.game import Frame, human_candidates, sub_horizon_steps
 from bayesbrt_cli.simulate import human_type, make_scene, run_interaction
 from bayesbrt_cli.simulate.loop import check_bank_sub_horizons, scene_model
 from bayesbrt_cli.stages.build_bank import build_bank
-from bayesbrt_cli.stages.simulate import load_recipe, recipe_config, simulate
+from bayesbrt_cli.stages.simulate import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 # tiny's lattice on [0, 0.5] s of look-ahead, the full box only on [0.5, 1] s: 9 schedules

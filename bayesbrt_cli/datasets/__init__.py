@@ -9,6 +9,11 @@ it belongs to (``scenario(path)``), and where its scenario's lanelet2 map lies i
 folder (:meth:`DatasetLayout.map_for`: ``<scenario><map_suffix>``). Everything after the
 read (cleaning, controls, pairs, reference paths, the tables) is the dataset's no more.
 
+:func:`discover_inputs` finds a layout's recordings in the given paths (sorted, each file
+once), :func:`recording_names` names each one (``<scenario>/<file stem>``, unique; a copy
+of another left out) and :func:`missing_map_warnings` says which scenarios a maps folder
+has no map for.
+
 The ingest config names its layout (``[ingest] layout``, ``"interaction"`` by default:
 :mod:`bayesbrt_cli.datasets.interaction`); :func:`register_layout` adds another
 (docs/ARCHITECTURE.md, "Adding a dataset layout").
@@ -19,15 +24,26 @@ from __future__ import annotations
 import errno
 import os
 import stat
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from bayesbrt_cli.config import Config
 from bayesbrt_cli.errors import ConfigError, MapError, UsageError
+from bayesbrt_cli.formats.files import printable, sha256_file, utf8_problem
 from bayesbrt_cli.interaction.tracks import FileReadResult
 
-__all__ = ["DatasetLayout", "find_files", "layout", "layout_names", "register_layout"]
+__all__ = [
+    "DatasetLayout",
+    "discover_inputs",
+    "find_files",
+    "layout",
+    "layout_names",
+    "missing_map_warnings",
+    "recording_names",
+    "register_layout",
+]
 
 
 @dataclass(frozen=True)
@@ -181,3 +197,95 @@ def _not_a_regular_file(path: Path) -> str | None:
     except RuntimeError:  # pragma: no cover - pathlib's own loop detection
         return "a symbolic link in a loop of links (it leads to no file)"
     return None if stat.S_ISREG(mode) else "not a regular file"
+
+
+def discover_inputs(
+    paths: list[str | Path], warnings: list[str] | None = None, layout: DatasetLayout | None = None
+) -> list[Path]:
+    """The recording files of ``layout`` (the INTERACTION layout's CSVs by default) named
+    or under ``paths`` (:meth:`~bayesbrt_cli.datasets.DatasetLayout.discover`), sorted,
+    duplicates (the same file by another path) removed.
+
+    What a folder holds but cannot be used is skipped with one warning each, appended to
+    ``warnings`` (a folder that cannot be read, a broken link, not a regular file), and so
+    is a file whose name is not UTF-8."""
+    warnings = [] if warnings is None else warnings
+    layout = layout or _registry()["interaction"]  # (the parameter hides layout())
+    found = layout.discover(paths, warnings)
+    unique = sorted({q.resolve(): q for q in found}.values(), key=lambda q: str(q))
+    for q in [q for q in unique if utf8_problem(q)]:  # pyarrow and Parquet take UTF-8 names
+        warnings.append(f"{printable(q)}: {utf8_problem(q)}; skipped")
+        unique.remove(q)
+    if not unique:
+        why = f" ({'; '.join(warnings[:3])})" if warnings else ""
+        raise UsageError(
+            f"no {layout.recording_suffix} files found in {', '.join(map(printable, paths))}{why}"
+        )
+    return unique
+
+
+def recording_names(
+    files: list[Path], scenario: Callable[[Path], str]
+) -> tuple[list[str], dict[int, str]]:
+    """Each file's recording name, unique over ``files``, and the copies left out.
+
+    A recording is ``<scenario>/<file stem>`` (``SAMPLE_Merge/vehicle_tracks_000``): its
+    interactions' ids start with it. Files that would share one are told apart by content:
+    a byte-for-byte copy of an earlier file is left out (returned: index -> message naming
+    both; its interactions would count twice), and different recordings get the name
+    ``<scenario>/<path from the folder their paths share, without .csv>``
+    (``SAMPLE_Merge/a/SAMPLE_Merge/vehicle_tracks_000``); ``scenario``: the layout's."""
+    names = [f"{scenario(f)}/{f.stem}" for f in files]
+    groups: dict[str, list[int]] = {}
+    for i, name in enumerate(names):
+        groups.setdefault(name, []).append(i)
+    copies: dict[int, str] = {}
+    for name, members in groups.items():
+        if len(members) < 2:
+            continue
+        first_of: dict[str, int] = {}
+        distinct = []
+        for i in members:
+            try:
+                digest = sha256_file(files[i])
+            except OSError:  # unreadable: rejected when read, never a copy
+                digest = f"unreadable {i}"
+            if digest in first_of:
+                copies[i] = (
+                    f"{files[i]}: file: the same content as {files[first_of[digest]]}, "
+                    "which is ingested; this copy is left out (its interactions would "
+                    "count twice)"
+                )
+            else:
+                first_of[digest] = i
+                distinct.append(i)
+        if len(distinct) < 2:
+            continue
+        root = Path(os.path.commonpath([files[i].absolute().parent for i in distinct]))
+        for i in distinct:
+            relative = files[i].absolute().relative_to(root).with_suffix("")
+            names[i] = f"{name.split('/', 1)[0]}/{relative.as_posix()}"
+    return names, copies
+
+
+def missing_map_warnings(
+    files: list[Path],
+    map_paths: list[Path | None],
+    maps: Path | None,
+    copies: dict[int, str],
+    layout: DatasetLayout,
+) -> list[str]:
+    """One warning per scenario that ``--maps`` has no map for (its cars keep their
+    recorded paths): a folder of the wrong maps must not pass unnoticed."""
+    if maps is None:
+        return []
+    missing = Counter(
+        layout.scenario(f)
+        for i, (f, m) in enumerate(zip(files, map_paths, strict=True))
+        if m is None and i not in copies
+    )
+    return [
+        f"{maps}: no map {scenario}{layout.map_suffix} for scenario {scenario} ({n} file(s)): its cars "
+        "keep their recorded paths"
+        for scenario, n in sorted(missing.items())
+    ]

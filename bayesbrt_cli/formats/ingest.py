@@ -17,6 +17,10 @@ folder per recording, keyed by :func:`part_key`, holding its frames as Parquet f
 small tables as Arrow IPC (:func:`write_arrow`, :func:`read_arrow`) and its report, written
 last (:func:`save_part`, :func:`load_part`).
 
+The writer of a part's frames (:func:`write_parquet_parts`) and of the published set
+(:func:`write_tables`, :data:`PUBLISHED_NAMES`, :func:`owned`; a nothing-usable run's
+report is :data:`FAILED_REPORT`).
+
 The reader (:func:`ingest_generation`, :func:`load_interactions`,
 :func:`read_interaction_data`) lives here too, so that every stage that reads an ingest
 folder (replay, fit-reward) reads it one way and refuses one made under another ingest
@@ -25,9 +29,13 @@ config with one message.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import os
 import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -41,24 +49,31 @@ import pyarrow.parquet as pq
 
 from bayesbrt_cli import __version__
 from bayesbrt_cli.config import Config, config_differences, section_dict
-from bayesbrt_cli.errors import InputError, OtherConfigError, ReplayError, UsageError
+from bayesbrt_cli.errors import InputError, OtherConfigError, OutputError, ReplayError, UsageError
 from bayesbrt_cli.formats.files import (
     current_generation,
+    describe_os_error,
+    link_or_copy,
     sha256_file,
+    temporary_name,
     write_atomic,
     write_json,
     write_parquet,
 )
 from bayesbrt_cli.formats.keys import ingest_config_hash, ingest_part_key
+from bayesbrt_cli.processes import thread_pool
 
 __all__ = [
     "CAR_COLUMNS",
+    "FAILED_REPORT",
+    "FRAMES_DATASET",
     "FRAMES_SCHEMA",
     "FRAME_COLUMNS",
     "INTERACTIONS_SCHEMA",
     "PATHS_SCHEMA",
     "PARTS_FOLDER",
     "PART_VERSION",
+    "PUBLISHED_NAMES",
     "ROUTES_SCHEMA",
     "UNITS",
     "VERSION",
@@ -67,6 +82,7 @@ __all__ = [
     "load_interactions",
     "load_part",
     "map_files",
+    "owned",
     "pair_trajectory",
     "parquet_options",
     "part_key",
@@ -75,7 +91,9 @@ __all__ = [
     "save_part",
     "table_metadata",
     "write_arrow",
+    "write_parquet_parts",
     "write_table",
+    "write_tables",
 ]
 
 # 2: causal (one-sided) estimates of acceleration and yaw rate beside the centred ones;
@@ -296,6 +314,142 @@ def save_part(
     report = {**report, "_tables": written, "_frames_files": frames_files}
     write_json(part_dir / "report.json", report, indent=2, allow_nan=False)
     return report
+
+
+# ---------------------------------------------------------------------------------------
+# the writer: a part's frame files, the published set
+# ---------------------------------------------------------------------------------------
+
+
+def write_parquet_parts(
+    tables: Iterator[pa.Table | Callable[[], pa.Table]],
+    schema: pa.Schema,
+    folder: Path,
+    stem: str,
+    metadata: dict[bytes, bytes] | None = None,
+    max_files: int = 2,
+    threads: bool = True,
+) -> list[str]:
+    """Write tables as row groups of up to ``max_files`` Parquet files ``stem-K.parquet``,
+    chunks dealt round-robin and encoded by one thread per file (Parquet encoding releases
+    the GIL, so a large recording's frames are written on both cores). A chunk may be a
+    function that builds the table: it is then built in the encoding thread too (numpy's
+    gathers release the GIL as well). Each file is written to a temporary name and renamed
+    into place. Without ``threads`` the same files are written in the calling thread.
+    Returns the file names. A failed write (a full disk) removes the temporary files and
+    raises :class:`OutputError` naming the file."""
+    if metadata:
+        schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
+    writers: list[tuple[Path, Path, pq.ParquetWriter]] = []
+    pending: list[Future | None] = [None] * max_files
+    done = False
+    try:
+        with thread_pool(threads, max_files) as pool:
+            for i, table in enumerate(tables):
+                k = i % max_files
+                if k == len(writers):
+                    final = folder / f"{stem}-{k}.parquet"
+                    tmp = temporary_name(final)
+                    writers.append(
+                        (tmp, final, pq.ParquetWriter(tmp, schema, **parquet_options(schema)))
+                    )
+                if pending[k] is not None:
+                    pending[k].result()  # keep each file's row groups in order
+                pending[k] = pool.submit(_build_and_write, writers[k][2], table, schema)
+            for future in pending:
+                if future is not None:
+                    future.result()
+        for _, _, writer in writers:
+            writer.close()
+        for tmp, final, _ in writers:
+            os.replace(tmp, final)
+        done = True
+    except OSError as err:  # pyarrow's IO errors are OSErrors too
+        failed = writers[-1][1] if writers else folder / f"{stem}-0.parquet"
+        raise OutputError(failed, describe_os_error(err)) from None
+    finally:
+        if not done:
+            for tmp, _, writer in writers:
+                with contextlib.suppress(Exception):
+                    writer.close()
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+    return [final.name for _, final, _ in writers]
+
+
+def _build_and_write(
+    writer: pq.ParquetWriter, table: pa.Table | Callable[[], pa.Table], schema: pa.Schema
+) -> None:
+    writer.write_table((table() if callable(table) else table).cast(schema))
+
+
+FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
+
+
+FAILED_REPORT = "ingest_report.failed.json"  # a nothing-usable run's report
+# the names a generation publishes (OUT/<name> -> current/<name>)
+PUBLISHED_NAMES = (
+    "interactions.parquet",
+    FRAMES_DATASET,
+    "reference_paths.parquet",
+    "route_hypotheses.parquet",
+    "ingest_report.json",
+)
+
+
+def owned(name: str) -> bool:
+    """Whether an entry of a published ingest set is the ingest's own (see
+    :func:`~bayesbrt_cli.formats.files.publish_generation`): a table, or a frames part file."""
+    return name in PUBLISHED_NAMES or (name.startswith("part-") and name.endswith(".parquet"))
+
+
+def _link_frames(folder: Path, reports: list[dict], part_dirs: list[Path], cfg: Config) -> None:
+    """The generation's frames dataset: a hard link to every part's frame files (no copy),
+    or one empty part where no file had frames."""
+    folder.mkdir(parents=True, exist_ok=True)
+    names = 0
+    for report, part_dir in zip(reports, part_dirs, strict=True):
+        for name in report.get("_frames_files", []):
+            link_or_copy(part_dir / name, folder / name)
+            names += 1
+    if not names:
+        write_table(
+            FRAMES_SCHEMA.empty_table(),
+            folder / "part-empty.parquet",
+            table_metadata(cfg, "frames"),
+        )
+
+
+def write_tables(reports: list[dict], part_dirs: list[Path], out: Path, cfg: Config) -> pa.Table:
+    """Write the set's tables into the folder ``out`` (a staged generation): the parts'
+    small tables concatenated (``reports``: each part's, as :func:`save_part` wrote it,
+    beside its folder in ``part_dirs``) and their frames linked. Returns the
+    interactions table."""
+    small = {}
+    for name, schema in (
+        ("interactions", INTERACTIONS_SCHEMA),
+        ("paths", PATHS_SCHEMA),
+        ("routes", ROUTES_SCHEMA),
+    ):
+        parts = [
+            read_arrow(d / f"{name}.arrow")
+            for r, d in zip(reports, part_dirs, strict=True)
+            if name in r.get("_tables", [])
+        ]
+        small[name] = (
+            pa.concat_tables([p.cast(schema) for p in parts]) if parts else schema.empty_table()
+        )
+    write_table(
+        small["interactions"], out / "interactions.parquet", table_metadata(cfg, "interactions")
+    )
+    write_table(
+        small["paths"], out / "reference_paths.parquet", table_metadata(cfg, "reference_paths")
+    )
+    write_table(
+        small["routes"], out / "route_hypotheses.parquet", table_metadata(cfg, "route_hypotheses")
+    )
+    _link_frames(out / FRAMES_DATASET, reports, part_dirs, cfg)
+    return small["interactions"]
 
 
 # ---------------------------------------------------------------------------------------

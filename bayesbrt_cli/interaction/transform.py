@@ -13,7 +13,7 @@ import math
 import weakref
 from collections import Counter
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from functools import lru_cache, partial
 from pathlib import Path
@@ -51,9 +51,10 @@ from bayesbrt_cli.interaction.pairs import (
     resample_tracks_flat,
 )
 from bayesbrt_cli.interaction.tracks import FileReadResult, TrackTable
+from bayesbrt_cli.processes import thread_pool
 from bayesbrt_cli.vocab import PATH_CLASSES, PairRule
 
-__all__ = ["FileOutcome", "cached_map", "process_file", "thread_pool"]
+__all__ = ["FileOutcome", "cached_map", "process_file"]
 
 
 PATH_SPACING_M = 1.0  # resampling of recorded paths for the path relation
@@ -957,28 +958,3 @@ def _frames_table(
     cols["distance_m"] = np.hypot(human[0] - robot[0], human[1] - robot[1])
     cols["human_lanelet_id"] = human_lanelet
     return pa.Table.from_pydict(cols, schema=FRAMES_SCHEMA)
-
-
-class _InlineExecutor:
-    """The part of :class:`ThreadPoolExecutor` used here, running each call at submit."""
-
-    def submit(self, fn: Callable, /, *args, **kwargs) -> Future:
-        future: Future = Future()
-        future.set_result(fn(*args, **kwargs))  # an exception propagates at once
-        return future
-
-    def shutdown(self, wait: bool = True) -> None:
-        del wait
-
-    def __enter__(self) -> _InlineExecutor:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        pass
-
-
-def thread_pool(threads: bool, max_workers: int) -> ThreadPoolExecutor | _InlineExecutor:
-    """Threads for a process that has the machine to itself; inline calls in a worker of a
-    parallel ingest, whose sibling workers already occupy the other cores (there the
-    threads only added thread starts and GIL hand-offs: ~10 % of the time)."""
-    return ThreadPoolExecutor(max_workers=max_workers) if threads else _InlineExecutor()

@@ -13,64 +13,48 @@ set as it was.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import os
-import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.parquet as pq
-
 from bayesbrt_cli import __version__, datasets
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.datasets import DatasetLayout
-from bayesbrt_cli.errors import NothingUsableError, OutputError, UsageError
+from bayesbrt_cli.datasets import discover_inputs, missing_map_warnings, recording_names
+from bayesbrt_cli.errors import NothingUsableError, UsageError
 from bayesbrt_cli.formats.files import (
     current_generation,
-    describe_os_error,
     folder_lock,
-    link_or_copy,
-    printable,
     publish_generation,
     remove_leftovers,
     sha256_file,
     stage_generation,
-    temporary_name,
-    utf8_problem,
     write_json,
 )
 from bayesbrt_cli.formats.ingest import (
+    FAILED_REPORT,
     FRAMES_SCHEMA,
-    INTERACTIONS_SCHEMA,
     PARTS_FOLDER,
-    PATHS_SCHEMA,
-    ROUTES_SCHEMA,
+    PUBLISHED_NAMES,
     load_part,
-    parquet_options,
+    owned,
     part_key,
-    read_arrow,
     save_part,
     table_metadata,
-    write_table,
+    write_parquet_parts,
+    write_tables,
 )
 from bayesbrt_cli.formats.keys import ingest_config_hash
-from bayesbrt_cli.interaction.transform import FileOutcome, process_file, thread_pool
-from bayesbrt_cli.processes import cap_workers, exit_with_owner, owned_workers
+from bayesbrt_cli.interaction.transform import FileOutcome, process_file
+from bayesbrt_cli.processes import owned_workers, thread_pool, worker_count, worker_pool
 
-__all__ = [
-    "IngestSummary",
-    "discover_inputs",
-    "ingest",
-    "run_one_file",
-    "worker_count",
-    "worker_pool",
-]
+__all__ = ["IngestSummary", "ingest", "run_one_file"]
+
+FILES = ("file", "files")  # the unit of ingest's work, as --workers' capping names it
 
 
 @dataclass
@@ -84,85 +68,6 @@ class IngestSummary:
     @property
     def n_interactions(self) -> int:
         return int(self.report["totals"]["interactions"])
-
-
-# ---------------------------------------------------------------------------------------
-# discovery
-# ---------------------------------------------------------------------------------------
-
-
-def discover_inputs(
-    paths: list[str | Path], warnings: list[str] | None = None, layout: DatasetLayout | None = None
-) -> list[Path]:
-    """The recording files of ``layout`` (the INTERACTION layout's CSVs by default) named
-    or under ``paths`` (:meth:`~bayesbrt_cli.datasets.DatasetLayout.discover`), sorted,
-    duplicates (the same file by another path) removed.
-
-    What a folder holds but cannot be used is skipped with one warning each, appended to
-    ``warnings`` (a folder that cannot be read, a broken link, not a regular file), and so
-    is a file whose name is not UTF-8."""
-    warnings = [] if warnings is None else warnings
-    layout = layout or datasets.layout("interaction")
-    found = layout.discover(paths, warnings)
-    unique = sorted({q.resolve(): q for q in found}.values(), key=lambda q: str(q))
-    for q in [q for q in unique if utf8_problem(q)]:  # pyarrow and Parquet take UTF-8 names
-        warnings.append(f"{printable(q)}: {utf8_problem(q)}; skipped")
-        unique.remove(q)
-    if not unique:
-        why = f" ({'; '.join(warnings[:3])})" if warnings else ""
-        raise UsageError(
-            f"no {layout.recording_suffix} files found in {', '.join(map(printable, paths))}{why}"
-        )
-    return unique
-
-
-def recording_names(
-    files: list[Path], scenario: Callable[[Path], str]
-) -> tuple[list[str], dict[int, str]]:
-    """Each file's recording name, unique over ``files``, and the copies left out.
-
-    A recording is ``<scenario>/<file stem>`` (``SAMPLE_Merge/vehicle_tracks_000``): its
-    interactions' ids start with it. Files that would share one are told apart by content:
-    a byte-for-byte copy of an earlier file is left out (returned: index -> message naming
-    both; its interactions would count twice), and different recordings get the name
-    ``<scenario>/<path from the folder their paths share, without .csv>``
-    (``SAMPLE_Merge/a/SAMPLE_Merge/vehicle_tracks_000``); ``scenario``: the layout's."""
-    names = [f"{scenario(f)}/{f.stem}" for f in files]
-    groups: dict[str, list[int]] = {}
-    for i, name in enumerate(names):
-        groups.setdefault(name, []).append(i)
-    copies: dict[int, str] = {}
-    for name, members in groups.items():
-        if len(members) < 2:
-            continue
-        first_of: dict[str, int] = {}
-        distinct = []
-        for i in members:
-            try:
-                digest = sha256_file(files[i])
-            except OSError:  # unreadable: rejected when read, never a copy
-                digest = f"unreadable {i}"
-            if digest in first_of:
-                copies[i] = (
-                    f"{files[i]}: file: the same content as {files[first_of[digest]]}, "
-                    "which is ingested; this copy is left out (its interactions would "
-                    "count twice)"
-                )
-            else:
-                first_of[digest] = i
-                distinct.append(i)
-        if len(distinct) < 2:
-            continue
-        root = Path(os.path.commonpath([files[i].absolute().parent for i in distinct]))
-        for i in distinct:
-            relative = files[i].absolute().relative_to(root).with_suffix("")
-            names[i] = f"{name.split('/', 1)[0]}/{relative.as_posix()}"
-    return names, copies
-
-
-# ---------------------------------------------------------------------------------------
-# per file
-# ---------------------------------------------------------------------------------------
 
 
 # ---------------------------------------------------------------------------------------
@@ -214,68 +119,6 @@ def _save_part(part_dir: Path, outcome: FileOutcome, cfg: Config, threads: bool 
     return save_part(part_dir, outcome.report, tables, frames_files)
 
 
-def write_parquet_parts(
-    tables: Iterator[pa.Table | Callable[[], pa.Table]],
-    schema: pa.Schema,
-    folder: Path,
-    stem: str,
-    metadata: dict[bytes, bytes] | None = None,
-    max_files: int = 2,
-    threads: bool = True,
-) -> list[str]:
-    """Write tables as row groups of up to ``max_files`` Parquet files ``stem-K.parquet``,
-    chunks dealt round-robin and encoded by one thread per file (Parquet encoding releases
-    the GIL, so a large recording's frames are written on both cores). A chunk may be a
-    function that builds the table: it is then built in the encoding thread too (numpy's
-    gathers release the GIL as well). Each file is written to a temporary name and renamed
-    into place. Without ``threads`` the same files are written in the calling thread.
-    Returns the file names. A failed write (a full disk) removes the temporary files and
-    raises :class:`OutputError` naming the file."""
-    if metadata:
-        schema = schema.with_metadata({**(schema.metadata or {}), **metadata})
-    writers: list[tuple[Path, Path, pq.ParquetWriter]] = []
-    pending: list[Future | None] = [None] * max_files
-    done = False
-    try:
-        with thread_pool(threads, max_files) as pool:
-            for i, table in enumerate(tables):
-                k = i % max_files
-                if k == len(writers):
-                    final = folder / f"{stem}-{k}.parquet"
-                    tmp = temporary_name(final)
-                    writers.append(
-                        (tmp, final, pq.ParquetWriter(tmp, schema, **parquet_options(schema)))
-                    )
-                if pending[k] is not None:
-                    pending[k].result()  # keep each file's row groups in order
-                pending[k] = pool.submit(_build_and_write, writers[k][2], table, schema)
-            for future in pending:
-                if future is not None:
-                    future.result()
-        for _, _, writer in writers:
-            writer.close()
-        for tmp, final, _ in writers:
-            os.replace(tmp, final)
-        done = True
-    except OSError as err:  # pyarrow's IO errors are OSErrors too
-        failed = writers[-1][1] if writers else folder / f"{stem}-0.parquet"
-        raise OutputError(failed, describe_os_error(err)) from None
-    finally:
-        if not done:
-            for tmp, _, writer in writers:
-                with contextlib.suppress(Exception):
-                    writer.close()
-                with contextlib.suppress(OSError):
-                    tmp.unlink()
-    return [final.name for _, final, _ in writers]
-
-
-def _build_and_write(
-    writer: pq.ParquetWriter, table: pa.Table | Callable[[], pa.Table], schema: pa.Schema
-) -> None:
-    writer.write_table((table() if callable(table) else table).cast(schema))
-
-
 def run_one_file(
     path: Path,
     cfg: Config,
@@ -289,7 +132,7 @@ def run_one_file(
     and report. Without ``part_dir`` (nothing to reuse: see :func:`ingest`) the part's key
     is computed here, with ``threads`` in a thread while the file is processed (hashing a
     5 M-row file takes ~0.4 s). ``recording`` names the interactions (see
-    :func:`recording_names`; ``<scenario>/<file stem>`` when ``None``)."""
+    :func:`~bayesbrt_cli.datasets.recording_names`; ``<scenario>/<file stem>`` when ``None``)."""
     recording = recording or f"{datasets.layout(cfg.ingest.layout).scenario(path)}/{path.stem}"
     key = None
     if part_dir is None:
@@ -329,7 +172,7 @@ def ingest(
     is then left as it was, and this run's report is ``OUT/ingest_report.failed.json``.
     """
     t0 = time.perf_counter()
-    worker_count(n_jobs, 1, say=False)  # a bad --workers is refused before any work
+    worker_count(n_jobs, 1, FILES, say=False)  # a bad --workers is refused before any work
     warnings: list[str] = []
     layout = datasets.layout(cfg.ingest.layout)
     files = discover_inputs(paths, warnings, layout)
@@ -367,7 +210,7 @@ def _ingest_locked(
     for i, message in copies.items():
         reports[i] = _copy_report(files[i], message, layout.scenario(files[i]))
     map_paths = [layout.map_for(layout.scenario(f), maps) for f in files]
-    warnings.extend(_missing_maps(files, map_paths, maps, copies, layout))
+    warnings.extend(missing_map_warnings(files, map_paths, maps, copies, layout))
     todo = [i for i in range(len(files)) if i not in copies]
     parts = out / PARTS_FOLDER
     # an output folder without parts has nothing to reuse: each job keys its own file then
@@ -390,7 +233,7 @@ def _ingest_locked(
             else:
                 jobs.append((i, f, map_path, parts / key))
     n_reused = len(reports) - len(copies)
-    workers = worker_count(n_jobs, len(jobs))
+    workers = worker_count(n_jobs, len(jobs), FILES)
     pool = None
     if workers == 1:
         results: Iterator[tuple[int, tuple[Path, dict]]] = (
@@ -424,7 +267,7 @@ def _ingest_locked(
         summary = IngestSummary(out, report, messages)
         failed_report = out / FAILED_REPORT
         if usable or not had_output:
-            publish_generation(out, staged, PUBLISHED_NAMES, _owned)
+            publish_generation(out, staged, PUBLISHED_NAMES, owned)
             with contextlib.suppress(FileNotFoundError):
                 failed_report.unlink()  # a failed run's report from before: superseded
         else:  # the previous output stays as it was; this run's report beside it
@@ -444,7 +287,8 @@ def _indexed(i: int, *args) -> tuple[int, tuple[Path, dict]]:
 
 
 def _copy_report(path: Path, message: str, scenario: str) -> dict:
-    """The report of a file left out as a copy of another (:func:`recording_names`)."""
+    """The report of a file left out as a copy of another
+    (:func:`~bayesbrt_cli.datasets.recording_names`)."""
     return {
         "path": str(path),
         "layout": "unknown",
@@ -459,102 +303,6 @@ def _copy_report(path: Path, message: str, scenario: str) -> dict:
     }
 
 
-def _missing_maps(
-    files: list[Path],
-    map_paths: list[Path | None],
-    maps: Path | None,
-    copies: dict[int, str],
-    layout: DatasetLayout,
-) -> list[str]:
-    """One warning per scenario that ``--maps`` has no map for (its cars keep their
-    recorded paths): a folder of the wrong maps must not pass unnoticed."""
-    if maps is None:
-        return []
-    missing = Counter(
-        layout.scenario(f)
-        for i, (f, m) in enumerate(zip(files, map_paths, strict=True))
-        if m is None and i not in copies
-    )
-    return [
-        f"{maps}: no map {scenario}{layout.map_suffix} for scenario {scenario} ({n} file(s)): its cars "
-        "keep their recorded paths"
-        for scenario, n in sorted(missing.items())
-    ]
-
-
-def worker_count(n_jobs: int, n_tasks: int, say: bool = True) -> int:
-    """Worker processes for ``n_tasks`` files: ``n_jobs``, or as joblib counts a negative
-    one (-1: every core); never more than the files or the cores (with ``say``, one line
-    on stderr where an explicit count is lowered: :func:`~bayesbrt_cli.processes.cap_workers`);
-    1: none (this process)."""
-    cores = os.cpu_count() or 1
-    if isinstance(n_jobs, bool) or not isinstance(n_jobs, int):
-        raise UsageError(f"--workers must be a whole number, got {n_jobs!r}")
-    if n_jobs == 0 or (n_jobs < 0 and cores + 1 + n_jobs < 1):
-        raise UsageError(
-            f"--workers {n_jobs} leaves no worker on this machine's {cores} core(s) "
-            f"(1: no worker processes; -1: one per core; -k: all but k - 1; "
-            f"at least -{cores} here)"
-        )
-    quiet = None if say and n_jobs > 0 else (lambda line: None)
-    if n_jobs < 0:
-        n_jobs = cores + 1 + n_jobs
-    return cap_workers(n_jobs, n_tasks, "--workers", ("file", "files"), cores, say=quiet)
-
-
-def worker_pool(workers: int) -> ProcessPoolExecutor:
-    """Processes for a parallel ingest. On Linux they are forked, so they start with the
-    stage's modules already imported: a spawned worker (joblib's loky) took 0.5-1 s to
-    start and import numpy, pyarrow and the stage before its first file. They fork at the
-    first submit, while this process has no other thread (the progress bar starts one);
-    elsewhere they are spawned (fork is unsafe on macOS and missing on Windows)."""
-    # not after JAX is loaded (a test run, a caller that solved something): its threads
-    # make a fork unsafe, so such a process spawns its workers
-    method = "fork" if sys.platform.startswith("linux") and "jax" not in sys.modules else "spawn"
-    return ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context(method),
-        initializer=exit_with_owner,  # no worker outlives a killed ingest
-    )
-
-
-FRAMES_DATASET = "frames.parquet"  # a folder of part files: read it as one table
-
-
-FAILED_REPORT = "ingest_report.failed.json"  # a nothing-usable run's report
-# the names a generation publishes (OUT/<name> -> current/<name>)
-PUBLISHED_NAMES = (
-    "interactions.parquet",
-    FRAMES_DATASET,
-    "reference_paths.parquet",
-    "route_hypotheses.parquet",
-    "ingest_report.json",
-)
-
-
-def _owned(name: str) -> bool:
-    """Whether an entry of a published ingest set is the stage's own (see
-    :func:`~bayesbrt_cli.formats.files.publish_generation`): a table, or a frames part file."""
-    return name in PUBLISHED_NAMES or (name.startswith("part-") and name.endswith(".parquet"))
-
-
-def _link_frames(folder: Path, reports: list[dict], part_dirs: list[Path], cfg: Config) -> None:
-    """The generation's frames dataset: a hard link to every part's frame files (no copy),
-    or one empty part where no file had frames."""
-    folder.mkdir(parents=True, exist_ok=True)
-    names = 0
-    for report, part_dir in zip(reports, part_dirs, strict=True):
-        for name in report.get("_frames_files", []):
-            link_or_copy(part_dir / name, folder / name)
-            names += 1
-    if not names:
-        write_table(
-            FRAMES_SCHEMA.empty_table(),
-            folder / "part-empty.parquet",
-            table_metadata(cfg, "frames"),
-        )
-
-
 def _combine(
     reports: list[dict],
     part_dirs: list[Path],
@@ -564,33 +312,10 @@ def _combine(
     n_reused: int,
     warnings: list[str] | None = None,
 ) -> tuple[dict, list[str]]:
-    """Write the final tables (the parts' small tables concatenated, their frames linked)
-    and the report into the folder ``out`` (a staged generation); ``warnings``: the
-    stage's own (inputs skipped, maps missing), first among the messages."""
-    small = {}
-    for name, schema in (
-        ("interactions", INTERACTIONS_SCHEMA),
-        ("paths", PATHS_SCHEMA),
-        ("routes", ROUTES_SCHEMA),
-    ):
-        parts = [
-            read_arrow(d / f"{name}.arrow")
-            for r, d in zip(reports, part_dirs, strict=True)
-            if name in r.get("_tables", [])
-        ]
-        small[name] = (
-            pa.concat_tables([p.cast(schema) for p in parts]) if parts else schema.empty_table()
-        )
-    write_table(
-        small["interactions"], out / "interactions.parquet", table_metadata(cfg, "interactions")
-    )
-    write_table(
-        small["paths"], out / "reference_paths.parquet", table_metadata(cfg, "reference_paths")
-    )
-    write_table(
-        small["routes"], out / "route_hypotheses.parquet", table_metadata(cfg, "route_hypotheses")
-    )
-    _link_frames(out / FRAMES_DATASET, reports, part_dirs, cfg)
+    """Write the final tables (:func:`~bayesbrt_cli.formats.ingest.write_tables`) and the
+    report into the folder ``out`` (a staged generation); ``warnings``: the stage's own
+    (inputs skipped, maps missing), first among the messages."""
+    interactions = write_tables(reports, part_dirs, out, cfg)
     totals: Counter = Counter()
     rows_rejected: Counter = Counter()
     tracks_rejected: Counter = Counter()
@@ -625,7 +350,7 @@ def _combine(
         messages.extend(_messages_for(rep))
     totals["rows_rejected"] = sum(rows_rejected.values())
     totals["warnings"] += len(warnings)
-    classes = Counter(small["interactions"].column("path_class").to_pylist())
+    classes = Counter(interactions.column("path_class").to_pylist())
     report = {
         "bayesbrt_version": __version__,
         "config_hash": ingest_config_hash(cfg),

@@ -161,11 +161,9 @@ def data_scenarios(recipe: Recipe) -> list[str]:
     """The scenarios of the recordings the recipe's ``ingest.paths`` hold (as ingest
     names them), after checking that the paths hold recordings and that ``ingest.maps``
     is a folder: one ConfigError naming the recipe and the key otherwise."""
-    from bayesbrt_cli.stages.ingest import discover_inputs
-
     data = datasets.layout(recipe.cfg.ingest.layout)
     try:
-        files = discover_inputs(list(recipe.ingest_paths), layout=data)
+        files = datasets.discover_inputs(list(recipe.ingest_paths), layout=data)
     except UsageError as err:
         raise ConfigError(f"{recipe.source}: ingest.paths: {err}") from None
     if recipe.maps is not None and not recipe.maps.is_dir():
