@@ -15,7 +15,6 @@ import pytest
 
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.figure_style import (
-    MONITOR_STYLE,
     ORACLE_LABEL,
     beta_colors,
     interaction_title,
@@ -26,6 +25,7 @@ from bayesbrt_cli.figure_style import (
 from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.report import figures
 from bayesbrt_cli.simulate import figures as simulate_figures
+from bayesbrt_cli.vocab import monitor_specs
 
 REPO = Path(__file__).resolve().parents[1]
 MONITORS = ("full", "bayes", "lambda_only", "beta_no_game", "least_conservative")
@@ -208,7 +208,7 @@ def test_the_belief_figure_keeps_one_colour_per_hypothesis_and_says_what_it_show
         matplotlib.colors.to_hex(c.get_facecolor()[0])
         for c in (*role_ax.collections, *beta_ax.collections)
     ]
-    monitor_colours = {matplotlib.colors.to_hex(c) for c, _ in MONITOR_STYLE.values()}
+    monitor_colours = {matplotlib.colors.to_hex(s.colour) for s in monitor_specs()}
     assert len(set(hypothesis_colours)) == 5 and not set(hypothesis_colours) & monitor_colours
     labels = legend_texts(fig)
     assert any(t.startswith("leader") for t in labels)

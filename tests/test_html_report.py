@@ -82,7 +82,7 @@ def _page_data(path: Path, element: str) -> dict:
 def test_the_folder_holds_an_index_a_page_per_interaction_and_its_assets(reported) -> None:
     info, out = reported
     html = out / "html"
-    assert info["html"] == html / "index.html" and (html / "index.html").is_file()
+    assert info.html == html / "index.html" and (html / "index.html").is_file()
     assert (html / "assets" / "report.js").is_file() and (html / "assets" / "report.css").is_file()
     rows = _page_data(html / "index.html", "report-data")["rows"]
     pages = sorted((html / "interactions").glob("*.html"))
@@ -120,10 +120,10 @@ def test_a_report_without_html_keeps_its_outputs_and_drops_the_old_link(
 ) -> None:
     with_html = report(replay_dir, tmp_path / "a", progress=False, html=True)
     plain = report(replay_dir, tmp_path / "b", progress=False)
-    assert "html" not in plain and not (tmp_path / "b" / "html").exists()
+    assert plain.html is None and not (tmp_path / "b" / "html").exists()
     for name in ("summary.md", "summary.parquet"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
-    assert with_html["html"].is_file()
+    assert with_html.html.is_file()
     report(replay_dir, tmp_path / "a", progress=False)  # again without: no dangling link
     assert not (tmp_path / "a" / "html").is_symlink()
 
