@@ -9,7 +9,7 @@ bank's calibrated field at the state, or a given constant) is breached at that s
 its records stop there; the others go on. The boxes do not depend on the BRT, so the
 trace is computed once for all steps and cut per monitor. Its outputs are the replay
 format's step records (STEPS_SCHEMA) and one result row per monitor holding every
-registered metric's columns (:func:`bayesbrt_cli.report.metrics.result_columns`).
+registered metric's columns (:func:`bayesbrt_cli.metrics.result_columns`).
 
 This module sits beside ``adapters.py``: it reads the config through the adapters and
 imports no stage.
@@ -28,7 +28,7 @@ from bayesbrt_cli.config import Config
 from bayesbrt_cli.formats.bank import Bank, check_sub_horizons
 from bayesbrt_cli.formats.ingest import InteractionData, pair_trajectory
 from bayesbrt_cli.formats.replay import BOX_COLUMNS, STATE_COLUMNS, STEPS_SCHEMA, results_schema
-from bayesbrt_cli.report.metrics import (
+from bayesbrt_cli.metrics import (
     MonitorSteps,
     overconservatism_pct,
     result_columns,
@@ -124,8 +124,8 @@ def replay_interaction(
     """Replay one interaction at ``level`` (the bank's calibrated one, or a constant).
     Returns (step records (an Arrow table of STEPS_SCHEMA), result rows, None), or (None,
     None, reason) when it cannot be replayed. A monitor's result row holds every
-    registered per-interaction quantity of its :class:`~bayesbrt_cli.report.metrics.MonitorSteps`
-    (:func:`~bayesbrt_cli.report.metrics.result_columns`)."""
+    registered per-interaction quantity of its :class:`~bayesbrt_cli.metrics.MonitorSteps`
+    (:func:`~bayesbrt_cli.metrics.result_columns`)."""
 
     from bayesbrt_cli.adapters import horizon_steps as steps_of_horizon
 

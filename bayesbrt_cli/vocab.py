@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 __all__ = [
+    "closed_loop_monitors",
     "BACKENDS",
     "CONTROL_ESTIMATES",
     "DTYPES",
@@ -395,4 +396,12 @@ for _spec in (
 
 # the built-in ones (the registry may hold more: monitor_names)
 MODEL_MONITORS = monitor_names(MonitorKind.BELIEF)
+
+
+def closed_loop_monitors() -> tuple[str, ...]:
+    """The registered monitors the closed-loop study can run (no oracle, no recorded
+    future), those registered at run time included."""
+    return tuple(spec.name for spec in monitor_specs() if spec.closed_loop)
+
+
 SIM_MONITORS = tuple(s.name for s in monitor_specs() if s.closed_loop)  # no oracle

@@ -334,7 +334,7 @@ def test_entity_bomb_map_is_refused_and_tracks_fall_back_to_recorded_paths(
 def test_map_with_dangling_references_keeps_its_good_lanelets_and_warns(
     tmp_path: Path, good_csv: Path
 ) -> None:
-    from bayesbrt_cli.datasets.interaction.lanelet_map import local_to_latlon
+    from bayesbrt_cli.interaction.lanelet_map import local_to_latlon
 
     def node(i: int, x: float, y: float) -> str:
         lat, lon = local_to_latlon(x, y)

@@ -12,7 +12,7 @@ from bayesbrt_cli.adapters import configured_monitor_trace
 from bayesbrt_cli.config import Config, HumanConfig
 from bayesbrt_cli.human.monitors import PairTrajectory
 from bayesbrt_cli.interaction.kinematics import causal_savgol_per_track, savgol_per_track
-from bayesbrt_cli.report.metrics import box_misses
+from bayesbrt_cli.metrics import box_misses
 from tests.synthetic_humans import simulate_crossing
 
 MODEL_MONITORS = ("bayes", "lambda_only", "beta_no_game")

@@ -15,7 +15,7 @@ import pytest
 from bayesbrt_cli.config import load_config
 from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, results_schema
 from bayesbrt_cli.formats.report import SUMMARY_SCHEMA, summary_schema
-from bayesbrt_cli.report.metrics import (
+from bayesbrt_cli.metrics import (
     Metric,
     ResultColumn,
     interval_cell,

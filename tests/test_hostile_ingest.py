@@ -22,9 +22,9 @@ from typer.testing import CliRunner
 
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.datasets.interaction.lanelet_map import load_lanelet_map
 from bayesbrt_cli.datasets.interaction.reader import read_track_file
 from bayesbrt_cli.errors import MapError
+from bayesbrt_cli.interaction.lanelet_map import load_lanelet_map
 from bayesbrt_cli.stages.ingest import ingest
 
 from .conftest import HEADER, REPO, synthetic_rows, write_csv

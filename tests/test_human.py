@@ -308,7 +308,7 @@ def test_the_default_weights_keep_every_candidate_at_low_beta() -> None:
 
 
 def test_a_rational_follower_gets_a_much_narrower_box_that_still_covers_what_it_does() -> None:
-    from bayesbrt_cli.report.metrics import box_misses
+    from bayesbrt_cli.metrics import box_misses
 
     _, trace = _run("follower", 20.0, 0, robot_start_m=15.0, robot_accel_mps2=1.0)
     a_lo, a_hi, w_lo, w_hi = SCENE_CFG.reach.full_box

@@ -15,9 +15,9 @@ from typer.testing import CliRunner
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.config import Config, IngestConfig, config_from_dict
 from bayesbrt_cli.datasets.interaction import reader
-from bayesbrt_cli.datasets.interaction.lanelet_map import load_lanelet_map
 from bayesbrt_cli.datasets.interaction.reader import QUOTE_CHARS, read_track_file
 from bayesbrt_cli.errors import ConfigError, InputError, MapError, NothingUsableError
+from bayesbrt_cli.interaction.lanelet_map import load_lanelet_map
 from bayesbrt_cli.stages.ingest import ingest
 
 from .conftest import HEADER, synthetic_rows, write_csv

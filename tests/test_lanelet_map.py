@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 from pyproj import Geod, Proj
 
-from bayesbrt_cli.datasets.interaction.lanelet_map import (
+from bayesbrt_cli.errors import MapError
+from bayesbrt_cli.interaction.geometry import (
+    project_onto_polyline,
+    project_onto_polyline_segments,
+    wrap_angle,
+)
+from bayesbrt_cli.interaction.lanelet_map import (
     LaneletMap,
     load_lanelet_map,
     local_to_latlon,
@@ -18,12 +24,6 @@ from bayesbrt_cli.datasets.interaction.lanelet_map import (
     reference_path_xy,
     route_of_track,
     utm_zone_for_longitude,
-)
-from bayesbrt_cli.errors import MapError
-from bayesbrt_cli.interaction.geometry import (
-    project_onto_polyline,
-    project_onto_polyline_segments,
-    wrap_angle,
 )
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "interaction"
@@ -524,7 +524,7 @@ def test_projection_onto_many_route_centrelines_equals_one_at_a_time() -> None:
 
 
 def _raster_and_brute_force(lmap: LaneletMap, pts: np.ndarray, heading: np.ndarray):
-    from bayesbrt_cli.datasets.interaction.lanelet_map import match_brute_force, match_with_heading
+    from bayesbrt_cli.interaction.lanelet_map import match_brute_force, match_with_heading
 
     assert lmap.raster is not None  # built now: match_with_heading uses it, even on its first call
     return match_with_heading(lmap, pts, heading), match_brute_force(lmap, pts, heading)
@@ -579,7 +579,7 @@ def test_the_raster_index_matches_exactly_like_the_brute_force(tmp_path: Path) -
 def test_the_raster_passes_on_two_threads_match_the_same(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from bayesbrt_cli.datasets.interaction import lanelet_map
+    from bayesbrt_cli.interaction import lanelet_map
 
     lmap = load_lanelet_map(_two_lane_road(tmp_path))
     rng = np.random.default_rng(7)
@@ -594,7 +594,7 @@ def test_the_raster_passes_on_two_threads_match_the_same(
 
 @pytest.mark.parametrize("cell_m", [0.1, 0.25, 1.0, 3.0])
 def test_the_raster_index_is_exact_at_any_cell_size(tmp_path: Path, cell_m: float) -> None:
-    from bayesbrt_cli.datasets.interaction.lanelet_map import LaneletRaster
+    from bayesbrt_cli.interaction.lanelet_map import LaneletRaster
 
     lmap = load_lanelet_map(_two_lane_road(tmp_path))
     lmap.__dict__["raster"] = LaneletRaster.of(lmap.lanelets, cell_m)  # the cached property

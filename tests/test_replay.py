@@ -21,7 +21,7 @@ from bayesbrt_cli.config import load_config
 from bayesbrt_cli.errors import BayesbrtError, NothingUsableError, OtherConfigError
 from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.formats.replay import RESULTS_SCHEMA, STEPS_SCHEMA
-from bayesbrt_cli.report.metrics import overconservatism_pct
+from bayesbrt_cli.metrics import overconservatism_pct
 from bayesbrt_cli.stages.build_bank import build_bank
 from bayesbrt_cli.stages.ingest import ingest
 from bayesbrt_cli.stages.replay import replay

@@ -14,12 +14,12 @@ import pytest
 
 from bayesbrt_cli.adapters import configured_monitor_trace
 from bayesbrt_cli.config import Config, HumanConfig, config_from_dict
-from bayesbrt_cli.datasets.interaction.lanelet_map import (
+from bayesbrt_cli.errors import ConfigError
+from bayesbrt_cli.interaction.lanelet_map import (
     load_lanelet_map,
     match_points_to_lanelets,
     successor_chains,
 )
-from bayesbrt_cli.errors import ConfigError
 from bayesbrt_cli.stages.ingest import ingest
 
 REPO = Path(__file__).resolve().parents[1]

@@ -32,10 +32,10 @@ from bayesbrt_cli.human.monitors import (
 )
 from bayesbrt_cli.interaction.kinematics import horizon_controls as oracle_controls
 from bayesbrt_cli.interaction.kinematics import savgol_per_track
+from bayesbrt_cli.metrics import box_misses, sub_box_misses
 from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.reach.query import outward_boxes
 from bayesbrt_cli.report.aggregate import summarize
-from bayesbrt_cli.report.metrics import box_misses, sub_box_misses
 from bayesbrt_cli.vocab import MONITORS
 
 # smaller choice sets than the defaults: the model's cost shrinks, not its logic

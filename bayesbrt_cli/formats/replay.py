@@ -43,7 +43,7 @@ from bayesbrt_cli.formats.files import (
     write_atomic,
     write_parquet,
 )
-from bayesbrt_cli.report.metrics import SHIPPED_RESULT_COLUMNS, result_columns, result_fields
+from bayesbrt_cli.metrics import SHIPPED_RESULT_COLUMNS, result_columns, result_fields
 
 # 2: the level_m column (a level field); 3: box misses, the paired difference against full;
 # 4: sub-horizon boxes, the requested box's misses, the time-varying oracle, the oracle's
@@ -119,7 +119,7 @@ RESULT_KEYS = (
 
 def results_schema() -> pa.Schema:
     """``results.parquet``: the keys, then one column per registered per-interaction
-    quantity (:func:`bayesbrt_cli.report.metrics.result_columns`, where each column's
+    quantity (:func:`bayesbrt_cli.metrics.result_columns`, where each column's
     definition lives), read at call time so that a metric registered later is written."""
     return pa.schema([*RESULT_KEYS, *result_fields()])
 

@@ -8,7 +8,7 @@
     OUT/figures/          evaluation, entries, slices_<id>, belief_<id>, boxes_<id>
 
 The summary's columns after scenario and monitor are those of the registered metrics
-(:func:`bayesbrt_cli.report.metrics.summary_fields`), in order."""
+(:func:`bayesbrt_cli.metrics.summary_fields`), in order."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from bayesbrt_cli.formats.files import write_atomic, write_parquet
-from bayesbrt_cli.report.metrics import SHIPPED_SUMMARY_COLUMNS, metrics, summary_fields
+from bayesbrt_cli.metrics import SHIPPED_SUMMARY_COLUMNS, metrics, summary_fields
 
 __all__ = [
     "LIST_COLUMNS",

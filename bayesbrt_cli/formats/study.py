@@ -19,7 +19,13 @@ from bayesbrt_cli.config import (
     with_presets,
 )
 from bayesbrt_cli.errors import ConfigError, UsageError
-from bayesbrt_cli.vocab import HUMAN_KINDS, PROPOSED_MONITOR, REFERENCE_MONITOR, SCENES
+from bayesbrt_cli.vocab import (
+    HUMAN_KINDS,
+    PROPOSED_MONITOR,
+    REFERENCE_MONITOR,
+    SCENES,
+    closed_loop_monitors,
+)
 
 __all__ = [
     "RESULTS_SCHEMA",
@@ -138,8 +144,6 @@ def check_row_names(scene: str, human: str, monitors) -> tuple[str, ...]:
     """A study row's monitors (``None`` or empty: full and bayes) after checking its scene,
     human type and monitors (distinct, each one the closed loop can run); UsageError
     otherwise."""
-    from bayesbrt_cli.simulate.loop import closed_loop_monitors
-
     if scene not in SCENES:
         raise UsageError(f"unknown scene {scene!r} (known: {', '.join(SCENES)})")
     if human not in HUMAN_KINDS:

@@ -21,16 +21,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from bayesbrt_cli import datasets
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.datasets.interaction.lanelet_map import (
-    LaneletMap,
-    load_lanelet_map,
-    match_points,
-    reference_path_xy,
-    routes_from_matches,
-    successor_chains,
-)
 from bayesbrt_cli.errors import InputError, MapError
 from bayesbrt_cli.formats.ingest import (
     FRAMES_SCHEMA,
@@ -44,6 +35,14 @@ from bayesbrt_cli.interaction.geometry import (
     map_on_threads,
     project_onto_polylines,
     world_to_relative,
+)
+from bayesbrt_cli.interaction.lanelet_map import (
+    LaneletMap,
+    load_lanelet_map,
+    match_points,
+    reference_path_xy,
+    routes_from_matches,
+    successor_chains,
 )
 from bayesbrt_cli.interaction.pairs import (
     classify_path_pairs,
@@ -132,14 +131,18 @@ def process_file(
     map_path: Path | None,
     threads: bool = True,
     recording: str | None = None,
+    *,
+    read: Callable[[Path, Config], FileReadResult],
 ) -> FileOutcome:
-    """Read, clean, pair and tabulate one recording file (no writing). With ``threads``
+    """Read, clean, pair and tabulate one recording file (no writing). ``read`` is the
+    dataset layout's reader (:class:`bayesbrt_cli.datasets.DatasetLayout`, chosen by the
+    stage from ``cfg.ingest.layout``). With ``threads``
     the path relations and the interactions table are computed in a thread meanwhile;
     without, in the calling thread (see :func:`thread_pool`). ``recording`` starts the
     interaction ids (``<scenario>/<file stem>`` when ``None``; the stage makes it unique
     over its inputs)."""
     try:
-        result = datasets.layout(cfg.ingest.layout).read(path, cfg)
+        result = read(path, cfg)
     except InputError as err:
         report = _file_report(FileReadResult(path=str(path), layout="unknown", scenario=""))
         report["recording"] = recording or ""

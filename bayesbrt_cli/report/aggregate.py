@@ -2,7 +2,7 @@
 numpy only: no plotting, no I/O.
 
 One row of ``results.parquet`` is one interaction and monitor; each reported quantity is
-a :class:`~bayesbrt_cli.report.metrics.Metric` of :mod:`bayesbrt_cli.report.metrics`
+a :class:`~bayesbrt_cli.metrics.Metric` of :mod:`bayesbrt_cli.metrics`
 (its per-interaction columns, its aggregation over interactions, its unit and its
 definition, the one written into ``summary.md``); :func:`summarize` runs every registered
 metric's aggregation per scenario and monitor.
@@ -22,7 +22,7 @@ import pandas as pd
 import pyarrow as pa
 
 from bayesbrt_cli.formats.report import summary_schema
-from bayesbrt_cli.report.metrics import MonitorGroup, headroom_share, metrics
+from bayesbrt_cli.metrics import MonitorGroup, headroom_share, metrics
 from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR, monitor_names
 
 __all__ = [

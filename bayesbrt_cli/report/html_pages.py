@@ -9,7 +9,6 @@ from pathlib import Path
 import pandas as pd
 
 from bayesbrt_cli.config import Config
-from bayesbrt_cli.datasets.interaction.lanelet_map import load_lanelet_map
 from bayesbrt_cli.errors import BankError, BayesbrtError, InputError
 from bayesbrt_cli.formats.bank import load_bank
 from bayesbrt_cli.formats.files import link_or_copy
@@ -20,6 +19,7 @@ from bayesbrt_cli.formats.ingest import (
     read_interaction_data,
 )
 from bayesbrt_cli.formats.replay import STEPS_SCHEMA, read_table
+from bayesbrt_cli.interaction.lanelet_map import load_lanelet_map
 from bayesbrt_cli.report import html as html_report
 from bayesbrt_cli.report.aggregate import findings_markdown, monitor_order, paper_findings
 from bayesbrt_cli.report.html import HTML_FOLDER

@@ -1,13 +1,13 @@
 """``summary.md``: the summary table, the notes below it, the paper's findings, the
 skipped interactions and the definitions. The table's cells and the definitions are
-those of the registered metrics (:mod:`bayesbrt_cli.report.metrics`)."""
+those of the registered metrics (:mod:`bayesbrt_cli.metrics`)."""
 
 from __future__ import annotations
 
 import pandas as pd
 
+from bayesbrt_cli.metrics import definitions, table_cells
 from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, findings_markdown, paper_findings
-from bayesbrt_cli.report.metrics import definitions, table_cells
 from bayesbrt_cli.stats import format_interval, format_number
 from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR
 

@@ -83,7 +83,13 @@ from bayesbrt_cli.reach.levels import Level
 from bayesbrt_cli.simulate.humans import HumanType, human_choice, unmodeled_controls
 from bayesbrt_cli.simulate.robot import box_corners, plan, safety_filter
 from bayesbrt_cli.simulate.scenes import Scene, local_path
-from bayesbrt_cli.vocab import SIM_MONITORS, MonitorKind, monitor_spec, monitor_specs
+from bayesbrt_cli.vocab import (
+    SIM_MONITORS,
+    MonitorKind,
+    closed_loop_monitors,
+    monitor_spec,
+    monitor_specs,
+)
 
 __all__ = [
     "SIM_MONITORS",
@@ -243,11 +249,6 @@ def initial_beliefs(cfg) -> dict[str, np.ndarray]:
     """Uniform log beliefs of every registered belief monitor (row-major components)."""
     n = {k: len(v) for k, v in monitor_belief_labels(monitor_settings(cfg)).items()}
     return {k: np.full(v, -math.log(v), np.float32) for k, v in n.items()}
-
-
-def closed_loop_monitors() -> tuple[str, ...]:
-    """The registered monitors the study can run (no oracle, no recorded future)."""
-    return tuple(spec.name for spec in monitor_specs() if spec.closed_loop)
 
 
 @partial(jax.jit, static_argnames=("n_steps", "n_circles", "stride", "sub_steps", "specs"))

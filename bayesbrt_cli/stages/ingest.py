@@ -139,7 +139,8 @@ def run_one_file(
         pool = thread_pool(threads, 1)
         key = pool.submit(_part_key, path, map_path, ingest_config_hash(cfg), recording)
         pool.shutdown(wait=False)
-    outcome = process_file(path, cfg, map_path, threads, recording=recording)
+    read = datasets.layout(cfg.ingest.layout).read
+    outcome = process_file(path, cfg, map_path, threads, recording=recording, read=read)
     if key is not None:
         part_dir = out / PARTS_FOLDER / key.result()
     return part_dir, _save_part(part_dir, outcome, cfg, threads)
