@@ -121,7 +121,8 @@ def format_number(value, digits: int = 1) -> str:
     """``value`` with ``digits`` decimals; "n/a" for a missing or non-finite one."""
     if value is None or not np.isfinite(value):
         return "n/a"
-    return f"{value:.{digits}f}"
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text  # no "-0.0"
 
 
 def format_interval(value, lo, hi, digits: int = 1) -> str:

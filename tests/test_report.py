@@ -561,7 +561,7 @@ def test_the_papers_findings_are_judged_by_their_intervals() -> None:
     assert verdict["less over-conservative than full"] == "holds"
     assert verdict["violated less often than full"] == "not shown"  # the same interactions
     assert verdict["more conservative than the oracle"] == "holds"
-    assert verdict["real drivers still violate it"] == "holds"
+    assert verdict["recorded drivers still violate it"] == "holds"
     # an oracle-beating monitor reverses (iii)
     results.loc[bayes, "mean_overconservatism_pct"] = -10.0
     found = paper_findings(summarize(results, samples=300, seed=0)).set_index(

@@ -23,6 +23,7 @@ import pyarrow as pa
 
 from bayesbrt_cli.formats.report import summary_schema
 from bayesbrt_cli.report.metrics import MonitorGroup, headroom_share, metrics
+from bayesbrt_cli.stats import format_interval
 from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR, monitor_names
 
 __all__ = [
@@ -253,8 +254,8 @@ FINDINGS = (
 def paper_findings(table: pd.DataFrame, monitor: str = SWEEP_MONITOR) -> pd.DataFrame:
     """The paper's four real-data findings for ``monitor``, per scenario of a
     :func:`summarize` table: (i) less over-conservative than full (paired), (ii) violated
-    less often than full (paired), (iii) still more conservative than the oracle, (iv) real
-    drivers still violate it. A finding ``holds`` when its whole interval lies on the
+    less often than full (paired), (iii) still more conservative than the oracle, (iv) the
+    recorded drivers still violate it. A finding ``holds`` when its whole interval lies on the
     paper's side of 0, is ``reversed`` when it lies on the other, and is ``not shown``
     when the interval contains 0; (iv) holds when at least one interaction violated.
     Columns: scenario, finding, verdict, evidence."""
@@ -276,18 +277,21 @@ def paper_findings(table: pd.DataFrame, monitor: str = SWEEP_MONITOR) -> pd.Data
                     "scenario": row["scenario"],
                     "finding": text,
                     "verdict": verdict,
-                    "evidence": f"{value:.1f} [{lo:.1f}, {hi:.1f}]",
+                    "evidence": format_interval(value, lo, hi),
                 }
             )
         n_violated, n = int(row["n_interactions_violated"]), int(row["n_interactions"])
         rows.append(
             {
                 "scenario": row["scenario"],
-                "finding": "real drivers still violate it",
+                "finding": "recorded drivers still violate it",
                 "verdict": "holds" if n_violated > 0 else "not shown",
                 "evidence": (
-                    f"{n_violated} of {n} interactions ({row['violation_pct']:.1f} "
-                    f"[{row['violation_pct_ci_lo']:.1f}, {row['violation_pct_ci_hi']:.1f}] %)"
+                    f"{n_violated} of {n} interactions ("
+                    + format_interval(
+                        row["violation_pct"], row["violation_pct_ci_lo"], row["violation_pct_ci_hi"]
+                    )
+                    + " %)"
                 ),
             }
         )

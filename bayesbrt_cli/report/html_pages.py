@@ -141,7 +141,7 @@ def write_html(
                     map_scenario=key[0] if key[0] in maps else None,
                 )
 
-    conf = f"{cfg.report.confidence:.0%}"
+    conf = f"{cfg.report.confidence * 100:g} %"
     head = ("scenario", "monitor", "interactions", "violated", "violation %")
     head += ("over-conservatism %", "paired vs full (pp)", "headroom recovered %")
     head += ("box miss %", "override %")

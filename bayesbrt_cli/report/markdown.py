@@ -9,9 +9,19 @@ import pandas as pd
 from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, findings_markdown, paper_findings
 from bayesbrt_cli.report.metrics import definitions, table_cells
 from bayesbrt_cli.stats import format_interval, format_number
-from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR
+from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR, monitor_spec
 
-__all__ = ["level_text", "summary_markdown"]
+__all__ = ["SAMPLE_SCENARIO_PREFIX", "is_synthetic_sample", "level_text", "summary_markdown"]
+
+
+SAMPLE_SCENARIO_PREFIX = "SAMPLE_"  # the embedded sample's scenarios (scripts/make_sample_data.py)
+
+
+def is_synthetic_sample(scenarios) -> bool:
+    """Whether every scenario (besides the pooled row) is one of the embedded synthetic
+    sample's."""
+    names = {str(s) for s in scenarios} - {ALL_SCENARIOS}
+    return bool(names) and all(n.startswith(SAMPLE_SCENARIO_PREFIX) for n in names)
 
 
 def level_text(manifest: dict) -> str:
@@ -35,7 +45,7 @@ def summary_markdown(
     """The Markdown report of a :func:`~bayesbrt_cli.report.aggregate.summarize` table:
     the table, skipped interactions by reason, the definitions (``band``: the override
     band, m)."""
-    conf = f"{confidence:.0%}"
+    conf = f"{confidence * 100:g} %"
     cells = table_cells()
     lines = [
         "# bayesbrt report",
@@ -58,7 +68,19 @@ def summary_markdown(
     if (summary["monitor"] == PROPOSED_MONITOR).any() and (
         summary["monitor"] == REFERENCE_MONITOR
     ).any():
-        lines += ["", "## The paper's four findings for the bayes monitor", ""]
+        label = monitor_spec(PROPOSED_MONITOR).label
+        lines += [
+            "",
+            f"## The paper's four findings for the {label} monitor ({PROPOSED_MONITOR})",
+            "",
+        ]
+        if is_synthetic_sample(summary["scenario"]):
+            lines += [
+                "The embedded sample is synthetic (generated drivers on generated maps, a few "
+                "interactions): these verdicts show that the pipeline runs, and are no evidence "
+                "for or against the paper.",
+                "",
+            ]
         lines += findings_markdown(paper_findings(summary))
     lines += ["", "## Skipped interactions", ""]
     if skipped.empty:
