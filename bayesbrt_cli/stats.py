@@ -130,4 +130,6 @@ def format_interval(value, lo, hi, digits: int = 1) -> str:
     alone when the estimate is missing, and "n/a" for a missing bound."""
     if value is None or not np.isfinite(value):
         return "n/a"
-    return f"{value:.{digits}f} [{format_number(lo, digits)}, {format_number(hi, digits)}]"
+    return (
+        f"{format_number(value, digits)} [{format_number(lo, digits)}, {format_number(hi, digits)}]"
+    )
