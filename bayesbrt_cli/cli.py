@@ -849,7 +849,7 @@ def simulate(
 
         _run(refuse_ignored)
         result = _run(lambda: run_study(recipe, out=out, progress=not quiet, workers=workers))
-        for text in result["tables"]:
+        for text in result.tables_markdown:
             _echo(text)
         return
 
@@ -880,7 +880,7 @@ def simulate(
         )
 
     summary = _run(one)
-    for r in summary:
+    for r in summary.rows:
         if r["monitor"] == PROPOSED_MONITOR:
             rip = ""
         elif not r["rip_pairs"]:  # RIP pairs a row with the bayes row of the same conditions
@@ -918,7 +918,6 @@ def fit_reward(
 ) -> None:
     """Learn the human's reward weights (max-entropy IRL); held-out log-likelihoods."""
     from bayesbrt_cli.config import load_config
-    from bayesbrt_cli.formats.fit import report_path
     from bayesbrt_cli.stages.fit_reward import fit_reward as run_fit
 
     def one():
@@ -934,19 +933,17 @@ def fit_reward(
         )
 
     r = _run(one)
-    held, beta = r["heldout_mean_log_likelihood"], r["default_best_beta"]["beta"]
+    held = r.heldout
     _echo(
-        f"fit-reward: {r['n_train_windows']} training / {r['n_holdout_windows']} held-out windows "
-        f"({r['n_train_interactions']} / {r['n_holdout_interactions']} interactions); "
-        f"held-out mean log-likelihood per window: fitted {held['fitted']:.4f}, "
-        f"configured {held['default']:.4f} (beta 1), {held['default_best_beta']:.4f} "
-        f"(best beta {beta:.3g}), uniform {held['uniform']:.4f}"
+        f"fit-reward: {r.n_train_windows} training / {r.n_holdout_windows} held-out windows "
+        f"({r.n_train_interactions} / {r.n_holdout_interactions} interactions); "
+        f"held-out mean log-likelihood per window: fitted {held.fitted:.4f}, "
+        f"configured {held.default:.4f} (beta 1), {held.default_best_beta:.4f} "
+        f"(best beta {r.best_beta:.3g}), uniform {held.uniform:.4f}"
     )
-    weights = ", ".join(
-        f"{f} {w:.4g}" for f, w in zip(r["features"], r["fitted_weights"], strict=True)
-    )
+    weights = ", ".join(f"{f} {w:.4g}" for f, w in zip(r.features, r.fitted_weights, strict=True))
     _echo(f"fitted weights: {weights}")
-    _echo(f"wrote {out} and {report_path(out)}")
+    _echo(f"wrote {r.weights_toml} and {r.report_json}")
 
 
 def main() -> None:

@@ -297,7 +297,10 @@ def test_simulate_prints_rip_without_a_bayes_row_as_not_available(
     row = dict(scene="roundabout", human="modeled", monitor="full", interactions=1)
     row.update(cr_pct=0.0, cr_lo_pct=0.0, cr_hi_pct=79.0, sor_pct=3.8, sor_lo_pct=3.8)
     row.update(sor_hi_pct=3.8, rip_pairs=0, rip_mean_pct=nan, rip_lo_pct=nan, rip_hi_pct=nan)
-    monkeypatch.setattr(simulate_stage, "simulate", lambda *a, **k: [row])
+    summary = simulate_stage.SimulateSummary(
+        (row,), tmp_path / "sim" / "summary.parquet", tmp_path / "sim" / "summary.md", ()
+    )
+    monkeypatch.setattr(simulate_stage, "simulate", lambda *a, **k: summary)
     r = runner.invoke(
         app,
         ["simulate", "--scene", "roundabout", "--human", "modeled", "--monitors", "full"]

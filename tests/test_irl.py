@@ -28,7 +28,7 @@ from bayesbrt_cli.human import belief as bl
 from bayesbrt_cli.human import irl
 from bayesbrt_cli.human.game import FOLLOWER
 from bayesbrt_cli.human.monitors import PairTrajectory, frames_of
-from bayesbrt_cli.stages.fit_reward import fit_reward, pair_key
+from bayesbrt_cli.stages.fit_reward import FitSummary, fit_reward, pair_key
 from bayesbrt_cli.stages.ingest import ingest
 from tests.conftest import real_data_path
 from tests.synthetic_humans import one_game, simulate_crossing
@@ -213,31 +213,32 @@ def sample(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def fitted(sample: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+def fitted(sample: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, FitSummary]:
     out = tmp_path_factory.mktemp("irl_fit") / "weights.toml"
     return out, fit_reward(sample, out, STAGE_CFG, progress=False)
 
 
 def test_the_weights_file_loads_as_a_valid_config_with_the_fitted_weights(fitted) -> None:
-    out, report = fitted
+    out, summary = fitted
     cfg = load_config(out)
-    assert cfg.human.weights == tuple(report["fitted_weights"])
+    assert cfg.human.weights == summary.fitted_weights
+    assert summary.weights_toml == out and summary.report_json == report_path(out)
     assert cfg.human.features == STAGE_CFG.human.features
     assert dataclasses.replace(cfg.human, weights=STAGE_CFG.human.weights) == STAGE_CFG.human
     text = out.read_text()
-    assert (
-        "held-out mean log-likelihood" in text
-        and f"{report['heldout_mean_log_likelihood']['fitted']:.4f}" in text
-    )
+    assert "held-out mean log-likelihood" in text and f"{summary.heldout.fitted:.4f}" in text
     config_from_dict(tomllib.loads(text))  # the [human] section alone
 
 
 def test_the_report_compares_fitted_default_and_uniform_on_held_out_pairs(
     fitted, sample: Path
 ) -> None:
-    out, report = fitted
+    out, summary = fitted
+    report = summary.report
     assert json.loads(report_path(out).read_text()) == report
     held = report["heldout_mean_log_likelihood"]
+    assert summary.heldout.fitted == held["fitted"] and summary.heldout.uniform == held["uniform"]
+    assert summary.n_train_windows == report["n_train_windows"]
     k = STAGE_CFG.human.n_candidates
     assert held["uniform"] == pytest.approx(-np.log(k + 1))
     assert all(np.isfinite(v) for v in (held["fitted"], held["default"], held["default_best_beta"]))
@@ -259,12 +260,12 @@ def test_the_report_compares_fitted_default_and_uniform_on_held_out_pairs(
 def test_the_stage_is_deterministic_and_the_seed_changes_the_split(
     fitted, sample: Path, tmp_path: Path
 ) -> None:
-    _, report = fitted
+    _, summary = fitted
     again = fit_reward(sample, tmp_path / "w.toml", STAGE_CFG, progress=False)
-    assert again["fitted_weights"] == report["fitted_weights"]
-    assert again["heldout_mean_log_likelihood"] == report["heldout_mean_log_likelihood"]
+    assert again.fitted_weights == summary.fitted_weights
+    assert again.heldout == summary.heldout
     other = fit_reward(sample, tmp_path / "w2.toml", STAGE_CFG, seed=1, progress=False)
-    assert other["holdout_interactions"] != report["holdout_interactions"]
+    assert other.report["holdout_interactions"] != summary.report["holdout_interactions"]
 
 
 def test_the_cli_prints_the_held_out_log_likelihoods(sample: Path, tmp_path: Path) -> None:
@@ -361,10 +362,9 @@ def test_a_small_fit_on_the_real_recordings_writes_valid_weights(tmp_path: Path)
     maps = real_data_path("maps")
     ingest([data], tmp_path / "ingest", STAGE_CFG, maps_dir=maps, progress=False)
     out = tmp_path / "weights.toml"
-    report = fit_reward(tmp_path / "ingest", out, STAGE_CFG, limit=4, progress=False)
+    summary = fit_reward(tmp_path / "ingest", out, STAGE_CFG, limit=4, progress=False)
     cfg = load_config(out)
     assert len(cfg.human.weights) == len(cfg.human.features)
     assert all(np.isfinite(w) and w >= 0 for w in cfg.human.weights)
-    held = report["heldout_mean_log_likelihood"]
-    assert held["fitted"] > held["uniform"]
-    assert report["n_train_windows"] >= 20 and report["n_holdout_windows"] >= 1
+    assert summary.heldout.fitted > summary.heldout.uniform
+    assert summary.n_train_windows >= 20 and summary.n_holdout_windows >= 1

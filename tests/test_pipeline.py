@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from bayesbrt_cli.cli import app
 from bayesbrt_cli.errors import ConfigError
-from bayesbrt_cli.stages.pipeline import load_recipe, run_pipeline
+from bayesbrt_cli.stages.pipeline import PipelineSummary, load_recipe, run_pipeline
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample"
@@ -50,7 +50,7 @@ def recipe_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def built(recipe_file: Path) -> dict:
+def built(recipe_file: Path) -> PipelineSummary:
     """The recipe run once (every test below starts from its outputs, in any order)."""
     said: list[str] = []
     dirs = run_pipeline(load_recipe(recipe_file, data=SAMPLE), progress=False, echo=said.append)
@@ -58,7 +58,7 @@ def built(recipe_file: Path) -> dict:
 
 
 def test_run_chains_the_stages_and_a_rerun_skips_what_is_current(
-    recipe_file: Path, built: dict
+    recipe_file: Path, built: PipelineSummary
 ) -> None:
     recipe = load_recipe(recipe_file, data=SAMPLE)
     dirs = built
@@ -69,19 +69,19 @@ def test_run_chains_the_stages_and_a_rerun_skips_what_is_current(
         "report": ["summary.md", "summary.parquet"],
     }.items():
         for name in outputs:
-            assert (Path(dirs[stage]) / name).exists(), (stage, name)
+            assert (dirs.folder(stage) / name).exists(), (stage, name)
     again: list[str] = []
     run_pipeline(recipe, progress=False, echo=again.append)
     assert sum("is current" in line for line in again) == 4, again
     # a changed report section reruns the report only
-    (Path(dirs["report"]) / "summary.md").unlink()
+    (dirs.report_dir / "summary.md").unlink()
     third: list[str] = []
     run_pipeline(recipe, progress=False, echo=third.append)
     assert sum("is current" in line for line in third) == 3, third
-    assert (Path(dirs["report"]) / "summary.md").exists()
+    assert (dirs.report_dir / "summary.md").exists()
 
 
-def test_the_cli_runs_a_recipe(recipe_file: Path, built: dict) -> None:
+def test_the_cli_runs_a_recipe(recipe_file: Path, built: PipelineSummary) -> None:
     result = CliRunner().invoke(app, ["run", str(recipe_file), "--data", str(SAMPLE), "--quiet"])
     assert result.exit_code == 0, result.output
     assert "summary.md" in result.output

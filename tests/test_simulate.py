@@ -259,9 +259,10 @@ def test_the_stage_writes_the_rows_and_a_rerun_reuses_them(tiny, tmp_path: Path)
     summary = simulate(
         "highway", "modeled", ["full", "bayes"], tmp_path, cfg, bank.folder, n=2, progress=False
     )
-    assert [r["monitor"] for r in summary] == ["full", "bayes"]
-    assert all(r["interactions"] == 2 and 0 <= r["sor_pct"] <= 100 for r in summary)
-    assert np.isfinite(summary[0]["rip_mean_pct"])
+    assert [r["monitor"] for r in summary.rows] == ["full", "bayes"]
+    assert all(r["interactions"] == 2 and 0 <= r["sor_pct"] <= 100 for r in summary.rows)
+    assert np.isfinite(summary.rows[0]["rip_mean_pct"])
+    assert summary.summary_md == tmp_path / "summary.md"
     row = tmp_path / "rows" / "highway__modeled__full.parquet"
     stamp = row.stat().st_mtime_ns
     for name in ("summary.md", "summary.parquet", "figures/highway__modeled__00_trajectories.png"):

@@ -196,7 +196,7 @@ def test_the_stage_writes_a_two_sub_horizon_row(sub2, tmp_path: Path) -> None:
     summary = simulate(
         "highway", "unmodeled", ["bayes"], tmp_path, cfg, bank.folder, n=1, progress=False
     )
-    assert [r["interactions"] for r in summary] == [1]
+    assert [r["interactions"] for r in summary.rows] == [1]
     assert (tmp_path / "rows" / "highway__unmodeled__bayes.parquet").exists()
 
 

@@ -122,12 +122,12 @@ fit = "leave_one_scenario_out"
     said: list[str] = []
     result = run_sweep(sweep, progress=False, echo=said.append)
     out = tmp_path / "out"
-    table = pd.read_parquet(result["table"])
+    table = pd.read_parquet(result.sweep_parquet)
     scenarios = {"SAMPLE_Merge", "SAMPLE_RoundaboutEntry", ALL_SCENARIOS}
     for name in ("centred", "loso"):
         mine = table[(table["variant"] == name) & (table["monitor"] == "bayes")]
         assert set(mine["scenario"]) == scenarios, name
-    assert result["chosen"] in ("loso", None)  # never the non-causal upper bound
+    assert result.chosen_variant in ("loso", None)  # never the non-causal upper bound
     assert sum("bank built" in s for s in said) == 1  # one bank for every variant
     assert sum("ingest wrote" in s for s in said) == 1
     # the leave-one-out fits: one per scenario, each on the other scenario only
@@ -135,14 +135,14 @@ fit = "leave_one_scenario_out"
     assert fits == ["SAMPLE_Merge", "SAMPLE_RoundaboutEntry"]
     full = table[table["monitor"] == "full"]
     assert np.all(full["box_miss_pct"] == 0.0)  # the full box contains every applied box
-    md = result["markdown"].read_text()
+    md = result.sweep_md.read_text()
     assert "no (upper bound)" in md and "The rule, fixed before the run" in md
-    assert result["figure"].stat().st_size > 10_000
+    assert result.tradeoff_png.stat().st_size > 10_000
     # a rerun finds every step current and writes the same table
     again: list[str] = []
     rerun = run_sweep(load_sweep(_recipe(tmp_path, variants)), progress=False, echo=again.append)
     assert not any(w in s for s in again for w in ("replayed", "built", "fitted")), again
-    pd.testing.assert_frame_equal(pd.read_parquet(rerun["table"]), table)
+    pd.testing.assert_frame_equal(pd.read_parquet(rerun.sweep_parquet), table)
 
 
 def test_a_run_recipe_applies_its_presets_in_order(tmp_path: Path) -> None:

@@ -30,7 +30,10 @@ import hashlib
 import math
 import time
 import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import pandas as pd
@@ -60,6 +63,8 @@ from bayesbrt_cli.human.monitors import frames_of
 from bayesbrt_cli.vocab import FEATURES
 
 __all__ = [
+    "FitSummary",
+    "LogLikelihoods",
     "fit_reward",
     "pair_key",
     "split_pairs",
@@ -69,6 +74,76 @@ WINDOW_STRIDE = 5  # frames between windows (0.5 s at 10 Hz): neighbours share 3
 L2 = 1e-3  # penalty per window toward the configured weights
 MIN_TRAIN_WINDOWS = 20
 CHUNK = 32  # frames per compiled feature batch (one program for every interaction)
+
+
+@dataclass(frozen=True)
+class LogLikelihoods:
+    """Mean log-likelihood per window (nats, <= 0) of the recorded controls on one side
+    of the split.
+
+    Attributes:
+        fitted: under the fitted weights at beta = 1.
+        default: under the configured weights at beta = 1.
+        default_best_beta: under the configured weights at the best beta (fitted on the
+            training windows).
+        default_betas: under the configured weights at each of ``cfg.human.betas``
+            (keyed by the beta as ``f"{beta:g}"``).
+        uniform: of the uniform distribution over the K + 1 choices, log 1 / (K + 1).
+    """
+
+    fitted: float
+    default: float
+    default_best_beta: float
+    default_betas: Mapping[str, float]
+    uniform: float
+
+
+@dataclass(frozen=True)
+class FitSummary:
+    """What :func:`fit_reward` wrote and its headline numbers.
+
+    Attributes:
+        weights_toml: the ``[human]`` section written (``out_toml``).
+        report_json: the report written beside it (:func:`report_path`).
+        features: the fitted features (``cfg.human.features``), in order.
+        fitted_weights: one per feature, rounded to 6 significant digits as written.
+        default_weights: the configured weights of those features (the start point).
+        best_beta: the scale of the configured weights fitted on the training windows.
+        heldout, train: the mean log-likelihoods per window on each side of the split.
+        converged: whether the fit met its tolerance.
+        n_train_windows, n_holdout_windows: windows on each side.
+        n_train_interactions, n_holdout_interactions: interactions on each side.
+        n_skipped: interactions without a usable window.
+        seconds: wall time of the fit (s).
+        report: the report exactly as ``report_json`` holds it (read-only at the top).
+    """
+
+    weights_toml: Path
+    report_json: Path
+    features: tuple[str, ...]
+    fitted_weights: tuple[float, ...]
+    default_weights: tuple[float, ...]
+    best_beta: float
+    heldout: LogLikelihoods
+    train: LogLikelihoods
+    converged: bool
+    n_train_windows: int
+    n_holdout_windows: int
+    n_train_interactions: int
+    n_holdout_interactions: int
+    n_skipped: int
+    seconds: float
+    report: Mapping[str, object]
+
+
+def _log_likelihoods(scores: dict) -> LogLikelihoods:
+    return LogLikelihoods(
+        fitted=scores["fitted"],
+        default=scores["default"],
+        default_best_beta=scores["default_best_beta"],
+        default_betas=MappingProxyType(dict(scores["default_betas"])),
+        uniform=scores["uniform"],
+    )
 
 
 def pair_key(row) -> str:
@@ -163,7 +238,7 @@ def fit_reward(
     window_stride: int = WINDOW_STRIDE,
     l2: float = L2,
     scenarios: tuple[str, ...] | None = None,
-) -> dict:
+) -> FitSummary:
     """Fit the human's reward weights on ingested interactions (module docstring).
 
     Args:
@@ -178,7 +253,7 @@ def fit_reward(
       scenarios: fit on these scenarios only (None: all); a leave-one-scenario-out fit
         passes every scenario but the one it is for.
     Returns:
-      The report (also written as JSON).
+      A :class:`FitSummary` (its ``report``: what the JSON holds).
     """
     from tqdm.auto import tqdm
 
@@ -320,4 +395,21 @@ def fit_reward(
         raise RuntimeError(f"fit-reward wrote an invalid [human] section: {err}") from err
     report["seconds"] = round(time.perf_counter() - t0, 2)
     write_fit(out_toml, text, report)
-    return report
+    return FitSummary(
+        weights_toml=out_toml,
+        report_json=report_path(out_toml),
+        features=tuple(report["features"]),
+        fitted_weights=tuple(report["fitted_weights"]),
+        default_weights=tuple(report["default_weights"]),
+        best_beta=best_beta,
+        heldout=_log_likelihoods(report["heldout_mean_log_likelihood"]),
+        train=_log_likelihoods(report["train_mean_log_likelihood"]),
+        converged=bool(fit.converged),
+        n_train_windows=n_train,
+        n_holdout_windows=n_hold,
+        n_train_interactions=report["n_train_interactions"],
+        n_holdout_interactions=report["n_holdout_interactions"],
+        n_skipped=len(skipped),
+        seconds=report["seconds"],
+        report=MappingProxyType(report),
+    )

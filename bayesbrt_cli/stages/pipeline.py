@@ -284,11 +284,32 @@ def write_stamp(folder: Path, key: str) -> None:
     write_atomic(folder / ".stage.json", lambda p: p.write_text(json.dumps({"key": key}) + "\n"))
 
 
+@dataclass(frozen=True)
+class PipelineSummary:
+    """The output folders of :func:`run_pipeline` (``OUT/<stage>``), each current.
+
+    Attributes:
+        ingest_dir, bank_dir, replay_dir, report_dir: the stages' folders.
+        report_html: ``report_dir/html/index.html`` when ``[report] html`` asked for the
+            HTML report, else None.
+    """
+
+    ingest_dir: Path
+    bank_dir: Path
+    replay_dir: Path
+    report_dir: Path
+    report_html: Path | None = None
+
+    def folder(self, stage: str) -> Path:
+        """The folder of one of :data:`STAGES`."""
+        return getattr(self, f"{stage}_dir")
+
+
 def run_pipeline(
     recipe: Recipe, progress: bool = True, echo: Callable[[str], None] = print
-) -> dict:
+) -> PipelineSummary:
     """Run the stages in order, skipping current ones, after checking the recipe's data
-    (:func:`check_inputs`). Returns the output folders."""
+    (:func:`check_inputs`). Returns a :class:`PipelineSummary`: the output folders."""
     from bayesbrt_cli.stages.report import report
 
     check_inputs(recipe)
@@ -311,7 +332,13 @@ def run_pipeline(
     echo(f"run: summary {dirs['report'] / 'summary.md'}, figures in {dirs['report'] / 'figures'}")
     if html:
         echo(f"run: HTML report {dirs['report'] / 'html' / 'index.html'}")
-    return dirs
+    return PipelineSummary(
+        ingest_dir=dirs["ingest"],
+        bank_dir=dirs["bank"],
+        replay_dir=dirs["replay"],
+        report_dir=dirs["report"],
+        report_html=dirs["report"] / "html" / "index.html" if html else None,
+    )
 
 
 def ingest_step(recipe: Recipe, folder: Path, progress: bool, echo) -> str:

@@ -24,7 +24,10 @@ The rows run through :mod:`bayesbrt_cli.simulate.study`, the metrics and the tab
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -61,7 +64,66 @@ from bayesbrt_cli.simulate.tables import (
 from bayesbrt_cli.stages.build_bank import build_bank
 from bayesbrt_cli.vocab import PROPOSED_MONITOR
 
-__all__ = ["open_study_bank", "refuse_unconfigured_build", "run_study", "simulate"]
+__all__ = [
+    "SimulateSummary",
+    "StudySummary",
+    "open_study_bank",
+    "refuse_unconfigured_build",
+    "run_study",
+    "simulate",
+]
+
+
+# ----------------------------------------------------------------------------- summaries
+
+
+@dataclass(frozen=True)
+class SimulateSummary:
+    """What :func:`simulate` wrote and its rows.
+
+    Attributes:
+        rows: one read-only mapping per (scene, human, monitor) run, in the order asked
+            for: the columns of ``summary.parquet``
+            (:func:`~bayesbrt_cli.simulate.tables.summarize`): ``scene``, ``human``,
+            ``monitor``, ``interactions`` and ``collisions`` (counts); ``cr_pct`` with
+            ``cr_lo_pct``/``cr_hi_pct`` (collision rate, %, 95 % Wilson interval);
+            ``sor_pct`` with ``sor_lo_pct``/``sor_hi_pct`` (share of steps overridden,
+            %, 95 % bootstrap interval); ``overridden_interactions`` (count);
+            ``reward_mean`` (dimensionless); ``rip_pairs`` (count of paired initial
+            conditions, 0 for bayes or without a bayes row) with ``rip_mean_pct``,
+            ``rip_std_pct``, ``rip_lo_pct``, ``rip_hi_pct`` (% , NaN without pairs).
+        summary_parquet, summary_md: ``OUT/summary.parquet`` and ``OUT/summary.md``.
+        figures: every figure file written (``OUT/figures/...``, PNG and PDF).
+    """
+
+    rows: tuple[Mapping[str, object], ...]
+    summary_parquet: Path
+    summary_md: Path
+    figures: tuple[Path, ...]
+
+
+@dataclass(frozen=True)
+class StudySummary:
+    """What :func:`run_study` wrote: the summary rows and Tables I-III.
+
+    Attributes:
+        rows: every (scene, human, monitor) row of the recipe, as
+            :attr:`SimulateSummary.rows` (the columns of ``summary.parquet``).
+        tables_markdown: the Markdown of each of Tables I-III that has rows, in that
+            order (what ``tables.md`` holds after its header).
+        written: the Parquet and Markdown files of the summary and of those tables
+            (``OUT/summary.*``, ``OUT/table1_roundabout.*``, ...), in that order.
+        tables_md: ``OUT/tables.md``: the study's header and the tables.
+    """
+
+    rows: tuple[Mapping[str, object], ...]
+    tables_markdown: tuple[str, ...]
+    written: tuple[Path, ...]
+    tables_md: Path
+
+
+def _frozen_rows(rows: list[dict]) -> tuple[Mapping[str, object], ...]:
+    return tuple(MappingProxyType(dict(r)) for r in rows)
 
 
 # ----------------------------------------------------------------------------- one row
@@ -238,10 +300,11 @@ def simulate(
     progress: bool = True,
     workers: int = 1,
     config_given: bool = True,
-) -> list[dict]:
+) -> SimulateSummary:
     """``bayesbrt simulate``: one scene and human type through every monitor asked for
     (default full and bayes); writes the rows, ``summary.parquet``/``.md`` and figures.
-    Returns the summary rows (:func:`~bayesbrt_cli.simulate.tables.summarize`). Without ``config_given`` (no
+    Returns a :class:`SimulateSummary` (its rows:
+    :func:`~bayesbrt_cli.simulate.tables.summarize`'s). Without ``config_given`` (no
     ``--config``: ``cfg`` is the built-in defaults) a bank that would have to be built is
     refused (:func:`refuse_unconfigured_build`)."""
     monitors = check_row_names(scene, human, monitors)
@@ -260,14 +323,16 @@ def simulate(
         return _simulate(scene, human, monitors, out, cfg, bank_dir, n, progress, workers)
 
 
-def _simulate(scene, human, monitors, out: Path, cfg: Config, bank_dir, n, progress, workers):
+def _simulate(
+    scene, human, monitors, out: Path, cfg: Config, bank_dir, n, progress, workers
+) -> SimulateSummary:
     """:func:`simulate` while it holds the output folder's lock."""
     bank = open_study_bank(Path(bank_dir) if bank_dir else None, out, cfg, progress)
     tables = [run_row(scene, human, m, bank, cfg, out, n, progress, workers) for m in monitors]
     summary = summarize(pa.concat_tables(tables))
-    _write_table(summary, out / "summary", summary_markdown(summary), cfg)
-    _figures(out, scene, human, monitors, bank, cfg)
-    return summary
+    parquet, md = _write_table(summary, out / "summary", summary_markdown(summary), cfg)
+    figures = _figures(out, scene, human, monitors, bank, cfg)
+    return SimulateSummary(_frozen_rows(summary), parquet, md, tuple(figures))
 
 
 def run_study(
@@ -275,8 +340,9 @@ def run_study(
     out: str | Path | None = None,
     progress: bool = True,
     workers: int = 1,
-) -> dict:
-    """Every row of a recipe, then Tables I-III (Parquet and Markdown) and the figures."""
+) -> StudySummary:
+    """Every row of a recipe, then Tables I-III (Parquet and Markdown) and the figures.
+    Returns a :class:`StudySummary`."""
     check_workers(workers)
     recipe = load_recipe(recipe_path)
     cfg = recipe_config(recipe, recipe_path)
@@ -289,7 +355,7 @@ def run_study(
         return _study(recipe, cfg, out, progress, workers)
 
 
-def _study(recipe: dict, cfg: Config, out: Path, progress: bool, workers: int) -> dict:
+def _study(recipe: dict, cfg: Config, out: Path, progress: bool, workers: int) -> StudySummary:
     """:func:`run_study` while it holds the output folder's lock."""
     n = recipe["interactions"] or cfg.simulation.interactions
     workers = cap_workers(workers, n, "--workers", ("interaction", "interactions"))
@@ -325,4 +391,4 @@ def _study(recipe: dict, cfg: Config, out: Path, progress: bool, workers: int) -
         f"{cfg.simulation.safety_band_m:g}.\n\n"
     )
     write_atomic(out / "tables.md", lambda p: p.write_text(header + "\n".join(texts)))
-    return {"summary": summary, "tables": texts, "written": written}
+    return StudySummary(_frozen_rows(summary), tuple(texts), tuple(written), out / "tables.md")

@@ -105,6 +105,25 @@ class Sweep:
     fit_limit: int | None
 
 
+@dataclass(frozen=True)
+class SweepSummary:
+    """What :func:`run_sweep` wrote and the default its rule chose.
+
+    Attributes:
+        sweep_parquet: ``OUT/sweep.parquet``, one row per (variant, scenario, monitor).
+        sweep_md: ``OUT/sweep.md``: the rule, the variants and the table.
+        tradeoff_png: ``OUT/tradeoff.png``, the trade-off figure.
+        chosen_variant: the variant the rule chose, or None when none qualifies.
+        reason: why (the sentence ``sweep.md`` states).
+    """
+
+    sweep_parquet: Path
+    sweep_md: Path
+    tradeoff_png: Path
+    chosen_variant: str | None
+    reason: str
+
+
 def load_sweep(path: str | Path, data: str | Path | None = None, out: str | Path | None = None):
     """Read and validate a sweep recipe (format in docs/pipelines.md, "bayesbrt sweep"); unknown sections
     or keys, a missing or invalid preset, and duplicate names are errors."""
@@ -225,7 +244,7 @@ def _fitted_config(
     )
     weights_toml = folder / "weights.toml"
     if not stamp_ok(folder, key, ("weights.toml",)):
-        report = fit_reward(
+        fitted = fit_reward(
             ingest_dir,
             weights_toml,
             cfg,
@@ -235,7 +254,7 @@ def _fitted_config(
         )
         echo(
             f"sweep: {variant.name}: weights fitted on {len(train)} scenario(s), "
-            f"{report['n_train_windows']} windows"
+            f"{fitted.n_train_windows} windows"
         )
         write_stamp(folder, key)
     weights = fit.read_weights(weights_toml)
@@ -254,11 +273,14 @@ def _stamp_of(folder: Path) -> str | None:
         return None
 
 
-def run_sweep(sweep: Sweep, progress: bool = True, echo: Callable[[str], None] = print) -> dict:
+def run_sweep(
+    sweep: Sweep, progress: bool = True, echo: Callable[[str], None] = print
+) -> SweepSummary:
     """Ingest once, build each distinct bank once, replay every variant (per scenario with
     its own fitted weights for a leave-one-scenario-out variant), then write the sweep's
     table (``sweep.parquet``, ``sweep.md``) and trade-off figure. Every step is stamped
-    and resumes like ``run``. Returns the output paths and the chosen default."""
+    and resumes like ``run``. Returns a :class:`SweepSummary`: the output paths and the
+    chosen default."""
 
     check_sweep_inputs(sweep)  # before any stage: a bad recipe writes nothing
     recipe, out = sweep.recipe, sweep.recipe.out
@@ -319,7 +341,7 @@ def run_sweep(sweep: Sweep, progress: bool = True, echo: Callable[[str], None] =
     return _write_sweep(sweep, replays, echo)
 
 
-def _write_sweep(sweep: Sweep, replays: dict[str, list[Path]], echo) -> dict:
+def _write_sweep(sweep: Sweep, replays: dict[str, list[Path]], echo) -> SweepSummary:
     import pandas as pd
 
     from bayesbrt_cli.formats.replay import read_replay
@@ -357,13 +379,13 @@ def _write_sweep(sweep: Sweep, replays: dict[str, list[Path]], echo) -> dict:
     fig = tradeoff_figure(table, chosen)
     write_atomic(fig_path, lambda p: fig.savefig(p, format="png", dpi=130))
     echo(f"sweep: {md}, {parquet}, {fig_path}; default: {reason}")
-    return {
-        "table": parquet,
-        "markdown": md,
-        "figure": fig_path,
-        "chosen": chosen,
-        "reason": reason,
-    }
+    return SweepSummary(
+        sweep_parquet=parquet,
+        sweep_md=md,
+        tradeoff_png=fig_path,
+        chosen_variant=chosen,
+        reason=reason,
+    )
 
 
 def _sweep_markdown(sweep: Sweep, table, chosen: str | None, reason: str) -> str:
