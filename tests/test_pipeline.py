@@ -147,8 +147,8 @@ def test_a_new_bank_format_reruns_the_bank_stage(
     recipe = load_recipe(recipe_file, data=SAMPLE)
     run_pipeline(recipe, progress=False, echo=lambda line: None)  # everything current
     # a new version of the code: every module that names the format sees the new one
-    for module in (bank_format, pipeline_stage):
-        monkeypatch.setattr(module, "BANK_FORMAT", "bayesbrt-bank/test")
+    monkeypatch.setattr(bank_format, "VERSION", "bayesbrt-bank/test")
+    monkeypatch.setattr(pipeline_stage, "BANK_VERSION", "bayesbrt-bank/test")
     said: list[str] = []
     run_pipeline(recipe, progress=False, echo=said.append)
     assert any("ingest is current" in line for line in said), said

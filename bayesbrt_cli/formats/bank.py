@@ -96,7 +96,7 @@ if TYPE_CHECKING:  # the writers' argument types (their modules load JAX)
     from bayesbrt_cli.reach.plan import BuildPlan
 from bayesbrt_cli.vocab import Storage
 
-BANK_FORMAT = "bayesbrt-bank/3"
+VERSION = "bayesbrt-bank/3"
 
 
 # format 2 (float16, every entry stored, no mirror_of column) is read as well
@@ -104,7 +104,7 @@ OLDER_FORMATS_READ = ("bayesbrt-bank/2",)
 
 
 def readable_format(fmt) -> bool:
-    return fmt == BANK_FORMAT or fmt in OLDER_FORMATS_READ
+    return fmt == VERSION or fmt in OLDER_FORMATS_READ
 
 
 LOGICAL_ORDER = tuple(int(i) for i in np.argsort(DISK_ORDER))  # stored -> logical
@@ -303,7 +303,7 @@ def entry_state(
     if problem is not None:
         return None, problem
     if legacy:  # adopted: from now on it carries the identity like every other piece
-        info = {**info, **identity.fields(), "format": BANK_FORMAT, "shape": list(shape)}
+        info = {**info, **identity.fields(), "format": VERSION, "shape": list(shape)}
         write_json(meta, info)
     return info, None
 
@@ -822,7 +822,7 @@ def load_bank(folder: str | Path, cfg: Config | None = None) -> Bank:
     if not readable_format(manifest.get("format")):
         raise BankError(
             f"{folder}: bank format {manifest.get('format')!r}, this version reads "
-            f"{' and '.join(map(repr, (BANK_FORMAT, *OLDER_FORMATS_READ)))}; "
+            f"{' and '.join(map(repr, (VERSION, *OLDER_FORMATS_READ)))}; "
             "rerun build-bank on it (its entries are rebuilt in the current format)"
         )
     if not manifest.get("bank_id"):
@@ -1011,7 +1011,7 @@ def store_entries(
         k = solved_rec["entry"]
         rec = {
             "entry": k,
-            "format": BANK_FORMAT,
+            "format": VERSION,
             **identity.fields(),
             "solver_revision": SOLVER_REVISION,
             **{key: v for key, v in solved_rec.items() if key != "entry"},
@@ -1303,7 +1303,7 @@ def bank_manifest(
     storage = cfg.reach.storage
     closure, monotonicity = checks
     manifest = {
-        "format": BANK_FORMAT,
+        "format": VERSION,
         "bayesbrt_version": __version__,
         "bank_id": identity.bank_id,
         "config_hash": identity.config_hash,

@@ -48,7 +48,7 @@ from bayesbrt_cli.metrics import SHIPPED_RESULT_COLUMNS, result_columns, result_
 # 2: the level_m column (a level field); 3: box misses, the paired difference against full;
 # 4: sub-horizon boxes, the requested box's misses, the time-varying oracle, the oracle's
 # window cut at T; 5: on a sub-horizon bank the paper's oracle read from its one-box bank
-REPLAY_FORMAT = "bayesbrt-replay-5"
+VERSION = "bayesbrt-replay-5"
 STATE_COLUMNS = ["px_m", "py_m", "psi_rel_rad", "v_r_mps", "v_h_mps"]
 BOX_COLUMNS = ("a_lo_mps2", "a_hi_mps2", "w_lo_radps", "w_hi_radps")
 UNITS = {
@@ -352,7 +352,7 @@ def replay_manifest(
     :class:`~bayesbrt_cli.reach.levels.Level`), the counts of its tables, the shards and
     how they ran, the machine."""
     return {
-        "format": REPLAY_FORMAT,
+        "format": VERSION,
         "bayesbrt_version": __version__,
         "config_hash": config_hash,
         "config": config,

@@ -61,11 +61,11 @@ from bayesbrt_cli.config import (
 )
 from bayesbrt_cli.errors import BankError, ConfigError, UsageError
 from bayesbrt_cli.formats.bank import (
-    BANK_FORMAT,
     CALIBRATION_REVISION,
     SOLVER_REVISION,
     load_bank,
 )
+from bayesbrt_cli.formats.bank import VERSION as BANK_VERSION
 from bayesbrt_cli.formats.files import write_atomic
 from bayesbrt_cli.formats.keys import (
     bank_config_hash,
@@ -383,7 +383,7 @@ def bank_step(cfg: Config, folder: Path, opts: dict, progress: bool, echo) -> st
     from bayesbrt_cli.stages.build_bank import build_bank
 
     key = stage_key(
-        "bank", BANK_FORMAT, SOLVER_REVISION, CALIBRATION_REVISION, bank_config_hash(cfg)
+        "bank", BANK_VERSION, SOLVER_REVISION, CALIBRATION_REVISION, bank_config_hash(cfg)
     )
     if stamp_ok(folder, key, ("manifest.json", "index.parquet")) and _bank_readable(folder):
         echo(f"run: bank is current ({folder})")
@@ -406,10 +406,10 @@ def replay_step(
 ) -> str:
     """Replay ``dirs["ingest"]`` on ``dirs["bank"]`` into ``folder`` with the replay
     options ``r`` unless its stamp is current; the key (``keys``: the inputs' keys)."""
-    from bayesbrt_cli.formats.replay import REPLAY_FORMAT
+    from bayesbrt_cli.formats.replay import VERSION as REPLAY_VERSION
     from bayesbrt_cli.stages.replay import replay
 
-    key = stage_key("replay", REPLAY_FORMAT, *keys, replay_config_hash(cfg), r)
+    key = stage_key("replay", REPLAY_VERSION, *keys, replay_config_hash(cfg), r)
     if stamp_ok(folder, key, ("results.parquet", "manifest.json")):
         echo(f"run: replay is current ({folder})")
         return key

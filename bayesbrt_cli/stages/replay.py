@@ -58,7 +58,6 @@ from bayesbrt_cli.formats.ingest import (
 from bayesbrt_cli.formats.keys import replay_config_hash, replay_run_key
 from bayesbrt_cli.formats.replay import (
     PUBLISHED_NAMES,
-    REPLAY_FORMAT,
     SKIPPED_SCHEMA,
     added_result_columns,
     owned,
@@ -73,6 +72,7 @@ from bayesbrt_cli.formats.replay import (
     write_shard,
     write_table,
 )
+from bayesbrt_cli.formats.replay import VERSION as REPLAY_VERSION
 from bayesbrt_cli.processes import cap_workers, check_backend, run_in_workers
 from bayesbrt_cli.vocab import ORACLE_MONITOR, Backend, monitor_names
 
@@ -180,7 +180,7 @@ def _run_key(cfg: Config, bank: Bank, monitors, level: Level, ids: list[str]) ->
         monitors,
         level.key,
         ids,
-        REPLAY_FORMAT,
+        REPLAY_VERSION,
         added_columns=added_result_columns(),
     )
 
