@@ -118,11 +118,19 @@ def _normal_quantile(q: float) -> float:
 
 
 def format_number(value, digits: int = 1) -> str:
-    """``value`` with ``digits`` decimals; "n/a" for a missing or non-finite one."""
+    """``value`` with ``digits`` decimals; "n/a" for a missing or non-finite one. A value
+    that rounds to zero prints "0.0" when it is zero to 1e-9, else with one significant
+    digit and its sign ("-0.02")."""
     if value is None or not np.isfinite(value):
         return "n/a"
     text = f"{value:.{digits}f}"
-    return text[1:] if text.startswith("-") and float(text) == 0 else text  # no "-0.0"
+    if float(text) != 0:
+        return text
+    if abs(value) < 1e-9:  # zero, or float noise about it: never "-0.0"
+        return text.lstrip("-")
+    # a small nonzero value keeps its sign and one significant digit, so that an interval
+    # that excludes 0 never reads as if it touched it
+    return f"{value:.1g}" if abs(value) >= 1e-4 else f"{value:.1e}"
 
 
 def format_interval(value, lo, hi, digits: int = 1) -> str:

@@ -11,12 +11,16 @@ from bayesbrt_cli.report.markdown import is_synthetic_sample
 from bayesbrt_cli.stats import format_interval, format_number
 
 
-def test_a_value_that_rounds_to_zero_prints_without_a_minus_sign() -> None:
-    assert format_number(-0.04) == "0.0"
+def test_zero_prints_without_a_minus_sign_and_a_small_value_keeps_its_sign() -> None:
     assert format_number(-0.0) == "0.0"
+    assert format_number(-1e-15) == "0.0"  # float noise about zero
+    assert format_number(-0.04) == "-0.04"
+    assert format_number(0.003) == "0.003"
     assert format_number(-0.05, 2) == "-0.05"
     assert format_number(-0.06) == "-0.1"
-    assert format_interval(-0.01, -5.4, -0.02) == "0.0 [-5.4, 0.0]"
+    assert format_number(-2e-6) == "-2.0e-06"
+    # an interval that excludes 0 never reads as if it touched it
+    assert format_interval(-2.3, -5.4, -0.02) == "-2.3 [-5.4, -0.02]"
     assert format_number(math.nan) == "n/a"
 
 
