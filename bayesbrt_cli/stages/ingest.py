@@ -18,7 +18,7 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -57,13 +57,14 @@ __all__ = ["IngestSummary", "ingest", "run_one_file"]
 FILES = ("file", "files")  # the unit of ingest's work, as --workers' capping names it
 
 
-@dataclass
+@dataclass(frozen=True)
 class IngestSummary:
-    """What :func:`ingest` did; ``report`` is what ``ingest_report.json`` holds."""
+    """What :func:`ingest` did; ``report`` is what ``ingest_report.json`` holds;
+    ``messages``: one line per problem found (file, place, what)."""
 
     out_dir: Path
     report: dict
-    messages: list[str] = field(default_factory=list)
+    messages: tuple[str, ...] = ()
 
     @property
     def n_interactions(self) -> int:
@@ -265,7 +266,7 @@ def _ingest_locked(
         report, messages = _combine(
             ordered, part_dirs, staged, cfg, time.perf_counter() - t0, n_reused, warnings
         )
-        summary = IngestSummary(out, report, messages)
+        summary = IngestSummary(out, report, tuple(messages))
         failed_report = out / FAILED_REPORT
         if usable or not had_output:
             publish_generation(out, staged, PUBLISHED_NAMES, owned)
