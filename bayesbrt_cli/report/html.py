@@ -23,7 +23,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bayesbrt_cli.figure_style import monitor_style
+from bayesbrt_cli.figure_style import legend_label, monitor_style
 
 __all__ = [
     "ASSET_NAMES",
@@ -72,12 +72,21 @@ def css_colour(colour: str) -> str:
 
 
 def monitor_legend(monitors: Iterable[str]) -> list[dict]:
-    """[{name, label, colour (CSS)}] of ``monitors``, in the order given: each monitor's
-    label and colour from :func:`bayesbrt_cli.figure_style.monitor_style`."""
+    """[{name, label, legend, colour (CSS)}] of ``monitors``, in the order given: each
+    monitor's label and colour from :func:`bayesbrt_cli.figure_style.monitor_style`, and
+    its legend entry (:func:`~bayesbrt_cli.figure_style.legend_label`: the oracle's says
+    that it is one)."""
     out = []
     for name in monitors:
         colour, label = monitor_style(name)
-        out.append({"name": name, "label": label, "colour": css_colour(colour)})
+        out.append(
+            {
+                "name": name,
+                "label": label,
+                "legend": legend_label(name),
+                "colour": css_colour(colour),
+            }
+        )
     return out
 
 

@@ -289,7 +289,7 @@
       d.appendChild(swatch(m.colour));
       var e = data.monitors[m.name];
       var extra = e && e.breach !== null ? " (breach at step " + data.steps[e.breach] + ", marked x)" : "";
-      d.appendChild(document.createTextNode(m.label + extra));
+      d.appendChild(document.createTextNode((m.legend || m.label) + extra));
       legendEl.appendChild(d);
     });
     [["#555", "robot (ego car)"], ["#8c564b", "human (the other car)"], ["#000", "the driver's applied control (box panels)"]].forEach(function (p) {
