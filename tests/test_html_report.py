@@ -272,3 +272,12 @@ def test_the_dev_set_report_lists_all_eight_locations_and_clicks_through(
             assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
         finally:
             browser.close()
+
+
+def test_on_the_synthetic_sample_the_findings_say_they_are_no_evidence(reported) -> None:
+    from bayesbrt_cli.report.markdown import SYNTHETIC_SAMPLE_NOTE
+
+    _, out = reported
+    assert "four findings" in (out / "summary.md").read_text()
+    assert SYNTHETIC_SAMPLE_NOTE in (out / "summary.md").read_text()
+    assert SYNTHETIC_SAMPLE_NOTE in (out / "html" / "index.html").read_text()

@@ -29,7 +29,7 @@ from bayesbrt_cli.report.html_data import (
     interaction_rows,
     lanelet_outlines,
 )
-from bayesbrt_cli.report.markdown import level_text
+from bayesbrt_cli.report.markdown import SYNTHETIC_SAMPLE_NOTE, is_synthetic_sample, level_text
 from bayesbrt_cli.report.selection import DEFAULT_BETAS, belief_axes, replayed_level
 from bayesbrt_cli.stats import format_interval, format_number
 from bayesbrt_cli.vocab import PROPOSED_MONITOR, REFERENCE_MONITOR
@@ -171,6 +171,8 @@ def write_html(
         numbered = [f"({i}) {n}" for i, n in zip("i ii iii iv".split(), names, strict=False)]
         findings = (("scenario", *numbered), tuple(cells))
         findings_note = findings_markdown(table)[-1]
+        if is_synthetic_sample(summary["scenario"]):
+            findings_note = f"{SYNTHETIC_SAMPLE_NOTE} {findings_note}"
     overview = html_report.ReportOverview(
         title="bayesbrt report",
         lines=(

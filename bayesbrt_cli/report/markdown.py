@@ -11,10 +11,21 @@ from bayesbrt_cli.report.aggregate import ALL_SCENARIOS, findings_markdown, pape
 from bayesbrt_cli.stats import format_interval, format_number
 from bayesbrt_cli.vocab import ORACLE_MONITOR, PROPOSED_MONITOR, REFERENCE_MONITOR, monitor_spec
 
-__all__ = ["SAMPLE_SCENARIO_PREFIX", "is_synthetic_sample", "level_text", "summary_markdown"]
+__all__ = [
+    "SAMPLE_SCENARIO_PREFIX",
+    "SYNTHETIC_SAMPLE_NOTE",
+    "is_synthetic_sample",
+    "level_text",
+    "summary_markdown",
+]
 
 
 SAMPLE_SCENARIO_PREFIX = "SAMPLE_"  # the embedded sample's scenarios (scripts/make_sample_data.py)
+SYNTHETIC_SAMPLE_NOTE = (
+    "The embedded sample is synthetic (generated drivers on generated maps, a few "
+    "interactions): these verdicts show that the pipeline runs, and are no evidence for or "
+    "against the paper."
+)
 
 
 def is_synthetic_sample(scenarios) -> bool:
@@ -75,12 +86,7 @@ def summary_markdown(
             "",
         ]
         if is_synthetic_sample(summary["scenario"]):
-            lines += [
-                "The embedded sample is synthetic (generated drivers on generated maps, a few "
-                "interactions): these verdicts show that the pipeline runs, and are no evidence "
-                "for or against the paper.",
-                "",
-            ]
+            lines += [SYNTHETIC_SAMPLE_NOTE, ""]
         lines += findings_markdown(paper_findings(summary))
     lines += ["", "## Skipped interactions", ""]
     if skipped.empty:
