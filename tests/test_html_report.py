@@ -5,6 +5,7 @@ table, a row opening its interaction, and the step slider."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import re
@@ -136,77 +137,83 @@ def test_the_cli_writes_it(replay_dir, tmp_path) -> None:
     assert "index.html" in result.output and (tmp_path / "html" / "index.html").is_file()
 
 
-def _browser():
-    """Playwright's Chromium launcher on the system browser, or skip with the reason."""
+@contextlib.contextmanager
+def _browser_page():
+    """(a page of Playwright's Chromium on the system browser, the console errors and page
+    errors it collects), the browser closed afterwards; or skip with the reason."""
     if not Path(CHROMIUM).exists() and shutil.which("chromium") is None:
         pytest.skip("Chromium is not installed (apt-get install chromium); .ci/run installs it")
     sync_api = pytest.importorskip(
         "playwright.sync_api", reason="playwright is not installed (pip install -e '.[dev]')"
     )
-    return sync_api.sync_playwright
-
-
-def test_the_report_works_in_a_headless_browser(reported, tmp_path) -> None:
-    sync_playwright = _browser()
-    _, out = reported
-    index = (out / "html" / "index.html").resolve()
     executable = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
-    with sync_playwright() as p:
+    with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 900})
             errors: list[str] = []
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(index.as_uri())
-            rows = page.locator("#interaction-table tbody tr")
-            assert rows.count() >= 2
-            assert not errors, errors
-
-            # sort by the interaction column, both ways
-            header = page.locator("#interaction-table thead th", has_text="interaction")
-            header.click()
-            first = rows.nth(0).locator("td").nth(1).inner_text()
-            header.click()
-            assert rows.nth(0).locator("td").nth(1).inner_text() != first
-            assert "sorted-desc" in (header.get_attribute("class") or "")
-            # the filter narrows the table (the cell shows the id less its scenario's prefix)
-            page.fill("#filter", rows.nth(0).locator("td").nth(1).get_attribute("title"))
-            assert rows.count() == 1
-            page.fill("#filter", "")
-
-            # a row opens its interaction
-            href = rows.nth(0).get_attribute("data-href")
-            rows.nth(0).locator("td").nth(0).click()
-            page.wait_for_load_state("load")
-            assert unquote(urlparse(page.url).path).endswith(href)
-            assert page.locator("h1").inner_text().strip()
-            assert not errors, errors
-
-            # the slider moves the step: the label and the marker follow
-            slider = page.locator("#step-slider")
-            label = page.locator("#step-label")
-            before = (label.inner_text(), page.get_attribute("#belief", "data-marker"))
-            n = int(slider.get_attribute("max"))
-            assert n >= 1
-            target = 0 if int(slider.input_value()) > 0 else n
-            slider.evaluate(
-                "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", target
-            )
-            after = (label.inner_text(), page.get_attribute("#belief", "data-marker"))
-            assert after[0] != before[0] and after[1] != before[1]
-            assert page.get_attribute("#slice", "data-marker")
-            page.click("#play")
-            page.wait_for_timeout(350)
-            page.click("#play")
-            assert not errors, errors
-
-            shot = tmp_path / "interaction.png"
-            page.screenshot(path=str(shot), full_page=True)
-            data = shot.read_bytes()
-            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+            yield page, errors
         finally:
             browser.close()
+
+
+def _assert_screenshot(page, path: Path) -> None:
+    """A full-page screenshot into ``path``: a PNG of some substance."""
+    page.screenshot(path=str(path), full_page=True)
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_the_report_works_in_a_headless_browser(reported, tmp_path) -> None:
+    _, out = reported
+    index = (out / "html" / "index.html").resolve()
+    with _browser_page() as (page, errors):
+        page.goto(index.as_uri())
+        rows = page.locator("#interaction-table tbody tr")
+        assert rows.count() >= 2
+        assert not errors, errors
+
+        # sort by the interaction column, both ways
+        header = page.locator("#interaction-table thead th", has_text="interaction")
+        header.click()
+        first = rows.nth(0).locator("td").nth(1).inner_text()
+        header.click()
+        assert rows.nth(0).locator("td").nth(1).inner_text() != first
+        assert "sorted-desc" in (header.get_attribute("class") or "")
+        # the filter narrows the table (the cell shows the id less its scenario's prefix)
+        page.fill("#filter", rows.nth(0).locator("td").nth(1).get_attribute("title"))
+        assert rows.count() == 1
+        page.fill("#filter", "")
+
+        # a row opens its interaction
+        href = rows.nth(0).get_attribute("data-href")
+        rows.nth(0).locator("td").nth(0).click()
+        page.wait_for_load_state("load")
+        assert unquote(urlparse(page.url).path).endswith(href)
+        assert page.locator("h1").inner_text().strip()
+        assert not errors, errors
+
+        # the slider moves the step: the label and the marker follow
+        slider = page.locator("#step-slider")
+        label = page.locator("#step-label")
+        before = (label.inner_text(), page.get_attribute("#belief", "data-marker"))
+        n = int(slider.get_attribute("max"))
+        assert n >= 1
+        target = 0 if int(slider.input_value()) > 0 else n
+        slider.evaluate(
+            "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", target
+        )
+        after = (label.inner_text(), page.get_attribute("#belief", "data-marker"))
+        assert after[0] != before[0] and after[1] != before[1]
+        assert page.get_attribute("#slice", "data-marker")
+        page.click("#play")
+        page.wait_for_timeout(350)
+        page.click("#play")
+        assert not errors, errors
+
+        _assert_screenshot(page, tmp_path / "interaction.png")
 
 
 @pytest.fixture(scope="module")
@@ -222,56 +229,43 @@ def dev_reported(cfg, tiny_bank_dir, dev_ingest_dir, tmp_path_factory) -> Path:
 def test_the_dev_set_report_lists_all_eight_locations_and_clicks_through(
     dev_reported, tmp_path
 ) -> None:
-    sync_playwright = _browser()
     html = dev_reported
     rows_data = _page_data(html / "index.html", "report-data")["rows"]
     scenarios = sorted({r["scenario"] for r in rows_data})
     assert len(scenarios) == 8 and len(rows_data) == 16
     # every location's lanelet map was read from the paths the ingest recorded
     assert sorted(p.stem for p in (html / "maps").glob("*.js")) == scenarios
-    executable = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            errors: list[str] = []
-            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto((html / "index.html").resolve().as_uri())
-            rows = page.locator("#interaction-table tbody tr")
-            assert rows.count() == len(rows_data)
-            shown = {rows.nth(i).locator("td").nth(0).inner_text() for i in range(rows.count())}
-            assert sorted(shown) == scenarios
-            assert not errors, errors
+    with _browser_page() as (page, errors):
+        page.goto((html / "index.html").resolve().as_uri())
+        rows = page.locator("#interaction-table tbody tr")
+        assert rows.count() == len(rows_data)
+        shown = {rows.nth(i).locator("td").nth(0).inner_text() for i in range(rows.count())}
+        assert sorted(shown) == scenarios
+        assert not errors, errors
 
-            # the last location alone, then its first row opens its page
-            page.select_option("#scenario", scenarios[-1])
-            assert rows.count() == 2
-            href = rows.nth(0).get_attribute("data-href")
-            rows.nth(0).locator("td").nth(2).click()
-            page.wait_for_load_state("load")
-            assert unquote(urlparse(page.url).path).endswith(href)
-            assert scenarios[-1] in page.locator("h1").inner_text()
-            assert page.get_attribute("#map", "data-outlines") not in (None, "0")
-            assert not errors, errors
+        # the last location alone, then its first row opens its page
+        page.select_option("#scenario", scenarios[-1])
+        assert rows.count() == 2
+        href = rows.nth(0).get_attribute("data-href")
+        rows.nth(0).locator("td").nth(2).click()
+        page.wait_for_load_state("load")
+        assert unquote(urlparse(page.url).path).endswith(href)
+        assert scenarios[-1] in page.locator("h1").inner_text()
+        assert page.get_attribute("#map", "data-outlines") not in (None, "0")
+        assert not errors, errors
 
-            # the slider moves the step
-            label = page.locator("#step-label")
-            before = label.inner_text()
-            n = int(page.locator("#step-slider").get_attribute("max"))
-            assert n >= 1
-            page.locator("#step-slider").evaluate(
-                "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", n
-            )
-            assert label.inner_text() != before
-            assert not errors, errors
+        # the slider moves the step
+        label = page.locator("#step-label")
+        before = label.inner_text()
+        n = int(page.locator("#step-slider").get_attribute("max"))
+        assert n >= 1
+        page.locator("#step-slider").evaluate(
+            "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", n
+        )
+        assert label.inner_text() != before
+        assert not errors, errors
 
-            shot = tmp_path / "dev_interaction.png"
-            page.screenshot(path=str(shot), full_page=True)
-            data = shot.read_bytes()
-            assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-        finally:
-            browser.close()
+        _assert_screenshot(page, tmp_path / "dev_interaction.png")
 
 
 def test_on_the_synthetic_sample_the_findings_say_they_are_no_evidence(reported) -> None:
